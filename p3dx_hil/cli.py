@@ -1,0 +1,55 @@
+"""`p3dx-hil`: one entry point, one module per subcommand (imported only when it is used).
+
+Each subcommand module exposes `configure(parser)` and `main(args) -> int`. A user error (bad config,
+bad port, bad input) is one line on stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+from drivers.errors import P3dxError
+from p3dx_hil.configfile import ConfigError
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("p3dx_hil.run_cmd", "run the formation experiment (default: two embedded emulated robots)"),
+    "train": ("p3dx_hil.train_cmd", "train the consensus actor-critic in simulation"),
+    "probe": ("p3dx_hil.link_cmds", "connect to one robot and print its identity, pose, battery, SIP rate"),
+    "drive": ("p3dx_hil.link_cmds", "drive one robot at a fixed (v, omega) for some seconds, then stop"),
+    "ports": ("p3dx_hil.link_cmds", "list serial ports, /dev/serial/by-id paths first"),
+    "plot": ("p3dx_hil.plot_cmd", "draw the figure of a recorded run folder"),
+}
+
+USER_ERRORS: tuple[type[BaseException], ...] = (ConfigError, P3dxError)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="p3dx-hil", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module_name, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module = importlib.import_module(module_name)
+        getattr(module, "configure")(p, name)
+        p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._module.main(args) or 0)
+    except USER_ERRORS as exc:
+        print(f"p3dx-hil {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"p3dx-hil {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
