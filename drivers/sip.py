@@ -1,0 +1,560 @@
+"""The ARIA/SIP wire codec, both directions, no I/O.
+
+The driver encodes commands and decodes robot packets; the emulator (`mock_robot`) decodes commands
+and encodes robot packets, with these same functions, so the two sides cannot drift apart.
+
+Frame: ``FA FB <count> <id> <data...> <ck_hi> <ck_lo>``; count = 1 + len(data) + 2. Data fields are
+little-endian; the checksum (big-endian word sum, odd byte XORed in) is sent high byte first.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field, fields
+from enum import IntEnum
+from typing import Any, Iterable, Iterator
+
+HEADER = b"\xfa\xfb"
+MAX_COUNT = 249  # manual: byte count at most 249
+MIN_COUNT = 3  # id + two checksum bytes
+
+ARG_INT = 0x3B  # non-negative integer, u16 LE
+ARG_NINT = 0x1B  # negative integer: u16 LE magnitude
+ARG_STR = 0x2B  # length byte, then that many bytes
+
+
+class Command(IntEnum):
+    """Host-to-robot command numbers (ARIA `ArCommands.h`). 0/1/2 are SYNC0/1/2 before the handshake."""
+
+    PULSE = 0
+    OPEN = 1
+    CLOSE = 2
+    POLLING = 3
+    ENABLE = 4
+    SETA = 5
+    SETV = 6
+    SETO = 7
+    MOVE = 8
+    ROTATE = 9
+    SETRV = 10
+    VEL = 11
+    HEAD = 12
+    DHEAD = 13
+    SAY = 15
+    JOYINFO = 17
+    CONFIG = 18
+    ENCODER = 19
+    SETRVDIR = 20
+    RVEL = 21
+    DCHEAD = 22
+    SETRA = 23
+    SONAR = 28
+    STOP = 29
+    DIGOUT = 30
+    VEL2 = 32
+    GRIPPER = 33
+    IOREQUEST = 40
+    BUMPSTALL = 44
+    HOSTBAUD = 50
+    E_STOP = 55
+    BATTERYINFO = 62
+    SIM_MESSAGE = 238
+    BATTEST = 250
+
+
+SYNC0, SYNC1, SYNC2 = Command.PULSE, Command.OPEN, Command.CLOSE
+
+
+class PacketType(IntEnum):
+    """Robot-to-host packet IDs."""
+
+    SYNC0 = 0x00
+    SYNC1 = 0x01
+    SYNC2 = 0x02
+    CONFIG = 0x20
+    SIP_STOPPED = 0x32
+    SIP_MOVING = 0x33
+    ENCODER = 0x90
+
+
+SIP_TYPES = frozenset({PacketType.SIP_STOPPED, PacketType.SIP_MOVING})
+
+# HOSTBAUD codes (CONFIG HostBaud uses the same table).
+BAUD_CODES: dict[int, int] = {9600: 0, 19200: 1, 38400: 2, 57600: 3, 115200: 4}
+
+
+class CodecError(ValueError):
+    """A value that cannot be put on the wire, or a packet that cannot be decoded."""
+
+
+def checksum(body: bytes) -> int:
+    """ARIA's checksum over id + data: sum of big-endian 16-bit words, an odd last byte XORed in."""
+    n = len(body)
+    c = 0
+    for i in range(0, n - 1, 2):
+        c = (c + (body[i] << 8 | body[i + 1])) & 0xFFFF
+    if n & 1:
+        c ^= body[-1]
+    return c
+
+
+def frame(packet_id: int, data: bytes = b"") -> bytes:
+    """One whole packet on the wire."""
+    count = len(data) + 3
+    if not 0 <= packet_id <= 0xFF:
+        raise CodecError(f"packet id {packet_id} is not a byte")
+    if count > MAX_COUNT:
+        raise CodecError(f"packet of {count} counted bytes exceeds the limit of {MAX_COUNT}")
+    body = bytes((packet_id,)) + data
+    c = checksum(body)
+    return HEADER + bytes((count,)) + body + bytes((c >> 8, c & 0xFF))
+
+
+# --- host -> robot -----------------------------------------------------------------------------
+
+
+def encode_command(command: int, arg: int | bytes | str | None = None, *, nul: bool = False) -> bytes:
+    """A command packet: no argument, an int (sign-magnitude), or a string (`nul` adds ARIA's comStr NUL)."""
+    if arg is None:
+        return frame(command)
+    if isinstance(arg, (bytes, str)):
+        text = arg.encode("latin-1") if isinstance(arg, str) else arg
+        if len(text) > 199:
+            raise CodecError(f"string argument of {len(text)} bytes exceeds ARIA's 199")
+        return frame(command, bytes((ARG_STR, len(text))) + text + (b"\x00" if nul else b""))
+    value = int(arg)
+    if abs(value) > 0xFFFF:
+        raise CodecError(f"integer argument {value} does not fit 16 bits of magnitude")
+    return frame(command, bytes((ARG_INT if value >= 0 else ARG_NINT,)) + struct.pack("<H", abs(value)))
+
+
+def vel2_argument(left_mm_s: float, right_mm_s: float, divisor: int = 20) -> int:
+    """VEL2's packed int: left wheel in the high byte, right in the low, signed bytes of `divisor` mm/s."""
+    left = max(-128, min(127, int(round(left_mm_s / divisor))))
+    right = max(-128, min(127, int(round(right_mm_s / divisor))))
+    word = ((left & 0xFF) << 8) | (right & 0xFF)
+    return word - 0x10000 if word & 0x8000 else word  # ARIA sends it as a signed short
+
+
+def split_vel2(arg: int, divisor: int = 20) -> tuple[int, int]:
+    """Robot side of VEL2: (left, right) in mm/s from the (sign-magnitude decoded) argument."""
+    word = arg & 0xFFFF
+    left, right = word >> 8, word & 0xFF
+    return (left - 256 if left & 0x80 else left) * divisor, (right - 256 if right & 0x80 else right) * divisor
+
+
+@dataclass(frozen=True)
+class Packet:
+    """A packet that passed framing and checksum."""
+
+    id: int
+    data: bytes = b""
+
+    def to_bytes(self) -> bytes:
+        return frame(self.id, self.data)
+
+
+@dataclass(frozen=True)
+class CommandPacket:
+    """A decoded host command. `arg` is None when the command carried no integer."""
+
+    command: int
+    arg: int | None = None
+    text: bytes | None = None
+
+    def int_arg(self, default: int = 0) -> int:
+        """The integer argument; a missing one reads as `default` (p2os sends OPEN, CLOSE bare)."""
+        return default if self.arg is None else self.arg
+
+
+def decode_command(packet: Packet) -> CommandPacket:
+    """Parse by command number; trailing or missing argument bytes are tolerated, never rejected."""
+    data = packet.data
+    if not data:
+        return CommandPacket(packet.id)
+    kind = data[0]
+    if kind in (ARG_INT, ARG_NINT):
+        raw = data[1:3].ljust(2, b"\x00")
+        magnitude = struct.unpack("<H", raw)[0]
+        return CommandPacket(packet.id, -magnitude if kind == ARG_NINT else magnitude)
+    if kind == ARG_STR:
+        length = data[1] if len(data) > 1 else 0
+        return CommandPacket(packet.id, None, bytes(data[2 : 2 + length]))
+    return CommandPacket(packet.id)
+
+
+# --- framing of a byte stream ------------------------------------------------------------------
+
+
+@dataclass
+class ReaderStats:
+    """What the reader kept and what it threw away, and why."""
+
+    packets: int = 0
+    garbage_bytes: int = 0  # bytes skipped while hunting for FA FB
+    bad_checksum: int = 0
+    bad_count: int = 0  # impossible byte count (< 3 or > 249)
+
+    @property
+    def dropped(self) -> int:
+        return self.bad_checksum + self.bad_count
+
+
+class PacketReader:
+    """Stream framer: feed byte chunks of any size, get whole, checksum-verified packets.
+
+    After a bad checksum or an impossible count it drops only the header's first byte and hunts
+    again, so a good packet that garbage had swallowed is still found.
+    """
+
+    def __init__(self, max_count: int = MAX_COUNT) -> None:
+        self._buf = bytearray()
+        self.max_count = max_count
+        self.stats = ReaderStats()
+
+    def reset(self) -> None:
+        """Forget a partial packet (ARIA drops one whose bytes stop for 100 ms)."""
+        self.stats.garbage_bytes += len(self._buf)
+        self._buf.clear()
+
+    @property
+    def pending(self) -> int:
+        return len(self._buf)
+
+    def feed(self, chunk: bytes) -> list[Packet]:
+        self._buf += chunk
+        return list(self._drain())
+
+    def _drain(self) -> Iterator[Packet]:
+        buf, st = self._buf, self.stats
+        while True:
+            start = buf.find(HEADER)
+            if start < 0:
+                keep = 1 if buf[-1:] == HEADER[:1] else 0
+                st.garbage_bytes += len(buf) - keep
+                del buf[: len(buf) - keep]
+                return
+            if start:
+                st.garbage_bytes += start
+                del buf[:start]
+            if len(buf) < 3:
+                return
+            count = buf[2]
+            if count < MIN_COUNT or count > self.max_count:
+                st.bad_count += 1
+                st.garbage_bytes += 1
+                del buf[:1]
+                continue
+            end = 3 + count
+            if len(buf) < end:
+                return
+            body = bytes(buf[3 : end - 2])
+            if checksum(body) != (buf[end - 2] << 8 | buf[end - 1]):
+                st.bad_checksum += 1
+                st.garbage_bytes += 1
+                del buf[:1]
+                continue
+            del buf[:end]
+            st.packets += 1
+            yield Packet(body[0], body[1:])
+
+
+# --- robot -> host: typed field tables ---------------------------------------------------------
+
+_FORMATS = {"u8": "<B", "i8": "<b", "u16": "<H", "i16": "<h", "u32": "<I", "i32": "<i"}
+
+
+class _Cursor:
+    def __init__(self, data: bytes) -> None:
+        self.data, self.pos = data, 0
+
+    @property
+    def remaining(self) -> int:
+        return len(self.data) - self.pos
+
+    def read(self, kind: str) -> Any:
+        if kind == "str":
+            end = self.data.find(b"\x00", self.pos)
+            if end < 0:
+                end = len(self.data)
+            text = self.data[self.pos : end].decode("latin-1")
+            self.pos = min(end + 1, len(self.data))
+            return text
+        fmt = _FORMATS[kind]
+        size = struct.calcsize(fmt)
+        if self.remaining < size:
+            raise CodecError(f"packet ends at byte {len(self.data)} inside a {kind} field at byte {self.pos}")
+        (value,) = struct.unpack_from(fmt, self.data, self.pos)
+        self.pos += size
+        return value
+
+
+def _pack(kind: str, value: Any) -> bytes:
+    if kind == "str":
+        return str(value).encode("latin-1") + b"\x00"
+    fmt = _FORMATS[kind]
+    if kind in ("u16", "u32", "u8"):
+        value = int(value) & ((1 << (8 * struct.calcsize(fmt))) - 1)
+    return struct.pack(fmt, int(value))
+
+
+def _kinds(cls: type) -> list[tuple[str, str]]:
+    return [(f.name, f.metadata["wire"]) for f in fields(cls) if "wire" in f.metadata]
+
+
+def _wire(kind: str, default: Any = None) -> Any:
+    return field(default=default, metadata={"wire": kind})
+
+
+@dataclass(frozen=True)
+class StandardSip:
+    """The standard server information packet (0x32 stopped, 0x33 moving), in firmware units.
+
+    `xpos`/`ypos` are the raw 16-bit counters (15 significant bits); tail fields after the sonar
+    block are optional on the wire and None when absent.
+    """
+
+    moving: bool = False
+    xpos: int = _wire("u16", 0)
+    ypos: int = _wire("u16", 0)
+    thpos: int = _wire("i16", 0)
+    lvel: int = _wire("i16", 0)
+    rvel: int = _wire("i16", 0)
+    battery: int = _wire("u8", 0)
+    stall_bumpers: int = _wire("u16", 0)
+    control: int = _wire("i16", 0)
+    flags: int = _wire("u16", 0)
+    compass: int = _wire("u8", 0)
+    sonars: tuple[tuple[int, int], ...] = ()
+    # optional tail, in wire order
+    grip_state: int | None = _wire("u8")
+    anport: int | None = _wire("u8")
+    analog: int | None = _wire("u8")
+    digin: int | None = _wire("u8")
+    digout: int | None = _wire("u8")
+    battery_x10: int | None = _wire("u16")
+    charge_state: int | None = _wire("u8")
+    rotvel_x10: int | None = _wire("i16")
+    fault_flags: int | None = _wire("u16")
+    latvel: int | None = _wire("i16")
+    temperature: int | None = _wire("i8")
+    soc: int | None = _wire("i8")
+    uc_time: int | None = _wire("u32")
+    flags3: int | None = _wire("u32")
+
+    @property
+    def motors_enabled(self) -> bool:
+        return bool(self.flags & 0x0001)
+
+    @property
+    def estop_pressed(self) -> bool:
+        return bool(self.flags & 0x0020)
+
+    @property
+    def battery_volts(self) -> float:
+        return (self.battery_x10 if self.battery_x10 else self.battery) / 10.0
+
+
+_SIP_HEAD = _kinds(StandardSip)[:10]
+_SIP_TAIL = _kinds(StandardSip)[10:]
+
+
+def encode_sip(sip: StandardSip) -> bytes:
+    out = bytearray()
+    for name, kind in _SIP_HEAD:
+        out += _pack(kind, getattr(sip, name))
+    out += bytes((len(sip.sonars),))
+    for number, rng in sip.sonars:
+        out += struct.pack("<BH", number, rng)
+    for name, kind in _SIP_TAIL:
+        value = getattr(sip, name)
+        if value is None:
+            break  # optional fields end at the first absent one
+        out += _pack(kind, value)
+    return frame(PacketType.SIP_MOVING if sip.moving else PacketType.SIP_STOPPED, bytes(out))
+
+
+def decode_sip(packet: Packet) -> StandardSip:
+    """Decode a 0x32/0x33 packet; raises CodecError (with the byte offset) if the head is cut short."""
+    if packet.id not in SIP_TYPES:
+        raise CodecError(f"packet 0x{packet.id:02X} is not a standard SIP")
+    cur = _Cursor(packet.data)
+    values: dict[str, Any] = {name: cur.read(kind) for name, kind in _SIP_HEAD}
+    sonars = []
+    if cur.remaining:
+        for _ in range(cur.read("u8")):
+            sonars.append((cur.read("u8"), cur.read("u16")))
+    for name, kind in _SIP_TAIL:
+        if cur.remaining < struct.calcsize(_FORMATS[kind]):
+            break
+        values[name] = cur.read(kind)
+    return StandardSip(moving=packet.id == PacketType.SIP_MOVING, sonars=tuple(sonars), **values)
+
+
+@dataclass(frozen=True)
+class Identity:
+    """The SYNC2 reply: robot name, class and subclass (ARIA refuses unknown subclasses)."""
+
+    name: str
+    robot_class: str = "Pioneer"
+    subclass: str = "p3dx"
+
+
+def encode_identity(identity: Identity) -> bytes:
+    return frame(
+        PacketType.SYNC2,
+        b"".join(_pack("str", s) for s in (identity.name, identity.robot_class, identity.subclass)),
+    )
+
+
+def decode_identity(packet: Packet) -> Identity:
+    cur = _Cursor(packet.data)
+    return Identity(cur.read("str"), cur.read("str"), cur.read("str"))
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The CONFIG packet (0x20) in `ArRobotConfigPacketReader` field order.
+
+    Fields from the first None on are absent from the wire (MobileSim stops after GyroRateLimit;
+    ARIA reads missing fields as 0).
+    """
+
+    robot_class: str = _wire("str", "Pioneer")
+    subclass: str = _wire("str", "p3dx")
+    serial: str = _wire("str", "")
+    p2os_at: int = _wire("u8", 0)
+    rot_vel_top: int = _wire("u16", 0)
+    trans_vel_top: int = _wire("u16", 0)
+    rot_accel_top: int = _wire("u16", 0)
+    trans_accel_top: int = _wire("u16", 0)
+    pwm_max: int = _wire("u16", 0)
+    name: str = _wire("str", "")
+    sip_cycle_ms: int = _wire("u8", 100)
+    host_baud: int = _wire("u8", 0)
+    aux1_baud: int = _wire("u8", 0)
+    has_gripper: int = _wire("u16", 0)
+    front_sonar: int = _wire("u16", 0)
+    rear_sonar: int = _wire("u8", 0)  # a byte, not two (MobileSim and ARIA agree)
+    low_battery: int = _wire("u16", 0)
+    rev_count: int = _wire("u16", 0)
+    watchdog_ms: int = _wire("u16", 2000)
+    normal_mpacs: int = _wire("u8", 0)
+    stall_val: int = _wire("u16", 0)
+    stall_count: int = _wire("u16", 0)
+    joy_vel: int = _wire("u16", 0)
+    joy_rot_vel: int = _wire("u16", 0)
+    rot_vel_max: int = _wire("u16", 0)
+    trans_vel_max: int = _wire("u16", 0)
+    rot_accel: int = _wire("u16", 0)
+    rot_decel: int = _wire("u16", 0)
+    rot_kp: int = _wire("u16", 0)
+    rot_kv: int = _wire("u16", 0)
+    rot_ki: int = _wire("u16", 0)
+    trans_accel: int = _wire("u16", 0)
+    trans_decel: int = _wire("u16", 0)
+    trans_kp: int = _wire("u16", 0)
+    trans_kv: int = _wire("u16", 0)
+    trans_ki: int = _wire("u16", 0)
+    front_bumps: int = _wire("u8", 0)
+    rear_bumps: int = _wire("u8", 0)
+    has_charger: int = _wire("u8", 0)
+    sonar_cycle: int = _wire("u8", 0)
+    reset_baud: int = _wire("u8", 0)  # 2: the controller can switch host baud (HOSTBAUD)
+    gyro_type: int = _wire("u8", 0)
+    drift_factor: int = _wire("i16", 0)
+    aux2_baud: int = _wire("u8", 0)
+    aux3_baud: int = _wire("u8", 0)
+    ticks_mm: int = _wire("u16", 0)
+    shutdown_voltage: int = _wire("u16", 0)
+    firmware_version: str = _wire("str", "")
+    gyro_cw: int = _wire("u16", 0)
+    gyro_ccw: int = _wire("u16", 0)
+    kinematics_delay: int = _wire("u8", 0)
+    lat_vel_top: int = _wire("u16", 0)
+    lat_accel_top: int = _wire("u16", 0)
+    lat_vel_max: int = _wire("u16", 0)
+    lat_accel: int = _wire("u16", 0)
+    lat_decel: int = _wire("u16", 0)
+    powerbot_charge_threshold: int | None = _wire("u16", 0)
+    pdb_port: int | None = _wire("u8", 0)
+    gyro_rate_limit: int | None = _wire("u16", 0)
+    high_temperature_shutdown: int | None = _wire("i8")
+    power_bits: int | None = _wire("u16")
+    battery_type: int | None = _wire("u8")
+    state_of_charge_low: int | None = _wire("u16")
+    state_of_charge_shutdown: int | None = _wire("u16")
+    firmware_bootloader_version: str | None = _wire("str")
+    config_flags: int | None = _wire("u32")
+    gyro_fw_version: int | None = _wire("i16")
+
+
+_CONFIG_FIELDS = _kinds(RobotConfig)
+
+
+def encode_config(config: RobotConfig) -> bytes:
+    out = bytearray()
+    for name, kind in _CONFIG_FIELDS:
+        value = getattr(config, name)
+        if value is None:
+            break
+        out += _pack(kind, value)
+    return frame(PacketType.CONFIG, bytes(out))
+
+
+def decode_config(packet: Packet) -> RobotConfig:
+    """Decode a CONFIG packet; fields past the end of a short packet keep None (ARIA reads 0)."""
+    cur = _Cursor(packet.data)
+    values: dict[str, Any] = {}
+    for name, kind in _CONFIG_FIELDS:
+        if cur.remaining <= 0 or (kind != "str" and cur.remaining < struct.calcsize(_FORMATS[kind])):
+            break
+        values[name] = cur.read(kind)
+    missing = {name: None for name, _ in _CONFIG_FIELDS if name not in values}
+    return RobotConfig(**{**missing, **values})
+
+
+@dataclass(frozen=True)
+class EncoderCounts:
+    """The encoder packet (0x90): raw left and right wheel encoder counts."""
+
+    left: int
+    right: int
+
+
+def encode_encoder(counts: EncoderCounts) -> bytes:
+    return frame(PacketType.ENCODER, struct.pack("<ii", counts.left, counts.right))
+
+
+def decode_encoder(packet: Packet) -> EncoderCounts:
+    cur = _Cursor(packet.data)
+    return EncoderCounts(cur.read("i32"), cur.read("i32"))
+
+
+# --- odometry counters -------------------------------------------------------------------------
+
+POSITION_MODULUS = 1 << 15  # XPOS/YPOS carry 15 significant bits
+ARIA_WRAP_WINDOW = 4096  # ARIA treats a raw step beyond +/-4096 as a wrap
+
+
+def position_delta(new_raw: int, old_raw: int) -> int:
+    """ARIA's unwrap of a 15-bit position counter step (`processMotorPacket`)."""
+    d = (new_raw & 0x7FFF) - (old_raw & 0x7FFF)
+    if d > ARIA_WRAP_WINDOW:
+        d -= POSITION_MODULUS
+    elif d < -ARIA_WRAP_WINDOW:
+        d += POSITION_MODULUS
+    return d
+
+
+def heading_delta(new_th: int, old_th: int, units_per_rev: int = 4096) -> int:
+    """Heading step in firmware units, taken the short way round."""
+    half = units_per_rev // 2
+    return (new_th - old_th + half) % units_per_rev - half
+
+
+def iter_packets(stream: Iterable[bytes]) -> Iterator[Packet]:
+    """Packets of a recorded byte stream given in chunks."""
+    reader = PacketReader()
+    for chunk in stream:
+        yield from reader.feed(chunk)
