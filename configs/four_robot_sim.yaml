@@ -1,0 +1,39 @@
+# The paper's Section V scenario: four robots in a square formation on embedded emulated robots.
+# Reference q0 = (0.05 t, 20 sin(0.01 t)) from the controller's scenario; only r0 is given it.
+controller: four_robot_sim      # pretrained actor for the 4-robot scenario (see `p3dx-hil train`)
+steps: 300                      # ticks to run: 300 at 10 Hz = 30 s, one training episode
+rate_hz: 10                     # control rate, Hz
+look_ahead: 0.15                # m, the controlled point ahead of the axle centre (l of eq. 22)
+safety_distance: 0.4            # m: two robots closer than this stop the run at once
+stale_after: 0.5                # s without a good SIP before a robot's link counts as stale (run stops)
+limits:                         # the one clamp every command passes through (0.4 is the ceiling)
+  v_max: 0.4                    # m/s
+  w_max: 0.4                    # rad/s
+robots:                         # one entry per robot; the first is robot 0 of the formation
+  - name: r0                    # unique; names CSV columns and MCAP topics (/r0/pose)
+    port: embedded              # an emulated robot the runner starts in-process
+    start_pose: [-3.0, -3.0, 0.0] # x m, y m, heading rad in the world frame
+    offset: [-1.0, -1.0]        # rear right corner of the 2 m square (x ahead, y left), m
+    pinned: true                # b_i = 1: the only robot given the reference
+  - name: r1                    # second robot
+    port: embedded              # emulated
+    start_pose: [3.0, -1.0, 0.0] # x m, y m, heading rad
+    offset: [1.0, -1.0]         # front right corner
+    pinned: false               # follows through its neighbours
+  - name: r2                    # third robot
+    port: embedded              # emulated
+    start_pose: [0.0, 0.0, 0.0] # x m, y m, heading rad
+    offset: [1.0, 1.0]          # front left corner
+    pinned: false               # follows through its neighbours
+  - name: r3                    # fourth robot
+    port: embedded              # emulated
+    start_pose: [-1.0, 3.0, 0.0] # x m, y m, heading rad
+    offset: [-1.0, 1.0]         # rear left corner
+    pinned: false               # follows through its neighbours
+emulator:                       # imperfections of the embedded robots
+  encoder_noise_std: 0.0        # relative std dev per wheel encoder increment
+  slip: 0.0                     # fraction of wheel travel lost, in [0, 1)
+  seed: 1                       # random seed of the noise, for a reproducible run
+record:                         # the run folder
+  out_dir: runs                 # runs/<YYYYmmdd-HHMMSS>/ is created under this folder
+  mcap: true                    # also write run.mcap (open it in Foxglove)

@@ -1,0 +1,28 @@
+# The paper's Section VI experiment on two robots simulated by MobileSim (or AMRISim) over TCP.
+# Start the simulator first with two P3-DX robots, e.g. `MobileSim --nomap -r p3dx -r p3dx`; the first
+# robot listens on TCP port 8101, the second on 8102. `p3dx-hil probe socket://127.0.0.1:8101` checks one.
+# MobileSim places both robots at its own origin: start_pose only tells the runner where each one is
+# in the world frame, so position them in MobileSim to match (or edit the poses below to match them).
+controller: two_robot_1m        # pretrained actor (see `p3dx-hil train`); its scenario sets the reference
+steps: 500                      # ticks to run: 500 at 10 Hz = 50 s
+rate_hz: 10                     # control rate, Hz; 10 matches the simulated 100 ms SIP cycle
+look_ahead: 0.15                # m, the controlled point ahead of the axle centre (l of eq. 22)
+safety_distance: 0.4            # m: two robots closer than this stop the run at once
+stale_after: 0.5                # s without a good SIP before a robot's link counts as stale (run stops)
+limits:                         # the one clamp every command passes through (0.4 is the ceiling)
+  v_max: 0.4                    # m/s
+  w_max: 0.4                    # rad/s
+robots:                         # one entry per robot; the first is robot 0 of the formation
+  - name: r0                    # unique; names CSV columns and MCAP topics (/r0/pose)
+    port: socket://127.0.0.1:8101 # MobileSim's first robot
+    start_pose: [0.0, 0.0, 0.0] # x m, y m, heading rad in the world frame
+    offset: [0.0, 0.0]          # where it sits in the formation (delta_i), m
+    pinned: true                # b_i = 1: this robot is given the reference trajectory
+  - name: r1                    # the follower
+    port: socket://127.0.0.1:8102 # MobileSim's second robot
+    start_pose: [-1.0, -1.5, 0.0] # 1 m behind and 1.5 m to the right of r0
+    offset: [0.0, -1.0]         # 1 m to the right of the reference: a 1 m separation
+    pinned: false               # learns the reference only through r0
+record:                         # the run folder
+  out_dir: runs                 # runs/<YYYYmmdd-HHMMSS>/ is created under this folder
+  mcap: true                    # also write run.mcap (open it in Foxglove)

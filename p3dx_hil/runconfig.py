@@ -1,0 +1,294 @@
+"""The run config: one YAML file, checked whole before any robot moves.
+
+`load_run_config(path, controllers)` reads and validates; `default_config(controllers)` is the packaged
+two-robot experiment on embedded emulated robots. `RunConfig.to_dict()` is the effective config in the
+same schema (what a run folder's `config.yaml` holds; it loads back to an equal RunConfig).
+Whether a port exists is the link layer's business; here a port only has to be well formed.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import asdict, dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Sequence
+
+from p3dx_hil.configfile import ConfigError, Section, choices_text, load_yaml
+
+SPEED_LIMIT = 0.4  # m/s and rad/s: the hard ceiling of the paper's clamp; no config may raise it
+BAUDS = (9600, 19200, 38400, 57600, 115200)
+SUBTYPES = ("p3dx", "p3dx-sh")
+EMBEDDED = "embedded"  # a port naming an emulated robot the runner starts itself
+PACKAGED_DEFAULT = "two_robot_embedded.yaml"
+
+_NAME = re.compile(r"[A-Za-z0-9_-]+")
+_URL = re.compile(r"([a-z][a-z0-9+.-]*)://(\S+)")
+_HOST_PORT = re.compile(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(\d{1,5})")
+_WINDOWS_PORT = re.compile(r"COM\d+")
+PORT_TEXT = "a device path (/dev/ttyUSB0, a pty path), a URL (socket://host:port) or 'embedded'"
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The clamp every command passes through: |v| <= v_max, |omega| <= w_max."""
+
+    v_max: float = SPEED_LIMIT  # m/s
+    w_max: float = SPEED_LIMIT  # rad/s
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Noise model of the odometry Kalman filter (measurement std devs) and its innovation gate."""
+
+    position_std: float = 0.01  # m
+    heading_std: float = 0.02  # rad
+    velocity_std: float = 0.02  # m/s
+    gate: float = 5.0  # Mahalanobis distance beyond which a SIP is rejected as an odometry jump
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """One robot: how to reach it, where it starts in the world, where it sits in the formation."""
+
+    name: str
+    port: str
+    baud: int = 9600
+    hostbaud: bool = False  # switch the link to 38400 baud after connecting
+    start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x m, y m, theta rad in the world
+    offset: tuple[float, float] = (0.0, 0.0)  # delta_i in the formation, m
+    pinned: bool = False  # b_i = 1: this robot is given the reference
+    subtype: str | None = None  # override of the subtype the robot reports
+
+    @property
+    def embedded(self) -> bool:
+        return self.port == EMBEDDED
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """Imperfections of the embedded emulated robots (unused for real or MobileSim robots)."""
+
+    encoder_noise_std: float = 0.0  # relative std dev of each wheel's encoder increment
+    slip: float = 0.0  # fraction of commanded wheel travel lost, in [0, 1)
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class RecordConfig:
+    out_dir: Path = Path("runs")
+    mcap: bool = True
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    source: str  # the file it came from (not a key of the file)
+    controller: str  # name of a pretrained actor
+    robots: tuple[RobotConfig, ...]
+    steps: int = 500
+    rate_hz: float = 10.0
+    look_ahead: float = 0.15  # m, the controlled point ahead of the axle centre (l of eq. 22)
+    safety_distance: float = 0.4  # m: two robots closer than this stop the run
+    stale_after: float = 0.5  # s without a good SIP before a link counts as stale
+    limits: Limits = Limits()
+    filter: FilterConfig = FilterConfig()
+    emulator: EmulatorConfig = EmulatorConfig()
+    record: RecordConfig = RecordConfig()
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def to_dict(self) -> dict[str, Any]:
+        """The effective config in the file schema (YAML-safe: lists, not tuples)."""
+        data = asdict(self)
+        del data["source"]
+        data["record"]["out_dir"] = str(self.record.out_dir)
+        data["robots"] = [  # popped and put back: robots read best last
+            {**r, "start_pose": list(r["start_pose"]), "offset": list(r["offset"])} for r in data.pop("robots")
+        ]
+        for robot in data["robots"]:
+            if robot["subtype"] is None:
+                del robot["subtype"]
+        return data
+
+
+def load_run_config(path: str | Path, controllers: Sequence[str] | None = None) -> RunConfig:
+    """Read and check a run config; `controllers` lists the pretrained actors (None: any name)."""
+    return parse_run_config(load_yaml(path), str(path), controllers)
+
+
+def default_config(controllers: Sequence[str] | None = None) -> RunConfig:
+    """The two-robot 1 m experiment on two embedded robots, shipped as package data."""
+    resource = resources.files("p3dx_hil") / "configs" / PACKAGED_DEFAULT
+    with resources.as_file(resource) as path:
+        return load_run_config(path, controllers)
+
+
+def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[str] | None = None) -> RunConfig:
+    top = Section(data, source)
+    defaults = RunConfig(source, "", ())
+    if controllers is None:
+        controller = top.string("controller")
+        if not controller:
+            raise top.error("controller", controller, "the name of a pretrained actor")
+    else:
+        controller = top.string("controller", choices=controllers)
+    steps = top.integer("steps", defaults.steps, lo=1)
+    rate_hz = top.number("rate_hz", defaults.rate_hz, lo=0.0, hi=50.0, lo_open=True)
+    look_ahead = top.number("look_ahead", defaults.look_ahead, lo=0.05, hi=0.5)
+    safety_distance = top.number("safety_distance", defaults.safety_distance, lo=0.0, lo_open=True)
+    # a 10 Hz SIP stream is never younger than 0.1 s; the firmware watchdog stops the wheels after 2 s
+    stale_after = top.number("stale_after", defaults.stale_after, lo=0.1, hi=2.0, lo_open=True)
+    limits = _limits(top.section("limits", {}))
+    filter_ = _filter(top.section("filter", {}))
+    robots = _robots(top, safety_distance)
+    emulator = _emulator(top.section("emulator", {}))
+    record = _record(top.section("record", {}))
+    top.done()
+    return RunConfig(
+        source=source,
+        controller=controller,
+        robots=robots,
+        steps=steps,
+        rate_hz=rate_hz,
+        look_ahead=look_ahead,
+        safety_distance=safety_distance,
+        stale_after=stale_after,
+        limits=limits,
+        filter=filter_,
+        emulator=emulator,
+        record=record,
+    )
+
+
+def _limits(s: Section) -> Limits:
+    d = Limits()
+    limits = Limits(
+        v_max=s.number("v_max", d.v_max, lo=0.0, hi=SPEED_LIMIT, lo_open=True),
+        w_max=s.number("w_max", d.w_max, lo=0.0, hi=SPEED_LIMIT, lo_open=True),
+    )
+    s.done()
+    return limits
+
+
+def _filter(s: Section) -> FilterConfig:
+    d = FilterConfig()
+    positive = dict(lo=0.0, lo_open=True)
+    config = FilterConfig(
+        position_std=s.number("position_std", d.position_std, **positive),
+        heading_std=s.number("heading_std", d.heading_std, **positive),
+        velocity_std=s.number("velocity_std", d.velocity_std, **positive),
+        gate=s.number("gate", d.gate, **positive),
+    )
+    s.done()
+    return config
+
+
+def _emulator(s: Section) -> EmulatorConfig:
+    d = EmulatorConfig()
+    slip = s.number("slip", d.slip, lo=0.0)
+    if slip >= 1.0:
+        raise s.error("slip", slip, "a number in [0, 1)")
+    config = EmulatorConfig(
+        encoder_noise_std=s.number("encoder_noise_std", d.encoder_noise_std, lo=0.0),
+        slip=slip,
+        seed=s.integer("seed", d.seed, lo=0),
+    )
+    s.done()
+    return config
+
+
+def _record(s: Section) -> RecordConfig:
+    d = RecordConfig()
+    out_dir = s.string("out_dir", str(d.out_dir))
+    if not out_dir.strip():
+        raise s.error("out_dir", out_dir, "a folder path")
+    config = RecordConfig(out_dir=Path(out_dir), mcap=s.boolean("mcap", d.mcap))
+    s.done()
+    return config
+
+
+def _robots(top: Section, safety_distance: float) -> tuple[RobotConfig, ...]:
+    robots: list[RobotConfig] = []
+    sections = top.sections("robots")
+    for s in sections:
+        robot = _robot(s)
+        for other in robots:
+            if robot.name == other.name:
+                raise s.error("name", robot.name, "a name no other robot uses")
+            if robot.port == other.port and not robot.embedded:
+                raise s.error("port", robot.port, f"a port no other robot uses (robot {other.name!r} has it)")
+            if math.dist(robot.offset, other.offset) < safety_distance:
+                raise s.error(
+                    "offset", list(robot.offset),
+                    f"an offset at least safety_distance {safety_distance:g} m from {other.name!r}'s",
+                )
+            if math.dist(robot.start_pose[:2], other.start_pose[:2]) < safety_distance:
+                raise s.error(
+                    "start_pose", list(robot.start_pose),
+                    f"a start at least safety_distance {safety_distance:g} m from {other.name!r}'s",
+                )
+        robots.append(robot)
+    if not any(r.pinned for r in robots):
+        raise top.error("robots", "no robot pinned", "at least one robot with pinned: true (it gets the reference)")
+    return tuple(robots)
+
+
+def _robot(s: Section) -> RobotConfig:
+    d = RobotConfig("", "")
+    name = s.string("name")
+    if not _NAME.fullmatch(name):
+        raise s.error("name", name, "letters, digits, '_' or '-' (it names CSV columns and MCAP topics)")
+    port = s.string("port")
+    if not valid_port(port):
+        raise s.error("port", port, PORT_TEXT)
+    raw_subtype = s.raw("subtype", None)
+    robot = RobotConfig(
+        name=name,
+        port=port,
+        baud=_choice(s, "baud", d.baud, BAUDS),
+        hostbaud=s.boolean("hostbaud", d.hostbaud),
+        start_pose=_triple(s.vector("start_pose", 3)),
+        offset=_pair(s.vector("offset", 2)),
+        pinned=s.boolean("pinned", d.pinned),
+        subtype=None if raw_subtype is None else s.string("subtype", choices=SUBTYPES),
+    )
+    s.done()
+    return robot
+
+
+def valid_port(port: str) -> bool:
+    """Well formed as one of the strings pyserial's serial_for_url or our runner accepts (not that it exists)."""
+    if port == EMBEDDED or _WINDOWS_PORT.fullmatch(port):
+        return True
+    url = _URL.fullmatch(port)
+    if url is None:
+        return port.startswith("/") and port.strip() == port and len(port) > 1 and "://" not in port
+    scheme, rest = url.groups()
+    if scheme != "socket":
+        return True
+    host_port = _HOST_PORT.fullmatch(rest)
+    return host_port is not None and 1 <= int(host_port.group(2)) <= 65535
+
+
+def _choice(s: Section, name: str, default: int, options: Sequence[int]) -> int:
+    value = s.raw(name, default)
+    if isinstance(value, bool) or value not in options:
+        raise s.error(name, value, choices_text([str(o) for o in options]))
+    return int(value)
+
+
+def _triple(v: tuple[float, ...]) -> tuple[float, float, float]:
+    return (v[0], v[1], v[2])
+
+
+def _pair(v: tuple[float, ...]) -> tuple[float, float]:
+    return (v[0], v[1])
+
+
+__all__ = [
+    "ConfigError", "EmulatorConfig", "FilterConfig", "Limits", "RecordConfig", "RobotConfig", "RunConfig",
+    "default_config", "load_run_config", "parse_run_config", "valid_port",
+]

@@ -1,0 +1,86 @@
+"""What the run loop knows at the end of one 10 Hz tick, frozen, for telemetry and the recorder.
+
+The loop builds one `TickSnapshot` per tick and hands the same object to `Telemetry.update` and
+`RunRecorder.record`; neither keeps a reference to live driver state, so rendering or writing can never
+race with the loop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from itertools import combinations
+from typing import Iterable, Literal, Sequence
+
+Link = Literal["ok", "stale", "fault", "closed"]
+LINK_STATES: tuple[str, ...] = ("ok", "stale", "fault", "closed")
+
+
+@dataclass(frozen=True)
+class RobotSnapshot:
+    """One robot at the end of a tick: filtered world-frame state, the clamped command, link health."""
+
+    name: str
+    x: float  # m, world frame, filtered
+    y: float  # m
+    theta: float  # rad
+    v: float  # m/s, filtered measured
+    omega: float  # rad/s, filtered measured
+    v_cmd: float  # m/s, after the clamp
+    omega_cmd: float  # rad/s, after the clamp
+    battery_v: float
+    motors_enabled: bool
+    sip_rate_hz: float
+    sips_received: int
+    checksum_errors: int
+    dropped_bytes: int
+    sip_age_s: float  # age of the last good SIP
+    e_norm: float  # |e_i|, the local formation error
+    link: Link = "ok"
+
+
+@dataclass(frozen=True)
+class TickSnapshot:
+    """The whole team at the end of tick `step` (1-based: the last tick of a full run has step == steps_total)."""
+
+    step: int
+    steps_total: int
+    t: float  # s since the start of the run
+    robots: tuple[RobotSnapshot, ...]
+    reference: tuple[float, float]  # the leader's reference point q0(t), m
+    phase: str  # which part of the reference, e.g. "straight" or "circle"
+    separation: float  # |q_0 - q_1| (2 robots); min_separation otherwise
+    min_separation: float  # smallest pairwise distance now
+    separation_error: float  # max over neighbour pairs of | |q_i-q_j| - |delta_i-delta_j| |
+    min_separation_so_far: float
+    deadline_misses: int
+    stop_reason: str | None = None
+
+
+ROBOT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(RobotSnapshot) if f.name != "name")
+
+
+@dataclass(frozen=True)
+class SeparationMeasures:
+    separation: float
+    min_separation: float
+    separation_error: float
+
+
+def separation_measures(
+    positions: Sequence[tuple[float, float]],
+    offsets: Sequence[tuple[float, float]],
+    neighbour_pairs: Iterable[tuple[int, int]] | None = None,
+) -> SeparationMeasures:
+    """The formation's spacing numbers for a TickSnapshot; neighbour pairs default to all pairs.
+
+    With fewer than two robots there is no pair: separation and min_separation are infinite, error 0.
+    """
+    pairs = list(combinations(range(len(positions)), 2))
+    distance = {(i, j): math.dist(positions[i], positions[j]) for i, j in pairs}
+    wanted = {(i, j): math.dist(offsets[i], offsets[j]) for i, j in pairs}
+    chosen = pairs if neighbour_pairs is None else [tuple(sorted(p)) for p in neighbour_pairs]
+    error = max((abs(distance[p] - wanted[p]) for p in chosen), default=0.0)
+    minimum = min(distance.values(), default=math.inf)
+    separation = distance[(0, 1)] if len(positions) == 2 else minimum
+    return SeparationMeasures(separation, minimum, error)
