@@ -24,7 +24,7 @@ EMBEDDED = "embedded"  # a port naming an emulated robot the runner starts itsel
 PACKAGED_DEFAULT = "two_robot_embedded.yaml"
 
 _NAME = re.compile(r"[A-Za-z0-9_-]+")
-_URL = re.compile(r"([a-z][a-z0-9+.-]*)://(\S+)")
+_URL = re.compile(r"([a-z][a-z0-9+.-]*)://(\S*)")
 _HOST_PORT = re.compile(r"(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(\d{1,5})")
 _WINDOWS_PORT = re.compile(r"COM\d+")
 PORT_TEXT = "a device path (/dev/ttyUSB0, a pty path), a URL (socket://host:port) or 'embedded'"

@@ -1,0 +1,239 @@
+"""The run config: every shipped file loads, and every bad one is refused with its exact one-line message."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from p3dx_hil.configfile import ConfigError
+from p3dx_hil.runconfig import (
+    PACKAGED_DEFAULT,
+    RunConfig,
+    default_config,
+    load_run_config,
+    parse_run_config,
+    valid_port,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = sorted((ROOT / "configs").glob("*.yaml"))
+CONTROLLERS = ["two_robot_1m", "four_robot_sim"]
+
+
+def minimal() -> dict:
+    return {
+        "controller": "two_robot_1m",
+        "robots": [
+            {"name": "a", "port": "embedded", "start_pose": [0, 0, 0], "offset": [0, 0], "pinned": True},
+            {"name": "b", "port": "embedded", "start_pose": [-1, -1.5, 0], "offset": [0, -1]},
+        ],
+    }
+
+
+def refused(data: dict | str, tmp_path: Path) -> str:
+    path = tmp_path / "bad.yaml"
+    path.write_text(data if isinstance(data, str) else yaml.safe_dump(data), encoding="utf-8")
+    with pytest.raises(ConfigError) as caught:
+        load_run_config(path, CONTROLLERS)
+    message = str(caught.value)
+    assert "\n" not in message
+    return message.replace(str(path), "FILE")
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_every_shipped_config_loads(path: Path) -> None:
+    config = load_run_config(path, CONTROLLERS)
+    assert config.source == str(path)
+    assert config.limits.v_max <= 0.4 and config.limits.w_max <= 0.4
+    assert any(r.pinned for r in config.robots)
+
+
+def test_every_line_of_the_user_configs_is_commented() -> None:
+    for path in SHIPPED:
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            assert not line.strip() or "#" in line, f"{path.name}:{n} has no comment"
+
+
+def test_packaged_default_is_the_user_facing_embedded_config() -> None:
+    packaged = ROOT / "p3dx_hil" / "configs" / PACKAGED_DEFAULT
+    assert packaged.read_bytes() == (ROOT / "configs" / PACKAGED_DEFAULT).read_bytes()
+
+
+def test_default_config_is_the_two_robot_embedded_experiment() -> None:
+    config = default_config(CONTROLLERS)
+    assert config.controller == "two_robot_1m" and config.steps == 500
+    assert [r.port for r in config.robots] == ["embedded", "embedded"]
+    assert [r.start_pose[:2] for r in config.robots] == [(0.0, 0.0), (-1.0, -1.5)]
+    assert [r.offset for r in config.robots] == [(0.0, 0.0), (0.0, -1.0)]
+    assert [r.pinned for r in config.robots] == [True, False]
+    assert all(r.embedded for r in config.robots)
+
+
+def test_four_robot_scenario_matches_the_paper() -> None:
+    config = load_run_config(ROOT / "configs" / "four_robot_sim.yaml", CONTROLLERS)
+    assert config.controller == "four_robot_sim" and config.steps == 300
+    assert [r.start_pose[:2] for r in config.robots] == [(-3, -3), (3, -1), (0, 0), (-1, 3)]
+    assert [r.offset for r in config.robots] == [(-1, -1), (1, -1), (1, 1), (-1, 1)]
+    assert [r.pinned for r in config.robots] == [True, False, False, False]
+
+
+def test_defaults_fill_what_is_left_out() -> None:
+    config = parse_run_config(minimal(), "m.yaml", CONTROLLERS)
+    assert (config.steps, config.rate_hz, config.safety_distance, config.stale_after) == (500, 10.0, 0.4, 0.5)
+    assert config.robots[0].baud == 9600 and not config.robots[0].hostbaud and config.robots[0].subtype is None
+    assert config.record.out_dir == Path("runs") and config.record.mcap
+    assert config.dt == pytest.approx(0.1)
+
+
+def test_effective_config_loads_back_equal() -> None:
+    config = default_config(CONTROLLERS)
+    dumped = yaml.safe_load(yaml.safe_dump(config.to_dict()))
+    assert parse_run_config(dumped, config.source, CONTROLLERS) == config
+    assert isinstance(config, RunConfig)
+
+
+def test_yaml_syntax_error_names_the_line(tmp_path: Path) -> None:
+    text = "controller: two_robot_1m\nrobots:\n  - name: a\n   port: embedded\n"
+    assert refused(text, tmp_path) == (
+        "FILE: line 4: found \"expected <block end>, but found '<block mapping start>'\", allowed valid YAML"
+    )
+
+
+def test_missing_key(tmp_path: Path) -> None:
+    data = minimal()
+    del data["robots"][1]["offset"]
+    assert refused(data, tmp_path) == (
+        "FILE: robots[1].offset: found 'nothing (key missing)', allowed a value; this key is required"
+    )
+
+
+def test_missing_robots(tmp_path: Path) -> None:
+    data = minimal()
+    data["robots"] = []
+    assert refused(data, tmp_path) == "FILE: robots: found [], allowed a non-empty list of mappings"
+
+
+@pytest.mark.parametrize(
+    "where, expected",
+    [
+        ((), "FILE: stepz: found 500, allowed known keys only (controller, emulator, filter, limits, look_ahead, "
+             "rate_hz, record, robots, safety_distance, stale_after, steps)"),
+        (("limits",), "FILE: limits.stepz: found 500, allowed known keys only (v_max, w_max)"),
+        (("robots", 0), "FILE: robots[0].stepz: found 500, allowed known keys only (baud, hostbaud, name, "
+                        "offset, pinned, port, start_pose, subtype)"),
+    ],
+)
+def test_unknown_key_anywhere(tmp_path: Path, where: tuple, expected: str) -> None:
+    data = minimal()
+    target = data
+    for step in where:
+        target = target.setdefault(step, {}) if isinstance(step, str) else target[step]
+    target["stepz"] = 500
+    assert refused(data, tmp_path) == expected
+
+
+@pytest.mark.parametrize(
+    "key, value, expected",
+    [
+        ("v_max", 0.5, "FILE: limits.v_max: found 0.5, allowed a number in (0, 0.4]"),
+        ("w_max", 0.41, "FILE: limits.w_max: found 0.41, allowed a number in (0, 0.4]"),
+        ("v_max", 0, "FILE: limits.v_max: found 0, allowed a number in (0, 0.4]"),
+        ("v_max", "fast", "FILE: limits.v_max: found 'fast', allowed a number in (0, 0.4]"),
+    ],
+)
+def test_speed_limits_above_the_ceiling_are_refused(tmp_path: Path, key: str, value: object, expected: str) -> None:
+    data = minimal()
+    data["limits"] = {key: value}
+    assert refused(data, tmp_path) == expected
+
+
+@pytest.mark.parametrize(
+    "key, value, expected",
+    [
+        ("steps", 0, "FILE: steps: found 0, allowed an integer >= 1"),
+        ("steps", 2.5, "FILE: steps: found 2.5, allowed an integer >= 1"),
+        ("steps", True, "FILE: steps: found True, allowed an integer >= 1"),
+        ("rate_hz", 60, "FILE: rate_hz: found 60, allowed a number in (0, 50]"),
+        ("look_ahead", 0.6, "FILE: look_ahead: found 0.6, allowed a number in [0.05, 0.5]"),
+        ("safety_distance", 0, "FILE: safety_distance: found 0, allowed a number > 0"),
+        ("stale_after", 0.1, "FILE: stale_after: found 0.1, allowed a number in (0.1, 2]"),
+        ("controller", "three_robot", "FILE: controller: found 'three_robot', allowed one of two_robot_1m, "
+                                      "four_robot_sim"),
+        ("filter", [1], "FILE: filter: found [1], allowed a mapping"),
+        ("emulator", {"slip": 1.0}, "FILE: emulator.slip: found 1.0, allowed a number in [0, 1)"),
+        ("record", {"mcap": "yes"}, "FILE: record.mcap: found 'yes', allowed true or false"),
+    ],
+)
+def test_bad_top_level_values(tmp_path: Path, key: str, value: object, expected: str) -> None:
+    data = minimal()
+    data[key] = value
+    assert refused(data, tmp_path) == expected
+
+
+@pytest.mark.parametrize(
+    "key, value, expected",
+    [
+        ("baud", 4800, "FILE: robots[1].baud: found 4800, allowed one of 9600, 19200, 38400, 57600, 115200"),
+        ("baud", "9600", "FILE: robots[1].baud: found '9600', allowed one of 9600, 19200, 38400, 57600, 115200"),
+        ("hostbaud", 1, "FILE: robots[1].hostbaud: found 1, allowed true or false"),
+        ("start_pose", [0, 0], "FILE: robots[1].start_pose: found [0, 0], allowed a list of 3 numbers"),
+        ("offset", ["a", 0], "FILE: robots[1].offset: found ['a', 0], allowed a list of 2 numbers"),
+        ("subtype", "p3at", "FILE: robots[1].subtype: found 'p3at', allowed one of p3dx, p3dx-sh"),
+        ("name", "a", "FILE: robots[1].name: found 'a', allowed a name no other robot uses"),
+        ("name", "r 1", "FILE: robots[1].name: found 'r 1', allowed letters, digits, '_' or '-' "
+                        "(it names CSV columns and MCAP topics)"),
+        ("name", 7, "FILE: robots[1].name: found 7, allowed a string"),
+        ("offset", [0.1, 0.1], "FILE: robots[1].offset: found [0.1, 0.1], allowed an offset at least "
+                               "safety_distance 0.4 m from 'a''s"),
+        ("start_pose", [0.2, 0, 0], "FILE: robots[1].start_pose: found [0.2, 0.0, 0.0], allowed a start at least "
+                                    "safety_distance 0.4 m from 'a''s"),
+    ],
+)
+def test_bad_robot_values(tmp_path: Path, key: str, value: object, expected: str) -> None:
+    data = minimal()
+    data["robots"][1][key] = value
+    assert refused(data, tmp_path) == expected
+
+
+def test_robot_ports_must_differ(tmp_path: Path) -> None:
+    data = minimal()
+    for robot in data["robots"]:
+        robot["port"] = "/dev/ttyUSB0"
+    assert refused(data, tmp_path) == (
+        "FILE: robots[1].port: found '/dev/ttyUSB0', allowed a port no other robot uses (robot 'a' has it)"
+    )
+
+
+def test_some_robot_must_be_pinned(tmp_path: Path) -> None:
+    data = minimal()
+    data["robots"][0]["pinned"] = False
+    assert refused(data, tmp_path) == (
+        "FILE: robots: found 'no robot pinned', allowed at least one robot with pinned: true (it gets the reference)"
+    )
+
+
+@pytest.mark.parametrize("port", ["", " /dev/ttyUSB0", "ttyUSB0", "socket://", "socket://host", "socket://h:99999",
+                                  "socket://h:port", "/", "http//x", "/dev/tty USB0://"])
+def test_malformed_ports_are_refused(tmp_path: Path, port: str) -> None:
+    assert not valid_port(port)
+    data = minimal()
+    data["robots"][0]["port"] = port
+    assert refused(data, tmp_path) == (
+        f"FILE: robots[0].port: found {port!r}, allowed a device path (/dev/ttyUSB0, a pty path), "
+        "a URL (socket://host:port) or 'embedded'"
+    )
+
+
+@pytest.mark.parametrize("port", ["embedded", "/dev/ttyUSB0", "/dev/pts/7", "COM3", "socket://127.0.0.1:8101",
+                                  "socket://localhost:8102", "socket://[::1]:8101", "rfc2217://host:7000", "loop://",
+                                  "/dev/serial/by-id/usb-FTDI_FT232R_USB_UART_A1-if00-port0"])
+def test_well_formed_ports_pass_without_being_opened(port: str) -> None:
+    assert valid_port(port)
+
+
+def test_missing_file() -> None:
+    with pytest.raises(ConfigError) as caught:
+        load_run_config("/nonexistent/run.yaml", CONTROLLERS)
+    assert str(caught.value) == "/nonexistent/run.yaml: found 'no such file', allowed a readable YAML file"
