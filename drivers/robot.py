@@ -1,0 +1,623 @@
+"""The host side of one P3-DX: ARIA's connect sequence, a SIP reader, THE velocity clamp, keep-alive.
+
+Shaped like python-can's bus: one object owns the link, a reader thread (or the caller's `poll()`)
+feeds every packet through one code path, `_is_shutdown` guards the loop, a context manager and an
+atexit hook make sure the robot is told to stop and close. Every timeout, re-send timer and
+staleness check reads the injected clock, so the same code runs in real time on hardware and in
+lock-step on a `SimClock` against an in-process emulator (`threaded=False`).
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import math
+import threading
+import weakref
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable
+
+import serial
+
+from drivers.clock import Clock, WallClock
+from drivers.errors import HandshakeError, InputError, LinkFault, P3dxError
+from drivers.link import is_serial_device, open_link
+from drivers.odometry import Odometry, OdometryTracker
+from drivers.params import RobotParams, params_for
+from drivers.sip import (
+    BAUD_CODES,
+    SIP_TYPES,
+    CodecError,
+    Command,
+    Identity,
+    Packet,
+    PacketReader,
+    PacketType,
+    RobotConfig,
+    StandardSip,
+    decode_config,
+    decode_identity,
+    decode_sip,
+    encode_command,
+)
+
+log = logging.getLogger(__name__)
+
+V_LIMIT = 0.4  # m/s: the project's absolute translational limit
+W_LIMIT = 0.4  # rad/s: the project's absolute rotational limit
+
+# ARIA's connect timing (`ArRobot::asyncConnectHandler`, defaults of the `ArRobot` constructor)
+CYCLE_S = 0.1
+SYNC_REPLY_S = 1.0  # wait for each SYNC reply
+SYNC_SILENT_TRIES = 6  # ARIA: "no robot responding" when noPacketCount > 5
+SYNC_MAX_ATTEMPTS = 50  # ARIA: "Failed to connect to robot" after 50 attempts
+STALE_CLOSE_S = 0.2  # after a stale SIP, CLOSE every SIP seen for 2 cycles
+CONFIG_WAIT_S = 1.0  # the CONFIG packet is optional: wait at most 1 s after OPEN
+CONFIG_RESEND_S = 0.2
+SWITCH_BAUD = 38400  # P3-DX `SwitchToBaudRate`
+BAUD_VERIFY_S = 0.9
+DISLODGE_BAUDS = (9600, 38400, 115200, 19200, 57600)  # ARIA's CLOSE spray on a silent serial robot
+# keep-alive: ARIA re-sends every 500 ms; re-sending once 400 ms have passed keeps every gap
+# within 500 ms as long as the link is serviced at least every 100 ms (reader thread: every 50 ms)
+REFRESH_S = 0.4
+POLL_STEP_S = 0.01  # simulated-time step of a wait that found nothing to read
+CLOSE_LINGER_S = 0.2  # after CLOSE, drain the link this long so the robot reads it before we hang up
+RATE_WINDOW_S = 1.0
+WMS2 = b"WMS2\r"  # ARIA's radio-modem wake-up, written on serial links before SYNC0
+
+
+def clamp_velocity(v: float, omega: float, v_max: float = V_LIMIT, w_max: float = W_LIMIT) -> tuple[float, float]:
+    """THE clamp: |v| <= v_max, |omega| <= w_max; NaN or infinity in either means stop (0, 0)."""
+    if not (math.isfinite(v) and math.isfinite(omega)):
+        return 0.0, 0.0
+    return max(-v_max, min(v_max, float(v))), max(-w_max, min(w_max, float(omega)))
+
+
+def wire_velocity(v: float, omega: float, w_max: float = W_LIMIT) -> tuple[int, int]:
+    """Clamped (v, omega) as VEL mm/s and RVEL whole deg/s, each rounded to nearest.
+
+    RVEL has 1 deg/s resolution (0.0175 rad/s). Rounding to nearest leaves at most 0.5 deg/s of
+    error; the magnitude is capped at floor(degrees(w_max)) (22 deg/s for 0.4 rad/s) so rounding
+    never exceeds the clamp on the wire.
+    """
+    cap = math.floor(math.degrees(w_max) + 1e-9)
+    deg = max(-cap, min(cap, round(math.degrees(omega))))
+    return int(round(v * 1000.0)), int(deg)
+
+
+@dataclass(frozen=True)
+class Sample:
+    """The latest good SIP, when it arrived (clock seconds), its sequence number and the odometry."""
+
+    sip: StandardSip
+    received_at: float
+    seq: int
+    odometry: Odometry
+
+
+@dataclass(frozen=True)
+class LinkHealth:
+    """How the link is doing, for dashboards, the supervisor and the run summary."""
+
+    state: str  # "connecting", "ok", "stale", "fault", "closed"
+    sip_rate_hz: float
+    sips: int
+    checksum_errors: int
+    dropped_bytes: int
+    last_sip_age: float | None
+    fault: str | None = None
+
+
+Opener = Callable[..., serial.SerialBase]
+
+_open_robots: "weakref.WeakSet[P3dx]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all() -> None:
+    """On interpreter exit, stop and close every robot still open."""
+    for robot in list(_open_robots):
+        robot.close()
+
+
+class P3dx:
+    """One P3-DX over one link: connect, read SIPs, command (v, omega), stop, close."""
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        baud: int = 9600,
+        clock: Clock | None = None,
+        v_max: float = V_LIMIT,
+        w_max: float = W_LIMIT,
+        stale_after: float = 0.5,
+        hostbaud: bool = False,
+        threaded: bool = True,
+        start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        subclass: str | None = None,
+        command_timeout: float | None = 1.0,
+        low_latency: bool = False,
+        opener: Opener = open_link,
+    ) -> None:
+        """`subclass`, if given, is what the robot must report (a p3dx-sh read as p3dx halves the
+        odometry). `command_timeout`: with no `set_velocity` for that long the keep-alive sends zero
+        instead of the last command, so a dead control thread cannot leave the robot driving."""
+        for name, value, limit in (("v_max", v_max, V_LIMIT), ("w_max", w_max, W_LIMIT)):
+            if not (0.0 < value <= limit):
+                raise InputError(f"{name} = {value} is outside (0, {limit}]")
+        if baud not in BAUD_CODES:
+            raise InputError(f"baud {baud} is not a P3-DX host rate; allowed: {sorted(BAUD_CODES)}")
+        self.url = url
+        self.baud = baud
+        self.v_max, self.w_max = float(v_max), float(w_max)
+        self.stale_after = float(stale_after)
+        self.hostbaud = hostbaud
+        self.threaded = threaded
+        self.start_pose = start_pose
+        self.expected_subclass = subclass
+        self.command_timeout = command_timeout
+        self.low_latency = low_latency
+        self._opener = opener
+        self._clock: Clock = clock or WallClock()
+        self._lock = threading.RLock()
+        self._link: serial.SerialBase | None = None
+        self._reader = PacketReader()
+        self._inbox: deque[Packet] = deque()
+        self._thread: threading.Thread | None = None
+        self._is_shutdown = False
+        self._connected = False
+        self._closed = False
+        self._estopped = False
+        self.fault: BaseException | None = None
+        self.identity: Identity | None = None
+        self.config: RobotConfig | None = None
+        self.params: RobotParams | None = None
+        self._odometry: OdometryTracker | None = None
+        self._latest: Sample | None = None
+        self._sips = 0
+        self._sip_times: deque[float] = deque()
+        self._command: tuple[int, int] | None = None  # (VEL mm/s, RVEL deg/s) being reflected
+        self._commanded_at = 0.0
+        self._sent_at = 0.0
+
+    # --- life cycle ----------------------------------------------------------------------------
+
+    def connect(self) -> Identity:
+        """ARIA's sequence: SYNC0/1/2 (a stale session is CLOSEd), OPEN, CONFIG, [HOSTBAUD], ENABLE 1.
+
+        No SETO: like ARIA, odometry is anchored at the first SIP (which the tracker maps to
+        `start_pose`), and a SETO racing SIPs already in flight would read as a jump.
+        """
+        if self._closed:
+            raise LinkFault(f"{self.url}: robot was closed; make a new P3dx to reconnect")
+        if self._connected:
+            raise P3dxError(f"{self.url}: already connected")
+        timeout = 0.0 if not self.threaded else 0.05
+        link = self._opener(self.url, baud=self.baud, timeout=timeout, low_latency=self.low_latency)
+        self._link = link
+        _open_robots.add(self)
+        try:
+            if is_serial_device(link):
+                self._write(WMS2)
+            self.identity = self._handshake()
+            self.params = self._params_for(self.identity)
+            self._clock.sleep(CYCLE_S)  # ARIA sleeps one cycle before OPEN
+            self._odometry = OdometryTracker(self.params, self.start_pose)
+            self._write(encode_command(Command.OPEN, 1))
+            self.config = self._await_config()
+            if self.hostbaud and self.config is not None:
+                self._switch_baud(self.config)
+            self._write(encode_command(Command.ENABLE, 1))
+        except BaseException:
+            self._abandon()
+            raise
+        with self._lock:
+            self._connected = True
+            self._sent_at = self._clock.now()
+        if self.threaded:
+            self._thread = threading.Thread(target=self._run, name=f"p3dx-reader {self.url}", daemon=True)
+            self._thread.start()
+        log.info("%s: connected to %s (%s)", self.url, self.identity.name, self.identity.subclass)
+        return self.identity
+
+    def close(self) -> None:
+        """VEL 0, RVEL 0, ENABLE 0, CLOSE, then close the port. Latched, idempotent, never raises."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._is_shutdown = True
+            self._command = (0, 0)
+            link, was_connected = self._link, self._connected
+        if link is not None and was_connected:
+            try:  # even after a reader fault: the write side may still reach the robot
+                self._write(
+                    encode_command(Command.VEL, 0),
+                    encode_command(Command.RVEL, 0),
+                    encode_command(Command.ENABLE, 0),
+                    encode_command(Command.CLOSE, 1),
+                )
+            except Exception as exc:  # noqa: BLE001 - close must not raise
+                log.warning("%s: could not send the closing commands: %s", self.url, exc)
+        self._join_reader()
+        if link is not None and was_connected and self.fault is None:
+            self._linger()
+        self._close_port()
+
+    def __enter__(self) -> "P3dx":
+        if not self._connected:
+            self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- commands ------------------------------------------------------------------------------
+
+    def set_velocity(self, v: float, omega: float) -> tuple[float, float]:
+        """Command (v m/s, omega rad/s) through THE clamp; returns what was actually sent (SI).
+
+        After `e_stop()` only zero is sent. The command is re-sent by the keep-alive until replaced.
+        """
+        v_c, w_c = clamp_velocity(v, omega, self.v_max, self.w_max)
+        with self._lock:
+            self._check_usable()
+            if self._estopped:
+                v_c, w_c = 0.0, 0.0
+            command = wire_velocity(v_c, w_c, self.w_max)
+            self._command = command
+            self._commanded_at = self._clock.now()
+            self._send_command(command)
+        return command[0] / 1000.0, math.radians(command[1])
+
+    def stop(self) -> None:
+        """VEL 0, RVEL 0 (what ARIA's `stop()` sends); not latched."""
+        self.set_velocity(0.0, 0.0)
+
+    def e_stop(self) -> bool:
+        """E_STOP, VEL 0, RVEL 0, ENABLE 0, latched: later commands only send zero.
+
+        Never raises; returns whether the packets were written.
+        """
+        with self._lock:
+            self._estopped = True
+            self._command = (0, 0)
+            if self._link is None or self._closed:
+                return False
+            try:
+                self._write(
+                    encode_command(Command.E_STOP),
+                    encode_command(Command.VEL, 0),
+                    encode_command(Command.RVEL, 0),
+                    encode_command(Command.ENABLE, 0),
+                )
+            except Exception as exc:  # noqa: BLE001 - an emergency stop reports, it does not raise
+                self._set_fault(exc)
+                return False
+        return True
+
+    @property
+    def estopped(self) -> bool:
+        return self._estopped
+
+    # --- reading -------------------------------------------------------------------------------
+
+    def poll(self) -> Sample | None:
+        """Read what is available, decode it, keep the robot alive; returns the latest sample.
+
+        The reader thread runs exactly this; with `threaded=False` the caller calls it every tick.
+        """
+        with self._lock:
+            self._check_usable()
+        if self.threaded:
+            return self._latest
+        try:
+            self._service()
+        except Exception as exc:
+            self._set_fault(exc)
+            raise LinkFault(f"{self.url}: link fault: {exc}") from exc
+        return self._latest
+
+    @property
+    def latest(self) -> Sample | None:
+        return self._latest
+
+    @property
+    def stale(self) -> bool:
+        """No good SIP within `stale_after` seconds of the injected clock."""
+        latest = self._latest
+        return latest is None or self._clock.now() - latest.received_at > self.stale_after
+
+    @property
+    def health(self) -> LinkHealth:
+        now = self._clock.now()
+        with self._lock:
+            latest, stats = self._latest, self._reader.stats
+            if self.fault is not None:
+                state = "fault"
+            elif self._closed:
+                state = "closed"
+            elif not self._connected:
+                state = "connecting"
+            else:
+                state = "stale" if self.stale else "ok"
+            return LinkHealth(
+                state=state,
+                sip_rate_hz=self._sip_rate(now),
+                sips=self._sips,
+                checksum_errors=stats.bad_checksum,
+                dropped_bytes=stats.garbage_bytes,
+                last_sip_age=None if latest is None else now - latest.received_at,
+                fault=None if self.fault is None else f"{type(self.fault).__name__}: {self.fault}",
+            )
+
+    # --- the one read path (thread and poll) ---------------------------------------------------
+
+    def _run(self) -> None:
+        try:
+            while not self._is_shutdown:
+                self._service()
+        except Exception as exc:  # noqa: BLE001 - a dead reader becomes a visible fault
+            if not self._is_shutdown:
+                self._set_fault(exc)
+
+    def _service(self) -> None:
+        """Handle queued packets, read and handle what has arrived, then keep the robot alive."""
+        while self._inbox:
+            self._handle(self._inbox.popleft())
+        for packet in self._read_packets():
+            self._handle(packet)
+        self._reflect_state()
+
+    def _read_packets(self) -> list[Packet]:
+        link = self._link
+        assert link is not None
+        chunk = link.read(link.in_waiting or 1)
+        return self._reader.feed(chunk) if chunk else []
+
+    def _handle(self, packet: Packet) -> None:
+        if packet.id in SIP_TYPES:
+            try:
+                sip = decode_sip(packet)
+            except CodecError as exc:
+                log.debug("%s: undecodable SIP: %s", self.url, exc)
+                return
+            assert self._odometry is not None
+            odometry = self._odometry.update(sip)
+            now = self._clock.now()
+            with self._lock:
+                self._sips += 1
+                self._latest = Sample(sip, now, self._sips, odometry)
+                self._sip_times.append(now)
+                while self._sip_times and self._sip_times[0] < now - RATE_WINDOW_S:
+                    self._sip_times.popleft()
+        elif packet.id == PacketType.CONFIG:
+            self.config = decode_config(packet)
+
+    def _reflect_state(self) -> None:
+        """ARIA's state reflector: re-send the command (or PULSE) so no gap exceeds 500 ms."""
+        now = self._clock.now()
+        with self._lock:
+            if self._closed or not self._connected or now - self._sent_at < REFRESH_S:
+                return
+            command = self._command
+            if command is not None and self.command_timeout is not None:
+                if command != (0, 0) and now - self._commanded_at > self.command_timeout:
+                    log.warning("%s: no velocity command for %.1f s; sending zero", self.url, self.command_timeout)
+                    command = self._command = (0, 0)
+            if command is None:
+                self._write(encode_command(Command.PULSE))
+            else:
+                self._send_command(command)
+
+    def _sip_rate(self, now: float) -> float:
+        times = self._sip_times
+        if len(times) < 2 or now - times[-1] > self.stale_after:
+            return 0.0
+        return (len(times) - 1) / (times[-1] - times[0]) if times[-1] > times[0] else 0.0
+
+    # --- connect steps -------------------------------------------------------------------------
+
+    def _handshake(self) -> Identity:
+        """SYNC0/1/2 with ARIA's 1 s per step, restart on a wrong reply, CLOSE a stale session."""
+        step, attempts, silences = 0, 0, 0
+        heard: list[str] = []
+        while attempts < SYNC_MAX_ATTEMPTS:
+            attempts += 1
+            self._write(encode_command(step))
+            packet = self._next_packet(SYNC_REPLY_S)
+            if packet is None:
+                silences += 1
+                if silences >= SYNC_SILENT_TRIES:
+                    break
+                self._dislodge(silences)
+                step = 0
+                continue
+            silences = 0
+            if packet.id in SIP_TYPES:
+                heard.append("SIPs of a previous session (closed it)")
+                self._close_stale_session()
+                step = 0
+            elif packet.id == step:
+                if step == 2:
+                    return decode_identity(packet)
+                step += 1
+            else:
+                heard.append(f"packet 0x{packet.id:02X} while syncing {step}")
+                if packet.id == 0xFF:
+                    self._flush_input()
+                step = 0
+        where = f"{self.url} at {self.baud} baud"
+        if not heard and self._reader.stats.packets == 0:
+            raise HandshakeError(
+                f"no robot responding on {where} (no reply to SYNC0 in {SYNC_SILENT_TRIES} tries of "
+                f"{SYNC_REPLY_S:g} s; {self._reader.stats.garbage_bytes} unframed bytes heard)"
+            )
+        last = heard[-1] if heard else "silence"
+        raise HandshakeError(f"handshake with {where} failed after {attempts} attempts; last heard: {last}")
+
+    def _close_stale_session(self) -> None:
+        """A robot still streaming for a dead client: CLOSE it, and again for every SIP for 2 cycles."""
+        self._write(encode_command(Command.CLOSE, 1))
+        deadline = self._clock.now() + STALE_CLOSE_S
+        while (packet := self._next_packet(deadline - self._clock.now())) is not None:
+            if packet.id in SIP_TYPES:
+                self._write(encode_command(Command.CLOSE, 1))
+        self._flush_input()
+
+    def _dislodge(self, silences: int) -> None:
+        """ARIA on a silent robot: CLOSE at every baud (serial, 2nd silence), then OPEN (3rd on)."""
+        link = self._link
+        assert link is not None
+        if silences == 2 and is_serial_device(link):
+            for baud in DISLODGE_BAUDS:
+                link.baudrate = baud
+                self._write(encode_command(Command.CLOSE, 1))
+            link.baudrate = self.baud
+        elif silences >= 3:
+            self._write(encode_command(Command.OPEN, 1))
+
+    def _params_for(self, identity: Identity) -> RobotParams:
+        try:
+            params = params_for(identity.subclass)
+        except InputError as exc:
+            raise HandshakeError(f"{self.url}: robot {identity.name!r}: {exc}") from exc
+        if self.expected_subclass is not None and params.subclass != self.expected_subclass.strip().lower():
+            raise HandshakeError(
+                f"{self.url}: robot {identity.name!r} reports subclass {identity.subclass!r}, "
+                f"the configuration expects {self.expected_subclass!r}"
+            )
+        return params
+
+    def _await_config(self) -> RobotConfig | None:
+        """CONFIG 1, re-sent every 200 ms, until the 0x20 packet or 1 s after OPEN (it is optional)."""
+        start = self._clock.now()
+        deadline = start + CONFIG_WAIT_S
+        asked = start - CONFIG_RESEND_S
+        while (now := self._clock.now()) < deadline:
+            if now - asked >= CONFIG_RESEND_S:
+                self._write(encode_command(Command.CONFIG, 1))
+                asked = now
+            packet = self._next_packet(min(deadline, asked + CONFIG_RESEND_S) - now)
+            if packet is None:
+                continue
+            if packet.id == PacketType.CONFIG:
+                return decode_config(packet)
+            self._handle(packet)
+        log.info("%s: no CONFIG packet within %.0f ms; continuing without it", self.url, CONFIG_WAIT_S * 1000)
+        return None
+
+    def _switch_baud(self, config: RobotConfig) -> None:
+        """HOSTBAUD to 38400 (serial, CONFIG ResetBaud == 2); any packet within 900 ms confirms it."""
+        link = self._link
+        assert link is not None
+        if not is_serial_device(link) or config.reset_baud != 2 or self.baud >= SWITCH_BAUD:
+            return
+        self._flush_input()
+        self._write(encode_command(Command.HOSTBAUD, BAUD_CODES[SWITCH_BAUD]))
+        self._clock.sleep(0.01)
+        link.baudrate = SWITCH_BAUD
+        self._clock.sleep(0.01)
+        deadline = self._clock.now() + BAUD_VERIFY_S
+        while self._clock.now() < deadline:
+            self._write(encode_command(Command.PULSE))
+            packet = self._next_packet(min(CYCLE_S, deadline - self._clock.now()))
+            if packet is not None:
+                self._inbox.appendleft(packet)
+                self.baud = SWITCH_BAUD
+                return
+        log.warning("%s: controller did not switch to %d baud; staying at %d", self.url, SWITCH_BAUD, self.baud)
+        link.baudrate = self.baud
+        self._flush_input()
+
+    def _next_packet(self, timeout: float) -> Packet | None:
+        """The next packet within `timeout` clock seconds, or None."""
+        deadline = self._clock.now() + max(timeout, 0.0)
+        while True:
+            if self._inbox:
+                return self._inbox.popleft()
+            packets = self._read_packets()
+            if packets:
+                self._inbox.extend(packets)
+                continue
+            if self._clock.now() >= deadline:
+                return None
+            self._idle()
+
+    def _idle(self) -> None:
+        """Let time pass after an empty read: a blocking read already waited on a wall clock."""
+        link = self._link
+        if self._clock.simulated or link is None or not link.timeout:
+            self._clock.sleep(POLL_STEP_S)
+
+    def _flush_input(self) -> None:
+        self._inbox.clear()
+        while self._read_packets():
+            pass
+        self._reader.reset()
+
+    # --- writing, faults, shutdown -------------------------------------------------------------
+
+    def _send_command(self, command: tuple[int, int]) -> None:
+        self._write(encode_command(Command.VEL, command[0]), encode_command(Command.RVEL, command[1]))
+
+    def _write(self, *packets: bytes) -> None:
+        """Write whole packets in one `write()` under the lock (ARIA drops a packet split by 100 ms)."""
+        with self._lock:
+            link = self._link
+            if link is None:
+                raise LinkFault(f"{self.url}: link is not open")
+            link.write(b"".join(packets))
+            self._sent_at = self._clock.now()
+
+    def _check_usable(self) -> None:
+        if self.fault is not None:
+            raise LinkFault(f"{self.url}: link fault: {self.fault}") from self.fault
+        if self._closed:
+            raise LinkFault(f"{self.url}: robot link is closed")
+        if not self._connected:
+            raise LinkFault(f"{self.url}: not connected; call connect() first")
+
+    def _set_fault(self, exc: BaseException) -> None:
+        with self._lock:
+            if self.fault is None:
+                self.fault = exc
+                log.error("%s: link fault: %s", self.url, exc)
+
+    def _join_reader(self) -> None:
+        self._is_shutdown = True
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=2.0)
+
+    def _linger(self) -> None:
+        """Give the robot time to read CLOSE (an in-process emulator steps on our clock)."""
+        deadline = self._clock.now() + CLOSE_LINGER_S
+        try:
+            while self._next_packet(deadline - self._clock.now()) is not None:
+                pass
+        except Exception:  # noqa: BLE001 - the robot hanging up after CLOSE is expected
+            pass
+
+    def _abandon(self) -> None:
+        """A failed connect: tell a robot that may be half open to CLOSE, then let the port go."""
+        try:
+            self._write(encode_command(Command.CLOSE, 1))
+        except Exception:  # noqa: BLE001
+            pass
+        self._close_port()
+        self._link = None
+        self._inbox.clear()
+        self._reader = PacketReader()
+
+    def _close_port(self) -> None:
+        link = self._link
+        if link is not None:
+            try:
+                link.close()
+            except Exception as exc:  # noqa: BLE001
+                log.debug("%s: closing the port: %s", self.url, exc)
+        _open_robots.discard(self)
+
