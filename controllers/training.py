@@ -1,0 +1,303 @@
+"""Training of the consensus actor-critic on a scenario: episodes of local learning, each step followed by gossip.
+
+Vectorised over agents (one numpy expression per quantity per step), deterministic for a seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Callable
+
+import numpy as np
+
+from controllers.actor_critic import BASES, INITIAL_WEIGHTS, actor_step, critic_step, equivalent_gains, gain_matrix, make_basis
+from controllers.errors import TrainingConfigError
+from controllers.evaluation import scenario_comparison, stabilises
+from controllers.graph import WEIGHTINGS, Array, consensus_weights, disagreement, effective_pinning, pinned_laplacian
+from controllers.scenarios import SCENARIOS, get_scenario, sample_initial_states
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Everything that determines a training run; with the seed, it reproduces the weights bit for bit."""
+
+    scenario: str = "two_robot_1m"
+    seed: int = 0
+    episodes: int = 200
+    steps: int | None = None  # per episode; None: the scenario's
+    dt: float = 0.1
+    basis: str = "isotropic3"
+    weighting: str = "max_degree"
+    initial_weights: tuple[float, float, float] = INITIAL_WEIGHTS
+    critic_rate: float = 2.0
+    actor_rate: float = 0.5
+    actor_pull: float = 1.0
+    rate_decay: float = 0.05
+    excitation_amplitude: float = 0.05
+    excitation_frequencies: tuple[float, ...] = (0.3, 0.7, 1.3, 2.9)
+    q_weight: float = 1.0
+    r_self: float = 1.0
+    r_neighbour: float = 0.3
+    start_spread: float = 0.5
+    start_speed: float = 0.4
+    start_heading: float = math.pi / 4
+    collision_distance: float = 0.5
+    stop_tolerance: float = 0.0  # 0: always run `episodes`
+    stop_window: int = 10
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainingConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise TrainingConfigError(unknown[0], data[unknown[0]], "known keys only: " + ", ".join(sorted(known)))
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+
+    @property
+    def episode_steps(self) -> int:
+        return self.steps if self.steps is not None else get_scenario(self.scenario).steps
+
+    @property
+    def cost_weights(self) -> dict[str, float]:
+        return {"r_self": self.r_self, "r_neighbour": self.r_neighbour, "q_weight": self.q_weight}
+
+    def validate(self) -> None:
+        """Refuse, in one line, a config that cannot train; checks the initial policy's stability last."""
+        if self.scenario not in SCENARIOS:
+            raise TrainingConfigError("scenario", self.scenario, "one of " + ", ".join(sorted(SCENARIOS)))
+        _choice("basis", self.basis, BASES)
+        _choice("weighting", self.weighting, WEIGHTINGS)
+        _integer("seed", self.seed, 0)
+        _integer("episodes", self.episodes, 1)
+        _integer("stop_window", self.stop_window, 1)
+        if self.steps is not None:
+            _integer("steps", self.steps, 1)
+        for name in ("dt", "critic_rate", "actor_rate", "actor_pull", "q_weight", "r_self"):
+            _number(name, getattr(self, name), positive=True)
+        for name in ("rate_decay", "excitation_amplitude", "r_neighbour", "start_spread", "start_speed",
+                     "start_heading", "collision_distance", "stop_tolerance"):
+            _number(name, getattr(self, name), positive=False)
+        if not self.excitation_frequencies or not all(_finite(w) and w > 0 for w in self.excitation_frequencies):
+            raise TrainingConfigError("excitation_frequencies", list(self.excitation_frequencies), "a non-empty list of positive numbers")
+        if len(self.initial_weights) != 3 or not all(_finite(w) for w in self.initial_weights):
+            raise TrainingConfigError("initial_weights", list(self.initial_weights), "a list of 3 numbers")
+        gain = gain_matrix(make_basis(self.basis), make_basis(self.basis).lift(np.array(self.initial_weights)), self.r_self)
+        if not stabilises(get_scenario(self.scenario), gain, self.dt):
+            k_q, k_p = equivalent_gains(gain)
+            raise TrainingConfigError(
+                "initial_weights", list(self.initial_weights),
+                f"weights whose policy stabilises the closed loop of {self.scenario} at dt={self.dt:g} "
+                f"(these give k_q={k_q:g}, k_p={k_p:g}, which do not)",
+            )
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _choice(key: str, value: str, options: dict[str, Any]) -> None:
+    if value not in options:
+        raise TrainingConfigError(key, value, "one of " + ", ".join(sorted(options)))
+
+
+def _integer(key: str, value: Any, lo: int) -> None:
+    if not isinstance(value, int) or isinstance(value, bool) or value < lo:
+        raise TrainingConfigError(key, value, f"an integer >= {lo}")
+
+
+def _number(key: str, value: Any, positive: bool) -> None:
+    if not _finite(value) or value < 0 or (positive and value == 0):
+        raise TrainingConfigError(key, value, "a number > 0" if positive else "a number >= 0")
+
+
+@dataclass(frozen=True)
+class TrainingHistory:
+    """Per-episode records (index = episode)."""
+
+    actor_sum: Array  # (E, N) sum of each agent's actor weights at the episode's end
+    critic_sum: Array  # (E, N)
+    actor_disagreement: Array  # (E,) max_ij |W_a,i - W_a,j| at the episode's end
+    critic_disagreement: Array  # (E,)
+    collisions: Array  # (E,) bool: ended early, two robots closer than the collision distance
+    steps: Array  # (E,) steps run
+    cost_ratio: Array  # (E,) mean actor's continuous cost ratio to LQR on the formation graph (nan if untracked)
+
+    def to_dict(self) -> dict[str, list[Any]]:
+        return {k: np.asarray(v).tolist() for k, v in asdict(self).items()}
+
+
+@dataclass(frozen=True)
+class TrainingResult:
+    config: TrainingConfig
+    critic: Array  # (N, F) final critic weights per agent
+    actor: Array  # (N, F) final actor weights per agent
+    history: TrainingHistory
+    positions: Array  # (Z, N, 2) the last episode's robot positions
+    reference: Array  # (Z, 2) the last episode's reference positions
+
+    @property
+    def gain(self) -> Array:
+        """The 2x4 gain of the agents' average actor (they agree to rounding at the end)."""
+        return gain_matrix(make_basis(self.config.basis), self.actor.mean(axis=0), self.config.r_self)
+
+    @property
+    def gains(self) -> tuple[float, float]:
+        """`(k_q, k_p)` of the equivalent `u = -k_q e_q - k_p e_p`."""
+        return equivalent_gains(self.gain)
+
+
+ProgressCallback = Callable[[int, "EpisodeSummary"], None]
+
+
+@dataclass(frozen=True)
+class EpisodeSummary:
+    episode: int
+    episodes: int
+    cost_ratio: float
+    disagreement: float
+    collision: bool
+
+
+@dataclass(frozen=True)
+class _GraphTerms:
+    """Everything a step needs that depends only on the current graph (recomputed when it changes)."""
+
+    key: bytes  # the pairwise (in range, colliding) flags it was built from
+    collision: bool
+    pinning: Array  # (N, 1)
+    laplacian: Array  # M = L + B
+    gossip: Array  # consensus weights
+    self_weight: Array  # w_ii
+    coupling: Array  # w_ii / R_ii on the diagonal, w_ij a_ij R_ij / R_jj^2 off it
+    effort_weights: Array  # R_ii I + R_ij A: cost of everyone's |u_j|^2 in r_i
+
+
+def _graph_terms(
+    near: Array, pairs: Array, pinning0: Array, rule: Callable[[Array], Array], config: TrainingConfig
+) -> _GraphTerms:
+    n = pinning0.size
+    adjacency = np.zeros((n, n))
+    linked = pairs[near[0]]
+    adjacency[linked[:, 0], linked[:, 1]] = adjacency[linked[:, 1], linked[:, 0]] = 1.0
+    pinning = effective_pinning(adjacency, pinning0)
+    gossip_w = rule(adjacency)
+    coupling = gossip_w * adjacency * (config.r_neighbour / config.r_self**2)
+    coupling[np.diag_indices_from(coupling)] = np.diag(gossip_w) / config.r_self
+    return _GraphTerms(
+        key=near.tobytes(),
+        collision=bool(near[1].any()),
+        pinning=pinning[:, None],
+        laplacian=pinned_laplacian(adjacency, pinning),
+        gossip=gossip_w,
+        self_weight=np.diag(gossip_w).copy(),
+        coupling=coupling,
+        effort_weights=config.r_self * np.eye(n) + config.r_neighbour * adjacency,
+    )
+
+
+def train(config: TrainingConfig, progress: ProgressCallback | None = None, track_cost: bool = True) -> TrainingResult:
+    """Run the recipe's training on `config.scenario`; `progress(episode, summary)` after each episode.
+
+    Per step: graph, local errors, policy actions, regressor and cost from the noise-free policy, one critic
+    and one actor step per agent, gossip of both, then the robots move under the excited actions.
+    """
+    config.validate()
+    scenario = get_scenario(config.scenario)
+    basis = make_basis(config.basis)
+    rule = consensus_weights(config.weighting)
+    rng = np.random.default_rng(config.seed)
+    n, dt, z, f = scenario.size, config.dt, config.episode_steps, basis.size
+    offsets, pinning0 = scenario.formation.offset_array, scenario.formation.pinning_array
+    range2, collision2 = scenario.formation.comm_range**2, config.collision_distance**2
+    pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=int).reshape(-1, 2)
+    pair_diff = np.zeros((len(pairs), n))  # (P, N): row = e_i - e_j of one pair
+    pair_diff[np.arange(len(pairs)), pairs[:, 0]], pair_diff[np.arange(len(pairs)), pairs[:, 1]] = 1.0, -1.0
+    offset_diff = pair_diff @ offsets
+    # One comparison per step gives both the graph and the collisions: its bytes change only if either does.
+    thresholds = np.array([[range2], [collision2]])
+    weights = np.tile(basis.lift(np.array(config.initial_weights)), (n, 2))  # [critic | actor] per agent
+    comparison = scenario_comparison(scenario, "formation", **config.cost_weights) if track_cost else None
+    times = dt * np.arange(z + 1)
+    ref_q, ref_p, ref_a = scenario.reference().at(times)
+    ref_x = np.concatenate([ref_q, ref_p], axis=1)
+    freqs = np.asarray(config.excitation_frequencies)
+    # State rows y = [q - offset - q0, p - p0] (so e = M y), moved by the exact zero-order hold of the
+    # double integrator: y+ = y Phi' + u Gamma' + (x0 Phi' - x0+), the last term fixed per episode.
+    phi_t = np.block([[np.eye(2), np.zeros((2, 2))], [dt * np.eye(2), np.eye(2)]])
+    gamma_t = np.hstack([0.5 * dt * dt * np.eye(2), dt * np.eye(2)])
+    drift = ref_x[:-1] @ phi_t - ref_x[1:]
+    error_weights = np.full(4, config.q_weight)
+    ones_f = np.ones(f)
+
+    records: dict[str, list[Any]] = {fl.name: [] for fl in fields(TrainingHistory)}
+    states = np.full((z + 1, n, 4), np.nan)
+    moving: list[Array] = []
+    terms: _GraphTerms | None = None
+    for episode in range(config.episodes):
+        q, p = sample_initial_states(rng, scenario, config.start_spread, config.start_speed, config.start_heading)
+        phases = rng.uniform(0.0, 2 * np.pi, (n, 2, freqs.size))
+        noise = config.excitation_amplitude * np.sin(times[:-1, None, None, None] * freqs + phases).sum(-1)
+        forcing = noise @ gamma_t + drift[:, None, :]
+        step_gain = dt / (1.0 + config.rate_decay * episode)
+        critic_gain, actor_gain = step_gain * config.critic_rate, step_gain * config.actor_rate
+        y = np.concatenate([q - offsets, p], axis=1) - ref_x[0]
+        states[:] = np.nan
+        collided, steps_run = False, z
+        for k in range(z + 1):
+            states[k] = y
+            gaps = pair_diff @ y[:, :2] + offset_diff
+            near = (gaps * gaps) @ _ONES2 < thresholds
+            if terms is None or near.tobytes() != terms.key:
+                terms = _graph_terms(near, pairs, pinning0, rule, config)
+            if terms.collision and k:
+                collided, steps_run = True, k
+                break
+            if k == z:
+                break
+            lap, pinning = terms.laplacian, terms.pinning
+            critic, actor = weights[:, :f], weights[:, f:]
+            e = lap @ y
+            u_pi = basis.policy(e, actor) * (1.0 / config.r_self)
+            phi, sigma = basis.regressor(e, lap @ u_pi - pinning * ref_a[k])
+            cost = (e * e) @ error_weights + terms.effort_weights @ ((u_pi * u_pi) @ _ONES2)
+            norm = 1.0 + (sigma * sigma) @ ones_f
+            sigma_w = (sigma * critic) @ ones_f
+            push = basis.apply_outer(terms.coupling @ basis.outer_terms(e, phi), actor)
+            local = np.concatenate([
+                critic_step(critic, sigma, cost + sigma_w, norm, terms.self_weight, critic_gain),
+                actor_step(actor, critic, push, sigma_w / (norm * norm), config.actor_pull, actor_gain),
+            ], axis=1)
+            weights = terms.gossip @ local
+            y = y @ phi_t + u_pi @ gamma_t + forcing[k]
+        critic, actor = weights[:, :f], weights[:, f:]
+        ratio = comparison.ratio(gain_matrix(basis, actor.mean(0), config.r_self)) if comparison else float("nan")
+        spread = disagreement(actor)
+        for key, value in (
+            ("actor_sum", actor.sum(1)), ("critic_sum", critic.sum(1)), ("actor_disagreement", spread),
+            ("critic_disagreement", disagreement(critic)), ("collisions", collided), ("steps", steps_run),
+            ("cost_ratio", ratio),
+        ):
+            records[key].append(value)
+        if progress is not None:
+            progress(episode, EpisodeSummary(episode, config.episodes, ratio, spread, collided))
+        moving.append(actor.mean(0))
+        if _settled(moving, config.stop_window, config.stop_tolerance):
+            break
+    history = TrainingHistory(**{k: np.asarray(v) for k, v in records.items()})
+    positions = states[:z, :, :2] + offsets + ref_q[:z, None, :]
+    return TrainingResult(config, weights[:, :f].copy(), weights[:, f:].copy(), history, positions, ref_q[:z])
+
+
+_ONES2 = np.ones(2)
+
+
+def _settled(means: list[Array], window: int, tolerance: float) -> bool:
+    """The recipe's stop: the `window`-episode moving average of the mean actor moved by < tolerance (relative)."""
+    if tolerance <= 0 or len(means) < 2 * window:
+        return False
+    now, before = np.mean(means[-window:], axis=0), np.mean(means[-2 * window : -window], axis=0)
+    return bool(np.linalg.norm(now - before) < tolerance * np.linalg.norm(before))
