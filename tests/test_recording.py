@@ -70,11 +70,12 @@ def synthetic_tick(
     )
 
 
-def record_run(run_dir: Path, steps: int = 500, **tick_options: object) -> dict:
+def record_run(run_dir: Path, steps: int = 500) -> dict:
+    """A whole synthetic run, the last tick carrying its stop reason as the run loop's does."""
     with RunRecorder(run_dir, {"controller": "two_robot_1m"}, NAMES, source="test.yaml") as recorder:
         recorder.event(0.0, "connect", "r0 on embedded")
         for step in range(1, steps + 1):
-            recorder.record(synthetic_tick(step, **tick_options))
+            recorder.record(synthetic_tick(step, stop_reason="steps done" if step == steps else None))
         return recorder.finish("steps done")
 
 

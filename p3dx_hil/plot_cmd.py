@@ -1,0 +1,19 @@
+"""`p3dx-hil plot RUN_DIR [--out PNG]`: draw a recorded run like the paper's Fig. 3."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from p3dx_hil.plots import FIGURE_PNG, plot_run
+
+
+def configure(parser: argparse.ArgumentParser, name: str) -> None:
+    parser.add_argument("run_dir", metavar="RUN_DIR", type=Path, help="a run folder (holding ticks.csv)")
+    parser.add_argument("--out", metavar="PNG", type=Path, default=None,
+                        help=f"where to write the figure (default RUN_DIR/{FIGURE_PNG})")
+
+
+def main(args: argparse.Namespace) -> int:
+    print(plot_run(args.run_dir, args.out))
+    return 0

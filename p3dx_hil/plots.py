@@ -1,0 +1,144 @@
+"""The figure of a recorded run, in the manner of the paper's Fig. 3, drawn from its ticks.csv.
+
+Panels: trajectories of every robot with the reference, minimum separation, separation error,
+x and y velocities, headings; time panels mark where the reference changes phase (straight -> circle).
+Drawn with matplotlib's Agg canvas (no display, no pyplot state).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from drivers.errors import InputError
+from p3dx_hil.recording import TICKS_CSV, robot_column
+
+FIGURE_PNG = "formation.png"
+FIGSIZE_IN, DPI = (15.0, 8.4), 100  # 1500 x 840 px
+TICK_NUMBERS = ("step", "t", "ref_x", "ref_y", "min_separation", "separation_error")
+ROBOT_NUMBERS = ("x", "y", "theta", "v")
+
+
+@dataclass(frozen=True)
+class RunTrace:
+    """The columns of ticks.csv a figure needs, as arrays."""
+
+    columns: dict[str, np.ndarray]
+    robots: tuple[str, ...]
+    phases: tuple[str, ...]
+    stop_reason: str
+
+    def __getitem__(self, column: str) -> np.ndarray:
+        return self.columns[column]
+
+    def robot(self, name: str, field: str) -> np.ndarray:
+        return self.columns[robot_column(name, field)]
+
+
+def read_ticks(path: str | Path) -> RunTrace:
+    """Read a ticks.csv, or raise InputError naming the file and the row and column that are wrong."""
+    path = Path(path)
+    try:
+        f = open(path, newline="", encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file (a run folder holds {TICKS_CSV})") from None
+    except OSError as exc:
+        raise InputError(f"{path}: {exc.strerror or exc}") from None
+    with f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        if not header:
+            raise InputError(f"{path}: empty file, expected a header row")
+        robots = tuple(c[: -len(".x")] for c in header if c.endswith(".x"))
+        wanted = [*TICK_NUMBERS, *(robot_column(r, f) for r in robots for f in ROBOT_NUMBERS), "phase"]
+        missing = [c for c in wanted if c not in header]
+        if missing or not robots:
+            raise InputError(f"{path}: header: missing column {(missing or ['<robot>.x'])[0]!r}")
+        index = {c: header.index(c) for c in wanted}
+        values: dict[str, list[float]] = {c: [] for c in wanted if c != "phase"}
+        phases: list[str] = []
+        stop_reason = ""
+        for row_number, row in enumerate(reader, 1):
+            where = f"{path}: row {row_number} (line {reader.line_num})"
+            if len(row) != len(header):
+                raise InputError(f"{where}: found {len(row)} fields, expected {len(header)} like the header")
+            for column, column_values in values.items():
+                column_values.append(_number(row[index[column]], f"{where}, column {column!r}"))
+            phases.append(row[index["phase"]])
+            if "stop_reason" in header:
+                stop_reason = row[header.index("stop_reason")] or stop_reason
+    if not phases:
+        raise InputError(f"{path}: no tick rows after the header")
+    columns = {c: np.asarray(v, dtype=float) for c, v in values.items()}
+    return RunTrace(columns, robots, tuple(phases), stop_reason)
+
+
+def _number(text: str, where: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"{where}: found {text!r}, expected a number") from None
+
+
+def plot_run(run_dir: str | Path, out_png: str | Path | None = None) -> Path:
+    """Draw RUN_DIR/ticks.csv to a PNG (default RUN_DIR/formation.png) and return its path."""
+    run_dir = Path(run_dir)
+    trace = read_ticks(run_dir / TICKS_CSV)
+    out = Path(out_png) if out_png is not None else run_dir / FIGURE_PNG
+    figure = draw(trace, title=f"{run_dir.name}" + (f": {trace.stop_reason}" if trace.stop_reason else ""))
+    figure.savefig(out, dpi=DPI)
+    return out
+
+
+def draw(trace: RunTrace, title: str = "") -> Figure:
+    figure = Figure(figsize=FIGSIZE_IN, dpi=DPI, layout="constrained")
+    axes = figure.subplots(2, 3)
+    t = trace["t"]
+    paths = axes[0, 0]
+    paths.plot(trace["ref_x"], trace["ref_y"], "k--", linewidth=1, label="reference")
+    for name in trace.robots:
+        x, y = trace.robot(name, "x"), trace.robot(name, "y")
+        (line,) = paths.plot(x, y, label=name)
+        paths.plot(x[:1], y[:1], "o", color=line.get_color())
+        paths.plot(x[-1:], y[-1:], "s", color=line.get_color())
+    paths.set(title="(a) trajectories (o start, \u25a1 end)", xlabel="x [m]", ylabel="y [m]")
+    paths.set_aspect("equal", adjustable="datalim")
+    paths.legend(fontsize="small")
+    _time_panel(axes[0, 1], t, {"min separation": trace["min_separation"]}, "(b) minimum separation", "[m]")
+    _time_panel(axes[0, 2], t, {"separation error": trace["separation_error"] * 100}, "(c) separation error", "[cm]")
+    heading = {n: trace.robot(n, "theta") for n in trace.robots}
+    speed = {n: trace.robot(n, "v") for n in trace.robots}
+    _time_panel(axes[1, 0], t, {n: speed[n] * np.cos(heading[n]) for n in trace.robots},
+                "(d) x velocity", "[m/s]")
+    _time_panel(axes[1, 1], t, {n: speed[n] * np.sin(heading[n]) for n in trace.robots},
+                "(e) y velocity", "[m/s]")
+    _time_panel(axes[1, 2], t, {n: np.degrees(np.unwrap(heading[n])) for n in trace.robots},
+                "(f) heading", "[deg]")
+    for ax in axes[0, 1:].tolist() + axes[1].tolist():
+        _mark_phases(ax, t, trace.phases)
+    if title:
+        figure.suptitle(title)
+    return figure
+
+
+def _time_panel(ax, t: np.ndarray, series: dict[str, np.ndarray], title: str, unit: str) -> None:
+    for label, values in series.items():
+        ax.plot(t, np.where(np.isfinite(values), values, np.nan), label=label)
+    ax.set(title=title, xlabel="t [s]", ylabel=unit)
+    ax.grid(True, alpha=0.3)
+    if len(series) > 1:
+        ax.legend(fontsize="small")
+
+
+def _mark_phases(ax, t: np.ndarray, phases: tuple[str, ...]) -> None:
+    """A dotted line and the new phase's name wherever the reference changes phase."""
+    for i in range(1, len(phases)):
+        if phases[i] != phases[i - 1] and math.isfinite(t[i]):
+            ax.axvline(t[i], color="grey", linestyle=":", linewidth=1)
+            ax.text(t[i], 1.0, f" {phases[i]}", transform=ax.get_xaxis_transform(), va="top", fontsize="small",
+                    color="grey")
