@@ -1,0 +1,536 @@
+"""The P3-DX controller firmware (ARCOS/AROS) as a state machine over the shared codec.
+
+Bytes in (`receive`, from a transport thread), time in (`tick`, from the clock), packets out (the
+`send` callback a transport attaches, one whole packet per call). Everything runs on the injected
+clock: with a `SimClock` the firmware is a clock listener and needs no thread.
+
+Choices where the sources disagree or are silent (see the report in the package docs):
+* Handshake: IDs 0/1/2 are SYNCs until SYNC2 is answered; an out-of-sequence SYNC is answered and its
+  number adopted (MobileSim). ID 2 *with* an argument (ARIA's CLOSE int 1) is CLOSE in every state.
+* The session starts when SYNC2 is answered (MobileSim): from then on commands are obeyed, SIPs flow
+  only after OPEN. Commands before SYNC2 are ignored and counted (`out_of_state`).
+* Motors are disabled at session start; motion commands while disabled or during an E_STOP are
+  ignored (counted); ENABLE 0 clears the setpoint, so nothing moves on a stale command later.
+* E_STOP decelerates with the absolute maxima and clears once both wheels are at rest.
+* Watchdog: no valid packet for `watchdog_ms` halts the wheels (normal deceleration). A PULSE feeds it
+  but does not release the halt; the next other command does, and the last motion command resumes.
+  So a dead client's reconnect (SYNC0 = PULSE) meets a stopped robot sending 0x32 SIPs, which ARIA
+  recognises as a stale session and CLOSEs (§10); an ARIA that is alive re-sends VEL every 500 ms.
+* CLOSE, or the transport losing its client, ends the session: back to NOSYNC, wheels ramp down,
+  SET* limits revert to the FLASH values; odometry survives (only SETO or a power cycle resets it).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Callable
+
+import numpy as np
+
+from drivers.clock import Clock, WallClock
+from drivers.sip import (
+    BAUD_CODES,
+    Command,
+    CommandPacket,
+    EncoderCounts,
+    PacketReader,
+    ReaderStats,
+    StandardSip,
+    decode_command,
+    encode_config,
+    encode_encoder,
+    encode_identity,
+    encode_sip,
+    frame,
+    split_vel2,
+)
+from mock_robot.faults import DelayLine, FaultInjector, Faults
+from mock_robot.kinematics import Drive, MotionLimits, Setpoint, wrap_angle
+from mock_robot.settings import RobotSettings, SipTypePolicy
+from mock_robot.timer import attach, detach
+
+Send = Callable[[bytes], None]
+WALL_CLOCK = WallClock()  # shared, so robots made without a clock share one ticker thread
+
+
+class State(Enum):
+    NOSYNC = "nosync"
+    SYNC0 = "sync0-echoed"
+    SYNC1 = "sync1-echoed"
+    READY = "ready"  # SYNC2 answered: session started, no SIPs yet
+    OPEN = "open"  # SIPs streaming
+    OFF = "power-off"
+
+
+HANDSHAKE = (State.NOSYNC, State.SYNC0, State.SYNC1)
+SESSION = (State.READY, State.OPEN)
+MOTION = frozenset({Command.VEL, Command.RVEL, Command.ROTATE, Command.VEL2, Command.HEAD, Command.DHEAD})
+# known commands the firmware accepts and does nothing with (MobileSim ignores them too)
+NO_OPS = frozenset({Command.POLLING, Command.SAY, Command.JOYINFO, Command.DIGOUT, Command.IOREQUEST,
+                    Command.BUMPSTALL, Command.BATTERYINFO, Command.SIM_MESSAGE})
+BAUDS = {code: baud for baud, code in BAUD_CODES.items()}
+
+
+@dataclass
+class Counters:
+    """What the firmware saw and did, for tests."""
+
+    commands: Counter[int] = field(default_factory=Counter)  # valid packets by command number
+    unknown: int = 0  # commands the firmware does not implement
+    out_of_state: int = 0  # commands before the session started
+    out_of_sequence_syncs: int = 0
+    ignored_motion: int = 0  # motion commands while motors disabled or E_STOP in progress
+    sips_sent: int = 0
+    sips_stalled: int = 0  # SIPs withheld by a stall fault
+    encoder_packets: int = 0
+    watchdog_trips: int = 0
+    sessions: int = 0  # SYNC2 answered
+    boots: int = 1
+
+
+class Firmware:
+    """One robot's controller. Thread-safe: `receive`, `tick` and the accessors share one lock."""
+
+    def __init__(self, settings: RobotSettings = RobotSettings(), clock: Clock | None = None,
+                 faults: Faults = Faults(), *, log_limit: int = 100_000) -> None:
+        self.settings = settings
+        self.clock: Clock = clock or WALL_CLOCK
+        self.params = settings.params
+        self.cycle_s = settings.sip_cycle_ms / 1000.0
+        seeds = np.random.SeedSequence(settings.seed).spawn(2)
+        fault_rng = np.random.default_rng(faults.seed if faults.seed is not None else seeds[1])
+        self.faults = FaultInjector(faults, fault_rng)
+        self.drive = Drive(self.params, np.random.default_rng(seeds[0]), substep_s=settings.substep_s,
+                           encoder_noise=settings.encoder_noise, slip=settings.slip)
+        self.counters = Counters()
+        self.log: deque[tuple[float, CommandPacket]] = deque(maxlen=log_limit)
+        self.sip_lateness: deque[float] = deque(maxlen=100_000)  # seconds each SIP left after its slot
+        self._lock = threading.RLock()
+        self._send: Send | None = None
+        self._hang_up: Callable[[], None] | None = None
+        self.on_deadline: Callable[["Firmware", float], None] | None = None  # set by a wall ticker
+        self._started = False
+        self._tx, self._rx = DelayLine(), DelayLine()
+        self.t0 = self._t = self.clock.now()
+        self._disconnected = False
+        self._battest: int = 0
+        self.host_baud: int | None = None  # last HOSTBAUD, in baud (recorded; a pty/TCP has no baud)
+        self.reader = PacketReader()
+        self._reset_controller()
+
+    # --- lifecycle --------------------------------------------------------------------------
+
+    def _reset_controller(self) -> None:
+        """Power-on state: NOSYNC, FLASH limits, no setpoint (odometry is the caller's business)."""
+        self.state = State.NOSYNC
+        self._end_session_state()
+        self.reader.reset()
+
+    def _end_session_state(self) -> None:
+        self.limits: MotionLimits = self.settings.limits
+        self.setpoint = Setpoint()
+        self.motors_enabled = False
+        self.estop = False
+        self.sonar_on = False
+        self.encoder_stream = 0  # 0 off, 1 one packet, 2+ continuous
+        self._halted = False  # by the watchdog
+        self._last_rx = self._t
+        self._next_sip = math.inf
+
+    def attach(self, send: Send, hang_up: Callable[[], None] | None = None) -> None:
+        """A transport connects: `send` gets each packet, `hang_up` (if any) closes the link on CLOSE."""
+        with self._lock:
+            self._send, self._hang_up = send, hang_up
+
+    def detach(self) -> None:
+        with self._lock:
+            self._send = self._hang_up = None
+
+    @property
+    def attached(self) -> bool:
+        return self._send is not None
+
+    def link_closed(self) -> None:
+        """The transport lost its client (socket closed, port closed): the session ends (MobileSim)."""
+        with self._lock:
+            self._advance(self.clock.now())
+            if self.state in SESSION:
+                self._end_session()
+
+    def start(self) -> None:
+        """Run on the clock: a `SimClock` listener, or the process's wall-clock ticker thread."""
+        with self._lock:
+            if not self._started:
+                self._started = True
+                attach(self)
+
+    def stop(self) -> None:
+        with self._lock:
+            if self._started:
+                self._started = False
+                detach(self)
+
+    # --- what tests read --------------------------------------------------------------------
+
+    @property
+    def true_pose(self) -> tuple[float, float, float]:
+        """Where the robot really is: (x m, y m, theta rad) in its start frame."""
+        with self._lock:
+            self._advance(self.clock.now())
+            p = self.drive.true_pose
+            return p.x, p.y, p.theta
+
+    @property
+    def odometry(self) -> tuple[float, float, float]:
+        """What the firmware believes: (x mm, y mm, theta rad) since boot or the last SETO."""
+        with self._lock:
+            self._advance(self.clock.now())
+            p = self.drive.odometry
+            return p.x, p.y, p.theta
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        """Actual (v mm/s, omega rad/s)."""
+        with self._lock:
+            self._advance(self.clock.now())
+            return self.drive.v, self.drive.w
+
+    @property
+    def reader_stats(self) -> ReaderStats:
+        return self.reader.stats
+
+    @property
+    def bad_packets(self) -> int:
+        return self.reader.stats.dropped
+
+    @property
+    def battery_v(self) -> float:
+        if self._battest:
+            return self._battest / 10.0
+        hours = (self._t - self.t0) / 3600.0
+        return max(0.0, self.settings.battery_v - self.settings.battery_drain_v_per_h * hours)
+
+    def commands(self, number: int | None = None, since: float = -math.inf) -> list[tuple[float, CommandPacket]]:
+        """The command log (receive time, packet), optionally one command number, from `since` on."""
+        with self._lock:
+            return [(t, c) for t, c in self.log if t >= since and (number is None or c.command == number)]
+
+    # --- input ------------------------------------------------------------------------------
+
+    def receive(self, data: bytes) -> None:
+        """Bytes from the host, in chunks of any size; garbage and bad packets are skipped and counted."""
+        with self._lock:
+            now = self.clock.now()
+            before = self.next_deadline()
+            self._advance(now)
+            self._fault_events(now)
+            if self.state is State.OFF or self.faults.link_down(now - self.t0):
+                return
+            data = self.faults.inbound(data)
+            if self.faults.faults.latency_s > 0:
+                self._rx.put(now + self.faults.faults.latency_s, data)
+            else:
+                self._feed(data, now)
+            after = self.next_deadline()
+            if after < before and self.on_deadline is not None:
+                self.on_deadline(self, after)
+
+    def _feed(self, data: bytes, now: float) -> None:
+        for packet in self.reader.feed(data):
+            cmd = decode_command(packet)
+            self.counters.commands[cmd.command] += 1
+            self.log.append((now, cmd))
+            self._handle(cmd, now)
+
+    def _handle(self, cmd: CommandPacket, now: float) -> None:
+        n = cmd.command
+        if n == Command.CLOSE and (cmd.arg is not None or self.state in SESSION):
+            self._close()
+            return
+        if self.state in HANDSHAKE:
+            if n in (0, 1, 2):
+                self._sync(n)
+            else:
+                self.counters.out_of_state += 1
+            return
+        self._last_rx = now
+        if self._halted and n != Command.PULSE:
+            self._halted = False  # the watchdog releases: the last command resumes
+        if n in MOTION:
+            if not self.motors_enabled or self.estop:
+                self.counters.ignored_motion += 1
+            else:
+                self._motion(cmd)
+            return
+        handler = self._HANDLERS.get(n)
+        if handler is not None:
+            handler(self, cmd)
+        elif n not in NO_OPS:
+            self.counters.unknown += 1
+
+    def _sync(self, n: int) -> None:
+        expected = {State.NOSYNC: 0, State.SYNC0: 1, State.SYNC1: 2}[self.state]
+        if n != expected:
+            self.counters.out_of_sequence_syncs += 1  # MobileSim: answer it and adopt its number
+        if n == 2:
+            self._emit(encode_identity(self.settings.identity))
+            self._start_session()
+        else:
+            self._emit(frame(n))
+            self.state = (State.SYNC0, State.SYNC1)[n]
+
+    def _start_session(self) -> None:
+        self._end_session_state()
+        self.state = State.READY
+        self.sonar_on = True  # MobileSim: "ARIA assumes sonar are on at start"
+        self.counters.sessions += 1
+
+    def _close(self) -> None:
+        hang_up = self._hang_up
+        self._end_session()
+        if hang_up is not None:
+            hang_up()
+
+    def _end_session(self) -> None:
+        self._end_session_state()
+        self.state = State.NOSYNC
+
+    # --- commands ---------------------------------------------------------------------------
+
+    def _motion(self, cmd: CommandPacket) -> None:
+        sp, arg = self.setpoint, cmd.int_arg()
+        if cmd.command == Command.VEL2:
+            left, right = split_vel2(arg, self.params.vel2_divisor)
+            self.setpoint = Setpoint((left + right) / 2.0, self.params.omega_from_wheels(left, right), wheels=True)
+            return
+        if sp.wheels:  # leaving independent-wheel mode: the other component stops
+            sp = self.setpoint = Setpoint()
+        if cmd.command == Command.VEL:
+            sp.v = float(arg)
+        elif cmd.command in (Command.RVEL, Command.ROTATE):
+            sp.w, sp.heading = math.radians(arg), None
+        elif cmd.command == Command.HEAD:
+            sp.heading = wrap_angle(math.radians(arg))
+        else:  # DHEAD: relative to the current heading
+            sp.heading = wrap_angle(self.drive.odometry.theta + math.radians(arg))
+
+    def _open(self, cmd: CommandPacket) -> None:
+        if self.state is State.READY:
+            self.state = State.OPEN
+            self._next_sip = self._t + self.cycle_s
+
+    def _enable(self, cmd: CommandPacket) -> None:
+        self.motors_enabled = cmd.int_arg() != 0
+        if not self.motors_enabled:
+            self.setpoint = Setpoint()
+
+    def _set_limit(self, cmd: CommandPacket) -> None:
+        arg, tops, lim = cmd.int_arg(), self.settings.tops, self.limits
+        n = cmd.command
+        if n == Command.SETV:
+            self.limits = lim.with_(trans_vel_max=min(abs(arg), tops.trans_vel_max))
+        elif n == Command.SETRV:
+            self.limits = lim.with_(rot_vel_max=min(abs(arg), tops.rot_vel_max))
+        elif arg and n == Command.SETA:
+            key = "trans_accel" if arg > 0 else "trans_decel"
+            self.limits = lim.with_(**{key: min(abs(arg), tops.trans_accel)})
+        elif arg and n == Command.SETRA:
+            key = "rot_accel" if arg > 0 else "rot_decel"
+            self.limits = lim.with_(**{key: min(abs(arg), tops.rot_accel)})
+
+    def _stop(self, cmd: CommandPacket) -> None:
+        self.setpoint = Setpoint()
+
+    def _estop(self, cmd: CommandPacket) -> None:
+        self.setpoint = Setpoint()
+        self.estop = self.drive.moving
+
+    def _seto(self, cmd: CommandPacket) -> None:
+        self.drive.reset_odometry()
+
+    def _config(self, cmd: CommandPacket) -> None:
+        self._emit(encode_config(self.settings.config(self.limits)))
+
+    def _encoder(self, cmd: CommandPacket) -> None:
+        self.encoder_stream = max(0, cmd.int_arg())
+
+    def _sonar(self, cmd: CommandPacket) -> None:
+        self.sonar_on = cmd.int_arg() != 0
+
+    def _hostbaud(self, cmd: CommandPacket) -> None:
+        self.host_baud = BAUDS.get(cmd.int_arg(), self.host_baud)
+
+    def _battest(self, cmd: CommandPacket) -> None:
+        self._battest = max(0, cmd.int_arg())
+
+    def _pulse(self, cmd: CommandPacket) -> None:
+        pass  # feeding the watchdog is all it does
+
+    _HANDLERS: dict[int, Callable[["Firmware", CommandPacket], None]] = {
+        Command.PULSE: _pulse,
+        Command.OPEN: _open,
+        Command.ENABLE: _enable,
+        Command.SETV: _set_limit,
+        Command.SETA: _set_limit,
+        Command.SETRV: _set_limit,
+        Command.SETRA: _set_limit,
+        Command.SETO: _seto,
+        Command.STOP: _stop,
+        Command.E_STOP: _estop,
+        57: _estop,  # MobileSim honours 57 as an E_STOP too
+        Command.CONFIG: _config,
+        Command.ENCODER: _encoder,
+        Command.SONAR: _sonar,
+        Command.HOSTBAUD: _hostbaud,
+        Command.BATTEST: _battest,
+    }
+
+    # --- time -------------------------------------------------------------------------------
+
+    def next_deadline(self) -> float:
+        """The next clock time at which `tick` has something to do (a SIP, delayed bytes, a fault)."""
+        with self._lock:
+            return min(self._next_sip, self._tx.next_due, self._rx.next_due,
+                       self.t0 + self.faults.next_event(self._t - self.t0))
+
+    def tick(self, now: float) -> None:
+        """Advance to `now`: kinematics, watchdog, faults, every SIP whose slot has come."""
+        with self._lock:
+            self._fault_events(now)
+            for data in self._rx.take_due(now):
+                self._advance(now)
+                self._feed(data, now)
+            while self._next_sip <= now:
+                slot = self._next_sip
+                self._advance(slot)
+                self._fault_events(slot)
+                if self.state is not State.OPEN:
+                    break
+                self._sip(now, slot)
+                self._next_sip = slot + self.cycle_s
+            self._advance(now)
+            for data in self._tx.take_due(now):
+                self._write(data)
+
+    def _advance(self, t: float) -> None:
+        """Integrate the drive to t, tripping the watchdog at its exact time on the way."""
+        if t <= self._t:
+            return
+        wd = self.settings.watchdog_ms / 1000.0
+        if wd > 0 and self.state in SESSION and not self._halted and self._last_rx + wd <= t:
+            trip = max(self._last_rx + wd, self._t)
+            self._integrate(trip - self._t)
+            self._t = trip
+            self._halted = True
+            self.counters.watchdog_trips += 1
+        self._integrate(t - self._t)
+        self._t = t
+
+    def _integrate(self, dt: float) -> None:
+        if dt <= 0:
+            return
+        if self.estop:
+            self.drive.advance(dt, Setpoint(), self.settings.tops)
+            self.estop = self.drive.moving
+        else:
+            self.drive.advance(dt, Setpoint() if self._halted else self.setpoint, self.limits)
+
+    def _fault_events(self, now: float) -> None:
+        rel = now - self.t0
+        if self.faults.power_off(rel):
+            if self.state is not State.OFF:
+                self._advance(now)
+                self.drive.halt()
+                self._reset_controller()
+                self.state = State.OFF
+                self._tx.clear()
+                self._rx.clear()
+        elif self.state is State.OFF:  # power back: a fresh boot
+            self._reset_controller()
+            self.drive.reset_odometry()
+            self.counters.boots += 1
+        if not self._disconnected and self.faults.link_down(rel):
+            self._disconnected = True
+            hang_up = self._hang_up
+            if hang_up is not None:
+                hang_up()
+
+    # --- output -----------------------------------------------------------------------------
+
+    def _sip(self, now: float, slot: float) -> None:
+        if self.faults.sip_stalled(slot - self.t0):
+            self.counters.sips_stalled += 1
+            return
+        self._emit(encode_sip(self.standard_sip()))
+        self.counters.sips_sent += 1
+        self.sip_lateness.append(now - slot)
+        if self.encoder_stream:
+            left, right = (int(round(m * self.settings.ticks_mm)) for m in self.drive.wheel_travel)
+            self._emit(encode_encoder(EncoderCounts(_int32(left), _int32(right))))
+            self.counters.encoder_packets += 1
+            if self.encoder_stream == 1:
+                self.encoder_stream = 0
+
+    def standard_sip(self) -> StandardSip:
+        """The SIP for the current state, in firmware units (§4.2, §4.3)."""
+        p, odo, d = self.params, self.drive.odometry, self.drive
+        thpos = _thpos(odo.theta, p.angle_conv_rad)
+        heading = self.setpoint.heading
+        left, right = p.wheels_from_unicycle(d.v, d.w)
+        battery = int(round(self.battery_v * 10))
+        sonar_range = self.settings.sonar_range_mm
+        sonars = ()
+        if self.sonar_on and sonar_range is not None:
+            sonars = tuple((i, int(sonar_range / p.range_conv_mm)) for i in range(self.settings.sonar_discs))
+        moving = self.settings.sip_type is SipTypePolicy.BY_MOTION and d.moving
+        return StandardSip(
+            moving=moving,
+            xpos=int(round(odo.x / p.dist_conv_mm)) % 32768,
+            ypos=int(round(odo.y / p.dist_conv_mm)) % 32768,
+            thpos=thpos,
+            lvel=int(round(left / p.vel_conv_mm_s)),
+            rvel=int(round(right / p.vel_conv_mm_s)),
+            battery=min(battery, 255),
+            control=thpos if heading is None else _thpos(heading, p.angle_conv_rad),
+            flags=(0x0001 if self.motors_enabled else 0) | (0x001E if self.sonar_on else 0),
+            sonars=sonars,
+            grip_state=0,
+            anport=0,
+            analog=0,
+            digin=0xFF,
+            digout=0xFF,
+            battery_x10=battery,
+            charge_state=0,
+            rotvel_x10=int(round(math.degrees(d.w) * 10)),
+            fault_flags=0,
+            latvel=0,
+            temperature=-127,
+            soc=0,
+        )
+
+    def _emit(self, packet: bytes) -> None:
+        now = self._t
+        if self.state is State.OFF or self.faults.link_down(now - self.t0):
+            return
+        data = self.faults.outbound(packet)
+        if self.faults.faults.latency_s > 0:
+            self._tx.put(now + self.faults.faults.latency_s, data)
+        else:
+            self._write(data)
+
+    def _write(self, data: bytes) -> None:
+        if self._send is not None and data:
+            self._send(data)
+
+
+def _thpos(theta: float, angle_conv: float) -> int:
+    """THPOS in [-2048, 2047] (MobileSim's range)."""
+    return (int(round(theta / angle_conv)) + 2048) % 4096 - 2048
+
+
+def _int32(value: int) -> int:
+    return (value + 2**31) % 2**32 - 2**31

@@ -1,0 +1,141 @@
+"""The drive under the firmware: setpoints -> ramped (v, omega) -> wheels -> true pose and odometry.
+
+A unicycle integrated in substeps finer than the SIP cycle. The wheels' measured travel (encoder
+noise) drives the odometry, their ground travel (slip) drives the true pose, so the two diverge the
+way a real robot's do. Deterministic for a given numpy Generator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from drivers.params import RobotParams
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """Current speed and acceleration limits, in the firmware's units (mm/s, mm/s^2, deg/s, deg/s^2)."""
+
+    trans_vel_max: float
+    rot_vel_max: float
+    trans_accel: float
+    trans_decel: float
+    rot_accel: float
+    rot_decel: float
+
+    def with_(self, **changes: float) -> "MotionLimits":
+        return replace(self, **changes)
+
+
+@dataclass
+class Setpoint:
+    """What the host asked for: translational speed and either a rotational speed or a heading."""
+
+    v: float = 0.0  # mm/s
+    w: float = 0.0  # rad/s, used when heading is None
+    heading: float | None = None  # rad in the odometric frame (HEAD / DHEAD)
+    wheels: bool = False  # set by VEL2 (independent wheels); VEL/RVEL switch back
+
+    @property
+    def idle(self) -> bool:
+        return self.v == 0.0 and self.w == 0.0 and self.heading is None
+
+
+@dataclass
+class Pose:
+    x: float = 0.0
+    y: float = 0.0
+    theta: float = 0.0
+
+    def step(self, ds: float, dth: float) -> None:
+        """Advance along an arc of length ds turning by dth (midpoint rule)."""
+        mid = self.theta + dth / 2.0
+        self.x += ds * math.cos(mid)
+        self.y += ds * math.sin(mid)
+        self.theta = wrap_angle(self.theta + dth)
+
+
+def wrap_angle(a: float) -> float:
+    """An angle in [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _ramp(current: float, target: float, accel: float, decel: float, dt: float) -> float:
+    """Move `current` toward `target`: `accel` while speeding up, `decel` while slowing or reversing."""
+    speeding_up = current * target > 0 and abs(target) > abs(current) or current == 0.0
+    rate = accel if speeding_up else decel
+    step = rate * dt
+    if abs(target - current) <= step:
+        return target
+    return current + math.copysign(step, target - current)
+
+
+class Drive:
+    """Differential drive of one robot: actual (v, w), the true pose, the odometry, encoder travel."""
+
+    def __init__(self, params: RobotParams, rng: np.random.Generator, *, substep_s: float = 0.01,
+                 encoder_noise: float = 0.0, slip: float = 0.0) -> None:
+        self.params = params
+        self.rng = rng
+        self.substep_s = substep_s
+        self.encoder_noise = encoder_noise
+        self.slip = slip
+        self.v = 0.0  # mm/s, actual
+        self.w = 0.0  # rad/s, actual
+        self.true_pose = Pose()  # metres, radians, in the start frame
+        self.odometry = Pose()  # millimetres, radians, as the firmware integrates it
+        self.wheel_travel = [0.0, 0.0]  # left, right measured travel in mm (encoder packets)
+
+    @property
+    def moving(self) -> bool:
+        return self.v != 0.0 or self.w != 0.0
+
+    def reset_odometry(self) -> None:
+        """SETO / a fresh boot: odometry back to (0, 0, 0); the true pose is where the robot is."""
+        self.odometry = Pose()
+        self.wheel_travel = [0.0, 0.0]
+
+    def halt(self) -> None:
+        """Power gone: the wheels stop where they are."""
+        self.v = self.w = 0.0
+
+    def target(self, sp: Setpoint, lim: MotionLimits) -> tuple[float, float]:
+        """(v, w) the servo aims at now: speeds clamped to the limits; a heading servoed to stop on it."""
+        v = max(-lim.trans_vel_max, min(lim.trans_vel_max, sp.v))
+        w_max = math.radians(lim.rot_vel_max)
+        if sp.heading is None:
+            return v, max(-w_max, min(w_max, sp.w))
+        err = wrap_angle(sp.heading - self.odometry.theta)
+        w = math.copysign(min(w_max, math.sqrt(2.0 * math.radians(lim.rot_decel) * abs(err))), err)
+        return v, w if abs(err) > 1e-4 else 0.0
+
+    def advance(self, dt: float, sp: Setpoint, lim: MotionLimits) -> None:
+        """Integrate `dt` seconds toward the setpoint under the limits (an idle robot costs nothing)."""
+        while dt > 1e-12:
+            if sp.idle and not self.moving:
+                return
+            h = min(self.substep_s, dt)
+            dt -= h
+            vt, wt = self.target(sp, lim)
+            self.v = _ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h)
+            self.w = _ramp(self.w, wt, math.radians(lim.rot_accel), math.radians(lim.rot_decel), h)
+            self._move(h)
+
+    def _move(self, h: float) -> None:
+        left, right = self.params.wheels_from_unicycle(self.v, self.w)
+        dl, dr = left * h, right * h
+        ml, mr, gl, gr = dl, dr, dl, dr
+        if self.encoder_noise:
+            nl, nr = self.rng.normal(0.0, self.encoder_noise, 2)
+            ml, mr = dl * (1.0 + nl), dr * (1.0 + nr)
+        if self.slip:
+            sl, sr = self.rng.normal(0.0, self.slip, 2)
+            gl, gr = dl * (1.0 + sl), dr * (1.0 + sr)
+        half = self.params.diff_conv / 2.0  # rad per mm of wheel difference
+        self.odometry.step((ml + mr) / 2.0, (mr - ml) * half)
+        self.true_pose.step((gl + gr) / 2000.0, (gr - gl) * half)
+        self.wheel_travel[0] += ml
+        self.wheel_travel[1] += mr

@@ -1,0 +1,107 @@
+"""What makes emulated robots run in time: a `SimClock` listener, or one wall-clock ticker thread.
+
+The ticker keeps a heap of each robot's next deadline (its next SIP slot, delayed bytes, a fault) and
+sleeps until the earliest, so one thread serves many robots and a SIP leaves close to its slot.
+Kinematics and the watchdog are integrated lazily to exact times, so they need no ticks of their own.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import threading
+from typing import TYPE_CHECKING
+
+from drivers.clock import Clock
+
+if TYPE_CHECKING:
+    from mock_robot.firmware import Firmware
+
+
+class WallTicker:
+    """One daemon thread that calls `firmware.tick(now)` at each robot's next deadline."""
+
+    def __init__(self, clock: Clock, max_sleep_s: float = 0.05) -> None:
+        self.clock = clock
+        self.max_sleep_s = max_sleep_s
+        self._cond = threading.Condition()
+        self._heap: list[tuple[float, int, Firmware]] = []
+        self._due: dict[int, float] = {}  # id(firmware) -> the deadline its live heap entry holds
+        self._robots: dict[int, Firmware] = {}
+        self._seq = itertools.count()
+        self._thread: threading.Thread | None = None
+
+    def add(self, fw: Firmware) -> None:
+        fw.on_deadline = self.schedule
+        with self._cond:
+            self._robots[id(fw)] = fw
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._run, name="p3dx-mock-ticker", daemon=True)
+                self._thread.start()
+        self.schedule(fw, fw.next_deadline())
+
+    def remove(self, fw: Firmware) -> None:
+        fw.on_deadline = None
+        with self._cond:
+            self._robots.pop(id(fw), None)
+            self._due.pop(id(fw), None)
+
+    def schedule(self, fw: Firmware, deadline: float) -> None:
+        """(Re)schedule a robot whose deadline moved earlier; stale heap entries are skipped later."""
+        if math.isinf(deadline):
+            return
+        with self._cond:
+            if id(fw) not in self._robots or self._due.get(id(fw), math.inf) <= deadline:
+                return
+            self._due[id(fw)] = deadline
+            heapq.heappush(self._heap, (deadline, next(self._seq), fw))
+            self._cond.notify()
+
+    def _run(self) -> None:
+        while True:
+            due: list[Firmware] = []
+            with self._cond:
+                if not self._robots:
+                    self._thread = None
+                    return
+                now = self.clock.now()
+                while self._heap and self._heap[0][0] <= now:
+                    deadline, _, fw = heapq.heappop(self._heap)
+                    if self._due.get(id(fw)) == deadline:
+                        del self._due[id(fw)]
+                        due.append(fw)
+                if not due:
+                    wait = self._heap[0][0] - now if self._heap else self.max_sleep_s
+                    self._cond.wait(min(wait, self.max_sleep_s))
+                    continue
+            for fw in due:
+                fw.tick(self.clock.now())
+                self.schedule(fw, fw.next_deadline())
+
+
+_tickers: dict[int, WallTicker] = {}
+_tickers_lock = threading.Lock()
+
+
+def attach(fw: Firmware) -> None:
+    """Make `fw` run on its clock: a listener of a simulated clock, else the wall ticker of that clock."""
+    clock = fw.clock
+    if getattr(clock, "simulated", False):
+        clock.add_listener(fw.tick)  # type: ignore[attr-defined]
+        return
+    with _tickers_lock:
+        ticker = _tickers.setdefault(id(clock), WallTicker(clock))
+    ticker.add(fw)
+
+
+def detach(fw: Firmware) -> None:
+    clock = fw.clock
+    if getattr(clock, "simulated", False):
+        clock.remove_listener(fw.tick)  # type: ignore[attr-defined]
+        return
+    with _tickers_lock:
+        ticker = _tickers.get(id(clock))
+    if ticker is not None:
+        ticker.remove(fw)
+
