@@ -17,6 +17,7 @@ opens such files too (`mcap recover` rewrites one with an index).
 from __future__ import annotations
 
 import csv
+from collections import deque
 import json
 import math
 import os
@@ -132,7 +133,7 @@ class RunStats:
         self.by_phase: dict[str, ErrorStats] = {}
         self.overall = ErrorStats()
         self.settled = ErrorStats()
-        self.recent: list[float] = []
+        self.recent: deque[float] = deque(maxlen=LAST_STEPS)
         self.links = {name: LinkStats() for name in robot_names}
         self.last: TickSnapshot | None = None
         self.min_separation = math.inf
@@ -149,7 +150,7 @@ class RunStats:
         self.by_phase.setdefault(tick.phase, ErrorStats()).add(error)
         if tick.step > SETTLED_AFTER_STEP:
             self.settled.add(error)
-        self.recent = [*self.recent[-(LAST_STEPS - 1):], error]
+        self.recent.append(error)
 
     def summary(self) -> dict[str, Any]:
         last = self.last
@@ -236,7 +237,10 @@ class RunRecorder:
             self.write_summary()
 
     def event(self, t: float, kind: str, message: str) -> None:
-        """One line in events.log (and on /events in the MCAP): run time, wall time, kind, message."""
+        """One line in events.log (and on /events in the MCAP): wall time, run time, kind, message.
+
+        Kinds the Foxglove log panel colours: fault/error (error), stop/stale/safety (warning), others info.
+        Events after `finish` are dropped."""
         if self.finished:
             return
         message = " ".join(str(message).split())

@@ -205,7 +205,8 @@ def test_finish_is_idempotent_and_runs_after_an_exception(tmp_path: Path) -> Non
     assert recorder.summary["stop_reason"] == "error: ZeroDivisionError: division by zero"
     assert recorder.finish("again") is recorder.summary
     assert (tmp_path / EVENTS_LOG).read_text().count(" stop ") == 1
-    assert len(list(make_reader(open(tmp_path / RUN_MCAP, "rb")).iter_messages())) == 7
+    with open(tmp_path / RUN_MCAP, "rb") as f:
+        assert len(list(make_reader(f).iter_messages())) == 7
     with pytest.raises(RuntimeError):
         recorder.record(synthetic_tick(2))
 
