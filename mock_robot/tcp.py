@@ -1,0 +1,193 @@
+"""TCP transport: one listening port per robot, one client at a time (MobileSim's 8101, 8102, ...).
+
+A second client while one is connected (or while a disconnect fault holds the link down) is accepted
+and closed at once, so it sees EOF immediately instead of hanging in the backlog. CLOSE from the host,
+or a disconnect fault, closes the client's socket; the robot then waits for the next client.
+"""
+
+from __future__ import annotations
+
+import errno
+import socket
+import threading
+from typing import Iterable, Sequence
+
+from drivers.errors import LinkError
+from mock_robot.firmware import Firmware
+
+
+def listen(host: str, port: int, what: str = "robot") -> socket.socket:
+    """A listening socket, or one clear LinkError line (port in use, bad address)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+        sock.listen(4)
+    except OSError as exc:
+        sock.close()
+        why = "port in use" if exc.errno == errno.EADDRINUSE else exc.strerror or str(exc)
+        raise LinkError(f"cannot listen for {what} on {host}:{port}: {why}") from None
+    return sock
+
+
+class TcpRobotServer:
+    """Serves one `Firmware` on a TCP port; `port` 0 picks a free one (read it back from `.port`)."""
+
+    def __init__(self, firmware: Firmware, host: str = "127.0.0.1", port: int = 0) -> None:
+        self.firmware = firmware
+        self.host = host
+        self._requested_port = port
+        self._listener: socket.socket | None = None
+        self._client: socket.socket | None = None
+        self._lock = threading.Lock()
+        self._threads: list[threading.Thread] = []
+        self._running = False
+        self.clients_served = 0
+        self.clients_refused = 0
+
+    @property
+    def port(self) -> int:
+        if self._listener is None:
+            raise LinkError("the robot server is not started")
+        return int(self._listener.getsockname()[1])
+
+    @property
+    def url(self) -> str:
+        """The pyserial URL a host opens: socket://HOST:PORT."""
+        return f"socket://{self.host}:{self.port}"
+
+    def start(self) -> "TcpRobotServer":
+        self._listener = listen(self.host, self._requested_port, self.firmware.settings.name)
+        self._listener.settimeout(0.1)
+        self._running = True
+        self._spawn(self._accept_loop, "accept")
+        self.firmware.start()
+        return self
+
+    def stop(self) -> None:
+        self._running = False
+        self.hang_up()
+        for t in self._threads:
+            if t is not threading.current_thread():
+                t.join(timeout=2.0)
+        self._threads.clear()
+        if self._listener is not None:
+            self._listener.close()
+        self.firmware.stop()
+
+    def __enter__(self) -> "TcpRobotServer":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def hang_up(self) -> None:
+        """Close the current client's socket (CLOSE, a disconnect fault, or stop)."""
+        with self._lock:
+            client = self._client
+        if client is not None:
+            try:
+                client.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+    def _spawn(self, target, what: str, *args: object) -> None:
+        t = threading.Thread(target=target, args=args, daemon=True,
+                             name=f"p3dx-mock-{self.firmware.settings.name}-{what}")
+        self._threads = [x for x in self._threads if x.is_alive()]
+        self._threads.append(t)
+        t.start()
+
+    def _accept_loop(self) -> None:
+        assert self._listener is not None
+        while self._running:
+            try:
+                conn, _ = self._listener.accept()
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            with self._lock:
+                busy = self._client is not None or not self.firmware_link_up()
+                if not busy:
+                    self._client = conn
+            if busy:
+                self.clients_refused += 1
+                conn.close()
+                continue
+            self.clients_served += 1
+            self._spawn(self._serve, "client", conn)
+
+    def firmware_link_up(self) -> bool:
+        fw = self.firmware
+        return not fw.faults.link_down(fw.clock.now() - fw.t0)
+
+    def _serve(self, conn: socket.socket) -> None:
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.settimeout(None)
+        self.firmware.attach(lambda data: self._send(conn, data), self.hang_up)
+        try:
+            while self._running:
+                try:
+                    data = conn.recv(4096)
+                except OSError:
+                    break
+                if not data:
+                    break
+                self.firmware.receive(data)
+        finally:
+            self.firmware.detach()
+            self.firmware.link_closed()
+            with self._lock:
+                self._client = None
+            conn.close()
+
+    def _send(self, conn: socket.socket, data: bytes) -> None:
+        try:
+            conn.sendall(data)  # one packet, one write (ARIA drops packets split by >100 ms)
+        except OSError:
+            self.hang_up()
+
+
+class Fleet:
+    """N robots on consecutive ports from `port` (0: each picks a free one), started together."""
+
+    def __init__(self, firmwares: Sequence[Firmware], host: str = "127.0.0.1", port: int = 0) -> None:
+        self.servers = [TcpRobotServer(fw, host, port + i if port else 0) for i, fw in enumerate(firmwares)]
+
+    @property
+    def firmwares(self) -> list[Firmware]:
+        return [s.firmware for s in self.servers]
+
+    @property
+    def urls(self) -> list[str]:
+        return [s.url for s in self.servers]
+
+    @property
+    def ports(self) -> list[int]:
+        return [s.port for s in self.servers]
+
+    def start(self) -> "Fleet":
+        started: list[TcpRobotServer] = []
+        try:
+            for server in self.servers:
+                started.append(server.start())
+        except LinkError:
+            _stop_all(started)
+            raise
+        return self
+
+    def stop(self) -> None:
+        _stop_all(self.servers)
+
+    def __enter__(self) -> "Fleet":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _stop_all(servers: Iterable[TcpRobotServer]) -> None:
+    for server in servers:
+        if server._listener is not None:
+            server.stop()

@@ -1,0 +1,108 @@
+"""Helpers for tests that talk to an emulated robot as a host would, with raw bytes.
+
+`ARIA_CONNECT` is ARIA's connect sequence as captured on the wire (§2.3, §10); `Recorder` collects
+what a firmware sends, decoded by the shared codec.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+from drivers.clock import SimClock
+from drivers.sip import Command, Packet, PacketReader, encode_command
+from mock_robot.faults import Faults
+from mock_robot.firmware import Firmware
+from mock_robot.settings import RobotSettings
+
+ARIA_CONNECT_SERIAL_PREFIX = b"WMS2\r"  # ARIA's radio-modem string, serial links only
+
+# (what, bytes) in the order AriaCoda sends them; OPEN and CLOSE carry int 1 as ARIA sends them
+ARIA_SYNC: list[tuple[str, bytes]] = [
+    ("SYNC0", encode_command(0)),
+    ("SYNC1", encode_command(1)),
+    ("SYNC2", encode_command(2)),
+]
+ARIA_OPEN: list[tuple[str, bytes]] = [
+    ("OPEN", encode_command(Command.OPEN, 1)),
+    ("CONFIG", encode_command(Command.CONFIG, 1)),
+    ("BATTERYINFO", encode_command(Command.BATTERYINFO, 1)),
+    ("SETV", encode_command(Command.SETV, 1500)),
+    ("SETA", encode_command(Command.SETA, 300)),
+    ("SETA-", encode_command(Command.SETA, -300)),
+    ("SETRV", encode_command(Command.SETRV, 100)),
+    ("SETRA", encode_command(Command.SETRA, 100)),
+    ("SETRA-", encode_command(Command.SETRA, -100)),
+]
+ARIA_DRIVE: list[tuple[str, bytes]] = [
+    ("ENABLE", encode_command(Command.ENABLE, 1)),
+    ("VEL", encode_command(Command.VEL, 250)),
+    ("PULSE", encode_command(Command.PULSE)),
+]
+ARIA_DISCONNECT: list[tuple[str, bytes]] = [
+    ("ENABLE0", encode_command(Command.ENABLE, 0)),
+    ("CLOSE", encode_command(Command.CLOSE, 1)),
+]
+
+
+@dataclass
+class Recorder:
+    """A `send` callback that keeps every packet the robot sent, in order (thread-safe)."""
+
+    def __post_init__(self) -> None:
+        self.reader = PacketReader()
+        self.packets: list[Packet] = []
+        self.raw = bytearray()
+        self._lock = threading.Lock()
+
+    def __call__(self, data: bytes) -> None:
+        with self._lock:
+            self.raw += data
+            self.packets += self.reader.feed(data)
+
+    def ids(self) -> list[int]:
+        with self._lock:
+            return [p.id for p in self.packets]
+
+    def take(self) -> list[Packet]:
+        with self._lock:
+            out, self.packets = self.packets, []
+            return out
+
+
+@dataclass
+class SimRobot:
+    """A firmware on a fresh `SimClock` with a `Recorder` attached: no threads, no sockets."""
+
+    firmware: Firmware
+    clock: SimClock
+    sent: Recorder
+
+    def send(self, *packets: bytes) -> None:
+        for p in packets:
+            self.firmware.receive(p)
+
+    def command(self, number: int, arg: int | None = None) -> None:
+        self.firmware.receive(encode_command(number, arg))
+
+    def run(self, seconds: float, step: float = 0.1, pulse: bool = False) -> None:
+        """Advance simulated time in steps, optionally PULSEing each step (a live host)."""
+        for _ in range(int(round(seconds / step))):
+            if pulse:
+                self.command(Command.PULSE)
+            self.clock.advance(step)
+
+    def connect(self, enable: bool = True) -> None:
+        """ARIA's handshake, OPEN and limit pushes, then ENABLE 1; the recorder is emptied."""
+        for _, data in ARIA_SYNC + ARIA_OPEN + (ARIA_DRIVE[:1] if enable else []):
+            self.send(data)
+        self.sent.take()
+
+
+def sim_robot(settings: RobotSettings | None = None, faults: Faults | None = None) -> SimRobot:
+    clock = SimClock()
+    fw = Firmware(settings or RobotSettings(), clock, faults or Faults())
+    rec = Recorder()
+    fw.attach(rec)
+    fw.start()
+    return SimRobot(fw, clock, rec)
