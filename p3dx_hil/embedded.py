@@ -1,0 +1,94 @@
+"""Emulated robots a run starts itself (`port: embedded`), so the experiment needs no hardware.
+
+In lock-step (`SimClock`) each robot is an in-process `p3dxsim://` link stepped by the clock; in real
+time each is a TCP server on a free loopback port, so the driver talks to it through real sockets.
+The emulated robot's odometry starts at its firmware origin; the run's world frame places it at the
+configured start pose (the driver's odometry does that), and `true_world_pose` maps the emulator's
+true pose the same way, for tests that compare estimate and truth.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from drivers.clock import Clock
+from mock_robot import inprocess
+from mock_robot.firmware import Firmware
+from mock_robot.settings import RobotSettings
+from mock_robot.tcp import TcpRobotServer
+from p3dx_hil.runconfig import RobotConfig, RunConfig
+
+_run_ids = itertools.count(1)
+
+
+@dataclass
+class EmbeddedRobot:
+    config: RobotConfig
+    firmware: Firmware
+    url: str
+    server: Any = None
+
+    def true_world_pose(self) -> tuple[float, float, float]:
+        x, y, th = self.firmware.true_pose
+        sx, sy, sth = self.config.start_pose
+        c, s = math.cos(sth), math.sin(sth)
+        return sx + c * x - s * y, sy + s * x + c * y, sth + th
+
+
+@dataclass
+class EmbeddedFleet:
+    """The embedded robots of one run, by robot name; `stop()` takes them all down."""
+
+    robots: dict[str, EmbeddedRobot] = field(default_factory=dict)
+
+    def url(self, name: str) -> str:
+        return self.robots[name].url
+
+    def stop(self) -> None:
+        for robot in self.robots.values():
+            if robot.server is not None:
+                robot.server.stop()
+            else:
+                inprocess.unregister(robot.url.split("://", 1)[1])
+
+    def __enter__(self) -> "EmbeddedFleet":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def start_embedded(config: RunConfig, clock: Clock, faults: dict[str, Any] | None = None) -> EmbeddedFleet:
+    """Start an emulator for every `embedded` robot of the config, on `clock`."""
+    fleet = EmbeddedFleet()
+    run_id = next(_run_ids)
+    emu = config.emulator
+    try:
+        for i, rc in enumerate(config.robots):
+            if not rc.embedded:
+                continue
+            settings = RobotSettings(
+                name=f"Emulated-{rc.name}",
+                subclass=rc.subtype or "p3dx",
+                serial=f"EMU{i:04d}",
+                encoder_noise=emu.encoder_noise_std,
+                slip=emu.slip,
+                seed=emu.seed * 1000 + i,
+            )
+            kwargs = {"faults": faults[rc.name]} if faults and rc.name in faults else {}
+            firmware = Firmware(settings, clock, **kwargs)
+            if clock.simulated:
+                name = f"run{run_id}-{rc.name}"
+                inprocess.register(name, firmware)
+                fleet.robots[rc.name] = EmbeddedRobot(rc, firmware, f"p3dxsim://{name}")
+            else:
+                server = TcpRobotServer(firmware, host="127.0.0.1", port=0)
+                server.start()
+                fleet.robots[rc.name] = EmbeddedRobot(rc, firmware, server.url, server)
+    except BaseException:
+        fleet.stop()
+        raise
+    return fleet
