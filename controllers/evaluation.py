@@ -56,3 +56,18 @@ def scenario_comparison(
 def stabilises(scenario: Scenario, gain: Array, dt: float) -> bool:
     """True if the shared gain is stable on every frozen graph, in continuous time and sampled at `dt`."""
     return all(error_system(scenario, g).is_stable(gain, d) for g in GRAPHS for d in (None, dt))
+
+
+def cost_report(scenario: Scenario, gain: Array, initial_gain: Array, dt: float, **cost_weights: float) -> dict[str, float]:
+    """Cost ratios of `gain` to LQR and to `initial_gain`, and of the best shared gain, on both frozen graphs,
+    in continuous time and sampled at `dt` (keys like `formation_continuous_to_lqr`)."""
+    report: dict[str, float] = {}
+    for graph in GRAPHS:
+        for label, step in (("continuous", None), ("sampled", dt)):
+            comparison = scenario_comparison(scenario, graph, step, **cost_weights)
+            ratio, initial = comparison.ratio(gain), comparison.ratio(initial_gain)
+            report[f"{graph}_{label}_to_lqr"] = ratio
+            report[f"{graph}_{label}_initial_to_lqr"] = initial
+            report[f"{graph}_{label}_to_initial"] = ratio / initial
+            report[f"{graph}_{label}_best_shared_to_lqr"] = comparison.best_shared_gain()[2]
+    return report

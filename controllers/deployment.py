@@ -1,0 +1,189 @@
+"""Eq. 22 on unicycles: the learned shared policy drives the point `l` ahead of each robot's axle.
+
+A P3-DX is a unicycle `(x, y, theta)` commanded in `(v, omega)`. The point `l` ahead of its axle centre,
+`q = (x, y) + l (cos theta, sin theta)`, has velocity `p = R(theta) [v; l omega]`, which eq. 22 inverts
+exactly for `l > 0`; so the formation errors `e_i` are formed from these points, never from the axles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from controllers.formation import Formation, local_errors
+from controllers.graph import Array, effective_pinning, range_adjacency
+from controllers.reference import LineThenCircle, Reference
+
+V_MAX = 0.4  # m/s, the P3-DX limits modelled by `simulate_deployment` (the real clamp is the driver's)
+OMEGA_MAX = 0.4  # rad/s
+SETTLE_STEP = 200
+# Look-ahead of the controlled point. Measured on the 2-robot run with the learned gain (noisy odometry):
+# circle spacing RMS 0.9 / 0.45 / 0.7 cm for l = 0.25 / 0.3 / 0.35 m (2.0 cm at the usual 0.15 m).
+DEFAULT_LOOKAHEAD = 0.3  # the runner judges the spacing from this step on
+
+
+@dataclass(frozen=True)
+class Policy:
+    """The shared policy `u = -k_q e_q - k_p e_p (+ a0)`.
+
+    `feedforward` adds the reference acceleration `a0(t)` to every robot's action. It leaves the error
+    dynamics and so the LQR cost ratio unchanged, and removes the forcing of the error system by `a0`.
+    Off by default: on the 2-robot run the spacing error left after step 200 is the learned gain's slowly
+    decaying start transient, not `a0`, and measured with the default look-ahead it is smaller without.
+    """
+
+    k_q: float
+    k_p: float
+    feedforward: bool = False
+
+    def actions(self, errors: Array, a0: Array) -> Array:
+        u = -self.k_q * errors[:, :2] - self.k_p * errors[:, 2:]
+        return u + a0 if self.feedforward else u
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """One tick's output: UNCLAMPED `(v, omega)` per robot (non-finite stays non-finite) and what led to it."""
+
+    v: Array  # (N,)
+    omega: Array  # (N,)
+    errors: Array  # (N, 4) local errors (e_qx, e_qy, e_px, e_py) of the controlled points
+    adjacency: Array  # (N, N)
+    reference: tuple[Array, Array]  # (q0, p0) at t
+
+
+def controlled_points(poses: Array, velocities: Array, lookahead: float) -> tuple[Array, Array]:
+    """Positions and velocities (N, 2) of the points `lookahead` ahead of the axles."""
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    v, w = velocities[:, 0], velocities[:, 1] * lookahead
+    q = poses[:, :2] + lookahead * np.stack([c, s], axis=1)
+    p = np.stack([v * c - w * s, v * s + w * c], axis=1)
+    return q, p
+
+
+def unicycle_commands(p_cmd: Array, theta: Array, lookahead: float) -> tuple[Array, Array]:
+    """Eq. 22: `v = p_x cos + p_y sin`, `omega = (-p_x sin + p_y cos) / l`."""
+    c, s = np.cos(theta), np.sin(theta)
+    return p_cmd[:, 0] * c + p_cmd[:, 1] * s, (-p_cmd[:, 0] * s + p_cmd[:, 1] * c) / lookahead
+
+
+class FormationController:
+    """The deployed controller of every robot: range graph, local errors, shared policy, eq. 22.
+
+    Stateless between ticks: each `step` uses only its arguments (poses and velocities of the robots,
+    typically filtered odometry in the world frame) and the time since the start of the run.
+    """
+
+    def __init__(
+        self, formation: Formation, reference: Reference, policy: Policy, lookahead: float = DEFAULT_LOOKAHEAD, dt: float = 0.1
+    ) -> None:
+        if not lookahead > 0:
+            raise ValueError(f"look-ahead must be > 0 m, got {lookahead!r}")
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0 s, got {dt!r}")
+        self.formation, self.reference, self.policy = formation, reference, policy
+        self.lookahead, self.dt = float(lookahead), float(dt)
+
+    def step(self, t: float, poses: Array, velocities: Array) -> ControlStep:
+        poses, velocities = np.asarray(poses, dtype=float), np.asarray(velocities, dtype=float)
+        q, p = controlled_points(poses, velocities, self.lookahead)
+        q0, p0, a0 = self.reference.at(t)
+        adjacency = range_adjacency(q, self.formation.comm_range)
+        pinning = effective_pinning(adjacency, self.formation.pinning_array)
+        errors = local_errors(q, p, self.formation.offset_array, adjacency, pinning, q0, p0)
+        p_cmd = p + self.policy.actions(errors, a0) * self.dt
+        v, omega = unicycle_commands(p_cmd, poses[:, 2], self.lookahead)
+        return ControlStep(v=v, omega=omega, errors=errors, adjacency=adjacency, reference=(q0, p0))
+
+
+def unicycle_move(poses: Array, v: Array, omega: Array, dt: float) -> Array:
+    """Exact unicycle motion over `dt` at constant `(v, omega)` (arcs; straight lines when omega ~ 0)."""
+    theta = poses[:, 2]
+    turn = omega * dt
+    straight = np.abs(turn) < 1e-9
+    safe = np.where(straight, 1.0, omega)
+    sin_term = np.where(straight, np.cos(theta) * dt, (np.sin(theta + turn) - np.sin(theta)) / safe)
+    cos_term = np.where(straight, np.sin(theta) * dt, (np.cos(theta) - np.cos(theta + turn)) / safe)
+    return np.stack([poses[:, 0] + v * sin_term, poses[:, 1] + v * cos_term, theta + turn], axis=1)
+
+
+@dataclass(frozen=True)
+class SpacingStats:
+    rms: float
+    max: float
+
+
+@dataclass(frozen=True)
+class DeploymentResult:
+    times: Array  # (T+1,)
+    poses: Array  # (T+1, N, 3) true axle poses
+    commands: Array  # (T, N, 2) applied (saturated) (v, omega)
+    errors: Array  # (T, N, 4)
+    reference: Array  # (T+1, 2) q0
+    separation_error: Array  # (T+1,) |q_1 - q_2| - |offset_1 - offset_2| of the first two robots' axles
+    phases: dict[str, SpacingStats] = field(default_factory=dict)  # "straight", "circle", "after_settle", ...
+
+
+def simulate_deployment(
+    controller: FormationController,
+    start_poses: Array,
+    steps: int = 500,
+    v_max: float = V_MAX,
+    omega_max: float = OMEGA_MAX,
+    velocity_noise: tuple[float, float] = (0.0, 0.0),
+    pose_noise: tuple[float, float] = (0.0, 0.0),
+    seed: int = 0,
+) -> DeploymentResult:
+    """Run `controller` on N unicycles at its `dt` from rest at `start_poses` (N, 3).
+
+    `|v| <= v_max`, `|omega| <= omega_max` is a MODEL of the robot's limits, not the project's safety
+    clamp. The controller sees the true state plus optional Gaussian noise (std of (v, omega) and of
+    (position, heading)), a stand-in for filtered encoder odometry.
+    """
+    rng = np.random.default_rng(seed)
+    poses = np.asarray(start_poses, dtype=float).copy()
+    n, dt = poses.shape[0], controller.dt
+    velocities = np.zeros((n, 2))
+    limits = np.array([v_max, omega_max])
+    history_poses, commands, errors = [poses], [], []
+    for k in range(steps):
+        seen_poses = poses + rng.normal(0.0, 1.0, (n, 3)) * [pose_noise[0], pose_noise[0], pose_noise[1]]
+        seen_vel = velocities + rng.normal(0.0, 1.0, (n, 2)) * velocity_noise
+        out = controller.step(k * dt, seen_poses, seen_vel)
+        velocities = np.clip(np.stack([out.v, out.omega], axis=1), -limits, limits)
+        poses = unicycle_move(poses, velocities[:, 0], velocities[:, 1], dt)
+        history_poses.append(poses)
+        commands.append(velocities)
+        errors.append(out.errors)
+    times = dt * np.arange(steps + 1)
+    all_poses = np.array(history_poses)
+    offsets = controller.formation.offset_array
+    gap = np.linalg.norm(all_poses[:, 0, :2] - all_poses[:, 1, :2], axis=1) if n > 1 else np.zeros(steps + 1)
+    desired = float(np.linalg.norm(offsets[0] - offsets[1])) if n > 1 else 0.0
+    separation = gap - desired
+    return DeploymentResult(
+        times=times,
+        poses=all_poses,
+        commands=np.array(commands),
+        errors=np.array(errors),
+        reference=controller.reference.at(times)[0],
+        separation_error=separation,
+        phases=_phase_stats(separation, controller.reference, dt, steps),
+    )
+
+
+def _phase_stats(separation: Array, reference: Reference, dt: float, steps: int) -> dict[str, SpacingStats]:
+    """Spacing statistics after the settling step, and on the straight part and the circle of a LineThenCircle."""
+    windows = {"after_settle": (SETTLE_STEP, steps + 1), "last_150": (max(steps + 1 - 150, 0), steps + 1)}
+    if isinstance(reference, LineThenCircle):
+        turn = int(round(reference.turn_time / dt))
+        windows["straight"] = (SETTLE_STEP, turn)
+        windows["circle"] = (turn, steps + 1)
+    stats = {}
+    for name, (lo, hi) in windows.items():
+        part = separation[lo:hi]
+        if part.size:
+            stats[name] = SpacingStats(rms=float(np.sqrt(np.mean(part**2))), max=float(np.max(np.abs(part))))
+    return stats

@@ -1,0 +1,146 @@
+"""`p3dx-hil train [CONFIG]`: train the consensus actor-critic in simulation, write weights, metadata and a figure.
+
+With no CONFIG it trains the default 2-robot scenario (`two_robot_1m`) with the recipe's settings.
+Writes `<out>/<name>.npz`, `<name>.json` (loadable by `controllers.pretrained.load_pretrained`) and `<name>.png`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.actor_critic import BASES
+from controllers.errors import TrainingConfigError
+from controllers.graph import WEIGHTINGS
+from controllers.pretrained import metadata_for, weight_arrays
+from controllers.scenarios import SCENARIOS
+from controllers.training import EpisodeSummary, TrainingConfig, TrainingResult, train
+from p3dx_hil.configfile import ConfigError, Section, load_yaml
+
+DEFAULT_SOURCE = "(built-in defaults)"
+
+
+def configure(parser: argparse.ArgumentParser, name: str = "train") -> None:
+    parser.add_argument("config", nargs="?", metavar="CONFIG", help="training YAML (default: the 2-robot scenario)")
+    parser.add_argument("--out", type=Path, default=Path("trained"), help="directory for the weights (default: ./trained)")
+    parser.add_argument("--name", help="file name stem (default: the scenario's name)")
+    parser.add_argument("--seed", type=int, help="override the config's seed")
+    parser.add_argument("--episodes", type=int, help="override the config's number of episodes")
+
+
+def read_config(path: str | Path) -> TrainingConfig:
+    """A TrainingConfig from YAML; every problem is one `ConfigError` naming the file and key."""
+    source = str(path)
+    top = Section(load_yaml(path), source)
+    defaults = TrainingConfig()
+    values: dict[str, Any] = {
+        "scenario": top.string("scenario", defaults.scenario, choices=sorted(SCENARIOS)),
+        "seed": top.integer("seed", defaults.seed, lo=0),
+        "episodes": top.integer("episodes", defaults.episodes, lo=1),
+        "steps": top.integer("steps", lo=1) if top.has("steps") and top.raw("steps") is not None else None,
+        "basis": top.string("basis", defaults.basis, choices=sorted(BASES)),
+        "weighting": top.string("weighting", defaults.weighting, choices=sorted(WEIGHTINGS)),
+        "initial_weights": top.vector("initial_weights", 3, list(defaults.initial_weights)),
+        "stop_window": top.integer("stop_window", defaults.stop_window, lo=1),
+    }
+    for key in ("dt", "critic_rate", "actor_rate", "actor_pull", "q_weight", "r_self"):
+        values[key] = top.number(key, getattr(defaults, key), lo=0, lo_open=True)
+    for key in ("rate_decay", "excitation_amplitude", "r_neighbour", "start_spread", "start_speed",
+                "start_heading", "collision_distance", "stop_tolerance"):
+        values[key] = top.number(key, getattr(defaults, key), lo=0)
+    freqs = top.raw("excitation_frequencies", list(defaults.excitation_frequencies))
+    if (not isinstance(freqs, list) or not freqs
+            or not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 for w in freqs)):
+        raise top.error("excitation_frequencies", freqs, "a non-empty list of positive numbers")
+    values["excitation_frequencies"] = tuple(float(w) for w in freqs)
+    top.done()
+    return TrainingConfig(**values)
+
+
+def checked(config: TrainingConfig, source: str) -> TrainingConfig:
+    """Validate before any work; a bad value becomes the CLI's one-line ConfigError."""
+    try:
+        config.validate()
+    except TrainingConfigError as exc:
+        raise ConfigError(source, exc.key, exc.found, exc.allowed) from None
+    return config
+
+
+def main(args: argparse.Namespace) -> int:
+    source = args.config or DEFAULT_SOURCE
+    config = read_config(args.config) if args.config else TrainingConfig()
+    overrides = {k: getattr(args, k) for k in ("seed", "episodes") if getattr(args, k) is not None}
+    config = checked(dataclasses.replace(config, **overrides), source if not overrides else f"{source} (with options)")
+    name = args.name or config.scenario
+    print(f"training {config.scenario}: {config.episodes} episodes of {config.episode_steps} steps, seed {config.seed}")
+    result = _train_with_progress(config)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    metadata = metadata_for(result, name)
+    np.savez(out / f"{name}.npz", **weight_arrays(result))
+    (out / f"{name}.json").write_text(json.dumps(metadata, indent=1) + "\n", encoding="utf-8")
+    write_report(result, out / f"{name}.png")
+    ratios = metadata["cost_ratios"]
+    print(
+        f"k_q={metadata['k_q']:.4f} k_p={metadata['k_p']:.4f}  cost/LQR {ratios['formation_continuous_to_lqr']:.4f} "
+        f"(initial {ratios['formation_continuous_initial_to_lqr']:.4f}, best shared "
+        f"{ratios['formation_continuous_best_shared_to_lqr']:.4f})  collisions {int(result.history.collisions.sum())}"
+    )
+    print(f"wrote {out / (name + '.npz')}, {name}.json, {name}.png")
+    return 0
+
+
+def _train_with_progress(config: TrainingConfig) -> TrainingResult:
+    if not sys.stdout.isatty():
+        def line(episode: int, s: EpisodeSummary) -> None:
+            print(f"episode {episode + 1}/{s.episodes} cost/LQR {s.cost_ratio:.4f} disagreement {s.disagreement:.2e}"
+                  + (" COLLISION" if s.collision else ""), flush=True)
+        return train(config, line)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("episode"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
+                  TimeRemainingColumn()) as bar:
+        task = bar.add_task("train", total=config.episodes, status="")
+
+        def update(episode: int, s: EpisodeSummary) -> None:
+            bar.update(task, completed=episode + 1,
+                       status=f"cost/LQR {s.cost_ratio:.4f}  disagreement {s.disagreement:.1e}")
+        return train(config, update)
+
+
+def write_report(result: TrainingResult, path: Path) -> None:
+    """A figure in the manner of the paper's Fig. 2: last episode's paths, weight sums, weight disagreement."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    history = result.history
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    ax = axes[0, 0]
+    for i in range(result.positions.shape[1]):
+        ax.plot(result.positions[:, i, 0], result.positions[:, i, 1], label=f"robot {i + 1}")
+    ax.plot(result.reference[:, 0], result.reference[:, 1], "k--", label="reference")
+    ax.set(title="last episode", xlabel="x [m]", ylabel="y [m]", aspect="equal")
+    ax.legend(fontsize=8)
+    ax = axes[0, 1]
+    ax.plot(history.actor_sum)
+    ax.set(title="sum of actor weights per agent", xlabel="episode")
+    ax = axes[1, 0]
+    ax.semilogy(np.maximum(history.actor_disagreement, 1e-17), label="actor")
+    ax.semilogy(np.maximum(history.critic_disagreement, 1e-17), label="critic")
+    ax.set(title="inter-agent weight difference max |W_i - W_j|", xlabel="episode")
+    ax.legend(fontsize=8)
+    ax = axes[1, 1]
+    ax.plot(history.cost_ratio)
+    ax.set(title="cost ratio to centralised LQR", xlabel="episode")
+    fig.suptitle(f"{result.config.scenario}: k_q={result.gains[0]:.3f}, k_p={result.gains[1]:.3f}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
