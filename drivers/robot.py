@@ -320,6 +320,15 @@ class P3dx:
             raise LinkFault(f"{self.url}: link fault: {exc}") from exc
         return self._latest
 
+    def wait_sample(self, timeout: float = 1.0) -> Sample:
+        """Wait (on the clock) for a first SIP after connect; LinkFault if none comes in `timeout`."""
+        deadline = self._clock.now() + timeout
+        while (latest := self.poll()) is None:
+            if self._clock.now() >= deadline:
+                raise LinkFault(f"{self.url}: connected, but no SIP arrived within {timeout:g} s")
+            self._clock.sleep(POLL_STEP_S)
+        return latest
+
     @property
     def latest(self) -> Sample | None:
         return self._latest
