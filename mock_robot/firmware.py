@@ -465,9 +465,9 @@ class Firmware:
         if self.faults.sip_stalled(slot - self.t0):
             self.counters.sips_stalled += 1
             return
-        self._emit(encode_sip(self.standard_sip()))
         self.counters.sips_sent += 1
         self.sip_lateness.append(now - slot)
+        self._emit(encode_sip(self.standard_sip()))
         if self.encoder_stream:
             left, right = (int(round(m * self.settings.ticks_mm)) for m in self.drive.wheel_travel)
             self._emit(encode_encoder(EncoderCounts(_int32(left), _int32(right))))

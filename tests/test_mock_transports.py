@@ -1,0 +1,260 @@
+"""The emulator over real TCP sockets, ptys and the in-process pyserial URL (127.0.0.1, port 0)."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+import serial
+
+import mock_robot  # noqa: F401  (registers p3dxsim://)
+from drivers.clock import SimClock, WallClock
+from drivers.errors import LinkError
+from drivers.sip import Command, PacketReader, PacketType, decode_identity, decode_sip, encode_command
+from mock_robot import Firmware, RobotSettings, State, inprocess
+from mock_robot.pty import PtyRobot
+from mock_robot.tcp import Fleet, TcpRobotServer
+from mock_robot.testing import ARIA_CONNECT_SERIAL_PREFIX, ARIA_DISCONNECT, ARIA_DRIVE, ARIA_OPEN, ARIA_SYNC
+
+
+class Host:
+    """A raw host: writes bytes, reads whole packets with the shared PacketReader."""
+
+    def __init__(self, write, read) -> None:
+        self.write, self._read, self.reader, self.pending = write, read, PacketReader(), []
+
+    def packets(self, count: int, timeout: float = 5.0):
+        deadline = time.monotonic() + timeout
+        while len(self.pending) < count and time.monotonic() < deadline:
+            data = self._read()
+            if data == b"":
+                break
+            self.pending += self.reader.feed(data or b"")
+        out, self.pending = self.pending[:count], self.pending[count:]
+        return out
+
+    def ask(self, data: bytes, count: int = 1):
+        self.write(data)
+        return self.packets(count)
+
+
+def tcp_host(port: int) -> tuple[Host, socket.socket]:
+    sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+    sock.settimeout(0.2)
+
+    def read():
+        try:
+            return sock.recv(4096)
+        except socket.timeout:
+            return None
+
+    return Host(sock.sendall, read), sock
+
+
+def aria_session(host: Host, clock: SimClock, serial_link: bool) -> None:
+    """ARIA's connect, drive and disconnect (§2.3), checking each reply."""
+    if serial_link:
+        host.write(ARIA_CONNECT_SERIAL_PREFIX)
+    replies = [host.ask(data)[0] for _, data in ARIA_SYNC]
+    assert [p.id for p in replies] == [0, 1, 2] and decode_identity(replies[2]).subclass == "p3dx"
+    host.write(ARIA_OPEN[0][1])
+    assert [p.id for p in host.ask(ARIA_OPEN[1][1])] == [PacketType.CONFIG]
+    if serial_link:  # ResetBaud is 2, so ARIA switches the baud on serial links
+        host.write(encode_command(Command.HOSTBAUD, 2) + encode_command(Command.PULSE))
+    for _, data in ARIA_OPEN[2:] + ARIA_DRIVE:
+        host.write(data)
+    time.sleep(0.2)  # let the transport thread deliver the bytes before time moves (no timing assert)
+    for _ in range(20):
+        clock.advance(0.1)
+    sips = [decode_sip(p) for p in host.packets(20)]
+    assert len(sips) == 20 and sips[-1].motors_enabled and sips[-1].moving and sips[-1].lvel == 250
+    for _, data in ARIA_DISCONNECT:
+        host.write(data)
+
+
+def test_aria_sequence_over_tcp_and_close_closes_the_socket():
+    clock = SimClock()
+    fw = Firmware(RobotSettings(), clock)
+    with TcpRobotServer(fw) as server:
+        assert server.url == f"socket://127.0.0.1:{server.port}"
+        host, sock = tcp_host(server.port)
+        aria_session(host, clock, serial_link=False)
+        assert host.packets(1, timeout=5) == []  # EOF: the robot closed the socket on CLOSE
+        sock.close()
+        assert fw.state is State.NOSYNC and fw.host_baud is None
+        host, sock = tcp_host(server.port)  # the next client is served
+        assert [p.id for p in host.ask(encode_command(0))] == [0]
+        sock.close()
+
+
+def test_second_tcp_client_is_refused_immediately():
+    with TcpRobotServer(Firmware(RobotSettings(), SimClock())) as server:
+        first, s1 = tcp_host(server.port)
+        assert [p.id for p in first.ask(encode_command(0))] == [0]
+        s2 = socket.create_connection(("127.0.0.1", server.port), timeout=5)
+        s2.settimeout(5)
+        assert s2.recv(10) == b""
+        s2.close()
+        assert server.clients_refused == 1
+        assert [p.id for p in first.ask(encode_command(1))] == [1]  # the first client is unharmed
+        s1.close()
+
+
+def test_port_in_use_is_one_clear_line():
+    blocker = socket.socket()
+    blocker.bind(("127.0.0.1", 0))
+    blocker.listen(1)
+    port = blocker.getsockname()[1]
+    try:
+        with pytest.raises(LinkError) as err:
+            TcpRobotServer(Firmware(RobotSettings(), SimClock()), port=port).start()
+        assert "in use" in str(err.value) and str(port) in str(err.value) and "\n" not in str(err.value)
+    finally:
+        blocker.close()
+
+
+def _free_run(n: int) -> int:
+    for _ in range(20):
+        socks = []
+        try:
+            first = socket.socket()
+            first.bind(("127.0.0.1", 0))
+            socks.append(first)
+            base = first.getsockname()[1]
+            for i in range(1, n):
+                s = socket.socket()
+                s.bind(("127.0.0.1", base + i))
+                socks.append(s)
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    pytest.skip("no run of free ports")
+
+
+def test_fleet_on_consecutive_ports_and_on_free_ports():
+    clock = SimClock()
+    base = _free_run(3)
+    robots = [Firmware(RobotSettings().numbered(i + 1), clock) for i in range(3)]
+    with Fleet(robots, port=base) as fleet:
+        assert fleet.ports == [base, base + 1, base + 2]
+        names = []
+        for port in fleet.ports:
+            host, sock = tcp_host(port)
+            for _, data in ARIA_SYNC[:2]:
+                host.ask(data)
+            names.append(decode_identity(host.ask(ARIA_SYNC[2][1])[0]).name)
+            sock.close()
+        assert names == ["MockP3DX1", "MockP3DX2", "MockP3DX3"]
+    with Fleet([Firmware(RobotSettings(), clock) for _ in range(2)]) as fleet:
+        assert len(set(fleet.ports)) == 2 and all(u.startswith("socket://127.0.0.1:") for u in fleet.urls)
+
+
+def test_fleet_start_failure_stops_the_started_ones():
+    blocker = socket.socket()
+    blocker.bind(("127.0.0.1", 0))
+    blocker.listen(1)
+    taken = blocker.getsockname()[1]
+    try:
+        fleet = Fleet([Firmware(RobotSettings(), SimClock()) for _ in range(2)], port=taken - 1)
+        with pytest.raises(LinkError):
+            fleet.start()
+        assert fleet.servers[0]._listener is not None and fleet.servers[0]._listener.fileno() == -1
+    finally:
+        blocker.close()
+
+
+def test_wall_clock_streams_sips_over_tcp():
+    fw = Firmware(RobotSettings(), WallClock())
+    with TcpRobotServer(fw) as server:
+        host, sock = tcp_host(server.port)
+        for _, data in ARIA_SYNC:
+            host.ask(data)
+        host.write(encode_command(Command.OPEN, 1))
+        sips = host.packets(5, timeout=10)
+        assert [p.id for p in sips] == [PacketType.SIP_STOPPED] * 5
+        assert len(fw.sip_lateness) >= 5
+        sock.close()
+
+
+def pty_host(path: str) -> tuple[Host, serial.Serial]:
+    port = serial.Serial(path, 9600, timeout=0.2)
+    return Host(port.write, lambda: port.read(max(1, port.in_waiting))), port
+
+
+def test_aria_sequence_over_a_pty_then_a_stale_session():
+    clock = SimClock()
+    fw = Firmware(RobotSettings(), clock)
+    with PtyRobot(fw) as robot:
+        host, port = pty_host(robot.path)
+        aria_session(host, clock, serial_link=True)
+        time.sleep(0.2)
+        assert fw.state is State.NOSYNC and fw.host_baud == 38400
+        # a client that dies while the robot streams leaves a stale session for the next one
+        host.write(encode_command(0))
+        host.packets(1)
+        host.write(encode_command(1))
+        host.packets(1)
+        host.write(encode_command(2))
+        host.packets(1)
+        host.write(encode_command(Command.OPEN, 1))
+        port.close()
+        time.sleep(0.2)
+        for _ in range(20):  # the wheels are still ramping down from the first session's VEL 250
+            clock.advance(0.1)
+        host, port = pty_host(robot.path)  # pyserial flushes what was queued on open
+        host.write(encode_command(0))  # SYNC0 meets an open robot: a SIP comes back, not an echo
+        time.sleep(0.2)
+        clock.advance(0.1)
+        assert [p.id for p in host.packets(1)] == [PacketType.SIP_STOPPED]
+        host.write(encode_command(Command.CLOSE, 1))
+        time.sleep(0.2)
+        assert fw.state is State.NOSYNC
+        assert [p.id for p in host.ask(encode_command(0))] == [0]
+        port.close()
+
+
+def test_in_process_url_on_a_sim_clock_reads_without_blocking():
+    clock = SimClock()
+    fw = Firmware(RobotSettings(), clock)
+    url = inprocess.register("lockstep-1", fw)
+    try:
+        port = serial.serial_for_url(url, timeout=5)
+        host = Host(port.write, lambda: port.read(4096))
+        started = time.monotonic()
+        assert port.read(100) == b""  # nothing buffered: returns at once despite timeout=5
+        assert time.monotonic() - started < 4
+        for _, data in ARIA_SYNC + ARIA_OPEN + ARIA_DRIVE:
+            port.write(data)
+        clock.advance(1.0)
+        packets = host.packets(12)
+        assert packets[3].id == PacketType.CONFIG and packets[-1].id == PacketType.SIP_MOVING
+        with pytest.raises(serial.SerialException):
+            serial.serial_for_url(url)  # one client per robot
+        port.close()
+        assert fw.state is State.NOSYNC
+        with pytest.raises(serial.SerialException):
+            serial.serial_for_url("p3dxsim://nobody")
+    finally:
+        inprocess.unregister("lockstep-1")
+
+
+def test_in_process_url_on_the_wall_clock_honours_the_timeout():
+    fw = Firmware(RobotSettings(), WallClock())
+    url = inprocess.register("wall-1", fw)
+    try:
+        port = serial.serial_for_url(url, timeout=2)
+        for _, data in ARIA_SYNC + ARIA_OPEN[:1]:
+            port.write(data)
+        reader = PacketReader()
+        got = []
+        deadline = time.monotonic() + 10
+        while len(got) < 5 and time.monotonic() < deadline:
+            got += reader.feed(port.read(1))
+        assert [p.id for p in got] == [0, 1, 2, PacketType.SIP_STOPPED, PacketType.SIP_STOPPED]
+        port.close()
+    finally:
+        inprocess.unregister("wall-1")
