@@ -1,0 +1,50 @@
+"""`p3dx-hil train` end to end, and its config errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from controllers.pretrained import load_pretrained
+from p3dx_hil.cli import main
+
+
+def test_train_writes_weights_metadata_and_figure(tmp_path, capsys) -> None:
+    assert main(["train", "--episodes", "2", "--out", str(tmp_path), "--seed", "3"]) == 0
+    for suffix in ("npz", "json", "png"):
+        assert (tmp_path / f"two_robot_1m.{suffix}").stat().st_size > 0
+    meta = json.loads((tmp_path / "two_robot_1m.json").read_text())
+    assert meta["seed"] == 3 and meta["config"]["episodes"] == 2 and len(meta["history"]["cost_ratio"]) == 2
+    assert load_pretrained(tmp_path / "two_robot_1m.npz").actor.shape == (2, 3)
+    assert "episode 2/2" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ("scenario: nope\n", "scenario"),
+        ("actor_rate: 0\n", "actor_rate"),
+        ("critic_rate: -2\n", "critic_rate"),
+        ("episodes: 0\n", "episodes"),
+        ("initial_weights: [1.5, -1.0, 1.0]\n", "initial_weights"),
+        ("initial_weights: [1.5, 1.0]\n", "initial_weights"),
+        ("actr_rate: 0.5\n", "actr_rate"),
+        ("excitation_frequencies: []\n", "excitation_frequencies"),
+    ],
+)
+def test_bad_configs_are_one_line_and_exit_2(tmp_path, capsys, text, key) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    assert main(["train", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(path) in err and key in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_shipped_configs_match_the_shipped_actors() -> None:
+    from p3dx_hil.train_cmd import read_config
+
+    for config, name in (("configs/train_two_robot_1m.yaml", "two_robot_1m"), ("configs/train_four_robot.yaml", "four_robot_sim")):
+        assert read_config(config) == load_pretrained(name).config
