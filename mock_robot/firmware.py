@@ -140,6 +140,7 @@ class Firmware:
         self._halted = False  # by the watchdog
         self._last_rx = self._t
         self._next_sip = math.inf
+        self._sip_base, self._sip_index = self._t, 0
 
     def attach(self, send: Send, hang_up: Callable[[], None] | None = None) -> None:
         """A transport connects: `send` gets each packet, `hang_up` (if any) closes the link on CLOSE."""

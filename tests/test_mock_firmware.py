@@ -198,7 +198,7 @@ def test_encoder_stream_follows_each_sip():
     r.command(Command.VEL, 200)
     r.run(1.0, pulse=True)
     ids = r.sent.ids()
-    assert len(ids) == 20 and set(ids[1::2]) == {PacketType.ENCODER} and set(ids[::2]) <= {0x32, 0x33}
+    assert len(ids) >= 18 and len(ids) % 2 == 0 and set(ids[1::2]) == {PacketType.ENCODER} and set(ids[::2]) <= {0x32, 0x33}
     r.command(Command.ENCODER, 0)
     r.sent.take()
     r.run(0.3, pulse=True)

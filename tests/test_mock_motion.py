@@ -183,7 +183,9 @@ def test_positions_wrap_at_15_bits():
     r.command(Command.SETA, 1000)
     r.command(Command.VEL, 2000)
     sips = []
-    for _ in range(120):
+    for i in range(150):
+        if i == 120:
+            r.command(Command.VEL, 0)  # come to rest so the last SIP holds the final pose
         r.run(0.1, pulse=True)
         sips += [decode_sip(p) for p in r.sent.take()]
     xs = [s.xpos for s in sips]
