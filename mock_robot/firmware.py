@@ -322,6 +322,7 @@ class Firmware:
     def _open(self, cmd: CommandPacket) -> None:
         if self.state is State.READY:
             self.state = State.OPEN
+            self._sip_base, self._sip_index = self._t, 1
             self._next_sip = self._t + self.cycle_s
 
     def _enable(self, cmd: CommandPacket) -> None:
@@ -412,7 +413,8 @@ class Firmware:
                 if self.state is not State.OPEN:
                     break
                 self._sip(now, slot)
-                self._next_sip = slot + self.cycle_s
+                self._sip_index += 1  # slots from a count, not a running sum: no drift
+                self._next_sip = self._sip_base + self._sip_index * self.cycle_s
             self._advance(now)
             for data in self._tx.take_due(now):
                 self._write(data)
