@@ -434,6 +434,71 @@ def test_emulator_stale_session_over_a_pty_is_closed():
         with P3dx(server.path) as robot:
             robot.wait_sample()
         codes = [c.command for t, c in firmware.commands()[before:]]
+        codes = codes[codes.index(0):]  # the crashed client's ENABLE may still have been in flight
+        assert codes[:2] == [0, Command.CLOSE]  # SYNC0 met SIPs: CLOSE, then a fresh handshake
+        assert codes[2:6] == [0, 1, 2, Command.OPEN] and robot.identity.name == "stale"
+
+
+def test_emulator_over_tcp_in_a_thread():
+    from mock_robot import Firmware, RobotSettings
+    from mock_robot.tcp import TcpRobotServer
+
+    with TcpRobotServer(Firmware(RobotSettings(name="tcp-emu"))) as server, P3dx(server.url) as robot:
+        first = robot.wait_sample()
+        robot.set_velocity(0.2, 0.0)
+        wait_until(lambda: robot.latest.odometry.v > 0.1 and robot.latest.seq > first.seq + 3)
+        assert robot.health.state == "ok"
+
+
+# --- against the emulator (mock_robot) ---------------------------------------------------------
+
+
+@pytest.fixture
+def emulated():
+    """One emulated robot in-process as p3dxsim://NAME on a SimClock, stepped by the driver's waits."""
+    from mock_robot import Firmware, RobotSettings, inprocess  # noqa: F401 - registers p3dxsim://
+
+    clock = SimClock()
+    firmware = Firmware(RobotSettings(name="emu"), clock)
+    url = inprocess.register("emu-client-test", firmware)
+    yield url, firmware, clock
+    inprocess.unregister("emu-client-test")
+
+
+def test_lockstep_with_the_emulator_drives_and_keeps_alive(emulated):
+    url, firmware, clock = emulated
+    robot = P3dx(url, clock=clock, threaded=False, start_pose=(0.0, 0.0, 0.0))
+    robot.connect()
+    for _ in range(30):
+        robot.set_velocity(0.3, 0.2)
+        clock.sleep(0.1)
+        robot.poll()
+    x, y, theta = firmware.true_pose
+    odo = robot.latest.odometry
+    assert (odo.x, odo.y, odo.theta) == pytest.approx((x, y, theta), abs=0.02)  # lags by at most one SIP
+    idle_from = clock.now()
+    robot.stop()
+    run_for(robot, clock, 10.0)
+    times = [t for t, _ in firmware.commands(since=idle_from)]
+    assert max(b - a for a, b in zip(times, times[1:])) <= 0.5 + 1e-9
+    robot.close()
+    assert [(c.command, c.arg) for _, c in firmware.commands()[-4:]] == CLOSE_ORDER
+
+
+def test_emulator_stale_session_over_a_pty_is_closed():
+    from mock_robot import Firmware, RobotSettings
+    from mock_robot.pty import PtyRobot
+
+    firmware = Firmware(RobotSettings(name="stale"))
+    with PtyRobot(firmware) as server:
+        crashed = P3dx(server.path, threaded=False)
+        crashed.connect()
+        crashed._close_port()  # the host process dies: no CLOSE, the robot keeps streaming
+        before = len(firmware.commands())
+        with P3dx(server.path) as robot:
+            robot.wait_sample()
+        codes = [c.command for t, c in firmware.commands()[before:]]
+        codes = codes[codes.index(0):]  # the crashed client's ENABLE may still have been in flight
         assert codes[:2] == [0, Command.CLOSE]  # SYNC0 met SIPs: CLOSE, then a fresh handshake
         assert codes[2:6] == [0, 1, 2, Command.OPEN] and robot.identity.name == "stale"
 
