@@ -1,0 +1,130 @@
+"""Driver figures: SIP stream throughput, and time from `set_velocity` to bytes handed to the link.
+
+    python benchmarks/bench_driver.py
+
+1. A recorded-style stream of standard SIPs (MobileSim-like: 16 sonar readings and the optional
+   tail) with a CONFIG packet and some line noise, fed in serial-sized and TCP-sized chunks through
+   `PacketReader`, then `decode_sip`, then `OdometryTracker.update` (the reader thread's path).
+2. `P3dx.set_velocity` against the emulator, in-process (`p3dxsim://`) and over TCP with the reader
+   thread running: nanoseconds from the call to the moment `write()` is entered, p50 and p99.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from typing import Callable
+
+from drivers.clock import SimClock
+from drivers.odometry import OdometryTracker
+from drivers.params import P3DX
+from drivers.robot import P3dx
+from drivers.sip import PacketReader, RobotConfig, StandardSip, decode_sip, encode_config, encode_sip
+from mock_robot import Firmware, RobotSettings, inprocess
+from mock_robot.tcp import TcpRobotServer
+
+N_SIPS = 20_000
+N_COMMANDS = 5_000
+
+
+def recorded_stream(n: int = N_SIPS) -> bytes:
+    """n SIPs of a robot driving a circle, a CONFIG packet up front, a garbage byte every 50 SIPs."""
+    out = bytearray(encode_config(RobotConfig(serial="SIM", name="bench")))
+    for i in range(n):
+        th = 0.002 * i
+        sip = StandardSip(
+            moving=True, xpos=int(2000 * math.cos(th)) & 0xFFFF, ypos=int(2000 * math.sin(th)) & 0xFFFF,
+            thpos=int(th / P3DX.angle_conv_rad) % 4096 - 2048, lvel=180, rvel=220, battery=125, flags=0x1F,
+            sonars=tuple((d, 1000 + d * 50 + i % 7) for d in range(16)),
+            grip_state=0, anport=0, analog=0, digin=0xFF, digout=0xFF, battery_x10=125, charge_state=0,
+            rotvel_x10=70, fault_flags=0, latvel=0, temperature=-127, soc=0,
+        )
+        out += encode_sip(sip)
+        if i % 50 == 49:
+            out += b"\x00"
+    return bytes(out)
+
+
+def chunks(data: bytes, size: int) -> list[bytes]:
+    return [data[i : i + size] for i in range(0, len(data), size)]
+
+
+def bench_stream(stream: bytes, size: int, decode: bool, odometry: bool) -> float:
+    """Packets per second through the framer (and the decoder, and the odometry)."""
+    parts = chunks(stream, size)
+    reader, tracker = PacketReader(), OdometryTracker(P3DX)
+    packets = 0
+    start = time.perf_counter()
+    for part in parts:
+        for packet in reader.feed(part):
+            packets += 1
+            if decode and packet.id in (0x32, 0x33):
+                sip = decode_sip(packet)
+                if odometry:
+                    tracker.update(sip)
+    return packets / (time.perf_counter() - start)
+
+
+def timed_writes(robot: P3dx) -> list[int]:
+    """Wrap the robot's link so each write records perf_counter_ns on entry."""
+    stamps: list[int] = []
+    link = robot._link
+    assert link is not None
+    real_write: Callable[[bytes], int | None] = link.write
+
+    def write(data: bytes) -> int | None:
+        stamps.append(time.perf_counter_ns())
+        return real_write(data)
+
+    link.write = write  # type: ignore[method-assign]
+    return stamps
+
+
+def command_latency(robot: P3dx, poll: Callable[[], None]) -> tuple[float, float]:
+    stamps = timed_writes(robot)
+    lat: list[int] = []
+    for i in range(N_COMMANDS):
+        before = len(stamps)
+        t0 = time.perf_counter_ns()
+        robot.set_velocity(0.3 * math.sin(i / 50), 0.3 * math.cos(i / 50))
+        lat.append(stamps[before] - t0)
+        if i % 10 == 9:
+            poll()
+    q = statistics.quantiles(lat, n=100)
+    return q[49] / 1000.0, q[98] / 1000.0
+
+
+def main() -> None:
+    stream = recorded_stream()
+    print(f"SIP stream: {N_SIPS} SIPs, {len(stream)} bytes ({len(stream) / N_SIPS:.0f} bytes/SIP with 16 sonar readings)")
+    for size, what in ((64, "64-byte chunks (serial)"), (4096, "4096-byte chunks (TCP)")):
+        framed = bench_stream(stream, size, decode=False, odometry=False)
+        decoded = bench_stream(stream, size, decode=True, odometry=False)
+        full = bench_stream(stream, size, decode=True, odometry=True)
+        print(f"  {what:26s} PacketReader {framed:9.0f} pkt/s | + decode_sip {decoded:8.0f} pkt/s"
+              f" | + odometry {full:8.0f} pkt/s")
+
+    clock = SimClock()
+    firmware = Firmware(RobotSettings(name="bench"), clock)
+    url = inprocess.register("bench", firmware)
+    robot = P3dx(url, clock=clock, threaded=False, command_timeout=None)
+    robot.connect()
+
+    def step() -> None:
+        clock.sleep(0.1)
+        robot.poll()
+
+    p50, p99 = command_latency(robot, step)
+    robot.close()
+    inprocess.unregister("bench")
+    print(f"set_velocity -> write(), in-process lock-step: p50 {p50:6.1f} us  p99 {p99:6.1f} us  ({N_COMMANDS} calls)")
+
+    with TcpRobotServer(Firmware(RobotSettings(name="bench-tcp"))) as server, P3dx(server.url) as robot:
+        robot.wait_sample()
+        p50, p99 = command_latency(robot, lambda: None)
+    print(f"set_velocity -> write(), TCP + reader thread:  p50 {p50:6.1f} us  p99 {p99:6.1f} us  ({N_COMMANDS} calls)")
+
+
+if __name__ == "__main__":
+    main()
