@@ -168,7 +168,8 @@ class P3dx:
         self._thread: threading.Thread | None = None
         self._is_shutdown = False
         self._connected = False
-        self._closed = False
+        self._closed = False  # halted: the stop has been sent, nothing moves the robot again
+        self._released = False  # closed: the port is let go
         self._estopped = False
         self.fault: BaseException | None = None
         self.identity: Identity | None = None
@@ -222,8 +223,12 @@ class P3dx:
         log.info("%s: connected to %s (%s)", self.url, self.identity.name, self.identity.subclass)
         return self.identity
 
-    def close(self) -> None:
-        """VEL 0, RVEL 0, ENABLE 0, CLOSE, then close the port. Latched, idempotent, never raises."""
+    def halt(self) -> None:
+        """Send VEL 0, RVEL 0, ENABLE 0, CLOSE now, without waiting. Latched, idempotent, never raises.
+
+        A supervisor halts every robot first and closes them after, so no robot's stop waits for
+        another's linger.
+        """
         with self._lock:
             if self._closed:
                 return
@@ -239,8 +244,17 @@ class P3dx:
                     encode_command(Command.ENABLE, 0),
                     encode_command(Command.CLOSE, 1),
                 )
-            except Exception as exc:  # noqa: BLE001 - close must not raise
+            except Exception as exc:  # noqa: BLE001 - a stop must not raise
                 log.warning("%s: could not send the closing commands: %s", self.url, exc)
+
+    def close(self) -> None:
+        """`halt()`, then let the robot read it and close the port. Latched, idempotent, never raises."""
+        with self._lock:
+            if self._released:
+                return
+            self._released = True
+            link, was_connected = self._link, self._connected
+        self.halt()
         self._join_reader()
         if link is not None and was_connected and self.fault is None:
             self._linger()
@@ -460,9 +474,11 @@ class P3dx:
                 step = 0
         where = f"{self.url} at {self.baud} baud"
         if not heard and self._reader.stats.packets == 0:
+            noise = self._reader.stats.garbage_bytes
+            heard_what = f"{noise} bytes of noise heard: wrong baud rate?" if noise else "nothing heard"
             raise HandshakeError(
                 f"no robot responding on {where} (no reply to SYNC0 in {SYNC_SILENT_TRIES} tries of "
-                f"{SYNC_REPLY_S:g} s; {self._reader.stats.garbage_bytes} unframed bytes heard)"
+                f"{SYNC_REPLY_S:g} s; {heard_what})"
             )
         last = heard[-1] if heard else "silence"
         raise HandshakeError(f"handshake with {where} failed after {attempts} attempts; last heard: {last}")

@@ -104,7 +104,16 @@ def test_silent_port_names_port_and_baud():
     robot, *_ = lockstep(FixtureRobot(silent=True))
     with pytest.raises(HandshakeError) as err:
         robot.connect()
-    assert str(err.value).startswith("no robot responding on mem://fixture at 9600 baud")
+    assert str(err.value) == (
+        "no robot responding on mem://fixture at 9600 baud (no reply to SYNC0 in 6 tries of 1 s; nothing heard)"
+    )
+
+
+def test_noise_only_suggests_a_wrong_baud_rate():
+    robot, _, link, clock = lockstep(FixtureRobot(silent=True))
+    clock.add_listener(lambda now: link._to_host.extend(b"\x80\x00\xf8"))  # what 38400 looks like at 9600
+    with pytest.raises(HandshakeError, match=r"bytes of noise heard: wrong baud rate\?\)$"):
+        robot.connect()
 
 
 def test_unknown_subclass_is_refused_and_closed():
