@@ -3,8 +3,9 @@
 controller: four_robot_sim      # pretrained actor for the 4-robot scenario (see `p3dx-hil train`)
 steps: 300                      # ticks to run: 300 at 10 Hz = 30 s, one training episode
 rate_hz: 10                     # control rate, Hz
-look_ahead: 0.15                # m, the controlled point ahead of the axle centre (l of eq. 22)
-safety_distance: 0.4            # m: two robots closer than this stop the run at once
+look_ahead: 0.3                 # m, the controlled point ahead of the axle centre (l of eq. 22)
+safety_distance: 0.6            # m between centres (a P3-DX is 0.25 m in radius): a pair that would
+                                # come closer than this even if halted now (braking) stops the run
 stale_after: 0.5                # s without a good SIP before a robot's link counts as stale (run stops)
 limits:                         # the one clamp every command passes through (0.4 is the ceiling)
   v_max: 0.4                    # m/s

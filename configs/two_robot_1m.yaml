@@ -6,8 +6,9 @@
 controller: two_robot_1m        # pretrained actor (see `p3dx-hil train`); its scenario sets the reference
 steps: 500                      # ticks to run: 500 at 10 Hz = 50 s
 rate_hz: 10                     # control rate, Hz; 10 matches the robot's 100 ms SIP cycle
-look_ahead: 0.15                # m, the controlled point ahead of the axle centre (l of eq. 22)
-safety_distance: 0.4            # m: two robots closer than this stop the run at once
+look_ahead: 0.3                 # m, the controlled point ahead of the axle centre (l of eq. 22)
+safety_distance: 0.6            # m between centres (a P3-DX is 0.25 m in radius): a pair that would
+                                # come closer than this even if halted now (braking) stops the run
 stale_after: 0.5                # s without a good SIP before a robot's link counts as stale (run stops)
 limits:                         # the one clamp every command passes through (0.4 is the ceiling)
   v_max: 0.3                    # m/s; start gently on a real floor

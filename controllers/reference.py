@@ -20,6 +20,8 @@ class Reference(Protocol):
 
     def at(self, t: float | Array) -> tuple[Array, Array, Array]: ...
 
+    def phase(self, t: float) -> str: ...  # the part of the path at t, for per-phase statistics
+
 
 def _stack(x: Array, y: Array) -> Array:
     return np.stack(np.broadcast_arrays(x, y), axis=-1).astype(float)
@@ -62,6 +64,10 @@ class LineThenCircle:
         a0 = np.where(on_circle, circle_a, 0.0 * circle_a)
         return q0, p0, a0
 
+    def phase(self, t: float) -> str:
+        """Which part of the path `t` is on: "straight" or "circle" (run statistics are kept per phase)."""
+        return "circle" if t >= self.turn_time else "straight"
+
 
 @dataclass(frozen=True)
 class PaperSinusoid:
@@ -73,6 +79,9 @@ class PaperSinusoid:
         p0 = _stack(0.05 + 0 * t, 0.2 * np.cos(0.01 * t))
         a0 = _stack(0 * t, -0.002 * np.sin(0.01 * t))
         return q0, p0, a0
+
+    def phase(self, t: float) -> str:
+        return "sinusoid"
 
 
 REFERENCES: dict[str, Callable[..., Reference]] = {

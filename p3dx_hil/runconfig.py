@@ -88,8 +88,8 @@ class RunConfig:
     robots: tuple[RobotConfig, ...]
     steps: int = 500
     rate_hz: float = 10.0
-    look_ahead: float = 0.15  # m, the controlled point ahead of the axle centre (l of eq. 22)
-    safety_distance: float = 0.4  # m: two robots closer than this stop the run
+    look_ahead: float = 0.3  # m, the controlled point ahead of the axle centre (l of eq. 22)
+    safety_distance: float = 0.6  # m between centres: a pair that would come closer than this, even halted now, stops the run
     stale_after: float = 0.5  # s without a good SIP before a link counts as stale
     limits: Limits = Limits()
     filter: FilterConfig = FilterConfig()

@@ -9,6 +9,7 @@ simulated clock, which steps the embedded emulators, so the whole chain runs in 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol, Sequence
@@ -16,7 +17,8 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 
 from drivers.clock import Clock
-from drivers.errors import LinkFault
+from drivers.errors import LinkError, LinkFault
+from drivers.link import is_url
 from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
 from drivers.robot import P3dx
 from p3dx_hil.recording import RunRecorder
@@ -51,6 +53,7 @@ class RunResult:
     run_dir: Path
     last_tick: TickSnapshot | None = None
     completed: bool = False
+    halted_at: float | None = None  # clock time at which every robot was sent its stop
 
 
 @dataclass
@@ -88,7 +91,8 @@ class Experiment:
         self.recorder, self.display, self.phase_of = recorder, display, phase_of
         noise = filter_noise(config)
         self.robots = [_Robot(rc.name, d, OdometryFilter(noise)) for rc, d in zip(config.robots, drivers)]
-        self.supervisor = Supervisor(drivers, config.safety_distance)
+        decels = [d.config.trans_decel / 1000.0 for d in drivers if d.config is not None and d.config.trans_decel]
+        self.supervisor = Supervisor(drivers, config.safety_distance, min(decels, default=0.3), config.dt)
         self.offsets = [rc.offset for rc in config.robots]
         self.deadline_misses = 0
         self.min_separation = math.inf
@@ -123,7 +127,7 @@ class Experiment:
             reason = f"exception: {type(exc).__name__}: {exc}"
             raise
         finally:
-            self.supervisor.halt(reason)
+            self.supervisor.halt(reason, self.clock.now())
             final = self._final_tick(self.supervisor.reason or reason)
             summary = self.recorder.finish(self.supervisor.reason or reason)
             if self.display is not None:
@@ -135,6 +139,7 @@ class Experiment:
                 run_dir=self.recorder.out_dir,
                 last_tick=final,
                 completed=reason == "completed",
+                halted_at=self.supervisor.halted_at,
             )
         return self.result
 
@@ -186,11 +191,12 @@ class Experiment:
         v, omega = np.asarray(control.v, float), np.asarray(control.omega, float)
         health = [r.driver.health for r in self.robots]
         views = [
-            Check(r.name, s.x, s.y, r.driver.stale, h.fault) for r, s, h in zip(self.robots, states, health)
+            Check(r.name, s.x, s.y, r.driver.stale, h.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta))
+            for r, s, h in zip(self.robots, states, health)
         ]
         reason = self.supervisor.check(views, v.tolist(), omega.tolist())
         if reason:
-            self.supervisor.halt(reason)
+            self.supervisor.halt(reason, self.clock.now())
         else:
             for robot, vi, wi in zip(self.robots, v, omega):
                 robot.v_cmd, robot.omega_cmd = robot.driver.set_velocity(float(vi), float(wi))
@@ -261,7 +267,7 @@ def _pairs(adjacency: Any) -> list[tuple[int, int]] | None:
 
 def build_controller(config: RunConfig) -> tuple[Control, Callable[[float], str]]:
     """The deployed consensus controller of the config's pretrained actor, with the run's own formation."""
-    from controllers.deployment import FormationController, Policy
+    from controllers.deployment import FormationController
     from controllers.formation import Formation
     from controllers.pretrained import load_pretrained
 
@@ -273,10 +279,16 @@ def build_controller(config: RunConfig) -> tuple[Control, Callable[[float], str]
         comm_range=scenario.formation.comm_range,
     )
     reference = scenario.reference()
-    k_q, k_p = actor.gains
-    controller = FormationController(formation, reference, Policy(k_q, k_p), lookahead=config.look_ahead, dt=config.dt)
-    phase = getattr(reference, "phase", None)
-    return controller, (phase if callable(phase) else (lambda t: ""))
+    controller = FormationController(formation, reference, actor.policy(), lookahead=config.look_ahead, dt=config.dt)
+    return controller, reference.phase
+
+
+def preflight(config: RunConfig) -> None:
+    """Refuse a device path that does not exist before any robot is touched."""
+    for rc in config.robots:
+        if not rc.embedded and not is_url(rc.port) and not os.path.exists(rc.port):
+            raise LinkError(f"{config.source}: robots.{rc.name}.port: no such port {rc.port} "
+                            "(is the robot's USB-serial adapter plugged in? see `p3dx-hil ports`)")
 
 
 def connect_robots(config: RunConfig, urls: dict[str, str], clock: Clock, recorder: RunRecorder) -> list[P3dx]:
@@ -315,13 +327,16 @@ def run_experiment(
     """
     from p3dx_hil.embedded import start_embedded
 
-    built, phase_of = build_controller(config)
+    preflight(config)
+    phase_of: Callable[[float], str] = lambda t: ""
+    if controller is None:
+        controller, phase_of = build_controller(config)
     names = [r.name for r in config.robots]
     with RunRecorder(run_dir, config.to_dict(), names, source=config.source, mcap=config.record.mcap) as recorder:
         fleet = start_embedded(config, clock, faults)
         try:
             drivers = connect_robots(config, {n: r.url for n, r in fleet.robots.items()}, clock, recorder)
-            experiment = Experiment(config, drivers, controller or built, clock, recorder, display, phase_of)
+            experiment = Experiment(config, drivers, controller, clock, recorder, display, phase_of)
             if on_start is not None:
                 on_start(experiment)
             result = experiment.run()

@@ -16,35 +16,46 @@ from typing import Protocol, Sequence
 class Stoppable(Protocol):
     """What the supervisor needs of a robot driver."""
 
-    def close(self) -> None: ...
+    def halt(self) -> None: ...  # send the stop at once (VEL 0, RVEL 0, ENABLE 0, CLOSE); latched
+
+    def close(self) -> None: ...  # then let the robot read it and release the port
 
 
 @dataclass(frozen=True)
 class Check:
-    """One robot's view for the safety checks of a tick."""
+    """One robot's view for the safety checks of a tick (world frame, m and m/s)."""
 
     name: str
     x: float
     y: float
     stale: bool
     fault: str | None
+    vx: float = 0.0
+    vy: float = 0.0
 
 
 class Supervisor:
     """Holds the safety invariants of a run; `halt` is idempotent and never raises."""
 
-    def __init__(self, robots: Sequence[Stoppable], safety_distance: float) -> None:
+    def __init__(
+        self, robots: Sequence[Stoppable], safety_distance: float, decel: float = 0.3, cycle: float = 0.1
+    ) -> None:
+        """`decel` (m/s^2) is how hard a halted robot brakes (the firmware's TransDecel) and `cycle`
+        the latency of a stop; together they say how much closer two robots get after a halt."""
         self.robots = list(robots)
         self.safety_distance = safety_distance
+        self.decel, self.cycle = decel, cycle
         self.reason: str | None = None
+        self.halted_at: float | None = None
 
     @property
     def halted(self) -> bool:
         return self.reason is not None
 
     def check(self, views: Sequence[Check], v: Sequence[float], omega: Sequence[float]) -> str | None:
-        """The reason this tick must stop the run, or None: a link fault or stale link, a robot
-        closer than the safety distance to another, or a controller output that is not finite."""
+        """The reason this tick must stop the run, or None: a link fault or stale link, two robots
+        that would end up closer than the safety distance even if halted now (their closing speed
+        times one cycle plus its braking distance), or a controller output that is not finite."""
         for view in views:
             if view.fault:
                 return f"link fault on {view.name}: {view.fault}"
@@ -52,19 +63,31 @@ class Supervisor:
                 return f"stale link on {view.name}: no good SIP in time"
         for a, b in combinations(views, 2):
             distance = math.hypot(a.x - b.x, a.y - b.y)
-            if distance < self.safety_distance:
-                return f"{a.name} and {b.name} {distance:.3f} m apart, closer than the safety distance {self.safety_distance:g} m"
+            closing = 0.0
+            if distance > 0:
+                closing = -((a.x - b.x) * (a.vx - b.vx) + (a.y - b.y) * (a.vy - b.vy)) / distance
+            reach = max(closing, 0.0) * self.cycle + max(closing, 0.0) ** 2 / (2 * self.decel)
+            if distance - reach < self.safety_distance:
+                return (
+                    f"{a.name} and {b.name} {distance:.3f} m apart closing at {max(closing, 0.0):.2f} m/s: "
+                    f"would come closer than the safety distance {self.safety_distance:g} m"
+                )
         for view, vi, wi in zip(views, v, omega):
             if not (math.isfinite(vi) and math.isfinite(wi)):
                 return f"controller gave a non-finite command for {view.name} (v={vi}, omega={wi})"
         return None
 
-    def halt(self, reason: str) -> None:
-        """Stop every robot now (the first reason is kept); safe to call on any path, repeatedly."""
+    def halt(self, reason: str, now: float | None = None) -> None:
+        """Stop every robot now (the first reason is kept); safe to call on any path, repeatedly.
+
+        Every robot is sent its stop before any port is closed, so no robot waits for another's
+        goodbye: all stops leave within the same cycle.
+        """
         if self.reason is None:
-            self.reason = reason
-        for robot in self.robots:
-            try:
-                robot.close()
-            except Exception:  # noqa: BLE001 - one robot's dead link must not keep the others moving
-                pass
+            self.reason, self.halted_at = reason, now
+        for step in ("halt", "close"):
+            for robot in self.robots:
+                try:
+                    getattr(robot, step)()
+                except Exception:  # noqa: BLE001 - one robot's dead link must not keep the others moving
+                    pass

@@ -18,7 +18,7 @@ from p3dx_hil.runconfig import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = sorted((ROOT / "configs").glob("*.yaml"))
+SHIPPED = sorted(p for p in (ROOT / "configs").glob("*.yaml") if not p.name.startswith("train_"))  # run configs
 CONTROLLERS = ["two_robot_1m", "four_robot_sim"]
 
 
@@ -81,7 +81,7 @@ def test_four_robot_scenario_matches_the_paper() -> None:
 
 def test_defaults_fill_what_is_left_out() -> None:
     config = parse_run_config(minimal(), "m.yaml", CONTROLLERS)
-    assert (config.steps, config.rate_hz, config.safety_distance, config.stale_after) == (500, 10.0, 0.4, 0.5)
+    assert (config.steps, config.rate_hz, config.safety_distance, config.stale_after) == (500, 10.0, 0.6, 0.5)
     assert config.robots[0].baud == 9600 and not config.robots[0].hostbaud and config.robots[0].subtype is None
     assert config.record.out_dir == Path("runs") and config.record.mcap
     assert config.dt == pytest.approx(0.1)
@@ -186,9 +186,9 @@ def test_bad_top_level_values(tmp_path: Path, key: str, value: object, expected:
                         "(it names CSV columns and MCAP topics)"),
         ("name", 7, "FILE: robots[1].name: found 7, allowed a string"),
         ("offset", [0.1, 0.1], "FILE: robots[1].offset: found [0.1, 0.1], allowed an offset at least "
-                               "safety_distance 0.4 m from 'a''s"),
+                               "safety_distance 0.6 m from 'a''s"),
         ("start_pose", [0.2, 0, 0], "FILE: robots[1].start_pose: found [0.2, 0.0, 0.0], allowed a start at least "
-                                    "safety_distance 0.4 m from 'a''s"),
+                                    "safety_distance 0.6 m from 'a''s"),
     ],
 )
 def test_bad_robot_values(tmp_path: Path, key: str, value: object, expected: str) -> None:

@@ -1,0 +1,201 @@
+"""The run loop end to end over emulated robots, and every safety invariant caused on purpose.
+
+Runs are lock-step (`SimClock`, in-process emulator links) unless a test needs real processes; the
+emulator's own command log is the witness of what each robot received and when.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.clock import SimClock
+from drivers.sip import Command
+from mock_robot.faults import Faults
+from mock_robot.firmware import State
+from p3dx_hil.recording import iter_mcap_messages
+from p3dx_hil.runconfig import RobotConfig, default_config
+from p3dx_hil.runner import run_experiment
+
+CYCLE = 0.1
+
+
+def two_robots(**changes):
+    config = default_config(None)
+    return replace(config, **changes)
+
+
+@dataclass(frozen=True)
+class Step:
+    v: np.ndarray
+    omega: np.ndarray
+
+
+class Scripted:
+    """A stand-in controller: `fn(t, poses)` gives (v, omega) arrays."""
+
+    def __init__(self, fn):
+        self.fn = fn
+
+    def step(self, t, poses, velocities):
+        v, w = self.fn(t, poses)
+        return Step(np.asarray(v, float), np.asarray(w, float))
+
+
+def assert_stopped_within_one_cycle(fleet, t_stop):
+    """Every robot received VEL 0, RVEL 0, then ENABLE 0, then CLOSE, no later than one cycle after t_stop."""
+    for name, robot in fleet.robots.items():
+        fw = robot.firmware
+        close = fw.commands(Command.CLOSE, since=t_stop - 1e-9)
+        assert close, f"{name} got no CLOSE"
+        t_close = close[0][0]
+        assert t_close <= t_stop + CYCLE + 1e-9, f"{name}: CLOSE at {t_close}, stop at {t_stop}"
+        enable0 = [t for t, c in fw.commands(Command.ENABLE, since=t_stop - 1e-9) if c.arg == 0]
+        vel0 = [t for t, c in fw.commands(Command.VEL, since=t_stop - 1e-9) if c.arg == 0]
+        rvel0 = [t for t, c in fw.commands(Command.RVEL, since=t_stop - 1e-9) if c.arg == 0]
+        assert vel0 and rvel0 and enable0, name
+        assert vel0[0] <= enable0[0] <= t_close and rvel0[0] <= enable0[0]
+        # latched: nothing but zero motion after the stop
+        moving = [c for t, c in fw.commands(since=t_stop - 1e-9) if c.command in (Command.VEL, Command.RVEL) and c.arg]
+        assert not moving, f"{name} was sent motion after the stop: {moving}"
+
+
+def assert_run_folder_complete(run_dir: Path, ticks: int, reason_part: str):
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["finished"] and reason_part in summary["stop_reason"]
+    rows = (run_dir / "ticks.csv").read_text().strip().splitlines()
+    assert len(rows) == ticks + 1  # header
+    assert reason_part in (run_dir / "events.log").read_text()
+    assert sum(1 for _ in iter_mcap_messages(run_dir / "run.mcap")) > ticks
+
+
+def test_default_experiment_keeps_one_metre(tmp_path):
+    """The paper's experiment, lock-step, on emulated robots with encoder noise."""
+    config = default_config(None)
+    assert config.emulator.encoder_noise_std > 0, "the shipped experiment runs with encoder noise"
+    result, fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path)
+    assert result.completed and result.steps == 500
+    sep = result.summary["separation_error"]
+    assert sep["last_150_steps"]["rms_m"] <= 0.03
+    assert sep["after_step_200"]["max_m"] <= 0.05
+    # the estimate follows the robots' own odometry closely, and the truth within the noise's drift
+    odometry = [np.array(r.odometry_world_pose()[:2]) for r in fleet.robots.values()]
+    truth = [np.array(r.true_world_pose()[:2]) for r in fleet.robots.values()]
+    est = [np.array([r.x, r.y]) for r in result.last_tick.robots]
+    for o, t, e in zip(odometry, truth, est):
+        assert np.linalg.norm(o - e) < 0.03
+        assert np.linalg.norm(t - e) < 0.15  # dead reckoning over ~5 m with 2 % encoder noise
+    assert abs(np.linalg.norm(truth[0] - truth[1]) - 1.0) < 0.1
+    assert_stopped_within_one_cycle(fleet, result.halted_at)
+    assert_run_folder_complete(tmp_path, 500, "completed")
+
+
+def test_robots_driven_together_are_stopped_before_they_meet(tmp_path):
+    robots = (
+        RobotConfig("a", "embedded", start_pose=(0.0, 0.0, 0.0), offset=(0.0, 0.0), pinned=True),
+        RobotConfig("b", "embedded", start_pose=(1.5, 0.0, math.pi), offset=(0.0, -1.0)),
+    )
+    config = two_robots(robots=robots, steps=200)
+    head_on = Scripted(lambda t, poses: ([0.3, 0.3], [0.0, 0.0]))
+    result, fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path, controller=head_on)
+    assert not result.completed and "closer than the safety distance" in result.stop_reason
+    t_stop = result.halted_at
+    assert_stopped_within_one_cycle(fleet, t_stop)
+    # halted early enough that braking at the firmware's deceleration keeps them apart
+    clock = fleet.robots["a"].firmware.clock
+    clock.sleep(3.0)
+    for robot in fleet.robots.values():
+        robot.firmware.tick(clock.now())
+        assert robot.firmware.velocity[0] == pytest.approx(0.0, abs=1e-6)
+    a, b = (np.array(r.true_world_pose()[:2]) for r in fleet.robots.values())
+    assert np.linalg.norm(a - b) >= config.safety_distance - 0.05
+    assert_run_folder_complete(tmp_path, result.steps, "closer than the safety distance")
+
+
+def test_a_nan_from_the_controller_stops_every_robot(tmp_path):
+    def fn(t, poses):
+        bad = math.nan if t >= 2.0 else 0.1
+        return [0.1, bad], [0.0, 0.0]
+
+    result, fleet = run_experiment(two_robots(steps=100), clock=SimClock(), run_dir=tmp_path, controller=Scripted(fn))
+    assert "non-finite" in result.stop_reason and result.steps == 21
+    assert_stopped_within_one_cycle(fleet, result.halted_at)
+    assert_run_folder_complete(tmp_path, 21, "non-finite")
+
+
+def test_an_exception_in_the_loop_stops_every_robot_and_keeps_the_records(tmp_path):
+    def fn(t, poses):
+        if t >= 1.0:
+            raise RuntimeError("controller blew up")
+        return [0.1, 0.1], [0.0, 0.0]
+
+    holder = {}
+    with pytest.raises(RuntimeError, match="blew up"):
+        run_experiment(two_robots(steps=100), clock=SimClock(), run_dir=tmp_path, controller=Scripted(fn),
+                       on_start=lambda exp: holder.update(exp=exp))
+    exp = holder["exp"]
+    assert exp.supervisor.halted and "RuntimeError" in exp.supervisor.reason
+    for robot in exp.robots:
+        assert robot.driver.health.state == "closed"
+    assert_run_folder_complete(tmp_path, 10, "RuntimeError")
+
+
+def test_a_stalled_sip_stream_stops_the_run_within_the_stale_time(tmp_path):
+    faults = {"r1": Faults(sip_stall=(3.0, 100.0))}
+    config = two_robots(steps=200)
+    result, fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path, faults=faults,
+                                   controller=Scripted(lambda t, p: ([0.1, 0.1], [0.0, 0.0])))
+    assert "stale link on r1" in result.stop_reason
+    t_stop = result.halted_at
+    first_missing = 3.0 - fleet.robots["r1"].firmware.t0
+    assert first_missing + config.stale_after - CYCLE <= t_stop <= first_missing + config.stale_after + 2 * CYCLE
+    assert_stopped_within_one_cycle(fleet, t_stop)
+
+
+def test_a_link_killed_mid_run_stops_the_others_and_the_watchdog_stops_it(tmp_path):
+    faults = {"r0": Faults(disconnect_at=3.0)}
+    holder = {}
+    result, fleet = run_experiment(two_robots(steps=200), clock=SimClock(), run_dir=tmp_path, faults=faults,
+                                   controller=Scripted(lambda t, p: ([0.2, 0.2], [0.0, 0.0])),
+                                   on_start=lambda exp: holder.update(exp=exp))
+    assert "r0" in result.stop_reason and not result.completed
+    t_stop = result.halted_at
+    assert t_stop < 3.0 + 1.0
+    survivor = fleet.robots["r1"].firmware
+    assert survivor.commands(Command.CLOSE, since=t_stop - 1e-9)[0][0] <= t_stop + CYCLE
+    # the cut-off robot never heard the stop: the firmware (its watchdog, or the session ending
+    # with the link as on TCP) is the last resort, and its wheels are still within 2.5 s
+    dead = fleet.robots["r0"].firmware
+    clock = holder["exp"].clock
+    clock.sleep(2.5)
+    dead.tick(clock.now())
+    assert dead.velocity[0] == pytest.approx(0.0, abs=1e-6)
+    assert dead.counters.watchdog_trips >= 1 or dead.state is not State.OPEN
+
+
+def test_deadline_misses_are_counted(tmp_path):
+    clock = SimClock()
+
+    def slow(t, poses):
+        if 1.0 <= t < 1.5:
+            clock.sleep(0.25)  # this tick's compute overran its period
+        return [0.05, 0.05], [0.0, 0.0]
+
+    result, _ = run_experiment(two_robots(steps=40), clock=clock, run_dir=tmp_path, controller=Scripted(slow))
+    assert result.completed
+    assert result.summary["deadline_misses"] == result.last_tick.deadline_misses >= 1
+
+
+def test_a_missing_port_is_refused_before_any_robot_is_touched(tmp_path):
+    from drivers.errors import LinkError
+
+    config = two_robots()
+    robots = (config.robots[0], replace(config.robots[1], port="/dev/ttyDOESNOTEXIST"))
+    with pytest.raises(LinkError, match="ttyDOESNOTEXIST"):
+        run_experiment(replace(config, robots=robots), clock=SimClock(), run_dir=tmp_path / "run")
+    assert not (tmp_path / "run").exists()
