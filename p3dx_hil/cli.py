@@ -11,6 +11,7 @@ import importlib
 import sys
 from typing import Sequence
 
+from controllers.errors import ControllersError
 from drivers.errors import P3dxError
 from p3dx_hil.configfile import ConfigError
 
@@ -24,7 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("p3dx_hil.plot_cmd", "draw the figure of a recorded run folder"),
 }
 
-USER_ERRORS: tuple[type[BaseException], ...] = (ConfigError, P3dxError)
+USER_ERRORS: tuple[type[BaseException], ...] = (ConfigError, P3dxError, ControllersError)
 
 
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:

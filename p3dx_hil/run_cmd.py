@@ -26,9 +26,9 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
 
 
 def available_controllers() -> list[str]:
-    from controllers.pretrained import available
+    from controllers.pretrained import SHIPPED
 
-    return list(available())
+    return list(SHIPPED)
 
 
 @contextmanager

@@ -1,0 +1,82 @@
+"""Ctrl-C and SIGTERM to a real `p3dx-hil run` process: every robot is stopped, the records are whole.
+
+The robots are emulators in this test process behind real TCP sockets, so their command logs show
+what the run sent after the signal. (The one-cycle bound itself is proven in lock-step in
+test_runner.py; here real processes and sockets are the point, so the bound is the watchdog's.)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from drivers.clock import WallClock
+from drivers.sip import Command
+from mock_robot.firmware import Firmware
+from mock_robot.settings import RobotSettings
+from mock_robot.tcp import TcpRobotServer
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def two_tcp_robots():
+    servers = [TcpRobotServer(Firmware(RobotSettings(name=f"tcp{i}"), WallClock())).start() for i in range(2)]
+    yield servers
+    for s in servers:
+        s.stop()
+
+
+def write_config(path: Path, servers) -> Path:
+    config = yaml.safe_load((ROOT / "configs" / "two_robot_embedded.yaml").read_text())
+    for robot, server in zip(config["robots"], servers):
+        robot["port"] = server.url
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+@pytest.mark.parametrize("sig,code,reason", [(signal.SIGINT, 130, "Ctrl-C"), (signal.SIGTERM, 143, "SIGTERM")])
+def test_signal_stops_every_robot_and_keeps_the_run_folder(tmp_path, two_tcp_robots, sig, code, reason):
+    config = write_config(tmp_path / "run.yaml", two_tcp_robots)
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "p3dx_hil.cli", "run", str(config), "--out", str(out), "--no-plot"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        ticks = out / "ticks.csv"
+        deadline = time.monotonic() + 60
+        while not (ticks.exists() and len(ticks.read_text().splitlines()) > 15):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the run did not start"
+            time.sleep(0.05)
+        sent_at = time.monotonic()
+        proc.send_signal(sig)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == code, stderr
+    assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1
+    for server in two_tcp_robots:
+        fw = server.firmware
+        after = [(t, c.command, c.arg) for t, c in fw.commands(since=sent_at)]
+        names = [(cmd, arg) for _, cmd, arg in after]
+        close_at = next(t for t, cmd, _ in after if cmd == Command.CLOSE)
+        assert close_at - sent_at < 1.0  # long before the firmware's 2 s watchdog
+        stop = names.index((Command.ENABLE, 0))
+        assert (Command.VEL, 0) in names[:stop] and (Command.RVEL, 0) in names[:stop]
+        assert names.index((Command.CLOSE, 1)) > stop
+        assert not [n for n in names if n[0] in (Command.VEL, Command.RVEL) and n[1]], "motion after the signal"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["finished"] and reason in summary["stop_reason"]
+    rows = len((out / "ticks.csv").read_text().splitlines()) - 1
+    assert rows == summary["steps_done"] >= 15
