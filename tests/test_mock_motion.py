@@ -181,6 +181,7 @@ def test_positions_wrap_at_15_bits():
     r = connected(subclass="p3dx")  # DistConv 0.485: wraps every 15.9 m
     r.command(Command.SETV, 2000)
     r.command(Command.SETA, 1000)
+    r.command(Command.SETA, -1000)  # at rest 2 s after VEL 0
     r.command(Command.VEL, 2000)
     sips = []
     for i in range(150):
