@@ -484,12 +484,17 @@ class P3dx:
         raise HandshakeError(f"handshake with {where} failed after {attempts} attempts; last heard: {last}")
 
     def _close_stale_session(self) -> None:
-        """A robot still streaming for a dead client: CLOSE it, and again for every SIP for 2 cycles."""
+        """A robot still streaming for a dead client: CLOSE it once, drop what comes for 2 cycles.
+
+        ARIA re-sends CLOSE for every SIP in those 2 cycles, but those SIPs were mostly in flight
+        already, and a CLOSE that lands after the robot returned to NOSYNC reads as SYNC2 to a
+        firmware that only looks at the command byte. If the stream goes on, the next SYNC0 meets a
+        SIP again and this runs again (bounded by the handshake's attempts).
+        """
         self._write(encode_command(Command.CLOSE, 1))
         deadline = self._clock.now() + STALE_CLOSE_S
-        while (packet := self._next_packet(deadline - self._clock.now())) is not None:
-            if packet.id in SIP_TYPES:
-                self._write(encode_command(Command.CLOSE, 1))
+        while self._next_packet(deadline - self._clock.now()) is not None:
+            pass
         self._flush_input()
 
     def _dislodge(self, silences: int) -> None:

@@ -75,7 +75,7 @@ class FixtureRobot:
 
     def _on_command(self, cmd: CommandPacket, now: float) -> bytes:
         c = cmd.command
-        if c == Command.CLOSE and self.state != "nosync":
+        if c == Command.CLOSE and (cmd.arg is not None or self.state != "nosync"):  # ARIA's CLOSE carries 1
             self.state, self.enabled, self.v_mm_s, self.rvel_deg_s = "nosync", False, 0, 0
             return b""
         if self.state == "nosync":

@@ -521,3 +521,16 @@ def test_emulator_over_tcp_in_a_thread():
         robot.set_velocity(0.2, 0.0)
         wait_until(lambda: robot.latest.odometry.v > 0.1 and robot.latest.seq > first.seq + 3)
         assert robot.health.state == "ok"
+
+
+def test_halt_stops_at_once_and_close_then_lets_the_port_go():
+    robot, fixture, link, clock = lockstep()
+    robot.connect()
+    robot.set_velocity(0.3, 0.1)
+    robot.halt()
+    clock.sleep(0.01)
+    assert closing_sequence(fixture) == CLOSE_ORDER and link.is_open and robot.health.state == "closed"
+    writes = len(link.writes)
+    robot.halt()
+    robot.close()
+    assert len(link.writes) == writes and not link.is_open
