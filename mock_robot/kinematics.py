@@ -51,10 +51,11 @@ class Pose:
     theta: float = 0.0
 
     def step(self, ds: float, dth: float) -> None:
-        """Advance along an arc of length ds turning by dth (midpoint rule)."""
+        """Advance along an arc of length ds turning by dth: exact for any arc, so steps may be long."""
         mid = self.theta + dth / 2.0
-        self.x += ds * math.cos(mid)
-        self.y += ds * math.sin(mid)
+        chord = ds if abs(dth) < 1e-9 else ds * math.sin(dth / 2.0) / (dth / 2.0)
+        self.x += chord * math.cos(mid)
+        self.y += chord * math.sin(mid)
         self.theta = wrap_angle(self.theta + dth)
 
 
@@ -117,9 +118,10 @@ class Drive:
         while dt > 1e-12:
             if sp.idle and not self.moving:
                 return
-            h = min(self.substep_s, dt)
-            dt -= h
             vt, wt = self.target(sp, lim)
+            cruising = (vt, wt) == (self.v, self.w) and sp.heading is None
+            h = dt if cruising and not (self.encoder_noise or self.slip) else min(self.substep_s, dt)
+            dt -= h
             self.v = _ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h)
             self.w = _ramp(self.w, wt, math.radians(lim.rot_accel), math.radians(lim.rot_decel), h)
             self._move(h)
