@@ -29,10 +29,6 @@ class Faults:
     power_off_s: float = 1.0
     seed: int | None = None  # None: the robot's seed
 
-    @property
-    def active(self) -> bool:
-        return self != Faults(seed=self.seed)
-
 
 class DelayLine:
     """Chunks of bytes held until their due time (added latency)."""

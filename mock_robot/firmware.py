@@ -4,7 +4,7 @@ Bytes in (`receive`, from a transport thread), time in (`tick`, from the clock),
 `send` callback a transport attaches, one whole packet per call). Everything runs on the injected
 clock: with a `SimClock` the firmware is a clock listener and needs no thread.
 
-Choices where the sources disagree or are silent (see the report in the package docs):
+Choices where the sources disagree or are silent:
 * Handshake: IDs 0/1/2 are SYNCs until SYNC2 is answered; an out-of-sequence SYNC is answered and its
   number adopted (MobileSim). ID 2 *with* an argument (ARIA's CLOSE int 1) is CLOSE in every state.
 * The session starts when SYNC2 is answered (MobileSim): from then on commands are obeyed, SIPs flow
