@@ -527,7 +527,7 @@ class P3dx:
         deadline = start + CONFIG_WAIT_S
         asked = start - CONFIG_RESEND_S
         while (now := self._clock.now()) < deadline:
-            if now - asked >= CONFIG_RESEND_S:
+            if now - asked >= CONFIG_RESEND_S - 1e-9:  # a float shy of 0.2 would spin without idling
                 self._write(encode_command(Command.CONFIG, 1))
                 asked = now
             packet = self._next_packet(min(deadline, asked + CONFIG_RESEND_S) - now)

@@ -1,0 +1,80 @@
+"""Per-tick compute of the run loop: read, filter, policy, clamp, encode, for 2 and 16 robots.
+
+    python benchmarks/bench_runner.py [--ticks 300]
+
+Robots are in-process emulators on a SimClock: SIPs are produced while the loop sleeps, outside the
+timed tick; the tick's time includes the emulator decoding the commands it is sent (an in-process
+write). Prints p50 and p99 per tick and per robot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from dataclasses import replace
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+import numpy as np
+
+from drivers.clock import SimClock
+from p3dx_hil.runconfig import RobotConfig, default_config
+from p3dx_hil.runner import Experiment
+
+
+def ring_config(n: int, ticks: int):
+    base = default_config(None)
+    if n == 2:
+        return replace(base, steps=ticks)
+    radius = 1.2 * n / (2 * math.pi) + 1.0
+    robots = tuple(
+        RobotConfig(f"r{i}", "embedded", start_pose=(radius * math.cos(a), radius * math.sin(a), a + math.pi / 2),
+                    offset=(radius * math.cos(a), radius * math.sin(a)), pinned=i == 0)
+        for i, a in enumerate(float(a) for a in np.linspace(0, 2 * math.pi, n, endpoint=False))
+    )
+    return replace(base, robots=robots, steps=ticks, safety_distance=0.3)
+
+
+class TimedExperiment(Experiment):
+    """Times the body of each tick."""
+
+    def _tick(self, k):
+        start = time.perf_counter()
+        reason = super()._tick(k)
+        self.tick_times.append(time.perf_counter() - start)
+        return reason
+
+
+def measure(n: int, ticks: int) -> dict[str, float]:
+    from p3dx_hil import runner
+
+    config = ring_config(n, ticks)
+    clock = SimClock()
+    original = runner.Experiment
+    runner.Experiment = TimedExperiment  # type: ignore[misc]
+    TimedExperiment.tick_times = []
+    try:
+        with TemporaryDirectory() as tmp:
+            config = replace(config, record=replace(config.record, mcap=False))
+            result, _ = runner.run_experiment(config, clock=clock, run_dir=Path(tmp))
+    finally:
+        runner.Experiment = original  # type: ignore[misc]
+    times = np.array(TimedExperiment.tick_times[5:]) * 1e3
+    return {"robots": n, "ticks": len(times), "p50_ms": float(np.percentile(times, 50)),
+            "p99_ms": float(np.percentile(times, 99)), "stop": result.stop_reason}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ticks", type=int, default=300)
+    args = parser.parse_args()
+    print("per-tick host compute (read+filter+policy+clamp+encode+record), lock-step, CSV recording on, MCAP off")
+    for n in (2, 16):
+        m = measure(n, args.ticks)
+        print(f"  {m['robots']:2d} robots: p50 {m['p50_ms']:.3f} ms, p99 {m['p99_ms']:.3f} ms per tick "
+              f"= {m['p99_ms'] / n:.3f} ms p99 per robot ({m['ticks']} ticks, {m['stop']})")
+
+
+if __name__ == "__main__":
+    main()
