@@ -30,7 +30,9 @@ USER_ERRORS: tuple[type[BaseException], ...] = (ConfigError, P3dxError, Controll
 
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     """Every subcommand is listed; only the one named in `argv` is imported and configured."""
-    parser = argparse.ArgumentParser(prog="p3dx-hil", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="p3dx-hil", description="Hardware-in-the-loop formation control on Pioneer P3-DX robots."
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     chosen = next((a for a in argv if not a.startswith("-")), None)
     for name, (module_name, help_text) in COMMANDS.items():
