@@ -306,6 +306,27 @@ def _wire(kind: str, default: Any = None) -> Any:
     return field(default=default, metadata={"wire": kind})
 
 
+def _pack_present(obj: Any, table: list[tuple[str, str]]) -> bytes:
+    """Optional fields in wire order, up to the first absent (None) one."""
+    out = bytearray()
+    for name, kind in table:
+        value = getattr(obj, name)
+        if value is None:
+            break
+        out += _pack(kind, value)
+    return bytes(out)
+
+
+def _read_present(cur: _Cursor, table: list[tuple[str, str]]) -> dict[str, Any]:
+    """Optional fields in wire order, while the packet still has bytes for them."""
+    values: dict[str, Any] = {}
+    for name, kind in table:
+        if cur.remaining <= 0 or (kind != "str" and cur.remaining < struct.calcsize(_FORMATS[kind])):
+            break
+        values[name] = cur.read(kind)
+    return values
+
+
 @dataclass(frozen=True)
 class StandardSip:
     """The standard server information packet (0x32 stopped, 0x33 moving), in firmware units.
@@ -366,11 +387,7 @@ def encode_sip(sip: StandardSip) -> bytes:
     out += bytes((len(sip.sonars),))
     for number, rng in sip.sonars:
         out += struct.pack("<BH", number, rng)
-    for name, kind in _SIP_TAIL:
-        value = getattr(sip, name)
-        if value is None:
-            break  # optional fields end at the first absent one
-        out += _pack(kind, value)
+    out += _pack_present(sip, _SIP_TAIL)
     return frame(PacketType.SIP_MOVING if sip.moving else PacketType.SIP_STOPPED, bytes(out))
 
 
@@ -384,10 +401,7 @@ def decode_sip(packet: Packet) -> StandardSip:
     if cur.remaining:
         for _ in range(cur.read("u8")):
             sonars.append((cur.read("u8"), cur.read("u16")))
-    for name, kind in _SIP_TAIL:
-        if cur.remaining < struct.calcsize(_FORMATS[kind]):
-            break
-        values[name] = cur.read(kind)
+    values.update(_read_present(cur, _SIP_TAIL))
     return StandardSip(moving=packet.id == PacketType.SIP_MOVING, sonars=tuple(sonars), **values)
 
 
@@ -493,23 +507,12 @@ _CONFIG_FIELDS = _kinds(RobotConfig)
 
 
 def encode_config(config: RobotConfig) -> bytes:
-    out = bytearray()
-    for name, kind in _CONFIG_FIELDS:
-        value = getattr(config, name)
-        if value is None:
-            break
-        out += _pack(kind, value)
-    return frame(PacketType.CONFIG, bytes(out))
+    return frame(PacketType.CONFIG, _pack_present(config, _CONFIG_FIELDS))
 
 
 def decode_config(packet: Packet) -> RobotConfig:
     """Decode a CONFIG packet; fields past the end of a short packet keep None (ARIA reads 0)."""
-    cur = _Cursor(packet.data)
-    values: dict[str, Any] = {}
-    for name, kind in _CONFIG_FIELDS:
-        if cur.remaining <= 0 or (kind != "str" and cur.remaining < struct.calcsize(_FORMATS[kind])):
-            break
-        values[name] = cur.read(kind)
+    values = _read_present(_Cursor(packet.data), _CONFIG_FIELDS)
     missing = {name: None for name, _ in _CONFIG_FIELDS if name not in values}
     return RobotConfig(**{**missing, **values})
 
