@@ -79,7 +79,6 @@ def main(args: argparse.Namespace) -> int:
         from p3dx_hil.plots import plot_run
 
         plot_run(result.run_dir)
-    s = result.summary
     print(f"run folder: {result.run_dir}")
     print(f"stopped: {result.stop_reason} after {result.steps} of {config.steps} steps")
     if result.completed:

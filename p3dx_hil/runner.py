@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Protocol, Sequence
 
@@ -23,7 +23,7 @@ from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
 from drivers.robot import P3dx
 from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
-from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
+from p3dx_hil.snapshot import LINK_STATES, RobotSnapshot, TickSnapshot, separation_measures
 from p3dx_hil.supervisor import Check, Supervisor
 
 
@@ -65,7 +65,6 @@ class _Robot:
     state: FilteredState | None = None
     v_cmd: float = 0.0
     omega_cmd: float = 0.0
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def filter_noise(config: RunConfig) -> FilterNoise:
@@ -128,12 +127,13 @@ class Experiment:
             raise
         finally:
             self.supervisor.halt(reason, self.clock.now())
-            final = self._final_tick(self.supervisor.reason or reason)
-            summary = self.recorder.finish(self.supervisor.reason or reason)
+            why = self.supervisor.reason or reason  # the first cause wins over how the loop ended
+            final = self._final_tick(why)
+            summary = self.recorder.finish(why)
             if self.display is not None:
                 self.display.close(final)
             self.result = RunResult(
-                stop_reason=self.supervisor.reason or reason,
+                stop_reason=why,
                 steps=self.step,
                 summary=summary,
                 run_dir=self.recorder.out_dir,
@@ -184,7 +184,7 @@ class Experiment:
         self._read_all()
         now = self.clock.now()
         t = (k - 1) * self.config.dt if self.clock.simulated else now - self._t0
-        states = [r.filter.predict(now) if r.state is not None else None for r in self.robots]
+        states = [r.filter.predict(now) for r in self.robots]  # every filter has a SIP: _wait_first_sips
         poses = np.array([[s.x, s.y, s.theta] for s in states])
         velocities = np.array([[s.v, s.omega] for s in states])
         control = self.controller.step(t, poses, velocities)
@@ -196,7 +196,7 @@ class Experiment:
         ]
         reason = self.supervisor.check(views, v.tolist(), omega.tolist())
         if reason:
-            self.supervisor.halt(reason, self.clock.now())
+            self.supervisor.halt(reason, now)
         else:
             for robot, vi, wi in zip(self.robots, v, omega):
                 robot.v_cmd, robot.omega_cmd = robot.driver.set_velocity(float(vi), float(wi))
@@ -251,7 +251,7 @@ class Experiment:
 
 
 def _link_state(state: str) -> str:
-    return state if state in ("ok", "stale", "fault", "closed") else "ok"
+    return state if state in LINK_STATES else "ok"  # "connecting" is over once the loop runs
 
 
 def _pairs(adjacency: Any) -> list[tuple[int, int]] | None:
@@ -285,9 +285,9 @@ def build_controller(config: RunConfig) -> tuple[Control, Callable[[float], str]
 
 def preflight(config: RunConfig) -> None:
     """Refuse a device path that does not exist before any robot is touched."""
-    for rc in config.robots:
+    for i, rc in enumerate(config.robots):
         if not rc.embedded and not is_url(rc.port) and not os.path.exists(rc.port):
-            raise LinkError(f"{config.source}: robots.{rc.name}.port: no such port {rc.port} "
+            raise LinkError(f"{config.source}: robots[{i}].port: no such port {rc.port} "
                             "(is the robot's USB-serial adapter plugged in? see `p3dx-hil ports`)")
 
 
