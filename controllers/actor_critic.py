@@ -40,11 +40,15 @@ class Basis(Protocol):
     def lift(self, weights3: Array) -> Array: ...  # 3-term weights -> (F,) weights of the same value
 
 
-# Constant matrices of the isotropic basis: each turns a batched product into the wanted terms in one matmul.
-# Gram of the rows (e_q, e_p, p_rate) -> [|e_q|^2, e_q.e_p, |e_p|^2 | 2 e_q.e_p, |e_p|^2 + e_q.p_rate, 2 e_p.p_rate].
-_GRAM_TO_TERMS = np.zeros((9, 6))
-for _row, _col, _out, _w in ((0, 0, 0, 1), (0, 1, 1, 1), (1, 1, 2, 1), (0, 1, 3, 2), (1, 1, 4, 1), (0, 2, 4, 1), (1, 2, 5, 2)):
-    _GRAM_TO_TERMS[3 * _row + _col, _out] = _w
+# Constant matrices of the isotropic basis: each turns a batched product into the wanted terms in one matmul
+# (`.dot`, which costs half of `@` on these tiny arrays). The regressor multiplies column pairs of
+# (e_q, e_p, p_rate) into qq, qp, pp, q.r, p.r and combines them into
+# [|e_q|^2, e_q.e_p, |e_p|^2 | 2 e_q.e_p, |e_p|^2 + e_q.p_rate, 2 e_p.p_rate].
+_LEFT = np.array([0, 1, 0, 1, 2, 3, 0, 1, 2, 3])
+_RIGHT = np.array([0, 1, 2, 3, 2, 3, 4, 5, 4, 5])
+_PRODUCTS_TO_TERMS = np.zeros((10, 6))
+for _out, _products, _w in ((0, (0, 1), 1), (1, (2, 3), 1), (2, (4, 5), 1), (3, (2, 3), 2), (4, (4, 5, 6, 7), 1), (5, (8, 9), 2)):
+    _PRODUCTS_TO_TERMS[list(_products), _out] = _w
 _OUTER_SPREAD = np.array([[1, 0, 0, 0], [0, 2, 2, 0], [0, 0, 0, 4]], dtype=float)  # h -> [h0, 2h1, 2h1, 4h2]
 _ACTOR_PICK = np.array([[0, 0, 0, 0], [1, 0, 1, 0], [0, 1, 0, 1]], dtype=float)  # W -> [W1, W2, W1, W2]
 _PUSH_GATHER = np.array([[0, 1, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1]], dtype=float)
@@ -65,18 +69,17 @@ class IsotropicBasis:
         return self.regressor(e, np.zeros((e.shape[0], 2)))[0]
 
     def policy(self, e: Array, actor: Array) -> Array:
-        return (e * (actor @ _POLICY_PICK)) @ _POLICY_SUM
+        return (e * actor.dot(_POLICY_PICK)).dot(_POLICY_SUM)
 
     def regressor(self, e: Array, p_rate: Array) -> tuple[Array, Array]:
-        rows = np.concatenate([e, p_rate], axis=1).reshape(-1, 3, 2)
-        terms = (rows @ rows.transpose(0, 2, 1)).reshape(-1, 9) @ _GRAM_TO_TERMS
+        terms = (e.take(_LEFT, 1) * np.concatenate([e, p_rate], axis=1).take(_RIGHT, 1)).dot(_PRODUCTS_TO_TERMS)
         return terms[:, :3], terms[:, 3:]
 
     def outer_terms(self, e: Array, phi: Array) -> Array:
         return phi
 
     def apply_outer(self, terms: Array, actor: Array) -> Array:
-        return ((terms @ _OUTER_SPREAD) * (actor @ _ACTOR_PICK)) @ _PUSH_GATHER
+        return (terms.dot(_OUTER_SPREAD) * actor.dot(_ACTOR_PICK)).dot(_PUSH_GATHER)
 
     def lift(self, weights3: Array) -> Array:
         return np.asarray(weights3, dtype=float)
@@ -137,12 +140,23 @@ def equivalent_gains(gain: Array) -> tuple[float, float]:
     return float(np.trace(gain[:, :2]) / 2), float(np.trace(gain[:, 2:]) / 2)
 
 
-def critic_step(critic: Array, sigma: Array, delta: Array, norm: Array, self_weight: Array, gain: float) -> Array:
-    """Normalised LMS (eq. 16): `W_c,i -= gain w_ii sigma_i delta_i / (1 + |sigma_i|^2)`."""
-    return critic - (gain * self_weight * delta / norm)[:, None] * sigma
+def pull_matrix(size: int, pull_gain: float) -> Array:
+    """The linear part of one local step on rows `[W_c | W_a]`: `W_a -= pull_gain (W_a - W_c)`, `W_c` kept."""
+    eye = np.eye(size)
+    return np.block([[eye, pull_gain * eye], [np.zeros((size, size)), (1.0 - pull_gain) * eye]])
 
 
-def actor_step(actor: Array, critic: Array, push: Array, m_dot_w: Array, pull: float, gain: float) -> Array:
-    """Vamvoudakis-Lewis actor: `W_a,i -= gain [F2 (W_a,i - W_c,i) - 1/4 D_mix,i W_a,i (m_i' W_c,i)]`,
-    with `push = D_mix W_a` and `m_dot_w = m_i' W_c,i`, `m_i = sigma_i / (1 + |sigma_i|^2)^2`."""
-    return actor - gain * (pull * (actor - critic) - 0.25 * push * m_dot_w[:, None])
+def local_step(
+    weights: Array, pull: Array, sigma: Array, delta: Array, sigma_w: Array, norm: Array, push: Array,
+    critic_gains: Array, actor_gains: Array,
+) -> Array:
+    """One critic and one actor step of every agent on rows `[W_c | W_a]` (before gossip).
+
+    Critic, normalised LMS (eq. 16): `W_c,i -= g_c w_ii sigma_i delta_i / (1 + |sigma_i|^2)`, `critic_gains = g_c w_ii`.
+    Actor, Vamvoudakis-Lewis: `W_a,i -= g_a [F2 (W_a,i - W_c,i) - 1/4 D_mix,i W_a,i (m_i' W_c,i)]` with
+    `m_i = sigma_i / norm_i^2`, `norm_i = 1 + |sigma_i|^2`; `pull = pull_matrix(F, g_a F2)`
+    is its linear part, `push = D_mix W_a`; `actor_gains = g_a` per agent.
+    """
+    inv = np.reciprocal(norm)
+    critic_scale, actor_scale = critic_gains * delta * inv, actor_gains * sigma_w * inv * inv
+    return weights.dot(pull) + np.concatenate([sigma * -critic_scale[:, None], push * (0.25 * actor_scale)[:, None]], axis=1)

@@ -11,7 +11,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from controllers.actor_critic import BASES, INITIAL_WEIGHTS, actor_step, critic_step, equivalent_gains, gain_matrix, make_basis
+from controllers.actor_critic import BASES, INITIAL_WEIGHTS, equivalent_gains, gain_matrix, local_step, make_basis, pull_matrix
 from controllers.errors import TrainingConfigError
 from controllers.evaluation import scenario_comparison, stabilises
 from controllers.graph import WEIGHTINGS, Array, consensus_weights, disagreement, effective_pinning, pinned_laplacian
@@ -168,7 +168,7 @@ class _GraphTerms:
 
     key: bytes  # the pairwise (in range, colliding) flags it was built from
     collision: bool
-    pinning: Array  # (N, 1)
+    pinned_acceleration: Array  # (Z, N, 2): b_i a0(t_k), the reference's push on each local error
     laplacian: Array  # M = L + B
     gossip: Array  # consensus weights
     self_weight: Array  # w_ii
@@ -177,7 +177,7 @@ class _GraphTerms:
 
 
 def _graph_terms(
-    near: Array, pairs: Array, pinning0: Array, rule: Callable[[Array], Array], config: TrainingConfig
+    near: Array, pairs: Array, pinning0: Array, rule: Callable[[Array], Array], config: TrainingConfig, ref_a: Array
 ) -> _GraphTerms:
     n = pinning0.size
     adjacency = np.zeros((n, n))
@@ -190,7 +190,7 @@ def _graph_terms(
     return _GraphTerms(
         key=near.tobytes(),
         collision=bool(near[1].any()),
-        pinning=pinning[:, None],
+        pinned_acceleration=pinning[None, :, None] * ref_a[:, None, :],
         laplacian=pinned_laplacian(adjacency, pinning),
         gossip=gossip_w,
         self_weight=np.diag(gossip_w).copy(),
@@ -231,10 +231,10 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
     gamma_t = np.hstack([0.5 * dt * dt * np.eye(2), dt * np.eye(2)])
     drift = ref_x[:-1] @ phi_t - ref_x[1:]
     error_weights = np.full(4, config.q_weight)
-    ones_f = np.ones(f)
+    ones_f, ones_n = np.ones(f), np.ones(n)
+    inv_r_self = np.full((n, 2), 1.0 / config.r_self)
 
     records: dict[str, list[Any]] = {fl.name: [] for fl in fields(TrainingHistory)}
-    states = np.full((z + 1, n, 4), np.nan)
     moving: list[Array] = []
     terms: _GraphTerms | None = None
     for episode in range(config.episodes):
@@ -244,35 +244,37 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
         forcing = noise @ gamma_t + drift[:, None, :]
         step_gain = dt / (1.0 + config.rate_decay * episode)
         critic_gain, actor_gain = step_gain * config.critic_rate, step_gain * config.actor_rate
+        pull = pull_matrix(f, actor_gain * config.actor_pull)
+        # Per-agent arrays, not Python floats: array-array products are the cheaper numpy path.
+        actor_gains = np.full(n, actor_gain)
+        critic_gains = critic_gain * terms.self_weight if terms is not None else None
         y = np.concatenate([q - offsets, p], axis=1) - ref_x[0]
-        states[:] = np.nan
+        trace: list[Array] = []
         collided, steps_run = False, z
         for k in range(z + 1):
-            states[k] = y
-            gaps = pair_diff @ y[:, :2] + offset_diff
-            near = (gaps * gaps) @ _ONES2 < thresholds
+            trace.append(y)
+            gaps = pair_diff.dot(y[:, :2]) + offset_diff
+            near = (gaps * gaps).dot(_ONES2) < thresholds
             if terms is None or near.tobytes() != terms.key:
-                terms = _graph_terms(near, pairs, pinning0, rule, config)
+                terms = _graph_terms(near, pairs, pinning0, rule, config, ref_a)
+                critic_gains = critic_gain * terms.self_weight
             if terms.collision and k:
                 collided, steps_run = True, k
                 break
             if k == z:
                 break
-            lap, pinning = terms.laplacian, terms.pinning
+            lap = terms.laplacian
             critic, actor = weights[:, :f], weights[:, f:]
-            e = lap @ y
-            u_pi = basis.policy(e, actor) * (1.0 / config.r_self)
-            phi, sigma = basis.regressor(e, lap @ u_pi - pinning * ref_a[k])
-            cost = (e * e) @ error_weights + terms.effort_weights @ ((u_pi * u_pi) @ _ONES2)
-            norm = 1.0 + (sigma * sigma) @ ones_f
-            sigma_w = (sigma * critic) @ ones_f
-            push = basis.apply_outer(terms.coupling @ basis.outer_terms(e, phi), actor)
-            local = np.concatenate([
-                critic_step(critic, sigma, cost + sigma_w, norm, terms.self_weight, critic_gain),
-                actor_step(actor, critic, push, sigma_w / (norm * norm), config.actor_pull, actor_gain),
-            ], axis=1)
-            weights = terms.gossip @ local
-            y = y @ phi_t + u_pi @ gamma_t + forcing[k]
+            e = lap.dot(y)
+            u_pi = basis.policy(e, actor) * inv_r_self
+            phi, sigma = basis.regressor(e, lap.dot(u_pi) - terms.pinned_acceleration[k])
+            cost = (e * e).dot(error_weights) + terms.effort_weights.dot((u_pi * u_pi).dot(_ONES2))
+            sigma_w = (sigma * critic).dot(ones_f)
+            norm = (sigma * sigma).dot(ones_f) + ones_n
+            push = basis.apply_outer(terms.coupling.dot(basis.outer_terms(e, phi)), actor)
+            local = local_step(weights, pull, sigma, cost + sigma_w, sigma_w, norm, push, critic_gains, actor_gains)
+            weights = terms.gossip.dot(local)
+            y = y.dot(phi_t) + u_pi.dot(gamma_t) + forcing[k]
         critic, actor = weights[:, :f], weights[:, f:]
         ratio = comparison.ratio(gain_matrix(basis, actor.mean(0), config.r_self)) if comparison else float("nan")
         spread = disagreement(actor)
@@ -288,7 +290,9 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
         if _settled(moving, config.stop_window, config.stop_tolerance):
             break
     history = TrainingHistory(**{k: np.asarray(v) for k, v in records.items()})
-    positions = states[:z, :, :2] + offsets + ref_q[:z, None, :]
+    states = np.full((z, n, 4), np.nan)  # the last episode's, nan after an early end
+    states[: min(len(trace), z)] = trace[:z]
+    positions = states[:, :, :2] + offsets + ref_q[:z, None, :]
     return TrainingResult(config, weights[:, :f].copy(), weights[:, f:].copy(), history, positions, ref_q[:z])
 
 
