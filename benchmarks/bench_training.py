@@ -29,8 +29,10 @@ def timed(config: TrainingConfig) -> tuple[float, training.TrainingResult]:
 
 def main() -> None:
     two = load_pretrained("two_robot_1m")
-    seconds, result = timed(two.config)
-    print(f"2-robot, {two.config.episodes} episodes x {two.config.episode_steps} steps: {seconds:.2f} s "
+    runs = [timed(two.config) for _ in range(3)]
+    seconds, result = min(runs, key=lambda run: run[0])
+    print(f"2-robot, {two.config.episodes} episodes x {two.config.episode_steps} steps: best of 3 {seconds:.2f} s "
+          f"(runs {', '.join(f'{s:.2f}' for s, _ in runs)} s) "
           f"({1e6 * seconds / result.history.steps.sum():.1f} us/step), collisions {int(result.history.collisions.sum())}, "
           f"final disagreement {result.history.actor_disagreement[-1]:.1e}")
     for name in ("two_robot_1m", "four_robot_sim"):
@@ -39,8 +41,9 @@ def main() -> None:
         for graph in ("start", "formation"):
             for dt in (None, 0.1):
                 c = scenario_comparison(actor.scenario, graph, dt)
-                print(f"{name:15s} {graph:9s} {'10 Hz' if dt else 'cont.':5s} cost/LQR learned {c.ratio(gain):.4f}  "
-                      f"initial {c.ratio(shared_gain(0.5, 1.0)):.4f}  best shared {c.best_shared_gain()[2]:.4f}")
+                print(f"{name:15s} {graph:9s} {'10 Hz' if dt else 'cont.':5s} cost/LQR learned {c.ratio(gain):.4f} "
+                      f"(ratio of means {c.ratio_of_means(gain):.4f})  initial {c.ratio(shared_gain(0.5, 1.0)):.4f}  "
+                      f"best shared {c.best_shared_gain()[2]:.4f}")
     print("training time vs N (robots on a ring, 20 episodes x 300 steps):")
     for n in (2, 4, 8, 16, 32, 64):
         scenario = ring_scenario(n)

@@ -14,9 +14,13 @@ actor_pull: 1.0                 # F2 (times I): pull of the actor towards the cr
 rate_decay: 0.05                # step scale s_k = 1 / (1 + rate_decay * k), k = episode
 excitation_amplitude: 0.05      # m/s^2 per sinusoid of the exploration noise, per axis
 excitation_frequencies: [0.3, 0.7, 1.3, 2.9]  # rad/s; phases redrawn every episode
-q_weight: 1.0                   # Q = q_weight * I in r_i
+q_weight: 1.0                   # Q = q_weight * I in r_i, the cost the agents learn on
 r_self: 1.0                     # R_ii
 r_neighbour: 0.3                # R_ij
+benchmark:                      # the cost every ratio to LQR is measured in: the paper's
+  q_weight: 1.0
+  r_self: 1.0
+  r_neighbour: 0.3
 start_spread: 0.5               # m, uniform start jitter per axis around the nominal starts
 start_speed: 0.4                # m/s, start speed drawn in [-start_speed, start_speed]
 start_heading: 0.7853981633974483  # rad, start heading drawn in [-start_heading, start_heading] (pi/4)

@@ -19,6 +19,19 @@ import scipy.optimize as sopt
 from controllers.graph import Array, pinned_laplacian
 
 
+@dataclass(frozen=True)
+class CostWeights:
+    """The weights of the cost rate `r_i = q |e_i|^2 + R_ii |u_i|^2 + R_ij sum_j a_ij |u_j|^2` (eq. 5)."""
+
+    q_weight: float = 1.0
+    r_self: float = 1.0
+    r_neighbour: float = 0.3
+
+
+# The paper's cost (Q = I, R_ii = 1, R_ij = 0.3): the one every ratio to LQR is measured in unless a config says otherwise.
+PAPER_COST = CostWeights()
+
+
 def shared_gain(k_q: float, k_p: float) -> Array:
     """The 2x4 gain of `u = -k_q e_q - k_p e_p`."""
     return np.hstack([k_q * np.eye(2), k_p * np.eye(2)])
@@ -108,10 +121,19 @@ class CostComparison:
         self._lqr = _costs(system.lqr(dt)[1], e0)
 
     def ratio(self, local_gain: Array) -> float:
+        """The mean over starts of `J(K, e0) / J_LQR(e0)`: every start counts alike."""
+        costs = self._shared_costs(local_gain)
+        return float(np.mean(costs / self._lqr))
+
+    def ratio_of_means(self, local_gain: Array) -> float:
+        """`mean J(K) / mean J_LQR`, dominated by the far starts (the recipe's prototype reported this one)."""
+        return float(np.sum(self._shared_costs(local_gain)) / np.sum(self._lqr))
+
+    def _shared_costs(self, local_gain: Array) -> Array:
         p = self.system.shared_cost(local_gain, self.dt)
         if not np.all(np.isfinite(p)):
-            return float("inf")
-        return float(np.mean(_costs(p, self.e0) / self._lqr))
+            return np.full(len(self.e0), np.inf)
+        return _costs(p, self.e0)
 
     def best_shared_gain(self, start: Iterable[float] = (0.5, 1.0)) -> tuple[float, float, float]:
         """`(k_q, k_p, ratio)` of the best gain of the form `u = -k_q e_q - k_p e_p`."""

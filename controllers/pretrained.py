@@ -79,7 +79,7 @@ def metadata_for(result: TrainingResult, name: str) -> dict[str, Any]:
         "gain_matrix": result.gain.tolist(),
         "actor": result.actor.tolist(),
         "critic": result.critic.tolist(),
-        "cost_ratios": cost_report(get_scenario(config.scenario), shared_gain(k_q, k_p), initial, config.dt, **config.cost_weights),
+        "cost_ratios": cost_report(get_scenario(config.scenario), shared_gain(k_q, k_p), initial, config.dt, **config.benchmark_weights),
         "history": result.history.to_dict(),
         "deployment": {"lookahead": DEFAULT_LOOKAHEAD, "feedforward": False},
         "versions": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__},

@@ -15,6 +15,7 @@ from controllers.actor_critic import BASES, INITIAL_WEIGHTS, equivalent_gains, g
 from controllers.errors import TrainingConfigError
 from controllers.evaluation import scenario_comparison, stabilises
 from controllers.graph import WEIGHTINGS, Array, consensus_weights, disagreement, effective_pinning, pinned_laplacian
+from controllers.lqr import PAPER_COST, CostWeights
 from controllers.scenarios import SCENARIOS, get_scenario, sample_initial_states
 
 
@@ -36,9 +37,10 @@ class TrainingConfig:
     rate_decay: float = 0.05
     excitation_amplitude: float = 0.05
     excitation_frequencies: tuple[float, ...] = (0.3, 0.7, 1.3, 2.9)
-    q_weight: float = 1.0
+    q_weight: float = 1.0  # the cost the agents learn on (r_i, eq. 5) ...
     r_self: float = 1.0
     r_neighbour: float = 0.3
+    benchmark: CostWeights = PAPER_COST  # ... and the one their ratios to LQR are measured in
     start_spread: float = 0.5
     start_speed: float = 0.4
     start_heading: float = math.pi / 4
@@ -55,15 +57,19 @@ class TrainingConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise TrainingConfigError(unknown[0], data[unknown[0]], "known keys only: " + ", ".join(sorted(known)))
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        if "benchmark" in values:
+            values["benchmark"] = _cost_weights(values["benchmark"])
+        return cls(**values)
 
     @property
     def episode_steps(self) -> int:
         return self.steps if self.steps is not None else get_scenario(self.scenario).steps
 
     @property
-    def cost_weights(self) -> dict[str, float]:
-        return {"r_self": self.r_self, "r_neighbour": self.r_neighbour, "q_weight": self.q_weight}
+    def benchmark_weights(self) -> dict[str, float]:
+        """The benchmark cost as keyword arguments of the evaluation functions."""
+        return asdict(self.benchmark)
 
     def validate(self) -> None:
         """Refuse, in one line, a config that cannot train; checks the initial policy's stability last."""
@@ -81,6 +87,8 @@ class TrainingConfig:
         for name in ("rate_decay", "excitation_amplitude", "r_neighbour", "start_spread", "start_speed",
                      "start_heading", "collision_distance", "stop_tolerance"):
             _number(name, getattr(self, name), positive=False)
+        for name in ("q_weight", "r_self", "r_neighbour"):
+            _number(f"benchmark.{name}", getattr(self.benchmark, name), positive=name != "r_neighbour")
         if not self.excitation_frequencies or not all(_finite(w) and w > 0 for w in self.excitation_frequencies):
             raise TrainingConfigError("excitation_frequencies", list(self.excitation_frequencies), "a non-empty list of positive numbers")
         if len(self.initial_weights) != 3 or not all(_finite(w) for w in self.initial_weights):
@@ -93,6 +101,15 @@ class TrainingConfig:
                 f"weights whose policy stabilises the closed loop of {self.scenario} at dt={self.dt:g} "
                 f"(these give k_q={k_q:g}, k_p={k_p:g}, which do not)",
             )
+
+
+def _cost_weights(value: Any) -> CostWeights:
+    if isinstance(value, CostWeights):
+        return value
+    known = {f.name for f in fields(CostWeights)}
+    if not isinstance(value, dict) or not set(value) <= known:
+        raise TrainingConfigError("benchmark", value, "a mapping of " + ", ".join(sorted(known)))
+    return CostWeights(**value)
 
 
 def _finite(x: Any) -> bool:
@@ -220,7 +237,7 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
     # One comparison per step gives both the graph and the collisions: its bytes change only if either does.
     thresholds = np.array([[range2], [collision2]])
     weights = np.tile(basis.lift(np.array(config.initial_weights)), (n, 2))  # [critic | actor] per agent
-    comparison = scenario_comparison(scenario, "formation", **config.cost_weights) if track_cost else None
+    comparison = scenario_comparison(scenario, "formation", **config.benchmark_weights) if track_cost else None
     times = dt * np.arange(z + 1)
     ref_q, ref_p, ref_a = scenario.reference().at(times)
     ref_x = np.concatenate([ref_q, ref_p], axis=1)

@@ -84,7 +84,7 @@ class RecordConfig:
 @dataclass(frozen=True)
 class RunConfig:
     source: str  # the file it came from (not a key of the file)
-    controller: str  # name of a pretrained actor
+    controller: str  # name of a shipped pretrained actor, or the path of a trained .npz
     robots: tuple[RobotConfig, ...]
     steps: int = 500
     rate_hz: float = 10.0
@@ -126,15 +126,26 @@ def default_config(controllers: Sequence[str] | None = None) -> RunConfig:
         return load_run_config(path, controllers)
 
 
+def _controller(top: Section, source: str, shipped: Sequence[str] | None) -> str:
+    """A shipped actor's name, or a `.npz` written by `p3dx-hil train` (relative to the config's folder)."""
+    allowed = ("one of " + ", ".join(shipped) + ", " if shipped else "a pretrained actor's name, ") + \
+        "or the path of a trained .npz"
+    value = top.string("controller")
+    if value.endswith(".npz"):
+        path = Path(value).expanduser()
+        path = path if path.is_absolute() else Path(source).parent / path
+        if not path.is_file():
+            raise top.error("controller", value, f"{allowed} (no file at {path})")
+        return str(path)
+    if not value or (shipped is not None and value not in shipped):
+        raise top.error("controller", value, allowed)
+    return value
+
+
 def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[str] | None = None) -> RunConfig:
     top = Section(data, source)
     defaults = RunConfig(source, "", ())
-    if controllers is None:
-        controller = top.string("controller")
-        if not controller:
-            raise top.error("controller", controller, "the name of a pretrained actor")
-    else:
-        controller = top.string("controller", choices=controllers)
+    controller = _controller(top, source, controllers)
     steps = top.integer("steps", defaults.steps, lo=1)
     rate_hz = top.number("rate_hz", defaults.rate_hz, lo=0.0, hi=50.0, lo_open=True)
     look_ahead = top.number("look_ahead", defaults.look_ahead, lo=0.05, hi=0.5)

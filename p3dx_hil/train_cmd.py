@@ -18,6 +18,7 @@ import numpy as np
 from controllers.actor_critic import BASES
 from controllers.errors import TrainingConfigError
 from controllers.graph import WEIGHTINGS
+from controllers.lqr import CostWeights
 from controllers.pretrained import metadata_for, weight_arrays
 from controllers.scenarios import SCENARIOS
 from controllers.training import EpisodeSummary, TrainingConfig, TrainingResult, train
@@ -59,6 +60,13 @@ def read_config(path: str | Path) -> TrainingConfig:
             or not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 for w in freqs)):
         raise top.error("excitation_frequencies", freqs, "a non-empty list of positive numbers")
     values["excitation_frequencies"] = tuple(float(w) for w in freqs)
+    bench = top.section("benchmark", {})
+    values["benchmark"] = CostWeights(
+        q_weight=bench.number("q_weight", defaults.benchmark.q_weight, lo=0, lo_open=True),
+        r_self=bench.number("r_self", defaults.benchmark.r_self, lo=0, lo_open=True),
+        r_neighbour=bench.number("r_neighbour", defaults.benchmark.r_neighbour, lo=0),
+    )
+    bench.done()
     top.done()
     return TrainingConfig(**values)
 

@@ -12,6 +12,9 @@ import pytest
 from controllers.deployment import FormationController, Policy, simulate_deployment
 from controllers.errors import PretrainedError, TrainingConfigError
 from controllers.pretrained import PRETRAINED_DIR, load_pretrained
+from controllers.evaluation import scenario_comparison
+from controllers.lqr import CostWeights, shared_gain
+from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig, train
 
 TWO_ROBOT_STARTS = np.array([[0.0, 0.0, 0.0], [-1.0, -1.5, 0.0]])
@@ -43,7 +46,7 @@ def test_bad_configs_are_refused_before_work(change, key) -> None:
 
 
 def test_shipped_actors_load_and_beat_their_initial_policy() -> None:
-    for name, target in (("two_robot_1m", 1.07), ("four_robot_sim", 1.003)):
+    for name, target in (("two_robot_1m", 1.05), ("four_robot_sim", 1.003)):
         actor = load_pretrained(name)
         ratios = actor.metadata["cost_ratios"]
         assert ratios["formation_continuous_to_lqr"] < ratios["formation_continuous_initial_to_lqr"]
@@ -52,6 +55,19 @@ def test_shipped_actors_load_and_beat_their_initial_policy() -> None:
         assert actor.gains == (actor.metadata["k_q"], actor.metadata["k_p"])
         assert isinstance(actor.controller(), FormationController)
     assert load_pretrained("four_robot_sim").metadata["cost_ratios"]["start_continuous_to_lqr"] <= 1.04
+
+
+def test_cost_ratios_are_in_the_benchmark_cost_not_the_training_cost() -> None:
+    config = TrainingConfig(episodes=2, steps=100, q_weight=2.0)
+    result = train(config)
+    gain = shared_gain(*result.gains)
+    paper = scenario_comparison(get_scenario(config.scenario), "formation").ratio(gain)
+    own = scenario_comparison(get_scenario(config.scenario), "formation", q_weight=2.0).ratio(gain)
+    assert result.history.cost_ratio[-1] == pytest.approx(paper, rel=1e-12) and abs(paper - own) > 1e-3
+    changed = train(dataclasses.replace(config, benchmark=CostWeights(q_weight=2.0)))
+    assert changed.history.cost_ratio[-1] == pytest.approx(own, rel=1e-12)
+    assert np.array_equal(changed.actor, result.actor)  # the benchmark judges, it does not train
+    assert TrainingConfig.from_dict(json.loads(json.dumps(changed.config.to_dict()))) == changed.config
 
 
 def test_retraining_from_the_shipped_json_gives_the_same_weights() -> None:

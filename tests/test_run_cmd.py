@@ -57,3 +57,24 @@ def test_fast_refuses_real_robots(tmp_path, capsys):
     path.write_text((ROOT / "configs" / "two_robot_mobilesim.yaml").read_text())
     assert main(["run", str(path), "--fast", "--out", str(tmp_path / "run")]) == 2
     assert "only embedded robots with --fast" in capsys.readouterr().err
+
+
+def test_a_freshly_trained_actor_runs_from_a_path_beside_the_config(tmp_path, capsys):
+    assert main(["train", "--episodes", "2", "--out", str(tmp_path / "trained"), "--name", "mine"]) == 0
+    data = json.loads(json.dumps(DEFAULT))
+    data["controller"] = "trained/mine.npz"  # relative to the config's folder, not to the working directory
+    path = tmp_path / "mine.yaml"
+    path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--fast", "--steps", "20", "--out", str(out), "--no-plot"]) == 0
+    assert yaml.safe_load((out / "config.yaml").read_text())["controller"] == str(tmp_path / "trained" / "mine.npz")
+    (tmp_path / "trained" / "mine.npz").write_bytes(b"not a zip")
+    capsys.readouterr()
+    assert main(["run", str(path), "--fast", "--steps", "20", "--out", str(tmp_path / "run2")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "mine.npz" in err and "not a readable .npz" in err
+    assert not (tmp_path / "run2").exists()  # refused before any robot was started or any folder written
+    data["controller"] = "trained/gone.npz"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["run", str(path), "--fast", "--out", str(tmp_path / "run3")]) == 2
+    assert "controller: found 'trained/gone.npz'" in capsys.readouterr().err

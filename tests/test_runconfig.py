@@ -160,7 +160,7 @@ def test_speed_limits_above_the_ceiling_are_refused(tmp_path: Path, key: str, va
         ("safety_distance", 0, "FILE: safety_distance: found 0, allowed a number > 0"),
         ("stale_after", 0.1, "FILE: stale_after: found 0.1, allowed a number in (0.1, 2]"),
         ("controller", "three_robot", "FILE: controller: found 'three_robot', allowed one of two_robot_1m, "
-                                      "four_robot_sim"),
+                                      "four_robot_sim, or the path of a trained .npz"),
         ("filter", [1], "FILE: filter: found [1], allowed a mapping"),
         ("emulator", {"slip": 1.0}, "FILE: emulator.slip: found 1.0, allowed a number in [0, 1)"),
         ("record", {"mcap": "yes"}, "FILE: record.mcap: found 'yes', allowed true or false"),

@@ -32,6 +32,9 @@ def test_train_writes_weights_metadata_and_figure(tmp_path, capsys) -> None:
         ("initial_weights: [1.5, 1.0]\n", "initial_weights"),
         ("actr_rate: 0.5\n", "actr_rate"),
         ("excitation_frequencies: []\n", "excitation_frequencies"),
+        ("benchmark:\n  q_wieght: 1.0\n", "benchmark.q_wieght"),
+        ("benchmark:\n  r_self: 0\n", "benchmark.r_self"),
+        ("benchmark: 1.0\n", "benchmark"),
     ],
 )
 def test_bad_configs_are_one_line_and_exit_2(tmp_path, capsys, text, key) -> None:
