@@ -4,7 +4,7 @@
 
 Robots are in-process emulators on a SimClock: SIPs are produced while the loop sleeps, outside the
 timed tick; the tick's time includes the emulator decoding the commands it is sent (an in-process
-write). Prints p50 and p99 per tick and per robot.
+write). Prints p50 and p99 per tick and per robot, for the command path and for the whole tick.
 """
 
 from __future__ import annotations
@@ -37,13 +37,18 @@ def ring_config(n: int, ticks: int):
 
 
 class TimedExperiment(Experiment):
-    """Times the body of each tick."""
+    """Times each tick, and its command path: from the tick's start to the snapshot, which the loop takes
+    once every command is written (the recording and the display come after)."""
 
     def _tick(self, k):
-        start = time.perf_counter()
+        self._start = time.perf_counter()
         reason = super()._tick(k)
-        self.tick_times.append(time.perf_counter() - start)
+        self.tick_times.append(time.perf_counter() - self._start)
         return reason
+
+    def _snapshot(self, *args):
+        self.command_times.append(time.perf_counter() - self._start)
+        return super()._snapshot(*args)
 
 
 def measure(n: int, ticks: int) -> dict[str, float]:
@@ -53,27 +58,31 @@ def measure(n: int, ticks: int) -> dict[str, float]:
     clock = SimClock()
     original = runner.Experiment
     runner.Experiment = TimedExperiment  # type: ignore[misc]
-    TimedExperiment.tick_times = []
+    TimedExperiment.tick_times, TimedExperiment.command_times = [], []
     try:
         with TemporaryDirectory() as tmp:
             config = replace(config, record=replace(config.record, mcap=False))
             result, _ = runner.run_experiment(config, clock=clock, run_dir=Path(tmp))
     finally:
         runner.Experiment = original  # type: ignore[misc]
-    times = np.array(TimedExperiment.tick_times[5:]) * 1e3
-    return {"robots": n, "ticks": len(times), "p50_ms": float(np.percentile(times, 50)),
-            "p99_ms": float(np.percentile(times, 99)), "stop": result.stop_reason}
+    ticks, commands = (np.array(times[5:]) * 1e3 for times in (TimedExperiment.tick_times, TimedExperiment.command_times))
+    return {"robots": n, "ticks": len(ticks), "stop": result.stop_reason,
+            **{f"{label}_p{q}_ms": float(np.percentile(times, q)) for label, times in (("tick", ticks), ("command", commands))
+               for q in (50, 99)}}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=300)
     args = parser.parse_args()
-    print("per-tick host compute (read+filter+policy+clamp+encode+record), lock-step, CSV recording on, MCAP off")
+    print("per-tick host compute, lock-step; command path = read+filter+policy+clamp+encode, "
+          "whole tick = that + recording (CSV, summary.json) + display")
     for n in (2, 16):
         m = measure(n, args.ticks)
-        print(f"  {m['robots']:2d} robots: p50 {m['p50_ms']:.3f} ms, p99 {m['p99_ms']:.3f} ms per tick "
-              f"= {m['p99_ms'] / n:.3f} ms p99 per robot ({m['ticks']} ticks, {m['stop']})")
+        for label in ("command", "tick"):
+            p50, p99 = m[f"{label}_p50_ms"], m[f"{label}_p99_ms"]
+            print(f"  {m['robots']:2d} robots, {'command path' if label == 'command' else 'whole tick  '}: "
+                  f"p50 {p50:.3f} ms, p99 {p99:.3f} ms = {p99 / n:.3f} ms p99 per robot ({m['ticks']} ticks, {m['stop']})")
 
 
 if __name__ == "__main__":
