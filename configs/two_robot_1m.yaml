@@ -21,7 +21,7 @@ filter:                         # odometry Kalman filter: measurement noise and 
 robots:                         # one entry per robot; the first is robot 0 of the formation
   - name: r0                    # unique; names CSV columns and MCAP topics (/r0/pose)
     port: /dev/ttyUSB0          # or /dev/serial/by-id/usb-FTDI_..._XXXX-if00-port0 (stable across re-plugs)
-    baud: 9600                  # the P3-DX firmware default; one of 9600, 19200, 38400, 57600, 115200
+    baud: 9600                  # the P3-DX firmware default; one of 9600, 19200, 38400, 57600, 115200, or auto (try each)
     hostbaud: false             # true: ask the robot to switch to 38400 after connecting (if it allows)
     start_pose: [0.0, 0.0, 0.0] # where you placed it: x m, y m, heading rad in the world frame
     offset: [0.0, 0.0]          # where it sits in the formation (delta_i), m

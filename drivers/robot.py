@@ -57,7 +57,9 @@ CONFIG_WAIT_S = 1.0  # the CONFIG packet is optional: wait at most 1 s after OPE
 CONFIG_RESEND_S = 0.2
 SWITCH_BAUD = 38400  # P3-DX `SwitchToBaudRate`
 BAUD_VERIFY_S = 0.9
+BAUD_SETTLE_S = 0.05  # after HOSTBAUD has left, before our UART changes rate: the robot switches first
 DISLODGE_BAUDS = (9600, 38400, 115200, 19200, 57600)  # ARIA's CLOSE spray on a silent serial robot
+AUTO_BAUD = "auto"  # `baud="auto"`: find the robot's rate, in this order (9600 is the factory rate)
 # keep-alive: ARIA re-sends every 500 ms; re-sending once 400 ms have passed keeps every gap
 # within 500 ms as long as the link is serviced at least every 100 ms (reader thread: every 50 ms)
 REFRESH_S = 0.4
@@ -128,7 +130,7 @@ class P3dx:
         self,
         url: str,
         *,
-        baud: int = 9600,
+        baud: int | str = 9600,
         clock: Clock | None = None,
         v_max: float = V_LIMIT,
         w_max: float = W_LIMIT,
@@ -143,14 +145,17 @@ class P3dx:
     ) -> None:
         """`subclass`, if given, is what the robot must report (a p3dx-sh read as p3dx halves the
         odometry). `command_timeout`: with no `set_velocity` for that long the keep-alive sends zero
-        instead of the last command, so a dead control thread cannot leave the robot driving."""
+        instead of the last command, so a dead control thread cannot leave the robot driving.
+        `baud="auto"` tries every P3-DX rate on a serial link before the handshake (`self.baud` then
+        says which answered)."""
         for name, value, limit in (("v_max", v_max, V_LIMIT), ("w_max", w_max, W_LIMIT)):
             if not (0.0 < value <= limit):
                 raise InputError(f"{name} = {value} is outside (0, {limit}]")
-        if baud not in BAUD_CODES:
-            raise InputError(f"baud {baud} is not a P3-DX host rate; allowed: {sorted(BAUD_CODES)}")
+        self.auto_baud = baud == AUTO_BAUD
+        if not self.auto_baud and baud not in BAUD_CODES:
+            raise InputError(f"baud {baud} is not a P3-DX host rate; allowed: {sorted(BAUD_CODES)} or {AUTO_BAUD!r}")
         self.url = url
-        self.baud = baud
+        self.baud: int = DISLODGE_BAUDS[0] if self.auto_baud else int(baud)
         self.v_max, self.w_max = float(v_max), float(w_max)
         self.stale_after = float(stale_after)
         self.hostbaud = hostbaud
@@ -202,6 +207,8 @@ class P3dx:
         try:
             if is_serial_device(link):
                 self._write(WMS2)
+                if self.auto_baud:
+                    self._find_baud()
             self.identity = self._handshake()
             self.params = self._params_for(self.identity)
             self._clock.sleep(CYCLE_S)  # ARIA sleeps one cycle before OPEN
@@ -483,6 +490,48 @@ class P3dx:
         last = heard[-1] if heard else "silence"
         raise HandshakeError(f"handshake with {where} failed after {attempts} attempts; last heard: {last}")
 
+    def _find_baud(self) -> None:
+        """`baud="auto"`: SYNC0 at each rate until something decodes (its echo, or a stale session's SIPs).
+
+        A stale session may run at a rate a HOSTBAUD set; CLOSE returns the robot to its FLASH rate,
+        so after closing one the sweep starts again. A silent sweep is followed by ARIA's CLOSE at
+        every rate and one more sweep. At most about 2 x 5 s.
+        """
+        link = self._link
+        assert link is not None
+        closed_stale = False
+        for sweep in range(2):
+            for baud in DISLODGE_BAUDS:
+                self._set_rate(baud)
+                self._flush_input()
+                self._write(encode_command(0))
+                packet = self._next_packet(SYNC_REPLY_S)
+                if packet is None:
+                    continue
+                if packet.id in SIP_TYPES and not closed_stale:
+                    self._close_stale_session()
+                    closed_stale = True
+                    break
+                log.info("%s: the robot answers at %d baud", self.url, baud)
+                self._flush_input()
+                return
+            else:
+                if sweep == 0:
+                    self._dislodge(2)
+        noise = self._reader.stats.garbage_bytes
+        raise HandshakeError(
+            f"no robot responding on {self.url} at any of {', '.join(map(str, DISLODGE_BAUDS))} baud "
+            f"(no reply to SYNC0 within {SYNC_REPLY_S:g} s at each, twice; "
+            f"{f'{noise} bytes of noise heard' if noise else 'nothing heard'})"
+        )
+
+    def _set_rate(self, baud: int) -> None:
+        """Change the link's rate once what was written has left at the old one (tcdrain)."""
+        link = self._link
+        assert link is not None
+        link.flush()
+        link.baudrate = self.baud = baud
+
     def _close_stale_session(self) -> None:
         """A robot still streaming for a dead client: CLOSE it once, drop what comes for 2 cycles.
 
@@ -503,8 +552,10 @@ class P3dx:
         assert link is not None
         if silences == 2 and is_serial_device(link):
             for baud in DISLODGE_BAUDS:
+                link.flush()  # each CLOSE leaves at its own rate
                 link.baudrate = baud
                 self._write(encode_command(Command.CLOSE, 1))
+            link.flush()
             link.baudrate = self.baud
         elif silences >= 3:
             self._write(encode_command(Command.OPEN, 1))
@@ -547,7 +598,8 @@ class P3dx:
             return
         self._flush_input()
         self._write(encode_command(Command.HOSTBAUD, BAUD_CODES[SWITCH_BAUD]))
-        self._clock.sleep(0.01)
+        link.flush()  # tcdrain: the command must leave at the old rate before the UART changes it
+        self._clock.sleep(BAUD_SETTLE_S)
         link.baudrate = SWITCH_BAUD
         self._clock.sleep(0.01)
         deadline = self._clock.now() + BAUD_VERIFY_S

@@ -46,6 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--tcp", type=_endpoint, default=("127.0.0.1", 8101), metavar="HOST:PORT",
                        help="first robot's address; the next robots take the next ports (default 127.0.0.1:8101)")
     where.add_argument("--pty", action="store_true", help="serve each robot on a pty instead of TCP")
+    p.add_argument("--baud", type=int, default=9600, choices=(9600, 19200, 38400, 57600, 115200),
+                   help="a pty robot's serial rate at power-on (FLASH HostBaud); a host at another rate hears noise")
     p.add_argument("--name", default="MockP3DX", help="robot name base (robots are NAME1, NAME2, ...)")
     p.add_argument("--subclass", default="p3dx", help="p3dx (DistConv 0.485) or p3dx-sh (1.0)")
     p.add_argument("--sip-type", choices=[s.value for s in SipTypePolicy], default=SipTypePolicy.BY_MOTION.value)
@@ -69,7 +71,7 @@ def robots_from(args: argparse.Namespace) -> list[Firmware]:
         raise P3dxError(f"--robots must be at least 1, got {args.robots}")
     base = RobotSettings(name=args.name, subclass=args.subclass, sip_type=SipTypePolicy(args.sip_type),
                          sonar_range_mm=args.sonar, encoder_noise=args.encoder_noise, slip=args.slip,
-                         seed=args.seed)
+                         seed=args.seed, serial_baud=args.baud)
     base.params  # refuses an unknown subclass before anything listens
     faults = Faults(drop_rate=args.drop_rate, corrupt_rate=args.corrupt_rate, latency_s=args.latency,
                     sip_stall=args.stall, disconnect_at=args.disconnect_at, disconnect_for=args.disconnect_for,

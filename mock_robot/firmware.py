@@ -118,7 +118,8 @@ class Firmware:
         self.t0 = self._t = self.clock.now()
         self._disconnected = False
         self._battest: int = 0
-        self.host_baud: int | None = None  # last HOSTBAUD, in baud (recorded; a pty/TCP has no baud)
+        self.host_baud: int | None = None  # last HOSTBAUD, in baud, kept for inspection
+        self.line_baud = settings.serial_baud  # the rate the serial port talks now (only a pty models it)
         self.reader = PacketReader()
         self._reset_controller()
 
@@ -131,6 +132,7 @@ class Firmware:
         self.reader.reset()
 
     def _end_session_state(self) -> None:
+        self.line_baud = self.settings.serial_baud  # a HOSTBAUD holds for one session only
         self.limits: MotionLimits = self.settings.limits
         self.setpoint = Setpoint()
         self.motors_enabled = False
@@ -364,7 +366,10 @@ class Firmware:
         self.sonar_on = cmd.int_arg() != 0
 
     def _hostbaud(self, cmd: CommandPacket) -> None:
-        self.host_baud = BAUDS.get(cmd.int_arg(), self.host_baud)
+        """Switch the serial port's rate at once: the host must follow, as ARIA does, or hear noise."""
+        baud = BAUDS.get(cmd.int_arg())
+        if baud is not None:
+            self.host_baud = self.line_baud = baud
 
     def _battest(self, cmd: CommandPacket) -> None:
         self._battest = max(0, cmd.int_arg())

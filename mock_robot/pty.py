@@ -2,18 +2,35 @@
 
 The slave side is put in raw mode and kept open by us, so the line survives clients coming and going
 and a new client may find a stale SIP stream (pyserial flushes input on open; ARIA copes, §2.3).
-Baud rates and HOSTBAUD mean nothing on a pty: they are only recorded. Writes never block: when
-nobody reads and the line's buffer is full, bytes are lost, as on a real serial port.
+Writes never block: when nobody reads and the line's buffer is full, bytes are lost, as on a real
+serial port.
+
+The line has a baud rate, as a cable has: the rate the host set on the pty (its termios speed) must
+match the firmware's `line_baud` (FLASH `serial_baud`, or what HOSTBAUD switched it to for the
+session), or every byte either way arrives as noise, the way a UART mis-samples a wrong-rate frame.
+A pty cannot tell at which rate a byte was written, only the rate the host has when it is read; the
+read loop looks the moment bytes arrive, so a host that waits a moment after writing before it
+changes its rate (as ARIA and this driver do after HOSTBAUD) is judged at the rate it wrote at.
 """
 
 from __future__ import annotations
 
 import os
 import select
+import termios
 import threading
 import tty
 
 from mock_robot.firmware import Firmware
+
+# termios speed constants of the P3-DX's host rates
+_SPEEDS = {getattr(termios, f"B{baud}"): baud for baud in (9600, 19200, 38400, 57600, 115200)}
+
+
+
+def _noise(data: bytes) -> bytes:
+    """What a wrong-rate UART makes of `data`: as many bytes, none of them a packet header (0xFA)."""
+    return bytes(b & 0x0F for b in data)
 
 
 class PtyRobot:
@@ -57,7 +74,19 @@ class PtyRobot:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+    def host_baud(self) -> int | None:
+        """The rate the host has set on its end of the line (None: one the P3-DX does not talk)."""
+        try:
+            return _SPEEDS.get(termios.tcgetattr(self._slave)[5])
+        except termios.error:
+            return None
+
+    def _in_tune(self) -> bool:
+        return self.host_baud() == self.firmware.line_baud
+
     def _write(self, data: bytes) -> None:
+        if not self._in_tune():
+            data = _noise(data)
         try:
             written = os.write(self._master, data)
         except (BlockingIOError, OSError):
@@ -69,9 +98,10 @@ class PtyRobot:
             ready, _, _ = select.select([self._master], [], [], 0.1)
             if not ready:
                 continue
+            in_tune = self._in_tune()  # at once: the host may change its rate right after writing
             try:
                 data = os.read(self._master, 4096)
             except (BlockingIOError, OSError):
                 continue
             if data:
-                self.firmware.receive(data)
+                self.firmware.receive(data if in_tune else _noise(data))

@@ -46,6 +46,7 @@ class RobotSettings:
     rot_accel: int = 100
     rot_decel: int = 100
     sip_cycle_ms: int = 100
+    serial_baud: int = 9600  # the serial port's rate at power-on and again after every session (FLASH HostBaud)
     watchdog_ms: int = 2000  # 0 disables the command watchdog (MobileSim only warns)
     ticks_mm: int = 128  # encoder ticks per mm of wheel travel (ENCODER packets)
     sip_type: SipTypePolicy = SipTypePolicy.BY_MOTION

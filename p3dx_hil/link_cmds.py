@@ -22,7 +22,7 @@ from serial.tools import list_ports
 
 from drivers.clock import WallClock
 from drivers.errors import InputError, LinkFault
-from drivers.robot import V_LIMIT, W_LIMIT, P3dx, Sample, clamp_velocity
+from drivers.robot import AUTO_BAUD, V_LIMIT, W_LIMIT, P3dx, Sample, clamp_velocity
 from drivers.sip import BAUD_CODES
 
 BY_ID_DIR = Path("/dev/serial/by-id")
@@ -34,12 +34,22 @@ COMMAND_EVERY_S = 0.1
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
     if name in ("probe", "drive"):
         parser.add_argument("url", help="/dev/ttyUSB0, a /dev/serial/by-id path, a pty, socket://HOST:PORT")
-        parser.add_argument("--baud", type=int, default=9600, choices=sorted(BAUD_CODES), help="host baud rate")
+        parser.add_argument("--baud", type=_baud, default=AUTO_BAUD if name == "probe" else 9600,
+                            metavar="{auto," + ",".join(map(str, sorted(BAUD_CODES))) + "}",
+                            help="host baud rate; auto tries each (default: auto for probe, 9600 for drive)")
         parser.add_argument("--hostbaud", action="store_true", help="switch a serial link to 38400 after CONFIG")
     if name == "drive":
         parser.add_argument("--v", type=float, required=True, help=f"m/s, clamped to +-{V_LIMIT}")
         parser.add_argument("--omega", type=float, default=0.0, help=f"rad/s, clamped to +-{W_LIMIT}")
         parser.add_argument("--seconds", type=float, required=True, help="how long to drive")
+
+
+def _baud(text: str) -> int | str:
+    if text == AUTO_BAUD:
+        return text
+    if not text.isdigit() or int(text) not in BAUD_CODES:
+        raise argparse.ArgumentTypeError(f"{text!r} is not auto or one of {', '.join(map(str, sorted(BAUD_CODES)))}")
+    return int(text)
 
 
 def main(args: argparse.Namespace) -> int:

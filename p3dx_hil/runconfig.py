@@ -54,7 +54,7 @@ class RobotConfig:
 
     name: str
     port: str
-    baud: int = 9600
+    baud: int | str = 9600  # or "auto": try every P3-DX rate before the handshake
     hostbaud: bool = False  # switch the link to 38400 baud after connecting
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x m, y m, theta rad in the world
     offset: tuple[float, float] = (0.0, 0.0)  # delta_i in the formation, m
@@ -259,7 +259,7 @@ def _robot(s: Section) -> RobotConfig:
     robot = RobotConfig(
         name=name,
         port=port,
-        baud=_choice(s, "baud", d.baud, BAUDS),
+        baud=_choice(s, "baud", d.baud, ("auto",) + BAUDS),
         hostbaud=s.boolean("hostbaud", d.hostbaud),
         start_pose=_triple(s.vector("start_pose", 3)),
         offset=_pair(s.vector("offset", 2)),
@@ -284,11 +284,11 @@ def valid_port(port: str) -> bool:
     return host_port is not None and 1 <= int(host_port.group(2)) <= 65535
 
 
-def _choice(s: Section, name: str, default: int, options: Sequence[int]) -> int:
+def _choice(s: Section, name: str, default: int | str, options: Sequence[int | str]) -> int | str:
     value = s.raw(name, default)
     if isinstance(value, bool) or value not in options:
         raise s.error(name, value, choices_text([str(o) for o in options]))
-    return int(value)
+    return value
 
 
 def _triple(v: tuple[float, ...]) -> tuple[float, float, float]:

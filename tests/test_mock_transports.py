@@ -52,8 +52,9 @@ def tcp_host(port: int) -> tuple[Host, socket.socket]:
     return Host(sock.sendall, read), sock
 
 
-def aria_session(host: Host, clock: SimClock, serial_link: bool) -> None:
-    """ARIA's connect, drive and disconnect (§2.3), checking each reply."""
+def aria_session(host: Host, clock: SimClock, serial_link: bool, switch_baud=None) -> None:
+    """ARIA's connect, drive and disconnect (§2.3), checking each reply; `switch_baud(rate)` moves the
+    host's end of a serial line to the rate HOSTBAUD asked for."""
     if serial_link:
         host.write(ARIA_CONNECT_SERIAL_PREFIX)
     replies = [host.ask(data)[0] for _, data in ARIA_SYNC]
@@ -61,7 +62,9 @@ def aria_session(host: Host, clock: SimClock, serial_link: bool) -> None:
     host.write(ARIA_OPEN[0][1])
     assert [p.id for p in host.ask(ARIA_OPEN[1][1])] == [PacketType.CONFIG]
     if serial_link:  # ResetBaud is 2, so ARIA switches the baud on serial links
-        host.write(encode_command(Command.HOSTBAUD, 2) + encode_command(Command.PULSE))
+        host.write(encode_command(Command.HOSTBAUD, 2))
+        switch_baud(38400)
+        host.write(encode_command(Command.PULSE))
     for _, data in ARIA_OPEN[2:] + ARIA_DRIVE:
         host.write(data)
     time.sleep(0.2)  # let the transport thread deliver the bytes before time moves (no timing assert)
@@ -180,9 +183,17 @@ def test_wall_clock_streams_sips_over_tcp():
         sock.close()
 
 
-def pty_host(path: str) -> tuple[Host, serial.Serial]:
-    port = serial.Serial(path, 9600, timeout=0.2)
+def pty_host(path: str, baud: int = 9600) -> tuple[Host, serial.Serial]:
+    port = serial.Serial(path, baud, timeout=0.2)
     return Host(port.write, lambda: port.read(max(1, port.in_waiting))), port
+
+
+def drain_then_switch(port: serial.Serial):
+    def switch(baud: int) -> None:
+        port.flush()  # tcdrain, as a UART must before its rate changes
+        time.sleep(0.01)  # as ARIA does
+        port.baudrate = baud
+    return switch
 
 
 def test_aria_sequence_over_a_pty_then_a_stale_session():
@@ -190,9 +201,12 @@ def test_aria_sequence_over_a_pty_then_a_stale_session():
     fw = Firmware(RobotSettings(), clock)
     with PtyRobot(fw) as robot:
         host, port = pty_host(robot.path)
-        aria_session(host, clock, serial_link=True)
+        aria_session(host, clock, serial_link=True, switch_baud=drain_then_switch(port))
         time.sleep(0.2)
         assert fw.state is State.NOSYNC and fw.host_baud == 38400
+        host.write(encode_command(0))  # the session is over, and its HOSTBAUD with it: 38400 meets noise
+        assert host.packets(1, timeout=0.5) == [] and fw.line_baud == 9600
+        drain_then_switch(port)(9600)
         # a client that dies while the robot streams leaves a stale session for the next one
         host.write(encode_command(0))
         host.packets(1)

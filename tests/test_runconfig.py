@@ -175,8 +175,8 @@ def test_bad_top_level_values(tmp_path: Path, key: str, value: object, expected:
 @pytest.mark.parametrize(
     "key, value, expected",
     [
-        ("baud", 4800, "FILE: robots[1].baud: found 4800, allowed one of 9600, 19200, 38400, 57600, 115200"),
-        ("baud", "9600", "FILE: robots[1].baud: found '9600', allowed one of 9600, 19200, 38400, 57600, 115200"),
+        ("baud", 4800, "FILE: robots[1].baud: found 4800, allowed one of auto, 9600, 19200, 38400, 57600, 115200"),
+        ("baud", "9600", "FILE: robots[1].baud: found '9600', allowed one of auto, 9600, 19200, 38400, 57600, 115200"),
         ("hostbaud", 1, "FILE: robots[1].hostbaud: found 1, allowed true or false"),
         ("start_pose", [0, 0], "FILE: robots[1].start_pose: found [0, 0], allowed a list of 3 numbers"),
         ("offset", ["a", 0], "FILE: robots[1].offset: found ['a', 0], allowed a list of 2 numbers"),
