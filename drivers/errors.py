@@ -15,6 +15,10 @@ class HandshakeError(P3dxError):
     """The robot did not complete the SYNC0/1/2 handshake, or refused to open."""
 
 
+class WrongRobotError(HandshakeError):
+    """Another robot than the one expected answered on the port (adapters swapped when re-plugged)."""
+
+
 class LinkFault(P3dxError):
     """The link is up but unusable: the reader thread died, or no good SIP arrived in time."""
 

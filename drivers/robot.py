@@ -21,7 +21,7 @@ from typing import Callable
 import serial
 
 from drivers.clock import Clock, WallClock
-from drivers.errors import HandshakeError, InputError, LinkFault, P3dxError
+from drivers.errors import HandshakeError, InputError, LinkFault, P3dxError, WrongRobotError
 from drivers.link import is_serial_device, open_link
 from drivers.odometry import Odometry, OdometryTracker
 from drivers.params import RobotParams, params_for
@@ -66,6 +66,9 @@ REFRESH_S = 0.4
 POLL_STEP_S = 0.01  # simulated-time step of a wait that found nothing to read
 CLOSE_LINGER_S = 0.2  # after CLOSE, drain the link this long so the robot reads it before we hang up
 RATE_WINDOW_S = 1.0
+RECONNECT_FIRST_S = 0.5  # back-off of `reconnect`: the first wait, doubled up to the last
+RECONNECT_MAX_S = 4.0
+POLL_WAIT_S = 0.05  # a back-off wait looks this often whether the robot was closed meanwhile
 WMS2 = b"WMS2\r"  # ARIA's radio-modem wake-up, written on serial links before SYNC0
 
 
@@ -102,7 +105,7 @@ class Sample:
 class LinkHealth:
     """How the link is doing, for dashboards, the supervisor and the run summary."""
 
-    state: str  # "connecting", "ok", "stale", "fault", "closed"
+    state: str  # "connecting", "ok", "stale", "reconnecting", "fault", "closed"
     sip_rate_hz: float
     sips: int
     checksum_errors: int
@@ -141,13 +144,15 @@ class P3dx:
         subclass: str | None = None,
         command_timeout: float | None = 1.0,
         low_latency: bool = False,
+        reconnect_for: float | None = None,
         opener: Opener = open_link,
     ) -> None:
         """`subclass`, if given, is what the robot must report (a p3dx-sh read as p3dx halves the
         odometry). `command_timeout`: with no `set_velocity` for that long the keep-alive sends zero
         instead of the last command, so a dead control thread cannot leave the robot driving.
         `baud="auto"` tries every P3-DX rate on a serial link before the handshake (`self.baud` then
-        says which answered)."""
+        says which answered). `reconnect_for`: after a link fault (adapter unplugged, socket closed)
+        the reader thread calls `reconnect(reconnect_for)` itself; None leaves the fault standing."""
         for name, value, limit in (("v_max", v_max, V_LIMIT), ("w_max", w_max, W_LIMIT)):
             if not (0.0 < value <= limit):
                 raise InputError(f"{name} = {value} is outside (0, {limit}]")
@@ -164,6 +169,9 @@ class P3dx:
         self.expected_subclass = subclass
         self.command_timeout = command_timeout
         self.low_latency = low_latency
+        self.reconnect_for = reconnect_for
+        self.reconnects = 0
+        self._reconnecting = False
         self._opener = opener
         self._clock: Clock = clock or WallClock()
         self._lock = threading.RLock()
@@ -200,6 +208,70 @@ class P3dx:
             raise LinkFault(f"{self.url}: robot was closed; make a new P3dx to reconnect")
         if self._connected:
             raise P3dxError(f"{self.url}: already connected")
+        self.identity = self._open_session(self.start_pose)
+        if self.threaded:
+            self._start_reader()
+        log.info("%s: connected to %s (%s)", self.url, self.identity.name, self.identity.subclass)
+        return self.identity
+
+    def reconnect(self, within: float = 30.0) -> Identity:
+        """After a link fault (or a stale link): let the port go, reopen the same URL with back-off
+        (0.5 s doubling to 4 s) for up to `within` seconds and run the whole connect sequence again.
+
+        Reopen a `/dev/serial/by-id/...` path: it survives the adapter coming back under another
+        ttyUSB number. The pose stays continuous (the new session starts from the last pose), the
+        command is zero (motion never resumes by itself; an e-stop stays latched), and a different
+        robot answering on the port is refused. Raises `LinkFault` when it gives up.
+        """
+        with self._lock:
+            if self._closed:
+                raise LinkFault(f"{self.url}: robot was closed; make a new P3dx to reconnect")
+            if self.identity is None:
+                raise P3dxError(f"{self.url}: never connected; call connect() first")
+            self._reconnecting, self._connected = True, False
+            self._command = (0, 0)
+            previous, latest = self.identity, self._latest
+        if threading.current_thread() is not self._thread:
+            self._join_reader()
+        self._close_port()
+        self._link, self._reader = None, PacketReader()
+        self._inbox.clear()
+        pose = self.start_pose if latest is None else (latest.odometry.x, latest.odometry.y, latest.odometry.theta)
+        deadline, delay = self._clock.now() + within, RECONNECT_FIRST_S
+        try:
+            while True:
+                try:
+                    identity = self._open_session(pose, expect=previous)
+                    break
+                except WrongRobotError as exc:
+                    raise LinkFault(str(exc)) from exc
+                except (P3dxError, serial.SerialException, OSError) as exc:
+                    if self._closed:
+                        raise LinkFault(f"{self.url}: closed while reconnecting") from exc
+                    if self._clock.now() + delay > deadline:
+                        raise LinkFault(f"{self.url}: gave up reconnecting after {within:g} s; last: {exc}") from exc
+                    log.info("%s: reconnect failed (%s); again in %.1f s", self.url, exc, delay)
+                    self._wait_unless_closed(delay)
+                    delay = min(2 * delay, RECONNECT_MAX_S)
+        except LinkFault as exc:
+            with self._lock:
+                self.fault = exc  # what the health shows: why the link is down for good
+            log.error("%s: %s", self.url, exc)
+            raise
+        finally:
+            self._reconnecting = False
+        with self._lock:
+            self.identity, self.fault = identity, None
+            self.reconnects += 1
+        if self.threaded and threading.current_thread() is not self._thread:
+            self._start_reader()
+        log.warning("%s: reconnected to %s (reconnect %d)", self.url, identity.name, self.reconnects)
+        return identity
+
+    def _open_session(self, start_pose: tuple[float, float, float], expect: Identity | None = None) -> Identity:
+        """Open the link and run ARIA's sequence; on any failure tell the robot to CLOSE and let go.
+
+        With `expect`, a robot of another name or subclass is refused right after SYNC2, before OPEN."""
         timeout = 0.0 if not self.threaded else 0.05
         link = self._opener(self.url, baud=self.baud, timeout=timeout, low_latency=self.low_latency)
         self._link = link
@@ -209,26 +281,40 @@ class P3dx:
                 self._write(WMS2)
                 if self.auto_baud:
                     self._find_baud()
-            self.identity = self._handshake()
-            self.params = self._params_for(self.identity)
+            identity = self._handshake()
+            if expect is not None and (identity.name, identity.subclass) != (expect.name, expect.subclass):
+                raise WrongRobotError(f"{self.url}: a different robot answered after reconnecting: "
+                                      f"{identity.name!r} ({identity.subclass}), was {expect.name!r} ({expect.subclass})")
+            self.params = self._params_for(identity)
             self._clock.sleep(CYCLE_S)  # ARIA sleeps one cycle before OPEN
-            self._odometry = OdometryTracker(self.params, self.start_pose)
+            self._odometry = OdometryTracker(self.params, start_pose)
             self._write(encode_command(Command.OPEN, 1))
             self.config = self._await_config()
             if self.hostbaud and self.config is not None:
                 self._switch_baud(self.config)
-            self._write(encode_command(Command.ENABLE, 1))
+            with self._lock:  # halt() takes the same lock: a robot closed meanwhile is never enabled
+                if self._closed:
+                    raise LinkFault(f"{self.url}: closed while connecting")
+                self._write(encode_command(Command.ENABLE, 1))
+                self._connected = True
+                self._sent_at = self._clock.now()
+        except (serial.SerialException, OSError) as exc:  # the peer hung up mid-sequence: one clear error
+            self._abandon()
+            raise LinkFault(f"{self.url}: link lost while connecting: {exc}") from exc
         except BaseException:
             self._abandon()
             raise
-        with self._lock:
-            self._connected = True
-            self._sent_at = self._clock.now()
-        if self.threaded:
-            self._thread = threading.Thread(target=self._run, name=f"p3dx-reader {self.url}", daemon=True)
-            self._thread.start()
-        log.info("%s: connected to %s (%s)", self.url, self.identity.name, self.identity.subclass)
-        return self.identity
+        return identity
+
+    def _wait_unless_closed(self, seconds: float) -> None:
+        until = self._clock.now() + seconds
+        while not self._closed and self._clock.now() < until:
+            self._clock.sleep(min(POLL_WAIT_S, until - self._clock.now()))
+
+    def _start_reader(self) -> None:
+        self._is_shutdown = False
+        self._thread = threading.Thread(target=self._run, name=f"p3dx-reader {self.url}", daemon=True)
+        self._thread.start()
 
     def halt(self) -> None:
         """Send VEL 0, RVEL 0, ENABLE 0, CLOSE now, without waiting. Latched, idempotent, never raises.
@@ -365,7 +451,9 @@ class P3dx:
         now = self._clock.now()
         with self._lock:
             latest, stats = self._latest, self._reader.stats
-            if self.fault is not None:
+            if self._reconnecting:
+                state = "reconnecting"
+            elif self.fault is not None:
                 state = "fault"
             elif self._closed:
                 state = "closed"
@@ -386,12 +474,19 @@ class P3dx:
     # --- the one read path (thread and poll) ---------------------------------------------------
 
     def _run(self) -> None:
-        try:
-            while not self._is_shutdown:
+        while not self._is_shutdown:
+            try:
                 self._service()
-        except Exception as exc:  # noqa: BLE001 - a dead reader becomes a visible fault
-            if not self._is_shutdown:
+            except Exception as exc:  # noqa: BLE001 - a dead reader becomes a visible fault
+                if self._is_shutdown:
+                    return
                 self._set_fault(exc)
+                if self.reconnect_for is None:
+                    return
+                try:
+                    self.reconnect(self.reconnect_for)
+                except P3dxError:
+                    return  # gave up: the fault stands
 
     def _service(self) -> None:
         """Handle queued packets, read and handle what has arrived, then keep the robot alive."""
@@ -655,6 +750,8 @@ class P3dx:
             self._sent_at = self._clock.now()
 
     def _check_usable(self) -> None:
+        if self._reconnecting:
+            raise LinkFault(f"{self.url}: reconnecting after a link fault: {self.fault}")
         if self.fault is not None:
             raise LinkFault(f"{self.url}: link fault: {self.fault}") from self.fault
         if self._closed:

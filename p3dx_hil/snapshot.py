@@ -13,7 +13,7 @@ from itertools import combinations
 from typing import Iterable, Literal, Sequence
 
 Link = Literal["ok", "stale", "fault", "closed"]
-LINK_STATES: tuple[str, ...] = ("ok", "stale", "fault", "closed")
+LINK_STATES: tuple[str, ...] = ("ok", "stale", "reconnecting", "fault", "closed")
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot
 
 REFRESH_HZ = 4
 PLAIN_PERIOD_S = 1.0
-LINK_STYLES = {"ok": "green", "stale": "bold yellow", "fault": "bold red", "closed": "dim"}
+LINK_STYLES = {"ok": "green", "stale": "bold yellow", "reconnecting": "bold yellow", "fault": "bold red", "closed": "dim"}
 
 
 class Telemetry:
