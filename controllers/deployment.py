@@ -52,6 +52,7 @@ class ControlStep:
     errors: Array  # (N, 4) local errors (e_qx, e_qy, e_px, e_py) of the controlled points
     adjacency: Array  # (N, N)
     reference: tuple[Array, Array]  # (q0, p0) at t
+    actions: Array | None = None  # (N, 2) the policy's u_i
 
 
 def controlled_points(poses: Array, velocities: Array, lookahead: float) -> tuple[Array, Array]:
@@ -93,9 +94,9 @@ class FormationController:
         adjacency = range_adjacency(q, self.formation.comm_range)
         pinning = effective_pinning(adjacency, self.formation.pinning_array)
         errors = local_errors(q, p, self.formation.offset_array, adjacency, pinning, q0, p0)
-        p_cmd = p + self.policy.actions(errors, a0) * self.dt
-        v, omega = unicycle_commands(p_cmd, poses[:, 2], self.lookahead)
-        return ControlStep(v=v, omega=omega, errors=errors, adjacency=adjacency, reference=(q0, p0))
+        actions = self.policy.actions(errors, a0)
+        v, omega = unicycle_commands(p + actions * self.dt, poses[:, 2], self.lookahead)
+        return ControlStep(v=v, omega=omega, errors=errors, adjacency=adjacency, reference=(q0, p0), actions=actions)
 
 
 def unicycle_move(poses: Array, v: Array, omega: Array, dt: float) -> Array:

@@ -18,6 +18,7 @@ from p3dx_hil.configfile import ConfigError
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("p3dx_hil.run_cmd", "run the formation experiment (default: two embedded emulated robots)"),
+    "agent": ("p3dx_hil.agent_cmd", "run one robot's agent of a formation spread over several laptops (Zenoh)"),
     "train": ("p3dx_hil.train_cmd", "train the consensus actor-critic in simulation"),
     "probe": ("p3dx_hil.link_cmds", "connect to one robot and print its identity, pose, battery, SIP rate"),
     "drive": ("p3dx_hil.link_cmds", "drive one robot at a fixed (v, omega) for some seconds, then stop"),

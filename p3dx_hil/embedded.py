@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Sequence
 
 from drivers.clock import Clock
 from mock_robot import inprocess
@@ -69,14 +69,16 @@ class EmbeddedFleet:
         self.stop()
 
 
-def start_embedded(config: RunConfig, clock: Clock, faults: dict[str, Any] | None = None) -> EmbeddedFleet:
-    """Start an emulator for every `embedded` robot of the config, on `clock`."""
+def start_embedded(
+    config: RunConfig, clock: Clock, faults: dict[str, Any] | None = None, only: Sequence[str] | None = None
+) -> EmbeddedFleet:
+    """Start an emulator for every `embedded` robot of the config (of those in `only`), on `clock`."""
     fleet = EmbeddedFleet()
     run_id = next(_run_ids)
     emu = config.emulator
     try:
         for i, rc in enumerate(config.robots):
-            if not rc.embedded:
+            if not rc.embedded or (only is not None and rc.name not in only):
                 continue
             settings = RobotSettings(
                 name=f"Emulated-{rc.name}",

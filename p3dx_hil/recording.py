@@ -63,9 +63,9 @@ def csv_row(tick: TickSnapshot) -> list[Any]:
     return [_cell(v) for v in head + [getattr(r, f) for r in tick.robots for f in ROBOT_FIELDS]]
 
 
-def new_run_dir(base: str | Path) -> Path:
-    """Make and return a fresh `base/<YYYYmmdd-HHMMSS>[-n]/` folder (never reuses one)."""
-    stamp = time.strftime("%Y%m%d-%H%M%S")
+def new_run_dir(base: str | Path, suffix: str = "") -> Path:
+    """Make and return a fresh `base/<YYYYmmdd-HHMMSS><suffix>[-n]/` folder (never reuses one)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S") + suffix
     Path(base).mkdir(parents=True, exist_ok=True)
     for n in range(1000):
         path = Path(base) / (stamp if n == 0 else f"{stamp}-{n}")

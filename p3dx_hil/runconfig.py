@@ -82,6 +82,16 @@ class RecordConfig:
 
 
 @dataclass(frozen=True)
+class AgentsConfig:
+    """`p3dx-hil agent`: one agent per robot, each on its own laptop, the agents talking over Zenoh."""
+
+    key_prefix: str = "p3dx/formation"  # Zenoh key under which every agent publishes (one per formation)
+    peer_timeout: float = 0.5  # s without a message from a peer's agent before this one stops its robot
+    start_timeout: float = 30.0  # s to wait for every other agent before the run starts
+    endpoints: tuple[tuple[str, str], ...] = ()  # (robot, Zenoh endpoint its agent listens on)
+
+
+@dataclass(frozen=True)
 class RunConfig:
     source: str  # the file it came from (not a key of the file)
     controller: str  # name of a shipped pretrained actor, or the path of a trained .npz
@@ -95,6 +105,7 @@ class RunConfig:
     filter: FilterConfig = FilterConfig()
     emulator: EmulatorConfig = EmulatorConfig()
     record: RecordConfig = RecordConfig()
+    agents: AgentsConfig = AgentsConfig()
 
     @property
     def dt(self) -> float:
@@ -105,6 +116,7 @@ class RunConfig:
         data = asdict(self)
         del data["source"]
         data["record"]["out_dir"] = str(self.record.out_dir)
+        data["agents"]["endpoints"] = dict(self.agents.endpoints)
         data["robots"] = [  # popped and put back: robots read best last
             {**r, "start_pose": list(r["start_pose"]), "offset": list(r["offset"])} for r in data.pop("robots")
         ]
@@ -157,6 +169,7 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
     robots = _robots(top, safety_distance)
     emulator = _emulator(top.section("emulator", {}))
     record = _record(top.section("record", {}))
+    agents = _agents(top.section("agents", {}), [r.name for r in robots])
     top.done()
     return RunConfig(
         source=source,
@@ -171,6 +184,7 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
         filter=filter_,
         emulator=emulator,
         record=record,
+        agents=agents,
     )
 
 
@@ -219,6 +233,30 @@ def _record(s: Section) -> RecordConfig:
     config = RecordConfig(out_dir=Path(out_dir), mcap=s.boolean("mcap", d.mcap))
     s.done()
     return config
+
+
+ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/\[?[\w.:-]+\]?:\d{1,5}$")
+
+
+def _agents(s: Section, names: Sequence[str]) -> AgentsConfig:
+    d = AgentsConfig()
+    prefix = s.string("key_prefix", d.key_prefix)
+    if not re.fullmatch(r"[\w-]+(/[\w-]+)*", prefix):
+        raise s.error("key_prefix", prefix, "a Zenoh key of words joined by / (no wildcards)")
+    peer_timeout = s.number("peer_timeout", d.peer_timeout, lo=0.0, hi=5.0, lo_open=True)
+    start_timeout = s.number("start_timeout", d.start_timeout, lo=0.0, lo_open=True)
+    endpoints = s.section("endpoints", {})
+    pairs = []
+    for name in endpoints.data:
+        if name not in names:
+            raise endpoints.error(name, endpoints.data[name], "an endpoint of a robot of this config (" + ", ".join(names) + ")")
+        value = endpoints.string(name)
+        if not ENDPOINT.match(value):
+            raise endpoints.error(name, value, "a Zenoh endpoint like tcp/192.168.1.12:7447")
+        pairs.append((name, value))
+    endpoints.done()
+    s.done()
+    return AgentsConfig(prefix, peer_timeout, start_timeout, tuple(pairs))
 
 
 def _robots(top: Section, safety_distance: float) -> tuple[RobotConfig, ...]:
@@ -300,6 +338,6 @@ def _pair(v: tuple[float, ...]) -> tuple[float, float]:
 
 
 __all__ = [
-    "ConfigError", "EmulatorConfig", "FilterConfig", "Limits", "RecordConfig", "RobotConfig", "RunConfig",
+    "AgentsConfig", "ConfigError", "EmulatorConfig", "FilterConfig", "Limits", "RecordConfig", "RobotConfig", "RunConfig",
     "default_config", "load_run_config", "parse_run_config", "valid_port",
 ]

@@ -25,6 +25,7 @@ from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.snapshot import LINK_STATES, RobotSnapshot, TickSnapshot, separation_measures
 from p3dx_hil.supervisor import Check, Supervisor
+from p3dx_hil.transport import AgentMessage, Received, Transport
 
 
 class Terminated(Exception):
@@ -73,8 +74,24 @@ def filter_noise(config: RunConfig) -> FilterNoise:
                        turn_rate=f.heading_std, gate=f.gate)
 
 
+@dataclass(frozen=True)
+class _Member:
+    """One robot of the team as a tick sees it: a local one (its driver and filter) or a peer (its message)."""
+
+    name: str
+    state: tuple[float, float, float, float, float]  # x, y, theta, v, omega
+    check: Check
+    local: _Robot | None = None
+    received: Received | None = None
+
+
 class Experiment:
-    """One run: robots already connected, a controller, a clock, a recorder and a display."""
+    """One run: robots already connected, a controller, a clock, a recorder and a display.
+
+    With `peers`, this is one agent of several: it drives only the robots named in `local` (their
+    drivers, in that order) and hears the others' states through the transport; it stops when any of
+    them stops or falls silent for `peer_timeout`, and tells them when it stops.
+    """
 
     def __init__(
         self,
@@ -85,11 +102,20 @@ class Experiment:
         recorder: RunRecorder,
         display: Display | None = None,
         phase_of: Callable[[float], str] = lambda t: "",
+        *,
+        peers: Transport | None = None,
+        local: Sequence[str] | None = None,
+        policy: str = "",
     ) -> None:
         self.config, self.controller, self.clock = config, controller, clock
         self.recorder, self.display, self.phase_of = recorder, display, phase_of
+        self.peers, self.policy, self.peer_timeout = peers, policy, config.agents.peer_timeout
         noise = filter_noise(config)
-        self.robots = [_Robot(rc.name, d, OdometryFilter(noise)) for rc, d in zip(config.robots, drivers)]
+        self.names = [rc.name for rc in config.robots]
+        local_names = list(local) if local is not None else self.names
+        self.robots = [_Robot(name, d, OdometryFilter(noise)) for name, d in zip(local_names, drivers)]
+        self._local = {r.name: r for r in self.robots}
+        self._announced = False
         decels = [d.config.trans_decel / 1000.0 for d in drivers if d.config is not None and d.config.trans_decel]
         self.supervisor = Supervisor(drivers, config.safety_distance, min(decels, default=0.3), config.dt)
         self.offsets = [rc.offset for rc in config.robots]
@@ -128,6 +154,7 @@ class Experiment:
         finally:
             self.supervisor.halt(reason, self.clock.now())
             why = self.supervisor.reason or reason  # the first cause wins over how the loop ended
+            self._announce_stop(why)
             final = self._final_tick(why)
             summary = self.recorder.finish(why)
             if self.display is not None:
@@ -157,16 +184,31 @@ class Experiment:
         return deadline
 
     def _wait_first_sips(self, timeout: float = 2.0) -> None:
-        """Every filter starts from a real SIP, not from a guess."""
+        """Every filter starts from a real SIP, not from a guess; every peer has been heard from."""
         end = self.clock.now() + timeout
         while True:
             self._read_all()
             if all(r.state is not None for r in self.robots):
-                return
+                break
             missing = [r.name for r in self.robots if r.state is None]
             if self.clock.now() >= end:
                 raise LinkFault(f"no SIP from {', '.join(missing)} within {timeout:g} s of connecting")
             self.clock.sleep(0.01)
+        if self.peers is None:
+            return
+        end = self.clock.now() + self.config.agents.start_timeout
+        while True:  # say where our robots are until every other robot's agent has said so too
+            self._read_all()
+            now = self.clock.now()
+            for r in self.robots:
+                assert r.state is not None
+                self.peers.publish(self._message(r, 0, 0.0, r.filter.predict(now)))
+            missing = [n for n in self.names if n not in self._local and n not in self.peers.latest()]
+            if not missing:
+                return
+            if now >= end:
+                raise LinkFault(f"no agent of {', '.join(missing)} heard within {self.config.agents.start_timeout:g} s")
+            self.clock.sleep(self.config.dt)  # at the run's rate, as every later message
 
     def _read_all(self) -> None:
         for robot in self.robots:
@@ -184,53 +226,112 @@ class Experiment:
         self._read_all()
         now = self.clock.now()
         t = (k - 1) * self.config.dt if self.clock.simulated else now - self._t0
-        states = [r.filter.predict(now) for r in self.robots]  # every filter has a SIP: _wait_first_sips
-        poses = np.array([[s.x, s.y, s.theta] for s in states])
-        velocities = np.array([[s.v, s.omega] for s in states])
+        heard = self.peers.latest() if self.peers is not None else {}
+        team = [self._member(name, now, heard) for name in self.names]
+        poses = np.array([m.state[:3] for m in team])
+        velocities = np.array([m.state[3:] for m in team])
         control = self.controller.step(t, poses, velocities)
         v, omega = np.asarray(control.v, float), np.asarray(control.omega, float)
-        health = [r.driver.health for r in self.robots]
-        views = [
-            Check(r.name, s.x, s.y, r.driver.stale, h.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta))
-            for r, s, h in zip(self.robots, states, health)
-        ]
-        reason = self.supervisor.check(views, v.tolist(), omega.tolist())
-        if reason:
-            self.supervisor.halt(reason, now)
+        reason = self.supervisor.check([m.check for m in team], v.tolist(), omega.tolist())
+        if reason:  # stop our robots now; close their ports only after the other agents are told
+            self.supervisor.halt(reason, now, close=self.peers is None)
         else:
-            for robot, vi, wi in zip(self.robots, v, omega):
-                robot.v_cmd, robot.omega_cmd = robot.driver.set_velocity(float(vi), float(wi))
-        tick = self._snapshot(k, t, states, control, health, reason)
+            for m, vi, wi in zip(team, v, omega):
+                if m.local is not None:
+                    m.local.v_cmd, m.local.omega_cmd = m.local.driver.set_velocity(float(vi), float(wi))
+        if self.peers is not None:
+            actions = getattr(control, "actions", None)
+            for i, m in enumerate(team):
+                if m.local is not None:
+                    self.peers.publish(self._message(
+                        m.local, k, t, m.state, np.asarray(control.errors)[i],
+                        None if actions is None else np.asarray(actions)[i], reason))
+            self._announced = bool(reason)
+        tick = self._snapshot(k, t, team, control, now, reason)
         self.recorder.record(tick)
         if self.display is not None:
             self.display.update(tick)
         self.last_tick = tick
         return reason
 
+    def _member(self, name: str, now: float, heard: dict[str, Received]) -> _Member:
+        robot = self._local.get(name)
+        if robot is not None:
+            s = robot.filter.predict(now)  # every filter has a SIP: _wait_first_sips
+            fault = robot.driver.health.fault
+            check = Check(name, s.x, s.y, robot.driver.stale, fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta))
+            return _Member(name, (s.x, s.y, s.theta, s.v, s.omega), check, local=robot)
+        received = heard[name]  # every peer has been heard: _wait_first_sips
+        message = received.message
+        x, y, theta, v, _ = state = message.state
+        stopped = message.stop
+        if not stopped and message.policy != self.policy:  # consensus means one policy for all
+            stopped = f"it runs another policy ({message.policy or 'none'}; this agent: {self.policy or 'none'})"
+        check = Check(name, x, y, now - received.at > self.peer_timeout, None, v * math.cos(theta), v * math.sin(theta),
+                      stopped=stopped, stale_why=f"no message from its agent in {self.peer_timeout:g} s")
+        return _Member(name, state, check, received=received)
+
+    def _message(self, robot: _Robot, seq: int, t: float, state: Any, error: Any = None, action: Any = None,
+                 stop: str | None = None) -> AgentMessage:
+        if not isinstance(state, tuple):
+            state = (state.x, state.y, state.theta, state.v, state.omega)
+        sample = robot.driver.latest
+        return AgentMessage(
+            robot=robot.name, seq=seq, t=t, state=tuple(float(c) for c in state),
+            command=(robot.v_cmd, robot.omega_cmd) if not stop else (0.0, 0.0),
+            error=tuple(float(c) for c in error) if error is not None else (0.0, 0.0, 0.0, 0.0),
+            action=tuple(float(c) for c in action) if action is not None else (0.0, 0.0),
+            policy=self.policy, enabled=bool(sample and sample.sip.motors_enabled), stop=stop,
+        )
+
+    def _announce_stop(self, why: str) -> None:
+        """Tell the other agents, once, that this one has stopped its robots (they stop theirs)."""
+        if self.peers is None or self._announced:
+            return
+        self._announced = True
+        now = self.clock.now()
+        for robot in self.robots:
+            if robot.state is not None:
+                try:
+                    self.peers.publish(self._message(robot, self.step + 1, self._t(), robot.filter.predict(now), stop=why))
+                except Exception:  # noqa: BLE001 - the robots are stopped already; a dead transport must not mask why
+                    pass
+
     # -- snapshots --------------------------------------------------------------------------------
 
-    def _snapshot(self, k, t, states, control, health, reason) -> TickSnapshot:
-        positions = [(s.x, s.y) for s in states]
+    def _snapshot(self, k, t, team: Sequence[_Member], control, now: float, reason) -> TickSnapshot:
+        positions = [m.state[:2] for m in team]
         measures = separation_measures(positions, self.offsets, _pairs(getattr(control, "adjacency", None)))
         self.min_separation = min(self.min_separation, measures.min_separation)
-        errors = np.asarray(getattr(control, "errors", np.zeros((len(states), 4))))
+        errors = np.asarray(getattr(control, "errors", np.zeros((len(team), 4))))
         robots = []
-        for i, (robot, s, h) in enumerate(zip(self.robots, states, health)):
-            sample = robot.driver.latest
-            sip = sample.sip if sample is not None else None
-            robots.append(
-                RobotSnapshot(
-                    name=robot.name, x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega,
+        for i, m in enumerate(team):
+            x, y, theta, v, omega = m.state
+            e_norm = float(np.linalg.norm(errors[i])) if errors.size else 0.0
+            if m.local is not None:
+                robot, h = m.local, m.local.driver.health
+                sample = robot.driver.latest
+                sip = sample.sip if sample is not None else None
+                robots.append(RobotSnapshot(
+                    name=m.name, x=x, y=y, theta=theta, v=v, omega=omega,
                     v_cmd=robot.v_cmd if not reason else 0.0,
                     omega_cmd=robot.omega_cmd if not reason else 0.0,
                     battery_v=sip.battery_volts if sip else math.nan,
                     motors_enabled=bool(sip and sip.motors_enabled),
                     sip_rate_hz=h.sip_rate_hz, sips_received=h.sips, checksum_errors=h.checksum_errors,
-                    dropped_bytes=h.dropped_bytes, sip_age_s=h.last_sip_age,
-                    e_norm=float(np.linalg.norm(errors[i])) if errors.size else 0.0,
+                    dropped_bytes=h.dropped_bytes, sip_age_s=h.last_sip_age, e_norm=e_norm,
                     link=_link_state(h.state),
-                )
-            )
+                ))
+            else:  # a peer: what its agent said, and how fresh that is ("sips" are its messages)
+                assert m.received is not None
+                msg = m.received.message
+                robots.append(RobotSnapshot(
+                    name=m.name, x=x, y=y, theta=theta, v=v, omega=omega,
+                    v_cmd=msg.command[0], omega_cmd=msg.command[1], battery_v=math.nan,
+                    motors_enabled=msg.enabled, sip_rate_hz=m.received.rate_hz, sips_received=m.received.count,
+                    checksum_errors=0, dropped_bytes=0, sip_age_s=now - m.received.at, e_norm=e_norm,
+                    link="closed" if msg.stop else ("stale" if m.check.stale else "ok"),
+                ))
         ref = getattr(control, "reference", None)
         q0 = tuple(float(c) for c in np.asarray(ref[0]).reshape(-1)[:2]) if ref is not None else (math.nan, math.nan)
         return TickSnapshot(
@@ -283,6 +384,14 @@ def build_controller(config: RunConfig) -> tuple[Control, Callable[[float], str]
     return controller, reference.phase
 
 
+def policy_fingerprint(controller: Control) -> str:
+    """What every agent of a formation must run alike: the shared gains and the look-ahead."""
+    policy, lookahead = getattr(controller, "policy", None), getattr(controller, "lookahead", None)
+    if policy is None:
+        return ""
+    return f"k_q={policy.k_q:.9g} k_p={policy.k_p:.9g} ff={int(policy.feedforward)} l={lookahead:g}"
+
+
 def preflight(config: RunConfig) -> None:
     """Refuse a device path that does not exist before any robot is touched."""
     for i, rc in enumerate(config.robots):
@@ -291,11 +400,15 @@ def preflight(config: RunConfig) -> None:
                             "(is the robot's USB-serial adapter plugged in? see `p3dx-hil ports`)")
 
 
-def connect_robots(config: RunConfig, urls: dict[str, str], clock: Clock, recorder: RunRecorder) -> list[P3dx]:
-    """Connect every robot of the config in order; on any failure close those already connected."""
+def connect_robots(
+    config: RunConfig, urls: dict[str, str], clock: Clock, recorder: RunRecorder, only: Sequence[str] | None = None
+) -> list[P3dx]:
+    """Connect every robot of the config (of those in `only`) in order; on any failure close those connected."""
     drivers: list[P3dx] = []
     try:
         for rc in config.robots:
+            if only is not None and rc.name not in only:
+                continue
             driver = P3dx(
                 urls.get(rc.name, rc.port), baud=rc.baud, clock=clock, v_max=config.limits.v_max,
                 w_max=config.limits.w_max, stale_after=config.stale_after, hostbaud=rc.hostbaud,
@@ -320,10 +433,14 @@ def run_experiment(
     controller: Control | None = None,
     faults: dict[str, Any] | None = None,
     on_start: Callable[[Experiment], None] | None = None,
+    local: Sequence[str] | None = None,
+    peers: Transport | None = None,
 ) -> tuple[RunResult, Any]:
     """Start the embedded robots, connect all robots, run, and take everything down on every path.
 
-    Returns the result and the embedded fleet (already stopped; tests read its firmware logs).
+    With `peers` this is one agent: only the robots in `local` are started, connected and driven; the
+    others' states come through the transport. Returns the result and the embedded fleet (already
+    stopped; tests read its firmware logs).
     """
     from p3dx_hil.embedded import start_embedded
 
@@ -333,10 +450,11 @@ def run_experiment(
         controller, phase_of = build_controller(config)
     names = [r.name for r in config.robots]
     with RunRecorder(run_dir, config.to_dict(), names, source=config.source, mcap=config.record.mcap) as recorder:
-        fleet = start_embedded(config, clock, faults)
+        fleet = start_embedded(config, clock, faults, only=local)
         try:
-            drivers = connect_robots(config, {n: r.url for n, r in fleet.robots.items()}, clock, recorder)
-            experiment = Experiment(config, drivers, controller, clock, recorder, display, phase_of)
+            drivers = connect_robots(config, {n: r.url for n, r in fleet.robots.items()}, clock, recorder, only=local)
+            experiment = Experiment(config, drivers, controller, clock, recorder, display, phase_of,
+                                    peers=peers, local=local, policy=policy_fingerprint(controller))
             if on_start is not None:
                 on_start(experiment)
             result = experiment.run()

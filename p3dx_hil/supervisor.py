@@ -32,6 +32,8 @@ class Check:
     fault: str | None
     vx: float = 0.0
     vy: float = 0.0
+    stopped: str | None = None  # another laptop's agent: why it stopped its robot (then all stop)
+    stale_why: str = "no good SIP in time"
 
 
 class Supervisor:
@@ -57,10 +59,12 @@ class Supervisor:
         that would end up closer than the safety distance even if halted now (their closing speed
         times one cycle plus its braking distance), or a controller output that is not finite."""
         for view in views:
+            if view.stopped:
+                return f"{view.name}'s agent stopped: {view.stopped}"
             if view.fault:
                 return f"link fault on {view.name}: {view.fault}"
             if view.stale:
-                return f"stale link on {view.name}: no good SIP in time"
+                return f"stale link on {view.name}: {view.stale_why}"
         for a, b in combinations(views, 2):
             distance = math.hypot(a.x - b.x, a.y - b.y)
             closing = 0.0
@@ -77,15 +81,16 @@ class Supervisor:
                 return f"controller gave a non-finite command for {view.name} (v={vi}, omega={wi})"
         return None
 
-    def halt(self, reason: str, now: float | None = None) -> None:
+    def halt(self, reason: str, now: float | None = None, close: bool = True) -> None:
         """Stop every robot now (the first reason is kept); safe to call on any path, repeatedly.
 
         Every robot is sent its stop before any port is closed, so no robot waits for another's
-        goodbye: all stops leave within the same cycle.
+        goodbye: all stops leave within the same cycle. `close=False` leaves the ports open (to tell
+        other agents first); a later `halt` closes them.
         """
         if self.reason is None:
             self.reason, self.halted_at = reason, now
-        for step in ("halt", "close"):
+        for step in ("halt", "close") if close else ("halt",):
             for robot in self.robots:
                 try:
                     getattr(robot, step)()

@@ -1,0 +1,81 @@
+"""`p3dx-hil agent CONFIG --robot NAME`: this laptop's agent of a formation spread over several laptops.
+
+Every laptop runs the same config with its own `--robot`. The agent connects only its robot, listens
+on the robot's endpoint under `agents.endpoints`, connects to the others', and each tick publishes its
+filtered state, `e_i` and `u_i` and reads theirs. It stops its robot when the run ends, when any other
+agent stops, when one falls silent for `agents.peer_timeout`, or when one runs another policy; the
+other agents then stop theirs. Each agent records its own run folder, with the whole team in it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from drivers.clock import WallClock
+from p3dx_hil.configfile import ConfigError
+from p3dx_hil.recording import new_run_dir
+from p3dx_hil.run_cmd import _sigterm_raises, available_controllers
+from p3dx_hil.runconfig import RunConfig, load_run_config
+from p3dx_hil.runner import Terminated, run_experiment
+from p3dx_hil.transport import ZenohTransport
+
+
+def configure(parser: argparse.ArgumentParser, name: str) -> None:
+    parser.add_argument("config", help="run config YAML with an agents section naming every robot's endpoint")
+    parser.add_argument("--robot", required=True, help="the robot of this laptop (a name under robots)")
+    parser.add_argument("--out", type=Path, help="the run folder (default: runs/<timestamp>-<robot>/)")
+    parser.add_argument("--steps", type=int, help="override the number of ticks")
+    parser.add_argument("--no-plot", action="store_true", help="do not draw the figure at the end")
+
+
+def endpoints(config: RunConfig, robot: str) -> tuple[list[str], list[str]]:
+    """(listen, connect): this robot's endpoint, and every other robot's. Refuses a config without them."""
+    names = [r.name for r in config.robots]
+    if robot not in names:
+        raise ConfigError(config.source, "robots", f"no robot named {robot!r}", "--robot one of " + ", ".join(names))
+    table = dict(config.agents.endpoints)
+    missing = [n for n in names if n not in table]
+    if missing:
+        raise ConfigError(config.source, f"agents.endpoints.{missing[0]}", "nothing (key missing)",
+                          "a Zenoh endpoint for every robot, like tcp/192.168.1.12:7447")
+    return [table[robot]], [table[n] for n in names if n != robot]
+
+
+def main(args: argparse.Namespace) -> int:
+    from p3dx_hil.telemetry import Telemetry
+
+    config = load_run_config(args.config, available_controllers())
+    if args.steps is not None:
+        if args.steps < 1:
+            raise ConfigError("--steps", "", args.steps, "an integer >= 1")
+        config = replace(config, steps=args.steps)
+    listen, connect = endpoints(config, args.robot)
+    run_dir = args.out if args.out is not None else new_run_dir(config.record.out_dir, suffix=f"-{args.robot}")
+    clock = WallClock()
+    display = Telemetry(stale_after=config.stale_after, safety_distance=config.safety_distance)
+    transport = ZenohTransport(args.robot, clock, prefix=config.agents.key_prefix, listen=listen, connect=connect)
+    try:
+        with _sigterm_raises():
+            result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, display=display,
+                                            local=[args.robot], peers=transport)
+    except Terminated:
+        print(f"p3dx-hil agent: terminated; {args.robot} stopped; records in {run_dir}", file=sys.stderr)
+        return 143
+    except KeyboardInterrupt:
+        print(f"p3dx-hil agent: interrupted; {args.robot} stopped; records in {run_dir}", file=sys.stderr)
+        return 130
+    finally:
+        transport.close()
+    if not args.no_plot:
+        from p3dx_hil.plots import plot_run
+
+        plot_run(result.run_dir)
+    print(f"run folder: {result.run_dir}")
+    print(f"stopped: {result.stop_reason} after {result.steps} of {config.steps} steps")
+    if result.completed:
+        return 0
+    print(f"p3dx-hil agent: error: run stopped early: {result.stop_reason}", file=sys.stderr)
+    return 1

@@ -1,0 +1,220 @@
+"""Agents on several laptops: the message each robot's agent publishes every tick, and the transports.
+
+An agent publishes its robot's filtered state, the local error `e_i` and action `u_i` of its step, and,
+once it has stopped, why; it reads the latest message of every other robot. `InProcessBus` serves agents
+in one process (one laptop, the tests); `ZenohTransport` serves several laptops (eclipse-zenoh in peer
+mode, explicit endpoints, no multicast scouting, so agents only ever talk to the machines the config names).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import threading
+from collections import deque
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Protocol, Sequence
+
+from drivers.clock import Clock
+from drivers.errors import LinkError
+
+log = logging.getLogger(__name__)
+
+
+class TransportError(LinkError):
+    """A transport could not be opened, or a message could not be read."""
+
+
+@dataclass(frozen=True)
+class AgentMessage:
+    """One robot's tick, as its agent tells the others (world frame, SI units)."""
+
+    robot: str
+    seq: int
+    t: float  # the agent's run time of the tick, s
+    state: tuple[float, float, float, float, float]  # filtered x, y, theta, v, omega
+    command: tuple[float, float] = (0.0, 0.0)  # v, omega sent to the robot this tick
+    error: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # e_i of eq. 3
+    action: tuple[float, float] = (0.0, 0.0)  # the policy's u_i
+    policy: str = ""  # fingerprint of the shared policy the agent runs
+    enabled: bool = False  # the robot reports its motors enabled
+    stop: str | None = None  # set once the agent has stopped its robot: the others stop too
+
+    def encode(self) -> bytes:
+        return json.dumps(asdict(self), separators=(",", ":")).encode()
+
+    @classmethod
+    def decode(cls, data: bytes) -> "AgentMessage":
+        """The message in `data`; a `TransportError` naming what is wrong otherwise."""
+        try:
+            raw = json.loads(data)
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise TransportError(f"agent message is not JSON ({exc})") from None
+        names = {f.name for f in fields(cls)}
+        if not isinstance(raw, dict) or not {"robot", "seq", "t", "state"} <= set(raw) or not set(raw) <= names:
+            raise TransportError(f"agent message has keys {sorted(raw) if isinstance(raw, dict) else raw!r}, "
+                                 f"expected some of {sorted(names)}")
+        try:
+            message = cls(
+                robot=str(raw["robot"]), seq=int(raw["seq"]), t=float(raw["t"]),
+                state=_floats(raw["state"], 5), command=_floats(raw.get("command", (0, 0)), 2),
+                error=_floats(raw.get("error", (0, 0, 0, 0)), 4), action=_floats(raw.get("action", (0, 0)), 2),
+                policy=str(raw.get("policy", "")), enabled=bool(raw.get("enabled", False)),
+                stop=None if raw.get("stop") is None else str(raw["stop"]),
+            )
+        except (TypeError, ValueError) as exc:
+            raise TransportError(f"agent message from {raw.get('robot')!r}: {exc}") from None
+        if not all(math.isfinite(v) for v in message.state):
+            raise TransportError(f"agent message from {message.robot!r}: non-finite state {message.state}")
+        return message
+
+
+def _floats(value: Any, n: int) -> Any:
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise ValueError(f"expected {n} numbers, found {value!r}")
+    return tuple(float(v) for v in value)
+
+
+RATE_WINDOW_S = 1.0
+
+
+@dataclass(frozen=True)
+class Received:
+    """The latest message of one robot, with the receiving clock's time of arrival, a count and a rate."""
+
+    message: AgentMessage
+    at: float
+    count: int
+    rate_hz: float = 0.0  # messages per second over the last RATE_WINDOW_S
+
+
+class Transport(Protocol):
+    """What the run loop needs to hear the other robots' agents and to be heard."""
+
+    def publish(self, message: AgentMessage) -> None: ...
+
+    def latest(self) -> dict[str, Received]: ...  # every robot heard from, except this agent's own
+
+    def close(self) -> None: ...
+
+
+class _Inbox:
+    """Latest message per robot, kept under a lock (a transport's callback thread writes it)."""
+
+    def __init__(self, clock: Clock, own: Sequence[str]) -> None:
+        self.clock, self.own = clock, set(own)
+        self._latest: dict[str, Received] = {}
+        self._arrivals: dict[str, deque[float]] = {}
+        self._lock = threading.Lock()
+        self.bad_messages = 0
+
+    def deliver(self, message: AgentMessage) -> None:
+        if message.robot in self.own:
+            return
+        now = self.clock.now()
+        with self._lock:
+            before = self._latest.get(message.robot)
+            if before is not None and message.seq < before.message.seq:
+                return  # late and out of order: the newer state stands
+            times = self._arrivals.setdefault(message.robot, deque())
+            times.append(now)
+            while times[0] < now - RATE_WINDOW_S:
+                times.popleft()
+            rate = (len(times) - 1) / max(times[-1] - times[0], RATE_WINDOW_S / 2)  # a burst is not a rate
+            self._latest[message.robot] = Received(message, now, 1 + (before.count if before else 0), rate)
+
+    def deliver_bytes(self, data: bytes) -> None:
+        try:
+            self.deliver(AgentMessage.decode(data))
+        except TransportError as exc:  # a bad message is counted and dropped, never raised in a callback
+            self.bad_messages += 1
+            log.warning("dropped an agent message: %s", exc)
+
+    def latest(self) -> dict[str, Received]:
+        with self._lock:
+            return dict(self._latest)
+
+
+class InProcessBus:
+    """Agents in one process: `bus.transport(["r0"])` for each; a message reaches the others at once."""
+
+    def __init__(self, clock: Clock) -> None:
+        self.clock = clock
+        self._inboxes: list[_Inbox] = []
+
+    def transport(self, own: Sequence[str]) -> "InProcessTransport":
+        inbox = _Inbox(self.clock, own)
+        self._inboxes.append(inbox)
+        return InProcessTransport(self, inbox)
+
+    def _publish(self, message: AgentMessage) -> None:
+        data = message.encode()  # through the codec, as on the wire
+        for inbox in list(self._inboxes):
+            inbox.deliver_bytes(data)
+
+
+class InProcessTransport:
+    def __init__(self, bus: InProcessBus, inbox: _Inbox) -> None:
+        self.bus, self._inbox, self.closed = bus, inbox, False
+
+    def publish(self, message: AgentMessage) -> None:
+        if not self.closed:
+            self.bus._publish(message)
+
+    def latest(self) -> dict[str, Received]:
+        return self._inbox.latest()
+
+    def close(self) -> None:
+        self.closed = True
+
+
+class ZenohTransport:
+    """One agent on a Zenoh session: publishes on `PREFIX/ROBOT`, subscribes to `PREFIX/*`.
+
+    Peer mode, listening on `listen` and connecting to `connect` (Zenoh endpoints such as
+    `tcp/192.168.1.12:7447`), multicast and gossip scouting off: no traffic to machines not named.
+    """
+
+    def __init__(self, own: str, clock: Clock, *, prefix: str, listen: Sequence[str], connect: Sequence[str]) -> None:
+        try:
+            import zenoh
+        except ImportError:
+            raise TransportError("the Zenoh transport needs eclipse-zenoh: pip install 'p3dx-hil[zenoh]'") from None
+        config = zenoh.Config()
+        for key, value in (("mode", "peer"), ("listen/endpoints", list(listen)), ("connect/endpoints", list(connect)),
+                           ("scouting/multicast/enabled", False), ("scouting/gossip/enabled", False)):
+            config.insert_json5(key, json.dumps(value))
+        self.own, self.key = own, f"{prefix}/{own}"
+        self._inbox = _Inbox(clock, [own])
+        try:
+            self._session = zenoh.open(config)
+        except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type for a bad endpoint
+            raise TransportError(f"cannot open a Zenoh session listening on {list(listen)}: {exc}") from None
+        self._publisher = self._session.declare_publisher(self.key)
+        self._subscriber = self._session.declare_subscriber(
+            f"{prefix}/*", lambda sample: self._inbox.deliver_bytes(sample.payload.to_bytes())
+        )
+        self.closed = False
+
+    @property
+    def bad_messages(self) -> int:
+        return self._inbox.bad_messages
+
+    def publish(self, message: AgentMessage) -> None:
+        if not self.closed:
+            self._publisher.put(message.encode())
+
+    def latest(self) -> dict[str, Received]:
+        return self._inbox.latest()
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for thing in (self._subscriber, self._publisher):
+            try:
+                thing.undeclare()
+            except Exception:  # noqa: BLE001 - closing must not raise
+                pass
+        self._session.close()

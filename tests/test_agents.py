@@ -1,0 +1,217 @@
+"""One agent per robot: the message codec, the in-process bus, and agents driving embedded robots over
+real TCP in real time: the formation closes, and any agent's stop, silence or other policy stops them all;
+last, two `p3dx-hil agent` processes talking over Zenoh on 127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import yaml
+
+from drivers.clock import WallClock
+from drivers.sip import Command
+from mock_robot.faults import Faults
+from p3dx_hil.runconfig import AgentsConfig, default_config, load_run_config
+from p3dx_hil.runner import build_controller, run_experiment
+from p3dx_hil.transport import AgentMessage, InProcessBus, TransportError
+
+ROOT = Path(__file__).resolve().parents[1]
+STATE = (1.0, 2.0, 0.5, 0.1, 0.0)
+
+
+def test_messages_round_trip_and_bad_ones_are_one_line_errors():
+    message = AgentMessage("r0", 7, 0.7, STATE, (0.1, 0.0), (0.1, 0.2, 0.0, 0.0), (0.01, 0.0), "k", True, None)
+    assert AgentMessage.decode(message.encode()) == message
+    for data, what in ((b"\xff", "not JSON"), (b'{"robot": "r0"}', "has keys"),
+                       (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2]}', "expected 5 numbers"),
+                       (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2, 3, 4, NaN]}', "non-finite")):
+        with pytest.raises(TransportError) as caught:
+            AgentMessage.decode(data)
+        assert what in str(caught.value) and "\n" not in str(caught.value)
+
+
+def test_the_bus_delivers_the_latest_message_to_the_others_only():
+    bus = InProcessBus(WallClock())
+    a, b = bus.transport(["r0"]), bus.transport(["r1"])
+    a.publish(AgentMessage("r0", 2, 0.2, STATE))
+    a.publish(AgentMessage("r0", 1, 0.1, STATE))  # late: dropped, the newer state stands
+    assert a.latest() == {} and b.latest()["r0"].message.seq == 2 and b.latest()["r0"].count == 1
+    b._inbox.deliver_bytes(b"garbage")
+    assert b._inbox.bad_messages == 1 and set(b.latest()) == {"r0"}
+
+
+def agent_config(tmp_path: Path, steps: int = 40):
+    config = default_config(None)
+    return replace(config, steps=steps, source=str(tmp_path / "agents.yaml"),
+                   agents=AgentsConfig(peer_timeout=0.5, start_timeout=10.0))
+
+
+def run_agents(tmp_path, config, faults=None, controllers=None, transports=None):
+    """Each robot's agent in its own thread over one in-process bus, on the wall clock."""
+    bus = InProcessBus(WallClock())
+    results, fleets, errors = {}, {}, []
+
+    def agent(name: str) -> None:
+        try:
+            peers = (transports or {}).get(name) or bus.transport([name])
+            results[name], fleets[name] = run_experiment(
+                config, clock=WallClock(), run_dir=tmp_path / name, local=[name], peers=peers,
+                faults=faults, controller=(controllers or {}).get(name))
+        except BaseException as exc:  # noqa: BLE001 - reported by the test
+            errors.append(exc)
+
+    threads = [threading.Thread(target=agent, args=(r.name,)) for r in config.robots]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert not errors, errors
+    return results, fleets, bus
+
+
+def test_two_agents_close_the_formation_and_each_records_the_whole_team(tmp_path):
+    config = agent_config(tmp_path, steps=40)
+    results, fleets, _ = run_agents(tmp_path, config)
+    for name in ("r0", "r1"):
+        assert results[name].completed and results[name].steps == 40, results[name].stop_reason
+        assert fleets[name].robots.keys() == {name}  # each agent started and drove its own robot only
+    ticks = {name: (tmp_path / name / "ticks.csv").read_text().splitlines() for name in ("r0", "r1")}
+    header = ticks["r0"][0].split(",")
+    rows = {name: [dict(zip(header, line.split(","))) for line in ticks[name][1:]] for name in ticks}
+    first, last = rows["r1"][0], rows["r1"][-1]
+    assert float(last["separation_error"]) < 0.5 * float(first["separation_error"])  # the spacing closes
+    # what r0's agent heard of r1 is what r1's agent measured: the agents' ticks are not aligned, so
+    # the two may be up to two ticks apart, at most 0.4 m/s * 0.2 s; a stale or wrong copy is metres off
+    for heard, own in zip(rows["r0"][1:], rows["r1"][1:]):
+        assert abs(float(heard["r1.x"]) - float(own["r1.x"])) < 0.08
+        assert abs(float(heard["r1.y"]) - float(own["r1.y"])) < 0.08
+
+
+def test_one_agents_fault_stops_every_robot_within_a_cycle_or_two(tmp_path):
+    config = agent_config(tmp_path, steps=60)
+    faults = {"r0": Faults(disconnect_at=2.5)}  # r0's link dies for good
+    results, fleets, _ = run_agents(tmp_path, config, faults=faults)
+    assert results["r0"].stop_reason.startswith("link fault on r0")
+    assert results["r1"].stop_reason.startswith("r0's agent stopped: link fault on r0")
+    assert results["r1"].halted_at - results["r0"].halted_at < 0.25
+    firmware = fleets["r1"].robots["r1"].firmware
+    last = [c.command for _, c in firmware.commands()][-4:]
+    assert last == [Command.VEL, Command.RVEL, Command.ENABLE, Command.CLOSE]
+
+
+class Muted:
+    """A transport that goes silent after `after` s, like an agent whose laptop froze."""
+
+    def __init__(self, inner, after: float) -> None:
+        self.inner, self.until = inner, time.monotonic() + after
+
+    def publish(self, message):
+        if time.monotonic() < self.until:
+            self.inner.publish(message)
+
+    def latest(self):
+        return self.inner.latest()
+
+    def close(self):
+        self.inner.close()
+
+
+def test_a_silent_agent_stops_the_others_after_the_peer_timeout_and_they_stop_it(tmp_path):
+    config = agent_config(tmp_path, steps=80)
+    bus = InProcessBus(WallClock())
+    muted = Muted(bus.transport(["r0"]), after=3.0)
+    results, _, _ = run_agents(tmp_path, config, transports={"r0": muted, "r1": bus.transport(["r1"])})
+    assert results["r1"].stop_reason == "stale link on r0: no message from its agent in 0.5 s"
+    assert results["r0"].stop_reason.startswith("r1's agent stopped: stale link on r0")  # it still hears r1
+
+
+def test_agents_with_different_policies_refuse_to_move(tmp_path):
+    from controllers.deployment import FormationController, Policy
+
+    config = agent_config(tmp_path, steps=40)
+    own, _ = build_controller(config)
+    other = FormationController(own.formation, own.reference, Policy(1.0, 1.5), lookahead=own.lookahead, dt=own.dt)
+    results, fleets, _ = run_agents(tmp_path, config, controllers={"r1": other})
+    for name in ("r0", "r1"):
+        assert results[name].steps == 1 and "runs another policy" in results[name].stop_reason
+        assert not [c for _, c in fleets[name].robots[name].firmware.commands(Command.VEL) if c.int_arg()]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_agent_processes_over_zenoh(tmp_path):
+    pytest.importorskip("zenoh")
+    data = yaml.safe_load((ROOT / "configs" / "two_robot_agents.yaml").read_text())
+    data["agents"]["endpoints"] = {name: f"tcp/127.0.0.1:{free_port()}" for name in ("r0", "r1")}
+    data["agents"]["key_prefix"] = f"p3dx/test{free_port()}"  # no crosstalk with any other run
+    path = tmp_path / "agents.yaml"
+    path.write_text(yaml.safe_dump(data))
+    procs = {
+        name: subprocess.Popen(
+            [sys.executable, "-m", "p3dx_hil.cli", "agent", str(path), "--robot", name, "--steps", "30",
+             "--out", str(tmp_path / name), "--no-plot"],
+            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for name in ("r0", "r1")
+    }
+    outputs = {name: proc.communicate(timeout=90) for name, proc in procs.items()}
+    for name, proc in procs.items():
+        assert proc.returncode == 0, outputs[name]
+        summary = json.loads((tmp_path / name / "summary.json").read_text())
+        assert summary["stop_reason"] == "completed" and summary["steps_done"] == 30
+        assert set(summary["links"]) == {"r0", "r1"}  # the whole team, the peer through its messages
+        peer = summary["links"]["r1" if name == "r0" else "r0"]
+        assert 8.0 < peer["mean_sip_rate_hz"] < 12.0 and peer["sips_received"] >= 30  # its messages, 10 Hz
+    assert load_run_config(path, ["two_robot_1m"]).agents.endpoints == tuple(data["agents"]["endpoints"].items())
+
+
+@pytest.mark.parametrize(
+    "change, robot, expected",
+    [
+        (lambda a: a["endpoints"].pop("r1"), "r0", "agents.endpoints.r1: found 'nothing (key missing)'"),
+        (lambda a: a["endpoints"].update(r1="http://10.0.0.2"), "r0", "allowed a Zenoh endpoint like tcp/"),
+        (lambda a: a["endpoints"].update(r9="tcp/10.0.0.9:7447"), "r0", "agents.endpoints.r9: found"),
+        (lambda a: a.update(peer_timeout=0), "r0", "agents.peer_timeout: found 0"),
+        (lambda a: a.update(key_prefix="p3dx/*"), "r0", "agents.key_prefix: found 'p3dx/*'"),
+        (lambda a: None, "r7", "no robot named 'r7'"),
+    ],
+    ids=["missing-endpoint", "bad-endpoint", "unknown-robot-endpoint", "zero-timeout", "wildcard-key", "unknown-robot"],
+)
+def test_bad_agent_configs_are_one_line_exit_2(tmp_path, capsys, change, robot, expected):
+    from p3dx_hil.cli import main
+
+    data = yaml.safe_load((ROOT / "configs" / "two_robot_agents.yaml").read_text())
+    change(data["agents"])
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["agent", str(path), "--robot", robot, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and expected in err and str(path) in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_endpoint_already_taken_is_one_line_exit_2(tmp_path, capsys):
+    pytest.importorskip("zenoh")
+    from p3dx_hil.cli import main
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen(1)
+        data = yaml.safe_load((ROOT / "configs" / "two_robot_agents.yaml").read_text())
+        data["agents"]["endpoints"]["r0"] = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+        path = tmp_path / "taken.yaml"
+        path.write_text(yaml.safe_dump(data))
+        assert main(["agent", str(path), "--robot", "r0", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot open a Zenoh session listening on" in err
