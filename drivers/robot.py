@@ -263,8 +263,10 @@ class P3dx:
         with self._lock:
             self.identity, self.fault = identity, None
             self.reconnects += 1
-        if self.threaded and threading.current_thread() is not self._thread:
-            self._start_reader()
+        if threading.current_thread() is not self._thread:
+            self._is_shutdown = False
+            if self.threaded:
+                self._start_reader()
         log.warning("%s: reconnected to %s (reconnect %d)", self.url, identity.name, self.reconnects)
         return identity
 
@@ -590,17 +592,16 @@ class P3dx:
 
         A stale session may run at a rate a HOSTBAUD set; CLOSE returns the robot to its FLASH rate,
         so after closing one the sweep starts again. A silent sweep is followed by ARIA's CLOSE at
-        every rate and one more sweep. At most about 2 x 5 s.
+        every rate and one more sweep. At most three sweeps of 5 s.
         """
-        link = self._link
-        assert link is not None
-        closed_stale = False
-        for sweep in range(2):
+        closed_stale, dislodged, noise = False, False, 0
+        for _sweep in range(3):  # at most: a silent sweep, the CLOSE spray, a stale session closed
             for baud in DISLODGE_BAUDS:
                 self._set_rate(baud)
                 self._flush_input()
                 self._write(encode_command(0))
                 packet = self._next_packet(SYNC_REPLY_S)
+                noise += self._reader.stats.garbage_bytes
                 if packet is None:
                     continue
                 if packet.id in SIP_TYPES and not closed_stale:
@@ -611,9 +612,10 @@ class P3dx:
                 self._flush_input()
                 return
             else:
-                if sweep == 0:
-                    self._dislodge(2)
-        noise = self._reader.stats.garbage_bytes
+                if dislodged:
+                    break
+                self._dislodge(2)
+                dislodged = True
         raise HandshakeError(
             f"no robot responding on {self.url} at any of {', '.join(map(str, DISLODGE_BAUDS))} baud "
             f"(no reply to SYNC0 within {SYNC_REPLY_S:g} s at each, twice; "

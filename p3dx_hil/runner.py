@@ -20,7 +20,7 @@ from drivers.clock import Clock
 from drivers.errors import LinkError, LinkFault
 from drivers.link import is_url
 from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
-from drivers.robot import P3dx
+from drivers.robot import LinkHealth, P3dx
 from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.snapshot import LINK_STATES, RobotSnapshot, TickSnapshot, separation_measures
@@ -82,7 +82,8 @@ class _Member:
     state: tuple[float, float, float, float, float]  # x, y, theta, v, omega
     check: Check
     local: _Robot | None = None
-    received: Received | None = None
+    health: LinkHealth | None = None  # a local robot's link
+    received: Received | None = None  # a peer's latest message
 
 
 class Experiment:
@@ -202,7 +203,7 @@ class Experiment:
             now = self.clock.now()
             for r in self.robots:
                 assert r.state is not None
-                self.peers.publish(self._message(r, 0, 0.0, r.filter.predict(now)))
+                self.peers.publish(self._message(r, 0, 0.0, _state(r.filter.predict(now))))
             missing = [n for n in self.names if n not in self._local and n not in self.peers.latest()]
             if not missing:
                 return
@@ -258,9 +259,9 @@ class Experiment:
         robot = self._local.get(name)
         if robot is not None:
             s = robot.filter.predict(now)  # every filter has a SIP: _wait_first_sips
-            fault = robot.driver.health.fault
-            check = Check(name, s.x, s.y, robot.driver.stale, fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta))
-            return _Member(name, (s.x, s.y, s.theta, s.v, s.omega), check, local=robot)
+            health = robot.driver.health
+            check = Check(name, s.x, s.y, robot.driver.stale, health.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta))
+            return _Member(name, _state(s), check, local=robot, health=health)
         received = heard[name]  # every peer has been heard: _wait_first_sips
         message = received.message
         x, y, theta, v, _ = state = message.state
@@ -271,10 +272,8 @@ class Experiment:
                       stopped=stopped, stale_why=f"no message from its agent in {self.peer_timeout:g} s")
         return _Member(name, state, check, received=received)
 
-    def _message(self, robot: _Robot, seq: int, t: float, state: Any, error: Any = None, action: Any = None,
-                 stop: str | None = None) -> AgentMessage:
-        if not isinstance(state, tuple):
-            state = (state.x, state.y, state.theta, state.v, state.omega)
+    def _message(self, robot: _Robot, seq: int, t: float, state: tuple[float, ...], error: Any = None,
+                 action: Any = None, stop: str | None = None) -> AgentMessage:
         sample = robot.driver.latest
         return AgentMessage(
             robot=robot.name, seq=seq, t=t, state=tuple(float(c) for c in state),
@@ -293,7 +292,8 @@ class Experiment:
         for robot in self.robots:
             if robot.state is not None:
                 try:
-                    self.peers.publish(self._message(robot, self.step + 1, self._t(), robot.filter.predict(now), stop=why))
+                    self.peers.publish(self._message(robot, self.step + 1, self._t(), _state(robot.filter.predict(now)),
+                                                     stop=why))
                 except Exception:  # noqa: BLE001 - the robots are stopped already; a dead transport must not mask why
                     pass
 
@@ -309,7 +309,8 @@ class Experiment:
             x, y, theta, v, omega = m.state
             e_norm = float(np.linalg.norm(errors[i])) if errors.size else 0.0
             if m.local is not None:
-                robot, h = m.local, m.local.driver.health
+                robot, h = m.local, m.health
+                assert h is not None
                 sample = robot.driver.latest
                 sip = sample.sip if sample is not None else None
                 robots.append(RobotSnapshot(
@@ -349,6 +350,10 @@ class Experiment:
             RobotSnapshot(**{**r.__dict__, "v_cmd": 0.0, "omega_cmd": 0.0, "link": "closed"}) for r in last.robots
         )
         return TickSnapshot(**{**last.__dict__, "robots": robots, "stop_reason": reason})
+
+
+def _state(s: FilteredState) -> tuple[float, float, float, float, float]:
+    return (s.x, s.y, s.theta, s.v, s.omega)
 
 
 def _link_state(state: str) -> str:
