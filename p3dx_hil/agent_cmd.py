@@ -10,16 +10,13 @@ other agents then stop theirs. Each agent records its own run folder, with the w
 from __future__ import annotations
 
 import argparse
-import sys
-from dataclasses import replace
 from pathlib import Path
 
 from drivers.clock import WallClock
 from p3dx_hil.configfile import ConfigError
 from p3dx_hil.recording import new_run_dir
-from p3dx_hil.run_cmd import _sigterm_raises, available_controllers
+from p3dx_hil.run_cmd import available_controllers, run_and_report, with_steps
 from p3dx_hil.runconfig import RunConfig, load_run_config
-from p3dx_hil.runner import Terminated, run_experiment
 from p3dx_hil.transport import ZenohTransport
 
 
@@ -45,37 +42,13 @@ def endpoints(config: RunConfig, robot: str) -> tuple[list[str], list[str]]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from p3dx_hil.telemetry import Telemetry
-
-    config = load_run_config(args.config, available_controllers())
-    if args.steps is not None:
-        if args.steps < 1:
-            raise ConfigError("--steps", "", args.steps, "an integer >= 1")
-        config = replace(config, steps=args.steps)
+    config = with_steps(load_run_config(args.config, available_controllers()), args.steps)
     listen, connect = endpoints(config, args.robot)
     run_dir = args.out if args.out is not None else new_run_dir(config.record.out_dir, suffix=f"-{args.robot}")
     clock = WallClock()
-    display = Telemetry(stale_after=config.stale_after, safety_distance=config.safety_distance)
     transport = ZenohTransport(args.robot, clock, prefix=config.agents.key_prefix, listen=listen, connect=connect)
     try:
-        with _sigterm_raises():
-            result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, display=display,
-                                            local=[args.robot], peers=transport)
-    except Terminated:
-        print(f"p3dx-hil agent: terminated; {args.robot} stopped; records in {run_dir}", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:
-        print(f"p3dx-hil agent: interrupted; {args.robot} stopped; records in {run_dir}", file=sys.stderr)
-        return 130
+        return run_and_report("agent", args.robot, config, run_dir, clock, plot=not args.no_plot,
+                              local=[args.robot], peers=transport)
     finally:
         transport.close()
-    if not args.no_plot:
-        from p3dx_hil.plots import plot_run
-
-        plot_run(result.run_dir)
-    print(f"run folder: {result.run_dir}")
-    print(f"stopped: {result.stop_reason} after {result.steps} of {config.steps} steps")
-    if result.completed:
-        return 0
-    print(f"p3dx-hil agent: error: run stopped early: {result.stop_reason}", file=sys.stderr)
-    return 1

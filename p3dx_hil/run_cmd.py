@@ -8,11 +8,12 @@ import sys
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
-from drivers.clock import SimClock, WallClock
+from drivers.clock import Clock, SimClock, WallClock
+from p3dx_hil.configfile import ConfigError
 from p3dx_hil.recording import new_run_dir
-from p3dx_hil.runconfig import default_config, load_run_config
+from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
 from p3dx_hil.runner import Terminated, run_experiment
 
 
@@ -50,32 +51,46 @@ def _sigterm_raises() -> Iterator[None]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from p3dx_hil.configfile import ConfigError
-    from p3dx_hil.telemetry import Telemetry
-
     names = available_controllers()
     config = load_run_config(args.config, names) if args.config else default_config(names)
-    if args.steps is not None:
-        if args.steps < 1:
-            raise ConfigError("--steps", "", args.steps, "an integer >= 1")
-        config = replace(config, steps=args.steps)
+    config = with_steps(config, args.steps)
     if args.fast and not all(r.embedded for r in config.robots):
         real = next(r for r in config.robots if not r.embedded)
         raise ConfigError(config.source, "robots", f"{real.name} on {real.port}",
                           "only embedded robots with --fast (real robots run in real time)")
     run_dir = args.out if args.out is not None else new_run_dir(config.record.out_dir)
-    clock = SimClock() if args.fast else WallClock()
+    return run_and_report("run", "robots", config, run_dir, SimClock() if args.fast else WallClock(),
+                          plot=not args.no_plot)
+
+
+def with_steps(config: RunConfig, steps: int | None) -> RunConfig:
+    """The config with `--steps` applied, if given."""
+    if steps is None:
+        return config
+    if steps < 1:
+        raise ConfigError("--steps", "", steps, "an integer >= 1")
+    return replace(config, steps=steps)
+
+
+def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, clock: Clock, *, plot: bool,
+                   **run: Any) -> int:
+    """Run with live telemetry, SIGTERM made an exception; draw the figure; say how it ended.
+
+    Exit codes: 0 completed, 1 stopped early, 130 Ctrl-C, 143 SIGTERM (the robots stopped in every case).
+    """
+    from p3dx_hil.telemetry import Telemetry
+
     display = Telemetry(stale_after=config.stale_after, safety_distance=config.safety_distance)
     try:
         with _sigterm_raises():
-            result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, display=display)
+            result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, display=display, **run)
     except Terminated:
-        print(f"p3dx-hil run: terminated; robots stopped; records in {run_dir}", file=sys.stderr)
+        print(f"p3dx-hil {command}: terminated; {robots} stopped; records in {run_dir}", file=sys.stderr)
         return 143
     except KeyboardInterrupt:
-        print(f"p3dx-hil run: interrupted; robots stopped; records in {run_dir}", file=sys.stderr)
+        print(f"p3dx-hil {command}: interrupted; {robots} stopped; records in {run_dir}", file=sys.stderr)
         return 130
-    if not args.no_plot:
+    if plot:
         from p3dx_hil.plots import plot_run
 
         plot_run(result.run_dir)
@@ -83,5 +98,5 @@ def main(args: argparse.Namespace) -> int:
     print(f"stopped: {result.stop_reason} after {result.steps} of {config.steps} steps")
     if result.completed:
         return 0
-    print(f"p3dx-hil run: error: run stopped early: {result.stop_reason}", file=sys.stderr)
+    print(f"p3dx-hil {command}: error: run stopped early: {result.stop_reason}", file=sys.stderr)
     return 1
