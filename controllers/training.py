@@ -262,7 +262,8 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
         step_gain = dt / (1.0 + config.rate_decay * episode)
         critic_gain, actor_gain = step_gain * config.critic_rate, step_gain * config.actor_rate
         pull = pull_matrix(f, actor_gain * config.actor_pull)
-        # Per-agent arrays, not Python floats: array-array products are the cheaper numpy path.
+        # Per-agent arrays, not Python floats: array-array products are the cheaper numpy path. The
+        # critic's gain g_c w_ii changes with the episode (g_c) and with the graph (w_ii): set on both.
         actor_gains = np.full(n, actor_gain)
         critic_gains = critic_gain * terms.self_weight if terms is not None else None
         y = np.concatenate([q - offsets, p], axis=1) - ref_x[0]
