@@ -153,9 +153,10 @@ class Experiment:
             reason = f"exception: {type(exc).__name__}: {exc}"
             raise
         finally:
-            self.supervisor.halt(reason, self.clock.now())
-            why = self.supervisor.reason or reason  # the first cause wins over how the loop ended
-            self._announce_stop(why)
+            self.supervisor.halt(reason, self.clock.now(), close=False)  # every robot's stop goes out first,
+            why = self.supervisor.reason or reason  # (the first cause wins over how the loop ended)
+            self._announce_stop(why)  # then the other agents hear of it,
+            self.supervisor.halt(why)  # then the ports are let go
             final = self._final_tick(why)
             summary = self.recorder.finish(why)
             if self.display is not None:

@@ -215,3 +215,48 @@ def test_an_endpoint_already_taken_is_one_line_exit_2(tmp_path, capsys):
         assert main(["agent", str(path), "--robot", "r0", "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "cannot open a Zenoh session listening on" in err
+
+
+def test_ctrl_c_on_one_agent_stops_the_other_at_once(tmp_path):
+    config = agent_config(tmp_path, steps=100)
+    bus = InProcessBus(WallClock())
+
+    class Interrupting:
+        """r0's transport; at its 20th tick the operator presses Ctrl-C in r0's agent."""
+
+        def __init__(self, inner):
+            self.inner = inner
+
+        def publish(self, message):
+            self.inner.publish(message)
+            if message.seq == 20 and not message.stop:
+                raise KeyboardInterrupt
+
+        def latest(self):
+            return self.inner.latest()
+
+        def close(self):
+            self.inner.close()
+
+    results, errors = {}, []
+
+    def agent(name, peers):
+        try:
+            results[name], _ = run_experiment(config, clock=WallClock(), run_dir=tmp_path / name, local=[name],
+                                              peers=peers)
+        except KeyboardInterrupt:
+            results[name] = "interrupted"
+        except BaseException as exc:  # noqa: BLE001
+            errors.append(exc)
+
+    threads = [threading.Thread(target=agent, args=("r0", Interrupting(bus.transport(["r0"])))),
+               threading.Thread(target=agent, args=("r1", bus.transport(["r1"])))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert not errors and results["r0"] == "interrupted"
+    assert results["r1"].stop_reason == "r0's agent stopped: interrupted (Ctrl-C)"
+    r0_summary = json.loads((tmp_path / "r0" / "summary.json").read_text())
+    assert r0_summary["stop_reason"] == "interrupted (Ctrl-C)"
+    assert results["r1"].steps <= 22  # stopped within a tick or two of r0's last
