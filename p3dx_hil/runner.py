@@ -28,6 +28,9 @@ from p3dx_hil.supervisor import Check, Supervisor
 from p3dx_hil.transport import AgentMessage, Received, Transport
 
 
+COMPLETED = "completed"  # how a run that did all its steps ends; an agent's peers end theirs with it
+
+
 class Terminated(Exception):
     """SIGTERM arrived (raised in the main thread by the signal handler)."""
 
@@ -130,7 +133,7 @@ class Experiment:
 
     def run(self) -> RunResult:
         """Run to the configured number of steps or to the first stop; always halts every robot."""
-        reason = "completed"
+        reason = COMPLETED
         try:
             self._wait_first_sips()
             self._t0 = self.clock.now()
@@ -167,7 +170,7 @@ class Experiment:
                 summary=summary,
                 run_dir=self.recorder.out_dir,
                 last_tick=final,
-                completed=reason == "completed",
+                completed=reason == COMPLETED,
                 halted_at=self.supervisor.halted_at,
             )
         return self.result
@@ -235,6 +238,8 @@ class Experiment:
         control = self.controller.step(t, poses, velocities)
         v, omega = np.asarray(control.v, float), np.asarray(control.omega, float)
         reason = self.supervisor.check([m.check for m in team], v.tolist(), omega.tolist())
+        if not reason and any(m.received and m.received.message.stop == COMPLETED for m in team):
+            reason = COMPLETED  # the first agent through the schedule ends the team's run for all
         if reason:  # stop our robots now; close their ports only after the other agents are told
             self.supervisor.halt(reason, now, close=self.peers is None)
         else:
@@ -266,7 +271,7 @@ class Experiment:
         received = heard[name]  # every peer has been heard: _wait_first_sips
         message = received.message
         x, y, theta, v, _ = state = message.state
-        stopped = message.stop
+        stopped = message.stop if message.stop != COMPLETED else None  # a completed run ends ours: _tick
         if not stopped and message.policy != self.policy:  # consensus means one policy for all
             stopped = f"it runs another policy ({message.policy or 'none'}; this agent: {self.policy or 'none'})"
         check = Check(name, x, y, now - received.at > self.peer_timeout, None, v * math.cos(theta), v * math.sin(theta),

@@ -80,9 +80,10 @@ def run_agents(tmp_path, config, faults=None, controllers=None, transports=None)
 def test_two_agents_close_the_formation_and_each_records_the_whole_team(tmp_path):
     config = agent_config(tmp_path, steps=40)
     results, fleets, _ = run_agents(tmp_path, config)
-    for name in ("r0", "r1"):
-        assert results[name].completed and results[name].steps == 40, results[name].stop_reason
+    for name in ("r0", "r1"):  # the first agent through the schedule ends the run for both: one may be a tick short
+        assert results[name].completed and results[name].steps >= 39, results[name].stop_reason
         assert fleets[name].robots.keys() == {name}  # each agent started and drove its own robot only
+    assert max(results[name].steps for name in results) == 40
     ticks = {name: (tmp_path / name / "ticks.csv").read_text().splitlines() for name in ("r0", "r1")}
     header = ticks["r0"][0].split(",")
     rows = {name: [dict(zip(header, line.split(","))) for line in ticks[name][1:]] for name in ticks}
