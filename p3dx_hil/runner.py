@@ -403,9 +403,12 @@ def policy_fingerprint(controller: Control) -> str:
     return f"k_q={policy.k_q:.9g} k_p={policy.k_p:.9g} ff={int(policy.feedforward)} l={lookahead:g}"
 
 
-def preflight(config: RunConfig) -> None:
-    """Refuse a device path that does not exist before any robot is touched."""
+def preflight(config: RunConfig, only: Sequence[str] | None = None) -> None:
+    """Refuse a device path that does not exist before any robot is touched (of the robots in `only`:
+    an agent's config names the other laptops' ports too)."""
     for i, rc in enumerate(config.robots):
+        if only is not None and rc.name not in only:
+            continue
         if not rc.embedded and not is_url(rc.port) and not os.path.exists(rc.port):
             raise LinkError(f"{config.source}: robots[{i}].port: no such port {rc.port} "
                             "(is the robot's USB-serial adapter plugged in? see `p3dx-hil ports`)")
@@ -455,7 +458,7 @@ def run_experiment(
     """
     from p3dx_hil.embedded import start_embedded
 
-    preflight(config)
+    preflight(config, only=local)
     phase_of: Callable[[float], str] = lambda t: ""
     if controller is None:
         controller, phase_of = build_controller(config)

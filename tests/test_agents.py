@@ -261,3 +261,15 @@ def test_ctrl_c_on_one_agent_stops_the_other_at_once(tmp_path):
     r0_summary = json.loads((tmp_path / "r0" / "summary.json").read_text())
     assert r0_summary["stop_reason"] == "interrupted (Ctrl-C)"
     assert results["r1"].steps <= 22  # stopped within a tick or two of r0's last
+
+
+def test_an_agent_checks_only_its_own_robots_port(tmp_path):
+    from drivers.errors import LinkError
+    from p3dx_hil.runner import preflight
+
+    config = agent_config(tmp_path)
+    other = replace(config.robots[1], port="/dev/serial/by-id/on-the-other-laptop")
+    config = replace(config, robots=(config.robots[0], other))
+    preflight(config, only=["r0"])  # r1's adapter is plugged into another laptop
+    with pytest.raises(LinkError, match=r"robots\[1\].port: no such port /dev/serial/by-id/on-the-other-laptop"):
+        preflight(config, only=["r1"])
