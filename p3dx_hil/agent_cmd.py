@@ -2,9 +2,10 @@
 
 Every laptop runs the same config with its own `--robot`. The agent connects only its robot, listens
 on the robot's endpoint under `agents.endpoints`, connects to the others', and each tick publishes its
-filtered state, `e_i` and `u_i` and reads theirs. It stops its robot when the run ends, when any other
-agent stops, when one falls silent for `agents.peer_timeout`, or when one runs another policy; the
-other agents then stop theirs. Each agent records its own run folder, with the whole team in it.
+filtered state, `e_i` and `u_i` and reads theirs. It stops its robot on any stop cause of its own, when
+another agent stops, when one falls silent for `agents.peer_timeout`, or when one runs another policy,
+and the others then stop theirs; the first agent to finish its steps ends the run for all. Each agent
+records its own run folder, with the whole team in it.
 """
 
 from __future__ import annotations

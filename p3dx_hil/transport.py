@@ -13,7 +13,7 @@ import logging
 import math
 import threading
 from collections import deque
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any, Protocol, Sequence
 
 from drivers.clock import Clock
@@ -51,10 +51,10 @@ class AgentMessage:
             raw = json.loads(data)
         except (UnicodeDecodeError, ValueError) as exc:
             raise TransportError(f"agent message is not JSON ({exc})") from None
-        names = {f.name for f in fields(cls)}
-        if not isinstance(raw, dict) or not {"robot", "seq", "t", "state"} <= set(raw) or not set(raw) <= names:
+        required = {"robot", "seq", "t", "state"}  # keys beyond the known ones are a newer agent's: ignored
+        if not isinstance(raw, dict) or not required <= set(raw):
             raise TransportError(f"agent message has keys {sorted(raw) if isinstance(raw, dict) else raw!r}, "
-                                 f"expected some of {sorted(names)}")
+                                 f"needs at least {sorted(required)}")
         try:
             message = cls(
                 robot=str(raw["robot"]), seq=int(raw["seq"]), t=float(raw["t"]),

@@ -30,7 +30,9 @@ STATE = (1.0, 2.0, 0.5, 0.1, 0.0)
 def test_messages_round_trip_and_bad_ones_are_one_line_errors():
     message = AgentMessage("r0", 7, 0.7, STATE, (0.1, 0.0), (0.1, 0.2, 0.0, 0.0), (0.01, 0.0), "k", True, None)
     assert AgentMessage.decode(message.encode()) == message
-    for data, what in ((b"\xff", "not JSON"), (b'{"robot": "r0"}', "has keys"),
+    newer = json.loads(message.encode()) | {"battery": 12.1}  # a newer agent's extra field is ignored
+    assert AgentMessage.decode(json.dumps(newer).encode()) == message
+    for data, what in ((b"\xff", "not JSON"), (b'{"robot": "r0"}', "needs at least"),
                        (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2]}', "expected 5 numbers"),
                        (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2, 3, 4, NaN]}', "non-finite")):
         with pytest.raises(TransportError) as caught:
