@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import re
 import threading
+import time
 
 from rich.console import Console
 from test_recording import synthetic_tick
@@ -63,7 +64,11 @@ def test_terminal_mode_renders_live_without_blocking_the_loop() -> None:
     telemetry.close()
     text = ANSI.sub("", console.file.getvalue())
     assert "step 30/500" in text and "steps done" in text
-    assert not any("refresh" in type(t).__name__.lower() for t in threading.enumerate())  # Live stopped
+    # Live stopped: rich signals its refresh thread and does not join it, so give it a moment to end
+    deadline = time.monotonic() + 5.0
+    while any("refresh" in type(t).__name__.lower() for t in threading.enumerate()):
+        assert time.monotonic() < deadline, "the refresh thread is still running"
+        time.sleep(0.01)
 
 
 def test_plain_mode_prints_one_line_per_second_and_the_final_one() -> None:
