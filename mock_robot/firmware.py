@@ -68,7 +68,8 @@ class State(Enum):
 
 HANDSHAKE = (State.NOSYNC, State.SYNC0, State.SYNC1)
 SESSION = (State.READY, State.OPEN)
-MOTION = frozenset({Command.VEL, Command.RVEL, Command.ROTATE, Command.VEL2, Command.HEAD, Command.DHEAD})
+MOTION = frozenset({Command.VEL, Command.MOVE, Command.RVEL, Command.ROTATE, Command.VEL2, Command.HEAD,
+                    Command.DHEAD, Command.DCHEAD})
 # known commands the firmware accepts and does nothing with (MobileSim ignores them too)
 NO_OPS = frozenset({Command.POLLING, Command.SAY, Command.JOYINFO, Command.DIGOUT, Command.IOREQUEST,
                     Command.BUMPSTALL, Command.BATTERYINFO, Command.SIM_MESSAGE})
@@ -313,13 +314,18 @@ class Firmware:
         if sp.wheels:  # leaving independent-wheel mode: the other component stops
             sp = self.setpoint = Setpoint()
         if cmd.command == Command.VEL:
-            sp.v = float(arg)
+            sp.v, sp.distance = float(arg), None
+        elif cmd.command == Command.MOVE:  # this far from here, at up to SETV, stopping on the spot
+            sp.v, sp.distance = 0.0, float(arg)
         elif cmd.command in (Command.RVEL, Command.ROTATE):
             sp.w, sp.heading = math.radians(arg), None
         elif cmd.command == Command.HEAD:
             sp.heading = wrap_angle(math.radians(arg))
-        else:  # DHEAD: relative to the current heading
+        elif cmd.command == Command.DHEAD:  # relative to the current heading
             sp.heading = wrap_angle(self.drive.odometry.theta + math.radians(arg))
+        else:  # DCHEAD: relative to the heading setpoint (the current heading if there is none)
+            base = sp.heading if sp.heading is not None else self.drive.odometry.theta
+            sp.heading = wrap_angle(base + math.radians(arg))
 
     def _open(self, cmd: CommandPacket) -> None:
         if self.state is State.READY:

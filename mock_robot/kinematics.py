@@ -32,16 +32,18 @@ class MotionLimits:
 
 @dataclass
 class Setpoint:
-    """What the host asked for: translational speed and either a rotational speed or a heading."""
+    """What the host asked for: a translational speed or a distance to go, and either a rotational
+    speed or a heading."""
 
-    v: float = 0.0  # mm/s
+    v: float = 0.0  # mm/s, used when distance is None
     w: float = 0.0  # rad/s, used when heading is None
-    heading: float | None = None  # rad in the odometric frame (HEAD / DHEAD)
+    heading: float | None = None  # rad in the odometric frame (HEAD / DHEAD / DCHEAD)
     wheels: bool = False  # set by VEL2 (independent wheels); VEL/RVEL switch back
+    distance: float | None = None  # mm still to travel along the heading (MOVE), servoed to stop on it
 
     @property
     def idle(self) -> bool:
-        return self.v == 0.0 and self.w == 0.0 and self.heading is None
+        return self.v == 0.0 and self.w == 0.0 and self.heading is None and self.distance is None
 
 
 @dataclass
@@ -57,6 +59,9 @@ class Pose:
         self.x += chord * math.cos(mid)
         self.y += chord * math.sin(mid)
         self.theta = wrap_angle(self.theta + dth)
+
+
+MOVE_DONE_MM = 1.0  # a MOVE within this of its goal stops there
 
 
 def wrap_angle(a: float) -> float:
@@ -104,8 +109,14 @@ class Drive:
         self.v = self.w = 0.0
 
     def target(self, sp: Setpoint, lim: MotionLimits) -> tuple[float, float]:
-        """(v, w) the servo aims at now: speeds clamped to the limits; a heading servoed to stop on it."""
-        v = max(-lim.trans_vel_max, min(lim.trans_vel_max, sp.v))
+        """(v, w) the servo aims at now: speeds clamped to the limits; a distance or a heading servoed
+        to stop on it (the fastest speed from which the deceleration still stops in what is left)."""
+        if sp.distance is None:
+            v = max(-lim.trans_vel_max, min(lim.trans_vel_max, sp.v))
+        elif abs(sp.distance) > MOVE_DONE_MM:
+            v = math.copysign(min(lim.trans_vel_max, math.sqrt(2.0 * lim.trans_decel * abs(sp.distance))), sp.distance)
+        else:
+            v = 0.0
         w_max = math.radians(lim.rot_vel_max)
         if sp.heading is None:
             return v, max(-w_max, min(w_max, sp.w))
@@ -119,14 +130,19 @@ class Drive:
             if sp.idle and not self.moving:
                 return
             vt, wt = self.target(sp, lim)
-            cruising = (vt, wt) == (self.v, self.w) and sp.heading is None
+            cruising = (vt, wt) == (self.v, self.w) and sp.heading is None and sp.distance is None
             h = dt if cruising and not (self.encoder_noise or self.slip) else min(self.substep_s, dt)
             dt -= h
             self.v = _ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h)
             self.w = _ramp(self.w, wt, math.radians(lim.rot_accel), math.radians(lim.rot_decel), h)
-            self._move(h)
+            travelled = self._move(h)
+            if sp.distance is not None:
+                sp.distance -= travelled
+                if abs(sp.distance) <= MOVE_DONE_MM and self.v == 0.0:
+                    sp.distance, sp.v = None, 0.0  # arrived: the MOVE is over
 
-    def _move(self, h: float) -> None:
+    def _move(self, h: float) -> float:
+        """Integrate `h` seconds at the current (v, w); returns the odometric travel in mm."""
         left, right = self.params.wheels_from_unicycle(self.v, self.w)
         dl, dr = left * h, right * h
         ml, mr, gl, gr = dl, dr, dl, dr
@@ -141,3 +157,4 @@ class Drive:
         self.true_pose.step((gl + gr) / 2000.0, (gr - gl) * half)
         self.wheel_travel[0] += ml
         self.wheel_travel[1] += mr
+        return (ml + mr) / 2.0

@@ -103,6 +103,37 @@ def test_head_and_dhead_stop_on_the_heading():
     assert decode_sip(r.sent.take()[-1]).control == 512
 
 
+def test_move_travels_the_distance_and_stops_on_it():
+    r = connected()
+    r.command(Command.SETV, 200)
+    r.command(Command.MOVE, 500)  # accelerate, cruise at SETV, brake at TransDecel to stop on the spot
+    r.run(2.0, pulse=True)
+    assert r.firmware.velocity[0] == pytest.approx(200, abs=1e-6)  # cruising at SETV, not beyond
+    r.run(4.0, pulse=True)
+    x, y, _ = r.firmware.odometry
+    assert x == pytest.approx(500, abs=2) and y == pytest.approx(0, abs=1e-6) and r.firmware.velocity == (0.0, 0.0)
+    r.command(Command.MOVE, -300)  # backwards
+    r.run(5.0, pulse=True)
+    assert r.firmware.odometry[0] == pytest.approx(200, abs=2) and not decode_sip(r.sent.take()[-1]).moving
+    r.command(Command.MOVE, 1000)
+    r.run(0.5, pulse=True)
+    r.command(Command.VEL, 0)  # a VEL replaces the MOVE
+    r.run(3.0, pulse=True)
+    assert r.firmware.velocity[0] == 0.0 and r.firmware.odometry[0] < 300
+
+
+def test_dchead_adjusts_the_heading_setpoint_not_the_heading():
+    r = connected()
+    r.command(Command.HEAD, 90)
+    r.command(Command.DCHEAD, 45)  # at once: relative to the 90 asked for, not to where it points now
+    r.run(5.0, pulse=True)
+    assert math.degrees(r.firmware.odometry[2]) == pytest.approx(135, abs=0.5)
+    r.command(Command.RVEL, 0)
+    r.command(Command.DCHEAD, -45)  # no setpoint any more: relative to the current heading
+    r.run(5.0, pulse=True)
+    assert math.degrees(r.firmware.odometry[2]) == pytest.approx(90, abs=0.5)
+
+
 def test_motion_needs_enable():
     r = sim_robot()
     r.connect(enable=False)
