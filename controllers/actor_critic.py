@@ -9,7 +9,6 @@ and the product of a mix of such terms with the actor weights.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np

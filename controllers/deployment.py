@@ -7,7 +7,6 @@ exactly for `l > 0`; so the formation errors `e_i` are formed from these points,
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np

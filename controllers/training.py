@@ -6,7 +6,7 @@ Vectorised over agents (one numpy expression per quantity per step), determinist
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, fields
 from typing import Any, Callable
 
 import numpy as np

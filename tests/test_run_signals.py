@@ -8,7 +8,6 @@ test_runner.py; here real processes and sockets are the point, so the bound is t
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
