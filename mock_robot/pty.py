@@ -27,7 +27,6 @@ from mock_robot.firmware import Firmware
 _SPEEDS = {getattr(termios, f"B{baud}"): baud for baud in (9600, 19200, 38400, 57600, 115200)}
 
 
-
 def _noise(data: bytes) -> bytes:
     """What a wrong-rate UART makes of `data`: as many bytes, none of them a packet header (0xFA)."""
     return bytes(b & 0x0F for b in data)
