@@ -16,6 +16,7 @@ import threading
 from typing import Sequence
 
 from drivers.errors import P3dxError
+from drivers.sip import BAUD_CODES
 from mock_robot.faults import Faults
 from mock_robot.firmware import Firmware
 from mock_robot.pty import PtyRobot
@@ -46,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--tcp", type=_endpoint, default=("127.0.0.1", 8101), metavar="HOST:PORT",
                        help="first robot's address; the next robots take the next ports (default 127.0.0.1:8101)")
     where.add_argument("--pty", action="store_true", help="serve each robot on a pty instead of TCP")
-    p.add_argument("--baud", type=int, default=9600, choices=(9600, 19200, 38400, 57600, 115200),
+    p.add_argument("--baud", type=int, default=9600, choices=sorted(BAUD_CODES),
                    help="a pty robot's serial rate at power-on (FLASH HostBaud); a host at another rate hears noise")
     p.add_argument("--name", default="MockP3DX", help="robot name base (robots are NAME1, NAME2, ...)")
     p.add_argument("--subclass", default="p3dx", help="p3dx (DistConv 0.485) or p3dx-sh (1.0)")

@@ -21,10 +21,11 @@ import termios
 import threading
 import tty
 
+from drivers.sip import BAUD_CODES
 from mock_robot.firmware import Firmware
 
 # termios speed constants of the P3-DX's host rates
-_SPEEDS = {getattr(termios, f"B{baud}"): baud for baud in (9600, 19200, 38400, 57600, 115200)}
+_SPEEDS = {getattr(termios, f"B{baud}"): baud for baud in BAUD_CODES}
 
 
 def _noise(data: bytes) -> bytes:

@@ -110,21 +110,32 @@ def test_one_agents_fault_stops_every_robot_within_a_cycle_or_two(tmp_path):
     assert last == [Command.VEL, Command.RVEL, Command.ENABLE, Command.CLOSE]
 
 
-class Muted:
-    """A transport that goes silent after `after` s, like an agent whose laptop froze."""
+class Relay:
+    """A transport passing everything to `inner`; the faulty ones below change what `publish` does."""
 
-    def __init__(self, inner, after: float) -> None:
-        self.inner, self.until = inner, time.monotonic() + after
+    def __init__(self, inner) -> None:
+        self.inner = inner
 
     def publish(self, message):
-        if time.monotonic() < self.until:
-            self.inner.publish(message)
+        self.inner.publish(message)
 
     def latest(self):
         return self.inner.latest()
 
     def close(self):
         self.inner.close()
+
+
+class Muted(Relay):
+    """A transport that goes silent after `after` s, like an agent whose laptop froze."""
+
+    def __init__(self, inner, after: float) -> None:
+        super().__init__(inner)
+        self.until = time.monotonic() + after
+
+    def publish(self, message):
+        if time.monotonic() < self.until:
+            self.inner.publish(message)
 
 
 def test_a_silent_agent_stops_the_others_after_the_peer_timeout_and_they_stop_it(tmp_path):
@@ -224,22 +235,13 @@ def test_ctrl_c_on_one_agent_stops_the_other_at_once(tmp_path):
     config = agent_config(tmp_path, steps=100)
     bus = InProcessBus(WallClock())
 
-    class Interrupting:
+    class Interrupting(Relay):
         """r0's transport; at its 20th tick the operator presses Ctrl-C in r0's agent."""
-
-        def __init__(self, inner):
-            self.inner = inner
 
         def publish(self, message):
             self.inner.publish(message)
             if message.seq == 20 and not message.stop:
                 raise KeyboardInterrupt
-
-        def latest(self):
-            return self.inner.latest()
-
-        def close(self):
-            self.inner.close()
 
     results, errors = {}, []
 
