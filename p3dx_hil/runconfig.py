@@ -15,10 +15,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Sequence
 
+from drivers.sip import BAUD_CODES
 from p3dx_hil.configfile import ConfigError, Section, choices_text, load_yaml
 
 SPEED_LIMIT = 0.4  # m/s and rad/s: the hard ceiling of the paper's clamp; no config may raise it
-BAUDS = (9600, 19200, 38400, 57600, 115200)
+BAUDS = tuple(sorted(BAUD_CODES))  # the P3-DX host rates
 SUBTYPES = ("p3dx", "p3dx-sh")
 EMBEDDED = "embedded"  # a port naming an emulated robot the runner starts itself
 PACKAGED_DEFAULT = "two_robot_embedded.yaml"
