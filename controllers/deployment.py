@@ -63,6 +63,21 @@ def controlled_points(poses: Array, velocities: Array, lookahead: float) -> tupl
     return q, p
 
 
+def point_reference(q0: Array, p0: Array, a0: Array, lookahead: float) -> tuple[Array, Array]:
+    """`(q0, p0)` of the path the controlled points must follow for the AXLES to follow the reference `(q0, p0, a0)`.
+
+    A point `l` ahead of an axle that tracks a path with its heading along the tangent runs `l` ahead of
+    it along that tangent. Tracking the reference itself with the point leaves the axle inside every curve
+    and the heading off the path by asin(l / R) (17 deg at l = 0.3 on the 1 m circle). The shift is the same
+    for every robot, so the errors between neighbours are unchanged, and so is `a0` to first order.
+    """
+    speed = np.linalg.norm(p0, axis=-1, keepdims=True)
+    moving = speed > 1e-6  # a reference at rest has no tangent: no shift
+    tangent = np.where(moving, p0 / np.where(moving, speed, 1.0), 0.0)
+    turning = a0 - np.sum(a0 * tangent, axis=-1, keepdims=True) * tangent  # d(tangent)/dt = a_perp / |p0|
+    return q0 + lookahead * tangent, p0 + lookahead * np.where(moving, turning / np.where(moving, speed, 1.0), 0.0)
+
+
 def unicycle_commands(p_cmd: Array, theta: Array, lookahead: float) -> tuple[Array, Array]:
     """Eq. 22: `v = p_x cos + p_y sin`, `omega = (-p_x sin + p_y cos) / l`."""
     c, s = np.cos(theta), np.sin(theta)
@@ -72,8 +87,9 @@ def unicycle_commands(p_cmd: Array, theta: Array, lookahead: float) -> tuple[Arr
 class FormationController:
     """The deployed controller of every robot: range graph, local errors, shared policy, eq. 22.
 
-    Stateless between ticks: each `step` uses only its arguments (poses and velocities of the robots,
-    typically filtered odometry in the world frame) and the time since the start of the run.
+    Stateless between ticks: each `step` uses only its arguments (poses and velocities of the robots in
+    the world frame, as the runner plans them: see `controllers.latency`) and the run time they are for.
+    The controlled points follow `point_reference`, so the axles and headings follow the reference.
     """
 
     def __init__(
@@ -92,7 +108,7 @@ class FormationController:
         q0, p0, a0 = self.reference.at(t)
         adjacency = range_adjacency(q, self.formation.comm_range)
         pinning = effective_pinning(adjacency, self.formation.pinning_array)
-        errors = local_errors(q, p, self.formation.offset_array, adjacency, pinning, q0, p0)
+        errors = local_errors(q, p, self.formation.offset_array, adjacency, pinning, *point_reference(q0, p0, a0, self.lookahead))
         actions = self.policy.actions(errors, a0)
         v, omega = unicycle_commands(p + actions * self.dt, poses[:, 2], self.lookahead)
         return ControlStep(v=v, omega=omega, errors=errors, adjacency=adjacency, reference=(q0, p0), actions=actions)

@@ -100,6 +100,7 @@ class RunConfig:
     steps: int = 500
     rate_hz: float = 10.0
     look_ahead: float = 0.3  # m, the controlled point ahead of the axle centre (l of eq. 22)
+    dead_time: float | None = None  # s from a command to the robot acting on it; None: identified online
     safety_distance: float = 0.6  # m between centres: a pair that would come closer than this, even halted now, stops the run
     stale_after: float = 0.5  # s without a good SIP before a link counts as stale
     limits: Limits = Limits()
@@ -116,6 +117,7 @@ class RunConfig:
         """The effective config in the file schema (YAML-safe: lists, not tuples)."""
         data = asdict(self)
         del data["source"]
+        data["dead_time"] = "auto" if self.dead_time is None else self.dead_time
         data["record"]["out_dir"] = str(self.record.out_dir)
         data["agents"]["endpoints"] = dict(self.agents.endpoints)
         data["robots"] = [  # popped and put back: robots read best last
@@ -161,7 +163,8 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
     controller = _controller(top, source, controllers)
     steps = top.integer("steps", defaults.steps, lo=1)
     rate_hz = top.number("rate_hz", defaults.rate_hz, lo=0.0, hi=50.0, lo_open=True)
-    look_ahead = top.number("look_ahead", defaults.look_ahead, lo=0.05, hi=0.5)
+    look_ahead = top.number("look_ahead", defaults.look_ahead, lo=0.05, hi=1.5)
+    dead_time = _dead_time(top)
     safety_distance = top.number("safety_distance", defaults.safety_distance, lo=0.0, lo_open=True)
     # a 10 Hz SIP stream is never younger than 0.1 s; the firmware watchdog stops the wheels after 2 s
     stale_after = top.number("stale_after", defaults.stale_after, lo=0.1, hi=2.0, lo_open=True)
@@ -179,6 +182,7 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
         steps=steps,
         rate_hz=rate_hz,
         look_ahead=look_ahead,
+        dead_time=dead_time,
         safety_distance=safety_distance,
         stale_after=stale_after,
         limits=limits,
@@ -187,6 +191,16 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
         record=record,
         agents=agents,
     )
+
+
+def _dead_time(top: Section) -> float | None:
+    """`auto` (identified online from the robot's answers) or a fixed number of seconds in [0, 0.5]."""
+    value = top.raw("dead_time", "auto")
+    if value == "auto":
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 0.5:
+        raise top.error("dead_time", value, "auto, or a number of seconds in [0, 0.5]")
+    return float(value)
 
 
 def _limits(s: Section) -> Limits:

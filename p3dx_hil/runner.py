@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
+from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator, predict_pose, unicycle_arc
+from controllers.deployment import ControlStep
 from drivers.clock import Clock
 from drivers.errors import LinkError, LinkFault
 from drivers.link import is_url
@@ -65,10 +67,40 @@ class _Robot:
     name: str
     driver: P3dx
     filter: OdometryFilter
+    dead_time: DeadTimeEstimator  # its estimate is fixed when the config gives `dead_time`
+    identify: bool = True  # re-identify the dead time from the robot's answers
     seq: int = -1
     state: FilteredState | None = None
     v_cmd: float = 0.0
     omega_cmd: float = 0.0
+    commands: CommandLog = field(default_factory=CommandLog)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """A robot as the controller sees it: its pose when this tick's command takes effect, at time `at`,
+    and the velocity it will then have (the command it acts on, not the measured one, which lags)."""
+
+    at: float  # clock time
+    pose: tuple[float, float, float]
+    velocity: tuple[float, float]
+
+    def pose_at(self, t: float) -> tuple[float, float, float]:
+        return unicycle_arc(*self.pose, *self.velocity, t - self.at)
+
+
+IDENTIFY_EVERY = 10  # ticks between re-identifications of a robot's dead time
+DEAD_TIME_PRIOR = 0.15  # s, until the first informative window: the middle of the 0-0.3 s a P3-DX may show
+
+
+def _dead_time_estimator(config: RunConfig, driver: P3dx) -> DeadTimeEstimator:
+    """The robot's dead time: the config's, or identified online with its own CONFIG accelerations."""
+    c = driver.config
+    acc = Accelerations() if c is None or not c.trans_accel else Accelerations(
+        c.trans_accel / 1000.0, (c.trans_decel or c.trans_accel) / 1000.0,
+        math.radians(c.rot_accel or 100), math.radians(c.rot_decel or c.rot_accel or 100))
+    prior = DEAD_TIME_PRIOR if config.dead_time is None else config.dead_time
+    return DeadTimeEstimator(prior, acc, lever=config.look_ahead)
 
 
 def filter_noise(config: RunConfig) -> FilterNoise:
@@ -117,7 +149,8 @@ class Experiment:
         noise = filter_noise(config)
         self.names = [rc.name for rc in config.robots]
         local_names = list(local) if local is not None else self.names
-        self.robots = [_Robot(name, d, OdometryFilter(noise)) for name, d in zip(local_names, drivers)]
+        self.robots = [_Robot(name, d, OdometryFilter(noise), _dead_time_estimator(config, d), config.dead_time is None)
+                       for name, d in zip(local_names, drivers)]
         self._local = {r.name: r for r in self.robots}
         self._announced = False
         decels = [d.config.trans_decel / 1000.0 for d in drivers if d.config is not None and d.config.trans_decel]
@@ -224,6 +257,7 @@ class Experiment:
             if sample is not None and sample.seq != robot.seq:
                 robot.seq = sample.seq
                 robot.state = robot.filter.update(sample.odometry, sample.received_at)
+                robot.dead_time.add_measurement(sample.received_at, sample.odometry.v, sample.odometry.omega)
                 if not robot.state.accepted:
                     self.recorder.event(self._t(), "gate", f"{robot.name}: odometry jump rejected")
 
@@ -233,9 +267,11 @@ class Experiment:
         t = (k - 1) * self.config.dt if self.clock.simulated else now - self._t0
         heard = self.peers.latest() if self.peers is not None else {}
         team = [self._member(name, now, heard) for name in self.names]
-        poses = np.array([m.state[:3] for m in team])
-        velocities = np.array([m.state[3:] for m in team])
-        control = self.controller.step(t, poses, velocities)
+        if k % IDENTIFY_EVERY == 0:
+            for r in self.robots:
+                if r.identify:
+                    r.dead_time.update(r.commands)
+        control, plans = self._control(t, now, team)
         v, omega = np.asarray(control.v, float), np.asarray(control.omega, float)
         reason = self.supervisor.check([m.check for m in team], v.tolist(), omega.tolist())
         if not reason and any(m.received and m.received.message.stop == COMPLETED for m in team):
@@ -246,13 +282,14 @@ class Experiment:
             for m, vi, wi in zip(team, v, omega):
                 if m.local is not None:
                     m.local.v_cmd, m.local.omega_cmd = m.local.driver.set_velocity(float(vi), float(wi))
+                    m.local.commands.add(now, m.local.v_cmd, m.local.omega_cmd)
         if self.peers is not None:
             actions = getattr(control, "actions", None)
             for i, m in enumerate(team):
                 if m.local is not None:
                     self.peers.publish(self._message(
                         m.local, k, t, m.state, np.asarray(control.errors)[i],
-                        None if actions is None else np.asarray(actions)[i], reason))
+                        None if actions is None else np.asarray(actions)[i], reason, plans[i], now))
             self._announced = bool(reason)
         tick = self._snapshot(k, t, team, control, now, reason)
         self.recorder.record(tick)
@@ -260,6 +297,52 @@ class Experiment:
             self.display.update(tick)
         self.last_tick = tick
         return reason
+
+    def _plan(self, m: _Member, now: float) -> _Plan:
+        """Where robot `m` will be when the command of this tick takes effect (its dead time from now)."""
+        robot = m.local
+        if robot is None:  # a peer: its agent planned it; its message left about when it came
+            assert m.received is not None
+            msg = m.received.message
+            pose = msg.planned if msg.planned is not None else msg.state[:3]
+            velocity = msg.command if msg.planned is not None else msg.state[3:]
+            return _Plan(m.received.at + msg.ahead, tuple(pose), tuple(velocity))
+        s = robot.state
+        assert s is not None
+        d = robot.dead_time.estimate
+        measured = (s.v, s.omega)  # what the robot did before the first command of the run
+        pose = predict_pose((s.x, s.y, s.theta), s.t, now + d, robot.commands, d, measured)
+        return _Plan(now + d, pose, robot.commands.in_force(now, measured))
+
+    def _control(self, t: float, now: float, team: Sequence[_Member]) -> tuple[ControlStep, list[_Plan]]:
+        """Each local robot's command from the team as it will be when that command takes effect.
+
+        Robots whose dead times agree share one controller step; the others' plans are carried to that
+        time at their commanded velocity (a few hundred ms at most).
+        """
+        plans = [self._plan(m, now) for m in team]
+        steps: dict[float, Any] = {}
+        v, omega = np.zeros(len(team)), np.zeros(len(team))
+        errors, actions = np.zeros((len(team), 4)), np.zeros((len(team), 2))
+        first = None
+        for i, m in enumerate(team):
+            if m.local is None:
+                continue
+            ahead = m.local.dead_time.estimate
+            if ahead not in steps:
+                poses = np.array([p.pose_at(now + ahead) for p in plans])
+                velocities = np.array([p.velocity for p in plans])
+                steps[ahead] = self.controller.step(t + ahead, poses, velocities)
+            out = steps[ahead]
+            first = out if first is None else first
+            v[i], omega[i] = np.asarray(out.v, float)[i], np.asarray(out.omega, float)[i]
+            if getattr(out, "errors", None) is not None:
+                errors[i] = np.asarray(out.errors)[i]
+            if getattr(out, "actions", None) is not None:
+                actions[i] = np.asarray(out.actions)[i]
+        step = ControlStep(v=v, omega=omega, errors=errors, adjacency=getattr(first, "adjacency", None),
+                           reference=getattr(first, "reference", None), actions=actions)
+        return step, plans
 
     def _member(self, name: str, now: float, heard: dict[str, Received]) -> _Member:
         robot = self._local.get(name)
@@ -279,7 +362,9 @@ class Experiment:
         return _Member(name, state, check, received=received)
 
     def _message(self, robot: _Robot, seq: int, t: float, state: tuple[float, ...], error: Any = None,
-                 action: Any = None, stop: str | None = None) -> AgentMessage:
+                 action: Any = None, stop: str | None = None, plan: _Plan | None = None,
+                 now: float = 0.0) -> AgentMessage:
+        """`plan`: where the robot will be when this tick's command acts (its new velocity is `command`)."""
         sample = robot.driver.latest
         return AgentMessage(
             robot=robot.name, seq=seq, t=t, state=tuple(float(c) for c in state),
@@ -287,6 +372,7 @@ class Experiment:
             error=tuple(float(c) for c in error) if error is not None else (0.0, 0.0, 0.0, 0.0),
             action=tuple(float(c) for c in action) if action is not None else (0.0, 0.0),
             policy=self.policy, enabled=bool(sample and sample.sip.motors_enabled), stop=stop,
+            ahead=plan.at - now if plan is not None else 0.0, planned=plan.pose if plan is not None else None,
         )
 
     def _announce_stop(self, why: str) -> None:

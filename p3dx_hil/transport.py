@@ -40,6 +40,8 @@ class AgentMessage:
     policy: str = ""  # fingerprint of the shared policy the agent runs
     enabled: bool = False  # the robot reports its motors enabled
     stop: str | None = None  # set once the agent has stopped its robot: the others stop too
+    ahead: float = 0.0  # s: `planned` is the robot's pose this long after `t`, when this tick's command acts
+    planned: tuple[float, float, float] | None = None  # predicted x, y, theta (None: an older agent's, use state)
 
     def encode(self) -> bytes:
         return json.dumps(asdict(self), separators=(",", ":")).encode()
@@ -62,10 +64,12 @@ class AgentMessage:
                 error=_floats(raw.get("error", (0, 0, 0, 0)), 4), action=_floats(raw.get("action", (0, 0)), 2),
                 policy=str(raw.get("policy", "")), enabled=bool(raw.get("enabled", False)),
                 stop=None if raw.get("stop") is None else str(raw["stop"]),
+                ahead=float(raw.get("ahead", 0.0)),
+                planned=None if raw.get("planned") is None else _floats(raw["planned"], 3),
             )
         except (TypeError, ValueError) as exc:
             raise TransportError(f"agent message from {raw.get('robot')!r}: {exc}") from None
-        if not all(math.isfinite(v) for v in message.state):
+        if not all(math.isfinite(v) for v in (*message.state, *(message.planned or ()), message.ahead)):
             raise TransportError(f"agent message from {message.robot!r}: non-finite state {message.state}")
         return message
 

@@ -118,7 +118,7 @@ def test_missing_robots(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     "where, expected",
     [
-        ((), "FILE: stepz: found 500, allowed known keys only (agents, controller, emulator, filter, limits, look_ahead, "
+        ((), "FILE: stepz: found 500, allowed known keys only (agents, controller, dead_time, emulator, filter, limits, look_ahead, "
              "rate_hz, record, robots, safety_distance, stale_after, steps)"),
         (("limits",), "FILE: limits.stepz: found 500, allowed known keys only (v_max, w_max)"),
         (("robots", 0), "FILE: robots[0].stepz: found 500, allowed known keys only (baud, hostbaud, name, "
@@ -156,7 +156,9 @@ def test_speed_limits_above_the_ceiling_are_refused(tmp_path: Path, key: str, va
         ("steps", 2.5, "FILE: steps: found 2.5, allowed an integer >= 1"),
         ("steps", True, "FILE: steps: found True, allowed an integer >= 1"),
         ("rate_hz", 60, "FILE: rate_hz: found 60, allowed a number in (0, 50]"),
-        ("look_ahead", 0.6, "FILE: look_ahead: found 0.6, allowed a number in [0.05, 0.5]"),
+        ("look_ahead", 1.6, "FILE: look_ahead: found 1.6, allowed a number in [0.05, 1.5]"),
+        ("dead_time", 0.6, "FILE: dead_time: found 0.6, allowed auto, or a number of seconds in [0, 0.5]"),
+        ("dead_time", "fast", "FILE: dead_time: found 'fast', allowed auto, or a number of seconds in [0, 0.5]"),
         ("safety_distance", 0, "FILE: safety_distance: found 0, allowed a number > 0"),
         ("stale_after", 0.1, "FILE: stale_after: found 0.1, allowed a number in (0.1, 2]"),
         ("controller", "three_robot", "FILE: controller: found 'three_robot', allowed one of two_robot_1m, "

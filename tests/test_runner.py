@@ -26,8 +26,10 @@ CYCLE = 0.1
 
 
 def two_robots(**changes):
+    """The default config; dead time fixed at 0, so a scripted controller is asked for the run time itself
+    (with a dead time it is asked for the time its command will act)."""
     config = default_config(None)
-    return replace(config, **changes)
+    return replace(config, **{"dead_time": 0.0, **changes})
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,151 @@
+"""Actuation dead time: a robot acts on a velocity command some time after it is sent.
+
+On AMRISim the first SIP that shows a new command comes ~0.2 s after it; a real P3-DX answers somewhere
+between that and at once. A controller that closes its loop on the measured velocity puts that whole dead
+time inside the loop and weaves. The deployment instead keeps, per robot, the log of the commands it
+sent, takes the robot's velocity to be the command it acts on, and predicts its pose over the dead time
+from the commands still on their way (a Smith predictor on the unicycle). The dead time itself is
+identified online from the same log and the measured velocities (`DeadTimeEstimator`).
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.graph import Array
+
+LOG_SECONDS = 10.0  # how much command history is kept: the estimator's window plus the longest dead time
+DEAD_TIMES = np.round(np.arange(0.0, 0.501, 0.02), 3)  # s, the candidates the estimator chooses among
+
+
+class CommandLog:
+    """The (v, omega) commands sent to one robot, with the clock time each was sent (ascending)."""
+
+    def __init__(self, seconds: float = LOG_SECONDS) -> None:
+        self.seconds = seconds
+        self._t: deque[float] = deque()
+        self._vw: deque[tuple[float, float]] = deque()
+
+    def add(self, t: float, v: float, omega: float) -> None:
+        if self._t and t < self._t[-1]:
+            raise ValueError(f"commands must be logged in time order ({t} after {self._t[-1]})")
+        self._t.append(t)
+        self._vw.append((v, omega))
+        while len(self._t) > 2 and self._t[1] < t - self.seconds:  # keep the one in force at the window's start
+            self._t.popleft()
+            self._vw.popleft()
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    def in_force(self, t: float, before: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
+        """The last command sent at or before `t` (`before` if none was)."""
+        i = bisect_right(self._t, t)
+        return self._vw[i - 1] if i else before
+
+    def segments(self, t0: float, t1: float, before: tuple[float, float] = (0.0, 0.0)) -> list[tuple[float, float, float]]:
+        """`(duration, v, omega)` of the commands in force over `[t0, t1)`, in order."""
+        if t1 <= t0:
+            return []
+        times = list(self._t)
+        i = bisect_right(times, t0)
+        out, start, current = [], t0, self._vw[i - 1] if i else before
+        while i < len(times) and times[i] < t1:
+            out.append((times[i] - start, *current))
+            start, current = times[i], self._vw[i]
+            i += 1
+        out.append((t1 - start, *current))
+        return [s for s in out if s[0] > 0]
+
+
+def unicycle_arc(x: float, y: float, theta: float, v: float, omega: float, h: float) -> tuple[float, float, float]:
+    """Exact motion over `h` s at constant (v, omega)."""
+    turn = omega * h
+    mid = theta + turn / 2.0
+    chord = v * h if abs(turn) < 1e-9 else v * h * math.sin(turn / 2.0) / (turn / 2.0)
+    return x + chord * math.cos(mid), y + chord * math.sin(mid), theta + turn
+
+
+def predict_pose(
+    pose: tuple[float, float, float], t_pose: float, t_to: float, log: CommandLog, dead_time: float,
+    before: tuple[float, float] = (0.0, 0.0),
+) -> tuple[float, float, float]:
+    """The pose at `t_to` of a robot that was at `pose` at `t_pose` and acts on each command `dead_time` s
+    after it was sent (`before`: its velocity ahead of the first logged command)."""
+    x, y, theta = pose
+    for h, v, w in log.segments(t_pose - dead_time, t_to - dead_time, before):
+        x, y, theta = unicycle_arc(x, y, theta, v, w, h)
+    return x, y, theta
+
+
+@dataclass(frozen=True)
+class Accelerations:
+    """How fast the robot's own servo ramps toward a command (CONFIG TransAccel/Decel, RotAccel/Decel, SI)."""
+
+    trans_accel: float = 0.3
+    trans_decel: float = 0.3
+    rot_accel: float = math.radians(100)
+    rot_decel: float = math.radians(100)
+
+
+def _ramp(current: Array, target: Array, accel: float, decel: float, h: float) -> Array:
+    """Every candidate's modelled velocity one step of `h` s toward its target, as the firmware ramps."""
+    speeding_up = ((current * target > 0) & (np.abs(target) > np.abs(current))) | (current == 0.0)
+    step = np.where(speeding_up, accel, decel) * h
+    return current + np.clip(target - current, -step, step)
+
+
+class DeadTimeEstimator:
+    """Identifies one robot's actuation dead time from its command log and its measured velocities.
+
+    For every candidate dead time the robot's velocity is modelled as its servo ramping (CONFIG
+    accelerations) toward the command sent that long before; the candidate whose model explains the
+    measured (v, l omega) of the last `window` seconds best wins. Only a window in which the commands
+    changed tells anything; otherwise the last estimate stands. A new winner must beat the current one
+    clearly (hysteresis), so noise does not make the estimate hop.
+    """
+
+    def __init__(
+        self, prior: float = 0.15, accelerations: Accelerations = Accelerations(), window: float = 6.0,
+        lever: float = 0.3, candidates: Array = DEAD_TIMES, min_change: float = 0.05,
+    ) -> None:
+        self.estimate, self.acc, self.window, self.lever = float(prior), accelerations, window, lever
+        self.candidates = np.asarray(candidates, float)
+        self.min_change = min_change  # m/s of command change (v + l omega) a window needs to be informative
+        self._samples: deque[tuple[float, float, float]] = deque()
+        self.identified = False  # True once a window was informative
+
+    def add_measurement(self, t: float, v: float, omega: float) -> None:
+        self._samples.append((t, v, omega))
+        while self._samples and self._samples[0][0] < t - self.window:
+            self._samples.popleft()
+
+    def update(self, log: CommandLog) -> float:
+        """Re-identify from the current window; returns the estimate (s)."""
+        if len(self._samples) < 10 or len(log) < 2:
+            return self.estimate
+        s = np.array(self._samples)
+        t, v_meas, w_meas = s[:, 0], s[:, 1], s[:, 2]
+        commands = np.array([[log.in_force(ti - d) for ti in t] for d in self.candidates])  # (C, S, 2)
+        change = np.abs(np.diff(commands[0, :, 0])).sum() + self.lever * np.abs(np.diff(commands[0, :, 1])).sum()
+        if change < self.min_change:
+            return self.estimate
+        v = np.full(len(self.candidates), v_meas[0])
+        w = np.full(len(self.candidates), w_meas[0])
+        cost = np.zeros(len(self.candidates))
+        for k in range(1, len(t)):
+            h = t[k] - t[k - 1]
+            v = _ramp(v, commands[:, k, 0], self.acc.trans_accel, self.acc.trans_decel, h)
+            w = _ramp(w, commands[:, k, 1], self.acc.rot_accel, self.acc.rot_decel, h)
+            cost += (v - v_meas[k]) ** 2 + (self.lever * (w - w_meas[k])) ** 2
+        best = int(np.argmin(cost))
+        current = int(np.argmin(np.abs(self.candidates - self.estimate)))
+        if not self.identified or cost[best] < 0.8 * cost[current]:
+            self.estimate = float(self.candidates[best])
+        self.identified = True
+        return self.estimate
