@@ -8,11 +8,13 @@ exactly for `l > 0`; so the formation errors `e_i` are formed from these points,
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, Sequence
 
 import numpy as np
 
 from controllers.formation import Formation, local_errors
 from controllers.graph import Array, effective_pinning, range_adjacency
+from controllers.latency import Accelerations, CommandLog, predict_pose, ramp, unicycle_arc
 from controllers.reference import LineThenCircle, Reference
 
 V_MAX = 0.4  # m/s, the P3-DX limits modelled by `simulate_deployment` (the real clamp is the driver's)
@@ -39,6 +41,19 @@ class Policy:
 
     def actions(self, errors: Array, a0: Array) -> Array:
         u = -self.k_q * errors[:, :2] - self.k_p * errors[:, 2:]
+        return u + a0 if self.feedforward else u
+
+
+@dataclass(frozen=True)
+class CentralisedPolicy:
+    """`u = -K e` with one gain over every robot's error (the centralised LQR optimum): the benchmark the
+    learned shared policy is deployed beside. `K` is (2N, 4N), for the errors stacked robot by robot."""
+
+    gain: Array
+    feedforward: bool = False
+
+    def actions(self, errors: Array, a0: Array) -> Array:
+        u = -(self.gain @ errors.reshape(-1)).reshape(-1, 2)
         return u + a0 if self.feedforward else u
 
 
@@ -93,7 +108,7 @@ class FormationController:
     """
 
     def __init__(
-        self, formation: Formation, reference: Reference, policy: Policy, lookahead: float = DEFAULT_LOOKAHEAD, dt: float = 0.1
+        self, formation: Formation, reference: Reference, policy: Policy | CentralisedPolicy, lookahead: float = DEFAULT_LOOKAHEAD, dt: float = 0.1
     ) -> None:
         if not lookahead > 0:
             raise ValueError(f"look-ahead must be > 0 m, got {lookahead!r}")
@@ -112,6 +127,57 @@ class FormationController:
         actions = self.policy.actions(errors, a0)
         v, omega = unicycle_commands(p + actions * self.dt, poses[:, 2], self.lookahead)
         return ControlStep(v=v, omega=omega, errors=errors, adjacency=adjacency, reference=(q0, p0), actions=actions)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A robot as the controller sees it: its pose at clock time `at`, when the command now being formed
+    takes effect, and the velocity it then has (the command it acts on; the measured one lags)."""
+
+    at: float
+    pose: tuple[float, float, float]
+    velocity: tuple[float, float]
+
+    def pose_at(self, t: float) -> tuple[float, float, float]:
+        """Carried from `at` to `t` at its velocity (neighbours' plans are a few hundred ms apart at most)."""
+        return unicycle_arc(*self.pose, *self.velocity, t - self.at)
+
+
+def plan(
+    pose: tuple[float, float, float], t_pose: float, measured: tuple[float, float], now: float, log: CommandLog,
+    dead_time: float,
+) -> Plan:
+    """The plan of a robot last seen at `pose` at `t_pose` (moving at `measured` before its first logged command)."""
+    return Plan(now + dead_time, predict_pose(pose, t_pose, now + dead_time, log, dead_time, measured),
+                log.in_force(now, measured))
+
+
+def step_planned(controller: Any, t: float, now: float, plans: Sequence[Plan], ahead: Sequence[float | None]) -> ControlStep:
+    """Each robot's command from the team as it will be when that command takes effect.
+
+    `ahead[i]` is robot i's dead time (None: not ours to command, a peer's). Robots with the same dead
+    time share one controller step at run time `t + ahead`; the other plans are carried to that time.
+    """
+    n = len(plans)
+    steps: dict[float, Any] = {}
+    v, omega = np.zeros(n), np.zeros(n)
+    errors, actions = np.zeros((n, 4)), np.zeros((n, 2))
+    first = None
+    for i, d in enumerate(ahead):
+        if d is None:
+            continue
+        if d not in steps:
+            poses = np.array([p.pose_at(now + d) for p in plans])
+            steps[d] = controller.step(t + d, poses, np.array([p.velocity for p in plans]))
+        out = steps[d]
+        first = out if first is None else first
+        v[i], omega[i] = np.asarray(out.v, float)[i], np.asarray(out.omega, float)[i]
+        if getattr(out, "errors", None) is not None:
+            errors[i] = np.asarray(out.errors)[i]
+        if getattr(out, "actions", None) is not None:
+            actions[i] = np.asarray(out.actions)[i]
+    return ControlStep(v=v, omega=omega, errors=errors, adjacency=getattr(first, "adjacency", None),
+                       reference=getattr(first, "reference", None), actions=actions)
 
 
 def unicycle_move(poses: Array, v: Array, omega: Array, dt: float) -> Array:
@@ -151,27 +217,51 @@ def simulate_deployment(
     velocity_noise: tuple[float, float] = (0.0, 0.0),
     pose_noise: tuple[float, float] = (0.0, 0.0),
     seed: int = 0,
+    *,
+    dead_time: float = 0.0,
+    accelerations: Accelerations | None = None,
+    planned: float | None = None,
+    substeps: int = 10,
 ) -> DeploymentResult:
     """Run `controller` on N unicycles at its `dt` from rest at `start_poses` (N, 3).
 
-    `|v| <= v_max`, `|omega| <= omega_max` is a MODEL of the robot's limits, not the project's safety
-    clamp. The controller sees the true state plus optional Gaussian noise (std of (v, omega) and of
-    (position, heading)), a stand-in for filtered encoder odometry.
+    The plant is a MODEL of the robots, not the project's safety clamp: `|v| <= v_max`,
+    `|omega| <= omega_max`; each command acts `dead_time` s after it is given, through a servo ramping at
+    `accelerations` (None: at once). The controller sees the true state plus optional Gaussian noise (std
+    of (v, omega) and of (position, heading)), a stand-in for filtered encoder odometry. With `planned`
+    it is deployed as the runner deploys it (`plan`, `step_planned`) with that dead time; with None it
+    closes its loop on the measured velocity.
     """
     rng = np.random.default_rng(seed)
     poses = np.asarray(start_poses, dtype=float).copy()
     n, dt = poses.shape[0], controller.dt
-    velocities = np.zeros((n, 2))
+    h = dt / substeps
+    velocities = np.zeros((n, 2))  # what the wheels do
     limits = np.array([v_max, omega_max])
+    logs = [CommandLog() for _ in range(n)]
+    given: list[tuple[float, Array]] = []  # (time, commands) not yet acted on
+    target = np.zeros((n, 2))
     history_poses, commands, errors = [poses], [], []
     for k in range(steps):
+        t = k * dt
         seen_poses = poses + rng.normal(0.0, 1.0, (n, 3)) * [pose_noise[0], pose_noise[0], pose_noise[1]]
         seen_vel = velocities + rng.normal(0.0, 1.0, (n, 2)) * velocity_noise
-        out = controller.step(k * dt, seen_poses, seen_vel)
-        velocities = np.clip(np.stack([out.v, out.omega], axis=1), -limits, limits)
-        poses = unicycle_move(poses, velocities[:, 0], velocities[:, 1], dt)
+        if planned is None:
+            out = controller.step(t, seen_poses, seen_vel)
+        else:
+            plans = [plan(tuple(seen_poses[i]), t, tuple(seen_vel[i]), t, logs[i], planned) for i in range(n)]
+            out = step_planned(controller, t, t, plans, [planned] * n)
+        command = np.clip(np.nan_to_num(np.stack([out.v, out.omega], axis=1), nan=0.0), -limits, limits)
+        for i in range(n):
+            logs[i].add(t, *command[i])
+        given.append((t + dead_time, command))
+        for j in range(substeps):
+            while given and given[0][0] <= t + j * h + 1e-9:
+                target = given.pop(0)[1]
+            velocities = target if accelerations is None else _servo(velocities, target, accelerations, h)
+            poses = unicycle_move(poses, velocities[:, 0], velocities[:, 1], h)
         history_poses.append(poses)
-        commands.append(velocities)
+        commands.append(command)
         errors.append(out.errors)
     times = dt * np.arange(steps + 1)
     all_poses = np.array(history_poses)
@@ -188,6 +278,12 @@ def simulate_deployment(
         separation_error=separation,
         phases=_phase_stats(separation, controller.reference, dt, steps),
     )
+
+
+def _servo(velocities: Array, target: Array, acc: Accelerations, h: float) -> Array:
+    """(v, omega) of every robot one step of `h` s toward `target`, ramped as the firmware does."""
+    return np.stack([ramp(velocities[:, 0], target[:, 0], acc.trans_accel, acc.trans_decel, h),
+                     ramp(velocities[:, 1], target[:, 1], acc.rot_accel, acc.rot_decel, h)], axis=1)
 
 
 def _phase_stats(separation: Array, reference: Reference, dt: float, steps: int) -> dict[str, SpacingStats]:

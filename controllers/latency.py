@@ -21,6 +21,7 @@ from controllers.graph import Array
 
 LOG_SECONDS = 10.0  # how much command history is kept: the estimator's window plus the longest dead time
 DEAD_TIMES = np.round(np.arange(0.0, 0.501, 0.02), 3)  # s, the candidates the estimator chooses among
+STEP = 0.01  # s, the grid on which the estimator models the servo
 
 
 class CommandLog:
@@ -42,6 +43,10 @@ class CommandLog:
 
     def __len__(self) -> int:
         return len(self._t)
+
+    def arrays(self) -> tuple[Array, Array]:
+        """Send times (K,) and commands (K, 2)."""
+        return np.fromiter(self._t, float, len(self._t)), np.array(self._vw, float).reshape(-1, 2)
 
     def in_force(self, t: float, before: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float]:
         """The last command sent at or before `t` (`before` if none was)."""
@@ -93,8 +98,9 @@ class Accelerations:
     rot_decel: float = math.radians(100)
 
 
-def _ramp(current: Array, target: Array, accel: float, decel: float, h: float) -> Array:
-    """Every candidate's modelled velocity one step of `h` s toward its target, as the firmware ramps."""
+def ramp(current: Array, target: Array, accel: float | Array, decel: float | Array, h: float) -> Array:
+    """Velocities one step of `h` s toward their targets: `accel` while speeding up, `decel` while slowing
+    or reversing, as the firmware's servo does (elementwise)."""
     speeding_up = ((current * target > 0) & (np.abs(target) > np.abs(current))) | (current == 0.0)
     step = np.where(speeding_up, accel, decel) * h
     return current + np.clip(target - current, -step, step)
@@ -130,22 +136,26 @@ class DeadTimeEstimator:
         if len(self._samples) < 10 or len(log) < 2:
             return self.estimate
         s = np.array(self._samples)
-        t, v_meas, w_meas = s[:, 0], s[:, 1], s[:, 2]
-        commands = np.array([[log.in_force(ti - d) for ti in t] for d in self.candidates])  # (C, S, 2)
-        change = np.abs(np.diff(commands[0, :, 0])).sum() + self.lever * np.abs(np.diff(commands[0, :, 1])).sum()
+        t, measured = s[:, 0], s[:, 1:]
+        grid = np.arange(t[0], t[-1] + STEP / 2, STEP)  # the servo is modelled on a fine grid, exactly enough
+        sent, values = log.arrays()
+        index = np.searchsorted(sent, grid[None, :] - self.candidates[:, None], side="right") - 1
+        targets = np.where((index >= 0)[..., None], values[np.maximum(index, 0)], 0.0)  # (C, G, 2)
+        change = np.abs(np.diff(targets[0], axis=0)).sum(axis=0) @ (1.0, self.lever)
         if change < self.min_change:
             return self.estimate
-        v = np.full(len(self.candidates), v_meas[0])
-        w = np.full(len(self.candidates), w_meas[0])
-        cost = np.zeros(len(self.candidates))
-        for k in range(1, len(t)):
-            h = t[k] - t[k - 1]
-            v = _ramp(v, commands[:, k, 0], self.acc.trans_accel, self.acc.trans_decel, h)
-            w = _ramp(w, commands[:, k, 1], self.acc.rot_accel, self.acc.rot_decel, h)
-            cost += (v - v_meas[k]) ** 2 + (self.lever * (w - w_meas[k])) ** 2
+        model = np.empty_like(targets)
+        current = np.tile(measured[0], (len(self.candidates), 1))
+        accel = np.array([self.acc.trans_accel, self.acc.rot_accel]) * STEP
+        decel = np.array([self.acc.trans_decel, self.acc.rot_decel]) * STEP
+        for g in range(len(grid)):
+            current = model[:, g] = ramp(current, targets[:, g], accel, decel, 1.0)
+        at = np.minimum(np.searchsorted(grid, t), len(grid) - 1)
+        miss = model[:, at] - measured[None]
+        cost = np.sum(miss[..., 0] ** 2 + (self.lever * miss[..., 1]) ** 2, axis=1)
         best = int(np.argmin(cost))
-        current = int(np.argmin(np.abs(self.candidates - self.estimate)))
-        if not self.identified or cost[best] < 0.8 * cost[current]:
+        current_i = int(np.argmin(np.abs(self.candidates - self.estimate)))
+        if not self.identified or cost[best] < 0.8 * cost[current_i]:
             self.estimate = float(self.candidates[best])
         self.identified = True
         return self.estimate

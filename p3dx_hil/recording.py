@@ -105,9 +105,11 @@ class LinkStats:
     ticks: int = 0
     unhealthy_ticks: int = 0
     link: str = "ok"
+    dead_time: float = math.nan
 
     def add(self, robot: RobotSnapshot) -> None:
         self.ticks += 1
+        self.dead_time = robot.dead_time
         self.sips_received, self.checksum_errors = robot.sips_received, robot.checksum_errors
         self.dropped_bytes, self.link = robot.dropped_bytes, robot.link
         self.sip_rate_sum += robot.sip_rate_hz
@@ -123,6 +125,7 @@ class LinkStats:
             "max_sip_age_s": self.max_sip_age_s,
             "unhealthy_ticks": self.unhealthy_ticks,
             "final_link": self.link,
+            "dead_time_s": None if math.isnan(self.dead_time) else self.dead_time,
         }
 
 

@@ -16,8 +16,8 @@ from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
-from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator, predict_pose, unicycle_arc
-from controllers.deployment import ControlStep
+from controllers.deployment import Plan, plan, step_planned
+from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator
 from drivers.clock import Clock
 from drivers.errors import LinkError, LinkFault
 from drivers.link import is_url
@@ -74,19 +74,6 @@ class _Robot:
     v_cmd: float = 0.0
     omega_cmd: float = 0.0
     commands: CommandLog = field(default_factory=CommandLog)
-
-
-@dataclass(frozen=True)
-class _Plan:
-    """A robot as the controller sees it: its pose when this tick's command takes effect, at time `at`,
-    and the velocity it will then have (the command it acts on, not the measured one, which lags)."""
-
-    at: float  # clock time
-    pose: tuple[float, float, float]
-    velocity: tuple[float, float]
-
-    def pose_at(self, t: float) -> tuple[float, float, float]:
-        return unicycle_arc(*self.pose, *self.velocity, t - self.at)
 
 
 IDENTIFY_EVERY = 10  # ticks between re-identifications of a robot's dead time
@@ -267,11 +254,12 @@ class Experiment:
         t = (k - 1) * self.config.dt if self.clock.simulated else now - self._t0
         heard = self.peers.latest() if self.peers is not None else {}
         team = [self._member(name, now, heard) for name in self.names]
-        if k % IDENTIFY_EVERY == 0:
-            for r in self.robots:
-                if r.identify:
-                    r.dead_time.update(r.commands)
-        control, plans = self._control(t, now, team)
+        for i, r in enumerate(self.robots):  # staggered: one robot's identification costs a few ms
+            if r.identify and (k + i) % IDENTIFY_EVERY == 0:
+                r.dead_time.update(r.commands)
+        plans = [self._plan(m, now) for m in team]
+        ahead = [m.local.dead_time.estimate if m.local is not None else None for m in team]
+        control = step_planned(self.controller, t, now, plans, ahead)
         v, omega = np.asarray(control.v, float), np.asarray(control.omega, float)
         reason = self.supervisor.check([m.check for m in team], v.tolist(), omega.tolist())
         if not reason and any(m.received and m.received.message.stop == COMPLETED for m in team):
@@ -298,51 +286,18 @@ class Experiment:
         self.last_tick = tick
         return reason
 
-    def _plan(self, m: _Member, now: float) -> _Plan:
+    def _plan(self, m: _Member, now: float) -> Plan:
         """Where robot `m` will be when the command of this tick takes effect (its dead time from now)."""
         robot = m.local
         if robot is None:  # a peer: its agent planned it; its message left about when it came
             assert m.received is not None
             msg = m.received.message
-            pose = msg.planned if msg.planned is not None else msg.state[:3]
-            velocity = msg.command if msg.planned is not None else msg.state[3:]
-            return _Plan(m.received.at + msg.ahead, tuple(pose), tuple(velocity))
+            if msg.planned is None:  # an older agent: its filtered state, as it was
+                return Plan(m.received.at, msg.state[:3], msg.state[3:])
+            return Plan(m.received.at + msg.ahead, msg.planned, msg.command)
         s = robot.state
         assert s is not None
-        d = robot.dead_time.estimate
-        measured = (s.v, s.omega)  # what the robot did before the first command of the run
-        pose = predict_pose((s.x, s.y, s.theta), s.t, now + d, robot.commands, d, measured)
-        return _Plan(now + d, pose, robot.commands.in_force(now, measured))
-
-    def _control(self, t: float, now: float, team: Sequence[_Member]) -> tuple[ControlStep, list[_Plan]]:
-        """Each local robot's command from the team as it will be when that command takes effect.
-
-        Robots whose dead times agree share one controller step; the others' plans are carried to that
-        time at their commanded velocity (a few hundred ms at most).
-        """
-        plans = [self._plan(m, now) for m in team]
-        steps: dict[float, Any] = {}
-        v, omega = np.zeros(len(team)), np.zeros(len(team))
-        errors, actions = np.zeros((len(team), 4)), np.zeros((len(team), 2))
-        first = None
-        for i, m in enumerate(team):
-            if m.local is None:
-                continue
-            ahead = m.local.dead_time.estimate
-            if ahead not in steps:
-                poses = np.array([p.pose_at(now + ahead) for p in plans])
-                velocities = np.array([p.velocity for p in plans])
-                steps[ahead] = self.controller.step(t + ahead, poses, velocities)
-            out = steps[ahead]
-            first = out if first is None else first
-            v[i], omega[i] = np.asarray(out.v, float)[i], np.asarray(out.omega, float)[i]
-            if getattr(out, "errors", None) is not None:
-                errors[i] = np.asarray(out.errors)[i]
-            if getattr(out, "actions", None) is not None:
-                actions[i] = np.asarray(out.actions)[i]
-        step = ControlStep(v=v, omega=omega, errors=errors, adjacency=getattr(first, "adjacency", None),
-                           reference=getattr(first, "reference", None), actions=actions)
-        return step, plans
+        return plan((s.x, s.y, s.theta), s.t, (s.v, s.omega), now, robot.commands, robot.dead_time.estimate)
 
     def _member(self, name: str, now: float, heard: dict[str, Received]) -> _Member:
         robot = self._local.get(name)
@@ -362,7 +317,7 @@ class Experiment:
         return _Member(name, state, check, received=received)
 
     def _message(self, robot: _Robot, seq: int, t: float, state: tuple[float, ...], error: Any = None,
-                 action: Any = None, stop: str | None = None, plan: _Plan | None = None,
+                 action: Any = None, stop: str | None = None, plan: Plan | None = None,
                  now: float = 0.0) -> AgentMessage:
         """`plan`: where the robot will be when this tick's command acts (its new velocity is `command`)."""
         sample = robot.driver.latest
@@ -413,7 +368,7 @@ class Experiment:
                     motors_enabled=bool(sip and sip.motors_enabled),
                     sip_rate_hz=h.sip_rate_hz, sips_received=h.sips, checksum_errors=h.checksum_errors,
                     dropped_bytes=h.dropped_bytes, sip_age_s=h.last_sip_age, e_norm=e_norm,
-                    link=_link_state(h.state),
+                    dead_time=robot.dead_time.estimate, link=_link_state(h.state),
                 ))
             else:  # a peer: what its agent said, and how fresh that is ("sips" are its messages)
                 assert m.received is not None
@@ -423,6 +378,7 @@ class Experiment:
                     v_cmd=msg.command[0], omega_cmd=msg.command[1], battery_v=math.nan,
                     motors_enabled=msg.enabled, sip_rate_hz=m.received.rate_hz, sips_received=m.received.count,
                     checksum_errors=0, dropped_bytes=0, sip_age_s=now - m.received.at, e_norm=e_norm,
+                    dead_time=msg.ahead,
                     link="closed" if msg.stop else ("stale" if m.check.stale else "ok"),
                 ))
         ref = getattr(control, "reference", None)

@@ -36,6 +36,7 @@ class RobotSnapshot:
     dropped_bytes: int
     sip_age_s: float  # age of the last good SIP
     e_norm: float  # |e_i|, the local formation error
+    dead_time: float = math.nan  # s from a command to the robot acting on it, as the deployment plans with
     link: Link = "ok"
 
 

@@ -179,7 +179,8 @@ def test_summary_statistics_on_known_data(tmp_path: Path) -> None:
     assert summary["stop_reason"] == "ended"
     r1 = summary["links"]["r1"]
     assert r1 == {"sips_received": 500, "mean_sip_rate_hz": pytest.approx(10.0), "checksum_errors": 1,
-                  "dropped_bytes": 2, "max_sip_age_s": 0.3, "unhealthy_ticks": 2, "final_link": "ok"}
+                  "dropped_bytes": 2, "max_sip_age_s": 0.3, "unhealthy_ticks": 2, "final_link": "ok",
+                  "dead_time_s": None}
 
 
 def test_summary_is_rewritten_during_the_run_and_skips_undefined_errors(tmp_path: Path) -> None:
