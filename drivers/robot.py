@@ -79,16 +79,22 @@ def clamp_velocity(v: float, omega: float, v_max: float = V_LIMIT, w_max: float 
     return max(-v_max, min(v_max, float(v))), max(-w_max, min(w_max, float(omega)))
 
 
-def wire_velocity(v: float, omega: float, w_max: float = W_LIMIT) -> tuple[int, int]:
-    """Clamped (v, omega) as VEL mm/s and RVEL whole deg/s, each rounded to nearest.
+def wire_velocity(v: float, omega: float, w_max: float = W_LIMIT, carry: float = 0.0) -> tuple[int, int, float]:
+    """Clamped (v, omega) as VEL mm/s and RVEL whole deg/s, and the rounding left over for the next command.
 
-    RVEL has 1 deg/s resolution (0.0175 rad/s). Rounding to nearest leaves at most 0.5 deg/s of
-    error; the magnitude is capped at floor(degrees(w_max)) (22 deg/s for 0.4 rad/s) so rounding
-    never exceeds the clamp on the wire.
+    RVEL has 1 deg/s resolution (0.0175 rad/s): a turn rate of 2.4 deg/s sent as 2 every cycle is a
+    heading error that grows without end, and a formation loop then weaves around the step (a limit
+    cycle of +/-11 deg on the 1 m run). So the part of a deg/s that rounding drops is `carry`ied into
+    the next command (error feedback): 2, 3, 2, 2, 3 ... turns at 2.4 on average. The carry is never
+    more than half a deg/s; zero is always sent as 0; the magnitude is capped at floor(degrees(w_max))
+    (22 deg/s for 0.4 rad/s) so the wire never exceeds the clamp.
     """
     cap = math.floor(math.degrees(w_max) + 1e-9)
-    deg = max(-cap, min(cap, round(math.degrees(omega))))
-    return int(round(v * 1000.0)), int(deg)
+    if omega == 0.0:
+        return int(round(v * 1000.0)), 0, 0.0
+    wanted = math.degrees(omega) + carry
+    deg = max(-cap, min(cap, round(wanted)))
+    return int(round(v * 1000.0)), int(deg), max(-0.5, min(0.5, wanted - deg))
 
 
 @dataclass(frozen=True)
@@ -193,6 +199,7 @@ class P3dx:
         self._sips = 0
         self._sip_times: deque[float] = deque()
         self._command: tuple[int, int] | None = None  # (VEL mm/s, RVEL deg/s) being reflected
+        self._rvel_carry = 0.0  # deg/s the last RVEL's rounding left over (see wire_velocity)
         self._commanded_at = 0.0
         self._sent_at = 0.0
 
@@ -375,8 +382,8 @@ class P3dx:
             self._check_usable()
             if self._estopped:
                 v_c, w_c = 0.0, 0.0
-            command = wire_velocity(v_c, w_c, self.w_max)
-            self._command = command
+            vel, rvel, self._rvel_carry = wire_velocity(v_c, w_c, self.w_max, self._rvel_carry)
+            command = self._command = (vel, rvel)
             self._commanded_at = self._clock.now()
             self._send_command(command)
         return command[0] / 1000.0, math.radians(command[1])

@@ -34,6 +34,8 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from controllers.deployment import SETTLE_STEP
+from drivers.odometry import wrap_angle
 from p3dx_hil.snapshot import ROBOT_FIELDS, RobotSnapshot, TickSnapshot
 
 TICKS_CSV, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, CONFIG_YAML = (
@@ -44,7 +46,6 @@ TICK_COLUMNS: tuple[str, ...] = (
     "separation_error", "min_separation_so_far", "deadline_misses", "stop_reason",
 )
 LAST_STEPS = 150  # the settled part of a run: RMS over the last 150 steps
-SETTLED_AFTER_STEP = 200  # max separation error after this step (the formation has formed)
 WORLD_FRAME = "world"
 
 
@@ -90,9 +91,9 @@ class ErrorStats:
         self.sum_sq += error * error
         self.max = max(self.max, error)
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self, unit: str = "m") -> dict[str, Any]:
         rms = math.sqrt(self.sum_sq / self.ticks) if self.ticks else None
-        return {"rms_m": rms, "max_m": self.max if self.ticks else None, "ticks": self.ticks}
+        return {f"rms_{unit}": rms, f"max_{unit}": self.max if self.ticks else None, "ticks": self.ticks}
 
 
 @dataclass
@@ -132,10 +133,12 @@ class LinkStats:
 class RunStats:
     """What summary.json reports, folded tick by tick (no tick is kept but the last 150 errors)."""
 
-    def __init__(self, robot_names: Sequence[str]) -> None:
+    def __init__(self, robot_names: Sequence[str], settle_step: int = SETTLE_STEP) -> None:
+        self.settle_step = settle_step  # statistics "after step N": the formation has formed
         self.by_phase: dict[str, ErrorStats] = {}
         self.overall = ErrorStats()
         self.settled = ErrorStats()
+        self.heading = ErrorStats()  # |heading - the path's direction|, deg, every robot, after settle_step
         self.recent: deque[float] = deque(maxlen=LAST_STEPS)
         self.links = {name: LinkStats() for name in robot_names}
         self.last: TickSnapshot | None = None
@@ -146,12 +149,14 @@ class RunStats:
         self.min_separation = min(self.min_separation, tick.min_separation)
         for robot in tick.robots:
             self.links[robot.name].add(robot)
+            if tick.step > self.settle_step and math.isfinite(tick.path_heading):
+                self.heading.add(abs(math.degrees(wrap_angle(robot.theta - tick.path_heading))))
         error = tick.separation_error
         if not math.isfinite(error):
             return
         self.overall.add(error)
         self.by_phase.setdefault(tick.phase, ErrorStats()).add(error)
-        if tick.step > SETTLED_AFTER_STEP:
+        if tick.step > self.settle_step:
             self.settled.add(error)
         self.recent.append(error)
 
@@ -168,8 +173,9 @@ class RunStats:
                 "all": self.overall.as_dict(),
                 "by_phase": {phase: s.as_dict() for phase, s in self.by_phase.items()},
                 f"last_{LAST_STEPS}_steps": recent.as_dict(),
-                f"after_step_{SETTLED_AFTER_STEP}": self.settled.as_dict(),
+                f"after_step_{self.settle_step}": self.settled.as_dict(),
             },
+            "heading_from_path": {f"after_step_{self.settle_step}": self.heading.as_dict("deg")},
             "min_separation_m": self.min_separation,
             "final_separation_m": last.separation if last else None,
             "deadline_misses": last.deadline_misses if last else 0,
@@ -193,12 +199,13 @@ class RunRecorder:
         source: str = "",
         mcap: bool = True,
         summary_every: int = 10,
+        settle_step: int = SETTLE_STEP,
     ) -> None:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.robot_names = tuple(robot_names)
         self.source, self.summary_every = source, summary_every
-        self.stats = RunStats(self.robot_names)
+        self.stats = RunStats(self.robot_names, settle_step)
         self.finished = False
         self.stop_reason: str | None = None
         self.summary: dict[str, Any] = {}

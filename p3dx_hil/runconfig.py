@@ -15,6 +15,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Sequence
 
+from controllers.deployment import SETTLE_STEP
 from drivers.sip import BAUD_CODES
 from p3dx_hil.configfile import ConfigError, Section, choices_text, load_yaml
 
@@ -101,6 +102,7 @@ class RunConfig:
     rate_hz: float = 10.0
     look_ahead: float = 0.3  # m, the controlled point ahead of the axle centre (l of eq. 22)
     dead_time: float | None = None  # s from a command to the robot acting on it; None: identified online
+    settle_step: int = SETTLE_STEP  # summary statistics "after step N": the formation has formed by then
     safety_distance: float = 0.6  # m between centres: a pair that would come closer than this, even halted now, stops the run
     stale_after: float = 0.5  # s without a good SIP before a link counts as stale
     limits: Limits = Limits()
@@ -165,6 +167,7 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
     rate_hz = top.number("rate_hz", defaults.rate_hz, lo=0.0, hi=50.0, lo_open=True)
     look_ahead = top.number("look_ahead", defaults.look_ahead, lo=0.05, hi=1.5)
     dead_time = _dead_time(top)
+    settle_step = top.integer("settle_step", defaults.settle_step, lo=0)
     safety_distance = top.number("safety_distance", defaults.safety_distance, lo=0.0, lo_open=True)
     # a 10 Hz SIP stream is never younger than 0.1 s; the firmware watchdog stops the wheels after 2 s
     stale_after = top.number("stale_after", defaults.stale_after, lo=0.1, hi=2.0, lo_open=True)
@@ -183,6 +186,7 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
         rate_hz=rate_hz,
         look_ahead=look_ahead,
         dead_time=dead_time,
+        settle_step=settle_step,
         safety_distance=safety_distance,
         stale_after=stale_after,
         limits=limits,

@@ -383,11 +383,13 @@ class Experiment:
                 ))
         ref = getattr(control, "reference", None)
         q0 = tuple(float(c) for c in np.asarray(ref[0]).reshape(-1)[:2]) if ref is not None else (math.nan, math.nan)
+        p0 = np.asarray(ref[1]).reshape(-1)[:2] if ref is not None else None
+        path_heading = math.atan2(p0[1], p0[0]) if p0 is not None and np.hypot(*p0) > 1e-6 else math.nan
         return TickSnapshot(
             step=k, steps_total=self.config.steps, t=t, robots=tuple(robots), reference=q0,
             phase=self.phase_of(t), separation=measures.separation, min_separation=measures.min_separation,
             separation_error=measures.separation_error, min_separation_so_far=self.min_separation,
-            deadline_misses=self.deadline_misses, stop_reason=reason,
+            deadline_misses=self.deadline_misses, stop_reason=reason, path_heading=path_heading,
         )
 
     def _final_tick(self, reason: str) -> TickSnapshot | None:
@@ -505,7 +507,8 @@ def run_experiment(
     if controller is None:
         controller, phase_of = build_controller(config)
     names = [r.name for r in config.robots]
-    with RunRecorder(run_dir, config.to_dict(), names, source=config.source, mcap=config.record.mcap) as recorder:
+    with RunRecorder(run_dir, config.to_dict(), names, source=config.source, mcap=config.record.mcap,
+                     settle_step=config.settle_step) as recorder:
         fleet = start_embedded(config, clock, faults, only=local)
         try:
             drivers = connect_robots(config, {n: r.url for n, r in fleet.robots.items()}, clock, recorder, only=local)

@@ -56,6 +56,7 @@ class TickSnapshot:
     min_separation_so_far: float
     deadline_misses: int
     stop_reason: str | None = None
+    path_heading: float = math.nan  # rad, the reference's direction of travel (headings are judged against it)
 
 
 ROBOT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(RobotSnapshot) if f.name != "name")

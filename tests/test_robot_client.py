@@ -189,6 +189,26 @@ def test_bytes_on_the_wire_decode_to_the_clamped_command():
     check()
 
 
+def test_a_turn_rate_between_whole_degrees_is_kept_on_average():
+    """RVEL carries whole deg/s: 2.4 deg/s sent as 2 forever would turn 17 % short; the rounding left over
+    is carried into the next command, so the mean is what was asked, and zero is still exactly zero."""
+    robot, _, link, _ = lockstep()
+    robot.connect()
+    sent = []
+    for _ in range(50):
+        link.writes.clear()
+        robot.set_velocity(0.1, math.radians(2.4))
+        sent.append(commands_written(link)[1].arg)
+    assert set(sent) == {2, 3} and sum(sent) / len(sent) == pytest.approx(2.4, abs=0.02)
+    link.writes.clear()
+    assert robot.set_velocity(0.1, 0.0) == (0.1, 0.0) and commands_written(link)[1].arg == 0
+    for _ in range(20):  # at the clamp the carry does not wind up: the first command below it is not pushed over
+        robot.set_velocity(0.0, 1.0)
+    link.writes.clear()
+    robot.set_velocity(0.0, math.radians(10.0))
+    assert commands_written(link)[1].arg in (10, 11)
+
+
 # --- keep-alive, staleness, faults ---------------------------------------------------------------
 
 
