@@ -137,23 +137,28 @@ class DeadTimeEstimator:
             return self.estimate
         s = np.array(self._samples)
         t, measured = s[:, 0], s[:, 1:]
-        grid = np.arange(t[0], t[-1] + STEP / 2, STEP)  # the servo is modelled on a fine grid, exactly enough
+        # The servo on a fine grid: step g integrates [grid[g], grid[g+1]) toward the command in force at
+        # the START of the step (a command sent the instant a SIP left is not in that SIP); sample k is
+        # the state at the grid point nearest its time.
+        grid = t[0] + STEP * np.arange(int(round((t[-1] - t[0]) / STEP)) + 1)
         sent, values = log.arrays()
-        index = np.searchsorted(sent, grid[None, :] - self.candidates[:, None], side="right") - 1
-        targets = np.where((index >= 0)[..., None], values[np.maximum(index, 0)], 0.0)  # (C, G, 2)
+        index = np.searchsorted(sent, grid[None, :-1] - self.candidates[:, None], side="right") - 1
+        targets = np.where((index >= 0)[..., None], values[np.maximum(index, 0)], 0.0)  # (C, G-1, 2)
         change = np.abs(np.diff(targets[0], axis=0)).sum(axis=0) @ (1.0, self.lever)
         if change < self.min_change:
             return self.estimate
-        model = np.empty_like(targets)
-        current = np.tile(measured[0], (len(self.candidates), 1))
+        model = np.empty((len(self.candidates), len(grid), 2))
+        current = model[:, 0] = np.tile(measured[0], (len(self.candidates), 1))
         accel = np.array([self.acc.trans_accel, self.acc.rot_accel]) * STEP
         decel = np.array([self.acc.trans_decel, self.acc.rot_decel]) * STEP
-        for g in range(len(grid)):
-            current = model[:, g] = ramp(current, targets[:, g], accel, decel, 1.0)
-        at = np.minimum(np.searchsorted(grid, t), len(grid) - 1)
-        miss = model[:, at] - measured[None]
+        for g in range(len(grid) - 1):
+            current = model[:, g + 1] = ramp(current, targets[:, g], accel, decel, 1.0)
+        miss = model[:, np.round((t - t[0]) / STEP).astype(int)] - measured[None]
         cost = np.sum(miss[..., 0] ** 2 + (self.lever * miss[..., 1]) ** 2, axis=1)
-        best = int(np.argmin(cost))
+        # SIPs and commands both come once a tick, so dead times within one tick of each other often fit
+        # alike: take the middle of the candidates that fit as well as the best
+        fits = np.flatnonzero(cost <= cost.min() * 1.05 + 1e-12)
+        best = int(fits[len(fits) // 2])
         current_i = int(np.argmin(np.abs(self.candidates - self.estimate)))
         if not self.identified or cost[best] < 0.8 * cost[current_i]:
             self.estimate = float(self.candidates[best])

@@ -76,11 +76,11 @@ def _late_robot(dead: float, seconds: float = 30.0, seed: int = 0, sip_phase: in
         log.add(t, *command)
         for j in range(10):
             tau = t + 0.01 * j
-            target = np.array(log.in_force(tau - dead))
+            if j == sip_phase:  # the SIP reports the wheels as they are at tau
+                estimator.add_measurement(tau, velocity[0] + rng.normal(0, 0.003), velocity[1] + rng.normal(0, 0.01))
+            target = np.array(log.in_force(tau - dead + 1e-9))
             velocity = ramp(velocity, target, np.array([acc.trans_accel, acc.rot_accel]),
                             np.array([acc.trans_decel, acc.rot_decel]), 0.01)
-            if j == sip_phase:
-                estimator.add_measurement(tau, velocity[0] + rng.normal(0, 0.003), velocity[1] + rng.normal(0, 0.01))
     return log, estimator
 
 
