@@ -73,7 +73,7 @@ def test_default_config_is_the_two_robot_embedded_experiment() -> None:
 
 def test_four_robot_scenario_matches_the_paper() -> None:
     config = load_run_config(ROOT / "configs" / "four_robot_sim.yaml", CONTROLLERS)
-    assert config.controller == "four_robot_sim" and config.steps == 300
+    assert config.controller == "four_robot_sim" and config.steps == 900
     assert [r.start_pose[:2] for r in config.robots] == [(-3, -3), (3, -1), (0, 0), (-1, 3)]
     assert [r.offset for r in config.robots] == [(-1, -1), (1, -1), (1, 1), (-1, 1)]
     assert [r.pinned for r in config.robots] == [True, False, False, False]

@@ -5,6 +5,8 @@ controller: two_robot_1m        # pretrained actor (see `p3dx-hil train`); its s
 steps: 500                      # ticks to run: 500 at 10 Hz = 50 s, as in the paper's Fig. 3
 rate_hz: 10                     # control rate, Hz; 10 matches the robot's 100 ms SIP cycle
 look_ahead: 0.3                 # m, the controlled point ahead of the axle centre (l of eq. 22)
+dead_time: auto                 # s from a command to the robot acting on it: auto identifies each robot's
+                                # online from its SIPs (0-0.5 s); a number fixes it
 safety_distance: 0.6            # m between centres (a P3-DX is 0.25 m in radius): a pair that would
                                 # come closer than this even if halted now (braking) stops the run
 stale_after: 0.5                # s without a good SIP before a robot's link counts as stale (run stops)
