@@ -16,6 +16,9 @@ Choices where the sources disagree or are silent:
   but does not release the halt; the next other command does, and the last motion command resumes.
   So a dead client's reconnect (SYNC0 = PULSE) meets a stopped robot sending 0x32 SIPs, which ARIA
   recognises as a stale session and CLOSEs (§10); an ARIA that is alive re-sends VEL every 500 ms.
+* Response (`settings.response`): a motion setpoint may take effect only `dead_time_ms` after receipt,
+  at a SIP slot if `on_cycle` (a simulator's update loop); STOP, E_STOP and ENABLE act at once and
+  drop setpoints still pending, so nothing sent before a stop starts the robot again.
 * CLOSE, or the transport losing its client, ends the session: back to NOSYNC, wheels ramp down,
   SET* limits revert to the FLASH values; odometry survives (only SETO or a power cycle resets it).
 """
@@ -106,7 +109,10 @@ class Firmware:
         fault_rng = np.random.default_rng(faults.seed if faults.seed is not None else seeds[1])
         self.faults = FaultInjector(faults, fault_rng)
         self.drive = Drive(self.params, np.random.default_rng(seeds[0]), substep_s=settings.substep_s,
-                           encoder_noise=settings.encoder_noise, slip=settings.slip)
+                           encoder_noise=settings.encoder_noise, slip=settings.slip,
+                           stage_ramp=settings.response.stage_ramp)
+        self.response = settings.response
+        self._pending: deque[tuple[float, CommandPacket]] = deque()  # (due time, motion command)
         self.counters = Counters()
         self.log: deque[tuple[float, CommandPacket]] = deque(maxlen=log_limit)
         self.sip_lateness: deque[float] = deque(maxlen=100_000)  # seconds each SIP left after its slot
@@ -136,6 +142,7 @@ class Firmware:
         self.line_baud = self.settings.serial_baud  # a HOSTBAUD holds for one session only
         self.limits: MotionLimits = self.settings.limits
         self.setpoint = Setpoint()
+        self._pending.clear()
         self.motors_enabled = False
         self.estop = False
         self.sonar_on = False
@@ -267,6 +274,8 @@ class Firmware:
         if n in MOTION:
             if not self.motors_enabled or self.estop:
                 self.counters.ignored_motion += 1
+            elif self.response.lags:
+                self._pending.append((self._due(now), cmd))
             else:
                 self._motion(cmd)
             return
@@ -327,6 +336,13 @@ class Firmware:
             base = sp.heading if sp.heading is not None else self.drive.odometry.theta
             sp.heading = wrap_angle(base + math.radians(arg))
 
+    def _due(self, now: float) -> float:
+        """When a motion command received at `now` takes effect (at the next SIP slot if on_cycle)."""
+        due = now + self.response.dead_time_ms / 1000.0
+        if self.response.on_cycle:
+            due = self._sip_base + math.ceil((due - self._sip_base) / self.cycle_s - 1e-9) * self.cycle_s
+        return due
+
     def _open(self, cmd: CommandPacket) -> None:
         if self.state is State.READY:
             self.state = State.OPEN
@@ -336,7 +352,7 @@ class Firmware:
     def _enable(self, cmd: CommandPacket) -> None:
         self.motors_enabled = cmd.int_arg() != 0
         if not self.motors_enabled:
-            self.setpoint = Setpoint()
+            self._stop(cmd)
 
     def _set_limit(self, cmd: CommandPacket) -> None:
         arg, tops, lim = cmd.int_arg(), self.settings.tops, self.limits
@@ -354,9 +370,10 @@ class Firmware:
 
     def _stop(self, cmd: CommandPacket) -> None:
         self.setpoint = Setpoint()
+        self._pending.clear()
 
     def _estop(self, cmd: CommandPacket) -> None:
-        self.setpoint = Setpoint()
+        self._stop(cmd)
         self.estop = self.drive.moving
 
     def _seto(self, cmd: CommandPacket) -> None:
@@ -405,9 +422,11 @@ class Firmware:
     # --- time -------------------------------------------------------------------------------
 
     def next_deadline(self) -> float:
-        """The next clock time at which `tick` has something to do (a SIP, delayed bytes, a fault)."""
+        """The next clock time at which `tick` has something to do (a SIP, a setpoint due, delayed bytes,
+        a fault)."""
         with self._lock:
-            return min(self._next_sip, self._tx.next_due, self._rx.next_due,
+            due = self._pending[0][0] if self._pending else math.inf
+            return min(self._next_sip, due, self._tx.next_due, self._rx.next_due,
                        self.t0 + self.faults.next_event(self._t - self.t0))
 
     def tick(self, now: float) -> None:
@@ -431,6 +450,14 @@ class Firmware:
                 self._write(data)
 
     def _advance(self, t: float) -> None:
+        """Integrate the drive to t, applying pending setpoints at their due times on the way."""
+        while self._pending and self._pending[0][0] <= t:
+            due, cmd = self._pending.popleft()
+            self._advance_to(due)
+            self._motion(cmd)
+        self._advance_to(t)
+
+    def _advance_to(self, t: float) -> None:
         """Integrate the drive to t, tripping the watchdog at its exact time on the way."""
         if t <= self._t:
             return
@@ -451,7 +478,8 @@ class Firmware:
             self.drive.advance(dt, Setpoint(), self.settings.tops)
             self.estop = self.drive.moving
         else:
-            self.drive.advance(dt, Setpoint() if self._halted else self.setpoint, self.limits)
+            self.drive.advance(dt, Setpoint() if self._halted else self.setpoint,
+                               self.response.drive_limits(self.limits))
 
     def _fault_events(self, now: float) -> None:
         rel = now - self.t0

@@ -79,12 +79,34 @@ def _ramp(current: float, target: float, accel: float, decel: float, dt: float) 
     return current + math.copysign(step, target - current)
 
 
+STAGE_SNAP = (10.0, 0.05)  # mm/s, rad/s: Stage's accel_thresh and rot_accel_thresh
+
+
+def _stage_ramp(current: float, target: float, accel: float, decel: float, dt: float, snap: float) -> float:
+    """Stage's velocity law (MobileSim, AMRISim: model_position.c `accelerate`), per step `dt`.
+
+    A change within `snap` of the current speed's magnitude applies at once, and so does any change from
+    forward to backward (Stage's slow-down-backwards branch takes it and caps it at the target); a
+    change from backward to forward ramps at the deceleration all the way. The recorded rotations show
+    all three: +15 -> -8 deg/s in one cycle, -16 -> +14 too (|14| is within 2.9 of |16|), -8 -> +16 at
+    10 deg/s per cycle.
+    """
+    if abs(abs(current) - abs(target)) <= snap or current > 0.0 > target:
+        return target
+    speeding_up = (current >= 0.0 and target > current) or (current <= 0.0 and target < current)
+    step = (accel if speeding_up else decel) * dt
+    if abs(target - current) <= step:
+        return target
+    return current + math.copysign(step, target - current)
+
+
 class Drive:
     """Differential drive of one robot: actual (v, w), the true pose, the odometry, encoder travel."""
 
     def __init__(self, params: RobotParams, rng: np.random.Generator, *, substep_s: float = 0.01,
-                 encoder_noise: float = 0.0, slip: float = 0.0) -> None:
+                 encoder_noise: float = 0.0, slip: float = 0.0, stage_ramp: bool = False) -> None:
         self.params = params
+        self.stage_ramp = stage_ramp
         self.rng = rng
         self.substep_s = substep_s
         self.encoder_noise = encoder_noise
@@ -133,8 +155,13 @@ class Drive:
             cruising = (vt, wt) == (self.v, self.w) and sp.heading is None and sp.distance is None
             h = dt if cruising and not (self.encoder_noise or self.slip) else min(self.substep_s, dt)
             dt -= h
-            self.v = _ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h)
-            self.w = _ramp(self.w, wt, math.radians(lim.rot_accel), math.radians(lim.rot_decel), h)
+            ra, rd = math.radians(lim.rot_accel), math.radians(lim.rot_decel)
+            if self.stage_ramp:
+                self.v = _stage_ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h, STAGE_SNAP[0])
+                self.w = _stage_ramp(self.w, wt, ra, rd, h, STAGE_SNAP[1])
+            else:
+                self.v = _ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h)
+                self.w = _ramp(self.w, wt, ra, rd, h)
             travelled = self._move(h)
             if sp.distance is not None:
                 sp.distance -= travelled

@@ -12,6 +12,7 @@ from enum import Enum
 from drivers.params import RobotParams, params_for
 from drivers.sip import Identity, RobotConfig
 from mock_robot.kinematics import MotionLimits
+from mock_robot.response import RESPONSE_PROFILES, Response
 
 
 class SipTypePolicy(str, Enum):
@@ -60,6 +61,7 @@ class RobotSettings:
     encoder_noise: float = 0.0  # relative std of each wheel's measured travel per substep
     slip: float = 0.0  # relative std of each wheel's ground travel against its rotation per substep
     seed: int = 0
+    response: Response = RESPONSE_PROFILES["ideal"]  # dead time and drive (mock_robot.response)
 
     @property
     def params(self) -> RobotParams:
