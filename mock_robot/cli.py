@@ -13,6 +13,7 @@ import argparse
 import signal
 import sys
 import threading
+from dataclasses import replace
 from typing import Sequence
 
 from drivers.errors import P3dxError
@@ -20,6 +21,7 @@ from drivers.sip import BAUD_CODES
 from mock_robot.faults import Faults
 from mock_robot.firmware import Firmware
 from mock_robot.pty import PtyRobot
+from mock_robot.response import RESPONSE_PROFILES
 from mock_robot.settings import RobotSettings, SipTypePolicy
 from mock_robot.tcp import Fleet
 
@@ -55,6 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sonar", type=int, metavar="MM", default=None, help="every sonar disc reads MM")
     p.add_argument("--encoder-noise", type=float, default=0.0, help="relative std of wheel encoder travel")
     p.add_argument("--slip", type=float, default=0.0, help="relative std of wheel slip")
+    p.add_argument("--response", choices=sorted(RESPONSE_PROFILES), default="ideal",
+                   help="how the drive answers: ideal (at once) or amrisim (fitted to AMRISim: ~0.2 s, Stage's ramps)")
+    p.add_argument("--dead-time", type=float, default=None, metavar="MS",
+                   help="override the profile's dead time of a motion command, in ms")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--drop-rate", type=float, default=0.0, help="robot->host byte loss probability")
     p.add_argument("--corrupt-rate", type=float, default=0.0, help="robot->host byte corruption probability")
@@ -73,6 +79,12 @@ def robots_from(args: argparse.Namespace) -> list[Firmware]:
     base = RobotSettings(name=args.name, subclass=args.subclass, sip_type=SipTypePolicy(args.sip_type),
                          sonar_range_mm=args.sonar, encoder_noise=args.encoder_noise, slip=args.slip,
                          seed=args.seed, serial_baud=args.baud)
+    response = RESPONSE_PROFILES[args.response]
+    if args.dead_time is not None:
+        if args.dead_time < 0:
+            raise P3dxError(f"--dead-time must be >= 0 ms, got {args.dead_time:g}")
+        response = response.with_dead_time(args.dead_time)
+    base = replace(base, response=response)
     base.params  # refuses an unknown subclass before anything listens
     faults = Faults(drop_rate=args.drop_rate, corrupt_rate=args.corrupt_rate, latency_s=args.latency,
                     sip_stall=args.stall, disconnect_at=args.disconnect_at, disconnect_for=args.disconnect_for,

@@ -9,6 +9,8 @@ import subprocess
 import sys
 
 from drivers.sip import encode_command
+from mock_robot.cli import build_parser, robots_from
+from mock_robot.response import RESPONSE_PROFILES
 
 
 def start(*args: str) -> subprocess.Popen:
@@ -61,3 +63,13 @@ def test_pty_robots_print_device_paths():
     finally:
         proc.kill()
         proc.wait()
+
+
+def test_response_profile_and_dead_time_flags():
+    parse = build_parser().parse_args
+    assert robots_from(parse([]))[0].settings.response == RESPONSE_PROFILES["ideal"]
+    (fw,) = robots_from(parse(["--response", "amrisim", "--dead-time", "250"]))
+    assert fw.settings.response == RESPONSE_PROFILES["amrisim"].with_dead_time(250)
+    proc = start("--response", "amrisim", "--dead-time", "-5")
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 2 and "--dead-time" in err and len(err.strip().splitlines()) == 1
