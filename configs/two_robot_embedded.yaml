@@ -31,6 +31,9 @@ emulator:                       # imperfections of embedded robots (ignored for 
   encoder_noise_std: 0.02       # relative std dev per wheel encoder increment (the emulator's default noise)
   slip: 0.0                     # fraction of wheel travel lost, in [0, 1)
   seed: 1                       # random seed of the noise, for a reproducible run
+  response: amrisim             # how the drive answers: amrisim (~0.2 s lag and the ramps of the vendor's simulator)
+                                # or ideal (at once, optimistic)
+  # dead_time_ms: 100           # override the profile's command dead time, ms in [0, 1000] (lag sweeps)
 record:                         # the run folder
   out_dir: runs                 # runs/<YYYYmmdd-HHMMSS>/ is created under this folder
   mcap: true                    # also write run.mcap (open it in Foxglove)

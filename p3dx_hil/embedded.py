@@ -17,6 +17,7 @@ from typing import Any, Sequence
 from drivers.clock import Clock
 from mock_robot import inprocess
 from mock_robot.firmware import Firmware
+from mock_robot.response import RESPONSE_PROFILES
 from mock_robot.settings import RobotSettings
 from mock_robot.tcp import TcpRobotServer
 from p3dx_hil.runconfig import RobotConfig, RunConfig
@@ -76,6 +77,9 @@ def start_embedded(
     fleet = EmbeddedFleet()
     run_id = next(_run_ids)
     emu = config.emulator
+    response = RESPONSE_PROFILES[emu.response]
+    if emu.dead_time_ms is not None:
+        response = response.with_dead_time(emu.dead_time_ms)
     try:
         for i, rc in enumerate(config.robots):
             if not rc.embedded or (only is not None and rc.name not in only):
@@ -87,6 +91,7 @@ def start_embedded(
                 encoder_noise=emu.encoder_noise_std,
                 slip=emu.slip,
                 seed=emu.seed * 1000 + i,
+                response=response,
             )
             kwargs = {"faults": faults[rc.name]} if faults and rc.name in faults else {}
             firmware = Firmware(settings, clock, **kwargs)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from drivers.sip import BAUD_CODES
+from mock_robot.response import RESPONSE_PROFILES
 from p3dx_hil.configfile import ConfigError, Section, choices_text, load_yaml
 
 SPEED_LIMIT = 0.4  # m/s and rad/s: the hard ceiling of the paper's clamp; no config may raise it
@@ -74,6 +75,10 @@ class EmulatorConfig:
     encoder_noise_std: float = 0.0  # relative std dev of each wheel's encoder increment
     slip: float = 0.0  # fraction of commanded wheel travel lost, in [0, 1)
     seed: int = 0
+    # how the drive answers a command (mock_robot.response): amrisim, a ~0.2 s lag as the vendor's
+    # simulator has, unless a run asks for the zero-lag ideal; a controller tuned on ideal lies
+    response: str = "amrisim"
+    dead_time_ms: int | None = None  # override of the profile's dead time (lag sweeps)
 
 
 @dataclass(frozen=True)
@@ -124,6 +129,8 @@ class RunConfig:
         for robot in data["robots"]:
             if robot["subtype"] is None:
                 del robot["subtype"]
+        if data["emulator"]["dead_time_ms"] is None:
+            del data["emulator"]["dead_time_ms"]
         return data
 
 
@@ -221,6 +228,8 @@ def _emulator(s: Section) -> EmulatorConfig:
         encoder_noise_std=s.number("encoder_noise_std", d.encoder_noise_std, lo=0.0),
         slip=slip,
         seed=s.integer("seed", d.seed, lo=0),
+        response=s.string("response", d.response, choices=sorted(RESPONSE_PROFILES)),
+        dead_time_ms=s.integer("dead_time_ms", lo=0, hi=1000) if s.has("dead_time_ms") else None,
     )
     s.done()
     return config

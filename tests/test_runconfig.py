@@ -7,7 +7,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from drivers.clock import SimClock
+from mock_robot.response import RESPONSE_PROFILES
 from p3dx_hil.configfile import ConfigError
+from p3dx_hil.embedded import start_embedded
 from p3dx_hil.runconfig import (
     PACKAGED_DEFAULT,
     RunConfig,
@@ -85,6 +88,24 @@ def test_defaults_fill_what_is_left_out() -> None:
     assert config.robots[0].baud == 9600 and not config.robots[0].hostbaud and config.robots[0].subtype is None
     assert config.record.out_dir == Path("runs") and config.record.mcap
     assert config.dt == pytest.approx(0.1)
+    assert (config.emulator.response, config.emulator.dead_time_ms) == ("amrisim", None)  # the honest lag
+
+
+def test_shipped_emulated_runs_answer_like_amrisim() -> None:
+    for name in ("two_robot_embedded.yaml", "four_robot_sim.yaml"):
+        assert load_run_config(ROOT / "configs" / name, CONTROLLERS).emulator.response == "amrisim"
+    assert default_config(CONTROLLERS).emulator.response == "amrisim"
+
+
+def test_emulator_response_and_dead_time_reach_the_embedded_robots() -> None:
+    data = minimal()
+    data["emulator"] = {"response": "ideal", "dead_time_ms": 250}
+    config = parse_run_config(data, "m.yaml", CONTROLLERS)
+    with start_embedded(config, SimClock()) as fleet:
+        responses = {r.firmware.settings.response for r in fleet.robots.values()}
+    assert responses == {RESPONSE_PROFILES["ideal"].with_dead_time(250)}
+    dumped = yaml.safe_load(yaml.safe_dump(config.to_dict()))
+    assert parse_run_config(dumped, "m.yaml", CONTROLLERS) == config
 
 
 def test_effective_config_loads_back_equal() -> None:
@@ -163,6 +184,10 @@ def test_speed_limits_above_the_ceiling_are_refused(tmp_path: Path, key: str, va
                                       "four_robot_sim, or the path of a trained .npz"),
         ("filter", [1], "FILE: filter: found [1], allowed a mapping"),
         ("emulator", {"slip": 1.0}, "FILE: emulator.slip: found 1.0, allowed a number in [0, 1)"),
+        ("emulator", {"response": "mobilesim"}, "FILE: emulator.response: found 'mobilesim', allowed one of "
+                                                "amrisim, ideal"),
+        ("emulator", {"dead_time_ms": 0.2}, "FILE: emulator.dead_time_ms: found 0.2, allowed an integer in [0, 1000]"),
+        ("emulator", {"dead_time_ms": None}, "FILE: emulator.dead_time_ms: found None, allowed an integer in [0, 1000]"),
         ("record", {"mcap": "yes"}, "FILE: record.mcap: found 'yes', allowed true or false"),
     ],
 )
