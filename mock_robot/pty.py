@@ -8,24 +8,34 @@ serial port.
 The line has a baud rate, as a cable has: the rate the host set on the pty (its termios speed) must
 match the firmware's `line_baud` (FLASH `serial_baud`, or what HOSTBAUD switched it to for the
 session), or every byte either way arrives as noise, the way a UART mis-samples a wrong-rate frame.
-A pty cannot tell at which rate a byte was written, only the rate the host has when it is read; the
-read loop looks the moment bytes arrive, so a host that waits a moment after writing before it
-changes its rate (as ARIA and this driver do after HOSTBAUD) is judged at the rate it wrote at.
+
+And the line takes time (`paced`, the default): a byte is 10 bits (8N1), so bytes cross no faster
+than baud/10 a second, one after another. A SIP of 89 bytes (16 sonar readings) takes 93 ms at 9600
+baud and 23 ms at 38400: at 9600 a sonar SIP stream keeps the line 93 % busy. The robot's bytes are
+sent at its rate when it writes them and heard as noise if the host's rate differs when they arrive;
+the host's bytes are taken at the host's rate when the read loop sees them (so a host that waits a
+moment after writing before it changes its rate, as ARIA and this driver do after HOSTBAUD, is
+judged at the rate it wrote at) and reach the firmware after their wire time. On a `SimClock` the
+wire runs in simulated time (a clock listener delivers what is due); on the wall clock a thread
+delivers it, in slices of at least `SLICE_S` as a USB-serial adapter's latency timer does.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import select
 import termios
 import threading
 import tty
-
+from collections import deque
 from drivers.sip import BAUD_CODES
 from mock_robot.firmware import Firmware
 
 # termios speed constants of the P3-DX's host rates
 _SPEEDS = {getattr(termios, f"B{baud}"): baud for baud in BAUD_CODES}
+BITS_PER_BYTE = 10  # start bit, 8 data bits, stop bit
+SLICE_S = 0.005  # the wall-clock wire delivers at most every 5 ms (FTDI latency timers: 1-16 ms)
 
 
 def _noise(data: bytes) -> bytes:
@@ -33,16 +43,66 @@ def _noise(data: bytes) -> bytes:
     return bytes(b & 0x0F for b in data)
 
 
-class PtyRobot:
-    """Serves one `Firmware` on a fresh pty."""
+def byte_time(baud: int) -> float:
+    """Seconds one byte occupies the line."""
+    return BITS_PER_BYTE / baud
 
-    def __init__(self, firmware: Firmware) -> None:
+
+class Wire:
+    """One direction of a serial line: chunks queue up and cross byte by byte at their rate."""
+
+    def __init__(self) -> None:
+        self._chunks: deque[list] = deque()  # [start s, byte time s, rate, data, bytes delivered]
+        self.free_at = -math.inf  # when the last byte queued will have crossed
+
+    def put(self, now: float, data: bytes, baud: int) -> None:
+        start, bt = max(now, self.free_at), byte_time(baud)
+        self._chunks.append([start, bt, baud, data, 0])
+        self.free_at = start + len(data) * bt
+
+    @property
+    def next_due(self) -> float:
+        """When the next byte will have crossed (inf: nothing on the line)."""
+        if not self._chunks:
+            return math.inf
+        start, bt, _, _, done = self._chunks[0]
+        return start + (done + 1) * bt
+
+    def take(self, now: float) -> list[tuple[int, bytes]]:
+        """(rate, bytes) that have crossed by `now`, in order."""
+        out: list[tuple[int, bytes]] = []
+        while self._chunks:
+            chunk = self._chunks[0]
+            start, bt, baud, data, done = chunk
+            crossed = min(len(data), int((now - start) / bt + 1e-9))
+            if crossed > done:
+                out.append((baud, data[done:crossed]))
+                chunk[4] = crossed
+            if crossed < len(data):
+                break
+            self._chunks.popleft()
+        return out
+
+    def clear(self) -> None:
+        self._chunks.clear()
+        self.free_at = -math.inf
+
+
+class PtyRobot:
+    """Serves one `Firmware` on a fresh pty. `paced=False`: bytes cross at once (rates still must match)."""
+
+    def __init__(self, firmware: Firmware, *, paced: bool = True, log_limit: int = 10_000) -> None:
         self.firmware = firmware
+        self.paced = paced
         self._master = self._slave = -1
         self.path = ""
         self._running = False
-        self._thread: threading.Thread | None = None
+        self._threads: list[threading.Thread] = []
         self.bytes_lost = 0
+        self._cond = threading.Condition()
+        self._tx, self._rx = Wire(), Wire()
+        self.delivered: deque[tuple[float, bytes]] = deque(maxlen=log_limit)  # (clock time, bytes) to the host
+        self._simulated = bool(getattr(firmware.clock, "simulated", False))
 
     def start(self) -> "PtyRobot":
         self._master, self._slave = os.openpty()
@@ -51,16 +111,25 @@ class PtyRobot:
         self.path = os.ttyname(self._slave)
         self._running = True
         self.firmware.attach(self._write)
-        self._thread = threading.Thread(target=self._read_loop, daemon=True,
-                                        name=f"p3dx-mock-{self.firmware.settings.name}-pty")
-        self._thread.start()
+        name = f"p3dx-mock-{self.firmware.settings.name}-pty"
+        self._threads = [threading.Thread(target=self._read_loop, daemon=True, name=name)]
+        if self.paced and not self._simulated:
+            self._threads.append(threading.Thread(target=self._pace_loop, daemon=True, name=name + "-wire"))
+        for thread in self._threads:
+            thread.start()
         self.firmware.start()
+        if self.paced and self._simulated:
+            self.firmware.clock.add_listener(self._deliver)  # type: ignore[attr-defined]  # after the firmware's
         return self
 
     def stop(self) -> None:
-        self._running = False
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        with self._cond:
+            self._running = False
+            self._cond.notify_all()
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+        if self.paced and self._simulated:
+            self.firmware.clock.remove_listener(self._deliver)  # type: ignore[attr-defined]
         self.firmware.stop()
         self.firmware.detach()
         for fd in (self._master, self._slave):
@@ -81,27 +150,79 @@ class PtyRobot:
         except termios.error:
             return None
 
-    def _in_tune(self) -> bool:
-        return self.host_baud() == self.firmware.line_baud
+    # --- robot -> host ----------------------------------------------------------------------
 
     def _write(self, data: bytes) -> None:
-        if not self._in_tune():
+        if not self.paced:
+            self._to_host(self.firmware.line_baud, data)
+            return
+        with self._cond:
+            self._tx.put(self.firmware.clock.now(), data, self.firmware.line_baud)
+            self._cond.notify()
+
+    def _to_host(self, baud: int, data: bytes) -> None:
+        if self.host_baud() != baud:
             data = _noise(data)
         try:
             written = os.write(self._master, data)
         except (BlockingIOError, OSError):
             written = 0
         self.bytes_lost += len(data) - written
+        if written:
+            self.delivered.append((self.firmware.clock.now(), data[:written]))
+
+    # --- host -> robot ----------------------------------------------------------------------
 
     def _read_loop(self) -> None:
         while self._running:
             ready, _, _ = select.select([self._master], [], [], 0.1)
             if not ready:
                 continue
-            in_tune = self._in_tune()  # at once: the host may change its rate right after writing
+            baud = self.host_baud()  # at once: the host may change its rate right after writing
             try:
                 data = os.read(self._master, 4096)
             except (BlockingIOError, OSError):
                 continue
-            if data:
-                self.firmware.receive(data if in_tune else _noise(data))
+            if not data:
+                continue
+            if self.paced:
+                with self._cond:
+                    self._rx.put(self.firmware.clock.now(), data, baud or self.firmware.line_baud)
+                    self._cond.notify()
+            else:
+                self._to_firmware(baud, data)
+
+    def _to_firmware(self, baud: int | None, data: bytes) -> None:
+        self.firmware.receive(data if baud == self.firmware.line_baud else _noise(data))
+
+    # --- the wire ---------------------------------------------------------------------------
+
+    def _deliver(self, now: float) -> None:
+        """Hand over what has crossed by `now` (never under our lock while in the firmware's)."""
+        with self._cond:
+            tx, rx = self._tx.take(now), self._rx.take(now)
+        for baud, data in rx:
+            self._to_firmware(baud, data)
+        for baud, data in tx:
+            self._to_host(baud, data)
+
+    def _pace_loop(self) -> None:
+        clock = self.firmware.clock
+        last = -math.inf
+        while True:
+            with self._cond:
+                while self._running:
+                    due = max(min(self._tx.next_due, self._rx.next_due), last + SLICE_S)
+                    wait = due - clock.now()
+                    if wait <= 0:
+                        break
+                    self._cond.wait(None if math.isinf(wait) else wait)
+                if not self._running:
+                    return
+            last = clock.now()
+            self._deliver(last)
+
+    def line_free_at(self) -> tuple[float, float]:
+        """When each direction's last byte queued will have crossed (robot->host, host->robot)."""
+        with self._cond:
+            return self._tx.free_at, self._rx.free_at

@@ -1,5 +1,6 @@
 """Serial rates over a real pty: the emulator's line talks one rate, a host at another hears noise;
-`baud="auto"` finds the rate, HOSTBAUD moves both ends for one session, a stale session is closed."""
+`baud="auto"` finds the rate, HOSTBAUD moves both ends for one session, a stale session is closed;
+bytes take their wire time (10 bits each) both ways."""
 
 from __future__ import annotations
 
@@ -8,12 +9,14 @@ import time
 import pytest
 import serial
 
+from drivers.clock import SimClock
 from drivers.robot import P3dx
-from drivers.sip import Command, PacketReader, encode_command
+from drivers.sip import Command, PacketReader, PacketType, encode_command
 from mock_robot import Firmware, RobotSettings
 from mock_robot.cli import robots_from, build_parser
 from mock_robot.firmware import State
 from mock_robot.pty import PtyRobot
+from mock_robot.testing import ARIA_OPEN, ARIA_SYNC
 from p3dx_hil.cli import main
 
 
@@ -100,3 +103,49 @@ def test_a_run_config_may_leave_the_rate_to_auto():
     robot = {"name": "a", "port": "/dev/ttyUSB0", "baud": "auto", "start_pose": [0, 0, 0], "offset": [0, 0],
              "pinned": True}
     assert parse_run_config({"controller": "two_robot_1m", "robots": [robot]}, "m.yaml").robots[0].baud == "auto"
+
+
+def sip_arrivals(robot: PtyRobot) -> list[float]:
+    """Clock times at which each SIP's last byte reached the host, from the pty's delivery log."""
+    reader, times = PacketReader(), []
+    for t, chunk in robot.delivered:
+        times += [t for p in reader.feed(chunk) if p.id in (PacketType.SIP_STOPPED, PacketType.SIP_MOVING)]
+    return times
+
+
+@pytest.mark.parametrize("baud", [9600, 38400])
+def test_a_sip_takes_its_wire_time_on_the_line(baud):
+    """16 sonar readings make an 89-byte SIP: 93 ms on the line at 9600 baud, 23 ms at 38400 (SimClock)."""
+    clock = SimClock()
+    firmware = Firmware(RobotSettings(sonar_range_mm=2000, serial_baud=baud), clock)
+    with PtyRobot(firmware) as robot, serial.Serial(robot.path, baud, timeout=0) as port:
+        for _, data in ARIA_SYNC + ARIA_OPEN:
+            firmware.receive(data)  # the session, OPEN at t = 0: SIP slots at k * 0.1 s
+        reader, heard_sips = PacketReader(), 0
+        for step in range(1, 4001):  # 4 s in 1 ms steps: at 9600 the 185 ms of replies take 2.5 s to drain
+            clock.advance(0.001)
+            if step % 100 == 0:
+                heard_sips += sum(p.id == PacketType.SIP_STOPPED for p in reader.feed(port.read(port.in_waiting)))
+        arrivals = sip_arrivals(robot)
+        wait_until(lambda: heard_sips + sum(p.id == PacketType.SIP_STOPPED
+                                            for p in reader.feed(port.read(port.in_waiting))) >= len(arrivals))
+    assert robot.bytes_lost == 0 and len(arrivals) >= 39
+    sent = [0.1 * (n + 1) + late for n, late in enumerate(firmware.sip_lateness)]  # slot n + 1, at its tick
+    wire = [t - s for t, s in zip(arrivals, sent)]
+    assert wire[-1] == pytest.approx(89 * 10 / baud, abs=0.0011)  # the line's wire time, to the 1 ms step
+    if baud == 9600:  # the first SIP queued behind the handshake replies and the 138-byte CONFIG
+        assert wire[0] == pytest.approx((6 + 6 + 28 + 138 + 89) * 10 / 9600 - sent[0], abs=0.0011)
+
+
+def test_host_bytes_reach_the_firmware_after_their_wire_time():
+    clock = SimClock()
+    firmware = Firmware(RobotSettings(), clock)
+    with PtyRobot(firmware) as robot, serial.Serial(robot.path, 9600, timeout=0) as port:
+        port.write(encode_command(0))  # SYNC0: 6 bytes, 6.25 ms at 9600
+        wait_until(lambda: robot.line_free_at()[1] > 0)  # the read loop has put them on the wire at t = 0
+        assert robot.line_free_at()[1] == pytest.approx(6 * 10 / 9600)
+        clock.advance(0.006)
+        assert firmware.state is State.NOSYNC
+        clock.advance(0.0005)
+        assert firmware.state is State.SYNC0  # echoed, the echo itself now on the line back
+        assert robot.line_free_at()[0] == pytest.approx(0.0065 + 6 * 10 / 9600)

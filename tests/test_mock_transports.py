@@ -199,7 +199,8 @@ def drain_then_switch(port: serial.Serial):
 def test_aria_sequence_over_a_pty_then_a_stale_session():
     clock = SimClock()
     fw = Firmware(RobotSettings(), clock)
-    with PtyRobot(fw) as robot:
+    # unpaced: this host does not move the simulated time its bytes would take on the line
+    with PtyRobot(fw, paced=False) as robot:
         host, port = pty_host(robot.path)
         aria_session(host, clock, serial_link=True, switch_baud=drain_then_switch(port))
         time.sleep(0.2)
