@@ -22,14 +22,16 @@ robots:                         # one entry per robot; the first is robot 0 of t
   - name: r0                    # unique; names CSV columns and MCAP topics (/r0/pose)
     port: /dev/ttyUSB0          # or /dev/serial/by-id/usb-FTDI_..._XXXX-if00-port0 (stable across re-plugs)
     baud: 9600                  # the P3-DX firmware default; one of 9600, 19200, 38400, 57600, 115200, or auto (try each)
-    hostbaud: false             # true: ask the robot to switch to 38400 after connecting (if it allows)
+    hostbaud: true              # switch to 38400 after connecting, as ARIA does (a 9600 line is 93 % busy with sonar SIPs)
+    sonar: false                # the run reads no sonar: off, a SIP is 41 bytes instead of 89
     start_pose: [0.0, 0.0, 0.0] # where you placed it: x m, y m, heading rad in the world frame
     offset: [0.0, 0.0]          # where it sits in the formation (delta_i), m
     pinned: true                # b_i = 1: this robot is given the reference trajectory
   - name: r1                    # the follower
     port: /dev/ttyUSB1          # its own adapter; never the same port as r0
     baud: 9600                  # the P3-DX firmware default
-    hostbaud: false             # stay at 9600
+    hostbaud: true              # 38400 for the session; the robot is back at 9600 after it
+    sonar: false                # off
     start_pose: [-1.0, -1.5, 0.0] # place it 1 m behind and 1.5 m to the right of r0, facing the same way
     offset: [0.0, -1.0]         # 1 m to the right of the reference: a 1 m separation
     pinned: false               # learns the reference only through r0

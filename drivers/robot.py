@@ -138,7 +138,8 @@ class P3dx:
         v_max: float = V_LIMIT,
         w_max: float = W_LIMIT,
         stale_after: float = 0.5,
-        hostbaud: bool = False,
+        hostbaud: bool = True,
+        sonar: bool = False,
         threaded: bool = True,
         start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
         subclass: str | None = None,
@@ -152,7 +153,10 @@ class P3dx:
         instead of the last command, so a dead control thread cannot leave the robot driving.
         `baud="auto"` tries every P3-DX rate on a serial link before the handshake (`self.baud` then
         says which answered). `reconnect_for`: after a link fault (adapter unplugged, socket closed)
-        the reader thread calls `reconnect(reconnect_for)` itself; None leaves the fault standing."""
+        the reader thread calls `reconnect(reconnect_for)` itself; None leaves the fault standing.
+        `hostbaud` (serial links only, as ARIA's SwitchToBaudRate 38400): 9600 baud carries a SIP with
+        16 sonar readings (89 bytes) in 93 of every 100 ms. `sonar=False` sends SONAR 0 after
+        connecting: nothing here reads the sonar, and a SIP without it is 41 bytes."""
         for name, value, limit in (("v_max", v_max, V_LIMIT), ("w_max", w_max, W_LIMIT)):
             if not (0.0 < value <= limit):
                 raise InputError(f"{name} = {value} is outside (0, {limit}]")
@@ -161,9 +165,11 @@ class P3dx:
             raise InputError(f"baud {baud} is not a P3-DX host rate; allowed: {sorted(BAUD_CODES)} or {AUTO_BAUD!r}")
         self.url = url
         self.baud: int = DISLODGE_BAUDS[0] if self.auto_baud else int(baud)
+        self._first_baud = self.baud  # every session starts here: a HOSTBAUD holds for one session only
         self.v_max, self.w_max = float(v_max), float(w_max)
         self.stale_after = float(stale_after)
         self.hostbaud = hostbaud
+        self.sonar = sonar
         self.threaded = threaded
         self.start_pose = start_pose
         self.expected_subclass = subclass
@@ -199,7 +205,8 @@ class P3dx:
     # --- life cycle ----------------------------------------------------------------------------
 
     def connect(self) -> Identity:
-        """ARIA's sequence: SYNC0/1/2 (a stale session is CLOSEd), OPEN, CONFIG, [HOSTBAUD], ENABLE 1.
+        """ARIA's sequence: SYNC0/1/2 (a stale session is CLOSEd), OPEN, CONFIG, [HOSTBAUD], [SONAR 0],
+        ENABLE 1.
 
         No SETO: like ARIA, odometry is anchored at the first SIP (which the tracker maps to
         `start_pose`), and a SETO racing SIPs already in flight would read as a jump.
@@ -275,6 +282,7 @@ class P3dx:
 
         With `expect`, a robot of another name or subclass is refused right after SYNC2, before OPEN."""
         timeout = 0.0 if not self.threaded else 0.05
+        self.baud = self._first_baud
         link = self._opener(self.url, baud=self.baud, timeout=timeout, low_latency=self.low_latency)
         self._link = link
         _open_robots.add(self)
@@ -294,6 +302,8 @@ class P3dx:
             self.config = self._await_config()
             if self.hostbaud and self.config is not None:
                 self._switch_baud(self.config)
+            if not self.sonar:
+                self._write(encode_command(Command.SONAR, 0))
             with self._lock:  # halt() takes the same lock: a robot closed meanwhile is never enabled
                 if self._closed:
                     raise LinkFault(f"{self.url}: closed while connecting")

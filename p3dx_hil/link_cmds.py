@@ -37,7 +37,8 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
         parser.add_argument("--baud", type=_baud, default=AUTO_BAUD if name == "probe" else 9600,
                             metavar="{auto," + ",".join(map(str, sorted(BAUD_CODES))) + "}",
                             help="host baud rate; auto tries each (default: auto for probe, 9600 for drive)")
-        parser.add_argument("--hostbaud", action="store_true", help="switch a serial link to 38400 after CONFIG")
+        parser.add_argument("--hostbaud", action=argparse.BooleanOptionalAction, default=True,
+                            help="switch a serial link to 38400 after CONFIG (default: on, as ARIA does)")
     if name == "drive":
         parser.add_argument("--v", type=float, required=True, help=f"m/s, clamped to +-{V_LIMIT}")
         parser.add_argument("--omega", type=float, default=0.0, help=f"rad/s, clamped to +-{W_LIMIT}")

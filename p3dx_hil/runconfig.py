@@ -57,7 +57,8 @@ class RobotConfig:
     name: str
     port: str
     baud: int | str = 9600  # or "auto": try every P3-DX rate before the handshake
-    hostbaud: bool = False  # switch the link to 38400 baud after connecting
+    hostbaud: bool = True  # switch a serial link to 38400 baud after connecting (as ARIA does)
+    sonar: bool = False  # keep the sonar on (the run does not read it; off, a SIP is half as long)
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x m, y m, theta rad in the world
     offset: tuple[float, float] = (0.0, 0.0)  # delta_i in the formation, m
     pinned: bool = False  # b_i = 1: this robot is given the reference
@@ -309,6 +310,7 @@ def _robot(s: Section) -> RobotConfig:
         port=port,
         baud=_choice(s, "baud", d.baud, ("auto",) + BAUDS),
         hostbaud=s.boolean("hostbaud", d.hostbaud),
+        sonar=s.boolean("sonar", d.sonar),
         start_pose=_triple(s.vector("start_pose", 3)),
         offset=_pair(s.vector("offset", 2)),
         pinned=s.boolean("pinned", d.pinned),

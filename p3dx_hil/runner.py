@@ -425,7 +425,7 @@ def connect_robots(
                 continue
             driver = P3dx(
                 urls.get(rc.name, rc.port), baud=rc.baud, clock=clock, v_max=config.limits.v_max,
-                w_max=config.limits.w_max, stale_after=config.stale_after, hostbaud=rc.hostbaud,
+                w_max=config.limits.w_max, stale_after=config.stale_after, hostbaud=rc.hostbaud, sonar=rc.sonar,
                 threaded=not clock.simulated, start_pose=rc.start_pose, subclass=rc.subtype,
             )
             drivers.append(driver)

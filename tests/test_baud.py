@@ -11,7 +11,7 @@ import serial
 
 from drivers.clock import SimClock
 from drivers.robot import P3dx
-from drivers.sip import Command, PacketReader, PacketType, encode_command
+from drivers.sip import Command, PacketReader, PacketType, decode_sip, encode_command, encode_sip
 from mock_robot import Firmware, RobotSettings
 from mock_robot.cli import robots_from, build_parser
 from mock_robot.firmware import State
@@ -75,7 +75,7 @@ def test_auto_closes_a_stale_session_left_at_another_rate_then_syncs_at_the_flas
         crashed.connect()
         assert crashed.baud == 38400
         crashed._close_port()  # the host dies: no CLOSE, the robot streams on at 38400
-        with P3dx(server.path, baud="auto") as robot:
+        with P3dx(server.path, baud="auto", hostbaud=False) as robot:
             assert robot.baud == 9600 and robot.identity.name == "stale"
             robot.wait_sample()
 
@@ -149,3 +149,20 @@ def test_host_bytes_reach_the_firmware_after_their_wire_time():
         clock.advance(0.0005)
         assert firmware.state is State.SYNC0  # echoed, the echo itself now on the line back
         assert robot.line_free_at()[0] == pytest.approx(0.0065 + 6 * 10 / 9600)
+
+
+@pytest.mark.parametrize("sonar", [False, True])
+def test_the_driver_by_default_switches_to_38400_and_turns_the_sonar_off(sonar):
+    firmware = Firmware(RobotSettings(name="line", sonar_range_mm=2000))  # FLASH 9600, 16 sonar readings
+    with PtyRobot(firmware) as server:
+        with P3dx(server.path, sonar=sonar) as robot:  # 9600 and hostbaud: the defaults
+            assert robot.baud == 38400 and firmware.line_baud == 38400 and server.host_baud() == 38400
+            first = robot.wait_sample()
+            wait_until(lambda: robot.latest.seq > first.seq + 3)
+            assert firmware.sonar_on is sonar and firmware.counters.commands[Command.SONAR] == (0 if sonar else 1)
+            enabled = firmware.commands(Command.ENABLE)[-1][0]  # SONAR 0 came just before
+            reader = PacketReader()
+            sips = [decode_sip(p) for t, chunk in list(server.delivered) for p in reader.feed(chunk)
+                    if p.id == PacketType.SIP_STOPPED and t > enabled + 0.05]  # 0.05: one 38400 SIP in flight
+            assert sips and all(len(s.sonars) == (16 if sonar else 0) for s in sips)
+            assert len(encode_sip(sips[-1])) == (89 if sonar else 41)

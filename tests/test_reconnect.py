@@ -88,6 +88,7 @@ def test_an_unplugged_adapter_is_reopened_by_its_stable_name(by_id):
         second = replug(by_id, "plug")  # perhaps another /dev/pts number: the stable link is what is reopened
         wait_until(lambda: robot.reconnects == 1 and robot.health.state == "ok")
         assert robot.identity.name == "plug" and second.firmware.counters.sessions == 1
+        assert robot.baud == 38400  # each session starts at the FLASH 9600 and switches again
         robot.close()
         assert second.firmware.commands(Command.CLOSE)
         second.stop()

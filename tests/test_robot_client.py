@@ -60,7 +60,9 @@ def test_connect_follows_arias_sequence():
     identity = robot.connect()
     clock.sleep(0.01)  # the robot reads on the next clock step
     assert (identity.name, identity.subclass) == ("Fixture", "p3dx")
-    assert [c.command for _, c in fixture.commands] == [0, 1, 2, Command.OPEN, Command.CONFIG, Command.ENABLE]
+    assert [c.command for _, c in fixture.commands] == [0, 1, 2, Command.OPEN, Command.CONFIG, Command.SONAR,
+                                                        Command.ENABLE]
+    assert fixture.sent(Command.SONAR)[-1].arg == 0  # the run reads no sonar: off, the SIPs are shorter
     assert fixture.sent(Command.OPEN)[-1].arg == 1  # [0] is SYNC1, same number
     assert robot.config is not None and robot.config.serial == "FIX"
     assert not robot.fault and robot.health.state in ("ok", "stale")
@@ -436,7 +438,7 @@ def test_emulator_stale_session_over_a_pty_is_closed():
 
     firmware = Firmware(RobotSettings(name="stale"))
     with PtyRobot(firmware) as server:
-        crashed = P3dx(server.path, threaded=False)
+        crashed = P3dx(server.path, threaded=False, hostbaud=False)
         crashed.connect()
         crashed._close_port()  # the host process dies: no CLOSE, the robot keeps streaming
         before = len(firmware.commands())

@@ -85,7 +85,8 @@ def test_four_robot_scenario_matches_the_paper() -> None:
 def test_defaults_fill_what_is_left_out() -> None:
     config = parse_run_config(minimal(), "m.yaml", CONTROLLERS)
     assert (config.steps, config.rate_hz, config.safety_distance, config.stale_after) == (500, 10.0, 0.6, 0.5)
-    assert config.robots[0].baud == 9600 and not config.robots[0].hostbaud and config.robots[0].subtype is None
+    assert config.robots[0].baud == 9600 and config.robots[0].hostbaud and config.robots[0].subtype is None
+    assert not config.robots[0].sonar
     assert config.record.out_dir == Path("runs") and config.record.mcap
     assert config.dt == pytest.approx(0.1)
     assert (config.emulator.response, config.emulator.dead_time_ms) == ("amrisim", None)  # the honest lag
@@ -143,7 +144,7 @@ def test_missing_robots(tmp_path: Path) -> None:
              "rate_hz, record, robots, safety_distance, stale_after, steps)"),
         (("limits",), "FILE: limits.stepz: found 500, allowed known keys only (v_max, w_max)"),
         (("robots", 0), "FILE: robots[0].stepz: found 500, allowed known keys only (baud, hostbaud, name, "
-                        "offset, pinned, port, start_pose, subtype)"),
+                        "offset, pinned, port, sonar, start_pose, subtype)"),
     ],
 )
 def test_unknown_key_anywhere(tmp_path: Path, where: tuple, expected: str) -> None:
