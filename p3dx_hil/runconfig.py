@@ -77,7 +77,7 @@ class EmulatorConfig:
     slip: float = 0.0  # fraction of commanded wheel travel lost, in [0, 1)
     seed: int = 0
     # how the drive answers a command (mock_robot.response): amrisim, a ~0.2 s lag as the vendor's
-    # simulator has, unless a run asks for the zero-lag ideal; a controller tuned on ideal lies
+    # simulator has, unless a run asks for the zero-lag ideal (a controller looks better on it than it is)
     response: str = "amrisim"
     dead_time_ms: int | None = None  # override of the profile's dead time (lag sweeps)
 
