@@ -17,6 +17,7 @@ from typing import Any, Sequence
 
 from controllers.deployment import SETTLE_STEP
 from drivers.sip import BAUD_CODES
+from mock_robot.response import RESPONSE_PROFILES
 from p3dx_hil.configfile import ConfigError, Section, choices_text, load_yaml
 
 SPEED_LIMIT = 0.4  # m/s and rad/s: the hard ceiling of the paper's clamp; no config may raise it
@@ -57,7 +58,8 @@ class RobotConfig:
     name: str
     port: str
     baud: int | str = 9600  # or "auto": try every P3-DX rate before the handshake
-    hostbaud: bool = False  # switch the link to 38400 baud after connecting
+    hostbaud: bool = True  # switch a serial link to 38400 baud after connecting (as ARIA does)
+    sonar: bool = False  # keep the sonar on (the run does not read it; off, a SIP is half as long)
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x m, y m, theta rad in the world
     offset: tuple[float, float] = (0.0, 0.0)  # delta_i in the formation, m
     pinned: bool = False  # b_i = 1: this robot is given the reference
@@ -75,6 +77,10 @@ class EmulatorConfig:
     encoder_noise_std: float = 0.0  # relative std dev of each wheel's encoder increment
     slip: float = 0.0  # fraction of commanded wheel travel lost, in [0, 1)
     seed: int = 0
+    # how the drive answers a command (mock_robot.response): amrisim, a ~0.2 s lag as the vendor's
+    # simulator has, unless a run asks for the zero-lag ideal (a controller looks better on it than it is)
+    response: str = "amrisim"
+    dead_time_ms: int | None = None  # override of the profile's dead time (lag sweeps)
 
 
 @dataclass(frozen=True)
@@ -128,6 +134,8 @@ class RunConfig:
         for robot in data["robots"]:
             if robot["subtype"] is None:
                 del robot["subtype"]
+        if data["emulator"]["dead_time_ms"] is None:
+            del data["emulator"]["dead_time_ms"]
         return data
 
 
@@ -239,6 +247,8 @@ def _emulator(s: Section) -> EmulatorConfig:
         encoder_noise_std=s.number("encoder_noise_std", d.encoder_noise_std, lo=0.0),
         slip=slip,
         seed=s.integer("seed", d.seed, lo=0),
+        response=s.string("response", d.response, choices=sorted(RESPONSE_PROFILES)),
+        dead_time_ms=s.integer("dead_time_ms", lo=0, hi=1000) if s.has("dead_time_ms") else None,
     )
     s.done()
     return config
@@ -318,6 +328,7 @@ def _robot(s: Section) -> RobotConfig:
         port=port,
         baud=_choice(s, "baud", d.baud, ("auto",) + BAUDS),
         hostbaud=s.boolean("hostbaud", d.hostbaud),
+        sonar=s.boolean("sonar", d.sonar),
         start_pose=_triple(s.vector("start_pose", 3)),
         offset=_pair(s.vector("offset", 2)),
         pinned=s.boolean("pinned", d.pinned),

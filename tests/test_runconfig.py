@@ -7,7 +7,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from drivers.clock import SimClock
+from mock_robot.response import RESPONSE_PROFILES
 from p3dx_hil.configfile import ConfigError
+from p3dx_hil.embedded import start_embedded
 from p3dx_hil.runconfig import (
     PACKAGED_DEFAULT,
     RunConfig,
@@ -82,9 +85,28 @@ def test_four_robot_scenario_matches_the_paper() -> None:
 def test_defaults_fill_what_is_left_out() -> None:
     config = parse_run_config(minimal(), "m.yaml", CONTROLLERS)
     assert (config.steps, config.rate_hz, config.safety_distance, config.stale_after) == (500, 10.0, 0.6, 0.5)
-    assert config.robots[0].baud == 9600 and not config.robots[0].hostbaud and config.robots[0].subtype is None
+    assert config.robots[0].baud == 9600 and config.robots[0].hostbaud and config.robots[0].subtype is None
+    assert not config.robots[0].sonar
     assert config.record.out_dir == Path("runs") and config.record.mcap
     assert config.dt == pytest.approx(0.1)
+    assert (config.emulator.response, config.emulator.dead_time_ms) == ("amrisim", None)  # the honest lag
+
+
+def test_shipped_emulated_runs_answer_like_amrisim() -> None:
+    for name in ("two_robot_embedded.yaml", "four_robot_sim.yaml"):
+        assert load_run_config(ROOT / "configs" / name, CONTROLLERS).emulator.response == "amrisim"
+    assert default_config(CONTROLLERS).emulator.response == "amrisim"
+
+
+def test_emulator_response_and_dead_time_reach_the_embedded_robots() -> None:
+    data = minimal()
+    data["emulator"] = {"response": "ideal", "dead_time_ms": 250}
+    config = parse_run_config(data, "m.yaml", CONTROLLERS)
+    with start_embedded(config, SimClock()) as fleet:
+        responses = {r.firmware.settings.response for r in fleet.robots.values()}
+    assert responses == {RESPONSE_PROFILES["ideal"].with_dead_time(250)}
+    dumped = yaml.safe_load(yaml.safe_dump(config.to_dict()))
+    assert parse_run_config(dumped, "m.yaml", CONTROLLERS) == config
 
 
 def test_effective_config_loads_back_equal() -> None:
@@ -122,7 +144,7 @@ def test_missing_robots(tmp_path: Path) -> None:
              "rate_hz, record, robots, safety_distance, settle_step, stale_after, steps)"),
         (("limits",), "FILE: limits.stepz: found 500, allowed known keys only (v_max, w_max)"),
         (("robots", 0), "FILE: robots[0].stepz: found 500, allowed known keys only (baud, hostbaud, name, "
-                        "offset, pinned, port, start_pose, subtype)"),
+                        "offset, pinned, port, sonar, start_pose, subtype)"),
     ],
 )
 def test_unknown_key_anywhere(tmp_path: Path, where: tuple, expected: str) -> None:
@@ -165,6 +187,10 @@ def test_speed_limits_above_the_ceiling_are_refused(tmp_path: Path, key: str, va
                                       "four_robot_sim, or the path of a trained .npz"),
         ("filter", [1], "FILE: filter: found [1], allowed a mapping"),
         ("emulator", {"slip": 1.0}, "FILE: emulator.slip: found 1.0, allowed a number in [0, 1)"),
+        ("emulator", {"response": "mobilesim"}, "FILE: emulator.response: found 'mobilesim', allowed one of "
+                                                "amrisim, ideal"),
+        ("emulator", {"dead_time_ms": 0.2}, "FILE: emulator.dead_time_ms: found 0.2, allowed an integer in [0, 1000]"),
+        ("emulator", {"dead_time_ms": None}, "FILE: emulator.dead_time_ms: found None, allowed an integer in [0, 1000]"),
         ("record", {"mcap": "yes"}, "FILE: record.mcap: found 'yes', allowed true or false"),
     ],
 )
