@@ -7,6 +7,7 @@ exactly for `l > 0`; so the formation errors `e_i` are formed from these points,
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -43,6 +44,11 @@ class Policy:
         u = -self.k_q * errors[:, :2] - self.k_p * errors[:, 2:]
         return u + a0 if self.feedforward else u
 
+    @property
+    def fingerprint(self) -> str:
+        """What every agent of a formation must run alike."""
+        return f"k_q={self.k_q:.9g} k_p={self.k_p:.9g} ff={int(self.feedforward)}"
+
 
 @dataclass(frozen=True)
 class CentralisedPolicy:
@@ -55,6 +61,11 @@ class CentralisedPolicy:
     def actions(self, errors: Array, a0: Array) -> Array:
         u = -(self.gain @ errors.reshape(-1)).reshape(-1, 2)
         return u + a0 if self.feedforward else u
+
+    @property
+    def fingerprint(self) -> str:
+        digest = hashlib.sha256(np.ascontiguousarray(self.gain, dtype=float).tobytes()).hexdigest()[:12]
+        return f"centralised K={digest} ff={int(self.feedforward)}"
 
 
 @dataclass(frozen=True)

@@ -444,7 +444,7 @@ def policy_fingerprint(controller: Control) -> str:
     policy, lookahead = getattr(controller, "policy", None), getattr(controller, "lookahead", None)
     if policy is None:
         return ""
-    return f"k_q={policy.k_q:.9g} k_p={policy.k_p:.9g} ff={int(policy.feedforward)} l={lookahead:g}"
+    return f"{policy.fingerprint} l={lookahead:g}"
 
 
 def preflight(config: RunConfig, only: Sequence[str] | None = None) -> None:

@@ -71,7 +71,7 @@ def replay(response: Response, lead_s: float) -> Errors:
         w = math.radians(latest.rotvel_x10 / 10.0)
         ev.append(v - row["v"])
         ew.append(w - row["omega"])
-        vel, rvel = wire_velocity(row["v_cmd"], row["omega_cmd"])
+        vel, rvel, _ = wire_velocity(row["v_cmd"], row["omega_cmd"])  # no carry: the recorded client rounded
         r.command(Command.VEL, vel)
         r.command(Command.RVEL, rvel)
     return Errors(np.array(ev), np.array(ew))

@@ -18,8 +18,9 @@ from drivers.clock import SimClock
 from drivers.sip import Command
 from mock_robot.faults import Faults
 from mock_robot.firmware import State
+from mock_robot.response import RESPONSE_PROFILES
 from p3dx_hil.recording import iter_mcap_messages
-from p3dx_hil.runconfig import RobotConfig, default_config
+from p3dx_hil.runconfig import RobotConfig, default_config, load_run_config
 from p3dx_hil.runner import run_experiment
 
 CYCLE = 0.1
@@ -76,21 +77,24 @@ def assert_run_folder_complete(run_dir: Path, ticks: int, reason_part: str):
     assert sum(1 for _ in iter_mcap_messages(run_dir / "run.mcap")) > ticks
 
 
-@pytest.mark.parametrize("response", [
-    "ideal",
-    # amrisim (the default) lags ~2 SIPs: last 150 steps rms 0.055 m, max 0.09 m with today's controller
-    pytest.param("amrisim", marks=pytest.mark.xfail(reason="issue 9: the controller under the AMRISim lag", strict=False)),
-])
-def test_default_experiment_keeps_one_metre(tmp_path, response):
-    """The paper's experiment, lock-step, on emulated robots with encoder noise."""
+@pytest.mark.parametrize("response, dead_time_ms", [("ideal", None), ("amrisim", None), ("amrisim", 300)])
+def test_default_experiment_keeps_one_metre(tmp_path, response, dead_time_ms):
+    """The paper's experiment, lock-step, on emulated robots with encoder noise, that answer at once, as
+    AMRISim does (the default), and 300 ms later still: after step 200 the spacing error is within
+    3 cm (1.5 cm RMS) and every heading within 10 deg of the path, the dead time found by itself."""
     config = default_config(None)
     assert config.emulator.encoder_noise_std > 0, "the shipped experiment runs with encoder noise"
-    config = replace(config, emulator=replace(config.emulator, response=response))
+    assert config.emulator.response == "amrisim" and config.dead_time is None, "the main job is the honest one"
+    config = replace(config, emulator=replace(config.emulator, response=response, dead_time_ms=dead_time_ms))
     result, fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path)
     assert result.completed and result.steps == 500
-    sep = result.summary["separation_error"]
-    assert sep["last_150_steps"]["rms_m"] <= 0.03
-    assert sep["after_step_200"]["max_m"] <= 0.05
+    sep = result.summary["separation_error"]["after_step_200"]
+    assert sep["rms_m"] <= 0.015 and sep["max_m"] <= 0.03
+    assert result.summary["heading_from_path"]["after_step_200"]["max_deg"] <= 10.0
+    profile = RESPONSE_PROFILES[response]
+    lag = (profile.dead_time_ms if dead_time_ms is None else dead_time_ms) / 1000.0
+    for link in result.summary["links"].values():  # identified: the lag, plus up to a SIP cycle of latching and phase
+        assert lag - 0.03 <= link["dead_time_s"] <= lag + 0.15
     # the estimate follows the robots' own odometry closely, and the truth within the noise's drift
     odometry = [np.array(r.odometry_world_pose()[:2]) for r in fleet.robots.values()]
     truth = [np.array(r.true_world_pose()[:2]) for r in fleet.robots.values()]
@@ -101,6 +105,19 @@ def test_default_experiment_keeps_one_metre(tmp_path, response):
     assert abs(np.linalg.norm(truth[0] - truth[1]) - 1.0) < 0.1
     assert_stopped_within_one_cycle(fleet, result.halted_at)
     assert_run_folder_complete(tmp_path, 500, "completed")
+
+
+@pytest.mark.parametrize("dead_time_ms", [0, 300])
+def test_four_robots_hold_the_square_on_robots_that_answer_late(tmp_path, dead_time_ms):
+    """The Section V scenario as shipped, on AMRISim-like robots with no dead time and with 300 ms: the
+    converged square (after step 400) within 3 cm (1.5 cm RMS), headings within 10 deg of the path."""
+    config = load_run_config(Path(__file__).resolve().parents[1] / "configs" / "four_robot_sim.yaml")
+    config = replace(config, emulator=replace(config.emulator, dead_time_ms=dead_time_ms))
+    result, _ = run_experiment(config, clock=SimClock(), run_dir=tmp_path)
+    assert result.completed and config.settle_step == 400
+    sep = result.summary["separation_error"]["after_step_400"]
+    assert sep["rms_m"] <= 0.015 and sep["max_m"] <= 0.03
+    assert result.summary["heading_from_path"]["after_step_400"]["max_deg"] <= 10.0
 
 
 def test_robots_driven_together_are_stopped_before_they_meet(tmp_path):

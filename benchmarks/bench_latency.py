@@ -1,0 +1,72 @@
+"""The formation on robots that answer late: a sweep of the emulator's dead time, learned vs LQR.
+
+    python benchmarks/bench_latency.py [--scenario two|four|both] [--dead-times 0,100,200,300]
+
+Each case is a whole `p3dx-hil run --fast`: the shipped config's embedded emulators in lock-step, their
+response profile `ideal` with the dead time swept (and once the fitted `amrisim` profile), the learned
+actor and the centralised LQR gain deployed the same way (each robot's dead time identified online).
+Prints, after the config's settle step: the separation error RMS and max (cm, the recorder's worst
+neighbour pair per tick), the heading from the path (max, deg), and the dead time each run identified.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+from controllers.deployment import CentralisedPolicy, FormationController
+from controllers.evaluation import error_system
+from controllers.formation import Formation
+from controllers.pretrained import load_pretrained
+from drivers.clock import SimClock
+from p3dx_hil.runconfig import load_run_config
+from p3dx_hil.runner import build_controller, run_experiment
+
+CONFIGS = {"two": "configs/two_robot_embedded.yaml", "four": "configs/four_robot_sim.yaml"}
+
+
+def lqr_controller(config):
+    """The centralised LQR gain of the config's scenario, deployed as the learned policy is."""
+    scenario = load_pretrained(config.controller).scenario
+    formation = Formation(offsets=tuple(tuple(r.offset) for r in config.robots),
+                          pinning=tuple(1.0 if r.pinned else 0.0 for r in config.robots),
+                          comm_range=scenario.formation.comm_range)
+    gain = error_system(scenario, "formation").lqr(config.dt)[0]
+    return FormationController(formation, scenario.reference(), CentralisedPolicy(gain), config.look_ahead, config.dt)
+
+
+def one_run(config, controller) -> dict:
+    with TemporaryDirectory() as out:
+        result, _ = run_experiment(config, clock=SimClock(), run_dir=Path(out), controller=controller)
+    return result.summary
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", choices=["two", "four", "both"], default="both")
+    parser.add_argument("--dead-times", default="0,100,200,300", help="ms, comma-separated")
+    args = parser.parse_args()
+    root = Path(__file__).resolve().parent.parent
+    for name in (["two", "four"] if args.scenario == "both" else [args.scenario]):
+        base = load_run_config(root / CONFIGS[name])
+        settle = base.settle_step
+        print(f"{name} robots ({CONFIGS[name]}, {base.steps} steps, look-ahead {base.look_ahead} m), after step {settle}:")
+        print(f"  {'emulator':16s} {'policy':8s} {'RMS cm':>7s} {'max cm':>7s} {'heading':>8s}  dead time identified")
+        cases = [("ideal", int(ms)) for ms in args.dead_times.split(",")] + [("amrisim", None)]
+        for response, ms in cases:
+            config = replace(base, emulator=replace(base.emulator, response=response, dead_time_ms=ms))
+            for policy in ("learned", "lqr"):
+                controller = build_controller(config)[0] if policy == "learned" else lqr_controller(config)
+                s = one_run(config, controller)
+                spacing = s["separation_error"][f"after_step_{settle}"]
+                heading = s["heading_from_path"][f"after_step_{settle}"]
+                dead = ", ".join(f"{1000 * link['dead_time_s']:.0f}" for link in s["links"].values())
+                label = f"{response} {ms} ms" if ms is not None else response
+                print(f"  {label:16s} {policy:8s} {100 * spacing['rms_m']:7.2f} {100 * spacing['max_m']:7.2f} "
+                      f"{heading['max_deg']:7.1f}°  {dead} ms  ({s['stop_reason']})", flush=True)
+
+
+if __name__ == "__main__":
+    main()
