@@ -13,6 +13,7 @@ import numpy as np
 import controllers.training as training
 from controllers.deployment import FormationController, Policy, simulate_deployment
 from controllers.evaluation import scenario_comparison
+from controllers.latency import Accelerations
 from controllers.lqr import shared_gain
 from controllers.pretrained import load_pretrained
 from controllers.scenarios import SCENARIOS, get_scenario, ring_scenario
@@ -57,7 +58,7 @@ def main() -> None:
             for noise in (False, True):
                 controller = FormationController(sc.formation, sc.reference(), Policy(*gains), lookahead)
                 kw = {"velocity_noise": (0.005, 0.01), "pose_noise": (0.005, 0.005)} if noise else {}
-                phases = simulate_deployment(controller, STARTS, **kw).phases
+                phases = simulate_deployment(controller, STARTS, accelerations=Accelerations(), planned=0.0, **kw).phases
                 print(f"deploy {label:11s} l={lookahead:.2f} {'noisy' if noise else 'clean'}: " + "  ".join(
                     f"{k} rms {100 * v.rms:.2f} max {100 * v.max:.2f} cm" for k, v in phases.items()))
 
