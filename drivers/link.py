@@ -17,6 +17,9 @@ from drivers.errors import LinkError
 
 log = logging.getLogger(__name__)
 
+# AMRISim as shipped (§6.1) never reopens a robot's port after its first client: the one line that says so
+ONE_CLIENT_HINT = ("AMRISim accepts one client per robot per run: if this robot had a client before "
+                   "(a probe, an earlier run), restart the simulator")
 WRITE_TIMEOUT_S = 1.0  # a write that cannot drain in 1 s means the link is gone, not slow
 
 _MISSING = {errno.ENOENT, errno.ENODEV, errno.ENXIO}
@@ -59,7 +62,7 @@ def explain_open_error(port: str, exc: BaseException) -> str:
     if codes & _BUSY or "exclusively lock" in text:
         return f"{port} is busy: another program holds it open (another p3dx-hil, ARIA, minicom?); close it first"
     if errno.ECONNREFUSED in codes or "refused" in text.lower():
-        return f"connection refused at {port}: is MobileSim or the emulator listening on that host and port?"
+        return f"connection refused at {port}: is MobileSim/AMRISim or p3dx-mock listening there? {ONE_CLIENT_HINT}"
     if codes & _MISSING or isinstance(exc, FileNotFoundError):
         return f"no such port {port}: is the robot's USB-serial adapter plugged in? (see `p3dx-hil ports`)"
     if isinstance(exc, ValueError) and "protocol" in text:

@@ -22,11 +22,12 @@ import serial
 
 from drivers.clock import Clock, WallClock
 from drivers.errors import HandshakeError, InputError, LinkFault, P3dxError, WrongRobotError
-from drivers.link import is_serial_device, open_link
+from drivers.link import ONE_CLIENT_HINT, is_serial_device, open_link
 from drivers.odometry import Odometry, OdometryTracker
 from drivers.params import RobotParams, params_for
 from drivers.sip import (
     BAUD_CODES,
+    SIMSTAT_EVERY_SIP,
     SIP_TYPES,
     CodecError,
     Command,
@@ -35,11 +36,14 @@ from drivers.sip import (
     PacketReader,
     PacketType,
     RobotConfig,
+    SimPose,
     StandardSip,
     decode_config,
     decode_identity,
+    decode_simstat,
     decode_sip,
     encode_command,
+    encode_sim_set_pose,
 )
 
 log = logging.getLogger(__name__)
@@ -70,6 +74,8 @@ RECONNECT_FIRST_S = 0.5  # back-off of `reconnect`: the first wait, doubled up t
 RECONNECT_MAX_S = 4.0
 POLL_WAIT_S = 0.05  # a back-off wait looks this often whether the robot was closed meanwhile
 WMS2 = b"WMS2\r"  # ARIA's radio-modem wake-up, written on serial links before SYNC0
+SIMULATOR_NAMES = ("MobileSim", "AMRISim")  # SYNC2 names of the simulators (ARIA: also CONFIG serial "SIM")
+SIMULATOR_SERIAL = "SIM"
 
 
 def clamp_velocity(v: float, omega: float, v_max: float = V_LIMIT, w_max: float = W_LIMIT) -> tuple[float, float]:
@@ -99,6 +105,30 @@ class Sample:
     received_at: float
     seq: int
     odometry: Odometry
+
+
+@dataclass(frozen=True)
+class Truth:
+    """A simulator's true pose (SIMSTAT, world frame: SIM_SET_POSE put the robot at its start pose) and
+    the odometry of the SIP it came with. AMRISim sends the SIMSTAT just before that SIP, so both are
+    the same instant and their difference is the odometry's drift, free of timing."""
+
+    x: float  # m
+    y: float  # m
+    theta: float  # rad
+    received_at: float
+    seq: int  # the SIP's sequence number
+    odometry: Odometry
+
+    @property
+    def drift(self) -> float:
+        """Distance (m) of the odometric position from the true one."""
+        return math.hypot(self.odometry.x - self.x, self.odometry.y - self.y)
+
+
+def is_simulator(identity: Identity, config: RobotConfig | None) -> bool:
+    """ARIA's test (`ArRobotConnector::getRemoteIsSim`): the name MobileSim (or AMRISim), or serial "SIM"."""
+    return identity.name in SIMULATOR_NAMES or (config is not None and config.serial == SIMULATOR_SERIAL)
 
 
 @dataclass(frozen=True)
@@ -146,13 +176,16 @@ class P3dx:
         low_latency: bool = False,
         reconnect_for: float | None = None,
         opener: Opener = open_link,
+        simulator: bool | None = None,
     ) -> None:
         """`subclass`, if given, is what the robot must report (a p3dx-sh read as p3dx halves the
         odometry). `command_timeout`: with no `set_velocity` for that long the keep-alive sends zero
         instead of the last command, so a dead control thread cannot leave the robot driving.
         `baud="auto"` tries every P3-DX rate on a serial link before the handshake (`self.baud` then
         says which answered). `reconnect_for`: after a link fault (adapter unplugged, socket closed)
-        the reader thread calls `reconnect(reconnect_for)` itself; None leaves the fault standing."""
+        the reader thread calls `reconnect(reconnect_for)` itself; None leaves the fault standing.
+        `simulator` (None: ask the robot, as ARIA does): a simulator gets SIM_SET_POSE to `start_pose` on
+        connect, so its world is the run's, and SIM_STAT 2, so every SIP brings the true pose (`truth`)."""
         for name, value, limit in (("v_max", v_max, V_LIMIT), ("w_max", w_max, W_LIMIT)):
             if not (0.0 < value <= limit):
                 raise InputError(f"{name} = {value} is outside (0, {limit}]")
@@ -170,6 +203,10 @@ class P3dx:
         self.command_timeout = command_timeout
         self.low_latency = low_latency
         self.reconnect_for = reconnect_for
+        self.simulator_setting = simulator
+        self.simulator = False  # known after connect
+        self._pending_truth: tuple[float, float, float] | None = None
+        self._truth: Truth | None = None
         self.reconnects = 0
         self._reconnecting = False
         self._opener = opener
@@ -294,6 +331,7 @@ class P3dx:
             self.config = self._await_config()
             if self.hostbaud and self.config is not None:
                 self._switch_baud(self.config)
+            self._place_in_simulator(identity, start_pose, move=expect is None)
             with self._lock:  # halt() takes the same lock: a robot closed meanwhile is never enabled
                 if self._closed:
                     raise LinkFault(f"{self.url}: closed while connecting")
@@ -307,6 +345,17 @@ class P3dx:
             self._abandon()
             raise
         return identity
+
+    def _place_in_simulator(self, identity: Identity, start_pose: tuple[float, float, float], move: bool) -> None:
+        """A simulator: SIM_SET_POSE to the start pose (first connect only: a reconnect keeps the robot
+        where it is), then SIM_STAT 2. Odometry is untouched, so the first SIP still anchors at the start."""
+        setting = self.simulator_setting
+        self.simulator = is_simulator(identity, self.config) if setting is None else setting
+        if not self.simulator:
+            return
+        if move:
+            self._write(encode_sim_set_pose(SimPose.from_si(*start_pose)))
+        self._write(encode_command(Command.SIM_STAT, SIMSTAT_EVERY_SIP))
 
     def _wait_unless_closed(self, seconds: float) -> None:
         until = self._clock.now() + seconds
@@ -443,6 +492,11 @@ class P3dx:
         return self._latest
 
     @property
+    def truth(self) -> Truth | None:
+        """The latest true pose from a simulator (None for a real robot, or before the first SIMSTAT)."""
+        return self._truth
+
+    @property
     def stale(self) -> bool:
         """No good SIP within `stale_after` seconds of the injected clock."""
         latest = self._latest
@@ -517,11 +571,19 @@ class P3dx:
             with self._lock:
                 self._sips += 1
                 self._latest = Sample(sip, now, self._sips, odometry)
+                if self._pending_truth is not None:
+                    self._truth = Truth(*self._pending_truth, now, self._sips, odometry)
+                    self._pending_truth = None
                 self._sip_times.append(now)
                 while self._sip_times and self._sip_times[0] < now - RATE_WINDOW_S:
                     self._sip_times.popleft()
         elif packet.id == PacketType.CONFIG:
             self.config = decode_config(packet)
+        elif packet.id == PacketType.SIMSTAT:
+            try:
+                self._pending_truth = decode_simstat(packet).pose.to_si()  # the next SIP's instant
+            except CodecError as exc:
+                log.debug("%s: undecodable SIMSTAT: %s", self.url, exc)
 
     def _reflect_state(self) -> None:
         """ARIA's state reflector: re-send the command (or PULSE) so no gap exceeds 500 ms."""
@@ -580,6 +642,8 @@ class P3dx:
         if not heard and self._reader.stats.packets == 0:
             noise = self._reader.stats.garbage_bytes
             heard_what = f"{noise} bytes of noise heard: wrong baud rate?" if noise else "nothing heard"
+            if self.url.startswith("socket://"):  # a TCP peer that accepts and never answers
+                where, heard_what = self.url, f"{heard_what}; {ONE_CLIENT_HINT}"
             raise HandshakeError(
                 f"no robot responding on {where} (no reply to SYNC0 in {SYNC_SILENT_TRIES} tries of "
                 f"{SYNC_REPLY_S:g} s; {heard_what})"

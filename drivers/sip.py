@@ -9,6 +9,7 @@ little-endian; the checksum (big-endian word sum, odd byte XORed in) is sent hig
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass, field, fields
 from enum import IntEnum
@@ -58,6 +59,9 @@ class Command(IntEnum):
     HOSTBAUD = 50
     E_STOP = 55
     BATTERYINFO = 62
+    SIM_SET_POSE = 224  # MobileSim/AMRISim only: move the true pose (odometry unchanged)
+    SIM_RESET = 225  # MobileSim/AMRISim only: true pose to the start pose, odometry to 0
+    SIM_STAT = 237  # MobileSim/AMRISim only: 0 stop, 1 one SIMSTAT, 2 one before every SIP
     SIM_MESSAGE = 238
     BATTEST = 250
 
@@ -74,6 +78,7 @@ class PacketType(IntEnum):
     CONFIG = 0x20
     SIP_STOPPED = 0x32
     SIP_MOVING = 0x33
+    SIMSTAT = 0x62
     ENCODER = 0x90
 
 
@@ -161,6 +166,7 @@ class CommandPacket:
     command: int
     arg: int | None = None
     text: bytes | None = None
+    data: bytes = field(default=b"", repr=False, compare=False)  # the raw argument bytes (SIM_SET_POSE)
 
     def int_arg(self, default: int = 0) -> int:
         """The integer argument; a missing one reads as `default` (p2os sends OPEN, CLOSE bare)."""
@@ -176,11 +182,11 @@ def decode_command(packet: Packet) -> CommandPacket:
     if kind in (ARG_INT, ARG_NINT):
         raw = data[1:3].ljust(2, b"\x00")
         magnitude = struct.unpack("<H", raw)[0]
-        return CommandPacket(packet.id, -magnitude if kind == ARG_NINT else magnitude)
+        return CommandPacket(packet.id, -magnitude if kind == ARG_NINT else magnitude, data=data)
     if kind == ARG_STR:
         length = data[1] if len(data) > 1 else 0
-        return CommandPacket(packet.id, None, bytes(data[2 : 2 + length]))
-    return CommandPacket(packet.id)
+        return CommandPacket(packet.id, None, bytes(data[2 : 2 + length]), data=data)
+    return CommandPacket(packet.id, data=data)
 
 
 # --- framing of a byte stream ------------------------------------------------------------------
@@ -532,6 +538,86 @@ def encode_encoder(counts: EncoderCounts) -> bytes:
 def decode_encoder(packet: Packet) -> EncoderCounts:
     cur = _Cursor(packet.data)
     return EncoderCounts(cur.read("i32"), cur.read("i32"))
+
+
+# --- simulator extensions (§6.1) ---------------------------------------------------------------
+
+SIMSTAT_EVERY_SIP = 2  # SIM_STAT's argument: 0 stop, 1 send one now, 2 send one with every SIP
+
+
+@dataclass(frozen=True)
+class SimPose:
+    """A SIM_SET_POSE argument or a SIMSTAT true pose: millimetres and whole degrees, as on the wire."""
+
+    x_mm: int
+    y_mm: int
+    th_deg: int
+
+    @classmethod
+    def from_si(cls, x: float, y: float, theta: float) -> "SimPose":
+        """From metres and radians (rounded: the wire has 1 mm and 1 degree)."""
+        return cls(int(round(x * 1000.0)), int(round(y * 1000.0)), int(round(math.degrees(theta))))
+
+    def to_si(self) -> tuple[float, float, float]:
+        """(x m, y m, theta rad in [-pi, pi))."""
+        theta = (math.radians(self.th_deg) + math.pi) % (2.0 * math.pi) - math.pi
+        return self.x_mm / 1000.0, self.y_mm / 1000.0, theta
+
+
+def encode_sim_set_pose(pose: SimPose) -> bytes:
+    """SIM_SET_POSE: one argument-type byte (0, as ARIA sends; the simulator skips it), then three
+    int32 LE: x mm, y mm, th degrees. Not the 0x3B/0x1B sign-magnitude of ordinary int arguments."""
+    return frame(Command.SIM_SET_POSE, b"\x00" + struct.pack("<iii", pose.x_mm, pose.y_mm, pose.th_deg))
+
+
+def decode_sim_set_pose(data: bytes) -> SimPose:
+    """The robot side of SIM_SET_POSE from the command's data bytes (type byte first, ignored)."""
+    if len(data) < 13:
+        raise CodecError(f"SIM_SET_POSE carries {len(data)} data bytes, needs 13 (type byte + 3 x int32)")
+    return SimPose(*struct.unpack_from("<iii", data, 1))
+
+
+@dataclass(frozen=True)
+class SimStat:
+    """The SIMSTAT packet (0x62): the simulator's timing and the robot's true pose (§6.1)."""
+
+    text1: str = _wire("str", "")  # empty in AMRISim ("compatibility with older versions")
+    text2: str = _wire("str", "")
+    flags: int = _wire("u32", 0)  # bit 1: map has a geographic origin; bit 2: odometry error modelled
+    sim_interval_ms: int = _wire("u16", 100)
+    real_interval_ms: int = _wire("u16", 100)
+    last_interval_ms: int = _wire("u16", 100)
+    x_mm: int = _wire("i32", 0)  # true pose
+    y_mm: int = _wire("i32", 0)
+    z_mm: int = _wire("i32", 0)
+    th_deg: int = _wire("i32", 0)
+    latitude_e7: int = _wire("i32", 0)
+    longitude_e7: int = _wire("i32", 0)
+    altitude_cm: int = _wire("i32", 0)
+    gps_dop_x100: int = _wire("i32", -1)  # -1: no GPS
+    odometry_error_x_e7: int = _wire("i32", 0)  # 0 when not modelled
+    odometry_error_y_e7: int = _wire("i32", 0)
+    odometry_error_th_e7: int = _wire("i32", 0)
+
+    @property
+    def pose(self) -> SimPose:
+        return SimPose(self.x_mm, self.y_mm, self.th_deg)
+
+
+_SIMSTAT_FIELDS = _kinds(SimStat)
+
+
+def encode_simstat(stat: SimStat) -> bytes:
+    return frame(PacketType.SIMSTAT, _pack_present(stat, _SIMSTAT_FIELDS))
+
+
+def decode_simstat(packet: Packet) -> SimStat:
+    """Decode a 0x62 packet; raises CodecError (with the byte offset) if it ends before the true pose."""
+    if packet.id != PacketType.SIMSTAT:
+        raise CodecError(f"packet 0x{packet.id:02X} is not a SIMSTAT")
+    cur = _Cursor(packet.data)
+    head = {name: cur.read(kind) for name, kind in _SIMSTAT_FIELDS[:10]}  # through th_deg
+    return SimStat(**head, **_read_present(cur, _SIMSTAT_FIELDS[10:]))
 
 
 # --- odometry counters -------------------------------------------------------------------------

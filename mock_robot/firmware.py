@@ -34,22 +34,27 @@ import numpy as np
 from drivers.clock import Clock, WallClock
 from drivers.sip import (
     BAUD_CODES,
+    CodecError,
     Command,
     CommandPacket,
     EncoderCounts,
     PacketReader,
     ReaderStats,
+    SimPose,
+    SimStat,
     StandardSip,
     decode_command,
+    decode_sim_set_pose,
     encode_config,
     encode_encoder,
     encode_identity,
+    encode_simstat,
     encode_sip,
     frame,
     split_vel2,
 )
 from mock_robot.faults import DelayLine, FaultInjector, Faults
-from mock_robot.kinematics import Drive, MotionLimits, Setpoint, wrap_angle
+from mock_robot.kinematics import Drive, MotionLimits, Pose, Setpoint, wrap_angle
 from mock_robot.settings import RobotSettings, SipTypePolicy
 from mock_robot.timer import attach, detach
 
@@ -140,6 +145,7 @@ class Firmware:
         self.estop = False
         self.sonar_on = False
         self.encoder_stream = 0  # 0 off, 1 one packet, 2+ continuous
+        self.simstat_stream = False  # SIM_STAT 2: a SIMSTAT before every SIP (AMRISim's order)
         self._halted = False  # by the watchdog
         self._last_rx = self._t
         self._next_sip = math.inf
@@ -182,7 +188,8 @@ class Firmware:
 
     @property
     def true_pose(self) -> tuple[float, float, float]:
-        """Where the robot really is: (x m, y m, theta rad) in its start frame."""
+        """Where the robot really is: (x m, y m, theta rad) in the simulator's world: (0, 0, 0) at boot, as
+        AMRISim's first robot with --nomap, until a SIM_SET_POSE moves it."""
         with self._lock:
             self._advance(self.clock.now())
             p = self.drive.true_pose
@@ -383,6 +390,36 @@ class Firmware:
     def _pulse(self, cmd: CommandPacket) -> None:
         pass  # feeding the watchdog is all it does
 
+    # the simulator's extensions (§6.1), answered as AMRISim does: the true pose is the simulator's world
+
+    def _sim_set_pose(self, cmd: CommandPacket) -> None:
+        try:
+            x, y, th = decode_sim_set_pose(cmd.data).to_si()
+        except CodecError:
+            self.counters.unknown += 1  # too short to be one: ignored, as an unknown command
+            return
+        self.drive.true_pose = Pose(x, y, th)
+
+    def _sim_reset(self, cmd: CommandPacket) -> None:
+        self.drive.true_pose = Pose()
+        self.drive.reset_odometry()
+
+    def _sim_stat(self, cmd: CommandPacket) -> None:
+        arg = cmd.int_arg()
+        if arg == 1:
+            self._emit(encode_simstat(self.simstat()))
+        elif arg in (0, 2):
+            self.simstat_stream = arg == 2
+
+    def simstat(self) -> SimStat:
+        """The SIMSTAT packet now: the true pose in mm and whole degrees."""
+        p = self.drive.true_pose
+        pose = SimPose.from_si(p.x, p.y, p.theta)
+        modelled = 0x04 if self.settings.encoder_noise or self.settings.slip else 0
+        cycle = int(self.cycle_s * 1000)
+        return SimStat(flags=modelled, sim_interval_ms=cycle, real_interval_ms=cycle, last_interval_ms=cycle,
+                       x_mm=pose.x_mm, y_mm=pose.y_mm, th_deg=pose.th_deg)
+
     _HANDLERS: dict[int, Callable[["Firmware", CommandPacket], None]] = {
         Command.PULSE: _pulse,
         Command.OPEN: _open,
@@ -400,6 +437,9 @@ class Firmware:
         Command.SONAR: _sonar,
         Command.HOSTBAUD: _hostbaud,
         Command.BATTEST: _battest,
+        Command.SIM_SET_POSE: _sim_set_pose,
+        Command.SIM_RESET: _sim_reset,
+        Command.SIM_STAT: _sim_stat,
     }
 
     # --- time -------------------------------------------------------------------------------
@@ -481,6 +521,8 @@ class Firmware:
             return
         self.counters.sips_sent += 1
         self.sip_lateness.append(now - slot)
+        if self.simstat_stream:
+            self._emit(encode_simstat(self.simstat()))
         self._emit(encode_sip(self.standard_sip()))
         if self.encoder_stream:
             left, right = (int(round(m * self.settings.ticks_mm)) for m in self.drive.wheel_travel)

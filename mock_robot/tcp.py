@@ -2,7 +2,9 @@
 
 A second client while one is connected (or while a disconnect fault holds the link down) is accepted
 and closed at once, so it sees EOF immediately instead of hanging in the backlog. CLOSE from the host,
-or a disconnect fault, closes the client's socket; the robot then waits for the next client.
+or a disconnect fault, closes the client's socket; the robot then waits for the next client, unless
+the `one_client` fault plays AMRISim as shipped (§6.1): its port stays bound but is never accepted from
+again, so a later client connects and hears nothing.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import errno
 import socket
 import threading
+import time
 from typing import Iterable, Sequence
 
 from drivers.errors import LinkError
@@ -42,6 +45,8 @@ class TcpRobotServer:
         self._lock = threading.Lock()
         self._threads: list[threading.Thread] = []
         self._running = False
+        self._port = 0
+        self._sealed = False  # one_client: the first client has gone, nobody is accepted again
         self.clients_served = 0
         self.clients_refused = 0
 
@@ -49,7 +54,7 @@ class TcpRobotServer:
     def port(self) -> int:
         if self._listener is None:
             raise LinkError("the robot server is not started")
-        return int(self._listener.getsockname()[1])
+        return self._port
 
     @property
     def url(self) -> str:
@@ -59,6 +64,7 @@ class TcpRobotServer:
     def start(self) -> "TcpRobotServer":
         self._listener = listen(self.host, self._requested_port, self.firmware.settings.name)
         self._listener.settimeout(0.1)
+        self._port = int(self._listener.getsockname()[1])
         self._running = True
         self._spawn(self._accept_loop, "accept")
         self.firmware.start()
@@ -101,6 +107,9 @@ class TcpRobotServer:
     def _accept_loop(self) -> None:
         assert self._listener is not None
         while self._running:
+            if self._sealed:
+                time.sleep(0.1)
+                continue
             try:
                 conn, _ = self._listener.accept()
             except socket.timeout:
@@ -141,6 +150,7 @@ class TcpRobotServer:
             with self._lock:
                 self._client = None
             conn.close()
+            self._sealed = self.firmware.faults.faults.one_client  # AMRISim: its ArSocket never really closes
 
     def _send(self, conn: socket.socket, data: bytes) -> None:
         try:

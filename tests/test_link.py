@@ -57,8 +57,10 @@ def test_refused_tcp_port_is_one_line():
         with pytest.raises(LinkError) as err:
             open_link(url)
     assert str(err.value) == (
-        f"connection refused at {url}: is MobileSim or the emulator listening on that host and port?"
+        f"connection refused at {url}: is MobileSim/AMRISim or p3dx-mock listening there? AMRISim accepts one "
+        "client per robot per run: if this robot had a client before (a probe, an earlier run), restart the simulator"
     )
+    assert "\n" not in str(err.value)
 
 
 def test_busy_port_is_one_line(pty_path):

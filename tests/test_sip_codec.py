@@ -55,7 +55,15 @@ COMMAND_VECTORS = [
     ("E_STOP", Command.E_STOP, None, False),
     ("SAY one duration/tone pair (comStrN form)", Command.SAY, bytes([5, 0x40]), False),
     ("SIM_MESSAGE 'hi' (comStr form)", Command.SIM_MESSAGE, "hi", True),
+    ("SIM_RESET", Command.SIM_RESET, None, False),
+    ("SIM_STAT 2", Command.SIM_STAT, 2, False),
 ]
+SIMULATOR_VECTORS = {  # checked in test_simulator.py
+    "SYNC2 reply (robot->client, AMRISim)",
+    "SIM_SET_POSE x=-1000 y=-1500 th=0",
+    "SIM_SET_POSE x=2500 y=0 th=-90",
+    "SIMSTAT 0x62 (robot->client)",
+}
 
 
 def test_every_vector_is_covered():
@@ -64,7 +72,7 @@ def test_every_vector_is_covered():
         "SIP 0x33 (standard motor packet)",
         "CONFIG reply 0x20 (robot->client)",
         "Encoder packet 0x90",
-    }
+    } | SIMULATOR_VECTORS
     assert covered == set(BY_NAME)
 
 
