@@ -1,8 +1,10 @@
 # The paper's Section VI experiment on two robots simulated by MobileSim (or AMRISim) over TCP.
-# Start the simulator first with two P3-DX robots, e.g. `MobileSim --nomap -r p3dx -r p3dx`; the first
-# robot listens on TCP port 8101, the second on 8102. `p3dx-hil probe socket://127.0.0.1:8101` checks one.
-# MobileSim places both robots at its own origin: start_pose only tells the runner where each one is
-# in the world frame, so position them in MobileSim to match (or edit the poses below to match them).
+# Start the simulator first with two P3-DX robots, e.g. `AMRISim --nomap -r p3dx:r0 -r p3dx:r1`; the
+# first robot (by name, alphabetically) listens on TCP port 8101, the second on 8102.
+# The simulator puts its robots where it likes (--nomap: robot k at (0, -k m)); the runner moves each
+# to its start_pose below with SIM_SET_POSE on connect, so the simulator's world is the run's, and asks
+# for the true pose with every SIP (ticks.csv r0.true_x..., summary.json true_separation_error).
+# AMRISim accepts ONE client per robot per run: do not `probe` before `run`, restart it between runs.
 controller: two_robot_1m        # pretrained actor (see `p3dx-hil train`); its scenario sets the reference
 steps: 500                      # ticks to run: 500 at 10 Hz = 50 s
 rate_hz: 10                     # control rate, Hz; 10 matches the simulated 100 ms SIP cycle
@@ -19,11 +21,14 @@ robots:                         # one entry per robot; the first is robot 0 of t
     start_pose: [0.0, 0.0, 0.0] # x m, y m, heading rad in the world frame
     offset: [0.0, 0.0]          # where it sits in the formation (delta_i), m
     pinned: true                # b_i = 1: this robot is given the reference trajectory
+    simulator: auto             # auto: a simulator if it says so (MobileSim/AMRISim, serial SIM); true/false force it
   - name: r1                    # the follower
     port: socket://127.0.0.1:8102 # MobileSim's second robot
     start_pose: [-1.0, -1.5, 0.0] # 1 m behind and 1.5 m to the right of r0
     offset: [0.0, -1.0]         # 1 m to the right of the reference: a 1 m separation
     pinned: false               # learns the reference only through r0
+    simulator: auto             # placed at start_pose in the simulator on connect
 record:                         # the run folder
   out_dir: runs                 # runs/<YYYYmmdd-HHMMSS>/ is created under this folder
   mcap: true                    # also write run.mcap (open it in Foxglove)
+  capture: auto                 # raw bytes of every link into <robot>.wire.jsonl; auto: every robot not embedded

@@ -33,8 +33,9 @@ def is_url(port: str) -> bool:
 
 
 def is_serial_device(link: serial.SerialBase) -> bool:
-    """True for a real tty (USB-serial adapter, pty): where baud rates and "WMS2\\r" mean something."""
-    return isinstance(link, serial.Serial)
+    """True for a real tty (USB-serial adapter, pty): where baud rates and "WMS2\\r" mean something.
+    A capture wrapper (`drivers.capture.CapturedLink`) is asked about the link it wraps."""
+    return isinstance(getattr(link, "wrapped", link), serial.Serial)
 
 
 def _errno_chain(exc: BaseException) -> set[int]:

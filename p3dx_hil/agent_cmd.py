@@ -16,7 +16,7 @@ from pathlib import Path
 from drivers.clock import WallClock
 from p3dx_hil.configfile import ConfigError
 from p3dx_hil.recording import new_run_dir
-from p3dx_hil.run_cmd import available_controllers, run_and_report, with_steps
+from p3dx_hil.run_cmd import add_capture_option, available_controllers, run_and_report, with_capture, with_steps
 from p3dx_hil.runconfig import RunConfig, load_run_config
 from p3dx_hil.transport import ZenohTransport
 
@@ -27,6 +27,7 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--out", type=Path, help="the run folder (default: runs/<timestamp>-<robot>/)")
     parser.add_argument("--steps", type=int, help="override the number of ticks")
     parser.add_argument("--no-plot", action="store_true", help="do not draw the figure at the end")
+    add_capture_option(parser)
 
 
 def endpoints(config: RunConfig, robot: str) -> tuple[list[str], list[str]]:
@@ -43,7 +44,7 @@ def endpoints(config: RunConfig, robot: str) -> tuple[list[str], list[str]]:
 
 
 def main(args: argparse.Namespace) -> int:
-    config = with_steps(load_run_config(args.config, available_controllers()), args.steps)
+    config = with_capture(with_steps(load_run_config(args.config, available_controllers()), args.steps), args.capture)
     listen, connect = endpoints(config, args.robot)
     run_dir = args.out if args.out is not None else new_run_dir(config.record.out_dir, suffix=f"-{args.robot}")
     clock = WallClock()

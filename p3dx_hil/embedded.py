@@ -2,9 +2,11 @@
 
 In lock-step (`SimClock`) each robot is an in-process `p3dxsim://` link stepped by the clock; in real
 time each is a TCP server on a free loopback port, so the driver talks to it through real sockets.
-The emulated robot's odometry starts at its firmware origin; the run's world frame places it at the
-configured start pose (the driver's odometry does that), and `true_world_pose` maps the emulator's
-true pose the same way, for tests that compare estimate and truth.
+The emulated robots identify as simulators (CONFIG serial "SIM") and answer SIM_SET_POSE and SIM_STAT as
+AMRISim does, so a run on them takes the simulator's path: the driver puts each at its start pose and
+records its true pose. The odometry starts at the firmware origin; the run's world frame places it at
+the configured start pose (the driver's odometry does that). `true_world_pose` is the truth in the
+run's world frame, also for a robot told `simulator: false` (mapped from its start frame).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 from drivers.clock import Clock
+from drivers.sip import Command
 from mock_robot import inprocess
 from mock_robot.firmware import Firmware
 from mock_robot.settings import RobotSettings
@@ -33,6 +36,8 @@ class EmbeddedRobot:
 
     def true_world_pose(self) -> tuple[float, float, float]:
         """Where the robot really is, in the run's world frame."""
+        if self.firmware.commands(Command.SIM_SET_POSE):  # the driver put it there: the world is the run's
+            return self.firmware.true_pose
         return self._to_world(*self.firmware.true_pose)
 
     def odometry_world_pose(self) -> tuple[float, float, float]:
@@ -83,7 +88,7 @@ def start_embedded(
             settings = RobotSettings(
                 name=f"Emulated-{rc.name}",
                 subclass=rc.subtype or "p3dx",
-                serial=f"EMU{i:04d}",
+                serial="SIM",  # a simulator, as ARIA tells one: it answers SIM_SET_POSE and SIM_STAT
                 encoder_noise=emu.encoder_noise_std,
                 slip=emu.slip,
                 seed=emu.seed * 1000 + i,

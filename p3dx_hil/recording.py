@@ -2,10 +2,15 @@
 
     runs/<YYYYmmdd-HHMMSS>/
       config.yaml    the effective config, written first
-      ticks.csv      one row per tick, flushed every tick
+      ticks.csv      one row per tick, flushed every tick (true pose columns: NaN without a simulator)
       events.log     one timestamped line per event (connect, fault, stop), flushed every line
-      run.mcap       Foxglove-viewable poses, telemetry, formation and events, flushed every tick
+      run.mcap       Foxglove-viewable poses, true poses, telemetry, formation and events, flushed every tick
       summary.json   statistics, replaced atomically every `summary_every` ticks and at the end
+      <robot>.wire.jsonl  the raw bytes of each captured link (`drivers.capture`), flushed every chunk
+
+MCAP log and publish times, and the messages' own timestamps, are wall-clock UTC: the run's start
+(its first tick) plus the run's t, so `--fast` runs sit at the real date too and the logs of two
+agents on two laptops line up in a viewer as far as the laptops' clocks agree.
 
 `run.mcap` is written unchunked: every message is a record of its own, on disk after each tick's flush.
 A file whose writer never finished (a crash, a kill) has no summary section or footer, so indexed readers
@@ -34,6 +39,7 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from drivers.capture import utc_text
 from p3dx_hil.snapshot import ROBOT_FIELDS, RobotSnapshot, TickSnapshot
 
 TICKS_CSV, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, CONFIG_YAML = (
@@ -42,6 +48,7 @@ TICKS_CSV, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, CONFIG_YAML = (
 TICK_COLUMNS: tuple[str, ...] = (
     "step", "steps_total", "t", "ref_x", "ref_y", "phase", "separation", "min_separation",
     "separation_error", "min_separation_so_far", "deadline_misses", "stop_reason",
+    "true_separation", "true_separation_error",
 )
 LAST_STEPS = 150  # the settled part of a run: RMS over the last 150 steps
 SETTLED_AFTER_STEP = 200  # max separation error after this step (the formation has formed)
@@ -126,14 +133,43 @@ class LinkStats:
         }
 
 
-class RunStats:
-    """What summary.json reports, folded tick by tick (no tick is kept but the last 150 errors)."""
+class ErrorSeries:
+    """One separation error folded tick by tick: overall, by phase, after step 200, the last 150 steps."""
 
-    def __init__(self, robot_names: Sequence[str]) -> None:
+    def __init__(self) -> None:
         self.by_phase: dict[str, ErrorStats] = {}
         self.overall = ErrorStats()
         self.settled = ErrorStats()
         self.recent: deque[float] = deque(maxlen=LAST_STEPS)
+
+    def add(self, step: int, phase: str, error: float) -> None:
+        if not math.isfinite(error):
+            return
+        self.overall.add(error)
+        self.by_phase.setdefault(phase, ErrorStats()).add(error)
+        if step > SETTLED_AFTER_STEP:
+            self.settled.add(error)
+        self.recent.append(error)
+
+    def as_dict(self) -> dict[str, Any]:
+        recent = ErrorStats()
+        for error in self.recent:
+            recent.add(error)
+        return {
+            "all": self.overall.as_dict(),
+            "by_phase": {phase: s.as_dict() for phase, s in self.by_phase.items()},
+            f"last_{LAST_STEPS}_steps": recent.as_dict(),
+            f"after_step_{SETTLED_AFTER_STEP}": self.settled.as_dict(),
+        }
+
+
+class RunStats:
+    """What summary.json reports, folded tick by tick (no tick is kept but the last 150 errors)."""
+
+    def __init__(self, robot_names: Sequence[str]) -> None:
+        self.odometric = ErrorSeries()
+        self.true = ErrorSeries()  # from the simulators' true poses: what the formation really did
+        self.drift = {name: ErrorStats() for name in robot_names}
         self.links = {name: LinkStats() for name in robot_names}
         self.last: TickSnapshot | None = None
         self.min_separation = math.inf
@@ -143,30 +179,23 @@ class RunStats:
         self.min_separation = min(self.min_separation, tick.min_separation)
         for robot in tick.robots:
             self.links[robot.name].add(robot)
-        error = tick.separation_error
-        if not math.isfinite(error):
-            return
-        self.overall.add(error)
-        self.by_phase.setdefault(tick.phase, ErrorStats()).add(error)
-        if tick.step > SETTLED_AFTER_STEP:
-            self.settled.add(error)
-        self.recent.append(error)
+            if math.isfinite(robot.drift):
+                self.drift[robot.name].add(robot.drift)
+        self.odometric.add(tick.step, tick.phase, tick.separation_error)
+        self.true.add(tick.step, tick.phase, tick.true_separation_error)
 
     def summary(self) -> dict[str, Any]:
         last = self.last
-        recent = ErrorStats()
-        for error in self.recent:
-            recent.add(error)
+        by_robot = {r.name: r for r in last.robots} if last else {}
+        drift = {name: {**s.as_dict(), "final_m": by_robot[name].drift} for name, s in self.drift.items() if s.ticks}
         return _finite({
             "steps_done": last.step if last else 0,
             "steps_total": last.steps_total if last else None,
             "duration_s": last.t if last else 0.0,
-            "separation_error": {
-                "all": self.overall.as_dict(),
-                "by_phase": {phase: s.as_dict() for phase, s in self.by_phase.items()},
-                f"last_{LAST_STEPS}_steps": recent.as_dict(),
-                f"after_step_{SETTLED_AFTER_STEP}": self.settled.as_dict(),
-            },
+            "separation_error": self.odometric.as_dict(),
+            # the same from the simulators' true poses (null without one), and each odometry's drift from it
+            "true_separation_error": self.true.as_dict() if self.true.overall.ticks else None,
+            "odometry_drift": drift or None,
             "min_separation_m": self.min_separation,
             "final_separation_m": last.separation if last else None,
             "deadline_misses": last.deadline_misses if last else 0,
@@ -201,6 +230,7 @@ class RunRecorder:
         self.summary: dict[str, Any] = {}
         self._ticks = 0
         self._last_t = 0.0
+        self.start_utc_ns = time.time_ns()  # the UTC of the run's t = 0 (moved to the first tick by `start`)
         self._stack = ExitStack()
         try:
             _write_atomically(self.out_dir / CONFIG_YAML, _config_text(config_dump, source))
@@ -209,7 +239,7 @@ class RunRecorder:
             self._csv.writerow(csv_header(self.robot_names))
             self._csv_file.flush()
             self._events = self._open(EVENTS_LOG)
-            self._mcap = McapLog(self.out_dir / RUN_MCAP, self.robot_names) if mcap else None
+            self._mcap = McapLog(self.out_dir / RUN_MCAP, self.robot_names, self.start_utc_ns) if mcap else None
             if self._mcap is not None:
                 self._stack.callback(self._mcap.close)
             self.write_summary()
@@ -219,6 +249,12 @@ class RunRecorder:
 
     def _open(self, name: str) -> IO[str]:
         return self._stack.enter_context(open(self.out_dir / name, "w", encoding="utf-8", newline=""))
+
+    def start(self, utc_ns: int | None = None) -> None:
+        """The run's t = 0 is now (its first tick): from here on every record is stamped UTC of t = 0 plus t."""
+        self.start_utc_ns = time.time_ns() if utc_ns is None else utc_ns
+        if self._mcap is not None:
+            self._mcap.start_utc_ns = self.start_utc_ns
 
     def record(self, tick: TickSnapshot) -> None:
         """Append one tick to every file (flushed before return)."""
@@ -255,6 +291,7 @@ class RunRecorder:
             "finished": self.stop_reason is not None,
             "stop_reason": self.stop_reason,
             "config_source": self.source,
+            "start_utc": utc_text(self.start_utc_ns / 1e9),
             **self.stats.summary(),
         }
         _write_atomically(self.out_dir / SUMMARY_JSON, json.dumps(self.summary, indent=2) + "\n")
@@ -283,10 +320,12 @@ class RunRecorder:
 
 
 class McapLog:
-    """run.mcap: `/<robot>/pose` (foxglove.PoseInFrame), `/<robot>/telemetry`, `/formation`,
-    `/reference/pose` and `/events` (foxglove.Log), log_time = the run's t; flushed every tick."""
+    """run.mcap: `/<robot>/pose` (foxglove.PoseInFrame), `/<robot>/true_pose` (a simulator's truth),
+    `/<robot>/telemetry`, `/formation`, `/reference/pose` and `/events` (foxglove.Log); log time,
+    publish time and timestamps are UTC: `start_utc_ns` plus the run's t. Flushed every tick."""
 
-    def __init__(self, path: Path, robot_names: Sequence[str]) -> None:
+    def __init__(self, path: Path, robot_names: Sequence[str], start_utc_ns: int = 0) -> None:
+        self.start_utc_ns = start_utc_ns
         self._file = open(path, "wb")
         self._writer = Writer(self._file, use_chunking=False, compression=CompressionType.NONE)
         self._writer.start(profile="", library="p3dx-hil")
@@ -299,6 +338,7 @@ class McapLog:
             _dataclass_schema(TickSnapshot, skip={"robots", "reference"}, extra={"ref_x": float, "ref_y": float}),
         )
         self._pose = {n: self._channel(f"/{n}/pose", pose) for n in robot_names}
+        self._true_pose = {n: self._channel(f"/{n}/true_pose", pose) for n in robot_names}
         self._telemetry = {n: self._channel(f"/{n}/telemetry", telemetry) for n in robot_names}
         self._formation = self._channel("/formation", formation)
         self._reference = self._channel("/reference/pose", pose)
@@ -311,23 +351,31 @@ class McapLog:
     def _channel(self, topic: str, schema_id: int) -> int:
         return self._writer.register_channel(topic, "json", schema_id)
 
+    def stamp(self, t: float) -> int:
+        """UTC nanoseconds of run time t."""
+        return self.start_utc_ns + round(t * 1e9)
+
     def _add(self, channel: int, t: float, payload: Mapping[str, Any]) -> None:
-        ns = round(t * 1e9)
+        ns = self.stamp(t)
         self._writer.add_message(channel, log_time=ns, publish_time=ns, data=json.dumps(_finite(payload)).encode())
 
     def tick(self, tick: TickSnapshot) -> None:
+        ns = self.stamp(tick.t)
         for robot in tick.robots:
-            self._add(self._pose[robot.name], tick.t, _pose_in_frame(tick.t, robot.x, robot.y, robot.theta))
+            self._add(self._pose[robot.name], tick.t, _pose_in_frame(ns, robot.x, robot.y, robot.theta))
+            if math.isfinite(robot.true_x):
+                self._add(self._true_pose[robot.name], tick.t,
+                          _pose_in_frame(ns, robot.true_x, robot.true_y, robot.true_theta))
             telemetry = {f: getattr(robot, f) for f in ROBOT_FIELDS}
             self._add(self._telemetry[robot.name], tick.t, {"step": tick.step, **telemetry})
         formation = {k: v for k, v in _tick_fields(tick).items() if k in TICK_COLUMNS}
         self._add(self._formation, tick.t, formation)
-        self._add(self._reference, tick.t, _pose_in_frame(tick.t, *tick.reference, 0.0))
+        self._add(self._reference, tick.t, _pose_in_frame(ns, *tick.reference, 0.0))
         self._file.flush()
 
     def log(self, t: float, kind: str, message: str) -> None:
         level = LOG_LEVELS.get(kind, 2)
-        self._add(self._events, t, {"timestamp": _time(t), "level": level, "message": message, "name": kind,
+        self._add(self._events, t, {"timestamp": _time(self.stamp(t)), "level": level, "message": message, "name": kind,
                                     "file": "", "line": 0})
         self._file.flush()
 
@@ -395,14 +443,14 @@ def _dataclass_schema(cls: type, skip: set[str], extra: Mapping[str, type]) -> d
     return {"title": f"p3dx_hil.{cls.__name__}", "type": "object", "properties": properties}
 
 
-def _time(t: float) -> dict[str, int]:
-    sec, nsec = divmod(round(t * 1e9), 1_000_000_000)
+def _time(ns: int) -> dict[str, int]:
+    sec, nsec = divmod(ns, 1_000_000_000)
     return {"sec": sec, "nsec": nsec}
 
 
-def _pose_in_frame(t: float, x: float, y: float, theta: float) -> dict[str, Any]:
+def _pose_in_frame(ns: int, x: float, y: float, theta: float) -> dict[str, Any]:
     return {
-        "timestamp": _time(t),
+        "timestamp": _time(ns),
         "frame_id": WORLD_FRAME,
         "pose": {
             "position": {"x": x, "y": y, "z": 0.0},

@@ -24,6 +24,18 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--out", type=Path, help="the run folder (default: runs/<timestamp>/)")
     parser.add_argument("--steps", type=int, help="override the number of 10 Hz ticks")
     parser.add_argument("--no-plot", action="store_true", help="do not draw the figure at the end")
+    add_capture_option(parser)
+
+
+def add_capture_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--capture", action=argparse.BooleanOptionalAction, default=None,
+                        help="record every link's raw bytes into <robot>.wire.jsonl in the run folder "
+                             "(default: record.capture, auto = every robot that is not embedded)")
+
+
+def with_capture(config: RunConfig, capture: bool | None) -> RunConfig:
+    """The config with `--capture`/`--no-capture` applied, if given."""
+    return config if capture is None else replace(config, record=replace(config.record, capture=capture))
 
 
 def available_controllers() -> list[str]:
@@ -53,7 +65,7 @@ def _sigterm_raises() -> Iterator[None]:
 def main(args: argparse.Namespace) -> int:
     names = available_controllers()
     config = load_run_config(args.config, names) if args.config else default_config(names)
-    config = with_steps(config, args.steps)
+    config = with_capture(with_steps(config, args.steps), args.capture)
     if args.fast and not all(r.embedded for r in config.robots):
         real = next(r for r in config.robots if not r.embedded)
         raise ConfigError(config.source, "robots", f"{real.name} on {real.port}",

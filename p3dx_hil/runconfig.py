@@ -22,6 +22,7 @@ SPEED_LIMIT = 0.4  # m/s and rad/s: the hard ceiling of the paper's clamp; no co
 BAUDS = tuple(sorted(BAUD_CODES))  # the P3-DX host rates
 SUBTYPES = ("p3dx", "p3dx-sh")
 EMBEDDED = "embedded"  # a port naming an emulated robot the runner starts itself
+AUTO = "auto"
 PACKAGED_DEFAULT = "two_robot_embedded.yaml"
 
 _NAME = re.compile(r"[A-Za-z0-9_-]+")
@@ -61,6 +62,7 @@ class RobotConfig:
     offset: tuple[float, float] = (0.0, 0.0)  # delta_i in the formation, m
     pinned: bool = False  # b_i = 1: this robot is given the reference
     subtype: str | None = None  # override of the subtype the robot reports
+    simulator: bool | None = None  # None ("auto"): a simulator if it says so (MobileSim/AMRISim, serial SIM)
 
     @property
     def embedded(self) -> bool:
@@ -80,6 +82,12 @@ class EmulatorConfig:
 class RecordConfig:
     out_dir: Path = Path("runs")
     mcap: bool = True
+    capture: bool | None = None  # raw wire capture per link; None ("auto"): every robot that is not embedded
+
+    def captures(self, robot: RobotConfig) -> bool:
+        """Whether `robot`'s link is captured: real robots and simulators by default (their sessions cannot
+        be re-run), embedded emulators only when asked (their config and seed reproduce them exactly)."""
+        return (not robot.embedded) if self.capture is None else self.capture
 
 
 @dataclass(frozen=True)
@@ -117,6 +125,7 @@ class RunConfig:
         data = asdict(self)
         del data["source"]
         data["record"]["out_dir"] = str(self.record.out_dir)
+        data["record"]["capture"] = AUTO if self.record.capture is None else self.record.capture
         data["agents"]["endpoints"] = dict(self.agents.endpoints)
         data["robots"] = [  # popped and put back: robots read best last
             {**r, "start_pose": list(r["start_pose"]), "offset": list(r["offset"])} for r in data.pop("robots")
@@ -124,6 +133,7 @@ class RunConfig:
         for robot in data["robots"]:
             if robot["subtype"] is None:
                 del robot["subtype"]
+            robot["simulator"] = AUTO if robot["simulator"] is None else robot["simulator"]
         return data
 
 
@@ -231,7 +241,7 @@ def _record(s: Section) -> RecordConfig:
     out_dir = s.string("out_dir", str(d.out_dir))
     if not out_dir.strip():
         raise s.error("out_dir", out_dir, "a folder path")
-    config = RecordConfig(out_dir=Path(out_dir), mcap=s.boolean("mcap", d.mcap))
+    config = RecordConfig(out_dir=Path(out_dir), mcap=s.boolean("mcap", d.mcap), capture=_auto_or_bool(s, "capture"))
     s.done()
     return config
 
@@ -304,6 +314,7 @@ def _robot(s: Section) -> RobotConfig:
         offset=_pair(s.vector("offset", 2)),
         pinned=s.boolean("pinned", d.pinned),
         subtype=None if raw_subtype is None else s.string("subtype", choices=SUBTYPES),
+        simulator=_auto_or_bool(s, "simulator"),
     )
     s.done()
     return robot
@@ -321,6 +332,16 @@ def valid_port(port: str) -> bool:
         return True
     host_port = _HOST_PORT.fullmatch(rest)
     return host_port is not None and 1 <= int(host_port.group(2)) <= 65535
+
+
+def _auto_or_bool(s: Section, name: str) -> bool | None:
+    """`auto` (None: ask the robot), true or false."""
+    value = s.raw(name, AUTO)
+    if value == AUTO and not isinstance(value, bool):
+        return None
+    if not isinstance(value, bool):
+        raise s.error(name, value, f"{AUTO}, true or false")
+    return value
 
 
 def _choice(s: Section, name: str, default: int | str, options: Sequence[int | str]) -> int | str:

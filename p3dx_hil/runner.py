@@ -16,11 +16,12 @@ from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
+from drivers.capture import FIRST_READ, RUN_START, WireCapture, capturing
 from drivers.clock import Clock
 from drivers.errors import LinkError, LinkFault
-from drivers.link import is_url
+from drivers.link import is_url, open_link
 from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
-from drivers.robot import LinkHealth, P3dx
+from drivers.robot import LinkHealth, Opener, P3dx, Truth
 from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.snapshot import LINK_STATES, RobotSnapshot, TickSnapshot, separation_measures
@@ -28,6 +29,7 @@ from p3dx_hil.supervisor import Check, Supervisor
 from p3dx_hil.transport import AgentMessage, Received, Transport
 
 
+WIRE_SUFFIX = ".wire.jsonl"  # <robot>.wire.jsonl: a link's raw bytes in the run folder
 COMPLETED = "completed"  # how a run that did all its steps ends; an agent's peers end theirs with it
 
 
@@ -110,8 +112,10 @@ class Experiment:
         peers: Transport | None = None,
         local: Sequence[str] | None = None,
         policy: str = "",
+        captures: Sequence[WireCapture] = (),
     ) -> None:
         self.config, self.controller, self.clock = config, controller, clock
+        self.captures = tuple(captures)  # marked where the filters start and at t = 0, for `p3dx-hil replay`
         self.recorder, self.display, self.phase_of = recorder, display, phase_of
         self.peers, self.policy, self.peer_timeout = peers, policy, config.agents.peer_timeout
         noise = filter_noise(config)
@@ -137,6 +141,8 @@ class Experiment:
         try:
             self._wait_first_sips()
             self._t0 = self.clock.now()
+            self.recorder.start()
+            self._mark(RUN_START)
             deadline = self._t0
             for k in range(1, self.config.steps + 1):
                 self.step = k
@@ -190,6 +196,7 @@ class Experiment:
 
     def _wait_first_sips(self, timeout: float = 2.0) -> None:
         """Every filter starts from a real SIP, not from a guess; every peer has been heard from."""
+        self._mark(FIRST_READ)
         end = self.clock.now() + timeout
         while True:
             self._read_all()
@@ -214,6 +221,10 @@ class Experiment:
             if now >= end:
                 raise LinkFault(f"no agent of {', '.join(missing)} heard within {self.config.agents.start_timeout:g} s")
             self.clock.sleep(self.config.dt)  # at the run's rate, as every later message
+
+    def _mark(self, text: str) -> None:
+        for capture in self.captures:
+            capture.mark(text)
 
     def _read_all(self) -> None:
         for robot in self.robots:
@@ -310,6 +321,11 @@ class Experiment:
         measures = separation_measures(positions, self.offsets, _pairs(getattr(control, "adjacency", None)))
         self.min_separation = min(self.min_separation, measures.min_separation)
         errors = np.asarray(getattr(control, "errors", np.zeros((len(team), 4))))
+        truths = [m.local.driver.truth if m.local is not None else None for m in team]
+        true = None
+        if all(truths):
+            true = separation_measures([(tr.x, tr.y) for tr in truths], self.offsets,  # type: ignore[union-attr]
+                                       _pairs(getattr(control, "adjacency", None)))
         robots = []
         for i, m in enumerate(team):
             x, y, theta, v, omega = m.state
@@ -327,7 +343,7 @@ class Experiment:
                     motors_enabled=bool(sip and sip.motors_enabled),
                     sip_rate_hz=h.sip_rate_hz, sips_received=h.sips, checksum_errors=h.checksum_errors,
                     dropped_bytes=h.dropped_bytes, sip_age_s=h.last_sip_age, e_norm=e_norm,
-                    link=_link_state(h.state),
+                    link=_link_state(h.state), **_truth_fields(truths[i]),
                 ))
             else:  # a peer: what its agent said, and how fresh that is ("sips" are its messages)
                 assert m.received is not None
@@ -346,6 +362,8 @@ class Experiment:
             phase=self.phase_of(t), separation=measures.separation, min_separation=measures.min_separation,
             separation_error=measures.separation_error, min_separation_so_far=self.min_separation,
             deadline_misses=self.deadline_misses, stop_reason=reason,
+            true_separation=true.separation if true else math.nan,
+            true_separation_error=true.separation_error if true else math.nan,
         )
 
     def _final_tick(self, reason: str) -> TickSnapshot | None:
@@ -356,6 +374,12 @@ class Experiment:
             RobotSnapshot(**{**r.__dict__, "v_cmd": 0.0, "omega_cmd": 0.0, "link": "closed"}) for r in last.robots
         )
         return TickSnapshot(**{**last.__dict__, "robots": robots, "stop_reason": reason})
+
+
+def _truth_fields(truth: Truth | None) -> dict[str, float]:
+    if truth is None:
+        return {}
+    return {"true_x": truth.x, "true_y": truth.y, "true_theta": truth.theta, "drift": truth.drift}
 
 
 def _state(s: FilteredState) -> tuple[float, float, float, float, float]:
@@ -415,9 +439,11 @@ def preflight(config: RunConfig, only: Sequence[str] | None = None) -> None:
 
 
 def connect_robots(
-    config: RunConfig, urls: dict[str, str], clock: Clock, recorder: RunRecorder, only: Sequence[str] | None = None
+    config: RunConfig, urls: dict[str, str], clock: Clock, recorder: RunRecorder, only: Sequence[str] | None = None,
+    openers: dict[str, Opener] | None = None,
 ) -> list[P3dx]:
-    """Connect every robot of the config (of those in `only`) in order; on any failure close those connected."""
+    """Connect every robot of the config (of those in `only`) in order; on any failure close those connected.
+    `openers` (by robot name) open a robot's link another way, e.g. captured (`drivers.capture.capturing`)."""
     drivers: list[P3dx] = []
     try:
         for rc in config.robots:
@@ -427,10 +453,12 @@ def connect_robots(
                 urls.get(rc.name, rc.port), baud=rc.baud, clock=clock, v_max=config.limits.v_max,
                 w_max=config.limits.w_max, stale_after=config.stale_after, hostbaud=rc.hostbaud,
                 threaded=not clock.simulated, start_pose=rc.start_pose, subclass=rc.subtype,
+                simulator=rc.simulator, opener=(openers or {}).get(rc.name, open_link),
             )
             drivers.append(driver)
             identity = driver.connect()
-            recorder.event(0.0, "connect", f"{rc.name}: {identity.name} ({identity.robot_class} {identity.subclass}) on {driver.url}")
+            recorder.event(0.0, "connect", f"{rc.name}: {identity.name} ({identity.robot_class} {identity.subclass}) on {driver.url}"
+                           + (f"; a simulator: placed at {list(rc.start_pose)}, true pose requested" if driver.simulator else ""))
     except BaseException:
         for driver in drivers:
             driver.close()
@@ -465,13 +493,23 @@ def run_experiment(
     names = [r.name for r in config.robots]
     with RunRecorder(run_dir, config.to_dict(), names, source=config.source, mcap=config.record.mcap) as recorder:
         fleet = start_embedded(config, clock, faults, only=local)
+        captures: dict[str, WireCapture] = {}
         try:
-            drivers = connect_robots(config, {n: r.url for n, r in fleet.robots.items()}, clock, recorder, only=local)
+            urls = {n: r.url for n, r in fleet.robots.items()}
+            for rc in config.robots:
+                if (local is None or rc.name in local) and config.record.captures(rc):
+                    captures[rc.name] = WireCapture(run_dir / f"{rc.name}{WIRE_SUFFIX}", clock, robot=rc.name,
+                                                    url=urls.get(rc.name, rc.port))
+            openers = {name: capturing(open_link, c) for name, c in captures.items()}
+            drivers = connect_robots(config, urls, clock, recorder, only=local, openers=openers)
             experiment = Experiment(config, drivers, controller, clock, recorder, display, phase_of,
-                                    peers=peers, local=local, policy=policy_fingerprint(controller))
+                                    peers=peers, local=local, policy=policy_fingerprint(controller),
+                                    captures=list(captures.values()))
             if on_start is not None:
                 on_start(experiment)
             result = experiment.run()
         finally:
             fleet.stop()
+            for capture in captures.values():
+                capture.close()
     return result, fleet

@@ -37,6 +37,12 @@ class RobotSnapshot:
     sip_age_s: float  # age of the last good SIP
     e_norm: float  # |e_i|, the local formation error
     link: Link = "ok"
+    # a simulator's true pose (SIMSTAT, with the latest SIP) and the odometry's distance from it; NaN:
+    # no truth (a real robot, a peer's robot)
+    true_x: float = math.nan  # m, world frame
+    true_y: float = math.nan
+    true_theta: float = math.nan
+    drift: float = math.nan  # m, |odometric position - true position| at the same SIP
 
 
 @dataclass(frozen=True)
@@ -55,6 +61,8 @@ class TickSnapshot:
     min_separation_so_far: float
     deadline_misses: int
     stop_reason: str | None = None
+    true_separation: float = math.nan  # as separation, from the true poses; NaN unless every robot has one
+    true_separation_error: float = math.nan  # as separation_error, from the true poses
 
 
 ROBOT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(RobotSnapshot) if f.name != "name")

@@ -70,10 +70,14 @@ def synthetic_tick(
     )
 
 
+START_UTC_NS = 1_797_365_000_123_456_789  # 2026-12-15T...: the run's first tick, in wall-clock UTC
+
+
 def record_run(run_dir: Path, steps: int = 500) -> dict:
     """A whole synthetic run, the last tick carrying its stop reason as the run loop's does."""
     with RunRecorder(run_dir, {"controller": "two_robot_1m"}, NAMES, source="test.yaml") as recorder:
         recorder.event(0.0, "connect", "r0 on embedded")
+        recorder.start(START_UTC_NS)
         for step in range(1, steps + 1):
             recorder.record(synthetic_tick(step, stop_reason="steps done" if step == steps else None))
         return recorder.finish("steps done")
@@ -113,8 +117,10 @@ def test_mcap_pose_and_telemetry_content(tmp_path: Path) -> None:
     by_topic: dict[str, list] = {}
     for topic, log_time, payload in iter_mcap_messages(tmp_path / RUN_MCAP):
         by_topic.setdefault(topic, []).append((log_time, payload))
-    log_time, pose = by_topic["/r1/pose"][1]
-    assert log_time == 200_000_000 and pose["timestamp"] == {"sec": 0, "nsec": 200_000_000}
+    log_time, pose = by_topic["/r1/pose"][1]  # t = 0.2 s: UTC of the start plus 0.2 s, not 1970
+    assert log_time == START_UTC_NS + 200_000_000
+    assert pose["timestamp"] == {"sec": 1_797_365_000, "nsec": 323_456_789}
+    assert "/r1/true_pose" not in by_topic  # no simulator: no truth
     assert pose["frame_id"] == "world" and pose["pose"]["position"]["y"] == pytest.approx(-1.02)
     assert pose["pose"]["orientation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
     telemetry = by_topic["/r1/telemetry"][2][1]

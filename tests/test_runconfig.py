@@ -122,7 +122,7 @@ def test_missing_robots(tmp_path: Path) -> None:
              "rate_hz, record, robots, safety_distance, stale_after, steps)"),
         (("limits",), "FILE: limits.stepz: found 500, allowed known keys only (v_max, w_max)"),
         (("robots", 0), "FILE: robots[0].stepz: found 500, allowed known keys only (baud, hostbaud, name, "
-                        "offset, pinned, port, start_pose, subtype)"),
+                        "offset, pinned, port, simulator, start_pose, subtype)"),
     ],
 )
 def test_unknown_key_anywhere(tmp_path: Path, where: tuple, expected: str) -> None:
@@ -237,3 +237,20 @@ def test_missing_file() -> None:
     with pytest.raises(ConfigError) as caught:
         load_run_config("/nonexistent/run.yaml", CONTROLLERS)
     assert str(caught.value) == "/nonexistent/run.yaml: found 'no such file', allowed a readable YAML file"
+
+
+@pytest.mark.parametrize("value, expected", [("auto", None), (True, True), (False, False)])
+def test_simulator_key(tmp_path: Path, value: object, expected: object) -> None:
+    data = minimal()
+    data["robots"][0]["simulator"] = value
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(data))
+    config = load_run_config(path, CONTROLLERS)
+    assert config.robots[0].simulator is expected
+    assert config.to_dict()["robots"][0]["simulator"] == value
+
+
+def test_bad_simulator_key_is_one_line(tmp_path: Path) -> None:
+    data = minimal()
+    data["robots"][0]["simulator"] = "yes"
+    assert refused(data, tmp_path) == "FILE: robots[0].simulator: found 'yes', allowed auto, true or false"
