@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "drive": ("p3dx_hil.link_cmds", "drive one robot at a fixed (v, omega) for some seconds, then stop"),
     "ports": ("p3dx_hil.link_cmds", "list serial ports, /dev/serial/by-id paths first"),
     "plot": ("p3dx_hil.plot_cmd", "draw the figure of a recorded run folder"),
+    "replay": ("p3dx_hil.replay_cmd", "decode a wire capture through the driver and the filter, as the run saw it"),
 }
 
 USER_ERRORS: tuple[type[BaseException], ...] = (ConfigError, P3dxError, ControllersError)
