@@ -22,6 +22,8 @@ FIGURE_PNG = "formation.png"
 FIGSIZE_IN, DPI = (15.0, 8.4), 100  # 1500 x 840 px
 TICK_NUMBERS = ("step", "t", "ref_x", "ref_y", "min_separation", "separation_error")
 ROBOT_NUMBERS = ("x", "y", "theta", "v")
+OPTIONAL_TICK_NUMBERS = ("true_separation_error",)  # a simulator's truth: NaN or absent without one
+OPTIONAL_ROBOT_NUMBERS = ("true_x", "true_y", "drift")
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,11 @@ class RunTrace:
 
     def robot(self, name: str, field: str) -> np.ndarray:
         return self.columns[robot_column(name, field)]
+
+    def known(self, column: str) -> np.ndarray | None:
+        """An optional column (a simulator's truth) if it holds any number, else None."""
+        values = self.columns.get(column)
+        return values if values is not None and np.isfinite(values).any() else None
 
 
 def read_ticks(path: str | Path) -> RunTrace:
@@ -59,8 +66,10 @@ def read_ticks(path: str | Path) -> RunTrace:
         missing = [c for c in wanted if c not in header]
         if missing or not robots:
             raise InputError(f"{path}: header: missing column {(missing or ['<robot>.x'])[0]!r}")
-        index = {c: header.index(c) for c in wanted}
-        values: dict[str, list[float]] = {c: [] for c in wanted if c != "phase"}
+        optional = [c for c in (*OPTIONAL_TICK_NUMBERS, *(robot_column(r, f) for r in robots for f in OPTIONAL_ROBOT_NUMBERS))
+                    if c in header]
+        index = {c: header.index(c) for c in wanted + optional}
+        values: dict[str, list[float]] = {c: [] for c in wanted + optional if c != "phase"}
         phases: list[str] = []
         stop_reason = ""
         for row_number, row in enumerate(reader, 1):
@@ -68,7 +77,9 @@ def read_ticks(path: str | Path) -> RunTrace:
             if len(row) != len(header):
                 raise InputError(f"{where}: found {len(row)} fields, expected {len(header)} like the header")
             for column, column_values in values.items():
-                column_values.append(_number(row[index[column]], f"{where}, column {column!r}"))
+                text = row[index[column]]
+                column_values.append(math.nan if column in optional and not text else
+                                     _number(text, f"{where}, column {column!r}"))
             phases.append(row[index["phase"]])
             if "stop_reason" in header:
                 stop_reason = row[header.index("stop_reason")] or stop_reason
@@ -106,11 +117,21 @@ def draw(trace: RunTrace, title: str = "") -> Figure:
         (line,) = paths.plot(x, y, label=name)
         paths.plot(x[:1], y[:1], "o", color=line.get_color())
         paths.plot(x[-1:], y[-1:], "s", color=line.get_color())
+        true_x, true_y = trace.known(robot_column(name, "true_x")), trace.known(robot_column(name, "true_y"))
+        if true_x is not None and true_y is not None:
+            paths.plot(true_x, true_y, ":", color=line.get_color(), label=f"{name} true")
     paths.set(title="(a) trajectories (o start, \u25a1 end)", xlabel="x [m]", ylabel="y [m]")
     paths.set_aspect("equal", adjustable="datalim")
     paths.legend(fontsize="small")
     _time_panel(axes[0, 1], t, {"min separation": trace["min_separation"]}, "(b) minimum separation", "[m]")
-    _time_panel(axes[0, 2], t, {"separation error": trace["separation_error"] * 100}, "(c) separation error", "[cm]")
+    errors = {"separation error": trace["separation_error"] * 100}
+    true_error = trace.known("true_separation_error")
+    if true_error is not None:  # a simulated run: what the formation really did, and each odometry's drift
+        errors["true separation error"] = true_error * 100
+        errors.update({f"{n} odometry drift": d * 100 for n in trace.robots
+                       if (d := trace.known(robot_column(n, "drift"))) is not None})
+    _time_panel(axes[0, 2], t, errors, "(c) separation error" + (", true and drift" if true_error is not None else ""),
+                "[cm]")
     heading = {n: trace.robot(n, "theta") for n in trace.robots}
     speed = {n: trace.robot(n, "v") for n in trace.robots}
     _time_panel(axes[1, 0], t, {n: speed[n] * np.cos(heading[n]) for n in trace.robots},

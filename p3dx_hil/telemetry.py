@@ -91,12 +91,22 @@ def _header(tick: TickSnapshot) -> RenderableType:
     return grid
 
 
+def has_truth(tick: TickSnapshot) -> bool:
+    """Whether any robot of the tick reports a true pose (a simulator's); a real robot's columns stay away."""
+    return any(math.isfinite(r.true_x) for r in tick.robots)
+
+
 def robots_table(tick: TickSnapshot, stale_after: float = 0.5) -> Table:
     table = Table(box=box.SIMPLE_HEAD, pad_edge=False, expand=False)
+    truth = has_truth(tick)
     for column in ("robot", "x m", "y m", "θ°", "v cmd/meas", "ω cmd/meas", "batt V", "motors",
-                   "SIP Hz", "cksum", "dropped", "SIP age", "link", "|e_i|"):
+                   "SIP Hz", "cksum", "dropped", "SIP age", "link", "|e_i|") + (("true x, y m", "drift cm") if truth else ()):
         table.add_column(column, justify="left" if column in ("robot", "motors", "link") else "right")
     for r in tick.robots:
+        extra = ()
+        if truth:
+            known = math.isfinite(r.true_x)
+            extra = (f"{r.true_x:+.2f}, {r.true_y:+.2f}" if known else "-", f"{r.drift * 100:.1f}" if known else "-")
         table.add_row(
             Text(r.name, style="bold"),
             f"{r.x:+.2f}",
@@ -112,6 +122,7 @@ def robots_table(tick: TickSnapshot, stale_after: float = 0.5) -> Table:
             _sip_age(r, stale_after),
             Text(r.link, style=LINK_STYLES.get(r.link, "")),
             f"{r.e_norm:.3f}",
+            *extra,
         )
     return table
 
@@ -126,6 +137,9 @@ def formation_panel(tick: TickSnapshot, safety_distance: float = 0.4) -> Panel:
     grid = Table.grid(padding=(0, 2))
     too_close = "bold red" if tick.min_separation_so_far < safety_distance else ""
     grid.add_row("separation", f"{tick.separation:.3f} m", "error", f"{tick.separation_error * 100:.1f} cm")
+    if math.isfinite(tick.true_separation_error):  # from the simulators' true poses: what really happened
+        grid.add_row(Text("true separation", style="cyan"), f"{tick.true_separation:.3f} m",
+                     Text("true error", style="cyan"), f"{tick.true_separation_error * 100:.1f} cm")
     grid.add_row("min separation", f"{tick.min_separation:.3f} m",
                  "min so far", Text(f"{tick.min_separation_so_far:.3f} m", style=too_close))
     grid.add_row("reference", f"({tick.reference[0]:+.2f}, {tick.reference[1]:+.2f})",
@@ -146,4 +160,7 @@ def plain_line(tick: TickSnapshot) -> str:
         f"sep {tick.separation:.3f}m err {tick.separation_error * 100:.1f}cm min {tick.min_separation_so_far:.3f}m "
         f"miss {tick.deadline_misses} | {robots}"
     )
+    if math.isfinite(tick.true_separation_error):
+        drift = " ".join(f"{r.name} {r.drift * 100:.1f}cm" for r in tick.robots if math.isfinite(r.drift))
+        line += f" | true err {tick.true_separation_error * 100:.1f}cm drift {drift}"
     return line if tick.stop_reason is None else f"{line} | stopped: {tick.stop_reason}"

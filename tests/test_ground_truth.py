@@ -1,0 +1,93 @@
+"""Ground truth in simulated runs: the simulator's true pose beside the filtered one, the true separation
+error next to the odometric one, the odometry's drift; nothing of it for a robot that is not a simulator."""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from test_recording import synthetic_tick
+from test_telemetry import ANSI, rendered
+
+import p3dx_hil.embedded as embedded
+from drivers.clock import SimClock
+from drivers.sip import Command
+from p3dx_hil.recording import iter_mcap_messages
+from p3dx_hil.runconfig import default_config
+from p3dx_hil.runner import build_controller, run_experiment
+from p3dx_hil.telemetry import plain_line
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+class Witness:
+    """The deployed controller, and at every tick the emulators' own true separation error (the witness)."""
+
+    def __init__(self, config, fleets):
+        self.controller, _ = build_controller(config)
+        self.fleets, self.errors = fleets, []
+
+    def step(self, t, poses, velocities):
+        a, b = (r.true_world_pose()[:2] for r in self.fleets[0].robots.values())
+        self.errors.append(abs(math.dist(a, b) - 1.0))
+        return self.controller.step(t, poses, velocities)
+
+
+def test_true_separation_error_is_what_the_emulators_really_did(tmp_path, monkeypatch):
+    """As it will be tried on AMRISim: after step 200 the reported true error is the simulator's within 1 cm."""
+    fleets = []
+    start = embedded.start_embedded
+    monkeypatch.setattr(embedded, "start_embedded", lambda *a, **k: fleets.append(start(*a, **k)) or fleets[-1])
+    config = replace(default_config(None), steps=260)
+    witness = Witness(config, fleets)
+    result, fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path, controller=witness)
+    assert result.completed
+    rows = _rows(tmp_path / "ticks.csv")
+    reported = [float(r["true_separation_error"]) for r in rows]
+    after = [(k, abs(got - want)) for k, (got, want) in enumerate(zip(reported, witness.errors), 1) if k > 200]
+    print("max |reported - witness| after step 200:", max(d for _, d in after))
+    assert max(d for _, d in after) < 0.01
+    # the truth is not the odometry: with 2 % encoder noise the two part, and the summary says by how much
+    summary = result.summary
+    drift = summary["odometry_drift"]
+    assert set(drift) == {"r0", "r1"} and all(d["max_m"] > 0.005 for d in drift.values())
+    true_after = summary["true_separation_error"]["after_step_200"]
+    assert true_after["ticks"] == 60
+    assert true_after["max_m"] == pytest.approx(max(reported[200:]))
+    # the world frames agree: the simulator placed each robot at its configured start pose
+    assert (float(rows[0]["r1.true_x"]), float(rows[0]["r1.true_y"])) == pytest.approx((-1.0, -1.5), abs=0.002)
+    topics = {topic for topic, _, _ in iter_mcap_messages(tmp_path / "run.mcap")}
+    assert {"/r0/true_pose", "/r1/true_pose"} <= topics
+
+
+def test_a_robot_that_is_not_a_simulator_has_no_truth(tmp_path):
+    config = default_config(None)
+    robots = (config.robots[0], replace(config.robots[1], simulator=False))
+    result, fleet = run_experiment(replace(config, robots=robots, steps=30), clock=SimClock(), run_dir=tmp_path)
+    assert result.completed
+    rows = _rows(tmp_path / "ticks.csv")
+    assert all(math.isnan(float(r["r1.true_x"])) and math.isnan(float(r["r1.drift"])) for r in rows)
+    assert all(math.isnan(float(r["true_separation_error"])) for r in rows)  # needs every robot's truth
+    assert all(math.isfinite(float(r["r0.true_x"])) for r in rows)
+    assert not fleet.robots["r1"].firmware.commands(Command.SIM_SET_POSE)
+    summary = result.summary
+    assert summary["true_separation_error"] is None and set(summary["odometry_drift"]) == {"r0"}
+    topics = {topic for topic, _, _ in iter_mcap_messages(tmp_path / "run.mcap")}
+    assert "/r0/true_pose" in topics and "/r1/true_pose" not in topics
+
+
+def test_dashboard_shows_the_truth_only_when_there_is_one():
+    plain = synthetic_tick(120, error=0.05)
+    text = ANSI.sub("", rendered(plain))
+    assert "true error" not in text and "drift" not in text and "true err" not in plain_line(plain)
+    robots = tuple(replace(r, true_x=r.x + 0.01, true_y=r.y, true_theta=r.theta, drift=0.012) for r in plain.robots)
+    truthful = replace(plain, robots=robots, true_separation=1.03, true_separation_error=0.03)
+    text = ANSI.sub("", rendered(truthful, width=200))
+    assert "true error" in text and "3.0 cm" in text and "drift cm" in text and "1.2" in text
+    assert "true err 3.0cm drift r0 1.2cm r1 1.2cm" in plain_line(truthful)
