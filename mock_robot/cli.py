@@ -13,6 +13,7 @@ import argparse
 import signal
 import sys
 import threading
+from dataclasses import replace
 from typing import Sequence
 
 from drivers.errors import P3dxError
@@ -64,6 +65,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--disconnect-for", type=float, default=None, metavar="S")
     p.add_argument("--power-loss-at", type=float, default=None, metavar="T")
     p.add_argument("--power-off", type=float, default=1.0, metavar="S")
+    p.add_argument("--simulator", action="store_true",
+                   help="report CONFIG serial SIM, as AMRISim does: hosts then place the robot (SIM_SET_POSE) "
+                        "and read its true pose (SIM_STAT); every robot answers those commands either way")
+    p.add_argument("--one-client", action="store_true",
+                   help="like AMRISim as shipped: after its first client leaves, a robot's port accepts no other")
     return p
 
 
@@ -76,8 +82,11 @@ def robots_from(args: argparse.Namespace) -> list[Firmware]:
     base.params  # refuses an unknown subclass before anything listens
     faults = Faults(drop_rate=args.drop_rate, corrupt_rate=args.corrupt_rate, latency_s=args.latency,
                     sip_stall=args.stall, disconnect_at=args.disconnect_at, disconnect_for=args.disconnect_for,
-                    power_loss_at=args.power_loss_at, power_off_s=args.power_off)
-    return [Firmware(base.numbered(i + 1), faults=faults) for i in range(args.robots)]
+                    power_loss_at=args.power_loss_at, power_off_s=args.power_off, one_client=args.one_client)
+    robots = [base.numbered(i + 1) for i in range(args.robots)]
+    if args.simulator:  # numbered() makes serials unique; a simulator's serial is "SIM" for every robot
+        robots = [replace(r, serial="SIM") for r in robots]
+    return [Firmware(r, faults=faults) for r in robots]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

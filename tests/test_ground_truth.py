@@ -51,7 +51,6 @@ def test_true_separation_error_is_what_the_emulators_really_did(tmp_path, monkey
     rows = _rows(tmp_path / "ticks.csv")
     reported = [float(r["true_separation_error"]) for r in rows]
     after = [(k, abs(got - want)) for k, (got, want) in enumerate(zip(reported, witness.errors), 1) if k > 200]
-    print("max |reported - witness| after step 200:", max(d for _, d in after))
     assert max(d for _, d in after) < 0.01
     # the truth is not the odometry: with 2 % encoder noise the two part, and the summary says by how much
     summary = result.summary
@@ -91,3 +90,29 @@ def test_dashboard_shows_the_truth_only_when_there_is_one():
     text = ANSI.sub("", rendered(truthful, width=200))
     assert "true error" in text and "3.0 cm" in text and "drift cm" in text and "1.2" in text
     assert "true err 3.0cm drift r0 1.2cm r1 1.2cm" in plain_line(truthful)
+
+
+def test_four_robot_scenario_on_four_simulator_robots_over_tcp(tmp_path):
+    """configs/four_robot_mobilesim.yaml, its ports pointed at four emulators that identify as simulators."""
+    from drivers.clock import WallClock
+    from drivers.sip import decode_sim_set_pose
+    from mock_robot.firmware import Firmware
+    from mock_robot.settings import RobotSettings
+    from mock_robot.tcp import Fleet
+    from p3dx_hil.runconfig import load_run_config
+
+    config = load_run_config(Path(__file__).resolve().parents[1] / "configs" / "four_robot_mobilesim.yaml", None)
+    assert all(r.port.startswith("socket://127.0.0.1:810") for r in config.robots)
+    firmwares = [Firmware(RobotSettings(name="AMRISim", serial="SIM", seed=i)) for i in range(4)]
+    with Fleet(firmwares) as fleet:
+        robots = tuple(replace(r, port=url) for r, url in zip(config.robots, fleet.urls))
+        run = replace(config, robots=robots, steps=12, record=replace(config.record, out_dir=tmp_path))
+        result, _ = run_experiment(run, clock=WallClock(), run_dir=tmp_path)
+    assert result.completed
+    for rc, fw in zip(config.robots, firmwares):
+        ((_, cmd),) = fw.commands(Command.SIM_SET_POSE)
+        x, y, th = decode_sim_set_pose(cmd.data).to_si()
+        assert (x, y, th) == pytest.approx(rc.start_pose)
+    rows = _rows(tmp_path / "ticks.csv")
+    assert math.isfinite(float(rows[-1]["true_separation_error"]))
+    assert {p.name for p in tmp_path.glob("*.wire.jsonl")} == {f"r{i}.wire.jsonl" for i in range(4)}  # captured by default

@@ -61,3 +61,13 @@ def test_pty_robots_print_device_paths():
     finally:
         proc.kill()
         proc.wait()
+
+
+def test_simulator_and_one_client_options():
+    from mock_robot.cli import build_parser, robots_from
+
+    robots = robots_from(build_parser().parse_args(["--robots", "2", "--simulator", "--one-client"]))
+    assert [fw.settings.serial for fw in robots] == ["SIM", "SIM"]
+    assert all(fw.faults.faults.one_client for fw in robots)
+    plain = robots_from(build_parser().parse_args([]))
+    assert plain[0].settings.serial != "SIM" and not plain[0].faults.faults.one_client
