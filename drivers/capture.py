@@ -17,6 +17,7 @@ flushed as it is written: a crash leaves every byte up to the crash readable.
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import time
 from dataclasses import dataclass, field
@@ -28,6 +29,8 @@ import serial
 
 from drivers.clock import Clock
 from drivers.errors import InputError
+
+log = logging.getLogger(__name__)
 
 H2R, R2H, MARK = "h2r", "r2h", "mark"
 FORMAT, VERSION = "p3dx-hil", 1
@@ -46,6 +49,7 @@ class WireCapture:
         self.path = Path(path)
         self._clock = clock
         self._lock = threading.Lock()
+        self.failed: str | None = None  # why the capture stopped early (a full disk), if it did
         self._file = open(self.path, "w", encoding="utf-8")
         self.t0 = clock.now()
         self.utc0 = time.time()  # --fast: the run's start; t then counts simulated seconds
@@ -59,14 +63,23 @@ class WireCapture:
         self._line({"t": self._clock.now() - self.t0, "dir": MARK, "text": text})
 
     def _line(self, obj: dict[str, Any]) -> None:
+        """Write one line; a failing disk ends the capture with a warning, never the link (a stop must go out)."""
         with self._lock:
-            if not self._file.closed:
+            if self.failed is not None or self._file.closed:
+                return
+            try:
                 self._file.write(json.dumps(obj) + "\n")
                 self._file.flush()
+            except (OSError, ValueError) as exc:
+                self.failed = f"{self.path}: capture stopped: {exc}"
+                log.warning("%s", self.failed)
 
     def close(self) -> None:
         with self._lock:
-            self._file.close()
+            try:
+                self._file.close()
+            except OSError as exc:
+                self.failed = self.failed or f"{self.path}: capture stopped: {exc}"
 
 
 class CapturedLink:

@@ -298,6 +298,7 @@ class Experiment:
             error=tuple(float(c) for c in error) if error is not None else (0.0, 0.0, 0.0, 0.0),
             action=tuple(float(c) for c in action) if action is not None else (0.0, 0.0),
             policy=self.policy, enabled=bool(sample and sample.sip.motors_enabled), stop=stop,
+            truth=_true_pose(robot.driver.truth),
         )
 
     def _announce_stop(self, why: str) -> None:
@@ -322,9 +323,11 @@ class Experiment:
         self.min_separation = min(self.min_separation, measures.min_separation)
         errors = np.asarray(getattr(control, "errors", np.zeros((len(team), 4))))
         truths = [m.local.driver.truth if m.local is not None else None for m in team]
+        true_poses = [_true_pose(tr) if m.local is not None else m.received.message.truth  # type: ignore[union-attr]
+                      for m, tr in zip(team, truths)]
         true = None
-        if all(truths):
-            true = separation_measures([(tr.x, tr.y) for tr in truths], self.offsets,  # type: ignore[union-attr]
+        if all(p is not None for p in true_poses):  # every robot's truth: a local simulator's, a peer's message
+            true = separation_measures([p[:2] for p in true_poses], self.offsets,  # type: ignore[index]
                                        _pairs(getattr(control, "adjacency", None)))
         robots = []
         for i, m in enumerate(team):
@@ -354,6 +357,7 @@ class Experiment:
                     motors_enabled=msg.enabled, sip_rate_hz=m.received.rate_hz, sips_received=m.received.count,
                     checksum_errors=0, dropped_bytes=0, sip_age_s=now - m.received.at, e_norm=e_norm,
                     link="closed" if msg.stop else ("stale" if m.check.stale else "ok"),
+                    **({} if msg.truth is None else dict(zip(("true_x", "true_y", "true_theta"), msg.truth))),
                 ))
         ref = getattr(control, "reference", None)
         q0 = tuple(float(c) for c in np.asarray(ref[0]).reshape(-1)[:2]) if ref is not None else (math.nan, math.nan)
@@ -374,6 +378,10 @@ class Experiment:
             RobotSnapshot(**{**r.__dict__, "v_cmd": 0.0, "omega_cmd": 0.0, "link": "closed"}) for r in last.robots
         )
         return TickSnapshot(**{**last.__dict__, "robots": robots, "stop_reason": reason})
+
+
+def _true_pose(truth: Truth | None) -> tuple[float, float, float] | None:
+    return None if truth is None else (truth.x, truth.y, truth.theta)
 
 
 def _truth_fields(truth: Truth | None) -> dict[str, float]:

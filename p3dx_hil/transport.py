@@ -40,6 +40,7 @@ class AgentMessage:
     policy: str = ""  # fingerprint of the shared policy the agent runs
     enabled: bool = False  # the robot reports its motors enabled
     stop: str | None = None  # set once the agent has stopped its robot: the others stop too
+    truth: tuple[float, float, float] | None = None  # a simulator's true pose of the robot (x, y, theta)
 
     def encode(self) -> bytes:
         return json.dumps(asdict(self), separators=(",", ":")).encode()
@@ -62,6 +63,7 @@ class AgentMessage:
                 error=_floats(raw.get("error", (0, 0, 0, 0)), 4), action=_floats(raw.get("action", (0, 0)), 2),
                 policy=str(raw.get("policy", "")), enabled=bool(raw.get("enabled", False)),
                 stop=None if raw.get("stop") is None else str(raw["stop"]),
+                truth=None if raw.get("truth") is None else _floats(raw["truth"], 3),
             )
         except (TypeError, ValueError) as exc:
             raise TransportError(f"agent message from {raw.get('robot')!r}: {exc}") from None

@@ -30,6 +30,8 @@ STATE = (1.0, 2.0, 0.5, 0.1, 0.0)
 def test_messages_round_trip_and_bad_ones_are_one_line_errors():
     message = AgentMessage("r0", 7, 0.7, STATE, (0.1, 0.0), (0.1, 0.2, 0.0, 0.0), (0.01, 0.0), "k", True, None)
     assert AgentMessage.decode(message.encode()) == message
+    truthful = AgentMessage("r0", 7, 0.7, STATE, truth=(1.01, 2.0, 0.5))  # a simulator's robot
+    assert AgentMessage.decode(truthful.encode()) == truthful
     newer = json.loads(message.encode()) | {"battery": 12.1}  # a newer agent's extra field is ignored
     assert AgentMessage.decode(json.dumps(newer).encode()) == message
     for data, what in ((b"\xff", "not JSON"), (b'{"robot": "r0"}', "needs at least"),
@@ -96,6 +98,9 @@ def test_two_agents_close_the_formation_and_each_records_the_whole_team(tmp_path
     for heard, own in zip(rows["r0"][1:], rows["r1"][1:]):
         assert abs(float(heard["r1.x"]) - float(own["r1.x"])) < 0.08
         assert abs(float(heard["r1.y"]) - float(own["r1.y"])) < 0.08
+        assert abs(float(heard["r1.true_x"]) - float(own["r1.true_x"])) < 0.08  # the peer's truth travels too
+    # every agent knows every robot's truth (its own simulator's, the others' messages): the true error
+    assert all(results[name].summary["true_separation_error"]["all"]["ticks"] >= 38 for name in results)
 
 
 def test_one_agents_fault_stops_every_robot_within_a_cycle_or_two(tmp_path):

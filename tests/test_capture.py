@@ -137,3 +137,31 @@ def test_capture_in_a_folder_without_its_config_replays_per_sip(tmp_path):
     assert main(["replay", str(tmp_path / "r0.wire.jsonl"), "--quiet", "--csv", str(tmp_path / "o.csv")]) == 0
     assert len(_csv(tmp_path / "o.csv")) == 500
     assert json.loads((tmp_path / "r0.wire.jsonl").read_text().splitlines()[0])["dir"] == "h2r"
+
+
+class FullDisk:
+    closed = False
+
+    def write(self, text):
+        raise OSError(28, "No space left on device")
+
+    def flush(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_a_failing_capture_never_keeps_the_stop_from_the_robot(tmp_path):
+    """Safety first: a full disk ends the capture with a warning, and CLOSE still reaches the robot."""
+    firmware = Firmware(RobotSettings())
+    capture = WireCapture(tmp_path / "r0.wire.jsonl", WallClock())
+    with TcpRobotServer(firmware) as server:
+        robot = P3dx(server.url, opener=capturing(open_link, capture))
+        robot.connect()
+        capture._file = FullDisk()
+        robot.set_velocity(0.1, 0.0)
+        robot.close()
+    assert capture.failed is not None and "No space left" in capture.failed
+    assert [(c.command, c.arg) for _, c in firmware.commands()[-4:]] == [
+        (Command.VEL, 0), (Command.RVEL, 0), (Command.ENABLE, 0), (Command.CLOSE, 1)]
