@@ -177,6 +177,7 @@ class P3dx:
         reconnect_for: float | None = None,
         opener: Opener = open_link,
         simulator: bool | None = None,
+        place: bool = True,
     ) -> None:
         """`subclass`, if given, is what the robot must report (a p3dx-sh read as p3dx halves the
         odometry). `command_timeout`: with no `set_velocity` for that long the keep-alive sends zero
@@ -185,7 +186,8 @@ class P3dx:
         says which answered). `reconnect_for`: after a link fault (adapter unplugged, socket closed)
         the reader thread calls `reconnect(reconnect_for)` itself; None leaves the fault standing.
         `simulator` (None: ask the robot, as ARIA does): a simulator gets SIM_SET_POSE to `start_pose` on
-        connect, so its world is the run's, and SIM_STAT 2, so every SIP brings the true pose (`truth`)."""
+        connect (unless `place` is False: a probe must not move it), so its world is the run's, and
+        SIM_STAT 2, so every SIP brings the true pose (`truth`)."""
         for name, value, limit in (("v_max", v_max, V_LIMIT), ("w_max", w_max, W_LIMIT)):
             if not (0.0 < value <= limit):
                 raise InputError(f"{name} = {value} is outside (0, {limit}]")
@@ -204,6 +206,7 @@ class P3dx:
         self.low_latency = low_latency
         self.reconnect_for = reconnect_for
         self.simulator_setting = simulator
+        self.place = place
         self.simulator = False  # known after connect
         self._pending_truth: tuple[float, float, float] | None = None
         self._truth: Truth | None = None
@@ -353,8 +356,11 @@ class P3dx:
         self.simulator = is_simulator(identity, self.config) if setting is None else setting
         if not self.simulator:
             return
-        if move:
-            self._write(encode_sim_set_pose(SimPose.from_si(*start_pose)))
+        if move and self.place:
+            placed = SimPose.from_si(*start_pose)
+            self._write(encode_sim_set_pose(placed))
+            if self._odometry is not None:  # the wire has 1 mm and 1 degree: anchor the odometry where it really is
+                self._odometry.start_pose = placed.to_si()
         self._write(encode_command(Command.SIM_STAT, SIMSTAT_EVERY_SIP))
 
     def _wait_unless_closed(self, seconds: float) -> None:

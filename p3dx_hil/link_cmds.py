@@ -63,7 +63,7 @@ def _pose(sample: Sample) -> str:
 
 def probe(args: argparse.Namespace) -> int:
     clock = WallClock()
-    with P3dx(args.url, baud=args.baud, clock=clock, hostbaud=args.hostbaud) as robot:
+    with P3dx(args.url, baud=args.baud, clock=clock, hostbaud=args.hostbaud, place=False) as robot:
         first = robot.wait_sample()
         clock.sleep(RATE_WINDOW_S)
         last = robot.wait_sample()
@@ -83,6 +83,10 @@ def probe(args: argparse.Namespace) -> int:
             )
         print(f"link      {robot.baud} baud")
         print(f"pose      {_pose(last)}")
+        if robot.simulator:
+            truth = robot.truth
+            where = "no SIMSTAT yet" if truth is None else f"true pose x {truth.x:+.3f} m  y {truth.y:+.3f} m  theta {math.degrees(truth.theta):+6.1f} deg"
+            print(f"simulator {where} (AMRISim serves one client per robot per run: restart it before `run`)")
         motors = "enabled" if last.sip.motors_enabled else "disabled"
         print(f"battery   {last.sip.battery_volts:.1f} V, motors {motors}")
         print(
@@ -116,7 +120,8 @@ def drive(args: argparse.Namespace) -> int:
     if (v, omega) != (args.v, args.omega):
         print(f"clamped   (v, omega) = ({args.v}, {args.omega}) to ({v}, {omega})")
     clock = WallClock()
-    with _sigterm_as_interrupt(), P3dx(args.url, baud=args.baud, clock=clock, hostbaud=args.hostbaud) as robot:
+    with _sigterm_as_interrupt(), P3dx(args.url, baud=args.baud, clock=clock, hostbaud=args.hostbaud,
+                                       place=False) as robot:
         robot.wait_sample()
         start = clock.now()
         next_print = start

@@ -273,14 +273,14 @@ class RunRecorder:
             self.write_summary()
 
     def event(self, t: float, kind: str, message: str) -> None:
-        """One line in events.log (and on /events in the MCAP): wall time, run time, kind, message.
+        """One line in events.log (and on /events in the MCAP): UTC wall time, run time, kind, message.
 
         Kinds the Foxglove log panel colours: fault/error (error), stop/stale/safety (warning), others info.
         Events after `finish` are dropped."""
         if self.finished:
             return
         message = " ".join(str(message).split())
-        wall = time.strftime("%Y-%m-%dT%H:%M:%S")
+        wall = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         self._events.write(f"{wall} {t:9.3f}s {kind:<8} {message}\n")
         self._events.flush()
         if self._mcap is not None:

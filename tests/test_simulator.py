@@ -116,6 +116,7 @@ def test_emulator_sends_a_simstat_before_every_sip_after_sim_stat_2():
 
 
 def _drive_straight(robot: P3dx, clock: SimClock, seconds: float) -> None:
+    robot.wait_sample()  # the first SIP anchors the odometry: take it at rest, as the run loop does
     for _ in range(int(seconds * 10)):
         robot.set_velocity(0.3, 0.1)
         clock.sleep(0.1)
@@ -147,9 +148,31 @@ def test_driver_places_a_simulator_robot_at_its_start_pose_and_reads_the_truth(s
     x, y, th = firmware.true_pose
     assert (truth.x, truth.y) == pytest.approx((x, y), abs=0.032)  # one SIP old at 0.3 m/s, 1 mm steps
     assert truth.drift == pytest.approx(math.hypot(sample.odometry.x - truth.x, sample.odometry.y - truth.y))
-    # the heading was rounded to 29 degrees on the way in: the odometry (from 0.5 rad) drifts by that much
-    assert abs(truth.drift) < 0.05
+    # the heading went out as 29 whole degrees; the odometry is anchored there too, so no drift grows
+    assert sample.odometry.theta == pytest.approx(truth.theta, abs=math.radians(1.0))  # SIMSTAT: whole degrees
+    assert truth.drift < 0.002  # mm and 0.5 mm/unit rounding only: this emulator has no noise
     robot.close()
+
+
+def test_a_probe_does_not_move_a_simulators_robot(simulator):
+    url, firmware, clock = simulator
+    robot = P3dx(url, clock=clock, threaded=False, start_pose=(3.0, 3.0, 0.0), place=False)
+    robot.connect()
+    _drive_straight(robot, clock, 0.5)
+    assert robot.simulator and robot.truth is not None and (robot.truth.x, robot.truth.y) == pytest.approx((0, 0), abs=0.03)
+    assert not firmware.commands(Command.SIM_SET_POSE) and firmware.commands(Command.SIM_STAT)
+    robot.close()
+
+
+def test_probe_cli_shows_a_simulators_true_pose(capsys):
+    from p3dx_hil.cli import main
+
+    firmware = Firmware(RobotSettings(name="AMRISim", serial="SIM"))
+    with TcpRobotServer(firmware) as server:
+        assert main(["probe", server.url]) == 0
+    out = capsys.readouterr().out
+    assert "simulator true pose x +0.000 m  y +0.000 m" in out and "restart it before `run`" in out
+    assert not firmware.commands(Command.SIM_SET_POSE)
 
 
 def test_a_real_robot_gets_no_simulator_commands(simulator):
