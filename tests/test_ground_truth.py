@@ -17,7 +17,7 @@ from drivers.clock import SimClock
 from drivers.sip import Command
 from p3dx_hil.recording import iter_mcap_messages
 from p3dx_hil.runconfig import default_config
-from p3dx_hil.runner import build_controller, run_experiment
+from p3dx_hil.runner import run_experiment
 from p3dx_hil.telemetry import plain_line
 
 
@@ -27,16 +27,17 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 class Witness:
-    """The deployed controller, and at every tick the emulators' own true separation error (the witness)."""
+    """A display: at every tick, the emulators' own true separation error at that instant (the witness)."""
 
-    def __init__(self, config, fleets):
-        self.controller, _ = build_controller(config)
+    def __init__(self, fleets):
         self.fleets, self.errors = fleets, []
 
-    def step(self, t, poses, velocities):
+    def update(self, tick):
         a, b = (r.true_world_pose()[:2] for r in self.fleets[0].robots.values())
         self.errors.append(abs(math.dist(a, b) - 1.0))
-        return self.controller.step(t, poses, velocities)
+
+    def close(self, final):
+        pass
 
 
 def test_true_separation_error_is_what_the_emulators_really_did(tmp_path, monkeypatch):
@@ -45,13 +46,13 @@ def test_true_separation_error_is_what_the_emulators_really_did(tmp_path, monkey
     start = embedded.start_embedded
     monkeypatch.setattr(embedded, "start_embedded", lambda *a, **k: fleets.append(start(*a, **k)) or fleets[-1])
     config = replace(default_config(None), steps=260)
-    witness = Witness(config, fleets)
-    result, fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path, controller=witness)
-    assert result.completed
+    witness = Witness(fleets)
+    result, fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path, display=witness)
+    assert result.completed and len(witness.errors) == 260
     rows = _rows(tmp_path / "ticks.csv")
     reported = [float(r["true_separation_error"]) for r in rows]
-    after = [(k, abs(got - want)) for k, (got, want) in enumerate(zip(reported, witness.errors), 1) if k > 200]
-    assert max(d for _, d in after) < 0.01
+    after = [abs(got - want) for k, (got, want) in enumerate(zip(reported, witness.errors), 1) if k > 200]
+    assert max(after) < 0.01
     # the truth is not the odometry: with 2 % encoder noise the two part, and the summary says by how much
     summary = result.summary
     drift = summary["odometry_drift"]
