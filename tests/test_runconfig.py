@@ -254,3 +254,15 @@ def test_bad_simulator_key_is_one_line(tmp_path: Path) -> None:
     data = minimal()
     data["robots"][0]["simulator"] = "yes"
     assert refused(data, tmp_path) == "FILE: robots[0].simulator: found 'yes', allowed auto, true or false"
+
+
+def test_record_capture_key(tmp_path: Path) -> None:
+    data = minimal()
+    data["record"] = {"capture": "sometimes"}
+    assert refused(data, tmp_path) == "FILE: record.capture: found 'sometimes', allowed auto, true or false"
+    data["record"] = {"capture": True}
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(data))
+    config = load_run_config(path, CONTROLLERS)
+    assert config.record.capture is True and config.to_dict()["record"]["capture"] is True
+    assert default_config(CONTROLLERS).record.captures(default_config(CONTROLLERS).robots[0]) is False  # embedded

@@ -234,3 +234,20 @@ def test_refused_simulator_port_says_what_to_do():
         url = f"socket://127.0.0.1:{bound.getsockname()[1]}"
         with pytest.raises(LinkError, match="restart the simulator"):
             P3dx(url).connect()
+
+
+def test_amrisim_config_and_sip_golden_bytes(protocol_vectors):
+    """Observed AMRISim packets: the CONFIG says serial SIM (a simulator), the SIP round-trips."""
+    from drivers.robot import is_simulator
+    from drivers.sip import Identity, decode_config, decode_sip, encode_config, encode_sip
+
+    (config_packet,) = PacketReader().feed(_vector(protocol_vectors, "CONFIG reply 0x20 (robot->client, AMRISim)"))
+    config = decode_config(config_packet)
+    assert (config.serial, config.name, config.subclass, config.reset_baud) == ("SIM", "AMRISim", "p3dx", 2)
+    assert is_simulator(Identity("AMRISim"), config)
+    assert encode_config(config) == config_packet.to_bytes()
+    wire = _vector(protocol_vectors, "SIP 0x32 (robot->client, AMRISim)")
+    (sip_packet,) = PacketReader().feed(wire)
+    sip = decode_sip(sip_packet)
+    assert len(sip.sonars) == 16 and {r for _, r in sip.sonars} == {5000} and sip.battery == 130
+    assert encode_sip(sip) == wire

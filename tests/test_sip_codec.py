@@ -63,6 +63,8 @@ SIMULATOR_VECTORS = {  # checked in test_simulator.py
     "SIM_SET_POSE x=-1000 y=-1500 th=0",
     "SIM_SET_POSE x=2500 y=0 th=-90",
     "SIMSTAT 0x62 (robot->client)",
+    "CONFIG reply 0x20 (robot->client, AMRISim)",
+    "SIP 0x32 (robot->client, AMRISim)",
 }
 
 
