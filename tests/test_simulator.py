@@ -251,3 +251,15 @@ def test_amrisim_config_and_sip_golden_bytes(protocol_vectors):
     sip = decode_sip(sip_packet)
     assert len(sip.sonars) == 16 and {r for _, r in sip.sonars} == {5000} and sip.battery == 130
     assert encode_sip(sip) == wire
+
+
+def test_probe_of_a_refused_simulator_port_is_one_line_exit_2(capsys):
+    from p3dx_hil.cli import main
+
+    with socket.socket() as bound:
+        bound.bind(("127.0.0.1", 0))
+        url = f"socket://127.0.0.1:{bound.getsockname()[1]}"
+        assert main(["probe", url]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith(f"p3dx-hil probe: error: connection refused at {url}")
+    assert err.endswith("restart the simulator") and "Traceback" not in err
