@@ -20,7 +20,8 @@ from drivers.capture import FIRST_READ, RUN_START, read_capture
 from drivers.errors import InputError
 from drivers.replay import TICK_SLACK_S, Replay, replay_filter, replay_sips
 from p3dx_hil.recording import CONFIG_YAML, TICKS_CSV
-from p3dx_hil.runconfig import RunConfig, load_run_config
+from p3dx_hil.configfile import load_yaml
+from p3dx_hil.runconfig import RunConfig, parse_run_config
 from p3dx_hil.runner import filter_noise
 
 COLUMNS = ("t", "seq", "x", "y", "theta", "v", "omega", "f_x", "f_y", "f_theta", "f_v", "f_omega",
@@ -48,10 +49,13 @@ def _pose(text: str) -> tuple[float, float, float]:
 
 
 def _run_config(args: argparse.Namespace) -> RunConfig | None:
+    """The run's config, checked as any config, but for its controller: a replay needs none (a trained
+    .npz may not be where the run folder's relative path points)."""
     path = args.config or args.capture.parent / CONFIG_YAML
     if args.config is None and not path.is_file():
         return None
-    return load_run_config(path)
+    data = load_yaml(path)  # a mapping, or one ConfigError line
+    return parse_run_config({**data, "controller": "(not needed to replay)"}, str(path))
 
 
 def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:

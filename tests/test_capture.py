@@ -165,3 +165,16 @@ def test_a_failing_capture_never_keeps_the_stop_from_the_robot(tmp_path):
     assert capture.failed is not None and "No space left" in capture.failed
     assert [(c.command, c.arg) for _, c in firmware.commands()[-4:]] == [
         (Command.VEL, 0), (Command.RVEL, 0), (Command.ENABLE, 0), (Command.CLOSE, 1)]
+
+
+def test_replay_needs_no_controller_but_a_sound_config(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["run", "--fast", "--capture", "--steps", "5", "--no-plot", "--out", str(run)]) == 0
+    config = run / "config.yaml"
+    config.write_text(config.read_text().replace("controller: two_robot_1m", "controller: trained/gone.npz"))
+    assert main(["replay", str(run / "r0.wire.jsonl"), "--quiet"]) == 0
+    config.write_text(config.read_text().replace("steps: 5", "steps: -5"))
+    capsys.readouterr()
+    assert main(["replay", str(run / "r0.wire.jsonl"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"{config}: steps: found -5" in err
