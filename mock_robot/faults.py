@@ -28,7 +28,7 @@ class Faults:
     power_loss_at: float | None = None  # silence, then a fresh boot (NOSYNC, odometry 0,0,0)
     power_off_s: float = 1.0
     seed: int | None = None  # None: the robot's seed
-    one_client: bool = False  # TCP: after the first client leaves, the port refuses every other (AMRISim, §6.1)
+    one_client: bool = False  # TCP: after the first client leaves, no other is served: it connects, nothing answers (AMRISim, §6.1)
 
 
 class DelayLine:

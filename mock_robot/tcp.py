@@ -45,7 +45,6 @@ class TcpRobotServer:
         self._lock = threading.Lock()
         self._threads: list[threading.Thread] = []
         self._running = False
-        self._port = 0
         self._sealed = False  # one_client: the first client has gone, nobody is accepted again
         self.clients_served = 0
         self.clients_refused = 0
@@ -54,7 +53,7 @@ class TcpRobotServer:
     def port(self) -> int:
         if self._listener is None:
             raise LinkError("the robot server is not started")
-        return self._port
+        return int(self._listener.getsockname()[1])
 
     @property
     def url(self) -> str:
@@ -64,7 +63,6 @@ class TcpRobotServer:
     def start(self) -> "TcpRobotServer":
         self._listener = listen(self.host, self._requested_port, self.firmware.settings.name)
         self._listener.settimeout(0.1)
-        self._port = int(self._listener.getsockname()[1])
         self._running = True
         self._spawn(self._accept_loop, "accept")
         self.firmware.start()

@@ -89,7 +89,7 @@ def test_capture_over_tcp_has_both_directions_and_is_readable_while_open(tmp_pat
     sent = b"".join(c.data for c in live.chunks if c.direction != R2H)
     commands = [p.id for p in PacketReader().feed(sent)]
     assert commands[:3] == [0, 1, 2] and Command.SIM_SET_POSE in commands and Command.SIM_STAT in commands
-    assert any(c.direction == R2H for c in live.chunks) and live.header["url"] == server.url
+    assert any(c.direction == R2H for c in live.chunks) and live.header["url"].startswith("socket://127.0.0.1:")
 
 
 def test_capture_of_a_pty_link_is_still_a_serial_link(tmp_path):

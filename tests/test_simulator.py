@@ -217,14 +217,15 @@ def test_second_client_of_a_one_client_simulator_is_told_to_restart_it():
     """AMRISim as shipped keeps its port bound but never accepts again: the second connect hears nothing."""
     firmware = Firmware(RobotSettings(name="AMRISim", serial="SIM"), faults=Faults(one_client=True))
     with TcpRobotServer(firmware) as server:
-        first = P3dx(server.url)
+        url = server.url
+        first = P3dx(url)
         first.connect()
         first.close()
-        second = P3dx(server.url, clock=SimClock(), threaded=False)  # simulated waits: no 6 s of real time
+        second = P3dx(url, clock=SimClock(), threaded=False)  # simulated waits: no 6 s of real time
         with pytest.raises(HandshakeError) as err:
             second.connect()
     message = str(err.value)
-    assert "\n" not in message and message.startswith(f"no robot responding on {server.url}")
+    assert "\n" not in message and message.startswith(f"no robot responding on {url}")
     assert "restart the simulator" in message and "one client per robot per run" in message
 
 
