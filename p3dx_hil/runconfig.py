@@ -24,6 +24,7 @@ SPEED_LIMIT = 0.4  # m/s and rad/s: the hard ceiling of the paper's clamp; no co
 BAUDS = tuple(sorted(BAUD_CODES))  # the P3-DX host rates
 SUBTYPES = ("p3dx", "p3dx-sh")
 EMBEDDED = "embedded"  # a port naming an emulated robot the runner starts itself
+AUTO = "auto"
 PACKAGED_DEFAULT = "two_robot_embedded.yaml"
 
 _NAME = re.compile(r"[A-Za-z0-9_-]+")
@@ -64,6 +65,7 @@ class RobotConfig:
     offset: tuple[float, float] = (0.0, 0.0)  # delta_i in the formation, m
     pinned: bool = False  # b_i = 1: this robot is given the reference
     subtype: str | None = None  # override of the subtype the robot reports
+    simulator: bool | None = None  # None ("auto"): a simulator if it says so (MobileSim/AMRISim, serial SIM)
 
     @property
     def embedded(self) -> bool:
@@ -87,6 +89,12 @@ class EmulatorConfig:
 class RecordConfig:
     out_dir: Path = Path("runs")
     mcap: bool = True
+    capture: bool | None = None  # raw wire capture per link; None ("auto"): every robot that is not embedded
+
+    def captures(self, robot: RobotConfig) -> bool:
+        """Whether `robot`'s link is captured: real robots and simulators by default (their sessions cannot
+        be re-run), embedded emulators only when asked (their config and seed reproduce them exactly)."""
+        return (not robot.embedded) if self.capture is None else self.capture
 
 
 @dataclass(frozen=True)
@@ -125,8 +133,9 @@ class RunConfig:
         """The effective config in the file schema (YAML-safe: lists, not tuples)."""
         data = asdict(self)
         del data["source"]
-        data["dead_time"] = "auto" if self.dead_time is None else self.dead_time
+        data["dead_time"] = AUTO if self.dead_time is None else self.dead_time
         data["record"]["out_dir"] = str(self.record.out_dir)
+        data["record"]["capture"] = AUTO if self.record.capture is None else self.record.capture
         data["agents"]["endpoints"] = dict(self.agents.endpoints)
         data["robots"] = [  # popped and put back: robots read best last
             {**r, "start_pose": list(r["start_pose"]), "offset": list(r["offset"])} for r in data.pop("robots")
@@ -134,6 +143,7 @@ class RunConfig:
         for robot in data["robots"]:
             if robot["subtype"] is None:
                 del robot["subtype"]
+            robot["simulator"] = AUTO if robot["simulator"] is None else robot["simulator"]
         if data["emulator"]["dead_time_ms"] is None:
             del data["emulator"]["dead_time_ms"]
         return data
@@ -207,8 +217,8 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
 
 def _dead_time(top: Section) -> float | None:
     """`auto` (identified online from the robot's answers) or a fixed number of seconds in [0, 0.5]."""
-    value = top.raw("dead_time", "auto")
-    if value == "auto":
+    value = top.raw("dead_time", AUTO)
+    if value == AUTO:
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 0.5:
         raise top.error("dead_time", value, "auto, or a number of seconds in [0, 0.5]")
@@ -259,7 +269,7 @@ def _record(s: Section) -> RecordConfig:
     out_dir = s.string("out_dir", str(d.out_dir))
     if not out_dir.strip():
         raise s.error("out_dir", out_dir, "a folder path")
-    config = RecordConfig(out_dir=Path(out_dir), mcap=s.boolean("mcap", d.mcap))
+    config = RecordConfig(out_dir=Path(out_dir), mcap=s.boolean("mcap", d.mcap), capture=_auto_or_bool(s, "capture"))
     s.done()
     return config
 
@@ -333,6 +343,7 @@ def _robot(s: Section) -> RobotConfig:
         offset=_pair(s.vector("offset", 2)),
         pinned=s.boolean("pinned", d.pinned),
         subtype=None if raw_subtype is None else s.string("subtype", choices=SUBTYPES),
+        simulator=_auto_or_bool(s, "simulator"),
     )
     s.done()
     return robot
@@ -350,6 +361,16 @@ def valid_port(port: str) -> bool:
         return True
     host_port = _HOST_PORT.fullmatch(rest)
     return host_port is not None and 1 <= int(host_port.group(2)) <= 65535
+
+
+def _auto_or_bool(s: Section, name: str) -> bool | None:
+    """`auto` (None: ask the robot), true or false."""
+    value = s.raw(name, AUTO)
+    if value == AUTO and not isinstance(value, bool):
+        return None
+    if not isinstance(value, bool):
+        raise s.error(name, value, f"{AUTO}, true or false")
+    return value
 
 
 def _choice(s: Section, name: str, default: int | str, options: Sequence[int | str]) -> int | str:

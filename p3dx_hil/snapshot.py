@@ -38,6 +38,12 @@ class RobotSnapshot:
     e_norm: float  # |e_i|, the local formation error
     dead_time: float = math.nan  # s from a command to the robot acting on it, as the deployment plans with
     link: Link = "ok"
+    # a simulator's true pose (SIMSTAT, with the latest SIP) and the odometry's distance from it; NaN:
+    # no truth (a real robot, a peer's robot)
+    true_x: float = math.nan  # m, world frame
+    true_y: float = math.nan
+    true_theta: float = math.nan
+    drift: float = math.nan  # m, |odometric position - true position| at the same SIP
 
 
 @dataclass(frozen=True)
@@ -57,6 +63,8 @@ class TickSnapshot:
     deadline_misses: int
     stop_reason: str | None = None
     path_heading: float = math.nan  # rad, the reference's direction of travel (headings are judged against it)
+    true_separation: float = math.nan  # as separation, from the true poses; NaN unless every robot has one
+    true_separation_error: float = math.nan  # as separation_error, from the true poses
 
 
 ROBOT_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(RobotSnapshot) if f.name != "name")

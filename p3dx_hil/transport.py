@@ -42,6 +42,7 @@ class AgentMessage:
     stop: str | None = None  # set once the agent has stopped its robot: the others stop too
     ahead: float = 0.0  # s: `planned` is the robot's pose this long after `t`, when this tick's command acts
     planned: tuple[float, float, float] | None = None  # predicted x, y, theta (None: an older agent's, use state)
+    truth: tuple[float, float, float] | None = None  # a simulator's true pose of the robot (x, y, theta)
 
     def encode(self) -> bytes:
         return json.dumps(asdict(self), separators=(",", ":")).encode()
@@ -66,6 +67,7 @@ class AgentMessage:
                 stop=None if raw.get("stop") is None else str(raw["stop"]),
                 ahead=float(raw.get("ahead", 0.0)),
                 planned=None if raw.get("planned") is None else _floats(raw["planned"], 3),
+                truth=None if raw.get("truth") is None else _floats(raw["truth"], 3),
             )
         except (TypeError, ValueError) as exc:
             raise TransportError(f"agent message from {raw.get('robot')!r}: {exc}") from None

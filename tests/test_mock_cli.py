@@ -73,3 +73,11 @@ def test_response_profile_and_dead_time_flags():
     proc = start("--response", "amrisim", "--dead-time", "-5")
     out, err = proc.communicate(timeout=20)
     assert proc.returncode == 2 and "--dead-time" in err and len(err.strip().splitlines()) == 1
+
+
+def test_simulator_and_one_client_options():
+    robots = robots_from(build_parser().parse_args(["--robots", "2", "--simulator", "--one-client"]))
+    assert [fw.settings.serial for fw in robots] == ["SIM", "SIM"]
+    assert all(fw.faults.faults.one_client for fw in robots)
+    plain = robots_from(build_parser().parse_args([]))
+    assert plain[0].settings.serial != "SIM" and not plain[0].faults.faults.one_client

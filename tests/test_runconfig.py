@@ -144,7 +144,7 @@ def test_missing_robots(tmp_path: Path) -> None:
              "rate_hz, record, robots, safety_distance, settle_step, stale_after, steps)"),
         (("limits",), "FILE: limits.stepz: found 500, allowed known keys only (v_max, w_max)"),
         (("robots", 0), "FILE: robots[0].stepz: found 500, allowed known keys only (baud, hostbaud, name, "
-                        "offset, pinned, port, sonar, start_pose, subtype)"),
+                        "offset, pinned, port, simulator, sonar, start_pose, subtype)"),
     ],
 )
 def test_unknown_key_anywhere(tmp_path: Path, where: tuple, expected: str) -> None:
@@ -265,3 +265,32 @@ def test_missing_file() -> None:
     with pytest.raises(ConfigError) as caught:
         load_run_config("/nonexistent/run.yaml", CONTROLLERS)
     assert str(caught.value) == "/nonexistent/run.yaml: found 'no such file', allowed a readable YAML file"
+
+
+@pytest.mark.parametrize("value, expected", [("auto", None), (True, True), (False, False)])
+def test_simulator_key(tmp_path: Path, value: object, expected: object) -> None:
+    data = minimal()
+    data["robots"][0]["simulator"] = value
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(data))
+    config = load_run_config(path, CONTROLLERS)
+    assert config.robots[0].simulator is expected
+    assert config.to_dict()["robots"][0]["simulator"] == value
+
+
+def test_bad_simulator_key_is_one_line(tmp_path: Path) -> None:
+    data = minimal()
+    data["robots"][0]["simulator"] = "yes"
+    assert refused(data, tmp_path) == "FILE: robots[0].simulator: found 'yes', allowed auto, true or false"
+
+
+def test_record_capture_key(tmp_path: Path) -> None:
+    data = minimal()
+    data["record"] = {"capture": "sometimes"}
+    assert refused(data, tmp_path) == "FILE: record.capture: found 'sometimes', allowed auto, true or false"
+    data["record"] = {"capture": True}
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(data))
+    config = load_run_config(path, CONTROLLERS)
+    assert config.record.capture is True and config.to_dict()["record"]["capture"] is True
+    assert default_config(CONTROLLERS).record.captures(default_config(CONTROLLERS).robots[0]) is False  # embedded
