@@ -502,7 +502,7 @@ class P3dx:
         link = self._link
         assert link is not None
         chunk = link.read(link.in_waiting or 1)
-        return self._reader.feed(chunk) if chunk else []
+        return self._reader.feed(chunk, self._clock.now()) if chunk else []
 
     def _handle(self, packet: Packet) -> None:
         if packet.id in SIP_TYPES:

@@ -194,6 +194,8 @@ class ReaderStats:
     garbage_bytes: int = 0  # bytes skipped while hunting for FA FB
     bad_checksum: int = 0
     bad_count: int = 0  # impossible byte count (< 3 or > 249)
+    resyncs: int = 0  # partial packets given up for a later packet that validated (a bogus header)
+    timeouts: int = 0  # partial packets dropped because their bytes stopped (ARIA's packet timeout)
 
     @property
     def dropped(self) -> int:
@@ -204,12 +206,18 @@ class PacketReader:
     """Stream framer: feed byte chunks of any size, get whole, checksum-verified packets.
 
     After a bad checksum or an impossible count it drops only the header's first byte and hunts
-    again, so a good packet that garbage had swallowed is still found.
+    again, so a good packet that garbage had swallowed is still found. A count byte is not trusted
+    while its packet is incomplete: if a later ``FA FB`` in the buffer already begins a whole packet
+    whose checksum holds, the partial one was noise (``FA FB F9`` on a noisy line) and is dropped, so
+    one bogus header cannot hold back the good packets behind it. Given the time (`feed(chunk, now)`),
+    a partial packet whose bytes stopped for `partial_timeout` seconds is dropped too, as ARIA does.
     """
 
-    def __init__(self, max_count: int = MAX_COUNT) -> None:
+    def __init__(self, max_count: int = MAX_COUNT, partial_timeout: float = 0.1) -> None:
         self._buf = bytearray()
         self.max_count = max_count
+        self.partial_timeout = partial_timeout
+        self._last_at: float | None = None  # when the last chunk came (only if the caller gives times)
         self.stats = ReaderStats()
 
     def reset(self) -> None:
@@ -221,9 +229,38 @@ class PacketReader:
     def pending(self) -> int:
         return len(self._buf)
 
-    def feed(self, chunk: bytes) -> list[Packet]:
+    def feed(self, chunk: bytes, now: float | None = None) -> list[Packet]:
+        if now is not None:
+            if self._buf and self._last_at is not None and now - self._last_at > self.partial_timeout:
+                self.stats.timeouts += 1
+                self.reset()
+            self._last_at = now
         self._buf += chunk
         return list(self._drain())
+
+    def _valid_at(self, i: int) -> bool:
+        """Whether a whole packet with a good checksum starts at buf[i] (a header is there)."""
+        buf = self._buf
+        if len(buf) < i + 3:
+            return False
+        count = buf[i + 2]
+        end = i + 3 + count
+        if count < MIN_COUNT or count > self.max_count or len(buf) < end:
+            return False
+        return checksum(bytes(buf[i + 3 : end - 2])) == (buf[end - 2] << 8 | buf[end - 1])
+
+    def _resync(self) -> bool:
+        """A partial packet is pending: drop it if a later header begins a whole, valid packet."""
+        buf = self._buf
+        i = buf.find(HEADER, 1)
+        while i >= 0:
+            if self._valid_at(i):
+                self.stats.resyncs += 1
+                self.stats.garbage_bytes += i
+                del buf[:i]
+                return True
+            i = buf.find(HEADER, i + 1)
+        return False
 
     def _drain(self) -> Iterator[Packet]:
         buf, st = self._buf, self.stats
@@ -247,6 +284,8 @@ class PacketReader:
                 continue
             end = 3 + count
             if len(buf) < end:
+                if len(buf) > 3 + MIN_COUNT and self._resync():
+                    continue
                 return
             body = bytes(buf[3 : end - 2])
             if checksum(body) != (buf[end - 2] << 8 | buf[end - 1]):

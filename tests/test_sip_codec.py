@@ -269,3 +269,50 @@ def test_vel2_packing_round_trip(left, right):
     l_units = max(-128, min(127, round(left / 20)))
     r_units = max(-128, min(127, round(right / 20)))
     assert sip.split_vel2(sip.vel2_argument(left, right)) == (l_units * 20, r_units * 20)
+
+
+# --- noise bursts that look like a header (issue 11) -------------------------------------------
+
+BURST = b"\xfa\xfb\xf9"  # a header with the largest count: 249 bytes the reader must not wait for
+
+
+def _sips(n: int) -> list[bytes]:
+    return [encode_sip(StandardSip(xpos=100 + i, ypos=7, thpos=i, battery=125)) for i in range(n)]
+
+
+def test_a_bogus_header_burst_withholds_no_good_sip():
+    good = _sips(10)
+    reader = PacketReader()
+    assert [p.to_bytes() for p in reader.feed(good[0])] == [good[0]]
+    assert reader.feed(BURST) == []
+    for s in good[1:]:  # each SIP comes out as soon as its own bytes are in
+        assert [p.to_bytes() for p in reader.feed(s)] == [s]
+    assert reader.stats.resyncs == 1 and reader.stats.garbage_bytes >= len(BURST)
+
+
+def test_a_partial_packet_whose_bytes_stopped_is_dropped():
+    good = _sips(1)[0]
+    reader = PacketReader()
+    assert reader.feed(BURST + b"\x00", now=0.0) == []
+    assert reader.feed(good[:5], now=0.5) == []  # the burst timed out; this is the start of a packet
+    assert [p.to_bytes() for p in reader.feed(good[5:], now=0.501)] == [good]
+    assert reader.stats.timeouts == 1
+
+
+@given(
+    k=st.integers(1, 8),
+    bursts=st.lists(st.tuples(st.integers(3, 249), st.binary(max_size=4)), min_size=1, max_size=3),
+    where=st.integers(0, 8),
+)
+def test_any_bogus_header_burst_delays_no_sip_past_its_own_bytes(k, bursts, where):
+    good = _sips(k + 1)
+    noise = b"".join(b"\xfa\xfb" + bytes((count,)) + tail.replace(b"\xfa", b"\x00") for count, tail in bursts)
+    reader = PacketReader()
+    assert [p.to_bytes() for p in reader.feed(good[0])] == [good[0]]
+    got = []
+    for i, s in enumerate(good[1:]):
+        if i == min(where, k - 1):
+            reader.feed(noise)
+        got += [p.to_bytes() for p in reader.feed(s)]
+        assert got[-1:] == [s]  # delivered with its own last byte, not held for the burst's count
+    assert got == good[1:]
