@@ -67,9 +67,12 @@ def probe(args: argparse.Namespace) -> int:
         first = robot.wait_sample()
         clock.sleep(RATE_WINDOW_S)
         last = robot.wait_sample()
+        span = clock.now() - first.received_at  # a window ending now: SIPs that stopped count against it
+        if robot.stale:
+            raise LinkFault(f"{args.url}: SIPs stopped: none for {clock.now() - last.received_at:.1f} s "
+                            f"(stale after {robot.stale_after:g} s; {last.seq - first.seq} in the last {span:.1f} s)")
         identity, config, health = robot.identity, robot.config, robot.health
         assert identity is not None
-        span = last.received_at - first.received_at
         rate = (last.seq - first.seq) / span if span > 0 else 0.0
         print(f"robot     {identity.name} (class {identity.robot_class}, subclass {identity.subclass}) on {args.url}")
         if config is None:

@@ -46,6 +46,8 @@ class FixtureRobot:
     honour_hostbaud: bool = True  # False: after HOSTBAUD the robot is unreadable (silent) for 1.5 s
     silent: bool = False  # no replies at all (no robot on the line)
     corrupt_every: int = 0  # every n-th SIP gets a bad checksum
+    burst_every: int = 0  # every n-th SIP is followed by line noise that looks like a header (FA FB F9)
+    max_sips: int | None = None  # then the SIPs stop, the link staying open (a stalled robot)
     cycle_s: float = 0.1
     state: str = "nosync"  # nosync -> ready (after SYNC2) -> streaming (after OPEN)
     commands: list[tuple[float, CommandPacket]] = field(default_factory=list)
@@ -114,12 +116,14 @@ class FixtureRobot:
         if self.state != "streaming" or self.silent or now < self._next_sip:
             return b""
         self._next_sip = max(self._next_sip + self.cycle_s, now - self.cycle_s)
-        if now < self.mute_until:
+        if now < self.mute_until or (self.max_sips is not None and self.sips_sent >= self.max_sips):
             return b""
         self.sips_sent += 1
         packet = encode_sip(self.sip())
         if self.corrupt_every and self.sips_sent % self.corrupt_every == 0:
             packet = packet[:-1] + bytes(((packet[-1] + 1) & 0xFF,))
+        if self.burst_every and self.sips_sent % self.burst_every == 0:
+            packet += b"\xfa\xfb\xf9"
         return packet
 
     def sip(self) -> StandardSip:

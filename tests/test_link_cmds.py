@@ -134,3 +134,26 @@ def test_ports_with_none(monkeypatch, capsys):
     assert cli.main(["ports"]) == 0
     assert "no serial ports found" in capsys.readouterr().out
 
+
+
+def test_probe_fails_on_a_robot_whose_sips_stop(capsys):
+    # SIPs for 0.5 s, then none with the socket open: not a healthy "9.9 Hz" link (issue 11 #2)
+    with TcpFixture(FixtureRobot(max_sips=5)) as server:
+        assert cli.main(["probe", server.url]) == 2
+    out, err = capsys.readouterr()
+    assert "sip rate" not in out
+    assert len(err.splitlines()) == 1 and "SIPs stopped" in err and server.url in err
+
+
+def test_probe_rate_is_over_a_window_ending_now(capsys):
+    with TcpFixture(FixtureRobot()) as server:
+        assert cli.main(["probe", server.url]) == 0
+    rate = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("sip rate"))
+    assert " over 1.0 s" in rate or " over 1.1 s" in rate  # not the span between the first and last SIP
+
+
+def test_drive_over_a_line_with_header_shaped_noise_keeps_every_sip(capsys):
+    # every 3rd SIP is followed by FA FB F9 (a header counting 249 bytes): the run must not go stale
+    with TcpFixture(FixtureRobot(burst_every=3)) as server:
+        assert cli.main(["drive", server.url, "--v", "0.1", "--seconds", "1.5"]) == 0
+        assert server.robot.sent(Command.VEL)[-1].arg == 0
