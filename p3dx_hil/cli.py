@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
+import signal
 import sys
 from typing import Sequence
 
-from controllers.errors import ControllersError
-from drivers.errors import P3dxError
-from p3dx_hil.configfile import ConfigError
+from p3dx_hil.supervisor import uninterrupted
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -26,7 +26,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("p3dx_hil.plot_cmd", "draw the figure of a recorded run folder"),
 }
 
-USER_ERRORS: tuple[type[BaseException], ...] = (ConfigError, P3dxError, ControllersError)
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """The errors shown as one line (imported late: a Ctrl-C during imports is still caught)."""
+    from controllers.errors import ControllersError
+    from drivers.errors import P3dxError
+    from p3dx_hil.configfile import ConfigError
+
+    return (ConfigError, P3dxError, ControllersError)
 
 
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
@@ -46,16 +53,27 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser(argv).parse_args(argv)
-    try:
+    prog = f"p3dx-hil {next((a for a in argv if not a.startswith('-')), '')}".rstrip()
+    # A fault is reported once, by the line below; without a handler of ours the driver's log.error
+    # would reach stderr a second time through logging's last-resort handler.
+    if not logging.getLogger().handlers:
+        logging.getLogger().addHandler(logging.NullHandler())
+    try:  # everything, imports included, so an early Ctrl-C is one line too
+        args = build_parser(argv).parse_args(argv)
+        prog = f"p3dx-hil {args.command}"
         return int(args._module.main(args) or 0)
-    except USER_ERRORS as exc:
-        print(f"p3dx-hil {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
-        print(f"p3dx-hil {args.command}: interrupted", file=sys.stderr)
+        with uninterrupted():  # a second Ctrl-C must not cut this line short
+            print(f"{prog}: interrupted", file=sys.stderr)
         return 130
+    except user_errors() as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if as_program:  # the answer is in: a late Ctrl-C must not turn the exit code into death by SIGINT
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 if __name__ == "__main__":

@@ -279,7 +279,10 @@ class RunRecorder:
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
-        self.finish(f"error: {kind.__name__}: {exc}" if kind is not None else None)
+        if kind is not None and issubclass(kind, KeyboardInterrupt):
+            self.finish("interrupted (Ctrl-C)")
+        else:
+            self.finish(f"error: {kind.__name__}: {exc}" if kind is not None else None)
 
 
 class McapLog:

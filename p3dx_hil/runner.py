@@ -24,7 +24,7 @@ from drivers.robot import LinkHealth, P3dx
 from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.snapshot import LINK_STATES, RobotSnapshot, TickSnapshot, separation_measures
-from p3dx_hil.supervisor import Check, Supervisor
+from p3dx_hil.supervisor import Check, Supervisor, uninterrupted
 from p3dx_hil.transport import AgentMessage, Received, Transport
 
 
@@ -156,14 +156,15 @@ class Experiment:
             reason = f"exception: {type(exc).__name__}: {exc}"
             raise
         finally:
-            self.supervisor.halt(reason, self.clock.now(), close=False)  # every robot's stop goes out first,
-            why = self.supervisor.reason or reason  # (the first cause wins over how the loop ended)
-            self._announce_stop(why)  # then the other agents hear of it,
-            self.supervisor.halt(why)  # then the ports are let go
-            final = self._final_tick(why)
-            summary = self.recorder.finish(why)
-            if self.display is not None:
-                self.display.close(final)
+            with uninterrupted():  # a second Ctrl-C must not cut the stop or the records short
+                self.supervisor.halt(reason, self.clock.now(), close=False)  # every robot's stop goes out first,
+                why = self.supervisor.reason or reason  # (the first cause wins over how the loop ended)
+                self._announce_stop(why)  # then the other agents hear of it,
+                self.supervisor.halt(why)  # then the ports are let go
+                final = self._final_tick(why)
+                summary = self.recorder.finish(why)
+                if self.display is not None:
+                    self.display.close(final)
             self.result = RunResult(
                 stop_reason=why,
                 steps=self.step,

@@ -157,3 +157,16 @@ def test_drive_over_a_line_with_header_shaped_noise_keeps_every_sip(capsys):
     with TcpFixture(FixtureRobot(burst_every=3)) as server:
         assert cli.main(["drive", server.url, "--v", "0.1", "--seconds", "1.5"]) == 0
         assert server.robot.sent(Command.VEL)[-1].arg == 0
+
+
+def test_a_link_fault_while_driving_is_one_line_on_stderr():
+    # the driver's log.error used to reach stderr through logging's last-resort handler (issue 11 #3)
+    from mock_robot.faults import Faults
+
+    with TcpRobotServer(Firmware(RobotSettings(name="Cut"), faults=Faults(disconnect_at=1.5))) as server:
+        done = subprocess.run(
+            [sys.executable, "-m", "p3dx_hil.cli", "drive", server.url, "--v", "0.1", "--seconds", "5"],
+            capture_output=True, text=True, timeout=60,
+        )
+    assert done.returncode == 2, done.stderr
+    assert len(done.stderr.splitlines()) == 1 and done.stderr.startswith("p3dx-hil drive: error:"), done.stderr

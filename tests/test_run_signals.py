@@ -79,3 +79,59 @@ def test_signal_stops_every_robot_and_keeps_the_run_folder(tmp_path, two_tcp_rob
     assert summary["finished"] and reason in summary["stop_reason"]
     rows = len((out / "ticks.csv").read_text().splitlines()) - 1
     assert rows == summary["steps_done"] >= 15
+
+
+def _start_run(tmp_path, servers):
+    config = write_config(tmp_path / "run.yaml", servers)
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "p3dx_hil.cli", "run", str(config), "--out", str(out), "--no-plot"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    return proc, out
+
+
+@pytest.mark.parametrize("delay", [0.15, 0.4, 0.8])
+@pytest.mark.parametrize("times", [1, 2])
+def test_early_ctrl_c_is_one_line_not_a_traceback(tmp_path, two_tcp_robots, delay, times):
+    # during the imports and the connect (issue 11 #7): one line, exit 130, no robot left driving
+    proc, _out = _start_run(tmp_path, two_tcp_robots)
+    try:
+        time.sleep(delay)
+        for _ in range(times):
+            proc.send_signal(signal.SIGINT)
+            time.sleep(0.05)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    # -2: CPython may still exit by SIGINT after a handled KeyboardInterrupt; a shell shows 130 either way
+    assert proc.returncode in (130, -signal.SIGINT), stderr
+    assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
+    for server in two_tcp_robots:
+        assert not [c for _, c in server.firmware.commands(Command.VEL) if c.arg], "a robot was driven"
+
+
+def test_double_ctrl_c_records_the_interrupt_and_stops_every_robot(tmp_path, two_tcp_robots):
+    proc, out = _start_run(tmp_path, two_tcp_robots)
+    try:
+        ticks = out / "ticks.csv"
+        deadline = time.monotonic() + 60
+        while not (ticks.exists() and len(ticks.read_text().splitlines()) > 10):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the run did not start"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.02)  # the second lands while the first one's stop is being sent
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode in (130, -signal.SIGINT), stderr
+    assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["finished"] and summary["stop_reason"] == "interrupted (Ctrl-C)"
+    for server in two_tcp_robots:
+        names = [(c.command, c.arg) for _, c in server.firmware.commands()]
+        assert (Command.ENABLE, 0) in names and names[-1] == (Command.CLOSE, 1)
