@@ -7,6 +7,7 @@ per mapping to pull typed values out of it; `Section.done()` refuses keys nobody
 from __future__ import annotations
 
 import math
+import reprlib
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -19,20 +20,59 @@ class ConfigError(ValueError):
     def __init__(self, source: str, key: str, found: Any, allowed: str) -> None:
         self.source, self.key, self.found, self.allowed = source, key, found, allowed
         where = f"{source}: {key}" if key else source
-        super().__init__(f"{where}: found {found!r}, allowed {allowed}")
+        super().__init__(f"{where}: found {echo(found)}, allowed {allowed}")
+
+
+ECHO_CHARS = 80  # an error line shows at most this much of the offending value
+_echo = reprlib.Repr()
+_echo.maxlevel, _echo.maxstring, _echo.maxother = 3, ECHO_CHARS, ECHO_CHARS
+_echo.maxlist = _echo.maxtuple = _echo.maxdict = _echo.maxset = 8
+
+
+def echo(value: Any) -> str:
+    """repr() bounded in length and in the work it does (a value may be a YAML alias bomb)."""
+    text = _echo.repr(value)
+    return text if len(text) <= ECHO_CHARS else text[: ECHO_CHARS - 3] + "..."
+
+
+MAX_ALIASES = 20  # configs need few if any; a "billion laughs" needs many
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with a budget of aliases, so a small file cannot expand into gigabytes."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self.aliases = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            self.aliases += 1
+            if self.aliases > MAX_ALIASES:
+                raise yaml.composer.ComposerError(
+                    None, None, f"more than {MAX_ALIASES} aliases (*name)", self.peek_event().start_mark)
+        return super().compose_node(parent, index)
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read one YAML mapping, or raise ConfigError naming the file (and line for syntax errors)."""
     source = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        raw = Path(path).read_bytes()
     except FileNotFoundError:
         raise ConfigError(source, "", "no such file", "a readable YAML file") from None
     except OSError as exc:
         raise ConfigError(source, "", exc.strerror or str(exc), "a readable YAML file") from None
     try:
-        data = yaml.safe_load(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        where = f"line {line}, byte offset {exc.start}"
+        raise ConfigError(source, where, raw[exc.start : exc.end], "UTF-8 text") from None
+    try:
+        data = yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader
+    except yaml.reader.ReaderError as exc:  # a character YAML does not allow (NUL, most controls)
+        raise ConfigError(source, f"character {exc.position}", chr(exc.character), "printable text") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f"line {mark.line + 1}" if mark is not None else ""

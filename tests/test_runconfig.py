@@ -237,3 +237,43 @@ def test_missing_file() -> None:
     with pytest.raises(ConfigError) as caught:
         load_run_config("/nonexistent/run.yaml", CONTROLLERS)
     assert str(caught.value) == "/nonexistent/run.yaml: found 'no such file', allowed a readable YAML file"
+
+
+# --- hostile files (issue 11 #4, #9) -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("command", [["run"], ["train"], ["agent", "--robot", "a"]])
+def test_a_config_that_is_not_utf8_is_one_line_naming_the_byte(tmp_path, command, capsys):
+    from p3dx_hil.cli import main
+
+    path = tmp_path / "latin.yaml"
+    path.write_bytes(b"controller: \xff\xfe\n")
+    assert main([command[0], str(path), *command[1:]]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{path}: line 1, byte offset 12: found b'\\xff', allowed UTF-8 text" in err
+
+
+def test_a_nul_in_a_config_is_one_line(tmp_path):
+    assert "FILE: character 13: found '\\x00', allowed printable text" in refused("controller: a\x00\n", tmp_path)
+
+
+def _laughs(levels: int, width: int) -> str:
+    lines = ['l0: &l0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    lines += [f"l{i}: &l{i} [" + ", ".join([f"*l{i - 1}"] * width) + "]" for i in range(1, levels + 1)]
+    return "\n".join(lines) + f"\nbogus: *l{levels}\n"
+
+
+def test_a_yaml_alias_bomb_is_refused_at_its_line(tmp_path):
+    text = yaml.safe_dump(minimal()) + _laughs(8, 9)  # 9**9 strings if expanded
+    message = refused(text, tmp_path)
+    line = len(yaml.safe_dump(minimal()).splitlines()) + 4  # l3: its 3rd alias is the 21st
+    assert f"FILE: line {line}: found 'more than 20 aliases (*name)', allowed valid YAML" in message
+
+
+def test_an_echoed_value_is_bounded(tmp_path):
+    text = yaml.safe_dump(minimal()) + _laughs(2, 9) + "huge: " + "x" * 100_000 + "\n"
+    message = refused(text, tmp_path)  # a few aliases are fine; what is echoed is short
+    assert message.startswith("FILE: bogus: found [[['lol', ") and len(message) < 300
+    data = {**minimal(), "steps": "y" * 100_000}
+    message = refused(data, tmp_path)
+    assert message.startswith("FILE: steps: found 'yyy") and "..." in message and len(message) < 200
