@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from p3dx_hil.plots import FIGURE_PNG, plot_run
@@ -15,5 +16,5 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    print(plot_run(args.run_dir, args.out))
+    print(plot_run(args.run_dir, args.out, warn=lambda note: print(f"p3dx-hil plot: {note}", file=sys.stderr)))
     return 0

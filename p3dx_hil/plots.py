@@ -8,9 +8,11 @@ Drawn with matplotlib's Agg canvas (no display, no pyplot state).
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -40,38 +42,58 @@ class RunTrace:
         return self.columns[robot_column(name, field)]
 
 
-def read_ticks(path: str | Path) -> RunTrace:
-    """Read a ticks.csv, or raise InputError naming the file and the row and column that are wrong."""
+def read_ticks(path: str | Path, warn: Callable[[str], None] | None = None) -> RunTrace:
+    """Read a ticks.csv, or raise InputError naming the file and the row and column that are wrong.
+
+    A last row that is cut short (a run killed mid-write, a full disk) is skipped and `warn`ed about:
+    the complete rows before it are the record.
+    """
     path = Path(path)
     try:
-        f = open(path, newline="", encoding="utf-8")
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise InputError(f"{path}: no such file (a run folder holds {TICKS_CSV})") from None
     except OSError as exc:
         raise InputError(f"{path}: {exc.strerror or exc}") from None
-    with f:
-        reader = csv.reader(f)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: byte offset {exc.start}: found {raw[exc.start:exc.end]!r}, "
+                         "expected UTF-8 text (is this a ticks.csv?)") from None
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
         header = next(reader, None)
         if not header:
             raise InputError(f"{path}: empty file, expected a header row")
-        robots = tuple(c[: -len(".x")] for c in header if c.endswith(".x"))
-        wanted = [*TICK_NUMBERS, *(robot_column(r, f) for r in robots for f in ROBOT_NUMBERS), "phase"]
-        missing = [c for c in wanted if c not in header]
-        if missing or not robots:
-            raise InputError(f"{path}: header: missing column {(missing or ['<robot>.x'])[0]!r}")
-        index = {c: header.index(c) for c in wanted}
-        values: dict[str, list[float]] = {c: [] for c in wanted if c != "phase"}
-        phases: list[str] = []
-        stop_reason = ""
-        for row_number, row in enumerate(reader, 1):
-            where = f"{path}: row {row_number} (line {reader.line_num})"
+        rows = [(reader.line_num, row) for row in reader]
+    except csv.Error as exc:
+        raise InputError(f"{path}: line {reader.line_num}: {exc} (is this a ticks.csv?)") from None
+    robots = tuple(c[: -len(".x")] for c in header if c.endswith(".x"))
+    wanted = [*TICK_NUMBERS, *(robot_column(r, f) for r in robots for f in ROBOT_NUMBERS), "phase"]
+    missing = [c for c in wanted if c not in header]
+    if missing or not robots:
+        raise InputError(f"{path}: header: missing column {(missing or ['<robot>.x'])[0]!r}")
+    index = {c: header.index(c) for c in wanted}
+    values: dict[str, list[float]] = {c: [] for c in wanted if c != "phase"}
+    phases: list[str] = []
+    stop_reason = ""
+    for row_number, (line, row) in enumerate(rows, 1):
+        where = f"{path}: row {row_number} (line {line})"
+        try:
             if len(row) != len(header):
                 raise InputError(f"{where}: found {len(row)} fields, expected {len(header)} like the header")
-            for column, column_values in values.items():
-                column_values.append(_number(row[index[column]], f"{where}, column {column!r}"))
-            phases.append(row[index["phase"]])
-            if "stop_reason" in header:
-                stop_reason = row[header.index("stop_reason")] or stop_reason
+            numbers = {column: _number(row[index[column]], f"{where}, column {column!r}") for column in values}
+        except InputError as exc:
+            if row_number < len(rows) or text.endswith("\n"):
+                raise
+            if warn is not None:  # the last row, without its line end: the write was cut
+                warn(f"skipped the last row, cut short: {exc}")
+            break
+        for column, number in numbers.items():
+            values[column].append(number)
+        phases.append(row[index["phase"]])
+        if "stop_reason" in header:
+            stop_reason = row[header.index("stop_reason")] or stop_reason
     if not phases:
         raise InputError(f"{path}: no tick rows after the header")
     columns = {c: np.asarray(v, dtype=float) for c, v in values.items()}
@@ -85,10 +107,11 @@ def _number(text: str, where: str) -> float:
         raise InputError(f"{where}: found {text!r}, expected a number") from None
 
 
-def plot_run(run_dir: str | Path, out_png: str | Path | None = None) -> Path:
+def plot_run(run_dir: str | Path, out_png: str | Path | None = None,
+             warn: Callable[[str], None] | None = None) -> Path:
     """Draw RUN_DIR/ticks.csv to a PNG (default RUN_DIR/formation.png) and return its path."""
     run_dir = Path(run_dir)
-    trace = read_ticks(run_dir / TICKS_CSV)
+    trace = read_ticks(run_dir / TICKS_CSV, warn)
     out = Path(out_png) if out_png is not None else run_dir / FIGURE_PNG
     figure = draw(trace, title=f"{run_dir.name}" + (f": {trace.stop_reason}" if trace.stop_reason else ""))
     figure.savefig(out, dpi=DPI)

@@ -103,3 +103,26 @@ def test_header_only_and_missing_file(run_dir: Path, tmp_path: Path, capsys: pyt
     assert capsys.readouterr().err.strip() == (
         f"p3dx-hil plot: error: {tmp_path / 'nowhere' / TICKS_CSV}: no such file (a run folder holds ticks.csv)"
     )
+
+
+@pytest.mark.parametrize("content, message", [
+    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\xff\xfe", "byte offset 0: found b'\\x89', expected UTF-8 text (is this a ticks.csv?)"),
+    (b"\x00" * 64 + b"\n", "header: missing column 'ref_x'"),
+])
+def test_a_binary_ticks_csv_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes,
+                                        message: str) -> None:
+    (tmp_path / TICKS_CSV).write_bytes(content)
+    assert cli.main(["plot", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == f"p3dx-hil plot: error: {tmp_path / TICKS_CSV}: {message}\n"
+
+
+def test_a_cut_last_row_is_skipped_and_the_rest_drawn(run_dir: Path, tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    text = (run_dir / TICKS_CSV).read_text()
+    lines = text.splitlines()
+    (tmp_path / TICKS_CSV).write_text("\n".join(lines[:40]) + "\n" + lines[40][:25])  # killed mid-write
+    assert cli.main(["plot", str(tmp_path)]) == 0
+    out, err = capsys.readouterr()
+    assert out.strip() == str(tmp_path / FIGURE_PNG) and png_size(tmp_path / FIGURE_PNG) == (1500, 840)
+    assert err.startswith("p3dx-hil plot: skipped the last row, cut short: ") and "row 40 (line 41)" in err
+    assert len(read_ticks(tmp_path / TICKS_CSV)["t"]) == 39
