@@ -107,7 +107,7 @@ def test_header_only_and_missing_file(run_dir: Path, tmp_path: Path, capsys: pyt
 
 @pytest.mark.parametrize("content, message", [
     (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\xff\xfe", "byte offset 0: found b'\\x89', expected UTF-8 text (is this a ticks.csv?)"),
-    (b"\x00" * 64 + b"\n", "header: missing column 'ref_x'"),
+    (b"\x00" * 64 + b"\n", "header: missing column 'step'"),
 ])
 def test_a_binary_ticks_csv_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes,
                                         message: str) -> None:
