@@ -17,7 +17,7 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 
 from drivers.clock import Clock
-from drivers.errors import LinkError, LinkFault
+from drivers.errors import LinkError, LinkFault, P3dxError
 from drivers.link import is_url
 from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
 from drivers.robot import LinkHealth, P3dx
@@ -418,10 +418,12 @@ def preflight(config: RunConfig, only: Sequence[str] | None = None) -> None:
 def connect_robots(
     config: RunConfig, urls: dict[str, str], clock: Clock, recorder: RunRecorder, only: Sequence[str] | None = None
 ) -> list[P3dx]:
-    """Connect every robot of the config (of those in `only`) in order; on any failure close those connected."""
+    """Connect every robot of the config (of those in `only`) in order; on any failure stop every robot
+    connected so far at once (all stops out before any port closes), then close them; the error names
+    the file and the robot's `robots[i].port`."""
     drivers: list[P3dx] = []
     try:
-        for rc in config.robots:
+        for i, rc in enumerate(config.robots):
             if only is not None and rc.name not in only:
                 continue
             driver = P3dx(
@@ -430,11 +432,14 @@ def connect_robots(
                 threaded=not clock.simulated, start_pose=rc.start_pose, subclass=rc.subtype,
             )
             drivers.append(driver)
-            identity = driver.connect()
+            try:
+                identity = driver.connect()
+            except P3dxError as exc:
+                raise type(exc)(f"{config.source}: robots[{i}].port: {exc}") from exc
             recorder.event(0.0, "connect", f"{rc.name}: {identity.name} ({identity.robot_class} {identity.subclass}) on {driver.url}")
     except BaseException:
-        for driver in drivers:
-            driver.close()
+        with uninterrupted():
+            Supervisor(drivers, config.safety_distance).halt("connect failed")
         raise
     return drivers
 
