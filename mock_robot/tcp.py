@@ -3,17 +3,27 @@
 A second client while one is connected (or while a disconnect fault holds the link down) is accepted
 and closed at once, so it sees EOF immediately instead of hanging in the backlog. CLOSE from the host,
 or a disconnect fault, closes the client's socket; the robot then waits for the next client.
+
+Sends never block: the firmware sends under its lock from the one ticker thread all robots share, so
+one client that stops reading must not stall the others. Each client has an outbox of at most
+`OUTBOX_LIMIT` bytes that its serving thread drains as the socket takes them; a packet that does not
+fit is lost whole and counted (`packets_lost`), as bytes are lost when a real UART overruns, but the
+stream stays framed.
 """
 
 from __future__ import annotations
 
 import errno
+import select
 import socket
 import threading
 from typing import Iterable, Sequence
 
 from drivers.errors import LinkError
 from mock_robot.firmware import Firmware
+
+OUTBOX_LIMIT = 64 * 1024  # bytes queued for a client that does not read (~10 s of SIPs with sonar)
+POLL_S = 0.02  # how often a serving thread looks whether its client's socket takes queued bytes
 
 
 def listen(host: str, port: int, what: str = "robot") -> socket.socket:
@@ -44,6 +54,9 @@ class TcpRobotServer:
         self._running = False
         self.clients_served = 0
         self.clients_refused = 0
+        self.packets_lost = 0  # packets that did not fit a slow client's outbox
+        self._outbox = bytearray()
+        self._out_lock = threading.Lock()
 
     @property
     def port(self) -> int:
@@ -124,13 +137,24 @@ class TcpRobotServer:
 
     def _serve(self, conn: socket.socket) -> None:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        conn.settimeout(None)
+        conn.setblocking(False)
+        with self._out_lock:
+            self._outbox.clear()
         self.firmware.attach(lambda data: self._send(conn, data), self.hang_up)
         try:
             while self._running:
+                with self._out_lock:
+                    pending = bool(self._outbox)
                 try:
+                    readable, writable, _ = select.select([conn], [conn] if pending else [], [], POLL_S)
+                    if writable:
+                        self._flush(conn)
+                    if not readable:
+                        continue
                     data = conn.recv(4096)
-                except OSError:
+                except BlockingIOError:
+                    continue
+                except (OSError, ValueError):
                     break
                 if not data:
                     break
@@ -143,9 +167,26 @@ class TcpRobotServer:
             conn.close()
 
     def _send(self, conn: socket.socket, data: bytes) -> None:
-        try:
-            conn.sendall(data)  # one packet, one write (ARIA drops packets split by >100 ms)
-        except OSError:
+        """Queue one whole packet and send what the socket takes now; never blocks (see the module doc)."""
+        with self._out_lock:
+            if len(self._outbox) + len(data) > OUTBOX_LIMIT:
+                self.packets_lost += 1
+                return
+            self._outbox += data  # one packet, whole (ARIA drops packets split by >100 ms)
+        self._flush(conn)
+
+    def _flush(self, conn: socket.socket) -> None:
+        with self._out_lock:
+            try:
+                sent = conn.send(self._outbox) if self._outbox else 0
+            except BlockingIOError:
+                return
+            except OSError:
+                self._outbox.clear()
+                sent = -1
+            else:
+                del self._outbox[:sent]
+        if sent < 0:
             self.hang_up()
 
 

@@ -272,3 +272,50 @@ def test_in_process_url_on_the_wall_clock_honours_the_timeout():
         port.close()
     finally:
         inprocess.unregister("wall-1")
+
+
+def test_a_client_that_never_reads_does_not_freeze_the_other_robots():
+    # issue 11 #6: robot 1's client floods CONFIG requests with a tiny receive buffer and never reads;
+    # every robot shares one ticker thread, so a blocking send there once stopped robot 2's SIPs for seconds
+    import threading
+
+    from drivers.robot import P3dx
+
+    with Fleet([Firmware(RobotSettings(name=f"shared{i}")) for i in (1, 2)]) as fleet:
+        with P3dx(fleet.urls[1]) as honest:
+            honest.wait_sample()
+            hostile = socket.socket()
+            hostile.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
+            hostile.connect(("127.0.0.1", fleet.ports[0]))
+            hostile.settimeout(0.05)
+            flood = b"".join(b for _, b in ARIA_SYNC) + encode_command(Command.OPEN, 1) + encode_command(Command.CONFIG, 1) * 300
+            stop = threading.Event()
+
+            def flooding() -> None:
+                data = flood
+                while not stop.is_set():
+                    try:
+                        hostile.sendall(data)
+                        data = encode_command(Command.CONFIG, 1) * 300
+                    except (socket.timeout, OSError):
+                        pass
+
+            thread = threading.Thread(target=flooding, daemon=True)
+            thread.start()
+            try:
+                seen, gaps, last = set(), [], time.monotonic()
+                end = last + 3.0
+                while (now := time.monotonic()) < end:
+                    sample = honest.latest
+                    if sample is not None and sample.seq not in seen:
+                        seen.add(sample.seq)
+                        gaps.append(now - last)
+                        last = now
+                    time.sleep(0.01)
+                gaps.append(time.monotonic() - last)
+            finally:
+                stop.set()
+                thread.join(timeout=5)
+                hostile.close()
+            assert max(gaps) < 0.3 and len(seen) >= 20, gaps  # robot 2 kept its 10 Hz SIPs
+            assert fleet.servers[0].packets_lost > 0  # while the flood overran robot 1's outbox
