@@ -10,6 +10,12 @@ stale_after: 0.5                # s without a good SIP before a robot's link cou
 limits:                         # the one clamp every command passes through (0.4 is the ceiling)
   v_max: 0.4                    # m/s
   w_max: 0.4                    # rad/s
+# safety:                       # what a robot's own SIPs may report that stops the run (the defaults)
+#   stop_on_stall: true         # a stalled wheel (P3-DX stall bits; MobileSim: hit a wall) stops the run
+#   battery_floor: 11.0         # V: a battery below this stops the run (0: never)
+#   battery_warn: 11.5          # V: below this the dashboard warns first
+#   max_jump: 0.5               # m: odometry moving this much farther in one SIP than the clamp allows
+#                               # is a link fault (the run stops), not a pose to restart the filter on
 robots:                         # one entry per robot; the first is robot 0 of the formation
   - name: r0                    # unique; names CSV columns and MCAP topics (/r0/pose)
     port: embedded              # an emulated robot the runner starts in-process

@@ -16,6 +16,12 @@ filter:                         # odometry Kalman filter: measurement noise and 
   heading_std: 0.02             # rad
   velocity_std: 0.02            # m/s
   gate: 5.0                     # Mahalanobis distance beyond which a SIP is rejected as a jump
+# safety:                       # what a robot's own SIPs may report that stops the run (the defaults)
+#   stop_on_stall: true         # a stalled wheel (P3-DX stall bits; MobileSim: hit a wall) stops the run
+#   battery_floor: 11.0         # V: a battery below this stops the run (0: never)
+#   battery_warn: 11.5          # V: below this the dashboard warns first
+#   max_jump: 0.5               # m: odometry moving this much farther in one SIP than the clamp allows
+#                               # is a link fault (the run stops), not a pose to restart the filter on
 robots:                         # one entry per robot; the first is robot 0 of the formation
   - name: r0                    # unique; names CSV columns and MCAP topics (/r0/pose)
     port: embedded              # an emulated robot the runner starts in-process

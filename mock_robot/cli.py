@@ -29,7 +29,7 @@ def _span(text: str) -> tuple[float, float]:
     try:
         return float(start), float(end)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected T1:T2 in seconds, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected two numbers A:B (seconds, metres or volts), got {text!r}") from None
 
 
 def _endpoint(text: str) -> tuple[str, int]:
@@ -64,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--disconnect-for", type=float, default=None, metavar="S")
     p.add_argument("--power-loss-at", type=float, default=None, metavar="T")
     p.add_argument("--power-off", type=float, default=1.0, metavar="S")
+    p.add_argument("--wheel-stall", type=_span, default=None, metavar="T1:T2",
+                   help="wheels blocked from T1 to T2 s (the SIP's stall bits set)")
+    p.add_argument("--pose-jump", type=_span, default=None, metavar="T:M", help="from T s on, XPOS reads M metres further")
+    p.add_argument("--battery-drop", type=_span, default=None, metavar="T:V", help="from T s on, the battery reads V volts")
     return p
 
 
@@ -76,7 +80,8 @@ def robots_from(args: argparse.Namespace) -> list[Firmware]:
     base.params  # refuses an unknown subclass before anything listens
     faults = Faults(drop_rate=args.drop_rate, corrupt_rate=args.corrupt_rate, latency_s=args.latency,
                     sip_stall=args.stall, disconnect_at=args.disconnect_at, disconnect_for=args.disconnect_for,
-                    power_loss_at=args.power_loss_at, power_off_s=args.power_off)
+                    power_loss_at=args.power_loss_at, power_off_s=args.power_off, wheel_stall=args.wheel_stall,
+                    pose_jump=args.pose_jump, battery_drop=args.battery_drop)
     return [Firmware(base.numbered(i + 1), faults=faults) for i in range(args.robots)]
 
 

@@ -27,6 +27,9 @@ class Faults:
     disconnect_for: float | None = None  # how long the link stays down; None: for good
     power_loss_at: float | None = None  # silence, then a fresh boot (NOSYNC, odometry 0,0,0)
     power_off_s: float = 1.0
+    wheel_stall: tuple[float, float] | None = None  # a wheel blocked from t1 to t2: SIP stall bits set, wheels held
+    pose_jump: tuple[float, float] | None = None  # (t, m): from t on XPOS reads m further (a garbled counter)
+    battery_drop: tuple[float, float] | None = None  # (t, V): from t on the battery reads V
     seed: int | None = None  # None: the robot's seed
 
 
@@ -85,6 +88,18 @@ class FaultInjector:
     def sip_stalled(self, t: float) -> bool:
         span = self.faults.sip_stall
         return span is not None and span[0] <= t < span[1]
+
+    def wheel_stalled(self, t: float) -> bool:
+        span = self.faults.wheel_stall
+        return span is not None and span[0] <= t < span[1]
+
+    def pose_offset_m(self, t: float) -> float:
+        jump = self.faults.pose_jump
+        return jump[1] if jump is not None and t >= jump[0] else 0.0
+
+    def battery_v(self, t: float) -> float | None:
+        drop = self.faults.battery_drop
+        return drop[1] if drop is not None and t >= drop[0] else None
 
     def link_down(self, t: float) -> bool:
         start = self.faults.disconnect_at

@@ -74,6 +74,7 @@ MOTION = frozenset({Command.VEL, Command.MOVE, Command.RVEL, Command.ROTATE, Com
 NO_OPS = frozenset({Command.POLLING, Command.SAY, Command.JOYINFO, Command.DIGOUT, Command.IOREQUEST,
                     Command.BUMPSTALL, Command.BATTERYINFO, Command.SIM_MESSAGE})
 BAUDS = {code: baud for baud, code in BAUD_CODES.items()}
+STALL_BITS = 0x0101  # StallAndBumpers: bit 0 the left wheel stalled, bit 8 the right
 
 
 @dataclass
@@ -213,6 +214,9 @@ class Firmware:
 
     @property
     def battery_v(self) -> float:
+        dropped = self.faults.battery_v(self._t - self.t0)
+        if dropped is not None:
+            return dropped
         if self._battest:
             return self._battest / 10.0
         hours = (self._t - self.t0) / 3600.0
@@ -451,7 +455,8 @@ class Firmware:
             self.drive.advance(dt, Setpoint(), self.settings.tops)
             self.estop = self.drive.moving
         else:
-            self.drive.advance(dt, Setpoint() if self._halted else self.setpoint, self.limits)
+            held = self._halted or self.faults.wheel_stalled(self._t - self.t0)  # a blocked wheel: no motion
+            self.drive.advance(dt, Setpoint() if held else self.setpoint, self.limits)
 
     def _fault_events(self, now: float) -> None:
         rel = now - self.t0
@@ -501,14 +506,16 @@ class Firmware:
         if self.sonar_on and sonar_range is not None:
             sonars = tuple((i, int(sonar_range / p.range_conv_mm)) for i in range(self.settings.sonar_discs))
         moving = self.settings.sip_type is SipTypePolicy.BY_MOTION and d.moving
+        rel = self._t - self.t0
         return StandardSip(
             moving=moving,
-            xpos=int(round(odo.x / p.dist_conv_mm)) % 32768,
+            xpos=int(round((odo.x + 1000.0 * self.faults.pose_offset_m(rel)) / p.dist_conv_mm)) % 32768,
             ypos=int(round(odo.y / p.dist_conv_mm)) % 32768,
             thpos=thpos,
             lvel=int(round(left / p.vel_conv_mm_s)),
             rvel=int(round(right / p.vel_conv_mm_s)),
             battery=min(battery, 255),
+            stall_bumpers=STALL_BITS if self.faults.wheel_stalled(rel) else 0,
             control=thpos if heading is None else _thpos(heading, p.angle_conv_rad),
             flags=(0x0001 if self.motors_enabled else 0) | (0x001E if self.sonar_on else 0),
             sonars=sonars,

@@ -80,7 +80,8 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
     """
     from p3dx_hil.telemetry import Telemetry
 
-    display = Telemetry(stale_after=config.stale_after, safety_distance=config.safety_distance)
+    display = Telemetry(stale_after=config.stale_after, safety_distance=config.safety_distance,
+                        battery_warn=config.safety.battery_warn)
     try:
         with _sigterm_raises():
             result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, display=display, **run)

@@ -50,6 +50,16 @@ class FilterConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """What a robot's own SIPs may report that stops the run (the supervisor's checks)."""
+
+    stop_on_stall: bool = True  # the SIP's stall bits (a blocked wheel; MobileSim: hit a wall) stop the run
+    battery_floor: float = 11.0  # V: a battery below this stops the run (0 turns the check off)
+    battery_warn: float = 11.5  # V: below this the dashboard warns
+    max_jump: float = 0.5  # m: odometry moving this much farther between two SIPs than the clamp allows is a link fault
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """One robot: how to reach it, where it starts in the world, where it sits in the formation."""
 
@@ -104,6 +114,7 @@ class RunConfig:
     stale_after: float = 0.5  # s without a good SIP before a link counts as stale
     limits: Limits = Limits()
     filter: FilterConfig = FilterConfig()
+    safety: SafetyConfig = SafetyConfig()
     emulator: EmulatorConfig = EmulatorConfig()
     record: RecordConfig = RecordConfig()
     agents: AgentsConfig = AgentsConfig()
@@ -167,6 +178,7 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
     stale_after = top.number("stale_after", defaults.stale_after, lo=0.1, hi=2.0, lo_open=True)
     limits = _limits(top.section("limits", {}))
     filter_ = _filter(top.section("filter", {}))
+    safety = _safety(top.section("safety", {}))
     robots = _robots(top, safety_distance)
     emulator = _emulator(top.section("emulator", {}))
     record = _record(top.section("record", {}))
@@ -183,6 +195,7 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
         stale_after=stale_after,
         limits=limits,
         filter=filter_,
+        safety=safety,
         emulator=emulator,
         record=record,
         agents=agents,
@@ -207,6 +220,19 @@ def _filter(s: Section) -> FilterConfig:
         heading_std=s.number("heading_std", d.heading_std, **positive),
         velocity_std=s.number("velocity_std", d.velocity_std, **positive),
         gate=s.number("gate", d.gate, **positive),
+    )
+    s.done()
+    return config
+
+
+def _safety(s: Section) -> SafetyConfig:
+    d = SafetyConfig()
+    floor = s.number("battery_floor", d.battery_floor, lo=0.0, hi=15.0)
+    config = SafetyConfig(
+        stop_on_stall=s.boolean("stop_on_stall", d.stop_on_stall),
+        battery_floor=floor,
+        battery_warn=s.number("battery_warn", max(d.battery_warn, floor), lo=floor, hi=15.0),
+        max_jump=s.number("max_jump", d.max_jump, lo=0.0, hi=10.0, lo_open=True),
     )
     s.done()
     return config
@@ -340,5 +366,6 @@ def _pair(v: tuple[float, ...]) -> tuple[float, float]:
 
 __all__ = [
     "AgentsConfig", "ConfigError", "EmulatorConfig", "FilterConfig", "Limits", "RecordConfig", "RobotConfig", "RunConfig",
+    "SafetyConfig",
     "default_config", "load_run_config", "parse_run_config", "valid_port",
 ]

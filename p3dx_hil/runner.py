@@ -20,7 +20,7 @@ from drivers.clock import Clock
 from drivers.errors import LinkError, LinkFault, P3dxError
 from drivers.link import is_url
 from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
-from drivers.robot import LinkHealth, P3dx
+from drivers.robot import LinkHealth, P3dx, Sample
 from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.snapshot import LINK_STATES, RobotSnapshot, TickSnapshot, separation_measures
@@ -67,6 +67,8 @@ class _Robot:
     filter: OdometryFilter
     seq: int = -1
     state: FilteredState | None = None
+    last: Sample | None = None  # the SIP before the latest, and how far and fast odometry went since:
+    moved: tuple[float, float] = (0.0, 0.0)  # (m, s) for the supervisor's check of impossible motion
     v_cmd: float = 0.0
     omega_cmd: float = 0.0
 
@@ -121,7 +123,10 @@ class Experiment:
         self._local = {r.name: r for r in self.robots}
         self._announced = False
         decels = [d.config.trans_decel / 1000.0 for d in drivers if d.config is not None and d.config.trans_decel]
-        self.supervisor = Supervisor(drivers, config.safety_distance, min(decels, default=0.3), config.dt)
+        safety = config.safety
+        self.supervisor = Supervisor(drivers, config.safety_distance, min(decels, default=0.3), config.dt,
+                                     stop_on_stall=safety.stop_on_stall, battery_floor=safety.battery_floor,
+                                     v_max=config.limits.v_max, max_jump=safety.max_jump)
         self.offsets = [rc.offset for rc in config.robots]
         self.deadline_misses = 0
         self.min_separation = math.inf
@@ -224,6 +229,10 @@ class Experiment:
             sample = driver.latest
             if sample is not None and sample.seq != robot.seq:
                 robot.seq = sample.seq
+                if robot.last is not None:
+                    a, b = robot.last.odometry, sample.odometry
+                    robot.moved = (math.hypot(b.x - a.x, b.y - a.y), sample.received_at - robot.last.received_at)
+                robot.last = sample
                 robot.state = robot.filter.update(sample.odometry, sample.received_at)
                 if not robot.state.accepted:
                     self.recorder.event(self._t(), "gate", f"{robot.name}: odometry jump rejected")
@@ -266,8 +275,10 @@ class Experiment:
         robot = self._local.get(name)
         if robot is not None:
             s = robot.filter.predict(now)  # every filter has a SIP: _wait_first_sips
-            health = robot.driver.health
-            check = Check(name, s.x, s.y, robot.driver.stale, health.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta))
+            health, sip = robot.driver.health, robot.last.sip if robot.last is not None else None
+            check = Check(name, s.x, s.y, robot.driver.stale, health.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
+                          stall_bits=sip.stall_bumpers if sip else 0, battery_v=sip.battery_volts if sip else math.nan,
+                          moved=robot.moved[0], moved_dt=robot.moved[1])
             return _Member(name, _state(s), check, local=robot, health=health)
         received = heard[name]  # every peer has been heard: _wait_first_sips
         message = received.message

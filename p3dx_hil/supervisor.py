@@ -52,19 +52,37 @@ class Check:
     vy: float = 0.0
     stopped: str | None = None  # another laptop's agent: why it stopped its robot (then all stop)
     stale_why: str = "no good SIP in time"
+    # what the robot's own latest SIP says (a peer's are its agent's business)
+    stall_bits: int = 0  # StallAndBumpers & STALL_BITS: bit 0 the left wheel, bit 8 the right
+    battery_v: float = math.nan
+    moved: float = 0.0  # m the odometry moved between the last two SIPs seen,
+    moved_dt: float = 0.0  # in this many seconds
+
+
+STALL_BITS = 0x0101  # of the SIP's StallAndBumpers word: the wheels (the others are bumpers)
+
+
+def _wheels(bits: int) -> str:
+    return {0x0001: "left wheel", 0x0100: "right wheel"}.get(bits, "both wheels")
 
 
 class Supervisor:
     """Holds the safety invariants of a run; `halt` is idempotent and never raises."""
 
     def __init__(
-        self, robots: Sequence[Stoppable], safety_distance: float, decel: float = 0.3, cycle: float = 0.1
+        self, robots: Sequence[Stoppable], safety_distance: float, decel: float = 0.3, cycle: float = 0.1, *,
+        stop_on_stall: bool = False, battery_floor: float = 0.0, v_max: float = 0.4, max_jump: float = math.inf,
     ) -> None:
         """`decel` (m/s^2) is how hard a halted robot brakes (the firmware's TransDecel) and `cycle`
-        the latency of a stop; together they say how much closer two robots get after a halt."""
+        the latency of a stop; together they say how much closer two robots get after a halt.
+        A robot's SIPs stop the run when they report a stalled wheel (`stop_on_stall`), a battery
+        below `battery_floor` volts, or odometry that moved more than `max_jump` metres farther
+        between two SIPs than `v_max` (the clamp) allows: that is the link lying, not the robot moving."""
         self.robots = list(robots)
         self.safety_distance = safety_distance
         self.decel, self.cycle = decel, cycle
+        self.stop_on_stall, self.battery_floor = stop_on_stall, battery_floor
+        self.v_max, self.max_jump = v_max, max_jump
         self.reason: str | None = None
         self.halted_at: float | None = None
 
@@ -73,7 +91,8 @@ class Supervisor:
         return self.reason is not None
 
     def check(self, views: Sequence[Check], v: Sequence[float], omega: Sequence[float]) -> str | None:
-        """The reason this tick must stop the run, or None: a link fault or stale link, two robots
+        """The reason this tick must stop the run, or None: a link fault or stale link, what a robot's
+        SIPs report (a stall, a low battery, an impossible jump), two robots
         that would end up closer than the safety distance even if halted now (their closing speed
         times one cycle plus its braking distance), or a controller output that is not finite."""
         for view in views:
@@ -83,6 +102,15 @@ class Supervisor:
                 return f"link fault on {view.name}: {view.fault}"
             if view.stale:
                 return f"stale link on {view.name}: {view.stale_why}"
+            if self.stop_on_stall and view.stall_bits & STALL_BITS:
+                bits = view.stall_bits & STALL_BITS
+                return f"stall on {view.name}: its {_wheels(bits)} stalled (SIP stall bits 0x{bits:04X})"
+            if view.battery_v < self.battery_floor:  # NaN (no SIP battery) compares False
+                return f"battery low on {view.name}: {view.battery_v:.1f} V, below the floor of {self.battery_floor:g} V"
+            excess = view.moved - self.v_max * view.moved_dt
+            if excess > self.max_jump:
+                return (f"impossible motion on {view.name}: its odometry moved {view.moved:.2f} m in "
+                        f"{view.moved_dt:.2f} s, {excess:.2f} m more than the clamp allows (a link fault, not a pose)")
         for a, b in combinations(views, 2):
             distance = math.hypot(a.x - b.x, a.y - b.y)
             closing = 0.0

@@ -22,15 +22,17 @@ from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot
 
 REFRESH_HZ = 4
 PLAIN_PERIOD_S = 1.0
+BATTERY_WARN_V = 11.5  # the run config's safety.battery_warn default: the battery shows in yellow below it
 LINK_STYLES = {"ok": "green", "stale": "bold yellow", "reconnecting": "bold yellow", "fault": "bold red", "closed": "dim"}
 
 
 class Telemetry:
     """Shows the latest tick; `close(final_tick)` leaves the final state (and why the run ended) on screen."""
 
-    def __init__(self, console: Console | None = None, *, stale_after: float = 0.5, safety_distance: float = 0.4):
+    def __init__(self, console: Console | None = None, *, stale_after: float = 0.5, safety_distance: float = 0.4,
+                 battery_warn: float = BATTERY_WARN_V):
         self.console = console or Console()
-        self.stale_after, self.safety_distance = stale_after, safety_distance
+        self.stale_after, self.safety_distance, self.battery_warn = stale_after, safety_distance, battery_warn
         self.latest: TickSnapshot | None = None
         self._next_plain_t = 0.0
         self._live: Live | None = None
@@ -56,7 +58,7 @@ class Telemetry:
             if self._live.is_started:
                 self._live.stop()  # stop() refreshes once with the latest tick
             elif self.latest is not None:
-                self.console.print(dashboard(self.latest, self.stale_after, self.safety_distance))
+                self.console.print(dashboard(self.latest, self.stale_after, self.safety_distance, self.battery_warn))
             self._live = None
         elif final_tick is not None:
             self.console.out(plain_line(final_tick), highlight=False)
@@ -64,7 +66,7 @@ class Telemetry:
     def _renderable(self) -> RenderableType:
         if self.latest is None:
             return Text("waiting for the first tick...", style="dim")
-        return dashboard(self.latest, self.stale_after, self.safety_distance)
+        return dashboard(self.latest, self.stale_after, self.safety_distance, self.battery_warn)
 
     def __enter__(self) -> "Telemetry":
         return self
@@ -73,9 +75,10 @@ class Telemetry:
         self.close()
 
 
-def dashboard(tick: TickSnapshot, stale_after: float = 0.5, safety_distance: float = 0.4) -> RenderableType:
+def dashboard(tick: TickSnapshot, stale_after: float = 0.5, safety_distance: float = 0.4,
+              battery_warn: float = BATTERY_WARN_V) -> RenderableType:
     """The whole screen: a header with progress, one row per robot, the formation panel."""
-    robots = Panel(robots_table(tick, stale_after), title="robots", title_align="left", expand=False)
+    robots = Panel(robots_table(tick, stale_after, battery_warn), title="robots", title_align="left", expand=False)
     return Group(_header(tick), robots, formation_panel(tick, safety_distance))
 
 
@@ -91,7 +94,7 @@ def _header(tick: TickSnapshot) -> RenderableType:
     return grid
 
 
-def robots_table(tick: TickSnapshot, stale_after: float = 0.5) -> Table:
+def robots_table(tick: TickSnapshot, stale_after: float = 0.5, battery_warn: float = BATTERY_WARN_V) -> Table:
     table = Table(box=box.SIMPLE_HEAD, pad_edge=False, expand=False)
     for column in ("robot", "x m", "y m", "θ°", "v cmd/meas", "ω cmd/meas", "batt V", "motors",
                    "SIP Hz", "cksum", "dropped", "SIP age", "link", "|e_i|"):
@@ -104,7 +107,7 @@ def robots_table(tick: TickSnapshot, stale_after: float = 0.5) -> Table:
             f"{math.degrees(r.theta):+.0f}",
             f"{r.v_cmd:+.2f}/{r.v:+.2f}",
             f"{r.omega_cmd:+.2f}/{r.omega:+.2f}",
-            Text(f"{r.battery_v:.1f}", style="yellow" if r.battery_v < 11.5 else ""),
+            Text(f"{r.battery_v:.1f}", style="bold yellow" if r.battery_v < battery_warn else ""),
             Text("on" if r.motors_enabled else "off", style="green" if r.motors_enabled else "dim"),
             f"{r.sip_rate_hz:.1f}",
             Text(str(r.checksum_errors), style="yellow" if r.checksum_errors else ""),

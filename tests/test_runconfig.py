@@ -119,7 +119,7 @@ def test_missing_robots(tmp_path: Path) -> None:
     "where, expected",
     [
         ((), "FILE: stepz: found 500, allowed known keys only (agents, controller, emulator, filter, limits, look_ahead, "
-             "rate_hz, record, robots, safety_distance, stale_after, steps)"),
+             "rate_hz, record, robots, safety, safety_distance, stale_after, steps)"),
         (("limits",), "FILE: limits.stepz: found 500, allowed known keys only (v_max, w_max)"),
         (("robots", 0), "FILE: robots[0].stepz: found 500, allowed known keys only (baud, hostbaud, name, "
                         "offset, pinned, port, start_pose, subtype)"),

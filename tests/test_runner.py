@@ -199,3 +199,49 @@ def test_a_missing_port_is_refused_before_any_robot_is_touched(tmp_path):
     with pytest.raises(LinkError, match="ttyDOESNOTEXIST"):
         run_experiment(replace(config, robots=robots), clock=SimClock(), run_dir=tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+# --- what a robot's own SIPs say (issue 11) -----------------------------------------------------
+
+DRIVE = Scripted(lambda t, p: ([0.2, 0.2], [0.0, 0.0]))
+
+
+@pytest.mark.parametrize("fault, reason", [
+    (Faults(wheel_stall=(3.0, 100.0)), "stall on r1: its both wheels stalled (SIP stall bits 0x0101)"),
+    (Faults(battery_drop=(3.0, 0.0)), "battery low on r1: 0.0 V, below the floor of 11 V"),
+])
+def test_a_robot_reporting_a_stall_or_a_flat_battery_stops_the_run(tmp_path, fault, reason):
+    result, fleet = run_experiment(two_robots(steps=200), clock=SimClock(), run_dir=tmp_path, faults={"r1": fault},
+                                   controller=DRIVE)
+    assert result.stop_reason == reason and not result.completed
+    t_stop = result.halted_at
+    assert 3.0 <= t_stop - fleet.robots["r1"].firmware.t0 <= 3.0 + 2 * CYCLE  # the first SIP that says so
+    assert_stopped_within_one_cycle(fleet, t_stop)
+    assert json.loads((tmp_path / "summary.json").read_text())["stop_reason"] == reason
+
+
+def test_a_stall_is_driven_through_when_the_config_says_so(tmp_path):
+    from p3dx_hil.runconfig import SafetyConfig
+
+    config = two_robots(steps=60, safety=SafetyConfig(stop_on_stall=False))
+    result, _ = run_experiment(config, clock=SimClock(), run_dir=tmp_path,
+                               faults={"r1": Faults(wheel_stall=(3.0, 100.0))}, controller=DRIVE)
+    assert result.completed
+
+
+def test_an_impossible_jump_is_a_link_fault_not_a_pose_to_restart_on(tmp_path):
+    # a 10 m jump in one SIP: the filter rejected it, then restarted on it after 5 SIPs and drove there
+    result, fleet = run_experiment(two_robots(steps=200), clock=SimClock(), run_dir=tmp_path,
+                                   faults={"r0": Faults(pose_jump=(3.0, 10.0))}, controller=DRIVE)
+    assert result.stop_reason.startswith("impossible motion on r0: its odometry moved ")
+    moved = float(result.stop_reason.split("moved ")[1].split(" m")[0])
+    assert 5.0 < moved < 10.1  # 10 m, seen through the 15-bit counter's wrap window
+    assert "m more than the clamp allows (a link fault, not a pose)" in result.stop_reason
+    assert_stopped_within_one_cycle(fleet, result.halted_at)
+    assert result.halted_at - fleet.robots["r0"].firmware.t0 <= 3.0 + 2 * CYCLE
+
+
+def test_a_healthy_run_trips_none_of_the_sip_checks(tmp_path):
+    result, _ = run_experiment(two_robots(steps=100), clock=SimClock(), run_dir=tmp_path,
+                               controller=Scripted(lambda t, p: ([0.4, 0.4], [0.4, -0.4])))
+    assert result.completed, result.stop_reason

@@ -83,3 +83,15 @@ def test_plain_mode_prints_one_line_per_second_and_the_final_one() -> None:
     assert "\x1b[" not in console.file.getvalue()
     assert lines[-1].endswith("stopped: steps done")
     assert "r1 (+0.35,-1.02)" in lines[-1] and "sep 1.020m" in lines[-1]
+
+
+def test_the_battery_warns_below_the_configured_level() -> None:
+    from p3dx_hil.telemetry import robots_table
+
+    tick = synthetic_tick(120)  # batteries read 12.6 V
+
+    def battery_style(warn: float) -> str:
+        table = robots_table(tick, battery_warn=warn)
+        return str(table.columns[6]._cells[0].style)
+
+    assert battery_style(12.0) == "" and battery_style(13.0) == "bold yellow"
