@@ -414,25 +414,35 @@ class Firmware:
             return min(self._next_sip, self._tx.next_due, self._rx.next_due,
                        self.t0 + self.faults.next_event(self._t - self.t0))
 
-    def tick(self, now: float) -> None:
-        """Advance to `now`: kinematics, watchdog, faults, every SIP whose slot has come."""
-        with self._lock:
-            self._fault_events(now)
-            for data in self._rx.take_due(now):
-                self._advance(now)
-                self._feed(data, now)
-            while self._next_sip <= now:
-                slot = self._next_sip
-                self._advance(slot)
-                self._fault_events(slot)
-                if self.state is not State.OPEN:
-                    break
-                self._sip(now, slot)
-                self._sip_index += 1  # slots from a count, not a running sum: no drift
-                self._next_sip = self._sip_base + self._sip_index * self.cycle_s
+    def tick(self, now: float, wait: bool = True) -> float | None:
+        """Advance to `now`: kinematics, watchdog, faults, every SIP whose slot has come; returns the
+        next deadline. `wait=False` (the wall ticker all robots share) returns None at once if the
+        robot is busy with its input, so a client flooding one robot cannot hold up the others."""
+        if not self._lock.acquire(blocking=wait):
+            return None
+        try:
+            self._tick(now)
+            return self.next_deadline()
+        finally:
+            self._lock.release()
+
+    def _tick(self, now: float) -> None:
+        self._fault_events(now)
+        for data in self._rx.take_due(now):
             self._advance(now)
-            for data in self._tx.take_due(now):
-                self._write(data)
+            self._feed(data, now)
+        while self._next_sip <= now:
+            slot = self._next_sip
+            self._advance(slot)
+            self._fault_events(slot)
+            if self.state is not State.OPEN:
+                break
+            self._sip(now, slot)
+            self._sip_index += 1  # slots from a count, not a running sum: no drift
+            self._next_sip = self._sip_base + self._sip_index * self.cycle_s
+        self._advance(now)
+        for data in self._tx.take_due(now):
+            self._write(data)
 
     def _advance(self, t: float) -> None:
         """Integrate the drive to t, tripping the watchdog at its exact time on the way."""

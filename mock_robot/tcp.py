@@ -55,6 +55,9 @@ class TcpRobotServer:
         self.clients_served = 0
         self.clients_refused = 0
         self.packets_lost = 0  # packets that did not fit a slow client's outbox
+        self._hung_up = False  # the current client's socket was shut down; its thread is finishing
+        self._free = threading.Event()  # no client (set by a serving thread when it is done)
+        self._free.set()
         self._outbox = bytearray()
         self._out_lock = threading.Lock()
 
@@ -98,6 +101,7 @@ class TcpRobotServer:
         """Close the current client's socket (CLOSE, a disconnect fault, or stop)."""
         with self._lock:
             client = self._client
+            self._hung_up = client is not None
         if client is not None:
             try:
                 client.shutdown(socket.SHUT_RDWR)
@@ -121,9 +125,14 @@ class TcpRobotServer:
             except OSError:
                 return
             with self._lock:
+                finishing = self._client is not None and self._hung_up
+            if finishing:  # the last client was hung up: its thread is about to let go; not a second client
+                self._free.wait(1.0)
+            with self._lock:
                 busy = self._client is not None or not self.firmware_link_up()
                 if not busy:
-                    self._client = conn
+                    self._client, self._hung_up = conn, False
+                    self._free.clear()
             if busy:
                 self.clients_refused += 1
                 conn.close()
@@ -164,6 +173,7 @@ class TcpRobotServer:
             self.firmware.link_closed()
             with self._lock:
                 self._client = None
+                self._free.set()
             conn.close()
 
     def _send(self, conn: socket.socket, data: bytes) -> None:

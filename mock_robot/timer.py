@@ -19,6 +19,9 @@ if TYPE_CHECKING:
     from mock_robot.firmware import Firmware
 
 
+BUSY_RETRY_S = 0.002  # a robot whose lock its transport holds is ticked again this much later
+
+
 class WallTicker:
     """One daemon thread that calls `firmware.tick(now)` at each robot's next deadline."""
 
@@ -75,9 +78,9 @@ class WallTicker:
                     wait = self._heap[0][0] - now if self._heap else self.max_sleep_s
                     self._cond.wait(min(wait, self.max_sleep_s))
                     continue
-            for fw in due:
-                fw.tick(self.clock.now())
-                self.schedule(fw, fw.next_deadline())
+            for fw in due:  # a robot busy with its input is not waited for (the others' SIPs are due too)
+                deadline = fw.tick(self.clock.now(), wait=False)
+                self.schedule(fw, self.clock.now() + BUSY_RETRY_S if deadline is None else deadline)
 
 
 _tickers: dict[int, WallTicker] = {}
