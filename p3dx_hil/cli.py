@@ -6,14 +6,13 @@ bad port, bad input) is one line on stderr and exit code 2, never a traceback.
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import logging
-import signal
 import sys
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-from p3dx_hil.supervisor import uninterrupted
+if TYPE_CHECKING:
+    import argparse
+
+# Everything else is imported inside `main`, within its guard: a Ctrl-C during imports is one line too.
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -38,6 +37,9 @@ def user_errors() -> tuple[type[BaseException], ...]:
 
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     """Every subcommand is listed; only the one named in `argv` is imported and configured."""
+    import argparse
+    import importlib
+
     parser = argparse.ArgumentParser(
         prog="p3dx-hil", description="Hardware-in-the-loop formation control on Pioneer P3-DX robots."
     )
@@ -56,15 +58,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     prog = f"p3dx-hil {next((a for a in argv if not a.startswith('-')), '')}".rstrip()
-    # A fault is reported once, by the line below; without a handler of ours the driver's log.error
-    # would reach stderr a second time through logging's last-resort handler.
-    if not logging.getLogger().handlers:
-        logging.getLogger().addHandler(logging.NullHandler())
     try:  # everything, imports included, so an early Ctrl-C is one line too
+        import logging
+
+        # A fault is reported once, by the line below; without a handler of ours the driver's log.error
+        # would reach stderr a second time through logging's last-resort handler.
+        if not logging.getLogger().handlers:
+            logging.getLogger().addHandler(logging.NullHandler())
         args = build_parser(argv).parse_args(argv)
         prog = f"p3dx-hil {args.command}"
         return int(args._module.main(args) or 0)
     except KeyboardInterrupt:
+        from p3dx_hil.supervisor import uninterrupted
+
         with uninterrupted():  # a second Ctrl-C must not cut this line short
             print(f"{prog}: interrupted", file=sys.stderr)
         return 130
@@ -73,6 +79,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     finally:
         if as_program:  # the answer is in: a late Ctrl-C must not turn the exit code into death by SIGINT
+            import signal
+
             signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 

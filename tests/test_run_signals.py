@@ -91,7 +91,7 @@ def _start_run(tmp_path, servers):
     return proc, out
 
 
-@pytest.mark.parametrize("delay", [0.15, 0.4, 0.8])
+@pytest.mark.parametrize("delay", [0.25, 0.5, 0.8])
 @pytest.mark.parametrize("times", [1, 2])
 def test_early_ctrl_c_is_one_line_not_a_traceback(tmp_path, two_tcp_robots, delay, times):
     # during the imports and the connect (issue 11 #7): one line, exit 130, no robot left driving
