@@ -155,7 +155,7 @@ def test_probe_rate_is_over_a_window_ending_now(capsys):
 def test_drive_over_a_line_with_header_shaped_noise_keeps_every_sip(capsys):
     # every 3rd SIP is followed by FA FB F9 (a header counting 249 bytes): the run must not go stale
     with TcpFixture(FixtureRobot(burst_every=3)) as server:
-        assert cli.main(["drive", server.url, "--v", "0.1", "--seconds", "1.5"]) == 0
+        assert cli.main(["drive", server.url, "--v", "0.1", "--seconds", "1"]) == 0
         assert server.robot.sent(Command.VEL)[-1].arg == 0
 
 

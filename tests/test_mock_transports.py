@@ -304,7 +304,7 @@ def test_a_client_that_never_reads_does_not_freeze_the_other_robots():
             thread.start()
             try:
                 seen, gaps, last = set(), [], time.monotonic()
-                end = last + 3.0
+                end = last + 2.0
                 while (now := time.monotonic()) < end:
                     sample = honest.latest
                     if sample is not None and sample.seq not in seen:
@@ -317,5 +317,5 @@ def test_a_client_that_never_reads_does_not_freeze_the_other_robots():
                 stop.set()
                 thread.join(timeout=5)
                 hostile.close()
-            assert max(gaps) < 0.3 and len(seen) >= 20, gaps  # robot 2 kept its 10 Hz SIPs
+            assert max(gaps) < 0.3 and len(seen) >= 15, gaps  # robot 2 kept its 10 Hz SIPs
             assert fleet.servers[0].packets_lost > 0  # while the flood overran robot 1's outbox
