@@ -28,8 +28,8 @@ N_SIPS = 20_000
 N_COMMANDS = 5_000
 
 
-def recorded_stream(n: int = N_SIPS) -> bytes:
-    """n SIPs of a robot driving a circle, a CONFIG packet up front, a garbage byte every 50 SIPs."""
+def recorded_stream(n: int = N_SIPS, junk: bytes = b"\x00") -> bytes:
+    """n SIPs of a robot driving a circle, a CONFIG packet up front, `junk` every 50 SIPs."""
     out = bytearray(encode_config(RobotConfig(serial="SIM", name="bench")))
     for i in range(n):
         th = 0.002 * i
@@ -42,7 +42,7 @@ def recorded_stream(n: int = N_SIPS) -> bytes:
         )
         out += encode_sip(sip)
         if i % 50 == 49:
-            out += b"\x00"
+            out += junk
     return bytes(out)
 
 
@@ -104,6 +104,10 @@ def main() -> None:
         full = bench_stream(stream, size, decode=True, odometry=True)
         print(f"  {what:26s} PacketReader {framed:9.0f} pkt/s | + decode_sip {decoded:8.0f} pkt/s"
               f" | + odometry {full:8.0f} pkt/s")
+    noisy = recorded_stream(junk=b"\xfa\xfb\xf9")  # a header-shaped burst (count 249) every 50 SIPs
+    for size, what in ((64, "64-byte chunks (serial)"), (4096, "4096-byte chunks (TCP)")):
+        print(f"  {what:26s} PacketReader {bench_stream(noisy, size, decode=False, odometry=False):9.0f} pkt/s"
+              " with FA FB F9 every 50 SIPs")
 
     clock = SimClock()
     firmware = Firmware(RobotSettings(name="bench"), clock)
