@@ -461,12 +461,14 @@ class Firmware:
     def _integrate(self, dt: float) -> None:
         if dt <= 0:
             return
+        if self.faults.wheel_stalled(self._t - self.t0):  # a blocked wheel: the drive comes to a halt
+            self.drive.advance(dt, Setpoint(), self.settings.tops)
+            return
         if self.estop:
             self.drive.advance(dt, Setpoint(), self.settings.tops)
             self.estop = self.drive.moving
         else:
-            held = self._halted or self.faults.wheel_stalled(self._t - self.t0)  # a blocked wheel: no motion
-            self.drive.advance(dt, Setpoint() if held else self.setpoint, self.limits)
+            self.drive.advance(dt, Setpoint() if self._halted else self.setpoint, self.limits)
 
     def _fault_events(self, now: float) -> None:
         rel = now - self.t0

@@ -61,21 +61,3 @@ def test_pty_robots_print_device_paths():
     finally:
         proc.kill()
         proc.wait()
-
-
-def test_sip_faults_from_the_command_line():
-    # what the run's supervisor checks must be injectable into a p3dx-mock a user starts
-    from drivers.robot import P3dx
-
-    proc = start("--tcp", "127.0.0.1:0", "--wheel-stall", "0:60", "--battery-drop", "0:10.2", "--pose-jump", "0:3")
-    try:
-        url = proc.stdout.readline().strip()
-        with P3dx(url) as robot:
-            sip = robot.wait_sample(timeout=5).sip
-            assert sip.stall_bumpers == 0x0101 and sip.battery_volts == 10.2
-            assert abs(sip.xpos * 0.485 - 3000) < 1  # 3 m further than the robot is (at its origin)
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20) == 0
-    finally:
-        proc.kill()
-        proc.wait()

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import signal
 import socket
+import subprocess
+import sys
 
 from drivers.clock import SimClock
 from drivers.sip import Command, PacketReader, PacketType, decode_sip, encode_command
@@ -105,3 +108,23 @@ def test_disconnect_over_tcp_closes_the_socket_and_refuses_until_back():
         back.sendall(encode_command(0))
         assert back.recv(100) == encode_command(0)
         back.close()
+
+
+def test_sip_faults_from_the_command_line():
+    # what the run's supervisor checks must be injectable into a p3dx-mock a user starts
+    from drivers.robot import P3dx
+
+    args = ["--tcp", "127.0.0.1:0", "--wheel-stall", "0:60", "--battery-drop", "0:10.2", "--pose-jump", "0:3"]
+    proc = subprocess.Popen([sys.executable, "-m", "mock_robot.cli", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url = proc.stdout.readline().strip()
+        with P3dx(url) as robot:
+            sip = robot.wait_sample(timeout=5).sip
+            assert sip.stall_bumpers == 0x0101 and sip.battery_volts == 10.2
+            assert abs(sip.xpos * 0.485 - 3000) < 1  # 3 m further than the robot is (at its origin)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        proc.kill()
+        proc.wait()
