@@ -366,6 +366,9 @@ def _read_present(cur: _Cursor, table: list[tuple[str, str]]) -> dict[str, Any]:
     return values
 
 
+WHEEL_STALL_BITS = 0x0101  # of a SIP's StallAndBumpers: the wheels; the other bits are bumper segments
+
+
 @dataclass(frozen=True)
 class StandardSip:
     """The standard server information packet (0x32 stopped, 0x33 moving), in firmware units.
@@ -409,6 +412,11 @@ class StandardSip:
     @property
     def estop_pressed(self) -> bool:
         return bool(self.flags & 0x0020)
+
+    @property
+    def wheel_stall(self) -> int:
+        """The stall bits of StallAndBumpers (bit 0 the left wheel, bit 8 the right; 0: none stalled)."""
+        return self.stall_bumpers & WHEEL_STALL_BITS
 
     @property
     def battery_volts(self) -> float:

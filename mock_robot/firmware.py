@@ -34,6 +34,7 @@ import numpy as np
 from drivers.clock import Clock, WallClock
 from drivers.sip import (
     BAUD_CODES,
+    WHEEL_STALL_BITS,
     Command,
     CommandPacket,
     EncoderCounts,
@@ -74,7 +75,6 @@ MOTION = frozenset({Command.VEL, Command.MOVE, Command.RVEL, Command.ROTATE, Com
 NO_OPS = frozenset({Command.POLLING, Command.SAY, Command.JOYINFO, Command.DIGOUT, Command.IOREQUEST,
                     Command.BUMPSTALL, Command.BATTERYINFO, Command.SIM_MESSAGE})
 BAUDS = {code: baud for baud, code in BAUD_CODES.items()}
-STALL_BITS = 0x0101  # StallAndBumpers: bit 0 the left wheel stalled, bit 8 the right
 
 
 @dataclass
@@ -527,7 +527,7 @@ class Firmware:
             lvel=int(round(left / p.vel_conv_mm_s)),
             rvel=int(round(right / p.vel_conv_mm_s)),
             battery=min(battery, 255),
-            stall_bumpers=STALL_BITS if self.faults.wheel_stalled(rel) else 0,
+            stall_bumpers=WHEEL_STALL_BITS if self.faults.wheel_stalled(rel) else 0,
             control=thpos if heading is None else _thpos(heading, p.angle_conv_rad),
             flags=(0x0001 if self.motors_enabled else 0) | (0x001E if self.sonar_on else 0),
             sonars=sonars,

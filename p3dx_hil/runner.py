@@ -277,7 +277,7 @@ class Experiment:
             s = robot.filter.predict(now)  # every filter has a SIP: _wait_first_sips
             health, sip = robot.driver.health, robot.last.sip if robot.last is not None else None
             check = Check(name, s.x, s.y, robot.driver.stale, health.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
-                          stall_bits=sip.stall_bumpers if sip else 0, battery_v=sip.battery_volts if sip else math.nan,
+                          stall_bits=sip.wheel_stall if sip else 0, battery_v=sip.battery_volts if sip else math.nan,
                           moved=robot.moved[0], moved_dt=robot.moved[1])
             return _Member(name, _state(s), check, local=robot, health=health)
         received = heard[name]  # every peer has been heard: _wait_first_sips

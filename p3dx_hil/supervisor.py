@@ -53,13 +53,10 @@ class Check:
     stopped: str | None = None  # another laptop's agent: why it stopped its robot (then all stop)
     stale_why: str = "no good SIP in time"
     # what the robot's own latest SIP says (a peer's are its agent's business)
-    stall_bits: int = 0  # StallAndBumpers & STALL_BITS: bit 0 the left wheel, bit 8 the right
+    stall_bits: int = 0  # `StandardSip.wheel_stall`: bit 0 the left wheel, bit 8 the right
     battery_v: float = math.nan
     moved: float = 0.0  # m the odometry moved between the last two SIPs seen,
     moved_dt: float = 0.0  # in this many seconds
-
-
-STALL_BITS = 0x0101  # of the SIP's StallAndBumpers word: the wheels (the others are bumpers)
 
 
 def _wheels(bits: int) -> str:
@@ -102,11 +99,12 @@ class Supervisor:
                 return f"link fault on {view.name}: {view.fault}"
             if view.stale:
                 return f"stale link on {view.name}: {view.stale_why}"
-            if self.stop_on_stall and view.stall_bits & STALL_BITS:
-                bits = view.stall_bits & STALL_BITS
-                return f"stall on {view.name}: its {_wheels(bits)} stalled (SIP stall bits 0x{bits:04X})"
+            if self.stop_on_stall and view.stall_bits:
+                bits = view.stall_bits
+                return f"stall on {view.name}: {_wheels(bits)} stalled (SIP stall bits 0x{bits:04X})"
             if view.battery_v < self.battery_floor:  # NaN (no SIP battery) compares False
-                return f"battery low on {view.name}: {view.battery_v:.1f} V, below the floor of {self.battery_floor:g} V"
+                floor = self.battery_floor
+                return f"battery low on {view.name}: {view.battery_v:.1f} V, below the floor of {floor:g} V"
             excess = view.moved - self.v_max * view.moved_dt
             if excess > self.max_jump:
                 return (f"impossible motion on {view.name}: its odometry moved {view.moved:.2f} m in "

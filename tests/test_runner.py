@@ -207,7 +207,7 @@ DRIVE = Scripted(lambda t, p: ([0.2, 0.2], [0.0, 0.0]))
 
 
 @pytest.mark.parametrize("fault, reason", [
-    (Faults(wheel_stall=(3.0, 100.0)), "stall on r1: its both wheels stalled (SIP stall bits 0x0101)"),
+    (Faults(wheel_stall=(3.0, 100.0)), "stall on r1: both wheels stalled (SIP stall bits 0x0101)"),
     (Faults(battery_drop=(3.0, 0.0)), "battery low on r1: 0.0 V, below the floor of 11 V"),
 ])
 def test_a_robot_reporting_a_stall_or_a_flat_battery_stops_the_run(tmp_path, fault, reason):
