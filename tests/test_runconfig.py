@@ -277,3 +277,15 @@ def test_an_echoed_value_is_bounded(tmp_path):
     data = {**minimal(), "steps": "y" * 100_000}
     message = refused(data, tmp_path)
     assert message.startswith("FILE: steps: found 'yyy") and "..." in message and len(message) < 200
+
+
+def test_safety_keys_are_checked(tmp_path):
+    config = parse_run_config({**minimal(), "safety": {"stop_on_stall": False, "battery_floor": 10.5}}, "x.yaml")
+    assert not config.safety.stop_on_stall and config.safety.battery_floor == 10.5
+    assert config.safety.battery_warn == 11.5 and config.safety.max_jump == 0.5
+    assert refused({**minimal(), "safety": {"battery_floor": 12.0, "battery_warn": 11.5}}, tmp_path) == (
+        "FILE: safety.battery_warn: found 11.5, allowed a number in [12, 15]")
+    assert refused({**minimal(), "safety": {"stop_on_stall": "no"}}, tmp_path) == (
+        "FILE: safety.stop_on_stall: found 'no', allowed true or false")
+    assert refused({**minimal(), "safety": {"max_jump": 0}}, tmp_path) == (
+        "FILE: safety.max_jump: found 0, allowed a number in (0, 10]")
