@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import socket
 import time
 
@@ -274,28 +275,36 @@ def test_in_process_url_on_the_wall_clock_honours_the_timeout():
         inprocess.unregister("wall-1")
 
 
+
 def test_a_client_that_never_reads_does_not_freeze_the_other_robots():
-    # issue 11 #6: robot 1's client floods CONFIG requests with a tiny receive buffer and never reads;
-    # every robot shares one ticker thread, so a blocking send there once stopped robot 2's SIPs for seconds
+    # issue 11 #6: a `p3dx-mock --robots 2`; robot 1's client floods CONFIG requests with a tiny receive
+    # buffer and never reads. Both robots share one ticker thread, and a send to robot 1 once blocked it
+    # under robot 1's lock: robot 2's SIPs stopped for seconds. (The emulator runs in its own process,
+    # as a user runs it, so the flood's work does not starve this process's reader of the GIL.)
+    import subprocess
+    import sys
     import threading
 
     from drivers.robot import P3dx
 
-    with Fleet([Firmware(RobotSettings(name=f"shared{i}")) for i in (1, 2)]) as fleet:
-        with P3dx(fleet.urls[1]) as honest:
+    mock = subprocess.Popen([sys.executable, "-m", "mock_robot.cli", "--robots", "2", "--tcp", "127.0.0.1:0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        urls = [mock.stdout.readline().strip() for _ in range(2)]
+        with P3dx(urls[1]) as honest:
             honest.wait_sample()
             hostile = socket.socket()
             hostile.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1024)
-            hostile.connect(("127.0.0.1", fleet.ports[0]))
+            hostile.connect(("127.0.0.1", int(urls[0].rsplit(":", 1)[1])))
             hostile.settimeout(0.05)
-            flood = b"".join(b for _, b in ARIA_SYNC) + encode_command(Command.OPEN, 1) + encode_command(Command.CONFIG, 1) * 300
-            stop = threading.Event()
+            stop, flooded = threading.Event(), [0]
 
             def flooding() -> None:
-                data = flood
+                data = b"".join(b for _, b in ARIA_SYNC) + encode_command(Command.OPEN, 1)
                 while not stop.is_set():
                     try:
                         hostile.sendall(data)
+                        flooded[0] += len(data)
                         data = encode_command(Command.CONFIG, 1) * 300
                     except (socket.timeout, OSError):
                         pass
@@ -303,19 +312,22 @@ def test_a_client_that_never_reads_does_not_freeze_the_other_robots():
             thread = threading.Thread(target=flooding, daemon=True)
             thread.start()
             try:
-                seen, gaps, last = set(), [], time.monotonic()
-                end = last + 2.0
-                while (now := time.monotonic()) < end:
+                times, seq = [], None
+                end = time.monotonic() + 2.0
+                while time.monotonic() < end:
                     sample = honest.latest
-                    if sample is not None and sample.seq not in seen:
-                        seen.add(sample.seq)
-                        gaps.append(now - last)
-                        last = now
-                    time.sleep(0.01)
-                gaps.append(time.monotonic() - last)
+                    if sample is not None and sample.seq != seq:
+                        seq = sample.seq
+                        times.append(sample.received_at)
+                    time.sleep(0.005)
+                times.append(time.monotonic())  # a stall at the end counts too
             finally:
                 stop.set()
                 thread.join(timeout=5)
                 hostile.close()
-            assert max(gaps) < 0.3 and len(seen) >= 15, gaps  # robot 2 kept its 10 Hz SIPs
-            assert fleet.servers[0].packets_lost > 0  # while the flood overran robot 1's outbox
+        gaps = [b - a for a, b in zip(times, times[1:])]
+        assert max(gaps) < 0.3 and len(times) >= 16, gaps  # robot 2 kept its 10 Hz SIPs
+        assert flooded[0] > 200_000  # while robot 1 was asked for far more CONFIG replies than any buffer holds
+    finally:
+        mock.send_signal(signal.SIGINT)
+        mock.wait(timeout=20)
