@@ -45,9 +45,8 @@ class RunTrace:
 def read_ticks(path: str | Path, warn: Callable[[str], None] | None = None) -> RunTrace:
     """Read a ticks.csv, or raise InputError naming the file and the row and column that are wrong.
 
-    A last row that is cut short (a run killed mid-write, a full disk) is skipped and `warn`ed about:
-    the complete rows before it are the record.
-    """
+    A last line without its line end is a write that was cut (a run killed mid-row, a full disk): it is
+    skipped, and `warn`ed about; the complete rows before it are the record."""
     path = Path(path)
     try:
         raw = path.read_bytes()
@@ -55,49 +54,67 @@ def read_ticks(path: str | Path, warn: Callable[[str], None] | None = None) -> R
         raise InputError(f"{path}: no such file (a run folder holds {TICKS_CSV})") from None
     except OSError as exc:
         raise InputError(f"{path}: {exc.strerror or exc}") from None
+    f = io.StringIO(_complete_lines(raw, path, warn), newline="")
+    with f:
+        reader = _Rows(f, path)
+        header = next(reader, None)
+        if not header:
+            raise InputError(f"{path}: empty file, expected a header row")
+        robots = tuple(c[: -len(".x")] for c in header if c.endswith(".x"))
+        wanted = [*TICK_NUMBERS, *(robot_column(r, f) for r in robots for f in ROBOT_NUMBERS), "phase"]
+        missing = [c for c in wanted if c not in header]
+        if missing or not robots:
+            raise InputError(f"{path}: header: missing column {(missing or ['<robot>.x'])[0]!r}")
+        index = {c: header.index(c) for c in wanted}
+        values: dict[str, list[float]] = {c: [] for c in wanted if c != "phase"}
+        phases: list[str] = []
+        stop_reason = ""
+        for row_number, row in enumerate(reader, 1):
+            where = f"{path}: row {row_number} (line {reader.line_num})"
+            if len(row) != len(header):
+                raise InputError(f"{where}: found {len(row)} fields, expected {len(header)} like the header")
+            for column, column_values in values.items():
+                column_values.append(_number(row[index[column]], f"{where}, column {column!r}"))
+            phases.append(row[index["phase"]])
+            if "stop_reason" in header:
+                stop_reason = row[header.index("stop_reason")] or stop_reason
+    if not phases:
+        raise InputError(f"{path}: no tick rows after the header")
+    columns = {c: np.asarray(v, dtype=float) for c, v in values.items()}
+    return RunTrace(columns, robots, tuple(phases), stop_reason)
+
+
+def _complete_lines(raw: bytes, path: Path, warn: Callable[[str], None] | None) -> str:
+    """The file as text, up to its last line end; one line naming the byte offset if it is not UTF-8."""
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise InputError(f"{path}: byte offset {exc.start}: found {raw[exc.start:exc.end]!r}, "
                          "expected UTF-8 text (is this a ticks.csv?)") from None
-    reader = csv.reader(io.StringIO(text, newline=""))
-    try:
-        header = next(reader, None)
-        if not header:
-            raise InputError(f"{path}: empty file, expected a header row")
-        rows = [(reader.line_num, row) for row in reader]
-    except csv.Error as exc:
-        raise InputError(f"{path}: line {reader.line_num}: {exc} (is this a ticks.csv?)") from None
-    robots = tuple(c[: -len(".x")] for c in header if c.endswith(".x"))
-    wanted = [*TICK_NUMBERS, *(robot_column(r, f) for r in robots for f in ROBOT_NUMBERS), "phase"]
-    missing = [c for c in wanted if c not in header]
-    if missing or not robots:
-        raise InputError(f"{path}: header: missing column {(missing or ['<robot>.x'])[0]!r}")
-    index = {c: header.index(c) for c in wanted}
-    values: dict[str, list[float]] = {c: [] for c in wanted if c != "phase"}
-    phases: list[str] = []
-    stop_reason = ""
-    for row_number, (line, row) in enumerate(rows, 1):
-        where = f"{path}: row {row_number} (line {line})"
+    end = text.rfind("\n") + 1
+    if end < len(text) and warn is not None:
+        warn(f"{path}: line {text.count(chr(10)) + 1}: skipped, cut short (no line end; the run stopped mid-write)")
+    return text[:end]
+
+
+class _Rows:
+    """csv.reader whose errors (a field past the size limit in a binary file) are InputErrors naming the line."""
+
+    def __init__(self, f: io.StringIO, path: Path) -> None:
+        self._reader, self._path = csv.reader(f), path
+
+    @property
+    def line_num(self) -> int:
+        return self._reader.line_num
+
+    def __iter__(self) -> "_Rows":
+        return self
+
+    def __next__(self) -> list[str]:
         try:
-            if len(row) != len(header):
-                raise InputError(f"{where}: found {len(row)} fields, expected {len(header)} like the header")
-            numbers = {column: _number(row[index[column]], f"{where}, column {column!r}") for column in values}
-        except InputError as exc:
-            if row_number < len(rows) or text.endswith("\n"):
-                raise
-            if warn is not None:  # the last row, without its line end: the write was cut
-                warn(f"skipped the last row, cut short: {exc}")
-            break
-        for column, number in numbers.items():
-            values[column].append(number)
-        phases.append(row[index["phase"]])
-        if "stop_reason" in header:
-            stop_reason = row[header.index("stop_reason")] or stop_reason
-    if not phases:
-        raise InputError(f"{path}: no tick rows after the header")
-    columns = {c: np.asarray(v, dtype=float) for c, v in values.items()}
-    return RunTrace(columns, robots, tuple(phases), stop_reason)
+            return next(self._reader)
+        except csv.Error as exc:
+            raise InputError(f"{self._path}: line {self._reader.line_num}: {exc} (is this a ticks.csv?)") from None
 
 
 def _number(text: str, where: str) -> float:

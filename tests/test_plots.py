@@ -106,8 +106,9 @@ def test_header_only_and_missing_file(run_dir: Path, tmp_path: Path, capsys: pyt
 
 
 @pytest.mark.parametrize("content, message", [
-    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\xff\xfe", "byte offset 0: found b'\\x89', expected UTF-8 text (is this a ticks.csv?)"),
-    (b"\x00" * 64 + b"\n", "header: missing column 'step'"),
+    (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\xff\xfe",
+     "byte offset 0: found b'\\x89', expected UTF-8 text (is this a ticks.csv?)"),
+    (b"x" * 200_000 + b"\n", "line 1: field larger than field limit (131072) (is this a ticks.csv?)"),
 ])
 def test_a_binary_ticks_csv_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes,
                                         message: str) -> None:
@@ -124,5 +125,6 @@ def test_a_cut_last_row_is_skipped_and_the_rest_drawn(run_dir: Path, tmp_path: P
     assert cli.main(["plot", str(tmp_path)]) == 0
     out, err = capsys.readouterr()
     assert out.strip() == str(tmp_path / FIGURE_PNG) and png_size(tmp_path / FIGURE_PNG) == (1500, 840)
-    assert err.startswith("p3dx-hil plot: skipped the last row, cut short: ") and "row 40 (line 41)" in err
+    assert err == (f"p3dx-hil plot: {tmp_path / TICKS_CSV}: line 41: skipped, cut short "
+                   "(no line end; the run stopped mid-write)\n")
     assert len(read_ticks(tmp_path / TICKS_CSV)["t"]) == 39
