@@ -60,14 +60,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--corrupt-rate", type=float, default=0.0, help="robot->host byte corruption probability")
     p.add_argument("--latency", type=float, default=0.0, metavar="S", help="added latency each way")
     p.add_argument("--stall", type=_span, default=None, metavar="T1:T2", help="no SIPs from T1 to T2 s")
-    p.add_argument("--disconnect-at", type=float, default=None, metavar="T")
-    p.add_argument("--disconnect-for", type=float, default=None, metavar="S")
-    p.add_argument("--power-loss-at", type=float, default=None, metavar="T")
-    p.add_argument("--power-off", type=float, default=1.0, metavar="S")
     p.add_argument("--wheel-stall", type=_span, default=None, metavar="T1:T2",
                    help="wheels blocked from T1 to T2 s (the SIP's stall bits set)")
     p.add_argument("--pose-jump", type=_span, default=None, metavar="T:M", help="from T s on, XPOS reads M metres further")
     p.add_argument("--battery-drop", type=_span, default=None, metavar="T:V", help="from T s on, the battery reads V volts")
+    p.add_argument("--disconnect-at", type=float, default=None, metavar="T")
+    p.add_argument("--disconnect-for", type=float, default=None, metavar="S")
+    p.add_argument("--power-loss-at", type=float, default=None, metavar="T")
+    p.add_argument("--power-off", type=float, default=1.0, metavar="S")
     return p
 
 
@@ -79,9 +79,9 @@ def robots_from(args: argparse.Namespace) -> list[Firmware]:
                          seed=args.seed, serial_baud=args.baud)
     base.params  # refuses an unknown subclass before anything listens
     faults = Faults(drop_rate=args.drop_rate, corrupt_rate=args.corrupt_rate, latency_s=args.latency,
+                    wheel_stall=args.wheel_stall, pose_jump=args.pose_jump, battery_drop=args.battery_drop,
                     sip_stall=args.stall, disconnect_at=args.disconnect_at, disconnect_for=args.disconnect_for,
-                    power_loss_at=args.power_loss_at, power_off_s=args.power_off, wheel_stall=args.wheel_stall,
-                    pose_jump=args.pose_jump, battery_drop=args.battery_drop)
+                    power_loss_at=args.power_loss_at, power_off_s=args.power_off)
     return [Firmware(base.numbered(i + 1), faults=faults) for i in range(args.robots)]
 
 

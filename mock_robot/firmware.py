@@ -34,13 +34,13 @@ import numpy as np
 from drivers.clock import Clock, WallClock
 from drivers.sip import (
     BAUD_CODES,
-    WHEEL_STALL_BITS,
     Command,
     CommandPacket,
     EncoderCounts,
     PacketReader,
     ReaderStats,
     StandardSip,
+    WHEEL_STALL_BITS,
     decode_command,
     encode_config,
     encode_encoder,

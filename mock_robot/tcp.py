@@ -3,12 +3,6 @@
 A second client while one is connected (or while a disconnect fault holds the link down) is accepted
 and closed at once, so it sees EOF immediately instead of hanging in the backlog. CLOSE from the host,
 or a disconnect fault, closes the client's socket; the robot then waits for the next client.
-
-Sends never block: the firmware sends under its lock from the one ticker thread all robots share, so
-one client that stops reading must not stall the others. Each client has an outbox of at most
-`OUTBOX_LIMIT` bytes that its serving thread drains as the socket takes them; a packet that does not
-fit is lost whole and counted (`packets_lost`), as bytes are lost when a real UART overruns, but the
-stream stays framed.
 """
 
 from __future__ import annotations
@@ -22,6 +16,11 @@ from typing import Iterable, Sequence
 from drivers.errors import LinkError
 from mock_robot.firmware import Firmware
 
+# Sends never block: the firmware sends under its lock, from the one ticker thread all robots share, so
+# a client that stops reading must not stall the others. Each client has an outbox of at most
+# OUTBOX_LIMIT bytes that its serving thread drains as the socket takes them; a packet that does not fit
+# is lost whole and counted (`packets_lost`), as bytes are lost when a real UART overruns, but the stream
+# stays framed.
 OUTBOX_LIMIT = 64 * 1024  # bytes queued for a client that does not read (~10 s of SIPs with sonar)
 POLL_S = 0.02  # how often a serving thread looks whether its client's socket takes queued bytes
 

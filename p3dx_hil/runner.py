@@ -429,9 +429,7 @@ def preflight(config: RunConfig, only: Sequence[str] | None = None) -> None:
 def connect_robots(
     config: RunConfig, urls: dict[str, str], clock: Clock, recorder: RunRecorder, only: Sequence[str] | None = None
 ) -> list[P3dx]:
-    """Connect every robot of the config (of those in `only`) in order; on any failure stop every robot
-    connected so far at once (all stops out before any port closes), then close them; the error names
-    the file and the robot's `robots[i].port`."""
+    """Connect every robot of the config (of those in `only`) in order; on any failure close those connected."""
     drivers: list[P3dx] = []
     try:
         for i, rc in enumerate(config.robots):
@@ -443,14 +441,13 @@ def connect_robots(
                 threaded=not clock.simulated, start_pose=rc.start_pose, subclass=rc.subtype,
             )
             drivers.append(driver)
-            try:
-                identity = driver.connect()
-            except P3dxError as exc:
-                raise type(exc)(f"{config.source}: robots[{i}].port: {exc}") from exc
+            identity = driver.connect()
             recorder.event(0.0, "connect", f"{rc.name}: {identity.name} ({identity.robot_class} {identity.subclass}) on {driver.url}")
-    except BaseException:
-        with uninterrupted():
+    except BaseException as exc:
+        with uninterrupted():  # every robot connected so far gets its stop before any port is closed
             Supervisor(drivers, config.safety_distance).halt("connect failed")
+        if isinstance(exc, P3dxError):  # robot i's: say where in the config it is
+            raise type(exc)(f"{config.source}: robots[{i}].port: {exc}") from exc
         raise
     return drivers
 
