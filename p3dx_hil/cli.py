@@ -55,9 +55,21 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    import signal
+
     as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     prog = f"p3dx-hil {next((a for a in argv if not a.startswith('-')), '')}".rstrip()
+    heard: list[int] = []
+
+    def interrupt(signum: int, frame: object) -> None:  # Python's own handler, remembering that it ran
+        heard.append(signum)
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGINT, interrupt)
+    except ValueError:  # not the main thread: no signal arrives here
+        previous = None
     try:  # everything, imports included, so an early Ctrl-C is one line too
         import logging
 
@@ -69,19 +81,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog = f"p3dx-hil {args.command}"
         return int(args._module.main(args) or 0)
     except KeyboardInterrupt:
-        from p3dx_hil.supervisor import uninterrupted
-
-        with uninterrupted():  # a second Ctrl-C must not cut this line short
-            print(f"{prog}: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted(prog)
     except user_errors() as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
+    except Exception:
+        if heard:  # a Ctrl-C inside a C extension's import comes out as that import's ImportError
+            return _interrupted(prog)
+        raise
     finally:
         if as_program:  # the answer is in: a late Ctrl-C must not turn the exit code into death by SIGINT
-            import signal
-
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+        elif previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _interrupted(prog: str) -> int:
+    from p3dx_hil.supervisor import uninterrupted
+
+    with uninterrupted():  # a second Ctrl-C must not cut this line short
+        print(f"{prog}: interrupted", file=sys.stderr)
+    return 130
 
 
 if __name__ == "__main__":

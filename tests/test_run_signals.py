@@ -135,3 +135,24 @@ def test_double_ctrl_c_records_the_interrupt_and_stops_every_robot(tmp_path, two
     for server in two_tcp_robots:
         names = [(c.command, c.arg) for _, c in server.firmware.commands()]
         assert (Command.ENABLE, 0) in names and names[-1] == (Command.CLOSE, 1)
+
+
+def test_a_ctrl_c_that_an_extension_import_turns_into_an_import_error_is_still_an_interrupt(monkeypatch, capsys):
+    # pybind11 modules (scipy's HiGHS) report a KeyboardInterrupt during their init as ImportError
+    import os
+
+    from p3dx_hil import cli, link_cmds
+
+    def importing(args):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1)
+        except KeyboardInterrupt:
+            raise ImportError("initialization failed") from None
+
+    monkeypatch.setattr(link_cmds, "ports", importing)
+    assert cli.main(["ports"]) == 130
+    assert capsys.readouterr().err == "p3dx-hil ports: interrupted\n"
+    with pytest.raises(ImportError):  # without a Ctrl-C, an ImportError is a bug to show whole
+        monkeypatch.setattr(link_cmds, "ports", lambda args: __import__("no_such_module_p3dx"))
+        cli.main(["ports"])
