@@ -31,7 +31,7 @@ def _span(text: str) -> tuple[float, float]:
     try:
         return float(start), float(end)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected T1:T2 in seconds, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected two numbers A:B (seconds, metres or volts), got {text!r}") from None
 
 
 def _endpoint(text: str) -> tuple[str, int]:
@@ -66,6 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--corrupt-rate", type=float, default=0.0, help="robot->host byte corruption probability")
     p.add_argument("--latency", type=float, default=0.0, metavar="S", help="added latency each way")
     p.add_argument("--stall", type=_span, default=None, metavar="T1:T2", help="no SIPs from T1 to T2 s")
+    p.add_argument("--wheel-stall", type=_span, default=None, metavar="T1:T2",
+                   help="wheels blocked from T1 to T2 s (the SIP's stall bits set)")
+    p.add_argument("--pose-jump", type=_span, default=None, metavar="T:M", help="from T s on, XPOS reads M metres further")
+    p.add_argument("--battery-drop", type=_span, default=None, metavar="T:V", help="from T s on, the battery reads V volts")
     p.add_argument("--disconnect-at", type=float, default=None, metavar="T")
     p.add_argument("--disconnect-for", type=float, default=None, metavar="S")
     p.add_argument("--power-loss-at", type=float, default=None, metavar="T")
@@ -92,6 +96,7 @@ def robots_from(args: argparse.Namespace) -> list[Firmware]:
     base = replace(base, response=response)
     base.params  # refuses an unknown subclass before anything listens
     faults = Faults(drop_rate=args.drop_rate, corrupt_rate=args.corrupt_rate, latency_s=args.latency,
+                    wheel_stall=args.wheel_stall, pose_jump=args.pose_jump, battery_drop=args.battery_drop,
                     sip_stall=args.stall, disconnect_at=args.disconnect_at, disconnect_for=args.disconnect_for,
                     power_loss_at=args.power_loss_at, power_off_s=args.power_off, one_client=args.one_client)
     robots = [base.numbered(i + 1) for i in range(args.robots)]

@@ -46,6 +46,7 @@ from drivers.sip import (
     SimPose,
     SimStat,
     StandardSip,
+    WHEEL_STALL_BITS,
     decode_command,
     decode_sim_set_pose,
     encode_config,
@@ -227,6 +228,9 @@ class Firmware:
 
     @property
     def battery_v(self) -> float:
+        dropped = self.faults.battery_v(self._t - self.t0)
+        if dropped is not None:
+            return dropped
         if self._battest:
             return self._battest / 10.0
         hours = (self._t - self.t0) / 3600.0
@@ -469,25 +473,35 @@ class Firmware:
             return min(self._next_sip, due, self._tx.next_due, self._rx.next_due,
                        self.t0 + self.faults.next_event(self._t - self.t0))
 
-    def tick(self, now: float) -> None:
-        """Advance to `now`: kinematics, watchdog, faults, every SIP whose slot has come."""
-        with self._lock:
-            self._fault_events(now)
-            for data in self._rx.take_due(now):
-                self._advance(now)
-                self._feed(data, now)
-            while self._next_sip <= now:
-                slot = self._next_sip
-                self._advance(slot)
-                self._fault_events(slot)
-                if self.state is not State.OPEN:
-                    break
-                self._sip(now, slot)
-                self._sip_index += 1  # slots from a count, not a running sum: no drift
-                self._next_sip = self._sip_base + self._sip_index * self.cycle_s
+    def tick(self, now: float, wait: bool = True) -> float | None:
+        """Advance to `now`: kinematics, watchdog, faults, every SIP whose slot has come; returns the
+        next deadline. `wait=False` (the wall ticker all robots share) returns None at once if the
+        robot is busy with its input, so a client flooding one robot cannot hold up the others."""
+        if not self._lock.acquire(blocking=wait):
+            return None
+        try:
+            self._tick(now)
+            return self.next_deadline()
+        finally:
+            self._lock.release()
+
+    def _tick(self, now: float) -> None:
+        self._fault_events(now)
+        for data in self._rx.take_due(now):
             self._advance(now)
-            for data in self._tx.take_due(now):
-                self._write(data)
+            self._feed(data, now)
+        while self._next_sip <= now:
+            slot = self._next_sip
+            self._advance(slot)
+            self._fault_events(slot)
+            if self.state is not State.OPEN:
+                break
+            self._sip(now, slot)
+            self._sip_index += 1  # slots from a count, not a running sum: no drift
+            self._next_sip = self._sip_base + self._sip_index * self.cycle_s
+        self._advance(now)
+        for data in self._tx.take_due(now):
+            self._write(data)
 
     def _advance(self, t: float) -> None:
         """Integrate the drive to t, applying pending setpoints at their due times on the way."""
@@ -513,6 +527,9 @@ class Firmware:
 
     def _integrate(self, dt: float) -> None:
         if dt <= 0:
+            return
+        if self.faults.wheel_stalled(self._t - self.t0):  # a blocked wheel: the drive comes to a halt
+            self.drive.advance(dt, Setpoint(), self.settings.tops)
             return
         if self.estop:
             self.drive.advance(dt, Setpoint(), self.settings.tops)
@@ -571,14 +588,16 @@ class Firmware:
         if self.sonar_on and sonar_range is not None:
             sonars = tuple((i, int(sonar_range / p.range_conv_mm)) for i in range(self.settings.sonar_discs))
         moving = self.settings.sip_type is SipTypePolicy.BY_MOTION and d.moving
+        rel = self._t - self.t0
         return StandardSip(
             moving=moving,
-            xpos=int(round(odo.x / p.dist_conv_mm)) % 32768,
+            xpos=int(round((odo.x + 1000.0 * self.faults.pose_offset_m(rel)) / p.dist_conv_mm)) % 32768,
             ypos=int(round(odo.y / p.dist_conv_mm)) % 32768,
             thpos=thpos,
             lvel=int(round(left / p.vel_conv_mm_s)),
             rvel=int(round(right / p.vel_conv_mm_s)),
             battery=min(battery, 255),
+            stall_bumpers=WHEEL_STALL_BITS if self.faults.wheel_stalled(rel) else 0,
             control=thpos if heading is None else _thpos(heading, p.angle_conv_rad),
             flags=(0x0001 if self.motors_enabled else 0) | (0x001E if self.sonar_on else 0),
             sonars=sonars,

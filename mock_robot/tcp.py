@@ -10,6 +10,7 @@ again, so a later client connects and hears nothing.
 from __future__ import annotations
 
 import errno
+import select
 import socket
 import threading
 import time
@@ -17,6 +18,14 @@ from typing import Iterable, Sequence
 
 from drivers.errors import LinkError
 from mock_robot.firmware import Firmware
+
+# Sends never block: the firmware sends under its lock, from the one ticker thread all robots share, so
+# a client that stops reading must not stall the others. Each client has an outbox of at most
+# OUTBOX_LIMIT bytes that its serving thread drains as the socket takes them; a packet that does not fit
+# is lost whole and counted (`packets_lost`), as bytes are lost when a real UART overruns, but the stream
+# stays framed.
+OUTBOX_LIMIT = 64 * 1024  # bytes queued for a client that does not read (~10 s of SIPs with sonar)
+POLL_S = 0.02  # how often a serving thread looks whether its client's socket takes queued bytes
 
 
 def listen(host: str, port: int, what: str = "robot") -> socket.socket:
@@ -48,6 +57,12 @@ class TcpRobotServer:
         self._sealed = False  # one_client: the first client has gone, nobody is accepted again
         self.clients_served = 0
         self.clients_refused = 0
+        self.packets_lost = 0  # packets that did not fit a slow client's outbox
+        self._hung_up = False  # the current client's socket was shut down; its thread is finishing
+        self._free = threading.Event()  # no client (set by a serving thread when it is done)
+        self._free.set()
+        self._outbox = bytearray()
+        self._out_lock = threading.Lock()
 
     @property
     def port(self) -> int:
@@ -89,6 +104,7 @@ class TcpRobotServer:
         """Close the current client's socket (CLOSE, a disconnect fault, or stop)."""
         with self._lock:
             client = self._client
+            self._hung_up = client is not None
         if client is not None:
             try:
                 client.shutdown(socket.SHUT_RDWR)
@@ -115,9 +131,14 @@ class TcpRobotServer:
             except OSError:
                 return
             with self._lock:
+                finishing = self._client is not None and self._hung_up
+            if finishing:  # the last client was hung up: its thread is about to let go; not a second client
+                self._free.wait(1.0)
+            with self._lock:
                 busy = self._client is not None or not self.firmware_link_up()
                 if not busy:
-                    self._client = conn
+                    self._client, self._hung_up = conn, False
+                    self._free.clear()
             if busy:
                 self.clients_refused += 1
                 conn.close()
@@ -131,13 +152,24 @@ class TcpRobotServer:
 
     def _serve(self, conn: socket.socket) -> None:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        conn.settimeout(None)
+        conn.setblocking(False)
+        with self._out_lock:
+            self._outbox.clear()
         self.firmware.attach(lambda data: self._send(conn, data), self.hang_up)
         try:
             while self._running:
+                with self._out_lock:
+                    pending = bool(self._outbox)
                 try:
+                    readable, writable, _ = select.select([conn], [conn] if pending else [], [], POLL_S)
+                    if writable:
+                        self._flush(conn)
+                    if not readable:
+                        continue
                     data = conn.recv(4096)
-                except OSError:
+                except BlockingIOError:
+                    continue
+                except (OSError, ValueError):
                     break
                 if not data:
                     break
@@ -147,13 +179,31 @@ class TcpRobotServer:
             self.firmware.link_closed()
             with self._lock:
                 self._client = None
+                self._free.set()
             conn.close()
             self._sealed = self.firmware.faults.faults.one_client  # AMRISim: its ArSocket never really closes
 
     def _send(self, conn: socket.socket, data: bytes) -> None:
-        try:
-            conn.sendall(data)  # one packet, one write (ARIA drops packets split by >100 ms)
-        except OSError:
+        """Queue one whole packet and send what the socket takes now; never blocks (see the module doc)."""
+        with self._out_lock:
+            if len(self._outbox) + len(data) > OUTBOX_LIMIT:
+                self.packets_lost += 1
+                return
+            self._outbox += data  # one packet, whole (ARIA drops packets split by >100 ms)
+        self._flush(conn)
+
+    def _flush(self, conn: socket.socket) -> None:
+        with self._out_lock:
+            try:
+                sent = conn.send(self._outbox) if self._outbox else 0
+            except BlockingIOError:
+                return
+            except OSError:
+                self._outbox.clear()
+                sent = -1
+            else:
+                del self._outbox[:sent]
+        if sent < 0:
             self.hang_up()
 
 

@@ -6,14 +6,13 @@ bad port, bad input) is one line on stderr and exit code 2, never a traceback.
 
 from __future__ import annotations
 
-import argparse
-import importlib
 import sys
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-from controllers.errors import ControllersError
-from drivers.errors import P3dxError
-from p3dx_hil.configfile import ConfigError
+if TYPE_CHECKING:
+    import argparse
+
+# Everything else is imported inside `main`, within its guard: a Ctrl-C during imports is one line too.
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -27,11 +26,21 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("p3dx_hil.replay_cmd", "decode a wire capture through the driver and the filter, as the run saw it"),
 }
 
-USER_ERRORS: tuple[type[BaseException], ...] = (ConfigError, P3dxError, ControllersError)
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """The errors shown as one line (imported late: a Ctrl-C during imports is still caught)."""
+    from controllers.errors import ControllersError
+    from drivers.errors import P3dxError
+    from p3dx_hil.configfile import ConfigError
+
+    return (ConfigError, P3dxError, ControllersError)
 
 
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     """Every subcommand is listed; only the one named in `argv` is imported and configured."""
+    import argparse
+    import importlib
+
     parser = argparse.ArgumentParser(
         prog="p3dx-hil", description="Hardware-in-the-loop formation control on Pioneer P3-DX robots."
     )
@@ -47,16 +56,53 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    import signal
+
+    as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser(argv).parse_args(argv)
+    prog = f"p3dx-hil {next((a for a in argv if not a.startswith('-')), '')}".rstrip()
+    heard: list[int] = []
+
+    def interrupt(signum: int, frame: object) -> None:  # Python's own handler, remembering that it ran
+        heard.append(signum)
+        raise KeyboardInterrupt
+
     try:
+        previous = signal.signal(signal.SIGINT, interrupt)
+    except ValueError:  # not the main thread: no signal arrives here
+        previous = None
+    try:  # everything, imports included, so an early Ctrl-C is one line too
+        import logging
+
+        # A fault is reported once, by the line below; without a handler of ours the driver's log.error
+        # would reach stderr a second time through logging's last-resort handler.
+        if not logging.getLogger().handlers:
+            logging.getLogger().addHandler(logging.NullHandler())
+        args = build_parser(argv).parse_args(argv)
+        prog = f"p3dx-hil {args.command}"
         return int(args._module.main(args) or 0)
-    except USER_ERRORS as exc:
-        print(f"p3dx-hil {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
-        print(f"p3dx-hil {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted(prog)
+    except user_errors() as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except Exception:
+        if heard:  # a Ctrl-C inside a C extension's import comes out as that import's ImportError
+            return _interrupted(prog)
+        raise
+    finally:
+        if as_program:  # the answer is in: a late Ctrl-C must not turn the exit code into death by SIGINT
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        elif previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _interrupted(prog: str) -> int:
+    from p3dx_hil.supervisor import uninterrupted
+
+    with uninterrupted():  # a second Ctrl-C must not cut this line short
+        print(f"{prog}: interrupted", file=sys.stderr)
+    return 130
 
 
 if __name__ == "__main__":

@@ -8,9 +8,11 @@ Drawn with matplotlib's Agg canvas (no display, no pyplot state).
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -47,17 +49,21 @@ class RunTrace:
         return values if values is not None and np.isfinite(values).any() else None
 
 
-def read_ticks(path: str | Path) -> RunTrace:
-    """Read a ticks.csv, or raise InputError naming the file and the row and column that are wrong."""
+def read_ticks(path: str | Path, warn: Callable[[str], None] | None = None) -> RunTrace:
+    """Read a ticks.csv, or raise InputError naming the file and the row and column that are wrong.
+
+    A last line without its line end is a write that was cut (a run killed mid-row, a full disk): it is
+    skipped, and `warn`ed about; the complete rows before it are the record."""
     path = Path(path)
     try:
-        f = open(path, newline="", encoding="utf-8")
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise InputError(f"{path}: no such file (a run folder holds {TICKS_CSV})") from None
     except OSError as exc:
         raise InputError(f"{path}: {exc.strerror or exc}") from None
+    f = io.StringIO(_complete_lines(raw, path, warn), newline="")
     with f:
-        reader = csv.reader(f)
+        reader = _Rows(f, path)
         header = next(reader, None)
         if not header:
             raise InputError(f"{path}: empty file, expected a header row")
@@ -89,6 +95,39 @@ def read_ticks(path: str | Path) -> RunTrace:
     return RunTrace(columns, robots, tuple(phases), stop_reason)
 
 
+def _complete_lines(raw: bytes, path: Path, warn: Callable[[str], None] | None) -> str:
+    """The file as text, up to its last line end; one line naming the byte offset if it is not UTF-8."""
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: byte offset {exc.start}: found {raw[exc.start:exc.end]!r}, "
+                         "expected UTF-8 text (is this a ticks.csv?)") from None
+    end = text.rfind("\n") + 1
+    if end < len(text) and warn is not None:
+        warn(f"{path}: line {text.count(chr(10)) + 1}: skipped, cut short (no line end; the run stopped mid-write)")
+    return text[:end]
+
+
+class _Rows:
+    """csv.reader whose errors (a field past the size limit in a binary file) are InputErrors naming the line."""
+
+    def __init__(self, f: io.StringIO, path: Path) -> None:
+        self._reader, self._path = csv.reader(f), path
+
+    @property
+    def line_num(self) -> int:
+        return self._reader.line_num
+
+    def __iter__(self) -> "_Rows":
+        return self
+
+    def __next__(self) -> list[str]:
+        try:
+            return next(self._reader)
+        except csv.Error as exc:
+            raise InputError(f"{self._path}: line {self._reader.line_num}: {exc} (is this a ticks.csv?)") from None
+
+
 def _number(text: str, where: str) -> float:
     try:
         return float(text)
@@ -96,10 +135,11 @@ def _number(text: str, where: str) -> float:
         raise InputError(f"{where}: found {text!r}, expected a number") from None
 
 
-def plot_run(run_dir: str | Path, out_png: str | Path | None = None) -> Path:
+def plot_run(run_dir: str | Path, out_png: str | Path | None = None,
+             warn: Callable[[str], None] | None = None) -> Path:
     """Draw RUN_DIR/ticks.csv to a PNG (default RUN_DIR/formation.png) and return its path."""
     run_dir = Path(run_dir)
-    trace = read_ticks(run_dir / TICKS_CSV)
+    trace = read_ticks(run_dir / TICKS_CSV, warn)
     out = Path(out_png) if out_png is not None else run_dir / FIGURE_PNG
     figure = draw(trace, title=f"{run_dir.name}" + (f": {trace.stop_reason}" if trace.stop_reason else ""))
     figure.savefig(out, dpi=DPI)

@@ -20,14 +20,14 @@ from controllers.deployment import Plan, plan, step_planned
 from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator
 from drivers.capture import FIRST_READ, RUN_START, WireCapture, capturing
 from drivers.clock import Clock
-from drivers.errors import LinkError, LinkFault
+from drivers.errors import LinkError, LinkFault, P3dxError
 from drivers.link import is_url, open_link
 from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
-from drivers.robot import LinkHealth, Opener, P3dx, Truth
+from drivers.robot import LinkHealth, Opener, P3dx, Sample, Truth
 from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.snapshot import LINK_STATES, RobotSnapshot, TickSnapshot, separation_measures
-from p3dx_hil.supervisor import Check, Supervisor
+from p3dx_hil.supervisor import Check, Supervisor, uninterrupted
 from p3dx_hil.transport import AgentMessage, Received, Transport
 
 
@@ -73,6 +73,8 @@ class _Robot:
     identify: bool = True  # re-identify the dead time from the robot's answers
     seq: int = -1
     state: FilteredState | None = None
+    last: Sample | None = None  # the SIP before the latest, and how far and fast odometry went since:
+    moved: tuple[float, float] = (0.0, 0.0)  # (m, s) for the supervisor's check of impossible motion
     v_cmd: float = 0.0
     omega_cmd: float = 0.0
     commands: CommandLog = field(default_factory=CommandLog)
@@ -145,7 +147,10 @@ class Experiment:
         self._local = {r.name: r for r in self.robots}
         self._announced = False
         decels = [d.config.trans_decel / 1000.0 for d in drivers if d.config is not None and d.config.trans_decel]
-        self.supervisor = Supervisor(drivers, config.safety_distance, min(decels, default=0.3), config.dt)
+        safety = config.safety
+        self.supervisor = Supervisor(drivers, config.safety_distance, min(decels, default=0.3), config.dt,
+                                     stop_on_stall=safety.stop_on_stall, battery_floor=safety.battery_floor,
+                                     v_max=config.limits.v_max, max_jump=safety.max_jump)
         self.offsets = [rc.offset for rc in config.robots]
         self.deadline_misses = 0
         self.min_separation = math.inf
@@ -182,14 +187,15 @@ class Experiment:
             reason = f"exception: {type(exc).__name__}: {exc}"
             raise
         finally:
-            self.supervisor.halt(reason, self.clock.now(), close=False)  # every robot's stop goes out first,
-            why = self.supervisor.reason or reason  # (the first cause wins over how the loop ended)
-            self._announce_stop(why)  # then the other agents hear of it,
-            self.supervisor.halt(why)  # then the ports are let go
-            final = self._final_tick(why)
-            summary = self.recorder.finish(why)
-            if self.display is not None:
-                self.display.close(final)
+            with uninterrupted():  # a second Ctrl-C must not cut the stop or the records short
+                self.supervisor.halt(reason, self.clock.now(), close=False)  # every robot's stop goes out first,
+                why = self.supervisor.reason or reason  # (the first cause wins over how the loop ended)
+                self._announce_stop(why)  # then the other agents hear of it,
+                self.supervisor.halt(why)  # then the ports are let go
+                final = self._final_tick(why)
+                summary = self.recorder.finish(why)
+                if self.display is not None:
+                    self.display.close(final)
             self.result = RunResult(
                 stop_reason=why,
                 steps=self.step,
@@ -254,6 +260,10 @@ class Experiment:
             sample = driver.latest
             if sample is not None and sample.seq != robot.seq:
                 robot.seq = sample.seq
+                if robot.last is not None:
+                    a, b = robot.last.odometry, sample.odometry
+                    robot.moved = (math.hypot(b.x - a.x, b.y - a.y), sample.received_at - robot.last.received_at)
+                robot.last = sample
                 robot.state = robot.filter.update(sample.odometry, sample.received_at)
                 robot.dead_time.add_measurement(sample.received_at, sample.odometry.v, sample.odometry.omega)
                 if not robot.state.accepted:
@@ -314,8 +324,10 @@ class Experiment:
         robot = self._local.get(name)
         if robot is not None:
             s = robot.filter.predict(now)  # every filter has a SIP: _wait_first_sips
-            health = robot.driver.health
-            check = Check(name, s.x, s.y, robot.driver.stale, health.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta))
+            health, sip = robot.driver.health, robot.last.sip if robot.last is not None else None
+            check = Check(name, s.x, s.y, robot.driver.stale, health.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
+                          stall_bits=sip.wheel_stall if sip else 0, battery_v=sip.battery_volts if sip else math.nan,
+                          moved=robot.moved[0], moved_dt=robot.moved[1])
             return _Member(name, _state(s), check, local=robot, health=health)
         received = heard[name]  # every peer has been heard: _wait_first_sips
         message = received.message
@@ -498,7 +510,7 @@ def connect_robots(
     `openers` (by robot name) open a robot's link another way, e.g. captured (`drivers.capture.capturing`)."""
     drivers: list[P3dx] = []
     try:
-        for rc in config.robots:
+        for i, rc in enumerate(config.robots):
             if only is not None and rc.name not in only:
                 continue
             driver = P3dx(
@@ -511,9 +523,11 @@ def connect_robots(
             identity = driver.connect()
             recorder.event(0.0, "connect", f"{rc.name}: {identity.name} ({identity.robot_class} {identity.subclass}) on {driver.url}"
                            + (f"; a simulator: placed at {list(rc.start_pose)}, true pose requested" if driver.simulator else ""))
-    except BaseException:
-        for driver in drivers:
-            driver.close()
+    except BaseException as exc:
+        with uninterrupted():  # every robot connected so far gets its stop before any port is closed
+            Supervisor(drivers, config.safety_distance).halt("connect failed")
+        if isinstance(exc, P3dxError):  # robot i's: say where in the config it is
+            raise type(exc)(f"{config.source}: robots[{i}].port: {exc}") from exc
         raise
     return drivers
 

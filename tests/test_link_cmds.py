@@ -134,3 +134,39 @@ def test_ports_with_none(monkeypatch, capsys):
     assert cli.main(["ports"]) == 0
     assert "no serial ports found" in capsys.readouterr().out
 
+
+
+def test_probe_fails_on_a_robot_whose_sips_stop(capsys):
+    # SIPs for 0.5 s, then none with the socket open: not a healthy "9.9 Hz" link (issue 11 #2)
+    with TcpFixture(FixtureRobot(max_sips=5)) as server:
+        assert cli.main(["probe", server.url]) == 2
+    out, err = capsys.readouterr()
+    assert "sip rate" not in out
+    assert len(err.splitlines()) == 1 and "SIPs stopped" in err and server.url in err
+
+
+def test_probe_rate_is_over_a_window_ending_now(capsys):
+    with TcpFixture(FixtureRobot()) as server:
+        assert cli.main(["probe", server.url]) == 0
+    rate = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("sip rate"))
+    assert " over 1.0 s" in rate or " over 1.1 s" in rate  # not the span between the first and last SIP
+
+
+def test_drive_over_a_line_with_header_shaped_noise_keeps_every_sip(capsys):
+    # every 3rd SIP is followed by FA FB F9 (a header counting 249 bytes): the run must not go stale
+    with TcpFixture(FixtureRobot(burst_every=3)) as server:
+        assert cli.main(["drive", server.url, "--v", "0.1", "--seconds", "1"]) == 0
+        assert server.robot.sent(Command.VEL)[-1].arg == 0
+
+
+def test_a_link_fault_while_driving_is_one_line_on_stderr():
+    # the driver's log.error used to reach stderr through logging's last-resort handler (issue 11 #3)
+    from mock_robot.faults import Faults
+
+    with TcpRobotServer(Firmware(RobotSettings(name="Cut"), faults=Faults(disconnect_at=1.5))) as server:
+        done = subprocess.run(
+            [sys.executable, "-m", "p3dx_hil.cli", "drive", server.url, "--v", "0.1", "--seconds", "5"],
+            capture_output=True, text=True, timeout=60,
+        )
+    assert done.returncode == 2, done.stderr
+    assert len(done.stderr.splitlines()) == 1 and done.stderr.startswith("p3dx-hil drive: error:"), done.stderr

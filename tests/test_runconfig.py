@@ -141,7 +141,7 @@ def test_missing_robots(tmp_path: Path) -> None:
     "where, expected",
     [
         ((), "FILE: stepz: found 500, allowed known keys only (agents, controller, dead_time, emulator, filter, limits, look_ahead, "
-             "rate_hz, record, robots, safety_distance, settle_step, stale_after, steps)"),
+             "rate_hz, record, robots, safety, safety_distance, settle_step, stale_after, steps)"),
         (("limits",), "FILE: limits.stepz: found 500, allowed known keys only (v_max, w_max)"),
         (("robots", 0), "FILE: robots[0].stepz: found 500, allowed known keys only (baud, hostbaud, name, "
                         "offset, pinned, port, simulator, sonar, start_pose, subtype)"),
@@ -294,3 +294,53 @@ def test_record_capture_key(tmp_path: Path) -> None:
     config = load_run_config(path, CONTROLLERS)
     assert config.record.capture is True and config.to_dict()["record"]["capture"] is True
     assert default_config(CONTROLLERS).record.captures(default_config(CONTROLLERS).robots[0]) is False  # embedded
+# --- hostile files (issue 11 #4, #9) -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("command", [["run"], ["train"], ["agent", "--robot", "a"]])
+def test_a_config_that_is_not_utf8_is_one_line_naming_the_byte(tmp_path, command, capsys):
+    from p3dx_hil.cli import main
+
+    path = tmp_path / "latin.yaml"
+    path.write_bytes(b"controller: \xff\xfe\n")
+    assert main([command[0], str(path), *command[1:]]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{path}: line 1, byte offset 12: found b'\\xff', allowed UTF-8 text" in err
+
+
+def test_a_nul_in_a_config_is_one_line(tmp_path):
+    assert "FILE: character 13: found '\\x00', allowed printable text" in refused("controller: a\x00\n", tmp_path)
+
+
+def _laughs(levels: int, width: int) -> str:
+    lines = ['l0: &l0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    lines += [f"l{i}: &l{i} [" + ", ".join([f"*l{i - 1}"] * width) + "]" for i in range(1, levels + 1)]
+    return "\n".join(lines) + f"\nbogus: *l{levels}\n"
+
+
+def test_a_yaml_alias_bomb_is_refused_at_its_line(tmp_path):
+    text = yaml.safe_dump(minimal()) + _laughs(8, 9)  # 9**9 strings if expanded
+    message = refused(text, tmp_path)
+    line = len(yaml.safe_dump(minimal()).splitlines()) + 4  # l3: its 3rd alias is the 21st
+    assert f"FILE: line {line}: found 'more than 20 aliases (*name)', allowed valid YAML" in message
+
+
+def test_an_echoed_value_is_bounded(tmp_path):
+    text = yaml.safe_dump(minimal()) + _laughs(2, 9) + "huge: " + "x" * 100_000 + "\n"
+    message = refused(text, tmp_path)  # a few aliases are fine; what is echoed is short
+    assert message.startswith("FILE: bogus: found [[['lol', ") and len(message) < 300
+    data = {**minimal(), "steps": "y" * 100_000}
+    message = refused(data, tmp_path)
+    assert message.startswith("FILE: steps: found 'yyy") and "..." in message and len(message) < 200
+
+
+def test_safety_keys_are_checked(tmp_path):
+    config = parse_run_config({**minimal(), "safety": {"stop_on_stall": False, "battery_floor": 10.5}}, "x.yaml")
+    assert not config.safety.stop_on_stall and config.safety.battery_floor == 10.5
+    assert config.safety.battery_warn == 11.5 and config.safety.max_jump == 0.5
+    assert refused({**minimal(), "safety": {"battery_floor": 12.0, "battery_warn": 11.5}}, tmp_path) == (
+        "FILE: safety.battery_warn: found 11.5, allowed a number in [12, 15]")
+    assert refused({**minimal(), "safety": {"stop_on_stall": "no"}}, tmp_path) == (
+        "FILE: safety.stop_on_stall: found 'no', allowed true or false")
+    assert refused({**minimal(), "safety": {"max_jump": 0}}, tmp_path) == (
+        "FILE: safety.max_jump: found 0, allowed a number in (0, 10]")
