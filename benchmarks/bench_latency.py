@@ -7,6 +7,8 @@ response profile `ideal` with the dead time swept (and once the fitted `amrisim`
 actor and the centralised LQR gain deployed the same way (each robot's dead time identified online).
 Prints, after the config's settle step: the separation error RMS and max (cm, the recorder's worst
 neighbour pair per tick), the heading from the path (max, deg), and the dead time each run identified.
+First, in a second, the same sweep on the unicycle model (`simulate_deployment`, CONFIG ramps): the
+loop closed on the measured velocity, as the project deployed it before, beside the planned one.
 """
 
 from __future__ import annotations
@@ -16,9 +18,13 @@ from dataclasses import replace
 from pathlib import Path
 from tempfile import TemporaryDirectory
 
-from controllers.deployment import CentralisedPolicy, FormationController
+import numpy as np
+
+from controllers.deployment import (DEFAULT_LOOKAHEAD, SETTLE_STEP, CentralisedPolicy, FormationController,
+                                    simulate_deployment)
 from controllers.evaluation import error_system
 from controllers.formation import Formation
+from controllers.latency import Accelerations
 from controllers.pretrained import load_pretrained
 from drivers.clock import SimClock
 from p3dx_hil.runconfig import load_run_config
@@ -43,11 +49,32 @@ def one_run(config, controller) -> dict:
     return result.summary
 
 
+def model_sweep(dead_times: list[float]) -> None:
+    """The 2-robot run on unicycles that answer late: measured-velocity loop vs the planned deployment."""
+    actor = load_pretrained("two_robot_1m")
+    sc = actor.scenario
+    starts = np.array([[0.0, 0.0, 0.0], [-1.0, -1.5, 0.0]])
+    print("two robots on the unicycle model (after step 200: RMS / max cm, heading max deg):")
+    for label, planned in (("measured velocity", False), ("planned (this)", True)):
+        cells = []
+        for dead in dead_times:
+            controller = FormationController(sc.formation, sc.reference(), actor.policy(), DEFAULT_LOOKAHEAD)
+            r = simulate_deployment(controller, starts, dead_time=dead, accelerations=Accelerations(),
+                                    planned=dead if planned else None)
+            _, p0, _ = sc.reference().at(r.times)
+            heading = np.degrees(np.abs((r.poses[:, :, 2] - np.arctan2(p0[:, 1], p0[:, 0])[:, None] + np.pi)
+                                        % (2 * np.pi) - np.pi)[SETTLE_STEP:]).max()
+            spacing = r.phases["after_settle"]
+            cells.append(f"{1000 * dead:.0f} ms {100 * spacing.rms:5.2f} / {100 * spacing.max:5.2f} / {heading:4.1f}")
+        print(f"  {label:18s} " + "   ".join(cells))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", choices=["two", "four", "both"], default="both")
     parser.add_argument("--dead-times", default="0,100,200,300", help="ms, comma-separated")
     args = parser.parse_args()
+    model_sweep([int(ms) / 1000.0 for ms in args.dead_times.split(",")])
     root = Path(__file__).resolve().parent.parent
     for name in (["two", "four"] if args.scenario == "both" else [args.scenario]):
         base = load_run_config(root / CONFIGS[name])
