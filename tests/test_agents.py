@@ -98,7 +98,8 @@ def test_two_agents_close_the_formation_and_each_records_the_whole_team(tmp_path
     for heard, own in zip(rows["r0"][1:], rows["r1"][1:]):
         assert abs(float(heard["r1.x"]) - float(own["r1.x"])) < 0.08
         assert abs(float(heard["r1.y"]) - float(own["r1.y"])) < 0.08
-        assert abs(float(heard["r1.true_x"]) - float(own["r1.true_x"])) < 0.08  # the peer's truth travels too
+        # the peer's truth travels too; a true pose is as of its robot's last SIP, up to one more cycle old
+        assert abs(float(heard["r1.true_x"]) - float(own["r1.true_x"])) < 0.4 * 0.3
     # every agent knows every robot's truth (its own simulator's, the others' messages): the true error
     assert all(results[name].summary["true_separation_error"]["all"]["ticks"] >= 38 for name in results)
 
