@@ -21,7 +21,7 @@ from controllers.graph import Array
 
 LOG_SECONDS = 10.0  # how much command history is kept: the estimator's window plus the longest dead time
 DEAD_TIMES = np.round(np.arange(0.0, 0.501, 0.02), 3)  # s, the candidates the estimator chooses among
-STEP = 0.01  # s, the grid on which the estimator models the servo
+STEP = 0.02  # s, the grid on which the estimator models the servo (as fine as the candidates)
 
 
 class CommandLog:
@@ -111,13 +111,13 @@ class DeadTimeEstimator:
 
     For every candidate dead time the robot's velocity is modelled as its servo ramping (CONFIG
     accelerations) toward the command sent that long before; the candidate whose model explains the
-    measured (v, l omega) of the last `window` seconds best wins. Only a window in which the commands
+    measured (v, l omega) of the last `window` seconds best wins (a few ms of numpy per update). Only a window in which the commands
     changed tells anything; otherwise the last estimate stands. A new winner must beat the current one
     clearly (hysteresis), so noise does not make the estimate hop.
     """
 
     def __init__(
-        self, prior: float = 0.15, accelerations: Accelerations = Accelerations(), window: float = 6.0,
+        self, prior: float = 0.15, accelerations: Accelerations = Accelerations(), window: float = 5.0,
         lever: float = 0.3, candidates: Array = DEAD_TIMES, min_change: float = 0.05,
     ) -> None:
         self.estimate, self.acc, self.window, self.lever = float(prior), accelerations, window, lever
@@ -125,6 +125,7 @@ class DeadTimeEstimator:
         self.min_change = min_change  # m/s of command change (v + l omega) a window needs to be informative
         self._samples: deque[tuple[float, float, float]] = deque()
         self.identified = False  # True once a window was informative
+        self.settled = 0  # informative updates in a row that kept the estimate
 
     def add_measurement(self, t: float, v: float, omega: float) -> None:
         self._samples.append((t, v, omega))
@@ -161,6 +162,9 @@ class DeadTimeEstimator:
         best = int(fits[len(fits) // 2])
         current_i = int(np.argmin(np.abs(self.candidates - self.estimate)))
         if not self.identified or cost[best] < 0.8 * cost[current_i]:
+            self.settled = 0 if self.candidates[best] != self.estimate else self.settled + 1
             self.estimate = float(self.candidates[best])
+        else:
+            self.settled += 1
         self.identified = True
         return self.estimate

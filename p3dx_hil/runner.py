@@ -80,7 +80,9 @@ class _Robot:
     commands: CommandLog = field(default_factory=CommandLog)
 
 
-IDENTIFY_EVERY = 10  # ticks between re-identifications of a robot's dead time
+# ticks between re-identifications of a robot's dead time (a few ms each): often until it has held for
+# a few windows, then rarely (a robot's lag does not change; a reconnect or another robot could)
+IDENTIFY_EVERY, IDENTIFY_SETTLED = 10, 50
 DEAD_TIME_PRIOR = 0.15  # s, until the first informative window: the middle of the 0-0.3 s a P3-DX may show
 
 
@@ -276,7 +278,8 @@ class Experiment:
         heard = self.peers.latest() if self.peers is not None else {}
         team = [self._member(name, now, heard) for name in self.names]
         for i, r in enumerate(self.robots):  # staggered: one robot's identification costs a few ms
-            if r.identify and (k + i) % IDENTIFY_EVERY == 0:
+            every = IDENTIFY_SETTLED if r.dead_time.settled >= 3 else IDENTIFY_EVERY
+            if r.identify and (k + i) % every == 0:
                 r.dead_time.update(r.commands)
         plans = [self._plan(m, now) for m in team]
         ahead = [m.local.dead_time.estimate if m.local is not None else None for m in team]
