@@ -69,7 +69,7 @@ def bench_stream(stream: bytes, size: int, decode: bool, odometry: bool) -> floa
 def timed_writes(robot: P3dx) -> list[int]:
     """Wrap the robot's link so each write records perf_counter_ns on entry."""
     stamps: list[int] = []
-    link = robot._link
+    link = robot._link.port if robot._link is not None else None
     assert link is not None
     real_write: Callable[[bytes], int | None] = link.write
 

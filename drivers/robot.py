@@ -21,29 +21,26 @@ from typing import Callable
 import serial
 
 from drivers.clock import Clock, WallClock
-from drivers.errors import HandshakeError, InputError, LinkFault, P3dxError, WrongRobotError
-from drivers.link import ONE_CLIENT_HINT, is_serial_device, open_link
+from drivers.errors import InputError, LinkFault, P3dxError, WrongRobotError
+from drivers.link import open_link
 from drivers.odometry import Odometry, OdometryTracker
-from drivers.params import RobotParams, params_for
+from drivers.params import RobotParams
+from drivers.session import AUTO_BAUD, DISLODGE_BAUDS, PacketLink, connect_session
 from drivers.sip import (
     BAUD_CODES,
-    SIMSTAT_EVERY_SIP,
     SIP_TYPES,
     CodecError,
     Command,
     Identity,
     Packet,
-    PacketReader,
     PacketType,
+    ReaderStats,
     RobotConfig,
-    SimPose,
     StandardSip,
     decode_config,
-    decode_identity,
     decode_simstat,
     decode_sip,
     encode_command,
-    encode_sim_set_pose,
 )
 
 log = logging.getLogger(__name__)
@@ -51,19 +48,6 @@ log = logging.getLogger(__name__)
 V_LIMIT = 0.4  # m/s: the project's absolute translational limit
 W_LIMIT = 0.4  # rad/s: the project's absolute rotational limit
 
-# ARIA's connect timing (`ArRobot::asyncConnectHandler`, defaults of the `ArRobot` constructor)
-CYCLE_S = 0.1
-SYNC_REPLY_S = 1.0  # wait for each SYNC reply
-SYNC_SILENT_TRIES = 6  # ARIA: "no robot responding" when noPacketCount > 5
-SYNC_MAX_ATTEMPTS = 50  # ARIA: "Failed to connect to robot" after 50 attempts
-STALE_CLOSE_S = 0.2  # after a stale SIP, CLOSE every SIP seen for 2 cycles
-CONFIG_WAIT_S = 1.0  # the CONFIG packet is optional: wait at most 1 s after OPEN
-CONFIG_RESEND_S = 0.2
-SWITCH_BAUD = 38400  # P3-DX `SwitchToBaudRate`
-BAUD_VERIFY_S = 0.9
-BAUD_SETTLE_S = 0.05  # after HOSTBAUD has left, before our UART changes rate: the robot switches first
-DISLODGE_BAUDS = (9600, 38400, 115200, 19200, 57600)  # ARIA's CLOSE spray on a silent serial robot
-AUTO_BAUD = "auto"  # `baud="auto"`: find the robot's rate, in this order (9600 is the factory rate)
 # keep-alive: ARIA re-sends every 500 ms; re-sending once 400 ms have passed keeps every gap
 # within 500 ms as long as the link is serviced at least every 100 ms (reader thread: every 50 ms)
 REFRESH_S = 0.4
@@ -73,9 +57,6 @@ RATE_WINDOW_S = 1.0
 RECONNECT_FIRST_S = 0.5  # back-off of `reconnect`: the first wait, doubled up to the last
 RECONNECT_MAX_S = 4.0
 POLL_WAIT_S = 0.05  # a back-off wait looks this often whether the robot was closed meanwhile
-WMS2 = b"WMS2\r"  # ARIA's radio-modem wake-up, written on serial links before SYNC0
-SIMULATOR_NAMES = ("MobileSim", "AMRISim")  # SYNC2 names of the simulators (ARIA: also CONFIG serial "SIM")
-SIMULATOR_SERIAL = "SIM"
 
 
 def clamp_velocity(v: float, omega: float, v_max: float = V_LIMIT, w_max: float = W_LIMIT) -> tuple[float, float]:
@@ -130,11 +111,6 @@ class Truth:
     def drift(self) -> float:
         """Distance (m) of the odometric position from the true one."""
         return math.hypot(self.odometry.x - self.x, self.odometry.y - self.y)
-
-
-def is_simulator(identity: Identity, config: RobotConfig | None) -> bool:
-    """ARIA's test (`ArRobotConnector::getRemoteIsSim`): the name MobileSim (or AMRISim), or serial "SIM"."""
-    return identity.name in SIMULATOR_NAMES or (config is not None and config.serial == SIMULATOR_SERIAL)
 
 
 @dataclass(frozen=True)
@@ -227,9 +203,7 @@ class P3dx:
         self._opener = opener
         self._clock: Clock = clock or WallClock()
         self._lock = threading.RLock()
-        self._link: serial.SerialBase | None = None
-        self._reader = PacketReader()
-        self._inbox: deque[Packet] = deque()
+        self._link: PacketLink | None = None
         self._thread: threading.Thread | None = None
         self._is_shutdown = False
         self._connected = False
@@ -247,7 +221,6 @@ class P3dx:
         self._command: tuple[int, int] | None = None  # (VEL mm/s, RVEL deg/s) being reflected
         self._rvel_carry = 0.0  # deg/s the last RVEL's rounding left over (see wire_velocity)
         self._commanded_at = 0.0
-        self._sent_at = 0.0
 
     # --- life cycle ----------------------------------------------------------------------------
 
@@ -288,8 +261,7 @@ class P3dx:
         if threading.current_thread() is not self._thread:
             self._join_reader()
         self._close_port()
-        self._link, self._reader = None, PacketReader()
-        self._inbox.clear()
+        self._link = None
         pose = self.start_pose if latest is None else (latest.odometry.x, latest.odometry.y, latest.odometry.theta)
         deadline, delay = self._clock.now() + within, RECONNECT_FIRST_S
         try:
@@ -325,60 +297,35 @@ class P3dx:
         return identity
 
     def _open_session(self, start_pose: tuple[float, float, float], expect: Identity | None = None) -> Identity:
-        """Open the link and run ARIA's sequence; on any failure tell the robot to CLOSE and let go.
-
-        With `expect`, a robot of another name or subclass is refused right after SYNC2, before OPEN."""
+        """Open the port, run the session's connect sequence, ENABLE; on any failure tell the robot to
+        CLOSE and let go. With `expect` (a reconnect), another robot is refused and a simulator stays put."""
         timeout = 0.0 if not self.threaded else 0.05
         self.baud = self._first_baud
-        link = self._opener(self.url, baud=self.baud, timeout=timeout, low_latency=self.low_latency)
-        self._link = link
+        port = self._opener(self.url, baud=self.baud, timeout=timeout, low_latency=self.low_latency)
+        link = self._link = PacketLink(port, self._clock, self.url, self.baud, self._lock)
         _open_robots.add(self)
         try:
-            if is_serial_device(link):
-                self._write(WMS2)
-                if self.auto_baud:
-                    self._find_baud()
-            identity = self._handshake()
-            if expect is not None and (identity.name, identity.subclass) != (expect.name, expect.subclass):
-                raise WrongRobotError(f"{self.url}: a different robot answered after reconnecting: "
-                                      f"{identity.name!r} ({identity.subclass}), was {expect.name!r} ({expect.subclass})")
-            self.params = self._params_for(identity)
-            self._clock.sleep(CYCLE_S)  # ARIA sleeps one cycle before OPEN
-            self._odometry = OdometryTracker(self.params, start_pose)
-            self._write(encode_command(Command.OPEN, 1))
-            self.config = self._await_config()
-            if self.hostbaud and self.config is not None:
-                self._switch_baud(self.config)
-            if not self.sonar:
-                self._write(encode_command(Command.SONAR, 0))
-            self._place_in_simulator(identity, start_pose, move=expect is None)
+            session = connect_session(
+                link, auto_baud=self.auto_baud, hostbaud=self.hostbaud, sonar=self.sonar,
+                subclass=self.expected_subclass, expect=expect, simulator=self.simulator_setting,
+                place_at=start_pose if expect is None and self.place else None,
+            )
+            self.baud, self.params, self.config = session.baud, session.params, session.config
+            self.simulator = session.simulator
+            # the wire has 1 mm and 1 degree: anchor the odometry where a simulator really put the robot
+            self._odometry = OdometryTracker(self.params, session.placed or start_pose)
             with self._lock:  # halt() takes the same lock: a robot closed meanwhile is never enabled
                 if self._closed:
                     raise LinkFault(f"{self.url}: closed while connecting")
                 self._write(encode_command(Command.ENABLE, 1))
                 self._connected = True
-                self._sent_at = self._clock.now()
         except (serial.SerialException, OSError) as exc:  # the peer hung up mid-sequence: one clear error
             self._abandon()
             raise LinkFault(f"{self.url}: link lost while connecting: {exc}") from exc
         except BaseException:
             self._abandon()
             raise
-        return identity
-
-    def _place_in_simulator(self, identity: Identity, start_pose: tuple[float, float, float], move: bool) -> None:
-        """A simulator: SIM_SET_POSE to the start pose (first connect only: a reconnect keeps the robot
-        where it is), then SIM_STAT 2. Odometry is untouched, so the first SIP still anchors at the start."""
-        setting = self.simulator_setting
-        self.simulator = is_simulator(identity, self.config) if setting is None else setting
-        if not self.simulator:
-            return
-        if move and self.place:
-            placed = SimPose.from_si(*start_pose)
-            self._write(encode_sim_set_pose(placed))
-            if self._odometry is not None:  # the wire has 1 mm and 1 degree: anchor the odometry where it really is
-                self._odometry.start_pose = placed.to_si()
-        self._write(encode_command(Command.SIM_STAT, SIMSTAT_EVERY_SIP))
+        return session.identity
 
     def _wait_unless_closed(self, seconds: float) -> None:
         until = self._clock.now() + seconds
@@ -529,7 +476,7 @@ class P3dx:
     def health(self) -> LinkHealth:
         now = self._clock.now()
         with self._lock:
-            latest, stats = self._latest, self._reader.stats
+            latest, stats = self._latest, self._link.reader.stats if self._link is not None else ReaderStats()
             if self._reconnecting:
                 state = "reconnecting"
             elif self.fault is not None:
@@ -569,17 +516,13 @@ class P3dx:
 
     def _service(self) -> None:
         """Handle queued packets, read and handle what has arrived, then keep the robot alive."""
-        while self._inbox:
-            self._handle(self._inbox.popleft())
-        for packet in self._read_packets():
-            self._handle(packet)
-        self._reflect_state()
-
-    def _read_packets(self) -> list[Packet]:
         link = self._link
         assert link is not None
-        chunk = link.read(link.in_waiting or 1)
-        return self._reader.feed(chunk, self._clock.now()) if chunk else []
+        while link.inbox:
+            self._handle(link.inbox.popleft())
+        for packet in link.read_packets():
+            self._handle(packet)
+        self._reflect_state()
 
     def _handle(self, packet: Packet) -> None:
         if packet.id in SIP_TYPES:
@@ -612,7 +555,7 @@ class P3dx:
         """ARIA's state reflector: re-send the command (or PULSE) so no gap exceeds 500 ms."""
         now = self._clock.now()
         with self._lock:
-            if self._closed or not self._connected or now - self._sent_at < REFRESH_S:
+            if self._closed or not self._connected or self._link is None or now - self._link.sent_at < REFRESH_S:
                 return
             command = self._command
             if command is not None and self.command_timeout is not None:
@@ -630,200 +573,6 @@ class P3dx:
             return 0.0
         return (len(times) - 1) / (times[-1] - times[0]) if times[-1] > times[0] else 0.0
 
-    # --- connect steps -------------------------------------------------------------------------
-
-    def _handshake(self) -> Identity:
-        """SYNC0/1/2 with ARIA's 1 s per step, restart on a wrong reply, CLOSE a stale session."""
-        step, attempts, silences = 0, 0, 0
-        heard: list[str] = []
-        while attempts < SYNC_MAX_ATTEMPTS:
-            attempts += 1
-            self._write(encode_command(step))
-            packet = self._next_packet(SYNC_REPLY_S)
-            if packet is None:
-                silences += 1
-                if silences >= SYNC_SILENT_TRIES:
-                    break
-                self._dislodge(silences)
-                step = 0
-                continue
-            silences = 0
-            if packet.id in SIP_TYPES:
-                heard.append("SIPs of a previous session (closed it)")
-                self._close_stale_session()
-                step = 0
-            elif packet.id == step:
-                if step == 2:
-                    return decode_identity(packet)
-                step += 1
-            else:
-                heard.append(f"packet 0x{packet.id:02X} while syncing {step}")
-                if packet.id == 0xFF:
-                    self._flush_input()
-                step = 0
-        where = f"{self.url} at {self.baud} baud"
-        if not heard and self._reader.stats.packets == 0:
-            noise = self._reader.stats.garbage_bytes
-            heard_what = f"{noise} bytes of noise heard: wrong baud rate?" if noise else "nothing heard"
-            if self.url.startswith("socket://"):  # a TCP peer that accepts and never answers
-                where, heard_what = self.url, f"{heard_what}; {ONE_CLIENT_HINT}"
-            raise HandshakeError(
-                f"no robot responding on {where} (no reply to SYNC0 in {SYNC_SILENT_TRIES} tries of "
-                f"{SYNC_REPLY_S:g} s; {heard_what})"
-            )
-        last = heard[-1] if heard else "silence"
-        raise HandshakeError(f"handshake with {where} failed after {attempts} attempts; last heard: {last}")
-
-    def _find_baud(self) -> None:
-        """`baud="auto"`: SYNC0 at each rate until something decodes (its echo, or a stale session's SIPs).
-
-        A stale session may run at a rate a HOSTBAUD set; CLOSE returns the robot to its FLASH rate,
-        so after closing one the sweep starts again. A silent sweep is followed by ARIA's CLOSE at
-        every rate and one more sweep. At most three sweeps of 5 s.
-        """
-        closed_stale, dislodged, noise = False, False, 0
-        for _sweep in range(3):  # at most: a silent sweep, the CLOSE spray, a stale session closed
-            for baud in DISLODGE_BAUDS:
-                self._set_rate(baud)
-                self._flush_input()
-                self._write(encode_command(0))
-                packet = self._next_packet(SYNC_REPLY_S)
-                noise += self._reader.stats.garbage_bytes
-                if packet is None:
-                    continue
-                if packet.id in SIP_TYPES and not closed_stale:
-                    self._close_stale_session()
-                    closed_stale = True
-                    break
-                log.info("%s: the robot answers at %d baud", self.url, baud)
-                self._flush_input()
-                return
-            else:
-                if dislodged:
-                    break
-                self._dislodge(2)
-                dislodged = True
-        raise HandshakeError(
-            f"no robot responding on {self.url} at any of {', '.join(map(str, DISLODGE_BAUDS))} baud "
-            f"(no reply to SYNC0 within {SYNC_REPLY_S:g} s at each, twice; "
-            f"{f'{noise} bytes of noise heard' if noise else 'nothing heard'})"
-        )
-
-    def _set_rate(self, baud: int) -> None:
-        """Change the link's rate once what was written has left at the old one (tcdrain)."""
-        link = self._link
-        assert link is not None
-        link.flush()
-        link.baudrate = self.baud = baud
-
-    def _close_stale_session(self) -> None:
-        """A robot still streaming for a dead client: CLOSE it once, drop what comes for 2 cycles.
-
-        ARIA re-sends CLOSE for every SIP in those 2 cycles, but those SIPs were mostly in flight
-        already, and a CLOSE that lands after the robot returned to NOSYNC reads as SYNC2 to a
-        firmware that only looks at the command byte. If the stream goes on, the next SYNC0 meets a
-        SIP again and this runs again (bounded by the handshake's attempts).
-        """
-        self._write(encode_command(Command.CLOSE, 1))
-        deadline = self._clock.now() + STALE_CLOSE_S
-        while self._next_packet(deadline - self._clock.now()) is not None:
-            pass
-        self._flush_input()
-
-    def _dislodge(self, silences: int) -> None:
-        """ARIA on a silent robot: CLOSE at every baud (serial, 2nd silence), then OPEN (3rd on)."""
-        link = self._link
-        assert link is not None
-        if silences == 2 and is_serial_device(link):
-            for baud in DISLODGE_BAUDS:
-                link.flush()  # each CLOSE leaves at its own rate
-                link.baudrate = baud
-                self._write(encode_command(Command.CLOSE, 1))
-            link.flush()
-            link.baudrate = self.baud
-        elif silences >= 3:
-            self._write(encode_command(Command.OPEN, 1))
-
-    def _params_for(self, identity: Identity) -> RobotParams:
-        try:
-            params = params_for(identity.subclass)
-        except InputError as exc:
-            raise HandshakeError(f"{self.url}: robot {identity.name!r}: {exc}") from exc
-        if self.expected_subclass is not None and params.subclass != self.expected_subclass.strip().lower():
-            raise HandshakeError(
-                f"{self.url}: robot {identity.name!r} reports subclass {identity.subclass!r}, "
-                f"the configuration expects {self.expected_subclass!r}"
-            )
-        return params
-
-    def _await_config(self) -> RobotConfig | None:
-        """CONFIG 1, re-sent every 200 ms, until the 0x20 packet or 1 s after OPEN (it is optional)."""
-        start = self._clock.now()
-        deadline = start + CONFIG_WAIT_S
-        asked = start - CONFIG_RESEND_S
-        while (now := self._clock.now()) < deadline:
-            if now - asked >= CONFIG_RESEND_S - 1e-9:  # a float shy of 0.2 would spin without idling
-                self._write(encode_command(Command.CONFIG, 1))
-                asked = now
-            packet = self._next_packet(min(deadline, asked + CONFIG_RESEND_S) - now)
-            if packet is None:
-                continue
-            if packet.id == PacketType.CONFIG:
-                return decode_config(packet)
-            self._handle(packet)
-        log.info("%s: no CONFIG packet within %.0f ms; continuing without it", self.url, CONFIG_WAIT_S * 1000)
-        return None
-
-    def _switch_baud(self, config: RobotConfig) -> None:
-        """HOSTBAUD to 38400 (serial, CONFIG ResetBaud == 2); any packet within 900 ms confirms it."""
-        link = self._link
-        assert link is not None
-        if not is_serial_device(link) or config.reset_baud != 2 or self.baud >= SWITCH_BAUD:
-            return
-        self._flush_input()
-        self._write(encode_command(Command.HOSTBAUD, BAUD_CODES[SWITCH_BAUD]))
-        link.flush()  # tcdrain: the command must leave at the old rate before the UART changes it
-        self._clock.sleep(BAUD_SETTLE_S)
-        link.baudrate = SWITCH_BAUD
-        self._clock.sleep(0.01)
-        deadline = self._clock.now() + BAUD_VERIFY_S
-        while self._clock.now() < deadline:
-            self._write(encode_command(Command.PULSE))
-            packet = self._next_packet(min(CYCLE_S, deadline - self._clock.now()))
-            if packet is not None:
-                self._inbox.appendleft(packet)
-                self.baud = SWITCH_BAUD
-                return
-        log.warning("%s: controller did not switch to %d baud; staying at %d", self.url, SWITCH_BAUD, self.baud)
-        link.baudrate = self.baud
-        self._flush_input()
-
-    def _next_packet(self, timeout: float) -> Packet | None:
-        """The next packet within `timeout` clock seconds, or None."""
-        deadline = self._clock.now() + max(timeout, 0.0)
-        while True:
-            if self._inbox:
-                return self._inbox.popleft()
-            packets = self._read_packets()
-            if packets:
-                self._inbox.extend(packets)
-                continue
-            if self._clock.now() >= deadline:
-                return None
-            self._idle()
-
-    def _idle(self) -> None:
-        """Let time pass after an empty read: a blocking read already waited on a wall clock."""
-        link = self._link
-        if self._clock.simulated or link is None or not link.timeout:
-            self._clock.sleep(POLL_STEP_S)
-
-    def _flush_input(self) -> None:
-        self._inbox.clear()
-        while self._read_packets():
-            pass
-        self._reader.reset()
-
     # --- writing, faults, shutdown -------------------------------------------------------------
 
     def _send_command(self, command: tuple[int, int]) -> None:
@@ -835,8 +584,7 @@ class P3dx:
             link = self._link
             if link is None:
                 raise LinkFault(f"{self.url}: link is not open")
-            link.write(b"".join(packets))
-            self._sent_at = self._clock.now()
+            link.write(*packets)
 
     def _check_usable(self) -> None:
         if self._reconnecting:
@@ -863,8 +611,9 @@ class P3dx:
     def _linger(self) -> None:
         """Give the robot time to read CLOSE (an in-process emulator steps on our clock)."""
         deadline = self._clock.now() + CLOSE_LINGER_S
+        link = self._link
         try:
-            while self._next_packet(deadline - self._clock.now()) is not None:
+            while link is not None and link.next_packet(deadline - self._clock.now()) is not None:
                 pass
         except Exception:  # noqa: BLE001 - the robot hanging up after CLOSE is expected
             pass
@@ -877,8 +626,6 @@ class P3dx:
             pass
         self._close_port()
         self._link = None
-        self._inbox.clear()
-        self._reader = PacketReader()
 
     def _close_port(self) -> None:
         link = self._link

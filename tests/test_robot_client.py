@@ -147,7 +147,7 @@ def test_hostbaud_switch_is_verified_or_reverted(honour):
         with P3dx(server.path, hostbaud=True) as robot:
             assert server.robot.sent(Command.HOSTBAUD)[0].arg == 2
             assert robot.baud == (38400 if honour else 9600)
-            assert robot._link.baudrate == robot.baud
+            assert robot._link.port.baudrate == robot.baud
 
 
 def test_constructor_refuses_limits_above_the_project_limit():

@@ -202,7 +202,7 @@ def test_a_simulator_over_tcp_and_a_pty_is_detected_by_its_serial():
 
 
 def test_mobilesim_is_a_simulator_by_its_name():
-    from drivers.robot import is_simulator
+    from drivers.session import is_simulator
     from drivers.sip import Identity, RobotConfig
 
     assert is_simulator(Identity("MobileSim"), None) and is_simulator(Identity("AMRISim"), None)
@@ -239,7 +239,7 @@ def test_refused_simulator_port_says_what_to_do():
 
 def test_amrisim_config_and_sip_golden_bytes(protocol_vectors):
     """Observed AMRISim packets: the CONFIG says serial SIM (a simulator), the SIP round-trips."""
-    from drivers.robot import is_simulator
+    from drivers.session import is_simulator
     from drivers.sip import Identity, decode_config, decode_sip, encode_config, encode_sip
 
     (config_packet,) = PacketReader().feed(_vector(protocol_vectors, "CONFIG reply 0x20 (robot->client, AMRISim)"))
