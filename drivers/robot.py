@@ -22,6 +22,7 @@ import serial
 
 from drivers.clock import Clock, WallClock
 from drivers.errors import InputError, LinkFault, P3dxError, WrongRobotError
+from drivers.health import LinkHealth, LinkState
 from drivers.link import open_link
 from drivers.odometry import Odometry, OdometryTracker
 from drivers.params import RobotParams
@@ -111,19 +112,6 @@ class Truth:
     def drift(self) -> float:
         """Distance (m) of the odometric position from the true one."""
         return math.hypot(self.odometry.x - self.x, self.odometry.y - self.y)
-
-
-@dataclass(frozen=True)
-class LinkHealth:
-    """How the link is doing, for dashboards, the supervisor and the run summary."""
-
-    state: str  # "connecting", "ok", "stale", "reconnecting", "fault", "closed"
-    sip_rate_hz: float
-    sips: int
-    checksum_errors: int
-    dropped_bytes: int
-    last_sip_age: float | None
-    fault: str | None = None
 
 
 Opener = Callable[..., serial.SerialBase]
@@ -478,15 +466,15 @@ class P3dx:
         with self._lock:
             latest, stats = self._latest, self._link.reader.stats if self._link is not None else ReaderStats()
             if self._reconnecting:
-                state = "reconnecting"
+                state = LinkState.RECONNECTING
             elif self.fault is not None:
-                state = "fault"
+                state = LinkState.FAULT
             elif self._closed:
-                state = "closed"
+                state = LinkState.CLOSED
             elif not self._connected:
-                state = "connecting"
+                state = LinkState.CONNECTING
             else:
-                state = "stale" if self.stale else "ok"
+                state = LinkState.STALE if self.stale else LinkState.OK
             return LinkHealth(
                 state=state,
                 sip_rate_hz=self._sip_rate(now),

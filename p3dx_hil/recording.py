@@ -42,6 +42,7 @@ from mcap.writer import CompressionType, Writer
 from controllers.deployment import SETTLE_STEP
 from drivers.odometry import wrap_angle
 from drivers.capture import utc_text
+from drivers.health import LinkState
 from p3dx_hil.snapshot import ROBOT_FIELDS, RobotSnapshot, TickSnapshot
 
 TICKS_CSV, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, CONFIG_YAML = (
@@ -112,7 +113,7 @@ class LinkStats:
     max_sip_age_s: float = 0.0
     ticks: int = 0
     unhealthy_ticks: int = 0
-    link: str = "ok"
+    link: LinkState = LinkState.OK
     dead_time: float = math.nan
 
     def add(self, robot: RobotSnapshot) -> None:
@@ -122,7 +123,7 @@ class LinkStats:
         self.dropped_bytes, self.link = robot.dropped_bytes, robot.link
         self.sip_rate_sum += robot.sip_rate_hz
         self.max_sip_age_s = max(self.max_sip_age_s, robot.sip_age_s)
-        self.unhealthy_ticks += robot.link != "ok"
+        self.unhealthy_ticks += robot.link != LinkState.OK
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -446,7 +447,7 @@ LOG_SCHEMA: dict[str, Any] = {
         "line": {"type": "integer", "minimum": 0},
     },
 }
-_JSON_TYPES = {float: "number", int: "integer", bool: "boolean", str: "string"}
+_JSON_TYPES = {float: "number", int: "integer", bool: "boolean", str: "string", LinkState: "string"}
 
 
 def _dataclass_schema(cls: type, skip: set[str], extra: Mapping[str, type]) -> dict[str, Any]:

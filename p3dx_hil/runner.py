@@ -21,12 +21,13 @@ from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator
 from drivers.capture import FIRST_READ, RUN_START, WireCapture, capturing
 from drivers.clock import Clock
 from drivers.errors import LinkError, LinkFault, P3dxError
+from drivers.health import LinkState
 from drivers.link import is_url, open_link
 from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
 from drivers.robot import LinkHealth, Opener, P3dx, Sample, Truth
 from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
-from p3dx_hil.snapshot import LINK_STATES, RobotSnapshot, TickSnapshot, separation_measures
+from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
 from p3dx_hil.supervisor import Check, Supervisor, uninterrupted
 from p3dx_hil.transport import AgentMessage, Received, Transport
 
@@ -399,7 +400,7 @@ class Experiment:
                     motors_enabled=bool(sip and sip.motors_enabled),
                     sip_rate_hz=h.sip_rate_hz, sips_received=h.sips, checksum_errors=h.checksum_errors,
                     dropped_bytes=h.dropped_bytes, sip_age_s=h.last_sip_age, e_norm=e_norm,
-                    dead_time=robot.dead_time.estimate, link=_link_state(h.state), **_truth_fields(truths[i]),
+                    dead_time=robot.dead_time.estimate, link=h.state, **_truth_fields(truths[i]),
                 ))
             else:  # a peer: what its agent said, and how fresh that is ("sips" are its messages)
                 assert m.received is not None
@@ -410,7 +411,7 @@ class Experiment:
                     motors_enabled=msg.enabled, sip_rate_hz=m.received.rate_hz, sips_received=m.received.count,
                     checksum_errors=0, dropped_bytes=0, sip_age_s=now - m.received.at, e_norm=e_norm,
                     dead_time=msg.ahead,
-                    link="closed" if msg.stop else ("stale" if m.check.stale else "ok"),
+                    link=LinkState.CLOSED if msg.stop else (LinkState.STALE if m.check.stale else LinkState.OK),
                     **({} if msg.truth is None else dict(zip(("true_x", "true_y", "true_theta"), msg.truth))),
                 ))
         ref = getattr(control, "reference", None)
@@ -431,7 +432,7 @@ class Experiment:
         if last is None:
             return None
         robots = tuple(
-            RobotSnapshot(**{**r.__dict__, "v_cmd": 0.0, "omega_cmd": 0.0, "link": "closed"}) for r in last.robots
+            RobotSnapshot(**{**r.__dict__, "v_cmd": 0.0, "omega_cmd": 0.0, "link": LinkState.CLOSED}) for r in last.robots
         )
         return TickSnapshot(**{**last.__dict__, "robots": robots, "stop_reason": reason})
 
@@ -448,10 +449,6 @@ def _truth_fields(truth: Truth | None) -> dict[str, float]:
 
 def _state(s: FilteredState) -> tuple[float, float, float, float, float]:
     return (s.x, s.y, s.theta, s.v, s.omega)
-
-
-def _link_state(state: str) -> str:
-    return state if state in LINK_STATES else "ok"  # "connecting" is over once the loop runs
 
 
 def _pairs(adjacency: Any) -> list[tuple[int, int]] | None:

@@ -10,10 +10,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 from itertools import combinations
-from typing import Iterable, Literal, Sequence
+from typing import Iterable, Sequence
 
-Link = Literal["ok", "stale", "fault", "closed"]
-LINK_STATES: tuple[str, ...] = ("ok", "stale", "reconnecting", "fault", "closed")
+from drivers.health import LinkState
 
 
 @dataclass(frozen=True)
@@ -37,7 +36,7 @@ class RobotSnapshot:
     sip_age_s: float  # age of the last good SIP
     e_norm: float  # |e_i|, the local formation error
     dead_time: float = math.nan  # s from a command to the robot acting on it, as the deployment plans with
-    link: Link = "ok"
+    link: LinkState = LinkState.OK
     # a simulator's true pose (SIMSTAT, with the latest SIP) and the odometry's distance from it; NaN:
     # no truth (a real robot, a peer's robot)
     true_x: float = math.nan  # m, world frame

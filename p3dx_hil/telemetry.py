@@ -18,12 +18,20 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
+from drivers.health import LinkState
 from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot
 
 REFRESH_HZ = 4
 PLAIN_PERIOD_S = 1.0
 BATTERY_WARN_V = 11.5  # the run config's safety.battery_warn default: the battery shows in yellow below it
-LINK_STYLES = {"ok": "green", "stale": "bold yellow", "reconnecting": "bold yellow", "fault": "bold red", "closed": "dim"}
+LINK_STYLES = {
+    LinkState.CONNECTING: "bold yellow",
+    LinkState.OK: "green",
+    LinkState.STALE: "bold yellow",
+    LinkState.RECONNECTING: "bold yellow",
+    LinkState.FAULT: "bold red",
+    LinkState.CLOSED: "dim",
+}
 
 
 class Telemetry:
