@@ -18,7 +18,9 @@ from controllers.graph import Array, effective_pinning, range_adjacency
 from controllers.latency import Accelerations, CommandLog, predict_pose, ramp, unicycle_arc
 from controllers.reference import LineThenCircle, Reference
 
-V_MAX = 0.4  # m/s, the P3-DX limits modelled by `simulate_deployment` (the real clamp is the driver's)
+# The P3-DX limits `simulate_deployment` models by default. The real clamp is `drivers.robot.V_LIMIT`,
+# `W_LIMIT`: this package is pure math and may not import the driver, so the model keeps its own copy.
+V_MAX = 0.4  # m/s
 OMEGA_MAX = 0.4  # rad/s
 SETTLE_STEP = 200
 # Look-ahead of the controlled point. Measured on the 2-robot run with the learned gain (noisy odometry):

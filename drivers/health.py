@@ -1,7 +1,8 @@
-"""How a link is doing: the one vocabulary of link states and the health record."""
+"""How a link is doing: the one vocabulary of link states, the health record, a rate meter."""
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 from enum import Enum
 
@@ -32,3 +33,33 @@ class LinkHealth:
     last_sip_age: float | None
     fault: str | None = None
 
+
+
+class RateMeter:
+    """Events per second over the last `window` seconds: the intervals between them over their span.
+
+    `min_span` keeps a burst (two messages 1 ms apart) from reading as a rate of 1000 Hz.
+    """
+
+    def __init__(self, window: float = 1.0, min_span: float = 0.0) -> None:
+        self.window, self.min_span = window, min_span
+        self._times: deque[float] = deque()
+
+    def add(self, now: float) -> None:
+        times = self._times
+        times.append(now)
+        while times[0] < now - self.window:
+            times.popleft()
+
+    @property
+    def last(self) -> float | None:
+        """When the latest event came, or None before the first."""
+        return self._times[-1] if self._times else None
+
+    @property
+    def rate(self) -> float:
+        times = self._times
+        if len(times) < 2:
+            return 0.0
+        span = max(times[-1] - times[0], self.min_span)
+        return (len(times) - 1) / span if span > 0 else 0.0

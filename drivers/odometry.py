@@ -14,13 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from drivers.geometry import wrap_angle
 from drivers.params import RobotParams
 from drivers.sip import StandardSip, heading_delta, position_delta
-
-
-def wrap_angle(a: float) -> float:
-    """An angle in [-pi, pi)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,6 @@ import logging
 import math
 import threading
 import weakref
-from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
@@ -22,7 +21,7 @@ import serial
 
 from drivers.clock import Clock, WallClock
 from drivers.errors import InputError, LinkFault, P3dxError, WrongRobotError
-from drivers.health import LinkHealth, LinkState
+from drivers.health import LinkHealth, LinkState, RateMeter
 from drivers.link import open_link
 from drivers.odometry import Odometry, OdometryTracker
 from drivers.params import RobotParams
@@ -205,7 +204,7 @@ class P3dx:
         self._odometry: OdometryTracker | None = None
         self._latest: Sample | None = None
         self._sips = 0
-        self._sip_times: deque[float] = deque()
+        self._sip_rate = RateMeter(RATE_WINDOW_S)
         self._command: tuple[int, int] | None = None  # (VEL mm/s, RVEL deg/s) being reflected
         self._rvel_carry = 0.0  # deg/s the last RVEL's rounding left over (see wire_velocity)
         self._commanded_at = 0.0
@@ -477,7 +476,7 @@ class P3dx:
                 state = LinkState.STALE if self.stale else LinkState.OK
             return LinkHealth(
                 state=state,
-                sip_rate_hz=self._sip_rate(now),
+                sip_rate_hz=self._sip_rate_at(now),
                 sips=self._sips,
                 checksum_errors=stats.bad_checksum,
                 dropped_bytes=stats.garbage_bytes,
@@ -528,9 +527,7 @@ class P3dx:
                 if self._pending_truth is not None:
                     self._truth = Truth(*self._pending_truth, now, self._sips, odometry)
                     self._pending_truth = None
-                self._sip_times.append(now)
-                while self._sip_times and self._sip_times[0] < now - RATE_WINDOW_S:
-                    self._sip_times.popleft()
+                self._sip_rate.add(now)
         elif packet.id == PacketType.CONFIG:
             self.config = decode_config(packet)
         elif packet.id == PacketType.SIMSTAT:
@@ -555,11 +552,10 @@ class P3dx:
             else:
                 self._send_command(command)
 
-    def _sip_rate(self, now: float) -> float:
-        times = self._sip_times
-        if len(times) < 2 or now - times[-1] > self.stale_after:
-            return 0.0
-        return (len(times) - 1) / (times[-1] - times[0]) if times[-1] > times[0] else 0.0
+    def _sip_rate_at(self, now: float) -> float:
+        """SIPs per second over the last second; 0 once the link is stale."""
+        last = self._sip_rate.last
+        return 0.0 if last is None or now - last > self.stale_after else self._sip_rate.rate
 
     # --- writing, faults, shutdown -------------------------------------------------------------
 

@@ -35,6 +35,7 @@ from typing import Callable
 import numpy as np
 
 from drivers.clock import Clock, WallClock
+from drivers.geometry import wrap_angle
 from drivers.sip import (
     BAUD_CODES,
     CodecError,
@@ -58,7 +59,7 @@ from drivers.sip import (
     split_vel2,
 )
 from mock_robot.faults import DelayLine, FaultInjector, Faults
-from mock_robot.kinematics import Drive, MotionLimits, Pose, Setpoint, wrap_angle
+from mock_robot.kinematics import Drive, MotionLimits, Pose, Setpoint
 from mock_robot.settings import RobotSettings, SipTypePolicy
 from mock_robot.timer import attach, detach
 

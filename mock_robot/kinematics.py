@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from drivers.geometry import wrap_angle
 from drivers.params import RobotParams
 
 
@@ -62,11 +63,6 @@ class Pose:
 
 
 MOVE_DONE_MM = 1.0  # a MOVE within this of its goal stops there
-
-
-def wrap_angle(a: float) -> float:
-    """An angle in [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _ramp(current: float, target: float, accel: float, decel: float, dt: float) -> float:

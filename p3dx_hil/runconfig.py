@@ -16,11 +16,11 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from controllers.deployment import SETTLE_STEP
+from drivers.robot import V_LIMIT, W_LIMIT
 from drivers.sip import BAUD_CODES
 from mock_robot.response import RESPONSE_PROFILES
 from p3dx_hil.configfile import ConfigError, Section, choices_text, load_yaml
 
-SPEED_LIMIT = 0.4  # m/s and rad/s: the hard ceiling of the paper's clamp; no config may raise it
 BAUDS = tuple(sorted(BAUD_CODES))  # the P3-DX host rates
 SUBTYPES = ("p3dx", "p3dx-sh")
 EMBEDDED = "embedded"  # a port naming an emulated robot the runner starts itself
@@ -36,10 +36,11 @@ PORT_TEXT = "a device path (/dev/ttyUSB0, a pty path), a URL (socket://host:port
 
 @dataclass(frozen=True)
 class Limits:
-    """The clamp every command passes through: |v| <= v_max, |omega| <= w_max."""
+    """The clamp every command passes through: |v| <= v_max, |omega| <= w_max (no config may raise them
+    above the driver's V_LIMIT, W_LIMIT)."""
 
-    v_max: float = SPEED_LIMIT  # m/s
-    w_max: float = SPEED_LIMIT  # rad/s
+    v_max: float = V_LIMIT  # m/s
+    w_max: float = W_LIMIT  # rad/s
 
 
 @dataclass(frozen=True)
@@ -241,8 +242,8 @@ def _dead_time(top: Section) -> float | None:
 def _limits(s: Section) -> Limits:
     d = Limits()
     limits = Limits(
-        v_max=s.number("v_max", d.v_max, lo=0.0, hi=SPEED_LIMIT, lo_open=True),
-        w_max=s.number("w_max", d.w_max, lo=0.0, hi=SPEED_LIMIT, lo_open=True),
+        v_max=s.number("v_max", d.v_max, lo=0.0, hi=V_LIMIT, lo_open=True),
+        w_max=s.number("w_max", d.w_max, lo=0.0, hi=W_LIMIT, lo_open=True),
     )
     s.done()
     return limits

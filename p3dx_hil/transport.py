@@ -12,12 +12,12 @@ import json
 import logging
 import math
 import threading
-from collections import deque
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol, Sequence
 
 from drivers.clock import Clock
 from drivers.errors import LinkError
+from drivers.health import RateMeter
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +111,7 @@ class _Inbox:
     def __init__(self, clock: Clock, own: Sequence[str]) -> None:
         self.clock, self.own = clock, set(own)
         self._latest: dict[str, Received] = {}
-        self._arrivals: dict[str, deque[float]] = {}
+        self._arrivals: dict[str, RateMeter] = {}
         self._lock = threading.Lock()
         self.bad_messages = 0
 
@@ -123,12 +123,9 @@ class _Inbox:
             before = self._latest.get(message.robot)
             if before is not None and message.seq < before.message.seq:
                 return  # late and out of order: the newer state stands
-            times = self._arrivals.setdefault(message.robot, deque())
-            times.append(now)
-            while times[0] < now - RATE_WINDOW_S:
-                times.popleft()
-            rate = (len(times) - 1) / max(times[-1] - times[0], RATE_WINDOW_S / 2)  # a burst is not a rate
-            self._latest[message.robot] = Received(message, now, 1 + (before.count if before else 0), rate)
+            meter = self._arrivals.setdefault(message.robot, RateMeter(RATE_WINDOW_S, min_span=RATE_WINDOW_S / 2))
+            meter.add(now)
+            self._latest[message.robot] = Received(message, now, 1 + (before.count if before else 0), meter.rate)
 
     def deliver_bytes(self, data: bytes) -> None:
         try:
