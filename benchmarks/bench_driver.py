@@ -20,7 +20,7 @@ from drivers.clock import SimClock
 from drivers.odometry import OdometryTracker
 from drivers.params import P3DX
 from drivers.robot import P3dx
-from drivers.sip import PacketReader, RobotConfig, StandardSip, decode_sip, encode_config, encode_sip
+from drivers.sip import PacketReader, ConfigPacket, StandardSip, decode_sip, encode_config, encode_sip
 from mock_robot import Firmware, RobotSettings, inprocess
 from mock_robot.tcp import TcpRobotServer
 
@@ -30,7 +30,7 @@ N_COMMANDS = 5_000
 
 def recorded_stream(n: int = N_SIPS, junk: bytes = b"\x00") -> bytes:
     """n SIPs of a robot driving a circle, a CONFIG packet up front, `junk` every 50 SIPs."""
-    out = bytearray(encode_config(RobotConfig(serial="SIM", name="bench")))
+    out = bytearray(encode_config(ConfigPacket(serial="SIM", name="bench")))
     for i in range(n):
         th = 0.002 * i
         sip = StandardSip(

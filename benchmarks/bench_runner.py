@@ -19,7 +19,7 @@ from tempfile import TemporaryDirectory
 import numpy as np
 
 from drivers.clock import SimClock
-from p3dx_hil.runconfig import RobotConfig, default_config
+from p3dx_hil.runconfig import RobotEntry, default_config
 from p3dx_hil.runner import Experiment
 
 
@@ -29,7 +29,7 @@ def ring_config(n: int, ticks: int):
         return replace(base, steps=ticks)
     radius = 1.2 * n / (2 * math.pi) + 1.0
     robots = tuple(
-        RobotConfig(f"r{i}", "embedded", start_pose=(radius * math.cos(a), radius * math.sin(a), a + math.pi / 2),
+        RobotEntry(f"r{i}", "embedded", start_pose=(radius * math.cos(a), radius * math.sin(a), a + math.pi / 2),
                     offset=(radius * math.cos(a), radius * math.sin(a)), pinned=i == 0)
         for i, a in enumerate(float(a) for a in np.linspace(0, 2 * math.pi, n, endpoint=False))
     )

@@ -24,7 +24,7 @@ from drivers.sip import (
     PacketReader,
     PacketType,
     ReaderStats,
-    RobotConfig,
+    ConfigPacket,
     StandardSip,
     decode_config,
     decode_identity,
@@ -49,7 +49,7 @@ class ReplayedSip:
 @dataclass
 class Replay:
     identity: Identity | None = None
-    config: RobotConfig | None = None
+    config: ConfigPacket | None = None
     sips: list[ReplayedSip] = field(default_factory=list)
     sessions: int = 0
     stats: ReaderStats = field(default_factory=ReaderStats)

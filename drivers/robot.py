@@ -35,7 +35,7 @@ from drivers.sip import (
     Packet,
     PacketType,
     ReaderStats,
-    RobotConfig,
+    ConfigPacket,
     StandardSip,
     decode_config,
     decode_simstat,
@@ -199,7 +199,7 @@ class P3dx:
         self._estopped = False
         self.fault: BaseException | None = None
         self.identity: Identity | None = None
-        self.config: RobotConfig | None = None
+        self.config: ConfigPacket | None = None
         self.params: RobotParams | None = None
         self._odometry: OdometryTracker | None = None
         self._latest: Sample | None = None

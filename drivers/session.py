@@ -30,7 +30,7 @@ from drivers.sip import (
     Packet,
     PacketReader,
     PacketType,
-    RobotConfig,
+    ConfigPacket,
     SimPose,
     decode_config,
     decode_identity,
@@ -61,7 +61,7 @@ SIMULATOR_SERIAL = "SIM"
 Pose = tuple[float, float, float]
 
 
-def is_simulator(identity: Identity, config: RobotConfig | None) -> bool:
+def is_simulator(identity: Identity, config: ConfigPacket | None) -> bool:
     """ARIA's test (`ArRobotConnector::getRemoteIsSim`): the name MobileSim (or AMRISim), or serial "SIM"."""
     return identity.name in SIMULATOR_NAMES or (config is not None and config.serial == SIMULATOR_SERIAL)
 
@@ -134,7 +134,7 @@ class Session:
 
     identity: Identity
     params: RobotParams
-    config: RobotConfig | None  # None: the robot sent no CONFIG within 1 s (it is optional)
+    config: ConfigPacket | None  # None: the robot sent no CONFIG within 1 s (it is optional)
     baud: int  # the rate in use (after auto-baud and HOSTBAUD)
     simulator: bool
     placed: Pose | None  # where SIM_SET_POSE put a simulator (to the wire's 1 mm, 1 degree), if it did
@@ -300,7 +300,7 @@ def _params_for(url: str, identity: Identity, expected_subclass: str | None) -> 
     return params
 
 
-def _await_config(link: PacketLink) -> RobotConfig | None:
+def _await_config(link: PacketLink) -> ConfigPacket | None:
     """CONFIG 1, re-sent every 200 ms, until the 0x20 packet or 1 s after OPEN (it is optional).
 
     Other packets (the first SIPs) stay queued, in order, for the running link."""
@@ -326,7 +326,7 @@ def _await_config(link: PacketLink) -> RobotConfig | None:
     return None
 
 
-def _switch_baud(link: PacketLink, config: RobotConfig) -> None:
+def _switch_baud(link: PacketLink, config: ConfigPacket) -> None:
     """HOSTBAUD to 38400 (serial, CONFIG ResetBaud == 2); any packet within 900 ms confirms it."""
     port, clock = link.port, link.clock
     if not is_serial_device(port) or config.reset_baud != 2 or link.baud >= SWITCH_BAUD:

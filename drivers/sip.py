@@ -480,7 +480,7 @@ def decode_identity(packet: Packet) -> Identity:
 
 
 @dataclass(frozen=True)
-class RobotConfig:
+class ConfigPacket:
     """The CONFIG packet (0x20) in `ArRobotConfigPacketReader` field order.
 
     Fields from the first None on are absent from the wire (MobileSim stops after GyroRateLimit;
@@ -556,18 +556,18 @@ class RobotConfig:
     gyro_fw_version: int | None = _wire("i16")
 
 
-_CONFIG_FIELDS = _kinds(RobotConfig)
+_CONFIG_FIELDS = _kinds(ConfigPacket)
 
 
-def encode_config(config: RobotConfig) -> bytes:
+def encode_config(config: ConfigPacket) -> bytes:
     return frame(PacketType.CONFIG, _pack_present(config, _CONFIG_FIELDS))
 
 
-def decode_config(packet: Packet) -> RobotConfig:
+def decode_config(packet: Packet) -> ConfigPacket:
     """Decode a CONFIG packet; fields past the end of a short packet keep None (ARIA reads 0)."""
     values = _read_present(_Cursor(packet.data), _CONFIG_FIELDS)
     missing = {name: None for name, _ in _CONFIG_FIELDS if name not in values}
-    return RobotConfig(**{**missing, **values})
+    return ConfigPacket(**{**missing, **values})
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 from enum import Enum
 
 from drivers.params import RobotParams, params_for
-from drivers.sip import Identity, RobotConfig
+from drivers.sip import Identity, ConfigPacket
 from mock_robot.kinematics import MotionLimits
 from mock_robot.response import RESPONSE_PROFILES, Response
 
@@ -87,10 +87,10 @@ class RobotSettings:
             self.rot_accel_top, self.rot_accel_top,
         )
 
-    def config(self, current: MotionLimits | None = None) -> RobotConfig:
+    def config(self, current: MotionLimits | None = None) -> ConfigPacket:
         """The CONFIG (0x20) packet reporting `current` limits (default: the power-on ones)."""
         cur = current or self.limits
-        return RobotConfig(
+        return ConfigPacket(
             robot_class=self.robot_class,
             subclass=self.subclass,
             serial=self.serial,

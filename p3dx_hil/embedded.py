@@ -23,14 +23,14 @@ from mock_robot.firmware import Firmware
 from mock_robot.response import RESPONSE_PROFILES
 from mock_robot.settings import RobotSettings
 from mock_robot.tcp import TcpRobotServer
-from p3dx_hil.runconfig import RobotConfig, RunConfig
+from p3dx_hil.runconfig import RobotEntry, RunConfig
 
 _run_ids = itertools.count(1)
 
 
 @dataclass
 class EmbeddedRobot:
-    config: RobotConfig
+    config: RobotEntry
     firmware: Firmware
     url: str
     server: Any = None
@@ -91,7 +91,7 @@ def start_embedded(
                 continue
             settings = RobotSettings(
                 name=f"Emulated-{rc.name}",
-                subclass=rc.subtype or "p3dx",
+                subclass=rc.subclass or "p3dx",
                 serial="SIM",  # a simulator, as ARIA tells one: it answers SIM_SET_POSE and SIM_STAT
                 encoder_noise=emu.encoder_noise_std,
                 slip=emu.slip,

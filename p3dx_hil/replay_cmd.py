@@ -71,7 +71,7 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
                              f"(use --robot one of {', '.join(by_name)})")
         rc = by_name[robot]
     start = args.start or (rc.start_pose if rc is not None else (0.0, 0.0, 0.0))
-    replay = replay_sips(capture, start, args.subclass or (rc.subtype if rc is not None else None))
+    replay = replay_sips(capture, start, args.subclass or (rc.subclass if rc is not None else None))
     ticks, kind = None, "SIPs"
     ticks_csv = args.capture.parent / TICKS_CSV
     if not args.sips and RUN_START in capture.marks and ticks_csv.is_file():

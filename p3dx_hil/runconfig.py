@@ -22,7 +22,7 @@ from mock_robot.response import RESPONSE_PROFILES
 from p3dx_hil.configfile import ConfigError, Section, choices_text, load_yaml
 
 BAUDS = tuple(sorted(BAUD_CODES))  # the P3-DX host rates
-SUBTYPES = ("p3dx", "p3dx-sh")
+SUBCLASSES = ("p3dx", "p3dx-sh")
 EMBEDDED = "embedded"  # a port naming an emulated robot the runner starts itself
 AUTO = "auto"
 PACKAGED_DEFAULT = "two_robot_embedded.yaml"
@@ -64,7 +64,7 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
-class RobotConfig:
+class RobotEntry:
     """One robot: how to reach it, where it starts in the world, where it sits in the formation."""
 
     name: str
@@ -75,7 +75,7 @@ class RobotConfig:
     start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x m, y m, theta rad in the world
     offset: tuple[float, float] = (0.0, 0.0)  # delta_i in the formation, m
     pinned: bool = False  # b_i = 1: this robot is given the reference
-    subtype: str | None = None  # override of the subtype the robot reports
+    subclass: str | None = None  # the model the robot must report (ARIA's subclass; YAML also `subtype`)
     simulator: bool | None = None  # None ("auto"): a simulator if it says so (MobileSim/AMRISim, serial SIM)
 
     @property
@@ -102,7 +102,7 @@ class RecordConfig:
     mcap: bool = True
     capture: bool | None = None  # raw wire capture per link; None ("auto"): every robot that is not embedded
 
-    def captures(self, robot: RobotConfig) -> bool:
+    def captures(self, robot: RobotEntry) -> bool:
         """Whether `robot`'s link is captured: real robots and simulators by default (their sessions cannot
         be re-run), embedded emulators only when asked (their config and seed reproduce them exactly)."""
         return (not robot.embedded) if self.capture is None else self.capture
@@ -122,7 +122,7 @@ class AgentsConfig:
 class RunConfig:
     source: str  # the file it came from (not a key of the file)
     controller: str  # name of a shipped pretrained actor, or the path of a trained .npz
-    robots: tuple[RobotConfig, ...]
+    robots: tuple[RobotEntry, ...]
     steps: int = 500
     rate_hz: float = 10.0
     look_ahead: float = 0.3  # m, the controlled point ahead of the axle centre (l of eq. 22)
@@ -153,8 +153,8 @@ class RunConfig:
             {**r, "start_pose": list(r["start_pose"]), "offset": list(r["offset"])} for r in data.pop("robots")
         ]
         for robot in data["robots"]:
-            if robot["subtype"] is None:
-                del robot["subtype"]
+            if robot["subclass"] is None:
+                del robot["subclass"]
             robot["simulator"] = AUTO if robot["simulator"] is None else robot["simulator"]
         if data["emulator"]["dead_time_ms"] is None:
             del data["emulator"]["dead_time_ms"]
@@ -325,8 +325,8 @@ def _agents(s: Section, names: Sequence[str]) -> AgentsConfig:
     return AgentsConfig(prefix, peer_timeout, start_timeout, tuple(pairs))
 
 
-def _robots(top: Section, safety_distance: float) -> tuple[RobotConfig, ...]:
-    robots: list[RobotConfig] = []
+def _robots(top: Section, safety_distance: float) -> tuple[RobotEntry, ...]:
+    robots: list[RobotEntry] = []
     sections = top.sections("robots")
     for s in sections:
         robot = _robot(s)
@@ -351,16 +351,15 @@ def _robots(top: Section, safety_distance: float) -> tuple[RobotConfig, ...]:
     return tuple(robots)
 
 
-def _robot(s: Section) -> RobotConfig:
-    d = RobotConfig("", "")
+def _robot(s: Section) -> RobotEntry:
+    d = RobotEntry("", "")
     name = s.string("name")
     if not _NAME.fullmatch(name):
         raise s.error("name", name, "letters, digits, '_' or '-' (it names CSV columns and MCAP topics)")
     port = s.string("port")
     if not valid_port(port):
         raise s.error("port", port, PORT_TEXT)
-    raw_subtype = s.raw("subtype", None)
-    robot = RobotConfig(
+    robot = RobotEntry(
         name=name,
         port=port,
         baud=_choice(s, "baud", d.baud, ("auto",) + BAUDS),
@@ -369,11 +368,19 @@ def _robot(s: Section) -> RobotConfig:
         start_pose=_triple(s.vector("start_pose", 3)),
         offset=_pair(s.vector("offset", 2)),
         pinned=s.boolean("pinned", d.pinned),
-        subtype=None if raw_subtype is None else s.string("subtype", choices=SUBTYPES),
+        subclass=_subclass(s),
         simulator=_auto_or_bool(s, "simulator"),
     )
     s.done()
     return robot
+
+
+def _subclass(s: Section) -> str | None:
+    """`subclass` (ARIA's word), or `subtype` as configs written before it say; not both."""
+    given = [key for key in ("subclass", "subtype") if s.raw(key, None) is not None]
+    if len(given) > 1:
+        raise s.error("subtype", s.raw("subtype"), "no subtype beside subclass (two names for one field)")
+    return s.string(given[0], choices=SUBCLASSES) if given else None
 
 
 def valid_port(port: str) -> bool:
@@ -416,7 +423,7 @@ def _pair(v: tuple[float, ...]) -> tuple[float, float]:
 
 
 __all__ = [
-    "AgentsConfig", "ConfigError", "EmulatorConfig", "FilterConfig", "Limits", "RecordConfig", "RobotConfig", "RunConfig",
+    "AgentsConfig", "ConfigError", "EmulatorConfig", "FilterConfig", "Limits", "RecordConfig", "RobotEntry", "RunConfig",
     "SafetyConfig",
     "default_config", "load_run_config", "parse_run_config", "valid_port",
 ]

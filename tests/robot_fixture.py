@@ -24,7 +24,7 @@ from drivers.sip import (
     CommandPacket,
     Identity,
     PacketReader,
-    RobotConfig,
+    ConfigPacket,
     StandardSip,
     decode_command,
     encode_config,
@@ -90,7 +90,7 @@ class FixtureRobot:
         if c == Command.OPEN and self.state == "ready":
             self.state, self._next_sip = "streaming", now
         elif c == Command.CONFIG and self.answer_config:
-            return encode_config(RobotConfig(subclass=self.subclass, serial="FIX", name=self.name,
+            return encode_config(ConfigPacket(subclass=self.subclass, serial="FIX", name=self.name,
                                              reset_baud=self.reset_baud, watchdog_ms=2000,
                                              trans_vel_max=1500, rot_vel_max=100))
         elif c == Command.ENABLE:

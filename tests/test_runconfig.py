@@ -85,7 +85,7 @@ def test_four_robot_scenario_matches_the_paper() -> None:
 def test_defaults_fill_what_is_left_out() -> None:
     config = parse_run_config(minimal(), "m.yaml", CONTROLLERS)
     assert (config.steps, config.rate_hz, config.safety_distance, config.stale_after) == (500, 10.0, 0.6, 0.5)
-    assert config.robots[0].baud == 9600 and config.robots[0].hostbaud and config.robots[0].subtype is None
+    assert config.robots[0].baud == 9600 and config.robots[0].hostbaud and config.robots[0].subclass is None
     assert not config.robots[0].sonar
     assert config.record.out_dir == Path("runs") and config.record.mcap
     assert config.dt == pytest.approx(0.1)
@@ -144,7 +144,7 @@ def test_missing_robots(tmp_path: Path) -> None:
              "rate_hz, record, robots, safety, safety_distance, settle_step, stale_after, steps)"),
         (("limits",), "FILE: limits.stepz: found 500, allowed known keys only (v_max, w_max)"),
         (("robots", 0), "FILE: robots[0].stepz: found 500, allowed known keys only (baud, hostbaud, name, "
-                        "offset, pinned, port, simulator, sonar, start_pose, subtype)"),
+                        "offset, pinned, port, simulator, sonar, start_pose, subclass, subtype)"),
     ],
 )
 def test_unknown_key_anywhere(tmp_path: Path, where: tuple, expected: str) -> None:
@@ -209,6 +209,7 @@ def test_bad_top_level_values(tmp_path: Path, key: str, value: object, expected:
         ("start_pose", [0, 0], "FILE: robots[1].start_pose: found [0, 0], allowed a list of 3 numbers"),
         ("offset", ["a", 0], "FILE: robots[1].offset: found ['a', 0], allowed a list of 2 numbers"),
         ("subtype", "p3at", "FILE: robots[1].subtype: found 'p3at', allowed one of p3dx, p3dx-sh"),
+        ("subclass", "p3at", "FILE: robots[1].subclass: found 'p3at', allowed one of p3dx, p3dx-sh"),
         ("name", "a", "FILE: robots[1].name: found 'a', allowed a name no other robot uses"),
         ("name", "r 1", "FILE: robots[1].name: found 'r 1', allowed letters, digits, '_' or '-' "
                         "(it names CSV columns and MCAP topics)"),
@@ -223,6 +224,19 @@ def test_bad_robot_values(tmp_path: Path, key: str, value: object, expected: str
     data = minimal()
     data["robots"][1][key] = value
     assert refused(data, tmp_path) == expected
+
+
+def test_subclass_is_also_read_as_subtype(tmp_path: Path) -> None:
+    data = minimal()
+    data["robots"][0]["subtype"], data["robots"][1]["subclass"] = "p3dx-sh", "p3dx"
+    path = tmp_path / "run.yaml"
+    path.write_text(yaml.safe_dump(data))
+    config = load_run_config(path)
+    assert [r.subclass for r in config.robots] == ["p3dx-sh", "p3dx"]
+    assert config.to_dict()["robots"][0]["subclass"] == "p3dx-sh" and "subtype" not in config.to_dict()["robots"][0]
+    data["robots"][0]["subclass"] = "p3dx-sh"
+    assert refused(data, tmp_path) == ("FILE: robots[0].subtype: found 'p3dx-sh', allowed no subtype beside "
+                                       "subclass (two names for one field)")
 
 
 def test_robot_ports_must_differ(tmp_path: Path) -> None:

@@ -20,7 +20,7 @@ from mock_robot.faults import Faults
 from mock_robot.firmware import State
 from mock_robot.response import RESPONSE_PROFILES
 from p3dx_hil.recording import iter_mcap_messages
-from p3dx_hil.runconfig import RobotConfig, default_config, load_run_config
+from p3dx_hil.runconfig import RobotEntry, default_config, load_run_config
 from p3dx_hil.runner import run_experiment
 
 CYCLE = 0.1
@@ -122,8 +122,8 @@ def test_four_robots_hold_the_square_on_robots_that_answer_late(tmp_path, dead_t
 
 def test_robots_driven_together_are_stopped_before_they_meet(tmp_path):
     robots = (
-        RobotConfig("a", "embedded", start_pose=(0.0, 0.0, 0.0), offset=(0.0, 0.0), pinned=True),
-        RobotConfig("b", "embedded", start_pose=(1.5, 0.0, math.pi), offset=(0.0, -1.0)),
+        RobotEntry("a", "embedded", start_pose=(0.0, 0.0, 0.0), offset=(0.0, 0.0), pinned=True),
+        RobotEntry("b", "embedded", start_pose=(1.5, 0.0, math.pi), offset=(0.0, -1.0)),
     )
     config = two_robots(robots=robots, steps=200)
     head_on = Scripted(lambda t, poses: ([0.3, 0.3], [0.0, 0.0]))

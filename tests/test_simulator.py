@@ -203,11 +203,11 @@ def test_a_simulator_over_tcp_and_a_pty_is_detected_by_its_serial():
 
 def test_mobilesim_is_a_simulator_by_its_name():
     from drivers.session import is_simulator
-    from drivers.sip import Identity, RobotConfig
+    from drivers.sip import Identity, ConfigPacket
 
     assert is_simulator(Identity("MobileSim"), None) and is_simulator(Identity("AMRISim"), None)
-    assert is_simulator(Identity("x"), RobotConfig(serial="SIM"))
-    assert not is_simulator(Identity("Emulated-r0"), RobotConfig(serial="EMU0000"))
+    assert is_simulator(Identity("x"), ConfigPacket(serial="SIM"))
+    assert not is_simulator(Identity("Emulated-r0"), ConfigPacket(serial="EMU0000"))
 
 
 # --- the one-client trap -----------------------------------------------------------------------
