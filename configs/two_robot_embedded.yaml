@@ -37,7 +37,7 @@ robots:                         # one entry per robot; the first is robot 0 of t
     pinned: false               # learns the reference only through r0
 emulator:                       # imperfections of embedded robots (ignored for real ones)
   encoder_noise_std: 0.02       # relative std dev per wheel encoder increment (the emulator's default noise)
-  slip: 0.0                     # fraction of wheel travel lost, in [0, 1)
+  slip: 0.0                     # relative std dev per wheel of ground travel against rotation, in [0, 1)
   seed: 1                       # random seed of the noise, for a reproducible run
   response: amrisim             # how the drive answers: amrisim (~0.2 s lag and the ramps of the vendor's simulator)
                                 # or ideal (at once, optimistic)

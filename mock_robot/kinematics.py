@@ -97,7 +97,10 @@ def _stage_ramp(current: float, target: float, accel: float, decel: float, dt: f
 
 
 class Drive:
-    """Differential drive of one robot: actual (v, w), the true pose, the odometry, encoder travel."""
+    """Differential drive of one robot: actual (v, w), the true pose, the odometry, encoder travel.
+
+    `encoder_noise` and `slip` are relative std devs, drawn per wheel and substep: of the measured
+    travel (what the encoders count) and of the ground travel (what moves the true pose)."""
 
     def __init__(self, params: RobotParams, rng: np.random.Generator, *, substep_s: float = 0.01,
                  encoder_noise: float = 0.0, slip: float = 0.0, stage_ramp: bool = False) -> None:

@@ -88,7 +88,7 @@ class EmulatorConfig:
     """Imperfections of the embedded emulated robots (unused for real or MobileSim robots)."""
 
     encoder_noise_std: float = 0.0  # relative std dev of each wheel's encoder increment
-    slip: float = 0.0  # fraction of commanded wheel travel lost, in [0, 1)
+    slip: float = 0.0  # relative std dev of each wheel's ground travel against its rotation, in [0, 1)
     seed: int = 0
     # how the drive answers a command (mock_robot.response): amrisim, a ~0.2 s lag as the vendor's
     # simulator has, unless a run asks for the zero-lag ideal (a controller looks better on it than it is)
@@ -279,7 +279,7 @@ def _emulator(s: Section) -> EmulatorConfig:
     d = EmulatorConfig()
     slip = s.number("slip", d.slip, lo=0.0)
     if slip >= 1.0:
-        raise s.error("slip", slip, "a number in [0, 1)")
+        raise s.error("slip", slip, "a relative std dev in [0, 1)")
     config = EmulatorConfig(
         encoder_noise_std=s.number("encoder_noise_std", d.encoder_noise_std, lo=0.0),
         slip=slip,

@@ -186,7 +186,7 @@ def test_speed_limits_above_the_ceiling_are_refused(tmp_path: Path, key: str, va
         ("controller", "three_robot", "FILE: controller: found 'three_robot', allowed one of two_robot_1m, "
                                       "four_robot_sim, or the path of a trained .npz"),
         ("filter", [1], "FILE: filter: found [1], allowed a mapping"),
-        ("emulator", {"slip": 1.0}, "FILE: emulator.slip: found 1.0, allowed a number in [0, 1)"),
+        ("emulator", {"slip": 1.0}, "FILE: emulator.slip: found 1.0, allowed a relative std dev in [0, 1)"),
         ("emulator", {"response": "mobilesim"}, "FILE: emulator.response: found 'mobilesim', allowed one of "
                                                 "amrisim, ideal"),
         ("emulator", {"dead_time_ms": 0.2}, "FILE: emulator.dead_time_ms: found 0.2, allowed an integer in [0, 1000]"),
