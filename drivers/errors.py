@@ -8,7 +8,8 @@ class P3dxError(Exception):
 
 
 class LinkError(P3dxError):
-    """The link could not be opened or was lost (port, URL, permission, refused connection)."""
+    """The link could not be opened or reached: no such port or URL, permission, busy, refused, nothing
+    listening. Raised before any byte is exchanged; once a link is open, what goes wrong is a `LinkFault`."""
 
 
 class HandshakeError(P3dxError):
@@ -20,7 +21,8 @@ class WrongRobotError(HandshakeError):
 
 
 class LinkFault(P3dxError):
-    """The link is up but unusable: the reader thread died, or no good SIP arrived in time."""
+    """A link that was open went bad or cannot be used: the peer hung up (also mid-connect), the reader
+    thread died, no good SIP in time, a reconnect gave up or met another robot, or the robot was closed."""
 
 
 class InputError(P3dxError):
