@@ -41,12 +41,6 @@ class OdometryTracker:
         self._dth = 0  # heading change since the first SIP, firmware units
         self._th0 = 0.0
 
-    def reset(self) -> None:
-        """Forget the reference SIP: the next one is the new start (after a reconnect or SETO)."""
-        self._last = None
-        self._fw = [0.0, 0.0]
-        self._dth = 0
-
     def update(self, sip: StandardSip) -> Odometry:
         p = self.params
         raw = (sip.xpos & 0x7FFF, sip.ypos & 0x7FFF, sip.thpos)

@@ -13,7 +13,7 @@ import math
 import struct
 from dataclasses import dataclass, field, fields
 from enum import IntEnum
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterator
 
 HEADER = b"\xfa\xfb"
 MAX_COUNT = 249  # manual: byte count at most 249
@@ -416,10 +416,6 @@ class StandardSip:
         return bool(self.flags & 0x0001)
 
     @property
-    def estop_pressed(self) -> bool:
-        return bool(self.flags & 0x0020)
-
-    @property
     def wheel_stall(self) -> int:
         """The stall bits of StallAndBumpers (bit 0 the left wheel, bit 8 the right; 0: none stalled)."""
         return self.stall_bumpers & WHEEL_STALL_BITS
@@ -687,10 +683,3 @@ def heading_delta(new_th: int, old_th: int, units_per_rev: int = 4096) -> int:
     """Heading step in firmware units, taken the short way round."""
     half = units_per_rev // 2
     return (new_th - old_th + half) % units_per_rev - half
-
-
-def iter_packets(stream: Iterable[bytes]) -> Iterator[Packet]:
-    """Packets of a recorded byte stream given in chunks."""
-    reader = PacketReader()
-    for chunk in stream:
-        yield from reader.feed(chunk)
