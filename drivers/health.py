@@ -17,8 +17,11 @@ class LinkState(str, Enum):
     FAULT = "fault"  # the link went bad and stays so (no reconnect, or it gave up)
     CLOSED = "closed"  # halted or closed: nothing moves the robot again
 
-    __str__ = str.__str__  # "ok", not "LinkState.OK" (what Python 3.11's StrEnum does)
-    __format__ = str.__format__
+    def __str__(self) -> str:  # "ok", not "LinkState.OK" (what Python 3.11's StrEnum does)
+        return str(self.value)
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self.value), spec)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,7 @@
-"""The host side of one P3-DX: ARIA's connect sequence, a SIP reader, THE velocity clamp, keep-alive.
+"""The host side of one P3-DX while it runs: a SIP reader, THE velocity clamp, keep-alive, e-stop, health.
+
+ARIA's connect sequence is `drivers.session`'s; `P3dx` opens the port, connects a session over it,
+ENABLEs, and on a link fault closes the port and connects a session again.
 
 Shaped like python-can's bus: one object owns the link, a reader thread (or the caller's `poll()`)
 feeds every packet through one code path, `_is_shutdown` guards the loop, a context manager and an
