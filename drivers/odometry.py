@@ -14,13 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from drivers.geometry import wrap_angle
 from drivers.params import RobotParams
 from drivers.sip import StandardSip, heading_delta, position_delta
-
-
-def wrap_angle(a: float) -> float:
-    """An angle in [-pi, pi)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)
@@ -44,12 +40,6 @@ class OdometryTracker:
         self._fw = [0.0, 0.0]  # firmware-frame displacement since the first SIP, mm
         self._dth = 0  # heading change since the first SIP, firmware units
         self._th0 = 0.0
-
-    def reset(self) -> None:
-        """Forget the reference SIP: the next one is the new start (after a reconnect or SETO)."""
-        self._last = None
-        self._fw = [0.0, 0.0]
-        self._dth = 0
 
     def update(self, sip: StandardSip) -> Odometry:
         p = self.params

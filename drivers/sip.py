@@ -13,7 +13,7 @@ import math
 import struct
 from dataclasses import dataclass, field, fields
 from enum import IntEnum
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterator
 
 HEADER = b"\xfa\xfb"
 MAX_COUNT = 249  # manual: byte count at most 249
@@ -416,10 +416,6 @@ class StandardSip:
         return bool(self.flags & 0x0001)
 
     @property
-    def estop_pressed(self) -> bool:
-        return bool(self.flags & 0x0020)
-
-    @property
     def wheel_stall(self) -> int:
         """The stall bits of StallAndBumpers (bit 0 the left wheel, bit 8 the right; 0: none stalled)."""
         return self.stall_bumpers & WHEEL_STALL_BITS
@@ -480,7 +476,7 @@ def decode_identity(packet: Packet) -> Identity:
 
 
 @dataclass(frozen=True)
-class RobotConfig:
+class ConfigPacket:
     """The CONFIG packet (0x20) in `ArRobotConfigPacketReader` field order.
 
     Fields from the first None on are absent from the wire (MobileSim stops after GyroRateLimit;
@@ -556,18 +552,18 @@ class RobotConfig:
     gyro_fw_version: int | None = _wire("i16")
 
 
-_CONFIG_FIELDS = _kinds(RobotConfig)
+_CONFIG_FIELDS = _kinds(ConfigPacket)
 
 
-def encode_config(config: RobotConfig) -> bytes:
+def encode_config(config: ConfigPacket) -> bytes:
     return frame(PacketType.CONFIG, _pack_present(config, _CONFIG_FIELDS))
 
 
-def decode_config(packet: Packet) -> RobotConfig:
+def decode_config(packet: Packet) -> ConfigPacket:
     """Decode a CONFIG packet; fields past the end of a short packet keep None (ARIA reads 0)."""
     values = _read_present(_Cursor(packet.data), _CONFIG_FIELDS)
     missing = {name: None for name, _ in _CONFIG_FIELDS if name not in values}
-    return RobotConfig(**{**missing, **values})
+    return ConfigPacket(**{**missing, **values})
 
 
 @dataclass(frozen=True)
@@ -687,10 +683,3 @@ def heading_delta(new_th: int, old_th: int, units_per_rev: int = 4096) -> int:
     """Heading step in firmware units, taken the short way round."""
     half = units_per_rev // 2
     return (new_th - old_th + half) % units_per_rev - half
-
-
-def iter_packets(stream: Iterable[bytes]) -> Iterator[Packet]:
-    """Packets of a recorded byte stream given in chunks."""
-    reader = PacketReader()
-    for chunk in stream:
-        yield from reader.feed(chunk)

@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from drivers.geometry import wrap_angle
 from drivers.params import RobotParams
 
 
@@ -64,11 +65,6 @@ class Pose:
 MOVE_DONE_MM = 1.0  # a MOVE within this of its goal stops there
 
 
-def wrap_angle(a: float) -> float:
-    """An angle in [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _ramp(current: float, target: float, accel: float, decel: float, dt: float) -> float:
     """Move `current` toward `target`: `accel` while speeding up, `decel` while slowing or reversing."""
     speeding_up = current * target > 0 and abs(target) > abs(current) or current == 0.0
@@ -101,7 +97,10 @@ def _stage_ramp(current: float, target: float, accel: float, decel: float, dt: f
 
 
 class Drive:
-    """Differential drive of one robot: actual (v, w), the true pose, the odometry, encoder travel."""
+    """Differential drive of one robot: actual (v, w), the true pose, the odometry, encoder travel.
+
+    `encoder_noise` and `slip` are relative std devs, drawn per wheel and substep: of the measured
+    travel (what the encoders count) and of the ground travel (what moves the true pose)."""
 
     def __init__(self, params: RobotParams, rng: np.random.Generator, *, substep_s: float = 0.01,
                  encoder_noise: float = 0.0, slip: float = 0.0, stage_ramp: bool = False) -> None:
