@@ -18,13 +18,8 @@ from mock_robot.firmware import State
 from mock_robot.pty import PtyRobot
 from mock_robot.testing import ARIA_OPEN, ARIA_SYNC
 from p3dx_hil.cli import main
+from helpers import wait_until
 
-
-def wait_until(condition, timeout: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, "condition not met in time"
-        time.sleep(0.02)
 
 
 def heard(port: serial.Serial, seconds: float) -> tuple[int, int]:

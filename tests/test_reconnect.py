@@ -16,13 +16,8 @@ from mock_robot import Firmware, RobotSettings
 from mock_robot.faults import Faults
 from mock_robot.pty import PtyRobot
 from mock_robot.tcp import TcpRobotServer
+from helpers import wait_until
 
-
-def wait_until(condition, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, "condition not met in time"
-        time.sleep(0.02)
 
 
 def states_until(robot: P3dx, condition, timeout: float = 15.0) -> list[str]:
@@ -43,7 +38,7 @@ def test_a_dropped_tcp_link_is_reconnected_with_the_pose_kept_and_the_robot_stop
     with TcpRobotServer(firmware) as server, P3dx(server.url, reconnect_for=10.0) as robot:
         robot.wait_sample()
         robot.set_velocity(0.2, 0.0)
-        wait_until(lambda: robot.latest.odometry.v > 0.15)
+        wait_until(lambda: robot.latest.odometry.v > 0.15, timeout=10)
         before = robot.latest
         while robot.health.state == "ok":  # the last pose of the old session
             before = robot.latest
@@ -61,7 +56,7 @@ def test_a_dropped_tcp_link_is_reconnected_with_the_pose_kept_and_the_robot_stop
         assert all(c.int_arg() == 0 for _, c in firmware.commands(Command.VEL, since))  # not resumed
         x_stopped = robot.latest.odometry.x
         robot.set_velocity(0.2, 0.0)  # the caller decides to move again
-        wait_until(lambda: robot.latest.odometry.x > x_stopped + 0.05)
+        wait_until(lambda: robot.latest.odometry.x > x_stopped + 0.05, timeout=10)
 
 
 @pytest.fixture
@@ -84,9 +79,9 @@ def test_an_unplugged_adapter_is_reopened_by_its_stable_name(by_id):
         robot.connect()
         robot.wait_sample()
         first.stop()  # unplugged: the device node goes away
-        wait_until(lambda: robot.health.state == "reconnecting")
+        wait_until(lambda: robot.health.state == "reconnecting", timeout=10)
         second = replug(by_id, "plug")  # perhaps another /dev/pts number: the stable link is what is reopened
-        wait_until(lambda: robot.reconnects == 1 and robot.health.state == "ok")
+        wait_until(lambda: robot.reconnects == 1 and robot.health.state == "ok", timeout=10)
         assert robot.identity.name == "plug" and second.firmware.counters.sessions == 1
         assert robot.baud == 38400  # each session starts at the FLASH 9600 and switches again
         robot.close()
@@ -102,9 +97,9 @@ def test_a_different_robot_behind_the_port_is_refused(by_id):
         robot.wait_sample()
         first.stop()
         other = replug(by_id, "beta")
-        wait_until(lambda: robot.health.state == "fault")
+        wait_until(lambda: robot.health.state == "fault", timeout=10)
         assert "a different robot answered after reconnecting: 'beta'" in robot.health.fault
-        wait_until(lambda: other.firmware.commands(Command.CLOSE))
+        wait_until(lambda: other.firmware.commands(Command.CLOSE), timeout=10)
         assert not other.firmware.commands(Command.ENABLE)  # it was never enabled
         other.stop()
 
@@ -114,7 +109,7 @@ def test_it_gives_up_after_the_time_allowed(by_id):
     with P3dx(str(by_id), reconnect_for=1.0) as robot:
         robot.wait_sample()
         first.stop()
-        wait_until(lambda: robot.health.state == "fault")
+        wait_until(lambda: robot.health.state == "fault", timeout=10)
         assert "gave up reconnecting after 1 s" in robot.health.fault
         with pytest.raises(LinkFault):
             robot.set_velocity(0.1, 0.0)
@@ -126,7 +121,7 @@ def test_closing_while_reconnecting_never_enables_the_robot_that_comes_back(by_i
     robot.connect()
     robot.wait_sample()
     first.stop()
-    wait_until(lambda: robot.health.state == "reconnecting")
+    wait_until(lambda: robot.health.state == "reconnecting", timeout=10)
     robot.close()
     late = replug(by_id, "late")
     time.sleep(2.0)  # longer than the back-off: a reader still trying would have synced by now

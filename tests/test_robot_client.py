@@ -15,6 +15,7 @@ from drivers.errors import HandshakeError, InputError, LinkFault
 from drivers.robot import P3dx, clamp_velocity
 from drivers.sip import Command, PacketReader, decode_command
 from tests.robot_fixture import FixtureRobot, MemoryLink, PtyFixture, TcpFixture
+from helpers import wait_until
 
 # --- helpers -----------------------------------------------------------------------------------
 
@@ -33,12 +34,6 @@ def run_for(robot: P3dx, clock: SimClock, seconds: float, step: float = 0.1) -> 
         clock.sleep(step)
         robot.poll()
 
-
-def wait_until(predicate, seconds: float = 5.0) -> None:
-    deadline = time.monotonic() + seconds
-    while not predicate():
-        assert time.monotonic() < deadline, "condition not reached"
-        time.sleep(0.01)
 
 
 def commands_written(link: MemoryLink) -> list:
