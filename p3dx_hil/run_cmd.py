@@ -96,7 +96,7 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
                         battery_warn=config.safety.battery_warn)
     try:
         with _sigterm_raises():
-            result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, display=display, **run)
+            result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, listeners=[display], **run)
     except Terminated:
         print(f"p3dx-hil {command}: terminated; {robots} stopped; records in {run_dir}", file=sys.stderr)
         return 143

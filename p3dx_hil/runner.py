@@ -2,7 +2,8 @@
 
 Each tick: latest SIP of every robot -> odometry filter -> the consensus controller (e_i, the learned
 policy, eq. 22) -> the supervisor's checks -> the driver's clamp -> VEL/RVEL out; then one frozen
-snapshot goes to the telemetry and the recorder. On a `SimClock` (`fast`) the loop sleeps on the
+snapshot goes to every listener (`p3dx_hil.listener`: the recorder first, then the telemetry and
+any sink of the caller's). On a `SimClock` (`fast`) the loop sleeps on the
 simulated clock, which steps the embedded emulators, so the whole chain runs in lock-step.
 """
 
@@ -24,6 +25,7 @@ from drivers.errors import LinkError, LinkFault, P3dxError
 from drivers.link import is_url, open_link
 from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
 from drivers.robot import LinkHealth, Opener, P3dx, Sample, Truth
+from p3dx_hil.listener import Listener
 from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.snapshot import LINK_STATES, RobotSnapshot, TickSnapshot, separation_measures
@@ -43,12 +45,6 @@ class Control(Protocol):
     """The controller as the loop sees it (`controllers.deployment.FormationController`)."""
 
     def step(self, t: float, poses: np.ndarray, velocities: np.ndarray) -> Any: ...
-
-
-class Display(Protocol):
-    def update(self, tick: TickSnapshot) -> None: ...
-
-    def close(self, final: TickSnapshot | None) -> None: ...
 
 
 @dataclass
@@ -113,7 +109,10 @@ class _Member:
 
 
 class Experiment:
-    """One run: robots already connected, a controller, a clock, a recorder and a display.
+    """One run: robots already connected, a controller, a clock, the recorder and other listeners.
+
+    The recorder is the first listener and the run's own record (`RunResult.summary`, `run_dir`); every
+    listener hears each tick, each event and the close, in order.
 
     With `peers`, this is one agent of several: it drives only the robots named in `local` (their
     drivers, in that order) and hears the others' states through the transport; it stops when any of
@@ -127,7 +126,7 @@ class Experiment:
         controller: Control,
         clock: Clock,
         recorder: RunRecorder,
-        display: Display | None = None,
+        listeners: Sequence[Listener] = (),
         phase_of: Callable[[float], str] = lambda t: "",
         *,
         peers: Transport | None = None,
@@ -137,7 +136,8 @@ class Experiment:
     ) -> None:
         self.config, self.controller, self.clock = config, controller, clock
         self.captures = tuple(captures)  # marked where the filters start and at t = 0, for `p3dx-hil replay`
-        self.recorder, self.display, self.phase_of = recorder, display, phase_of
+        self.recorder, self.phase_of = recorder, phase_of
+        self.listeners: tuple[Listener, ...] = (recorder, *listeners)
         self.peers, self.policy, self.peer_timeout = peers, policy, config.agents.peer_timeout
         noise = filter_noise(config)
         self.names = [rc.name for rc in config.robots]
@@ -193,19 +193,32 @@ class Experiment:
                 self._announce_stop(why)  # then the other agents hear of it,
                 self.supervisor.halt(why)  # then the ports are let go
                 final = self._final_tick(why)
-                summary = self.recorder.finish(why)
-                if self.display is not None:
-                    self.display.close(final)
+                self._close_listeners(final, why)
             self.result = RunResult(
                 stop_reason=why,
                 steps=self.step,
-                summary=summary,
+                summary=self.recorder.summary,
                 run_dir=self.recorder.out_dir,
                 last_tick=final,
                 completed=reason == COMPLETED,
                 halted_at=self.supervisor.halted_at,
             )
         return self.result
+
+    def _close_listeners(self, final: TickSnapshot | None, why: str) -> None:
+        """Close every listener, also after one fails to close; then raise the first failure."""
+        failure: BaseException | None = None
+        for listener in self.listeners:
+            try:
+                listener.close(final, why)
+            except BaseException as exc:  # noqa: BLE001 - the others still close
+                failure = failure or exc
+        if failure is not None:
+            raise failure
+
+    def _event(self, t: float, kind: str, text: str) -> None:
+        for listener in self.listeners:
+            listener.on_event(t, kind, text)
 
     def _t(self) -> float:
         return max(self.clock.now() - self._t0, 0.0) if self._t0 else 0.0
@@ -215,7 +228,7 @@ class Experiment:
         if now > deadline:
             # a missed deadline: count it and re-anchor rather than firing a burst of late ticks
             self.deadline_misses += 1
-            self.recorder.event(self._t(), "deadline", f"tick {self.step} ended {now - deadline:.4f} s late")
+            self._event(self._t(), "deadline", f"tick {self.step} ended {now - deadline:.4f} s late")
             return now
         self.clock.sleep(deadline - now)
         return deadline
@@ -267,7 +280,7 @@ class Experiment:
                 robot.state = robot.filter.update(sample.odometry, sample.received_at)
                 robot.dead_time.add_measurement(sample.received_at, sample.odometry.v, sample.odometry.omega)
                 if not robot.state.accepted:
-                    self.recorder.event(self._t(), "gate", f"{robot.name}: odometry jump rejected")
+                    self._event(self._t(), "gate", f"{robot.name}: odometry jump rejected")
 
     def _tick(self, k: int) -> str | None:
         self._read_all()
@@ -301,9 +314,8 @@ class Experiment:
                         None if actions is None else np.asarray(actions)[i], reason, plans[i], now))
             self._announced = bool(reason)
         tick = self._snapshot(k, t, team, control, now, reason)
-        self.recorder.record(tick)
-        if self.display is not None:
-            self.display.update(tick)
+        for listener in self.listeners:
+            listener.on_tick(tick)
         self.last_tick = tick
         return reason
 
@@ -462,7 +474,7 @@ def _pairs(adjacency: Any) -> list[tuple[int, int]] | None:
     return pairs or None
 
 
-# -- one whole run: emulators, drivers, controller, recorder, display --------------------------
+# -- one whole run: emulators, drivers, controller, recorder, listeners -------------------------
 
 
 def build_controller(config: RunConfig) -> tuple[Control, Callable[[float], str]]:
@@ -537,7 +549,7 @@ def run_experiment(
     *,
     clock: Clock,
     run_dir: Path,
-    display: Display | None = None,
+    listeners: Sequence[Listener] = (),
     controller: Control | None = None,
     faults: dict[str, Any] | None = None,
     on_start: Callable[[Experiment], None] | None = None,
@@ -547,7 +559,8 @@ def run_experiment(
     """Start the embedded robots, connect all robots, run, and take everything down on every path.
 
     With `peers` this is one agent: only the robots in `local` are started, connected and driven; the
-    others' states come through the transport. Returns the result and the embedded fleet (already
+    others' states come through the transport. `listeners` hear the run after its recorder (the
+    telemetry, a sink of the caller's). Returns the result and the embedded fleet (already
     stopped; tests read its firmware logs).
     """
     from p3dx_hil.embedded import start_embedded
@@ -569,7 +582,7 @@ def run_experiment(
                                                     url=urls.get(rc.name, rc.port))
             openers = {name: capturing(open_link, c) for name, c in captures.items()}
             drivers = connect_robots(config, urls, clock, recorder, only=local, openers=openers)
-            experiment = Experiment(config, drivers, controller, clock, recorder, display, phase_of,
+            experiment = Experiment(config, drivers, controller, clock, recorder, listeners, phase_of,
                                     peers=peers, local=local, policy=policy_fingerprint(controller),
                                     captures=list(captures.values()))
             if on_start is not None:

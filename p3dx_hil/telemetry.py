@@ -1,6 +1,6 @@
 """Live telemetry of a run: a rich dashboard on a terminal, plain periodic lines anywhere else.
 
-Pull model: `update` only stores the latest TickSnapshot (one assignment, never blocks the 10 Hz loop);
+A listener of the run loop (`p3dx_hil.listener`). Pull model: `on_tick` only stores the latest TickSnapshot (one assignment, never blocks the 10 Hz loop);
 rich's `Live` refresh thread renders it at ~4 Hz. Without a terminal (CI, a pipe) one plain line is
 printed per second of run time, plus the final one at `close`.
 """
@@ -18,6 +18,7 @@ from rich.progress_bar import ProgressBar
 from rich.table import Table
 from rich.text import Text
 
+from p3dx_hil.listener import Listener
 from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot
 
 REFRESH_HZ = 4
@@ -26,7 +27,7 @@ BATTERY_WARN_V = 11.5  # the run config's safety.battery_warn default: the batte
 LINK_STYLES = {"ok": "green", "stale": "bold yellow", "reconnecting": "bold yellow", "fault": "bold red", "closed": "dim"}
 
 
-class Telemetry:
+class Telemetry(Listener):
     """Shows the latest tick; `close(final_tick)` leaves the final state (and why the run ended) on screen."""
 
     def __init__(self, console: Console | None = None, *, stale_after: float = 0.5, safety_distance: float = 0.4,
@@ -40,7 +41,7 @@ class Telemetry:
             self._live = Live(console=self.console, get_renderable=self._renderable,
                               refresh_per_second=REFRESH_HZ, transient=False)
 
-    def update(self, tick: TickSnapshot) -> None:
+    def on_tick(self, tick: TickSnapshot) -> None:
         """Store the tick for the next refresh (the terminal case) or print a line once per second (plain)."""
         self.latest = tick
         if self._live is not None:
@@ -50,8 +51,9 @@ class Telemetry:
             self._next_plain_t = math.floor(tick.t / PLAIN_PERIOD_S + 1e-9) * PLAIN_PERIOD_S + PLAIN_PERIOD_S
             self.console.out(plain_line(tick), highlight=False)
 
-    def close(self, final_tick: TickSnapshot | None = None) -> None:
-        """Render the final state once more and stop refreshing; safe to call twice."""
+    def close(self, final_tick: TickSnapshot | None = None, reason: str | None = None) -> None:
+        """Render the final state once more and stop refreshing; safe to call twice. (`reason` is in the
+        final tick already: its stop reason.)"""
         if final_tick is not None:
             self.latest = final_tick
         if self._live is not None:

@@ -27,16 +27,19 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 class Witness:
-    """A display: at every tick, the emulators' own true separation error at that instant (the witness)."""
+    """A listener: at every tick, the emulators' own true separation error at that instant (the witness)."""
 
     def __init__(self, fleets):
         self.fleets, self.errors = fleets, []
 
-    def update(self, tick):
+    def on_tick(self, tick):
         a, b = (r.true_world_pose()[:2] for r in self.fleets[0].robots.values())
         self.errors.append(abs(math.dist(a, b) - 1.0))
 
-    def close(self, final):
+    def on_event(self, t, kind, text):
+        pass
+
+    def close(self, final, reason):
         pass
 
 
@@ -47,7 +50,7 @@ def test_true_separation_error_is_what_the_emulators_really_did(tmp_path, monkey
     monkeypatch.setattr(embedded, "start_embedded", lambda *a, **k: fleets.append(start(*a, **k)) or fleets[-1])
     config = replace(default_config(None), steps=260)
     witness = Witness(fleets)
-    result, fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path, display=witness)
+    result, fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path, listeners=[witness])
     assert result.completed and len(witness.errors) == 260
     rows = _rows(tmp_path / "ticks.csv")
     reported = [float(r["true_separation_error"]) for r in rows]

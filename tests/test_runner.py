@@ -19,6 +19,7 @@ from drivers.sip import Command
 from mock_robot.faults import Faults
 from mock_robot.firmware import State
 from mock_robot.response import RESPONSE_PROFILES
+from p3dx_hil.listener import Listener
 from p3dx_hil.recording import iter_mcap_messages
 from p3dx_hil.runconfig import RobotConfig, default_config, load_run_config
 from p3dx_hil.runner import run_experiment
@@ -48,6 +49,9 @@ class Scripted:
     def step(self, t, poses, velocities):
         v, w = self.fn(t, poses)
         return Step(np.asarray(v, float), np.asarray(w, float))
+
+
+DRIVE = Scripted(lambda t, p: ([0.2, 0.2], [0.0, 0.0]))
 
 
 def assert_stopped_within_one_cycle(fleet, t_stop):
@@ -216,6 +220,55 @@ def test_deadline_misses_are_counted(tmp_path):
     assert result.summary["deadline_misses"] == result.last_tick.deadline_misses >= 1
 
 
+class Sink(Listener):
+    """A user's own sink: added to the run without touching the runner."""
+
+    def __init__(self):
+        self.ticks, self.events, self.closed = [], [], []
+
+    def on_tick(self, tick):
+        self.ticks.append(tick)
+
+    def on_event(self, t, kind, text):
+        self.events.append(kind)
+
+    def close(self, final, reason):
+        self.closed.append((final, reason))
+
+
+def test_a_listener_hears_every_tick_the_events_and_one_close(tmp_path):
+    clock, sink = SimClock(), Sink()
+
+    def slow(t, poses):
+        if 1.0 <= t < 1.2:
+            clock.sleep(0.25)  # a missed deadline: an event every listener hears
+        return [0.05, 0.05], [0.0, 0.0]
+
+    result, _ = run_experiment(two_robots(steps=30), clock=clock, run_dir=tmp_path, controller=Scripted(slow),
+                               listeners=[sink])
+    assert result.completed and result.summary["steps_done"] == 30 and result.summary["stop_reason"] == "completed"
+    assert [t.step for t in sink.ticks] == list(range(1, 31)) and "deadline" in sink.events
+    [(final, reason)] = sink.closed
+    assert reason == result.stop_reason == "completed" and final == result.last_tick and final.step == 30
+    assert all(r.v_cmd == 0.0 and r.link == "closed" for r in final.robots)
+
+
+def test_a_failing_listener_stops_the_robots_and_every_listener_still_closes(tmp_path):
+    class Broken(Sink):
+        def on_tick(self, tick):
+            if tick.step == 5:
+                raise OSError("the bridge went away")
+
+    broken, after = Broken(), Sink()
+    holder = {}
+    with pytest.raises(OSError, match="went away"):
+        run_experiment(two_robots(steps=30), clock=SimClock(), run_dir=tmp_path, controller=DRIVE,
+                       listeners=[broken, after], on_start=lambda exp: holder.update(exp=exp))
+    assert holder["exp"].supervisor.halted
+    assert len(broken.closed) == len(after.closed) == 1 and "the bridge went away" in after.closed[0][1]
+    assert_run_folder_complete(tmp_path, 5, "the bridge went away")
+
+
 def test_a_missing_port_is_refused_before_any_robot_is_touched(tmp_path):
     from drivers.errors import LinkError
 
@@ -228,7 +281,6 @@ def test_a_missing_port_is_refused_before_any_robot_is_touched(tmp_path):
 
 # --- what a robot's own SIPs say (issue 11) -----------------------------------------------------
 
-DRIVE = Scripted(lambda t, p: ([0.2, 0.2], [0.0, 0.0]))
 
 
 @pytest.mark.parametrize("fault, reason", [

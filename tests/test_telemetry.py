@@ -58,7 +58,7 @@ def test_terminal_mode_renders_live_without_blocking_the_loop() -> None:
     console = terminal()
     telemetry = Telemetry(console)
     for step in range(1, 30):
-        telemetry.update(synthetic_tick(step))  # only stores: returns at once
+        telemetry.on_tick(synthetic_tick(step))  # only stores: returns at once
     assert telemetry.latest is not None and telemetry.latest.step == 29
     telemetry.close(synthetic_tick(30, stop_reason="steps done"))
     telemetry.close()
@@ -76,7 +76,7 @@ def test_plain_mode_prints_one_line_per_second_and_the_final_one() -> None:
     assert not console.is_terminal
     with Telemetry(console) as telemetry:
         for step in range(1, 36):
-            telemetry.update(synthetic_tick(step))
+            telemetry.on_tick(synthetic_tick(step))
         telemetry.close(synthetic_tick(35, stop_reason="steps done"))
     lines = console.file.getvalue().splitlines()
     assert [line.split()[3] for line in lines] == ["1/500", "10/500", "20/500", "30/500", "35/500"]
