@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Protocol, Sequence
 
 import numpy as np
 
@@ -70,14 +70,18 @@ class CentralisedPolicy:
 
 @dataclass(frozen=True)
 class ControlStep:
-    """One tick's output: UNCLAMPED `(v, omega)` per robot (non-finite stays non-finite) and what led to it."""
+    """One tick's output: UNCLAMPED `(v, omega)` per robot (non-finite stays non-finite) and what led to it.
+
+    Only `v` and `omega` are required: a scripted controller (a test's, a user's) forms no errors and
+    follows no reference, and the records then say so (|e_i| 0, the reference NaN, every pair neighbours).
+    """
 
     v: Array  # (N,)
     omega: Array  # (N,)
-    errors: Array  # (N, 4) local errors (e_qx, e_qy, e_px, e_py) of the controlled points
-    adjacency: Array  # (N, N)
-    reference: tuple[Array, Array]  # (q0, p0) at t
-    actions: Array | None = None  # (N, 2) the policy's u_i
+    errors: Array | None = None  # (N, 4) local errors (e_qx, e_qy, e_px, e_py) of the controlled points
+    adjacency: Array | None = None  # (N, N) who hears whom; None: all pairs (the separation is over them)
+    reference: tuple[Array, Array] | None = None  # (q0, p0) at t; None: no reference
+    actions: Array | None = None  # (N, 2) the policy's u_i; None: no policy
 
 
 def controlled_points(poses: Array, velocities: Array, lookahead: float) -> tuple[Array, Array]:
@@ -163,17 +167,23 @@ def plan(
                 log.in_force(now, measured))
 
 
-def step_planned(controller: Any, t: float, now: float, plans: Sequence[Plan], ahead: Sequence[float | None]) -> ControlStep:
+class Control(Protocol):
+    """A controller as the run loop sees it (`FormationController`, or a test's scripted one)."""
+
+    def step(self, t: float, poses: Array, velocities: Array) -> ControlStep: ...
+
+
+def step_planned(controller: Control, t: float, now: float, plans: Sequence[Plan], ahead: Sequence[float | None]) -> ControlStep:
     """Each robot's command from the team as it will be when that command takes effect.
 
     `ahead[i]` is robot i's dead time (None: not ours to command, a peer's). Robots with the same dead
     time share one controller step at run time `t + ahead`; the other plans are carried to that time.
     """
     n = len(plans)
-    steps: dict[float, Any] = {}
+    steps: dict[float, ControlStep] = {}
     v, omega = np.zeros(n), np.zeros(n)
     errors, actions = np.zeros((n, 4)), np.zeros((n, 2))
-    first = None
+    first: ControlStep | None = None
     for i, d in enumerate(ahead):
         if d is None:
             continue
@@ -183,12 +193,12 @@ def step_planned(controller: Any, t: float, now: float, plans: Sequence[Plan], a
         out = steps[d]
         first = out if first is None else first
         v[i], omega[i] = np.asarray(out.v, float)[i], np.asarray(out.omega, float)[i]
-        if getattr(out, "errors", None) is not None:
+        if out.errors is not None:
             errors[i] = np.asarray(out.errors)[i]
-        if getattr(out, "actions", None) is not None:
+        if out.actions is not None:
             actions[i] = np.asarray(out.actions)[i]
-    return ControlStep(v=v, omega=omega, errors=errors, adjacency=getattr(first, "adjacency", None),
-                       reference=getattr(first, "reference", None), actions=actions)
+    return ControlStep(v=v, omega=omega, errors=errors, adjacency=None if first is None else first.adjacency,
+                       reference=None if first is None else first.reference, actions=actions)
 
 
 def unicycle_move(poses: Array, v: Array, omega: Array, dt: float) -> Array:

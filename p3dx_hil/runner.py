@@ -13,11 +13,11 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from controllers.deployment import Plan, plan, step_planned
+from controllers.deployment import Control, ControlStep, Plan, plan, step_planned
 from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator
 from drivers.capture import FIRST_READ, RUN_START, WireCapture, capturing
 from drivers.clock import Clock
@@ -39,12 +39,6 @@ COMPLETED = "completed"  # how a run that did all its steps ends; an agent's pee
 
 class Terminated(Exception):
     """SIGTERM arrived (raised in the main thread by the signal handler)."""
-
-
-class Control(Protocol):
-    """The controller as the loop sees it (`controllers.deployment.FormationController`)."""
-
-    def step(self, t: float, poses: np.ndarray, velocities: np.ndarray) -> Any: ...
 
 
 @dataclass
@@ -97,11 +91,43 @@ def filter_noise(config: RunConfig) -> FilterNoise:
 
 
 @dataclass(frozen=True)
+class RobotState:
+    """Where a robot is and how fast it goes, as the loop uses it: a local robot's filtered estimate or
+    what a peer's agent said (on the wire a list of five, `AgentMessage.state`)."""
+
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+
+    @classmethod
+    def of(cls, s: FilteredState) -> "RobotState":
+        return cls(s.x, s.y, s.theta, s.v, s.omega)
+
+    @classmethod
+    def from_wire(cls, state: Sequence[float]) -> "RobotState":
+        x, y, theta, v, omega = (float(c) for c in state)
+        return cls(x, y, theta, v, omega)
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.theta)
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        return (self.v, self.omega)
+
+    def wire(self) -> tuple[float, float, float, float, float]:
+        return (self.x, self.y, self.theta, self.v, self.omega)
+
+
+@dataclass(frozen=True)
 class _Member:
     """One robot of the team as a tick sees it: a local one (its driver and filter) or a peer (its message)."""
 
     name: str
-    state: tuple[float, float, float, float, float]  # x, y, theta, v, omega
+    state: RobotState
     check: Check
     local: _Robot | None = None
     health: LinkHealth | None = None  # a local robot's link
@@ -253,7 +279,7 @@ class Experiment:
             now = self.clock.now()
             for r in self.robots:
                 assert r.state is not None
-                self.peers.publish(self._message(r, 0, 0.0, _state(r.filter.predict(now))))
+                self.peers.publish(self._message(r, 0, 0.0, RobotState.of(r.filter.predict(now))))
             missing = [n for n in self.names if n not in self._local and n not in self.peers.latest()]
             if not missing:
                 return
@@ -306,12 +332,10 @@ class Experiment:
                     m.local.v_cmd, m.local.omega_cmd = m.local.driver.set_velocity(float(vi), float(wi))
                     m.local.commands.add(now, m.local.v_cmd, m.local.omega_cmd)
         if self.peers is not None:
-            actions = getattr(control, "actions", None)
             for i, m in enumerate(team):
                 if m.local is not None:
                     self.peers.publish(self._message(
-                        m.local, k, t, m.state, np.asarray(control.errors)[i],
-                        None if actions is None else np.asarray(actions)[i], reason, plans[i], now))
+                        m.local, k, t, m.state, _row(control.errors, i), _row(control.actions, i), reason, plans[i], now))
             self._announced = bool(reason)
         tick = self._snapshot(k, t, team, control, now, reason)
         for listener in self.listeners:
@@ -326,7 +350,7 @@ class Experiment:
             assert m.received is not None
             msg = m.received.message
             if msg.planned is None:  # an older agent: its filtered state, as it was
-                return Plan(m.received.at, msg.state[:3], msg.state[3:])
+                return Plan(m.received.at, m.state.pose, m.state.velocity)
             return Plan(m.received.at + msg.ahead, msg.planned, msg.command)
         s = robot.state
         assert s is not None
@@ -340,24 +364,25 @@ class Experiment:
             check = Check(name, s.x, s.y, robot.driver.stale, health.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
                           stall_bits=sip.wheel_stall if sip else 0, battery_v=sip.battery_volts if sip else math.nan,
                           moved=robot.moved[0], moved_dt=robot.moved[1])
-            return _Member(name, _state(s), check, local=robot, health=health)
+            return _Member(name, RobotState.of(s), check, local=robot, health=health)
         received = heard[name]  # every peer has been heard: _wait_first_sips
         message = received.message
-        x, y, theta, v, _ = state = message.state
+        state = RobotState.from_wire(message.state)
         stopped = message.stop if message.stop != COMPLETED else None  # a completed run ends ours: _tick
         if not stopped and message.policy != self.policy:  # consensus means one policy for all
             stopped = f"it runs another policy ({message.policy or 'none'}; this agent: {self.policy or 'none'})"
-        check = Check(name, x, y, now - received.at > self.peer_timeout, None, v * math.cos(theta), v * math.sin(theta),
+        check = Check(name, state.x, state.y, now - received.at > self.peer_timeout, None,
+                      state.v * math.cos(state.theta), state.v * math.sin(state.theta),
                       stopped=stopped, stale_why=f"no message from its agent in {self.peer_timeout:g} s")
         return _Member(name, state, check, received=received)
 
-    def _message(self, robot: _Robot, seq: int, t: float, state: tuple[float, ...], error: Any = None,
+    def _message(self, robot: _Robot, seq: int, t: float, state: RobotState, error: Any = None,
                  action: Any = None, stop: str | None = None, plan: Plan | None = None,
                  now: float = 0.0) -> AgentMessage:
         """`plan`: where the robot will be when this tick's command acts (its new velocity is `command`)."""
         sample = robot.driver.latest
         return AgentMessage(
-            robot=robot.name, seq=seq, t=t, state=tuple(float(c) for c in state),
+            robot=robot.name, seq=seq, t=t, state=state.wire(),
             command=(robot.v_cmd, robot.omega_cmd) if not stop else (0.0, 0.0),
             error=tuple(float(c) for c in error) if error is not None else (0.0, 0.0, 0.0, 0.0),
             action=tuple(float(c) for c in action) if action is not None else (0.0, 0.0),
@@ -375,28 +400,29 @@ class Experiment:
         for robot in self.robots:
             if robot.state is not None:
                 try:
-                    self.peers.publish(self._message(robot, self.step + 1, self._t(), _state(robot.filter.predict(now)),
+                    self.peers.publish(self._message(robot, self.step + 1, self._t(), RobotState.of(robot.filter.predict(now)),
                                                      stop=why))
                 except Exception:  # noqa: BLE001 - the robots are stopped already; a dead transport must not mask why
                     pass
 
     # -- snapshots --------------------------------------------------------------------------------
 
-    def _snapshot(self, k, t, team: Sequence[_Member], control, now: float, reason) -> TickSnapshot:
-        positions = [m.state[:2] for m in team]
-        measures = separation_measures(positions, self.offsets, _pairs(getattr(control, "adjacency", None)))
+    def _snapshot(self, k: int, t: float, team: Sequence[_Member], control: ControlStep, now: float,
+                  reason: str | None) -> TickSnapshot:
+        positions = [(m.state.x, m.state.y) for m in team]
+        measures = separation_measures(positions, self.offsets, _pairs(control.adjacency))
         self.min_separation = min(self.min_separation, measures.min_separation)
-        errors = np.asarray(getattr(control, "errors", np.zeros((len(team), 4))))
+        errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(team), 4)))
         truths = [m.local.driver.truth if m.local is not None else None for m in team]
         true_poses = [_true_pose(tr) if m.local is not None else m.received.message.truth  # type: ignore[union-attr]
                       for m, tr in zip(team, truths)]
         true = None
         if all(p is not None for p in true_poses):  # every robot's truth: a local simulator's, a peer's message
             true = separation_measures([p[:2] for p in true_poses], self.offsets,  # type: ignore[index]
-                                       _pairs(getattr(control, "adjacency", None)))
+                                       _pairs(control.adjacency))
         robots = []
         for i, m in enumerate(team):
-            x, y, theta, v, omega = m.state
+            s = m.state
             e_norm = float(np.linalg.norm(errors[i])) if errors.size else 0.0
             if m.local is not None:
                 robot, h = m.local, m.health
@@ -404,7 +430,7 @@ class Experiment:
                 sample = robot.driver.latest
                 sip = sample.sip if sample is not None else None
                 robots.append(RobotSnapshot(
-                    name=m.name, x=x, y=y, theta=theta, v=v, omega=omega,
+                    name=m.name, x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega,
                     v_cmd=robot.v_cmd if not reason else 0.0,
                     omega_cmd=robot.omega_cmd if not reason else 0.0,
                     battery_v=sip.battery_volts if sip else math.nan,
@@ -417,7 +443,7 @@ class Experiment:
                 assert m.received is not None
                 msg = m.received.message
                 robots.append(RobotSnapshot(
-                    name=m.name, x=x, y=y, theta=theta, v=v, omega=omega,
+                    name=m.name, x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega,
                     v_cmd=msg.command[0], omega_cmd=msg.command[1], battery_v=math.nan,
                     motors_enabled=msg.enabled, sip_rate_hz=m.received.rate_hz, sips_received=m.received.count,
                     checksum_errors=0, dropped_bytes=0, sip_age_s=now - m.received.at, e_norm=e_norm,
@@ -425,7 +451,7 @@ class Experiment:
                     link="closed" if msg.stop else ("stale" if m.check.stale else "ok"),
                     **({} if msg.truth is None else dict(zip(("true_x", "true_y", "true_theta"), msg.truth))),
                 ))
-        ref = getattr(control, "reference", None)
+        ref = control.reference
         q0 = tuple(float(c) for c in np.asarray(ref[0]).reshape(-1)[:2]) if ref is not None else (math.nan, math.nan)
         p0 = np.asarray(ref[1]).reshape(-1)[:2] if ref is not None else None
         path_heading = math.atan2(p0[1], p0[0]) if p0 is not None and np.hypot(*p0) > 1e-6 else math.nan
@@ -458,8 +484,9 @@ def _truth_fields(truth: Truth | None) -> dict[str, float]:
     return {"true_x": truth.x, "true_y": truth.y, "true_theta": truth.theta, "drift": truth.drift}
 
 
-def _state(s: FilteredState) -> tuple[float, float, float, float, float]:
-    return (s.x, s.y, s.theta, s.v, s.omega)
+def _row(values: np.ndarray | None, i: int) -> np.ndarray | None:
+    """Robot i's row of a per-robot array of the control step (None: the controller has none)."""
+    return None if values is None else np.asarray(values)[i]
 
 
 def _link_state(state: str) -> str:

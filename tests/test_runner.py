@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from controllers.deployment import ControlStep
 from drivers.clock import SimClock
 from drivers.sip import Command
 from mock_robot.faults import Faults
@@ -34,12 +35,6 @@ def two_robots(**changes):
     return replace(config, **{"dead_time": 0.0, **changes})
 
 
-@dataclass(frozen=True)
-class Step:
-    v: np.ndarray
-    omega: np.ndarray
-
-
 class Scripted:
     """A stand-in controller: `fn(t, poses)` gives (v, omega) arrays."""
 
@@ -48,7 +43,7 @@ class Scripted:
 
     def step(self, t, poses, velocities):
         v, w = self.fn(t, poses)
-        return Step(np.asarray(v, float), np.asarray(w, float))
+        return ControlStep(np.asarray(v, float), np.asarray(w, float))
 
 
 DRIVE = Scripted(lambda t, p: ([0.2, 0.2], [0.0, 0.0]))
