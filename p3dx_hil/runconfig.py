@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from controllers.deployment import SETTLE_STEP
+from drivers.odometry import FilterNoise
 from drivers.sip import BAUD_CODES
 from mock_robot.response import RESPONSE_PROFILES
 from p3dx_hil.configfile import ConfigError, Section, choices_text, load_yaml
@@ -49,6 +50,7 @@ class FilterConfig:
     position_std: float = 0.01  # m
     heading_std: float = 0.02  # rad
     velocity_std: float = 0.02  # m/s
+    turn_rate_std: float = FilterNoise.turn_rate  # rad/s, the wheel-speed turn rate's
     gate: float = 5.0  # Mahalanobis distance beyond which a SIP is rejected as an odometry jump
 
 
@@ -255,6 +257,7 @@ def _filter(s: Section) -> FilterConfig:
         position_std=s.number("position_std", d.position_std, **positive),
         heading_std=s.number("heading_std", d.heading_std, **positive),
         velocity_std=s.number("velocity_std", d.velocity_std, **positive),
+        turn_rate_std=s.number("turn_rate_std", d.turn_rate_std, **positive),
         gate=s.number("gate", d.gate, **positive),
     )
     s.done()

@@ -85,9 +85,10 @@ def _dead_time_estimator(config: RunConfig, driver: P3dx) -> DeadTimeEstimator:
 
 
 def filter_noise(config: RunConfig) -> FilterNoise:
+    """The filter's noise from the run config's `filter` block: each key to its own noise."""
     f = config.filter
     return FilterNoise(position=f.position_std, heading=f.heading_std, velocity=f.velocity_std,
-                       turn_rate=f.heading_std, gate=f.gate)
+                       turn_rate=f.turn_rate_std, gate=f.gate)
 
 
 @dataclass(frozen=True)

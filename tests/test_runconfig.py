@@ -334,6 +334,18 @@ def test_an_echoed_value_is_bounded(tmp_path):
     assert message.startswith("FILE: steps: found 'yyy") and "..." in message and len(message) < 200
 
 
+def test_each_filter_key_feeds_its_own_noise(tmp_path):
+    from drivers.odometry import FilterNoise
+    from p3dx_hil.runner import filter_noise
+
+    stds = {"position_std": 0.03, "heading_std": 0.04, "velocity_std": 0.05, "turn_rate_std": 0.06, "gate": 4.0}
+    noise = filter_noise(parse_run_config({**minimal(), "filter": stds}, "x.yaml"))
+    assert (noise.position, noise.heading, noise.velocity, noise.turn_rate, noise.gate) == (0.03, 0.04, 0.05, 0.06, 4.0)
+    assert filter_noise(default_config(None)).turn_rate == FilterNoise().turn_rate  # the filter's own default
+    assert refused({**minimal(), "filter": {"turn_rate_std": 0}}, tmp_path) == (
+        "FILE: filter.turn_rate_std: found 0, allowed a number > 0")
+
+
 def test_safety_keys_are_checked(tmp_path):
     config = parse_run_config({**minimal(), "safety": {"stop_on_stall": False, "battery_floor": 10.5}}, "x.yaml")
     assert not config.safety.stop_on_stall and config.safety.battery_floor == 10.5

@@ -17,6 +17,7 @@ filter:                         # odometry Kalman filter: measurement noise and 
   position_std: 0.01            # m
   heading_std: 0.02             # rad
   velocity_std: 0.02            # m/s
+  turn_rate_std: 0.01           # rad/s
   gate: 5.0                     # Mahalanobis distance beyond which a SIP is rejected as a jump
 # safety:                       # what a robot's own SIPs may report that stops the run (the defaults)
 #   stop_on_stall: true         # a stalled wheel (P3-DX stall bits; MobileSim: hit a wall) stops the run
