@@ -176,7 +176,7 @@ class P3dx:
         stale_after: float = 0.5,
         hostbaud: bool = True,
         sonar: bool = False,
-        threaded: bool = True,
+        threaded: bool | None = None,  # None: threaded unless the clock is simulated (a thread spins on one)
         start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
         subclass: str | None = None,
         command_timeout: float | None = 1.0,
@@ -211,7 +211,7 @@ class P3dx:
         self.stale_after = float(stale_after)
         self.hostbaud = hostbaud
         self.sonar = sonar
-        self.threaded = threaded
+        self.threaded = not (clock is not None and clock.simulated) if threaded is None else threaded
         self.start_pose = start_pose
         self.expected_subclass = subclass
         self.command_timeout = command_timeout

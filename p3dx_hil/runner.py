@@ -576,7 +576,7 @@ def run_experiment(
     config: RunConfig,
     *,
     clock: Clock,
-    run_dir: Path,
+    run_dir: str | Path,
     listeners: Sequence[Listener] = (),
     controller: Control | None = None,
     faults: dict[str, Any] | None = None,
@@ -594,6 +594,7 @@ def run_experiment(
     from p3dx_hil.embedded import start_embedded
 
     preflight(config, only=local)
+    run_dir = Path(run_dir)
     phase_of: Callable[[float], str] = lambda t: ""
     if controller is None:
         controller, phase_of = build_controller(config)
