@@ -49,7 +49,11 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "stop_in_process": ("mock_robot.inprocess", "unregister"),
 }
 
-__all__ = sorted(_EXPORTS)
+__all__ = [
+    "ControlStep", "Experiment", "Faults", "Firmware", "Listener", "P3dx", "RobotSettings", "RobotSnapshot",
+    "RunConfig", "RunResult", "SimClock", "TcpRobotServer", "TickSnapshot", "WallClock", "default_config",
+    "load_run_config", "run_experiment", "serve_in_process", "stop_in_process"
+]
 
 
 def __getattr__(name: str) -> Any:

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_every_exported_name_is_the_object_of_its_home():
     for name, (module, attr) in p3dx_hil._EXPORTS.items():
         assert getattr(p3dx_hil, name) is getattr(importlib.import_module(module), attr), name
-    assert set(p3dx_hil.__all__) <= set(dir(p3dx_hil))
+    assert sorted(p3dx_hil.__all__) == sorted(p3dx_hil._EXPORTS) and set(p3dx_hil.__all__) <= set(dir(p3dx_hil))
 
 
 def test_importing_the_package_imports_none_of_its_parts():
