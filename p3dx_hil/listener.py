@@ -15,14 +15,18 @@ from p3dx_hil.snapshot import TickSnapshot
 
 
 class Listener(Protocol):
-    """A sink of the run. Subclass it to inherit the do-nothing methods you do not need."""
+    """A sink of the run. Subclass it and write `on_tick` (as python-can's `Listener.on_message_received`);
+    `on_event` and `close` do nothing unless overridden."""
 
     def on_tick(self, tick: TickSnapshot) -> None:
         """One frozen snapshot per tick, after every command of the tick is out."""
 
     def on_event(self, t: float, kind: str, text: str) -> None:
-        """Something happened at run time `t`: kind `connect`, `gate`, `deadline`, `stop`, ..."""
+        """Something happened in the loop at run time `t`: kind `gate` (an odometry jump rejected),
+        `deadline` (a tick ended late). (The connects and the stop are in the recorder's events.log.)"""
+        return None
 
     def close(self, final: TickSnapshot | None, reason: str) -> None:
         """The run is over and every robot halted: `final` is the last tick with commands zeroed (None
         if no tick ran), `reason` why it ended. Called exactly once by the loop."""
+        return None
