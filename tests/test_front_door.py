@@ -46,3 +46,21 @@ def test_the_readme_example_runs(tmp_path, monkeypatch, capsys):
     assert result.completed and result.steps == len(spacing.errors) == 300
     assert (tmp_path / "runs" / "scripted" / "summary.json").exists()
     assert capsys.readouterr().out.startswith("completed last error ")
+
+
+def test_a_script_serves_an_emulator_and_drives_it_from_the_front_door_alone():
+    from p3dx_hil import Firmware, P3dx, RobotSettings, SimClock, serve_in_process, stop_in_process
+
+    clock = SimClock()
+    firmware = Firmware(RobotSettings(), clock)
+    url = serve_in_process("front-door", firmware)
+    try:
+        with P3dx(url, clock=clock) as robot:  # unthreaded on the simulated clock: the script polls
+            assert not robot.threaded
+            for _ in range(20):
+                robot.set_velocity(0.2, 0.0)
+                robot.poll()
+                clock.sleep(0.1)
+        assert firmware.true_pose[0] > 0.2
+    finally:
+        stop_in_process("front-door")
