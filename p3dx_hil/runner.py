@@ -2,7 +2,8 @@
 
 Each tick: latest SIP of every robot -> odometry filter -> the consensus controller (e_i, the learned
 policy, eq. 22) -> the supervisor's checks -> the driver's clamp -> VEL/RVEL out; then one frozen
-snapshot goes to the telemetry and the recorder. On a `SimClock` (`fast`) the loop sleeps on the
+snapshot goes to every listener (`p3dx_hil.listener`: the recorder first, then the telemetry and
+any sink of the caller's). On a `SimClock` (`fast`) the loop sleeps on the
 simulated clock, which steps the embedded emulators, so the whole chain runs in lock-step.
 """
 
@@ -12,11 +13,11 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from controllers.deployment import Plan, plan, step_planned
+from controllers.deployment import Control, ControlStep, Plan, plan, step_planned
 from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator
 from drivers.capture import FIRST_READ, RUN_START, WireCapture, capturing
 from drivers.clock import Clock
@@ -25,6 +26,7 @@ from drivers.health import LinkState
 from drivers.link import is_url, open_link
 from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
 from drivers.robot import LinkHealth, Opener, P3dx, Sample, Truth
+from p3dx_hil.listener import Listener
 from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
@@ -38,18 +40,6 @@ COMPLETED = "completed"  # how a run that did all its steps ends; an agent's pee
 
 class Terminated(Exception):
     """SIGTERM arrived (raised in the main thread by the signal handler)."""
-
-
-class Control(Protocol):
-    """The controller as the loop sees it (`controllers.deployment.FormationController`)."""
-
-    def step(self, t: float, poses: np.ndarray, velocities: np.ndarray) -> Any: ...
-
-
-class Display(Protocol):
-    def update(self, tick: TickSnapshot) -> None: ...
-
-    def close(self, final: TickSnapshot | None) -> None: ...
 
 
 @dataclass
@@ -98,9 +88,42 @@ def _dead_time_estimator(config: RunConfig, driver: P3dx) -> DeadTimeEstimator:
 
 
 def filter_noise(config: RunConfig) -> FilterNoise:
+    """The filter's noise from the run config's `filter` block: each key to its own noise."""
     f = config.filter
     return FilterNoise(position=f.position_std, heading=f.heading_std, velocity=f.velocity_std,
-                       turn_rate=f.heading_std, gate=f.gate)
+                       turn_rate=f.turn_rate_std, gate=f.gate)
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """Where a robot is and how fast it goes, as the loop uses it: a local robot's filtered estimate or
+    what a peer's agent said (on the wire a list of five, `AgentMessage.state`)."""
+
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+
+    @classmethod
+    def of(cls, s: FilteredState) -> "RobotState":
+        return cls(s.x, s.y, s.theta, s.v, s.omega)
+
+    @classmethod
+    def from_wire(cls, state: Sequence[float]) -> "RobotState":
+        x, y, theta, v, omega = (float(c) for c in state)
+        return cls(x, y, theta, v, omega)
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.theta)
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        return (self.v, self.omega)
+
+    def wire(self) -> tuple[float, float, float, float, float]:
+        return (self.x, self.y, self.theta, self.v, self.omega)
 
 
 @dataclass(frozen=True)
@@ -108,7 +131,7 @@ class _Member:
     """One robot of the team as a tick sees it: a local one (its driver and filter) or a peer (its message)."""
 
     name: str
-    state: tuple[float, float, float, float, float]  # x, y, theta, v, omega
+    state: RobotState
     check: Check
     local: _Robot | None = None
     health: LinkHealth | None = None  # a local robot's link
@@ -116,7 +139,10 @@ class _Member:
 
 
 class Experiment:
-    """One run: robots already connected, a controller, a clock, a recorder and a display.
+    """One run: robots already connected, a controller, a clock, the recorder and other listeners.
+
+    The recorder is the first listener and the run's own record (`RunResult.summary`, `run_dir`); every
+    listener hears each tick, each event and the close, in order.
 
     With `peers`, this is one agent of several: it drives only the robots named in `local` (their
     drivers, in that order) and hears the others' states through the transport; it stops when any of
@@ -130,7 +156,7 @@ class Experiment:
         controller: Control,
         clock: Clock,
         recorder: RunRecorder,
-        display: Display | None = None,
+        listeners: Sequence[Listener] = (),
         phase_of: Callable[[float], str] = lambda t: "",
         *,
         peers: Transport | None = None,
@@ -140,7 +166,8 @@ class Experiment:
     ) -> None:
         self.config, self.controller, self.clock = config, controller, clock
         self.captures = tuple(captures)  # marked where the filters start and at t = 0, for `p3dx-hil replay`
-        self.recorder, self.display, self.phase_of = recorder, display, phase_of
+        self.recorder, self.phase_of = recorder, phase_of
+        self.listeners: tuple[Listener, ...] = (recorder, *listeners)
         self.peers, self.policy, self.peer_timeout = peers, policy, config.agents.peer_timeout
         noise = filter_noise(config)
         self.names = [rc.name for rc in config.robots]
@@ -196,19 +223,32 @@ class Experiment:
                 self._announce_stop(why)  # then the other agents hear of it,
                 self.supervisor.halt(why)  # then the ports are let go
                 final = self._final_tick(why)
-                summary = self.recorder.finish(why)
-                if self.display is not None:
-                    self.display.close(final)
+                self._close_listeners(final, why)
             self.result = RunResult(
                 stop_reason=why,
                 steps=self.step,
-                summary=summary,
+                summary=self.recorder.summary,
                 run_dir=self.recorder.out_dir,
                 last_tick=final,
                 completed=reason == COMPLETED,
                 halted_at=self.supervisor.halted_at,
             )
         return self.result
+
+    def _close_listeners(self, final: TickSnapshot | None, why: str) -> None:
+        """Close every listener, also after one fails to close; then raise the first failure."""
+        failure: BaseException | None = None
+        for listener in self.listeners:
+            try:
+                listener.close(final, why)
+            except BaseException as exc:  # noqa: BLE001 - the others still close
+                failure = failure or exc
+        if failure is not None:
+            raise failure
+
+    def _event(self, t: float, kind: str, text: str) -> None:
+        for listener in self.listeners:
+            listener.on_event(t, kind, text)
 
     def _t(self) -> float:
         return max(self.clock.now() - self._t0, 0.0) if self._t0 else 0.0
@@ -218,7 +258,7 @@ class Experiment:
         if now > deadline:
             # a missed deadline: count it and re-anchor rather than firing a burst of late ticks
             self.deadline_misses += 1
-            self.recorder.event(self._t(), "deadline", f"tick {self.step} ended {now - deadline:.4f} s late")
+            self._event(self._t(), "deadline", f"tick {self.step} ended {now - deadline:.4f} s late")
             return now
         self.clock.sleep(deadline - now)
         return deadline
@@ -243,7 +283,7 @@ class Experiment:
             now = self.clock.now()
             for r in self.robots:
                 assert r.state is not None
-                self.peers.publish(self._message(r, 0, 0.0, _state(r.filter.predict(now))))
+                self.peers.publish(self._message(r, 0, 0.0, RobotState.of(r.filter.predict(now))))
             missing = [n for n in self.names if n not in self._local and n not in self.peers.latest()]
             if not missing:
                 return
@@ -270,7 +310,7 @@ class Experiment:
                 robot.state = robot.filter.update(sample.odometry, sample.received_at)
                 robot.dead_time.add_measurement(sample.received_at, sample.odometry.v, sample.odometry.omega)
                 if not robot.state.accepted:
-                    self.recorder.event(self._t(), "gate", f"{robot.name}: odometry jump rejected")
+                    self._event(self._t(), "gate", f"{robot.name}: odometry jump rejected")
 
     def _tick(self, k: int) -> str | None:
         self._read_all()
@@ -297,17 +337,14 @@ class Experiment:
                     m.local.v_cmd, m.local.omega_cmd = m.local.driver.set_velocity(float(vi), float(wi))
                     m.local.commands.add(now, m.local.v_cmd, m.local.omega_cmd)
         if self.peers is not None:
-            actions = getattr(control, "actions", None)
             for i, m in enumerate(team):
                 if m.local is not None:
                     self.peers.publish(self._message(
-                        m.local, k, t, m.state, np.asarray(control.errors)[i],
-                        None if actions is None else np.asarray(actions)[i], reason, plans[i], now))
+                        m.local, k, t, m.state, _row(control.errors, i), _row(control.actions, i), reason, plans[i], now))
             self._announced = bool(reason)
         tick = self._snapshot(k, t, team, control, now, reason)
-        self.recorder.record(tick)
-        if self.display is not None:
-            self.display.update(tick)
+        for listener in self.listeners:
+            listener.on_tick(tick)
         self.last_tick = tick
         return reason
 
@@ -318,7 +355,7 @@ class Experiment:
             assert m.received is not None
             msg = m.received.message
             if msg.planned is None:  # an older agent: its filtered state, as it was
-                return Plan(m.received.at, msg.state[:3], msg.state[3:])
+                return Plan(m.received.at, m.state.pose, m.state.velocity)
             return Plan(m.received.at + msg.ahead, msg.planned, msg.command)
         s = robot.state
         assert s is not None
@@ -332,24 +369,25 @@ class Experiment:
             check = Check(name, s.x, s.y, robot.driver.stale, health.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
                           stall_bits=sip.wheel_stall if sip else 0, battery_v=sip.battery_volts if sip else math.nan,
                           moved=robot.moved[0], moved_dt=robot.moved[1])
-            return _Member(name, _state(s), check, local=robot, health=health)
+            return _Member(name, RobotState.of(s), check, local=robot, health=health)
         received = heard[name]  # every peer has been heard: _wait_first_sips
         message = received.message
-        x, y, theta, v, _ = state = message.state
+        state = RobotState.from_wire(message.state)
         stopped = message.stop if message.stop != COMPLETED else None  # a completed run ends ours: _tick
         if not stopped and message.policy != self.policy:  # consensus means one policy for all
             stopped = f"it runs another policy ({message.policy or 'none'}; this agent: {self.policy or 'none'})"
-        check = Check(name, x, y, now - received.at > self.peer_timeout, None, v * math.cos(theta), v * math.sin(theta),
+        check = Check(name, state.x, state.y, now - received.at > self.peer_timeout, None,
+                      state.v * math.cos(state.theta), state.v * math.sin(state.theta),
                       stopped=stopped, stale_why=f"no message from its agent in {self.peer_timeout:g} s")
         return _Member(name, state, check, received=received)
 
-    def _message(self, robot: _Robot, seq: int, t: float, state: tuple[float, ...], error: Any = None,
+    def _message(self, robot: _Robot, seq: int, t: float, state: RobotState, error: Any = None,
                  action: Any = None, stop: str | None = None, plan: Plan | None = None,
                  now: float = 0.0) -> AgentMessage:
         """`plan`: where the robot will be when this tick's command acts (its new velocity is `command`)."""
         sample = robot.driver.latest
         return AgentMessage(
-            robot=robot.name, seq=seq, t=t, state=tuple(float(c) for c in state),
+            robot=robot.name, seq=seq, t=t, state=state.wire(),
             command=(robot.v_cmd, robot.omega_cmd) if not stop else (0.0, 0.0),
             error=tuple(float(c) for c in error) if error is not None else (0.0, 0.0, 0.0, 0.0),
             action=tuple(float(c) for c in action) if action is not None else (0.0, 0.0),
@@ -367,28 +405,29 @@ class Experiment:
         for robot in self.robots:
             if robot.state is not None:
                 try:
-                    self.peers.publish(self._message(robot, self.step + 1, self._t(), _state(robot.filter.predict(now)),
+                    self.peers.publish(self._message(robot, self.step + 1, self._t(), RobotState.of(robot.filter.predict(now)),
                                                      stop=why))
                 except Exception:  # noqa: BLE001 - the robots are stopped already; a dead transport must not mask why
                     pass
 
     # -- snapshots --------------------------------------------------------------------------------
 
-    def _snapshot(self, k, t, team: Sequence[_Member], control, now: float, reason) -> TickSnapshot:
-        positions = [m.state[:2] for m in team]
-        measures = separation_measures(positions, self.offsets, _pairs(getattr(control, "adjacency", None)))
+    def _snapshot(self, k: int, t: float, team: Sequence[_Member], control: ControlStep, now: float,
+                  reason: str | None) -> TickSnapshot:
+        positions = [(m.state.x, m.state.y) for m in team]
+        measures = separation_measures(positions, self.offsets, _pairs(control.adjacency))
         self.min_separation = min(self.min_separation, measures.min_separation)
-        errors = np.asarray(getattr(control, "errors", np.zeros((len(team), 4))))
+        errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(team), 4)))
         truths = [m.local.driver.truth if m.local is not None else None for m in team]
         true_poses = [_true_pose(tr) if m.local is not None else m.received.message.truth  # type: ignore[union-attr]
                       for m, tr in zip(team, truths)]
         true = None
         if all(p is not None for p in true_poses):  # every robot's truth: a local simulator's, a peer's message
             true = separation_measures([p[:2] for p in true_poses], self.offsets,  # type: ignore[index]
-                                       _pairs(getattr(control, "adjacency", None)))
+                                       _pairs(control.adjacency))
         robots = []
         for i, m in enumerate(team):
-            x, y, theta, v, omega = m.state
+            s = m.state
             e_norm = float(np.linalg.norm(errors[i])) if errors.size else 0.0
             if m.local is not None:
                 robot, h = m.local, m.health
@@ -396,7 +435,7 @@ class Experiment:
                 sample = robot.driver.latest
                 sip = sample.sip if sample is not None else None
                 robots.append(RobotSnapshot(
-                    name=m.name, x=x, y=y, theta=theta, v=v, omega=omega,
+                    name=m.name, x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega,
                     v_cmd=robot.v_cmd if not reason else 0.0,
                     omega_cmd=robot.omega_cmd if not reason else 0.0,
                     battery_v=sip.battery_volts if sip else math.nan,
@@ -409,7 +448,7 @@ class Experiment:
                 assert m.received is not None
                 msg = m.received.message
                 robots.append(RobotSnapshot(
-                    name=m.name, x=x, y=y, theta=theta, v=v, omega=omega,
+                    name=m.name, x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega,
                     v_cmd=msg.command[0], omega_cmd=msg.command[1], battery_v=math.nan,
                     motors_enabled=msg.enabled, sip_rate_hz=m.received.rate_hz, sips_received=m.received.count,
                     checksum_errors=0, dropped_bytes=0, sip_age_s=now - m.received.at, e_norm=e_norm,
@@ -417,7 +456,7 @@ class Experiment:
                     link=LinkState.CLOSED if msg.stop else (LinkState.STALE if m.check.stale else LinkState.OK),
                     **({} if msg.truth is None else dict(zip(("true_x", "true_y", "true_theta"), msg.truth))),
                 ))
-        ref = getattr(control, "reference", None)
+        ref = control.reference
         q0 = tuple(float(c) for c in np.asarray(ref[0]).reshape(-1)[:2]) if ref is not None else (math.nan, math.nan)
         p0 = np.asarray(ref[1]).reshape(-1)[:2] if ref is not None else None
         path_heading = math.atan2(p0[1], p0[0]) if p0 is not None and np.hypot(*p0) > 1e-6 else math.nan
@@ -450,8 +489,9 @@ def _truth_fields(truth: Truth | None) -> dict[str, float]:
     return {"true_x": truth.x, "true_y": truth.y, "true_theta": truth.theta, "drift": truth.drift}
 
 
-def _state(s: FilteredState) -> tuple[float, float, float, float, float]:
-    return (s.x, s.y, s.theta, s.v, s.omega)
+def _row(values: np.ndarray | None, i: int) -> np.ndarray | None:
+    """Robot i's row of a per-robot array of the control step (None: the controller has none)."""
+    return None if values is None else np.asarray(values)[i]
 
 
 def _pairs(adjacency: Any) -> list[tuple[int, int]] | None:
@@ -462,7 +502,7 @@ def _pairs(adjacency: Any) -> list[tuple[int, int]] | None:
     return pairs or None
 
 
-# -- one whole run: emulators, drivers, controller, recorder, display --------------------------
+# -- one whole run: emulators, drivers, controller, recorder, listeners -------------------------
 
 
 def build_controller(config: RunConfig) -> tuple[Control, Callable[[float], str]]:
@@ -536,8 +576,8 @@ def run_experiment(
     config: RunConfig,
     *,
     clock: Clock,
-    run_dir: Path,
-    display: Display | None = None,
+    run_dir: str | Path,
+    listeners: Sequence[Listener] = (),
     controller: Control | None = None,
     faults: dict[str, Any] | None = None,
     on_start: Callable[[Experiment], None] | None = None,
@@ -547,12 +587,14 @@ def run_experiment(
     """Start the embedded robots, connect all robots, run, and take everything down on every path.
 
     With `peers` this is one agent: only the robots in `local` are started, connected and driven; the
-    others' states come through the transport. Returns the result and the embedded fleet (already
+    others' states come through the transport. `listeners` hear the run after its recorder (the
+    telemetry, a sink of the caller's). Returns the result and the embedded fleet (already
     stopped; tests read its firmware logs).
     """
     from p3dx_hil.embedded import start_embedded
 
     preflight(config, only=local)
+    run_dir = Path(run_dir)
     phase_of: Callable[[float], str] = lambda t: ""
     if controller is None:
         controller, phase_of = build_controller(config)
@@ -569,7 +611,7 @@ def run_experiment(
                                                     url=urls.get(rc.name, rc.port))
             openers = {name: capturing(open_link, c) for name, c in captures.items()}
             drivers = connect_robots(config, urls, clock, recorder, only=local, openers=openers)
-            experiment = Experiment(config, drivers, controller, clock, recorder, display, phase_of,
+            experiment = Experiment(config, drivers, controller, clock, recorder, listeners, phase_of,
                                     peers=peers, local=local, policy=policy_fingerprint(controller),
                                     captures=list(captures.values()))
             if on_start is not None:
