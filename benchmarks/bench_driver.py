@@ -20,7 +20,7 @@ from drivers.clock import SimClock
 from drivers.odometry import OdometryTracker
 from drivers.params import P3DX
 from drivers.robot import P3dx
-from drivers.sip import PacketReader, ConfigPacket, StandardSip, decode_sip, encode_config, encode_sip
+from drivers.sip import ConfigPacket, PacketReader, StandardSip, decode_sip, encode_config, encode_sip
 from mock_robot import Firmware, RobotSettings, inprocess
 from mock_robot.tcp import TcpRobotServer
 

@@ -20,8 +20,7 @@ from tempfile import TemporaryDirectory
 
 import numpy as np
 
-from controllers.deployment import (DEFAULT_LOOKAHEAD, SETTLE_STEP, CentralisedPolicy, FormationController,
-                                    simulate_deployment)
+from controllers.deployment import DEFAULT_LOOKAHEAD, SETTLE_STEP, CentralisedPolicy, FormationController, simulate_deployment
 from controllers.evaluation import error_system
 from controllers.formation import Formation
 from controllers.latency import Accelerations

@@ -88,7 +88,7 @@ class MonomialBasis:
     """The ten monomials `e_k e_l`, k <= l: more general, but learns spurious x-y coupling."""
 
     size = 10
-    _pairs = np.array([(k, l) for k in range(4) for l in range(k, 4)])
+    _pairs = np.array([(j, k) for j in range(4) for k in range(j, 4)])
 
     def features(self, e: Array) -> Array:
         return e[:, self._pairs[:, 0]] * e[:, self._pairs[:, 1]]
@@ -117,7 +117,7 @@ class MonomialBasis:
     def lift(self, weights3: Array) -> Array:
         wq, wqp, wp = np.asarray(weights3, dtype=float)
         table = {(0, 0): wq, (1, 1): wq, (0, 2): wqp, (1, 3): wqp, (2, 2): wp, (3, 3): wp}
-        return np.array([table.get((int(k), int(l)), 0.0) for k, l in self._pairs])
+        return np.array([table.get((int(j), int(k)), 0.0) for j, k in self._pairs])
 
 
 BASES: dict[str, type] = {"isotropic3": IsotropicBasis, "monomial10": MonomialBasis}

@@ -125,7 +125,8 @@ class FormationController:
     """
 
     def __init__(
-        self, formation: Formation, reference: Reference, policy: Policy | CentralisedPolicy, lookahead: float = DEFAULT_LOOKAHEAD, dt: float = 0.1
+        self, formation: Formation, reference: Reference, policy: Policy | CentralisedPolicy,
+        lookahead: float = DEFAULT_LOOKAHEAD, dt: float = 0.1,
     ) -> None:
         if not lookahead > 0:
             raise ValueError(f"look-ahead must be > 0 m, got {lookahead!r}")

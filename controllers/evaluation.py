@@ -39,6 +39,7 @@ def scenario_comparison(
     scenario: Scenario,
     graph: str = "formation",
     dt: float | None = None,
+    *,
     samples: int = COST_SAMPLES,
     seed: int = COST_SEED,
     **cost_weights: float,
@@ -64,7 +65,7 @@ def cost_report(scenario: Scenario, gain: Array, initial_gain: Array, dt: float,
     report: dict[str, float] = {}
     for graph in GRAPHS:
         for label, step in (("continuous", None), ("sampled", dt)):
-            comparison = scenario_comparison(scenario, graph, step, **cost_weights)
+            comparison = scenario_comparison(scenario, graph, step, **cost_weights)  # type: ignore[arg-type]  # CostWeights' keys
             ratio, initial = comparison.ratio(gain), comparison.ratio(initial_gain)
             report[f"{graph}_{label}_to_lqr"] = ratio
             report[f"{graph}_{label}_initial_to_lqr"] = initial

@@ -7,14 +7,14 @@ keeps the agents' average and, on a connected graph, drives every row to it.
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from controllers.errors import UnknownNameError
 
-Array = NDArray[np.float64]
+Array = NDArray[np.floating[Any]]  # float arrays (numpy types results of arithmetic as floating, not float64)
 
 
 def range_adjacency(q: Array, comm_range: float) -> Array:

@@ -111,7 +111,8 @@ class DeadTimeEstimator:
 
     For every candidate dead time the robot's velocity is modelled as its servo ramping (CONFIG
     accelerations) toward the command sent that long before; the candidate whose model explains the
-    measured (v, l omega) of the last `window` seconds best wins (a few ms of numpy per update). Only a window in which the commands
+    measured (v, l omega) of the last `window` seconds best wins (a few ms of numpy per update). Only a
+    window in which the commands
     changed tells anything; otherwise the last estimate stands. A new winner must beat the current one
     clearly (hysteresis), so noise does not make the estimate hop.
     """

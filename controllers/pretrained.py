@@ -79,14 +79,15 @@ def metadata_for(result: TrainingResult, name: str) -> dict[str, Any]:
         "gain_matrix": result.gain.tolist(),
         "actor": result.actor.tolist(),
         "critic": result.critic.tolist(),
-        "cost_ratios": cost_report(get_scenario(config.scenario), shared_gain(k_q, k_p), initial, config.dt, **config.benchmark_weights),
+        "cost_ratios": cost_report(get_scenario(config.scenario), shared_gain(k_q, k_p), initial, config.dt,
+                                   **config.benchmark_weights),
         "history": result.history.to_dict(),
         "deployment": {"lookahead": DEFAULT_LOOKAHEAD, "feedforward": False},
         "versions": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__},
     }
 
 
-def weight_arrays(result: TrainingResult) -> dict[str, Array]:
+def weight_arrays(result: TrainingResult) -> dict[str, Any]:
     """The arrays of the `.npz`."""
     return {"actor": result.actor, "critic": result.critic, "gains": np.array(result.gains)}
 

@@ -57,7 +57,7 @@ class TrainingConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise TrainingConfigError(unknown[0], data[unknown[0]], "known keys only: " + ", ".join(sorted(known)))
-        values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
         if "benchmark" in values:
             values["benchmark"] = _cost_weights(values["benchmark"])
         return cls(**values)
@@ -90,7 +90,8 @@ class TrainingConfig:
         for name in ("q_weight", "r_self", "r_neighbour"):
             _number(f"benchmark.{name}", getattr(self.benchmark, name), positive=name != "r_neighbour")
         if not self.excitation_frequencies or not all(_finite(w) and w > 0 for w in self.excitation_frequencies):
-            raise TrainingConfigError("excitation_frequencies", list(self.excitation_frequencies), "a non-empty list of positive numbers")
+            raise TrainingConfigError("excitation_frequencies", list(self.excitation_frequencies),
+                                      "a non-empty list of positive numbers")
         if len(self.initial_weights) != 3 or not all(_finite(w) for w in self.initial_weights):
             raise TrainingConfigError("initial_weights", list(self.initial_weights), "a list of 3 numbers")
         gain = gain_matrix(make_basis(self.basis), make_basis(self.basis).lift(np.array(self.initial_weights)), self.r_self)
@@ -237,7 +238,8 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
     # One comparison per step gives both the graph and the collisions: its bytes change only if either does.
     thresholds = np.array([[range2], [collision2]])
     weights = np.tile(basis.lift(np.array(config.initial_weights)), (n, 2))  # [critic | actor] per agent
-    comparison = scenario_comparison(scenario, "formation", **config.benchmark_weights) if track_cost else None
+    comparison = (scenario_comparison(scenario, "formation", **config.benchmark_weights)  # type: ignore[arg-type]  # CostWeights' keys
+                  if track_cost else None)
     times = dt * np.arange(z + 1)
     ref_q, ref_p, ref_a = scenario.reference().at(times)
     ref_x = np.concatenate([ref_q, ref_p], axis=1)
@@ -290,6 +292,7 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
             sigma_w = (sigma * critic).dot(ones_f)
             norm = (sigma * sigma).dot(ones_f) + ones_n
             push = basis.apply_outer(terms.coupling.dot(basis.outer_terms(e, phi)), actor)
+            assert critic_gains is not None  # set with the graph, before the first step
             local = local_step(weights, pull, sigma, cost + sigma_w, sigma_w, norm, push, critic_gains, actor_gains)
             weights = terms.gossip.dot(local)
             y = y.dot(phi_t) + u_pi.dot(gamma_t) + forcing[k]

@@ -180,5 +180,6 @@ def read_capture(path: str | Path) -> Capture:
             raise InputError(f"{where}: \"hex\" is not hexadecimal bytes ({exc})") from None
         capture.chunks.append(Chunk(float(t), direction, data))
     if not capture.chunks:
-        raise InputError(f"{path}: no captured bytes (expected lines like {{\"t\": 0.1, \"dir\": \"r2h\", \"hex\": \"fafb...\"}})")
+        example = '{"t": 0.1, "dir": "r2h", "hex": "fafb..."}'
+        raise InputError(f"{path}: no captured bytes (expected lines like {example})")
     return capture

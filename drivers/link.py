@@ -43,8 +43,9 @@ def _errno_chain(exc: BaseException) -> set[int]:
     found: set[int] = set()
     cur: BaseException | None = exc
     while cur is not None:
-        if isinstance(getattr(cur, "errno", None), int):
-            found.add(cur.errno)  # type: ignore[union-attr]
+        code = getattr(cur, "errno", None)
+        if isinstance(code, int):
+            found.add(code)
         if isinstance(cur, ConnectionRefusedError):
             found.add(errno.ECONNREFUSED)
         cur = cur.__cause__ or cur.__context__

@@ -112,6 +112,7 @@ def _residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 class _UnicycleEKF(ExtendedKalmanFilter):
     """filterpy's EKF with the unicycle motion model over a variable time step."""
 
+    x: np.ndarray  # the state column [x, y, theta, v, omega] (set by filterpy's constructor)
     dt = 0.1
 
     def predict_x(self, u=0) -> None:

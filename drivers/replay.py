@@ -20,11 +20,11 @@ from drivers.params import params_for
 from drivers.sip import (
     SIP_TYPES,
     CodecError,
+    ConfigPacket,
     Identity,
     PacketReader,
     PacketType,
     ReaderStats,
-    ConfigPacket,
     StandardSip,
     decode_config,
     decode_identity,

@@ -3,8 +3,9 @@
     p3dx-mock --robots 2 --tcp 127.0.0.1:8101     # robot 1 on 8101, robot 2 on 8102 (port 0: free ones)
     p3dx-mock --robots 2 --pty                    # prints each robot's device path
 
-Each robot's URL (socket://HOST:PORT) or device path is printed alone on its own line, in robot order, once it is listening. A user error
-(port in use, bad option) is one line on stderr and exit code 2; Ctrl-C or SIGTERM exit 0.
+Each robot's URL (socket://HOST:PORT) or device path is printed alone on its own line, in robot order,
+once it is listening. A user error (port in use, bad option) is one line on stderr and exit code 2;
+Ctrl-C or SIGTERM exit 0.
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ def robots_from(args: argparse.Namespace) -> list[Firmware]:
             raise P3dxError(f"--dead-time must be >= 0 ms, got {args.dead_time:g}")
         response = response.with_dead_time(args.dead_time)
     base = replace(base, response=response)
-    base.params  # refuses an unknown subclass before anything listens
+    _ = base.params  # refuses an unknown subclass before anything listens
     faults = Faults(drop_rate=args.drop_rate, corrupt_rate=args.corrupt_rate, latency_s=args.latency,
                     wheel_stall=args.wheel_stall, pose_jump=args.pose_jump, battery_drop=args.battery_drop,
                     sip_stall=args.stall, disconnect_at=args.disconnect_at, disconnect_for=args.disconnect_for,
@@ -114,7 +115,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         robots = robots_from(args)
         if args.pty:
             ptys = [PtyRobot(fw).start() for fw in robots]
-            shutdown = lambda: [p.stop() for p in ptys]  # noqa: E731
+
+            def shutdown() -> None:
+                for p in ptys:
+                    p.stop()
+
             lines = [p.path for p in ptys]
         else:
             fleet = Fleet(robots, *args.tcp).start()

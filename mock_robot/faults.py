@@ -31,7 +31,8 @@ class Faults:
     pose_jump: tuple[float, float] | None = None  # (t, m): from t on XPOS reads m further (a garbled counter)
     battery_drop: tuple[float, float] | None = None  # (t, V): from t on the battery reads V
     seed: int | None = None  # None: the robot's seed
-    one_client: bool = False  # TCP: after the first client leaves, no other is served: it connects, nothing answers (AMRISim, §6.1)
+    # TCP: after the first client leaves no other is served: it connects and nothing answers (AMRISim does this)
+    one_client: bool = False
 
 
 class DelayLine:

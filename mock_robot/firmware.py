@@ -38,6 +38,7 @@ from drivers.clock import Clock, WallClock
 from drivers.geometry import wrap_angle
 from drivers.sip import (
     BAUD_CODES,
+    WHEEL_STALL_BITS,
     CodecError,
     Command,
     CommandPacket,
@@ -47,7 +48,6 @@ from drivers.sip import (
     SimPose,
     SimStat,
     StandardSip,
-    WHEEL_STALL_BITS,
     decode_command,
     decode_sim_set_pose,
     encode_config,
@@ -131,7 +131,7 @@ class Firmware:
         self._tx, self._rx = DelayLine(), DelayLine()
         self.t0 = self._t = self.clock.now()
         self._disconnected = False
-        self._battest: int = 0
+        self._battest_dv: int = 0  # BATTEST's voltage override, decivolts (0: none)
         self.host_baud: int | None = None  # last HOSTBAUD, in baud, kept for inspection
         self.line_baud = settings.serial_baud  # the rate the serial port talks now (only a pty models it)
         self.reader = PacketReader()
@@ -232,8 +232,8 @@ class Firmware:
         dropped = self.faults.battery_v(self._t - self.t0)
         if dropped is not None:
             return dropped
-        if self._battest:
-            return self._battest / 10.0
+        if self._battest_dv:
+            return self._battest_dv / 10.0
         hours = (self._t - self.t0) / 3600.0
         return max(0.0, self.settings.battery_v - self.settings.battery_drain_v_per_h * hours)
 
@@ -407,7 +407,7 @@ class Firmware:
             self.host_baud = self.line_baud = baud
 
     def _battest(self, cmd: CommandPacket) -> None:
-        self._battest = max(0, cmd.int_arg())
+        self._battest_dv = max(0, cmd.int_arg())
 
     def _pulse(self, cmd: CommandPacket) -> None:
         pass  # feeding the watchdog is all it does
@@ -585,7 +585,7 @@ class Firmware:
         left, right = p.wheels_from_unicycle(d.v, d.w)
         battery = int(round(self.battery_v * 10))
         sonar_range = self.settings.sonar_range_mm
-        sonars = ()
+        sonars: tuple[tuple[int, int], ...] = ()
         if self.sonar_on and sonar_range is not None:
             sonars = tuple((i, int(sonar_range / p.range_conv_mm)) for i in range(self.settings.sonar_discs))
         moving = self.settings.sip_type is SipTypePolicy.BY_MOTION and d.moving

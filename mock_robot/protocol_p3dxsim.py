@@ -18,6 +18,8 @@ from mock_robot.inprocess import Endpoint, lookup
 class Serial(SerialBase):
     """A pyserial port whose far end is `mock_robot.inprocess.lookup(NAME)`."""
 
+    is_open: bool  # pyserial's, set by SerialBase
+
     def open(self) -> None:
         if self.is_open:
             raise SerialException("port is already open")

@@ -29,6 +29,7 @@ import termios
 import threading
 import tty
 from collections import deque
+
 from drivers.sip import BAUD_CODES
 from mock_robot.firmware import Firmware
 

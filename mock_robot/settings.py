@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 from enum import Enum
 
 from drivers.params import RobotParams, params_for
-from drivers.sip import Identity, ConfigPacket
+from drivers.sip import ConfigPacket, Identity
 from mock_robot.kinematics import MotionLimits
 from mock_robot.response import RESPONSE_PROFILES, Response
 

@@ -79,8 +79,8 @@ class WallTicker:
                     self._cond.wait(min(wait, self.max_sleep_s))
                     continue
             for fw in due:  # a robot busy with its input is not waited for (the others' SIPs are due too)
-                deadline = fw.tick(self.clock.now(), wait=False)
-                self.schedule(fw, self.clock.now() + BUSY_RETRY_S if deadline is None else deadline)
+                due_next = fw.tick(self.clock.now(), wait=False)
+                self.schedule(fw, self.clock.now() + BUSY_RETRY_S if due_next is None else due_next)
 
 
 _tickers: dict[int, WallTicker] = {}

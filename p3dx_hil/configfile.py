@@ -75,9 +75,9 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(source, f"character {exc.position}", chr(exc.character), "printable text") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        line = f"line {mark.line + 1}" if mark is not None else ""
+        where = f"line {mark.line + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or "invalid YAML"
-        raise ConfigError(source, line, problem, "valid YAML") from None
+        raise ConfigError(source, where, problem, "valid YAML") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):

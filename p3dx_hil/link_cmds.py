@@ -59,7 +59,8 @@ def main(args: argparse.Namespace) -> int:
 
 def _pose(sample: Sample) -> str:
     o = sample.odometry
-    return f"x {o.x:+.3f} m  y {o.y:+.3f} m  theta {math.degrees(o.theta):+6.1f} deg  v {o.v:+.3f} m/s  omega {o.omega:+.3f} rad/s"
+    return (f"x {o.x:+.3f} m  y {o.y:+.3f} m  theta {math.degrees(o.theta):+6.1f} deg  "
+            f"v {o.v:+.3f} m/s  omega {o.omega:+.3f} rad/s")
 
 
 def probe(args: argparse.Namespace) -> int:
@@ -89,7 +90,8 @@ def probe(args: argparse.Namespace) -> int:
         print(f"pose      {_pose(last)}")
         if robot.simulator:
             truth = robot.truth
-            where = "no SIMSTAT yet" if truth is None else f"true pose x {truth.x:+.3f} m  y {truth.y:+.3f} m  theta {math.degrees(truth.theta):+6.1f} deg"
+            where = "no SIMSTAT yet" if truth is None else (
+                f"true pose x {truth.x:+.3f} m  y {truth.y:+.3f} m  theta {math.degrees(truth.theta):+6.1f} deg")
             print(f"simulator {where} (AMRISim serves one client per robot per run: restart it before `run`)")
         motors = "enabled" if last.sip.motors_enabled else "disabled"
         print(f"battery   {last.sip.battery_volts:.1f} V, motors {motors}")

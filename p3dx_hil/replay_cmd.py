@@ -10,17 +10,17 @@ from __future__ import annotations
 
 import argparse
 import csv
-from bisect import bisect_right
 import math
 import sys
+from bisect import bisect_right
 from pathlib import Path
 from typing import Any, Sequence
 
 from drivers.capture import FIRST_READ, RUN_START, read_capture
 from drivers.errors import InputError
 from drivers.replay import TICK_SLACK_S, Replay, replay_filter, replay_sips
-from p3dx_hil.recording import CONFIG_YAML, TICKS_CSV
 from p3dx_hil.configfile import load_yaml
+from p3dx_hil.recording import CONFIG_YAML, TICKS_CSV
 from p3dx_hil.runconfig import RunConfig, parse_run_config
 from p3dx_hil.runner import filter_noise
 
@@ -84,8 +84,9 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
     for n, (t, state) in enumerate(states):  # a tick shows the latest SIP read by then; else one row a SIP
         sip = replay.sips[bisect_right(times, t + TICK_SLACK_S) - 1] if ticks is not None else replay.sips[n]
         odo, truth = sip.odometry, sip.truth or (math.nan, math.nan, math.nan)
-        out.append(dict(zip(COLUMNS, (t - capture.marks.get(RUN_START, 0.0), sip.seq, odo.x, odo.y, odo.theta,
-                                      odo.v, odo.omega, state.x, state.y, state.theta, state.v, state.omega, *truth))))
+        values = (t - capture.marks.get(RUN_START, 0.0), sip.seq, odo.x, odo.y, odo.theta,
+                  odo.v, odo.omega, state.x, state.y, state.theta, state.v, state.omega, *truth)
+        out.append(dict(zip(COLUMNS, values, strict=True)))
     return out, replay, kind
 
 

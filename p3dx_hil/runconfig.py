@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from controllers.deployment import SETTLE_STEP
-from drivers.robot import V_LIMIT, W_LIMIT
 from drivers.odometry import FilterNoise
+from drivers.robot import V_LIMIT, W_LIMIT
 from drivers.sip import BAUD_CODES
 from mock_robot.response import RESPONSE_PROFILES
 from p3dx_hil.configfile import ConfigError, Section, choices_text, load_yaml
@@ -253,7 +253,7 @@ def _limits(s: Section) -> Limits:
 
 def _filter(s: Section) -> FilterConfig:
     d = FilterConfig()
-    positive = dict(lo=0.0, lo_open=True)
+    positive: dict[str, Any] = {"lo": 0.0, "lo_open": True}
     config = FilterConfig(
         position_std=s.number("position_std", d.position_std, **positive),
         heading_std=s.number("heading_std", d.heading_std, **positive),

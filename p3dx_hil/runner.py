@@ -33,7 +33,6 @@ from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
 from p3dx_hil.supervisor import Check, Supervisor, uninterrupted
 from p3dx_hil.transport import AgentMessage, Received, Transport
 
-
 WIRE_SUFFIX = ".wire.jsonl"  # <robot>.wire.jsonl: a link's raw bytes in the run folder
 COMPLETED = "completed"  # how a run that did all its steps ends; an agent's peers end theirs with it
 
@@ -173,7 +172,7 @@ class Experiment:
         self.names = [rc.name for rc in config.robots]
         local_names = list(local) if local is not None else self.names
         self.robots = [_Robot(name, d, OdometryFilter(noise), _dead_time_estimator(config, d), config.dead_time is None)
-                       for name, d in zip(local_names, drivers)]
+                       for name, d in zip(local_names, drivers, strict=True)]
         self._local = {r.name: r for r in self.robots}
         self._announced = False
         decels = [d.config.trans_decel / 1000.0 for d in drivers if d.config is not None and d.config.trans_decel]
@@ -332,7 +331,7 @@ class Experiment:
         if reason:  # stop our robots now; close their ports only after the other agents are told
             self.supervisor.halt(reason, now, close=self.peers is None)
         else:
-            for m, vi, wi in zip(team, v, omega):
+            for m, vi, wi in zip(team, v, omega, strict=True):
                 if m.local is not None:
                     m.local.v_cmd, m.local.omega_cmd = m.local.driver.set_velocity(float(vi), float(wi))
                     m.local.commands.add(now, m.local.v_cmd, m.local.omega_cmd)
@@ -389,8 +388,7 @@ class Experiment:
         return AgentMessage(
             robot=robot.name, seq=seq, t=t, state=state.wire(),
             command=(robot.v_cmd, robot.omega_cmd) if not stop else (0.0, 0.0),
-            error=tuple(float(c) for c in error) if error is not None else (0.0, 0.0, 0.0, 0.0),
-            action=tuple(float(c) for c in action) if action is not None else (0.0, 0.0),
+            error=_floats(error, 4), action=_floats(action, 2),
             policy=self.policy, enabled=bool(sample and sample.sip.motors_enabled), stop=stop,
             ahead=plan.at - now if plan is not None else 0.0, planned=plan.pose if plan is not None else None,
             truth=_true_pose(robot.driver.truth),
@@ -420,7 +418,7 @@ class Experiment:
         errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(team), 4)))
         truths = [m.local.driver.truth if m.local is not None else None for m in team]
         true_poses = [_true_pose(tr) if m.local is not None else m.received.message.truth  # type: ignore[union-attr]
-                      for m, tr in zip(team, truths)]
+                      for m, tr in zip(team, truths, strict=True)]
         true = None
         if all(p is not None for p in true_poses):  # every robot's truth: a local simulator's, a peer's message
             true = separation_measures([p[:2] for p in true_poses], self.offsets,  # type: ignore[index]
@@ -441,7 +439,8 @@ class Experiment:
                     battery_v=sip.battery_volts if sip else math.nan,
                     motors_enabled=bool(sip and sip.motors_enabled),
                     sip_rate_hz=h.sip_rate_hz, sips_received=h.sips, checksum_errors=h.checksum_errors,
-                    dropped_bytes=h.dropped_bytes, sip_age_s=h.last_sip_age, e_norm=e_norm,
+                    dropped_bytes=h.dropped_bytes, e_norm=e_norm,
+                    sip_age_s=h.last_sip_age if h.last_sip_age is not None else math.inf,
                     dead_time=robot.dead_time.estimate, link=h.state, **_truth_fields(truths[i]),
                 ))
             else:  # a peer: what its agent said, and how fresh that is ("sips" are its messages)
@@ -454,10 +453,10 @@ class Experiment:
                     checksum_errors=0, dropped_bytes=0, sip_age_s=now - m.received.at, e_norm=e_norm,
                     dead_time=msg.ahead,
                     link=LinkState.CLOSED if msg.stop else (LinkState.STALE if m.check.stale else LinkState.OK),
-                    **({} if msg.truth is None else dict(zip(("true_x", "true_y", "true_theta"), msg.truth))),
+                    **({} if msg.truth is None else dict(zip(("true_x", "true_y", "true_theta"), msg.truth, strict=True))),
                 ))
         ref = control.reference
-        q0 = tuple(float(c) for c in np.asarray(ref[0]).reshape(-1)[:2]) if ref is not None else (math.nan, math.nan)
+        q0 = (float(ref[0][0]), float(ref[0][1])) if ref is not None else (math.nan, math.nan)
         p0 = np.asarray(ref[1]).reshape(-1)[:2] if ref is not None else None
         path_heading = math.atan2(p0[1], p0[0]) if p0 is not None and np.hypot(*p0) > 1e-6 else math.nan
         return TickSnapshot(
@@ -477,6 +476,11 @@ class Experiment:
             RobotSnapshot(**{**r.__dict__, "v_cmd": 0.0, "omega_cmd": 0.0, "link": LinkState.CLOSED}) for r in last.robots
         )
         return TickSnapshot(**{**last.__dict__, "robots": robots, "stop_reason": reason})
+
+
+def _floats(values: Any, n: int) -> Any:
+    """`n` floats of `values` (an array row) as the message's tuple; zeros when there are none."""
+    return tuple(float(c) for c in values) if values is not None else (0.0,) * n
 
 
 def _true_pose(truth: Truth | None) -> tuple[float, float, float] | None:
@@ -514,7 +518,7 @@ def build_controller(config: RunConfig) -> tuple[Control, Callable[[float], str]
     actor = load_pretrained(config.controller)
     scenario = actor.scenario
     formation = Formation(
-        offsets=tuple(tuple(r.offset) for r in config.robots),
+        offsets=tuple(r.offset for r in config.robots),
         pinning=tuple(1.0 if r.pinned else 0.0 for r in config.robots),
         comm_range=scenario.formation.comm_range,
     )
@@ -550,7 +554,7 @@ def connect_robots(
     `openers` (by robot name) open a robot's link another way, e.g. captured (`drivers.capture.capturing`)."""
     drivers: list[P3dx] = []
     try:
-        for i, rc in enumerate(config.robots):
+        for i, rc in enumerate(config.robots):  # noqa: B007 - i names the failing robot in the except below
             if only is not None and rc.name not in only:
                 continue
             driver = P3dx(
@@ -561,7 +565,8 @@ def connect_robots(
             )
             drivers.append(driver)
             identity = driver.connect()
-            recorder.event(0.0, "connect", f"{rc.name}: {identity.name} ({identity.robot_class} {identity.subclass}) on {driver.url}"
+            recorder.event(0.0, "connect",
+                           f"{rc.name}: {identity.name} ({identity.robot_class} {identity.subclass}) on {driver.url}"
                            + (f"; a simulator: placed at {list(rc.start_pose)}, true pose requested" if driver.simulator else ""))
     except BaseException as exc:
         with uninterrupted():  # every robot connected so far gets its stop before any port is closed
@@ -570,6 +575,10 @@ def connect_robots(
             raise type(exc)(f"{config.source}: robots[{i}].port: {exc}") from exc
         raise
     return drivers
+
+
+def _no_phase(t: float) -> str:
+    return ""
 
 
 def run_experiment(
@@ -595,7 +604,7 @@ def run_experiment(
 
     preflight(config, only=local)
     run_dir = Path(run_dir)
-    phase_of: Callable[[float], str] = lambda t: ""
+    phase_of: Callable[[float], str] = _no_phase
     if controller is None:
         controller, phase_of = build_controller(config)
     names = [r.name for r in config.robots]

@@ -88,7 +88,7 @@ def separation_measures(
     pairs = list(combinations(range(len(positions)), 2))
     distance = {(i, j): math.dist(positions[i], positions[j]) for i, j in pairs}
     wanted = {(i, j): math.dist(offsets[i], offsets[j]) for i, j in pairs}
-    chosen = pairs if neighbour_pairs is None else [tuple(sorted(p)) for p in neighbour_pairs]
+    chosen = pairs if neighbour_pairs is None else [(min(p), max(p)) for p in neighbour_pairs]
     error = max((abs(distance[p] - wanted[p]) for p in chosen), default=0.0)
     minimum = min(distance.values(), default=math.inf)
     separation = distance[(0, 1)] if len(positions) == 2 else minimum

@@ -120,7 +120,7 @@ class Supervisor:
                     f"{a.name} and {b.name} {distance:.3f} m apart closing at {max(closing, 0.0):.2f} m/s: "
                     f"would come closer than the safety distance {self.safety_distance:g} m"
                 )
-        for view, vi, wi in zip(views, v, omega):
+        for view, vi, wi in zip(views, v, omega, strict=True):
             if not (math.isfinite(vi) and math.isfinite(wi)):
                 return f"controller gave a non-finite command for {view.name} (v={vi}, omega={wi})"
         return None

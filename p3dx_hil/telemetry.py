@@ -1,8 +1,9 @@
 """Live telemetry of a run: a rich dashboard on a terminal, plain periodic lines anywhere else.
 
-A listener of the run loop (`p3dx_hil.listener`). Pull model: `on_tick` only stores the latest TickSnapshot (one assignment, never blocks the 10 Hz loop);
-rich's `Live` refresh thread renders it at ~4 Hz. Without a terminal (CI, a pipe) one plain line is
-printed per second of run time, plus the final one at `close`.
+A listener of the run loop (`p3dx_hil.listener`). Pull model: `on_tick` only stores the latest
+TickSnapshot (one assignment, never blocks the 10 Hz loop); rich's `Live` refresh thread renders it at
+~4 Hz. Without a terminal (CI, a pipe) one plain line is printed per second of run time, plus the final
+one at `close`.
 """
 
 from __future__ import annotations
@@ -116,7 +117,7 @@ def robots_table(tick: TickSnapshot, stale_after: float = 0.5, battery_warn: flo
                    "SIP Hz", "cksum", "dropped", "SIP age", "link", "|e_i|") + (("true x, y m", "drift cm") if truth else ()):
         table.add_column(column, justify="left" if column in ("robot", "motors", "link") else "right")
     for r in tick.robots:
-        extra = ()
+        extra: tuple[str, ...] = ()
         if truth:
             known = math.isfinite(r.true_x)
             extra = (f"{r.true_x:+.2f}, {r.true_y:+.2f}" if known else "-", f"{r.drift * 100:.1f}" if known else "-")

@@ -90,12 +90,12 @@ def test_two_agents_close_the_formation_and_each_records_the_whole_team(tmp_path
     assert max(results[name].steps for name in results) == 40
     ticks = {name: (tmp_path / name / "ticks.csv").read_text().splitlines() for name in ("r0", "r1")}
     header = ticks["r0"][0].split(",")
-    rows = {name: [dict(zip(header, line.split(","))) for line in ticks[name][1:]] for name in ticks}
+    rows = {name: [dict(zip(header, line.split(","), strict=True)) for line in ticks[name][1:]] for name in ticks}
     first, last = rows["r1"][0], rows["r1"][-1]
     assert float(last["separation_error"]) < 0.5 * float(first["separation_error"])  # the spacing closes
     # what r0's agent heard of r1 is what r1's agent measured: the agents' ticks are not aligned, so
     # the two may be up to two ticks apart, at most 0.4 m/s * 0.2 s; a stale or wrong copy is metres off
-    for heard, own in zip(rows["r0"][1:], rows["r1"][1:]):
+    for heard, own in zip(rows["r0"][1:], rows["r1"][1:], strict=False):
         assert abs(float(heard["r1.x"]) - float(own["r1.x"])) < 0.08
         assert abs(float(heard["r1.y"]) - float(own["r1.y"])) < 0.08
         # the peer's truth travels too; a true pose is as of its robot's last SIP, up to one more cycle old

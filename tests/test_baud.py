@@ -12,14 +12,13 @@ import serial
 from drivers.clock import SimClock
 from drivers.robot import P3dx
 from drivers.sip import Command, PacketReader, PacketType, decode_sip, encode_command, encode_sip
+from helpers import wait_until
 from mock_robot import Firmware, RobotSettings
-from mock_robot.cli import robots_from, build_parser
+from mock_robot.cli import build_parser, robots_from
 from mock_robot.firmware import State
 from mock_robot.pty import PtyRobot
 from mock_robot.testing import ARIA_OPEN, ARIA_SYNC
 from p3dx_hil.cli import main
-from helpers import wait_until
-
 
 
 def heard(port: serial.Serial, seconds: float) -> tuple[int, int]:
@@ -126,7 +125,7 @@ def test_a_sip_takes_its_wire_time_on_the_line(baud):
                                             for p in reader.feed(port.read(port.in_waiting))) >= len(arrivals))
     assert robot.bytes_lost == 0 and len(arrivals) >= 39
     sent = [0.1 * (n + 1) + late for n, late in enumerate(firmware.sip_lateness)]  # slot n + 1, at its tick
-    wire = [t - s for t, s in zip(arrivals, sent)]
+    wire = [t - s for t, s in zip(arrivals, sent, strict=True)]
     assert wire[-1] == pytest.approx(89 * 10 / baud, abs=0.0011)  # the line's wire time, to the 1 ms step
     if baud == 9600:  # the first SIP queued behind the handshake replies and the 138-byte CONFIG
         assert wire[0] == pytest.approx((6 + 6 + 28 + 138 + 89) * 10 / 9600 - sent[0], abs=0.0011)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from drivers.capture import RUN_START, R2H, WireCapture, capturing, read_capture
+from drivers.capture import R2H, RUN_START, WireCapture, capturing, read_capture
 from drivers.clock import WallClock
 from drivers.errors import InputError
 from drivers.link import open_link
@@ -67,7 +67,7 @@ def test_a_runs_capture_replays_to_its_own_ticks(tmp_path):
         assert main(["replay", str(run / f"{robot}.wire.jsonl"), "--quiet", "--csv", str(tmp_path / f"{robot}.csv")]) == 0
         replayed = _csv(tmp_path / f"{robot}.csv")
         assert len(replayed) == len(ticks) == 80
-        for got, want in zip(replayed, ticks):
+        for got, want in zip(replayed, ticks, strict=True):
             assert float(got["t"]) == pytest.approx(float(want["t"]), abs=1e-9)
             for ours, theirs in (("f_x", "x"), ("f_y", "y"), ("f_theta", "theta"), ("f_v", "v"), ("f_omega", "omega"),
                                  ("true_x", "true_x"), ("true_y", "true_y")):

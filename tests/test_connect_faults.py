@@ -31,7 +31,7 @@ def test_a_refused_port_names_file_and_key_and_stops_all_before_closing(tmp_path
     try:
         config = yaml.safe_load((ROOT / "configs" / "four_robot_sim.yaml").read_text())
         ports = [servers[0].url, servers[1].url, closed_port(), closed_port()]
-        for robot, port in zip(config["robots"], ports):
+        for robot, port in zip(config["robots"], ports, strict=True):
             robot["port"] = port
         path = tmp_path / "four.yaml"
         path.write_text(yaml.safe_dump(config))

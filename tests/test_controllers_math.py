@@ -10,7 +10,12 @@ from controllers.errors import ControllersError, UnknownNameError
 from controllers.evaluation import scenario_comparison
 from controllers.formation import local_errors
 from controllers.graph import (
-    MaxDegreeWeights, MetropolisHastingsWeights, consensus_weights, disagreement, effective_pinning, gossip,
+    MaxDegreeWeights,
+    MetropolisHastingsWeights,
+    consensus_weights,
+    disagreement,
+    effective_pinning,
+    gossip,
     range_adjacency,
 )
 from controllers.lqr import ErrorSystem, shared_gain

@@ -54,7 +54,7 @@ def test_true_separation_error_is_what_the_emulators_really_did(tmp_path, monkey
     assert result.completed and len(witness.errors) == 260
     rows = _rows(tmp_path / "ticks.csv")
     reported = [float(r["true_separation_error"]) for r in rows]
-    after = [abs(got - want) for k, (got, want) in enumerate(zip(reported, witness.errors), 1) if k > 200]
+    after = [abs(got - want) for k, (got, want) in enumerate(zip(reported, witness.errors, strict=True), 1) if k > 200]
     assert max(after) < 0.01
     # the truth is not the odometry: with 2 % encoder noise the two part, and the summary says by how much
     summary = result.summary
@@ -109,11 +109,11 @@ def test_four_robot_scenario_on_four_simulator_robots_over_tcp(tmp_path):
     assert all(r.port.startswith("socket://127.0.0.1:810") for r in config.robots)
     firmwares = [Firmware(RobotSettings(name="AMRISim", serial="SIM", seed=i)) for i in range(4)]
     with Fleet(firmwares) as fleet:
-        robots = tuple(replace(r, port=url) for r, url in zip(config.robots, fleet.urls))
+        robots = tuple(replace(r, port=url) for r, url in zip(config.robots, fleet.urls, strict=True))
         run = replace(config, robots=robots, steps=12, record=replace(config.record, out_dir=tmp_path))
         result, _ = run_experiment(run, clock=WallClock(), run_dir=tmp_path)
     assert result.completed
-    for rc, fw in zip(config.robots, firmwares):
+    for rc, fw in zip(config.robots, firmwares, strict=True):
         ((_, cmd),) = fw.commands(Command.SIM_SET_POSE)
         x, y, th = decode_sim_set_pose(cmd.data).to_si()
         assert (x, y, th) == pytest.approx(rc.start_pose)

@@ -14,8 +14,8 @@ from mock_robot.tcp import TcpRobotServer
 from mock_robot.testing import ARIA_SYNC, sim_robot
 
 
-def streaming(faults: Faults, settings: RobotSettings = RobotSettings()):
-    r = sim_robot(settings, faults)
+def streaming(faults: Faults, settings: RobotSettings | None = None):
+    r = sim_robot(settings or RobotSettings(), faults)
     r.connect()
     return r
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from itertools import pairwise
 
 import pytest
 
@@ -221,8 +222,8 @@ def test_positions_wrap_at_15_bits():
         r.run(0.1, pulse=True)
         sips += [decode_sip(p) for p in r.sent.take()]
     xs = [s.xpos for s in sips]
-    assert max(xs) < 32768 and any(b < a for a, b in zip(xs, xs[1:]))
-    travelled = sum(position_delta(b, a) for a, b in zip(xs, xs[1:])) * 0.485 / 1000
+    assert max(xs) < 32768 and any(b < a for a, b in pairwise(xs))
+    travelled = sum(position_delta(b, a) for a, b in pairwise(xs)) * 0.485 / 1000
     assert travelled == pytest.approx(r.firmware.true_pose[0] - xs[0] * 0.485 / 1000, abs=0.01)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import socket
 import time
+from itertools import pairwise
 
 import pytest
 import serial
@@ -326,7 +327,7 @@ def test_a_client_that_never_reads_does_not_freeze_the_other_robots():
                 stop.set()
                 thread.join(timeout=5)
                 hostile.close()
-        gaps = [b - a for a, b in zip(times, times[1:])]
+        gaps = [b - a for a, b in pairwise(times)]
         assert max(gaps) < 0.3 and len(times) >= 16, gaps  # robot 2 kept its 10 Hz SIPs
         assert flooded[0] > 200_000  # while robot 1 was asked for far more CONFIG replies than any buffer holds
     finally:

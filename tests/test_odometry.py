@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from drivers.errors import InputError
 from drivers.geometry import wrap_angle
 from drivers.odometry import FilterNoise, OdometryFilter, OdometryTracker
 from drivers.params import P3DX, P3DX_SH, params_for
-from drivers.errors import InputError
 from drivers.sip import StandardSip
 
 ANGLE = 2 * math.pi / 4096

@@ -77,7 +77,8 @@ def test_a_short_row_is_refused(run_dir: Path, tmp_path: Path) -> None:
     (tmp_path / TICKS_CSV).write_text("\n".join(lines[:3] + [lines[3][:20]]) + "\n")
     with pytest.raises(InputError) as caught:
         plot_run(tmp_path)
-    assert str(caught.value) == f"{tmp_path / TICKS_CSV}: row 3 (line 4): found 3 fields, expected {lines[0].count(',') + 1} like the header"
+    fields = lines[0].count(",") + 1
+    assert str(caught.value) == f"{tmp_path / TICKS_CSV}: row 3 (line 4): found 3 fields, expected {fields} like the header"
 
 
 @pytest.mark.parametrize(

@@ -12,12 +12,11 @@ import pytest
 from drivers.errors import LinkFault
 from drivers.robot import P3dx
 from drivers.sip import Command
+from helpers import wait_until
 from mock_robot import Firmware, RobotSettings
 from mock_robot.faults import Faults
 from mock_robot.pty import PtyRobot
 from mock_robot.tcp import TcpRobotServer
-from helpers import wait_until
-
 
 
 def states_until(robot: P3dx, condition, timeout: float = 15.0) -> list[str]:

@@ -60,7 +60,7 @@ def synthetic_tick(
             motors_enabled=True, sip_rate_hz=10.0, sips_received=step, checksum_errors=i, dropped_bytes=2 * i,
             sip_age_s=sip_age_s if i == 1 else 0.05, e_norm=abs(error), link=link if i == 1 else "ok",
         )
-        for i, (name, (px, py)) in enumerate(zip(NAMES, positions))
+        for i, (name, (px, py)) in enumerate(zip(NAMES, positions, strict=True))
     )
     return TickSnapshot(
         step=step, steps_total=steps_total, t=step * 0.1, robots=robots, reference=(x, y), phase=phase,
@@ -152,7 +152,7 @@ def test_a_crashed_run_leaves_everything_readable(tmp_path: Path) -> None:
     assert (tmp_path / EVENTS_LOG).read_text().splitlines()[-1].endswith("fault    r1 link stale")
     summary = json.loads((tmp_path / SUMMARY_JSON).read_text())
     assert not summary["finished"] and summary["stop_reason"] is None and summary["steps_done"] == 20
-    with open(tmp_path / RUN_MCAP, "rb") as f, pytest.raises(Exception):
+    with open(tmp_path / RUN_MCAP, "rb") as f, pytest.raises(Exception):  # noqa: B017 - mcap's reader names no error type
         list(make_reader(f).iter_messages())  # no footer: the indexed reader gives up
     messages = list(iter_mcap_messages(tmp_path / RUN_MCAP))
     assert len(messages) == 25 * 6 + 2
@@ -208,7 +208,7 @@ def test_finish_is_idempotent_and_runs_after_an_exception(tmp_path: Path) -> Non
     with pytest.raises(ZeroDivisionError):
         with RunRecorder(tmp_path, {}, NAMES) as recorder:
             recorder.record(synthetic_tick(1))
-            1 / 0
+            raise ZeroDivisionError("division by zero")
     assert recorder.summary["stop_reason"] == "error: ZeroDivisionError: division by zero"
     assert recorder.finish("again") is recorder.summary
     assert (tmp_path / EVENTS_LOG).read_text().count(" stop ") == 1

@@ -36,7 +36,7 @@ def two_tcp_robots():
 
 def write_config(path: Path, servers) -> Path:
     config = yaml.safe_load((ROOT / "configs" / "two_robot_embedded.yaml").read_text())
-    for robot, server in zip(config["robots"], servers):
+    for robot, server in zip(config["robots"], servers, strict=True):
         robot["port"] = server.url
     path.write_text(yaml.safe_dump(config))
     return path

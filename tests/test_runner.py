@@ -98,7 +98,7 @@ def test_default_experiment_keeps_one_metre(tmp_path, response, dead_time_ms):
     odometry = [np.array(r.odometry_world_pose()[:2]) for r in fleet.robots.values()]
     truth = [np.array(r.true_world_pose()[:2]) for r in fleet.robots.values()]
     est = [np.array([r.x, r.y]) for r in result.last_tick.robots]
-    for o, t, e in zip(odometry, truth, est):
+    for o, t, e in zip(odometry, truth, est, strict=True):
         assert np.linalg.norm(o - e) < 0.03
         assert np.linalg.norm(t - e) < 0.15  # dead reckoning over ~5 m with 2 % encoder noise
     assert abs(np.linalg.norm(truth[0] - truth[1]) - 1.0) < 0.1

@@ -203,7 +203,7 @@ def test_a_simulator_over_tcp_and_a_pty_is_detected_by_its_serial():
 
 def test_mobilesim_is_a_simulator_by_its_name():
     from drivers.session import is_simulator
-    from drivers.sip import Identity, ConfigPacket
+    from drivers.sip import ConfigPacket, Identity
 
     assert is_simulator(Identity("MobileSim"), None) and is_simulator(Identity("AMRISim"), None)
     assert is_simulator(Identity("x"), ConfigPacket(serial="SIM"))

@@ -248,9 +248,9 @@ garbage = st.binary(max_size=40).map(lambda b: b.replace(b"\xfa", b"\x00"))
 @settings(max_examples=300)
 @given(pkts=packets, junk=st.lists(garbage, min_size=13, max_size=13), cuts=st.lists(st.integers(0, 600), max_size=20))
 def test_garbage_and_splits_yield_exactly_the_valid_packets(pkts, junk, cuts):
-    stream = b"".join(j + p for j, p in zip(junk, pkts)) + junk[-1]
+    stream = b"".join(j + p for j, p in zip(junk, pkts, strict=False)) + junk[-1]
     points = sorted({min(c, len(stream)) for c in cuts})
-    chunks = [stream[a:b] for a, b in zip([0, *points], [*points, len(stream)])]
+    chunks = [stream[a:b] for a, b in zip([0, *points], [*points, len(stream)], strict=True)]
     reader = PacketReader()
     got = [p.to_bytes() for chunk in chunks for p in reader.feed(chunk)]
     assert got == pkts
@@ -260,7 +260,7 @@ def test_garbage_and_splits_yield_exactly_the_valid_packets(pkts, junk, cuts):
 def test_reader_never_raises_on_any_bytes(data, cuts):
     reader = PacketReader()
     points = sorted({min(c, len(data)) for c in cuts})
-    for a, b in zip([0, *points], [*points, len(data)]):
+    for a, b in zip([0, *points], [*points, len(data)], strict=True):
         for packet in reader.feed(data[a:b]):
             assert packet.to_bytes()  # whatever passes is a well-formed packet
     assert reader.pending <= max(len(data), 1)
