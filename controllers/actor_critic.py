@@ -1,4 +1,4 @@
-"""Local critic and actor of each agent (Section IV, as made implementable by the recipe), vectorised over agents.
+"""Local critic and actor of each agent (the paper's Section IV, its errata mended as the README lists), vectorised over agents.
 
 Each agent `i` holds critic weights `W_c,i` and actor weights `W_a,i` over a quadratic basis `phi(e_i)`.
 The actor is eq. 9: `u_i = -1/2 R_ii^-1 B' grad_phi(e_i)' W_a,i` with `B = [0; I2]`. Rows are agents.
@@ -16,7 +16,7 @@ import numpy as np
 from controllers.errors import UnknownNameError
 from controllers.graph import Array
 
-# The admissible start of the recipe: u = -0.5 e_q - 1.0 e_p in the 3-term basis.
+# The admissible initial policy: u = -0.5 e_q - 1.0 e_p in the 3-term basis.
 INITIAL_WEIGHTS = (1.5, 1.0, 1.0)
 
 

@@ -126,7 +126,7 @@ class CostComparison:
         return float(np.mean(costs / self._lqr))
 
     def ratio_of_means(self, local_gain: Array) -> float:
-        """`mean J(K) / mean J_LQR`, dominated by the far starts (the recipe's prototype reported this one)."""
+        """`mean J(K) / mean J_LQR`, dominated by the far starts (an earlier prototype reported this one)."""
         return float(np.sum(self._shared_costs(local_gain)) / np.sum(self._lqr))
 
     def _shared_costs(self, local_gain: Array) -> Array:

@@ -218,7 +218,7 @@ def _graph_terms(
 
 
 def train(config: TrainingConfig, progress: ProgressCallback | None = None, track_cost: bool = True) -> TrainingResult:
-    """Run the recipe's training on `config.scenario`; `progress(episode, summary)` after each episode.
+    """Run the consensus actor-critic training on `config.scenario`; `progress(episode, summary)` after each episode.
 
     Per step: graph, local errors, policy actions, regressor and cost from the noise-free policy, one critic
     and one actor step per agent, gossip of both, then the robots move under the excited actions.
@@ -321,7 +321,7 @@ _ONES2 = np.ones(2)
 
 
 def _settled(means: list[Array], window: int, tolerance: float) -> bool:
-    """The recipe's stop: the `window`-episode moving average of the mean actor moved by < tolerance (relative)."""
+    """The stopping rule: the `window`-episode moving average of the mean actor moved by < tolerance (relative)."""
     if tolerance <= 0 or len(means) < 2 * window:
         return False
     now, before = np.mean(means[-window:], axis=0), np.mean(means[-2 * window : -window], axis=0)

@@ -17,7 +17,7 @@ from drivers.errors import LinkError
 
 log = logging.getLogger(__name__)
 
-# AMRISim as shipped (§6.1) never reopens a robot's port after its first client: the one line that says so
+# AMRISim as shipped never reopens a robot's port after its first client: the one line that says so
 ONE_CLIENT_HINT = ("AMRISim accepts one client per robot per run: if this robot had a client before "
                    "(a probe, an earlier run), restart the simulator")
 WRITE_TIMEOUT_S = 1.0  # a write that cannot drain in 1 s means the link is gone, not slow

@@ -583,7 +583,7 @@ def decode_encoder(packet: Packet) -> EncoderCounts:
     return EncoderCounts(cur.read("i32"), cur.read("i32"))
 
 
-# --- simulator extensions (§6.1) ---------------------------------------------------------------
+# --- simulator extensions (MobileSim, AMRISim) ---------------------------------------------------------------
 
 SIMSTAT_EVERY_SIP = 2  # SIM_STAT's argument: 0 stop, 1 send one now, 2 send one with every SIP
 
@@ -622,7 +622,7 @@ def decode_sim_set_pose(data: bytes) -> SimPose:
 
 @dataclass(frozen=True)
 class SimStat:
-    """The SIMSTAT packet (0x62): the simulator's timing and the robot's true pose (§6.1)."""
+    """The SIMSTAT packet (0x62): the simulator's timing and the robot's true pose."""
 
     text1: str = _wire("str", "")  # empty in AMRISim ("compatibility with older versions")
     text2: str = _wire("str", "")

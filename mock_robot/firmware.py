@@ -15,7 +15,7 @@ Choices where the sources disagree or are silent:
 * Watchdog: no valid packet for `watchdog_ms` halts the wheels (normal deceleration). A PULSE feeds it
   but does not release the halt; the next other command does, and the last motion command resumes.
   So a dead client's reconnect (SYNC0 = PULSE) meets a stopped robot sending 0x32 SIPs, which ARIA
-  recognises as a stale session and CLOSEs (§10); an ARIA that is alive re-sends VEL every 500 ms.
+  recognises as a stale session and CLOSEs; an ARIA that is alive re-sends VEL every 500 ms.
 * Response (`settings.response`): a motion setpoint may take effect only `dead_time_ms` after receipt,
   at a SIP slot if `on_cycle` (a simulator's update loop); STOP, E_STOP and ENABLE act at once and
   drop setpoints still pending, so nothing sent before a stop starts the robot again.
@@ -412,7 +412,8 @@ class Firmware:
     def _pulse(self, cmd: CommandPacket) -> None:
         pass  # feeding the watchdog is all it does
 
-    # the simulator's extensions (§6.1), answered as AMRISim does: the true pose is the simulator's world
+    # the simulator's extensions (SIM_SET_POSE 224, SIM_RESET 225, SIM_STAT 237), answered as AMRISim does:
+    # the true pose is the simulator's world
 
     def _sim_set_pose(self, cmd: CommandPacket) -> None:
         try:
@@ -578,7 +579,7 @@ class Firmware:
                 self.encoder_stream = 0
 
     def standard_sip(self) -> StandardSip:
-        """The SIP for the current state, in firmware units (§4.2, §4.3)."""
+        """The SIP for the current state, in firmware units (the standard SIP layout; positions wrap at 15 bits)."""
         p, odo, d = self.params, self.drive.odometry, self.drive
         thpos = _thpos(odo.theta, p.angle_conv_rad)
         heading = self.setpoint.heading

@@ -1,7 +1,8 @@
 """Pty transport: the robot behind a pseudo-terminal, as if on a serial cable (`.path` is the device).
 
 The slave side is put in raw mode and kept open by us, so the line survives clients coming and going
-and a new client may find a stale SIP stream (pyserial flushes input on open; ARIA copes, §2.3).
+and a new client may find a stale SIP stream (pyserial flushes input on open; ARIA copes: its connect
+skips what it does not expect).
 Writes never block: when nobody reads and the line's buffer is full, bytes are lost, as on a real
 serial port.
 

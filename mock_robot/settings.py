@@ -19,7 +19,8 @@ class SipTypePolicy(str, Enum):
     """Which SIP type byte the firmware sends.
 
     BY_MOTION follows the manual (0x32 stopped, 0x33 moving). ALWAYS_STOPPED follows MobileSim and
-    AMRISim (always 0x32), the only type ARIA recognises as a stale session while it re-syncs (§10).
+    AMRISim (always 0x32), the only type ARIA recognises as a stale session while it re-syncs (as an
+    unmodified ARIA client showed on the wire).
     """
 
     BY_MOTION = "by-motion"

@@ -3,7 +3,7 @@
 A second client while one is connected (or while a disconnect fault holds the link down) is accepted
 and closed at once, so it sees EOF immediately instead of hanging in the backlog. CLOSE from the host,
 or a disconnect fault, closes the client's socket; the robot then waits for the next client, unless
-the `one_client` fault plays AMRISim as shipped (§6.1): its port stays bound but is never accepted from
+the `one_client` fault plays AMRISim as shipped: its port stays bound but is never accepted from
 again, so a later client connects and hears nothing.
 """
 

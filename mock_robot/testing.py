@@ -1,6 +1,6 @@
 """Helpers for tests that talk to an emulated robot as a host would, with raw bytes.
 
-`ARIA_CONNECT` is ARIA's connect sequence as captured on the wire (§2.3, §10); `Recorder` collects
+`ARIA_CONNECT` is ARIA's connect sequence as captured on the wire (recorded from an unmodified ARIA client); `Recorder` collects
 what a firmware sends, decoded by the shared codec.
 """
 

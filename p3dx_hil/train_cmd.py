@@ -1,6 +1,6 @@
 """`p3dx-hil train [CONFIG]`: train the consensus actor-critic in simulation, write weights, metadata and a figure.
 
-With no CONFIG it trains the default 2-robot scenario (`two_robot_1m`) with the recipe's settings.
+With no CONFIG it trains the default 2-robot scenario (`two_robot_1m`) with its shipped settings.
 Writes `<out>/<name>.npz`, `<name>.json` (loadable by `controllers.pretrained.load_pretrained`) and `<name>.png`.
 """
 

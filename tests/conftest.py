@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import pytest
 
-DATA = Path(__file__).parent / "data"
+import helpers
 
 
 @pytest.fixture(scope="session")
 def protocol_vectors() -> dict:
-    return json.loads((DATA / "protocol_vectors.json").read_text())
+    return helpers.protocol_vectors()

@@ -2,8 +2,19 @@
 
 from __future__ import annotations
 
+import json
 import time
-from typing import Callable
+from functools import cache
+from pathlib import Path
+from typing import Any, Callable
+
+DATA = Path(__file__).parent / "data"
+
+
+@cache
+def protocol_vectors() -> dict[str, Any]:
+    """tests/data/protocol_vectors.json: the byte-exact vectors of the wire protocol (read once)."""
+    return json.loads((DATA / "protocol_vectors.json").read_text())
 
 
 def wait_until(condition: Callable[[], object], timeout: float = 5.0, what: str = "condition") -> None:

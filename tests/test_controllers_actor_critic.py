@@ -1,4 +1,4 @@
-"""The vectorised bases and the local step against a per-agent transcription of the recipe's formulas."""
+"""The vectorised bases and the local step against a per-agent transcription of the update law."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ RNG = np.random.default_rng(5)
 
 
 def _jacobian3(e: np.ndarray) -> np.ndarray:
-    """The recipe's 3x4 Jacobian of [|e_q|^2, e_q.e_p, |e_p|^2]: rows [2 e_q', 0], [e_p', e_q'], [0, 2 e_p']."""
+    """The 3x4 Jacobian of [|e_q|^2, e_q.e_p, |e_p|^2]: rows [2 e_q', 0], [e_p', e_q'], [0, 2 e_p']."""
     q, p = e[:2], e[2:]
     return np.array([np.r_[2 * q, 0, 0], np.r_[p, q], np.r_[0, 0, 2 * p]])
 

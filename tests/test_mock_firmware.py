@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import pytest
 
 from drivers.sip import (
@@ -16,12 +13,13 @@ from drivers.sip import (
     encode_command,
     frame,
 )
+from helpers import protocol_vectors
 from mock_robot import RobotSettings, SipTypePolicy, State
 from mock_robot.testing import ARIA_CONNECT_SERIAL_PREFIX, ARIA_DISCONNECT, ARIA_DRIVE, ARIA_OPEN, ARIA_SYNC, sim_robot
 
 VECTORS = {
     v["name"]: bytes.fromhex(v["bytes_hex"])
-    for v in json.loads((Path(__file__).parent / "data" / "protocol_vectors.json").read_text())["vectors"]
+    for v in protocol_vectors()["vectors"]
 }
 
 

@@ -14,6 +14,7 @@ import mock_robot  # noqa: F401  (registers p3dxsim://)
 from drivers.clock import SimClock, WallClock
 from drivers.errors import LinkError
 from drivers.sip import Command, PacketReader, PacketType, decode_identity, decode_sip, encode_command
+from helpers import wait_until
 from mock_robot import Firmware, RobotSettings, State, inprocess
 from mock_robot.pty import PtyRobot
 from mock_robot.tcp import Fleet, TcpRobotServer
@@ -54,8 +55,13 @@ def tcp_host(port: int) -> tuple[Host, socket.socket]:
     return Host(sock.sendall, read), sock
 
 
-def aria_session(host: Host, clock: SimClock, serial_link: bool, switch_baud=None) -> None:
-    """ARIA's connect, drive and disconnect (§2.3), checking each reply; `switch_baud(rate)` moves the
+def received(fw: Firmware, count: int) -> None:
+    """Wait until the firmware has decoded `count` commands in all (the transport thread delivers them)."""
+    wait_until(lambda: len(fw.log) >= count, what=f"{count} commands at the robot")
+
+
+def aria_session(host: Host, clock: SimClock, fw: Firmware, serial_link: bool, switch_baud=None) -> None:
+    """ARIA's connect, drive and disconnect, checking each reply; `switch_baud(rate)` moves the
     host's end of a serial line to the rate HOSTBAUD asked for."""
     if serial_link:
         host.write(ARIA_CONNECT_SERIAL_PREFIX)
@@ -67,9 +73,10 @@ def aria_session(host: Host, clock: SimClock, serial_link: bool, switch_baud=Non
         host.write(encode_command(Command.HOSTBAUD, 2))
         switch_baud(38400)
         host.write(encode_command(Command.PULSE))
+    sent = len(fw.log)
     for _, data in ARIA_OPEN[2:] + ARIA_DRIVE:
         host.write(data)
-    time.sleep(0.2)  # let the transport thread deliver the bytes before time moves (no timing assert)
+    received(fw, sent + len(ARIA_OPEN[2:] + ARIA_DRIVE))  # before time moves
     for _ in range(20):
         clock.advance(0.1)
     sips = [decode_sip(p) for p in host.packets(20)]
@@ -84,7 +91,7 @@ def test_aria_sequence_over_tcp_and_close_closes_the_socket():
     with TcpRobotServer(fw) as server:
         assert server.url == f"socket://127.0.0.1:{server.port}"
         host, sock = tcp_host(server.port)
-        aria_session(host, clock, serial_link=False)
+        aria_session(host, clock, fw, serial_link=False)
         assert host.packets(1, timeout=5) == []  # EOF: the robot closed the socket on CLOSE
         sock.close()
         assert fw.state is State.NOSYNC and fw.host_baud is None
@@ -204,9 +211,9 @@ def test_aria_sequence_over_a_pty_then_a_stale_session():
     # unpaced: this host does not move the simulated time its bytes would take on the line
     with PtyRobot(fw, paced=False) as robot:
         host, port = pty_host(robot.path)
-        aria_session(host, clock, serial_link=True, switch_baud=drain_then_switch(port))
-        time.sleep(0.2)
-        assert fw.state is State.NOSYNC and fw.host_baud == 38400
+        aria_session(host, clock, fw, serial_link=True, switch_baud=drain_then_switch(port))
+        wait_until(lambda: fw.state is State.NOSYNC)
+        assert fw.host_baud == 38400
         host.write(encode_command(0))  # the session is over, and its HOSTBAUD with it: 38400 meets noise
         assert host.packets(1, timeout=0.5) == [] and fw.line_baud == 9600
         drain_then_switch(port)(9600)
@@ -218,18 +225,18 @@ def test_aria_sequence_over_a_pty_then_a_stale_session():
         host.write(encode_command(2))
         host.packets(1)
         host.write(encode_command(Command.OPEN, 1))
+        wait_until(lambda: fw.state is State.OPEN)
         port.close()
-        time.sleep(0.2)
         for _ in range(20):  # the wheels are still ramping down from the first session's VEL 250
             clock.advance(0.1)
         host, port = pty_host(robot.path)  # pyserial flushes what was queued on open
+        sent = len(fw.log)
         host.write(encode_command(0))  # SYNC0 meets an open robot: a SIP comes back, not an echo
-        time.sleep(0.2)
+        received(fw, sent + 1)
         clock.advance(0.1)
         assert [p.id for p in host.packets(1)] == [PacketType.SIP_STOPPED]
         host.write(encode_command(Command.CLOSE, 1))
-        time.sleep(0.2)
-        assert fw.state is State.NOSYNC
+        wait_until(lambda: fw.state is State.NOSYNC)
         assert [p.id for p in host.ask(encode_command(0))] == [0]
         port.close()
 

@@ -1,4 +1,4 @@
-"""MobileSim/AMRISim as robots: the §6.1 byte formats, the emulator answering 224/225/237 as the simulator
+"""MobileSim/AMRISim as robots: the simulator-only byte formats, the emulator answering 224/225/237 as the simulator
 does, the driver placing a simulator's robot at its start pose and reading its true pose, and the
 one-client trap."""
 

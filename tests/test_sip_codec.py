@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -27,8 +24,9 @@ from drivers.sip import (
     encode_identity,
     encode_sip,
 )
+from helpers import protocol_vectors
 
-VECTORS = json.loads((Path(__file__).parent / "data" / "protocol_vectors.json").read_text())
+VECTORS = protocol_vectors()
 BY_NAME = {v["name"]: bytes.fromhex(v["bytes_hex"]) for v in VECTORS["vectors"]}
 
 # host -> robot vectors: (name, command, argument, comStr NUL)
