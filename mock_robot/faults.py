@@ -23,6 +23,9 @@ class Faults:
     rx_corrupt_rate: float = 0.0
     latency_s: float = 0.0  # added to each direction
     sip_stall: tuple[float, float] | None = None  # no SIPs from t1 to t2 (the robot keeps running)
+    sips_stop_after: int | None = None  # after this many SIPs no more come, the link staying open (a hung controller)
+    bad_checksum_every: int = 0  # every n-th SIP leaves with a wrong checksum
+    header_noise_every: int = 0  # every n-th SIP is followed by FA FB F9: line noise shaped like a header (249 bytes)
     disconnect_at: float | None = None  # TCP: the socket is closed; pty/in-process: the robot stops answering
     disconnect_for: float | None = None  # how long the link stays down; None: for good
     power_loss_at: float | None = None  # silence, then a fresh boot (NOSYNC, odometry 0,0,0)
@@ -31,6 +34,7 @@ class Faults:
     pose_jump: tuple[float, float] | None = None  # (t, m): from t on XPOS reads m further (a garbled counter)
     battery_drop: tuple[float, float] | None = None  # (t, V): from t on the battery reads V
     seed: int | None = None  # None: the robot's seed
+    stale_session: bool = False  # at power-on a session is still OPEN, streaming for a client that died without CLOSE
     one_client: bool = False  # TCP: after the first client leaves, no other is served: it connects, nothing answers (AMRISim, §6.1)
 
 
@@ -89,6 +93,19 @@ class FaultInjector:
     def sip_stalled(self, t: float) -> bool:
         span = self.faults.sip_stall
         return span is not None and span[0] <= t < span[1]
+
+    def sips_stopped(self, sent: int) -> bool:
+        limit = self.faults.sips_stop_after
+        return limit is not None and sent >= limit
+
+    def sip_bytes(self, packet: bytes, number: int) -> bytes:
+        """SIP `number` (1-based) as it leaves: its checksum broken, line noise after it, as planned."""
+        f = self.faults
+        if f.bad_checksum_every and number % f.bad_checksum_every == 0:
+            packet = packet[:-1] + bytes(((packet[-1] + 1) & 0xFF,))
+        if f.header_noise_every and number % f.header_noise_every == 0:
+            packet += b"\xfa\xfb\xf9"
+        return packet
 
     def wheel_stalled(self, t: float) -> bool:
         span = self.faults.wheel_stall

@@ -136,6 +136,9 @@ class Firmware:
         self.line_baud = settings.serial_baud  # the rate the serial port talks now (only a pty models it)
         self.reader = PacketReader()
         self._reset_controller()
+        if faults.stale_session:  # a dead client's session: OPEN and streaming, nobody listening
+            self._start_session()
+            self._open(CommandPacket(Command.OPEN, 1))
 
     # --- lifecycle --------------------------------------------------------------------------
 
@@ -392,7 +395,8 @@ class Firmware:
         self.drive.reset_odometry()
 
     def _config(self, cmd: CommandPacket) -> None:
-        self._emit(encode_config(self.settings.config(self.limits)))
+        if self.settings.answers_config:
+            self._emit(encode_config(self.settings.config(self.limits)))
 
     def _encoder(self, cmd: CommandPacket) -> None:
         self.encoder_stream = max(0, cmd.int_arg())
@@ -404,7 +408,9 @@ class Firmware:
         """Switch the serial port's rate at once: the host must follow, as ARIA does, or hear noise."""
         baud = BAUDS.get(cmd.int_arg())
         if baud is not None:
-            self.host_baud = self.line_baud = baud
+            self.host_baud = baud
+            if self.settings.honours_hostbaud:
+                self.line_baud = baud
 
     def _battest(self, cmd: CommandPacket) -> None:
         self._battest = max(0, cmd.int_arg())
@@ -562,14 +568,14 @@ class Firmware:
     # --- output -----------------------------------------------------------------------------
 
     def _sip(self, now: float, slot: float) -> None:
-        if self.faults.sip_stalled(slot - self.t0):
+        if self.faults.sip_stalled(slot - self.t0) or self.faults.sips_stopped(self.counters.sips_sent):
             self.counters.sips_stalled += 1
             return
         self.counters.sips_sent += 1
         self.sip_lateness.append(now - slot)
         if self.simstat_stream:
             self._emit(encode_simstat(self.simstat()))
-        self._emit(encode_sip(self.standard_sip()))
+        self._emit(self.faults.sip_bytes(encode_sip(self.standard_sip()), self.counters.sips_sent))
         if self.encoder_stream:
             left, right = (int(round(m * self.settings.ticks_mm)) for m in self.drive.wheel_travel)
             self._emit(encode_encoder(EncoderCounts(_int32(left), _int32(right))))

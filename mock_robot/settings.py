@@ -51,6 +51,9 @@ class RobotSettings:
     watchdog_ms: int = 2000  # 0 disables the command watchdog (MobileSim only warns)
     ticks_mm: int = 128  # encoder ticks per mm of wheel travel (ENCODER packets)
     sip_type: SipTypePolicy = SipTypePolicy.BY_MOTION
+    reported_subclass: str | None = None  # what SYNC2 and CONFIG name if not `subclass` (a model the host may not know)
+    answers_config: bool = True  # False: CONFIG is never answered (the packet is optional; old firmware lacks it)
+    honours_hostbaud: bool = True  # False: HOSTBAUD is ignored, the port staying at serial_baud
     # sensors and power
     sonar_range_mm: int | None = None  # None: no readings in SIPs; a number: every disc reads it
     sonar_discs: int = 16
@@ -70,7 +73,7 @@ class RobotSettings:
 
     @property
     def identity(self) -> Identity:
-        return Identity(self.name, self.robot_class, self.subclass)
+        return Identity(self.name, self.robot_class, self.reported_subclass or self.subclass)
 
     @property
     def limits(self) -> MotionLimits:
@@ -92,7 +95,7 @@ class RobotSettings:
         cur = current or self.limits
         return ConfigPacket(
             robot_class=self.robot_class,
-            subclass=self.subclass,
+            subclass=self.reported_subclass or self.subclass,
             serial=self.serial,
             rot_vel_top=self.rot_vel_top,
             trans_vel_top=self.trans_vel_top,
