@@ -1,41 +1,58 @@
-"""`p3dx-hil probe`, `drive`, `ports` end to end through the dispatcher, against TCP and pty robots."""
+"""`p3dx-hil probe`, `drive`, `ports` end to end through the dispatcher, against the emulator on TCP and a pty."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
+from contextlib import contextmanager
 from types import SimpleNamespace
+from typing import Iterator
 
 import pytest
 
 import drivers.robot as robot_mod
 from drivers.sip import Command
 from mock_robot import Firmware, RobotSettings
+from mock_robot.faults import Faults
 from mock_robot.pty import PtyRobot
 from mock_robot.tcp import TcpRobotServer
 from p3dx_hil import cli, link_cmds
-from tests.robot_fixture import FixtureRobot, PtyFixture, TcpFixture
 
 CLOSING = [Command.VEL, Command.RVEL, Command.ENABLE, Command.CLOSE]
 
 
+@contextmanager
+def serving(transport: str = "tcp", settings: RobotSettings = RobotSettings(name="CliBot"),
+            faults: Faults = Faults()) -> Iterator[SimpleNamespace]:
+    """An emulated robot on a real TCP socket (127.0.0.1, port 0) or a real pty: `.url`, `.firmware`."""
+    firmware = Firmware(settings, faults=faults)
+    if transport == "tcp":
+        with TcpRobotServer(firmware) as server:
+            yield SimpleNamespace(url=server.url, firmware=firmware)
+    else:
+        with PtyRobot(firmware) as pty:
+            yield SimpleNamespace(url=pty.path, firmware=firmware)
+
+
 @pytest.fixture(params=["tcp", "pty"])
 def served(request):
-    """The fixture robot on a real TCP socket or a real pty."""
-    server = (TcpFixture if request.param == "tcp" else PtyFixture)(FixtureRobot(name="CliBot"))
-    with server:
+    with serving(request.param) as server:
         yield server
 
 
-def last_commands(server, n=4):
-    return [c.command for _, c in server.robot.commands[-n:]]
+def sent(server: SimpleNamespace, number: int) -> list:
+    return [c for _, c in server.firmware.commands(number)]
+
+
+def last_commands(server: SimpleNamespace, n: int = 4) -> list[int]:
+    return [c.command for _, c in server.firmware.commands()[-n:]]
 
 
 def test_probe_prints_identity_config_pose_battery_rate(served, capsys):
     assert cli.main(["probe", served.url]) == 0
     out = capsys.readouterr().out
     assert "CliBot (class Pioneer, subclass p3dx)" in out
-    assert "serial FIX" in out and "watchdog 2000 ms" in out
+    assert f"serial {served.firmware.settings.serial}," in out and "watchdog 2000 ms" in out
     assert "pose      x +0.000 m  y +0.000 m" in out
     assert "battery   12.5 V, motors enabled" in out
     assert "sip rate " in out and " Hz over " in out
@@ -46,17 +63,17 @@ def test_drive_moves_then_stops_and_closes(served, capsys):
     assert cli.main(["drive", served.url, "--v", "0.2", "--omega", "0.1", "--seconds", "1"]) == 0
     out = capsys.readouterr().out
     assert sum(line.startswith("t ") for line in out.splitlines()) >= 2 and "stopped " in out
-    vels = [c.arg for c in served.robot.sent(Command.VEL)]
+    vels = [c.arg for c in sent(served, Command.VEL)]
     assert 200 in vels and vels[-1] == 0
-    assert 6 in [c.arg for c in served.robot.sent(Command.RVEL)]  # 0.1 rad/s = 5.7 deg/s -> 6
+    assert 6 in [c.arg for c in sent(served, Command.RVEL)]  # 0.1 rad/s = 5.7 deg/s -> 6
     assert last_commands(served) == CLOSING
 
 
 def test_drive_clamps_and_says_so(capsys):
-    with TcpFixture(FixtureRobot()) as server:
+    with serving() as server:
         assert cli.main(["drive", server.url, "--v", "3", "--omega", "-9", "--seconds", "0.3"]) == 0
-        assert max(abs(c.arg) for c in server.robot.sent(Command.VEL)) == 400
-        assert min(c.arg for c in server.robot.sent(Command.RVEL)) == -22
+        assert max(abs(c.arg) for c in sent(server, Command.VEL)) == 400
+        assert min(c.arg for c in sent(server, Command.RVEL)) == -22
     assert "clamped   (v, omega) = (3.0, -9.0) to (0.4, -0.4)" in capsys.readouterr().out
 
 
@@ -71,9 +88,9 @@ def test_drive_stops_and_closes_on_ctrl_c(monkeypatch, capsys):
         return real(self, v, omega)
 
     monkeypatch.setattr(robot_mod.P3dx, "set_velocity", interrupted)
-    with TcpFixture(FixtureRobot()) as server:
+    with serving() as server:
         assert cli.main(["drive", server.url, "--v", "0.2", "--seconds", "30"]) == 130
-        assert [c.command for _, c in server.robot.commands[-4:]] == CLOSING
+        assert last_commands(server) == CLOSING
     assert "interrupted" in capsys.readouterr().err
 
 
@@ -88,18 +105,8 @@ def test_probe_of_a_missing_port_is_one_line(capsys):
     assert err.count("\n") == 1 and err.startswith("p3dx-hil probe: error: no such port /dev/ttyUSB_p3dx_missing")
 
 
-def test_probe_against_the_emulator_over_tcp_and_pty(capsys):
-    for transport in (TcpRobotServer, PtyRobot):
-        fw = Firmware(RobotSettings(name="EmuBot"))
-        with transport(fw) as server:
-            url = server.url if transport is TcpRobotServer else server.path
-            assert cli.main(["probe", url]) == 0
-        assert "EmuBot (class Pioneer, subclass p3dx)" in capsys.readouterr().out
-        assert [c.command for _, c in fw.commands()][-2:] == [Command.ENABLE, Command.CLOSE]
-
-
 def test_probe_as_a_subprocess():
-    with TcpFixture(FixtureRobot(name="SubBot")) as server:
+    with serving(settings=RobotSettings(name="SubBot")) as server:
         done = subprocess.run(
             [sys.executable, "-m", "p3dx_hil.cli", "probe", server.url],
             capture_output=True, text=True, timeout=60,
@@ -135,10 +142,9 @@ def test_ports_with_none(monkeypatch, capsys):
     assert "no serial ports found" in capsys.readouterr().out
 
 
-
 def test_probe_fails_on_a_robot_whose_sips_stop(capsys):
     # SIPs for 0.5 s, then none with the socket open: not a healthy "9.9 Hz" link (issue 11 #2)
-    with TcpFixture(FixtureRobot(max_sips=5)) as server:
+    with serving(faults=Faults(sips_stop_after=5)) as server:
         assert cli.main(["probe", server.url]) == 2
     out, err = capsys.readouterr()
     assert "sip rate" not in out
@@ -146,7 +152,7 @@ def test_probe_fails_on_a_robot_whose_sips_stop(capsys):
 
 
 def test_probe_rate_is_over_a_window_ending_now(capsys):
-    with TcpFixture(FixtureRobot()) as server:
+    with serving() as server:
         assert cli.main(["probe", server.url]) == 0
     rate = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("sip rate"))
     assert " over 1.0 s" in rate or " over 1.1 s" in rate  # not the span between the first and last SIP
@@ -154,15 +160,13 @@ def test_probe_rate_is_over_a_window_ending_now(capsys):
 
 def test_drive_over_a_line_with_header_shaped_noise_keeps_every_sip(capsys):
     # every 3rd SIP is followed by FA FB F9 (a header counting 249 bytes): the run must not go stale
-    with TcpFixture(FixtureRobot(burst_every=3)) as server:
+    with serving(faults=Faults(header_noise_every=3)) as server:
         assert cli.main(["drive", server.url, "--v", "0.1", "--seconds", "1"]) == 0
-        assert server.robot.sent(Command.VEL)[-1].arg == 0
+        assert sent(server, Command.VEL)[-1].arg == 0
 
 
 def test_a_link_fault_while_driving_is_one_line_on_stderr():
     # the driver's log.error used to reach stderr through logging's last-resort handler (issue 11 #3)
-    from mock_robot.faults import Faults
-
     with TcpRobotServer(Firmware(RobotSettings(name="Cut"), faults=Faults(disconnect_at=1.5))) as server:
         done = subprocess.run(
             [sys.executable, "-m", "p3dx_hil.cli", "drive", server.url, "--v", "0.1", "--seconds", "5"],
