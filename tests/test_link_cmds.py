@@ -22,10 +22,10 @@ CLOSING = [Command.VEL, Command.RVEL, Command.ENABLE, Command.CLOSE]
 
 
 @contextmanager
-def serving(transport: str = "tcp", settings: RobotSettings = RobotSettings(name="CliBot"),
-            faults: Faults = Faults()) -> Iterator[SimpleNamespace]:
+def serving(transport: str = "tcp", settings: RobotSettings | None = None,
+            faults: Faults | None = None) -> Iterator[SimpleNamespace]:
     """An emulated robot on a real TCP socket (127.0.0.1, port 0) or a real pty: `.url`, `.firmware`."""
-    firmware = Firmware(settings, faults=faults)
+    firmware = Firmware(settings or RobotSettings(name="CliBot"), faults=faults or Faults())
     if transport == "tcp":
         with TcpRobotServer(firmware) as server:
             yield SimpleNamespace(url=server.url, firmware=firmware)

@@ -16,6 +16,7 @@ from drivers.errors import HandshakeError, InputError, LinkFault
 from drivers.link import open_link
 from drivers.robot import P3dx, clamp_velocity
 from drivers.sip import Command, CommandPacket, encode_command
+from helpers import wait_until
 from mock_robot import Firmware, RobotSettings, inprocess
 from mock_robot.faults import Faults
 from mock_robot.firmware import State
@@ -23,7 +24,6 @@ from mock_robot.pty import PtyRobot
 from mock_robot.response import Response
 from mock_robot.tcp import TcpRobotServer
 from mock_robot.testing import ARIA_DRIVE, ARIA_OPEN, ARIA_SYNC
-from helpers import wait_until
 
 # --- helpers -----------------------------------------------------------------------------------
 
@@ -36,9 +36,9 @@ def emulate():
     the driver's waits; (url, firmware, clock). Unregistered after the test."""
     names: list[str] = []
 
-    def make(settings: RobotSettings = RobotSettings(name="Emu"), faults: Faults = Faults()):
+    def make(settings: RobotSettings | None = None, faults: Faults | None = None):
         clock = SimClock()
-        firmware = Firmware(settings, clock, faults)
+        firmware = Firmware(settings or RobotSettings(name="Emu"), clock, faults or Faults())
         names.append(f"client-test-{next(_names)}")
         return inprocess.register(names[-1], firmware), firmware, clock
 
@@ -54,7 +54,7 @@ def lockstep(emulate):
     robots: list[P3dx] = []
 
     def make(settings: RobotSettings | None = None, faults: Faults | None = None, **kwargs):
-        url, firmware, clock = emulate(settings or RobotSettings(name="Emu"), faults or Faults())
+        url, firmware, clock = emulate(settings, faults)
         robots.append(P3dx(url, clock=clock, threaded=False, **kwargs))
         return robots[-1], firmware, clock
 
@@ -254,7 +254,7 @@ def test_a_turn_rate_between_whole_degrees_is_kept_on_average(lockstep):
 
 def receive_gaps(firmware: Firmware, since: float) -> list[float]:
     times = [t for t, _ in firmware.commands(since=since)]
-    return [b - a for a, b in zip(times, times[1:])]
+    return [b - a for a, b in zip(times, times[1:], strict=False)]
 
 
 def test_keep_alive_pulses_at_least_every_500_ms_when_idle(lockstep):
