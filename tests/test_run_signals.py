@@ -91,6 +91,12 @@ def _start_run(tmp_path, servers):
     return proc, out
 
 
+def assert_interrupted_in_one_line(proc: subprocess.Popen, stderr: str) -> None:
+    # -2: CPython may still exit by SIGINT after a handled KeyboardInterrupt; a shell shows 130 either way
+    assert proc.returncode in (130, -signal.SIGINT), stderr
+    assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
+
+
 @pytest.mark.parametrize("delay", [0.25, 0.5, 0.8])
 @pytest.mark.parametrize("times", [1, 2])
 def test_early_ctrl_c_is_one_line_not_a_traceback(tmp_path, two_tcp_robots, delay, times):
@@ -105,9 +111,7 @@ def test_early_ctrl_c_is_one_line_not_a_traceback(tmp_path, two_tcp_robots, dela
     finally:
         if proc.poll() is None:
             proc.kill()
-    # -2: CPython may still exit by SIGINT after a handled KeyboardInterrupt; a shell shows 130 either way
-    assert proc.returncode in (130, -signal.SIGINT), stderr
-    assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
+    assert_interrupted_in_one_line(proc, stderr)
     for server in two_tcp_robots:
         assert not [c for _, c in server.firmware.commands(Command.VEL) if c.arg], "a robot was driven"
 
@@ -128,8 +132,7 @@ def test_double_ctrl_c_records_the_interrupt_and_stops_every_robot(tmp_path, two
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode in (130, -signal.SIGINT), stderr
-    assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
+    assert_interrupted_in_one_line(proc, stderr)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["finished"] and summary["stop_reason"] == "interrupted (Ctrl-C)"
     for server in two_tcp_robots:
