@@ -116,7 +116,9 @@ def test_four_robot_scenario_on_four_simulator_robots_over_tcp(tmp_path):
     for rc, fw in zip(config.robots, firmwares, strict=True):
         ((_, cmd),) = fw.commands(Command.SIM_SET_POSE)
         x, y, th = decode_sim_set_pose(cmd.data).to_si()
-        assert (x, y, th) == pytest.approx(rc.start_pose)
+        # on the wire: whole mm and whole degrees
+        assert (x, y) == pytest.approx(rc.start_pose[:2], abs=5e-4)
+        assert th == pytest.approx(rc.start_pose[2], abs=math.radians(0.5))
     rows = _rows(tmp_path / "ticks.csv")
     assert math.isfinite(float(rows[-1]["true_separation_error"]))
     assert {p.name for p in tmp_path.glob("*.wire.jsonl")} == {f"r{i}.wire.jsonl" for i in range(4)}  # captured by default
