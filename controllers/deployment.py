@@ -15,7 +15,7 @@ import numpy as np
 
 from controllers.formation import Formation, local_errors
 from controllers.graph import Array, effective_pinning, range_adjacency
-from controllers.latency import Accelerations, CommandLog, predict_pose, ramp, unicycle_arc
+from controllers.latency import Accelerations, CommandLog, predict_pose, unicycle_arc
 from controllers.reference import LineThenCircle, Reference
 
 # The P3-DX limits `simulate_deployment` models by default. The real clamp is `drivers.robot.V_LIMIT`,
@@ -120,7 +120,7 @@ class FormationController:
     """The deployed controller of every robot: range graph, local errors, shared policy, eq. 22.
 
     Stateless between ticks: each `step` uses only its arguments (poses and velocities of the robots in
-    the world frame, as the runner plans them: see `controllers.latency`) and the run time they are for.
+    the world frame, as `plan` and `step_planned` carry them to when a command acts) and the run time they are for.
     The controlled points follow `point_reference`, so the axles and headings follow the reference.
     """
 
@@ -282,7 +282,7 @@ def simulate_deployment(
         for j in range(substeps):
             while given and given[0][0] <= t + j * h + 1e-9:
                 target = given.pop(0)[1]
-            velocities = target if accelerations is None else _servo(velocities, target, accelerations, h)
+            velocities = target if accelerations is None else accelerations.ramp(velocities, target, h)
             poses = unicycle_move(poses, velocities[:, 0], velocities[:, 1], h)
         history_poses.append(poses)
         commands.append(command)
@@ -302,12 +302,6 @@ def simulate_deployment(
         separation_error=separation,
         phases=_phase_stats(separation, controller.reference, dt, steps),
     )
-
-
-def _servo(velocities: Array, target: Array, acc: Accelerations, h: float) -> Array:
-    """(v, omega) of every robot one step of `h` s toward `target`, ramped as the firmware does."""
-    return np.stack([ramp(velocities[:, 0], target[:, 0], acc.trans_accel, acc.trans_decel, h),
-                     ramp(velocities[:, 1], target[:, 1], acc.rot_accel, acc.rot_decel, h)], axis=1)
 
 
 def _phase_stats(separation: Array, reference: Reference, dt: float, steps: int) -> dict[str, SpacingStats]:

@@ -97,6 +97,11 @@ class Accelerations:
     rot_accel: float = math.radians(100)
     rot_decel: float = math.radians(100)
 
+    def ramp(self, velocity: Array, target: Array, h: float) -> Array:
+        """`(..., 2)` velocities `(v, omega)` one step of `h` s toward their targets, as the servo ramps."""
+        return ramp(velocity, target, np.array([self.trans_accel, self.rot_accel]),
+                    np.array([self.trans_decel, self.rot_decel]), h)
+
 
 def ramp(current: Array, target: Array, accel: float | Array, decel: float | Array, h: float) -> Array:
     """Velocities one step of `h` s toward their targets: `accel` while speeding up, `decel` while slowing
@@ -112,9 +117,8 @@ class DeadTimeEstimator:
     For every candidate dead time the robot's velocity is modelled as its servo ramping (CONFIG
     accelerations) toward the command sent that long before; the candidate whose model explains the
     measured (v, l omega) of the last `window` seconds best wins (a few ms of numpy per update). Only a
-    window in which the commands
-    changed tells anything; otherwise the last estimate stands. A new winner must beat the current one
-    clearly (hysteresis), so noise does not make the estimate hop.
+    window in which the commands changed tells anything; otherwise the last estimate stands. A new winner
+    must beat the current one clearly (hysteresis), so noise does not make the estimate hop.
     """
 
     def __init__(
@@ -151,10 +155,8 @@ class DeadTimeEstimator:
             return self.estimate
         model = np.empty((len(self.candidates), len(grid), 2))
         current = model[:, 0] = np.tile(measured[0], (len(self.candidates), 1))
-        accel = np.array([self.acc.trans_accel, self.acc.rot_accel]) * STEP
-        decel = np.array([self.acc.trans_decel, self.acc.rot_decel]) * STEP
         for g in range(len(grid) - 1):
-            current = model[:, g + 1] = ramp(current, targets[:, g], accel, decel, 1.0)
+            current = model[:, g + 1] = self.acc.ramp(current, targets[:, g], STEP)
         miss = model[:, np.round((t - t[0]) / STEP).astype(int)] - measured[None]
         cost = np.sum(miss[..., 0] ** 2 + (self.lever * miss[..., 1]) ** 2, axis=1)
         # SIPs and commands both come once a tick, so dead times within one tick of each other often fit

@@ -10,7 +10,7 @@ import pytest
 
 from controllers.deployment import CentralisedPolicy, FormationController, point_reference, simulate_deployment
 from controllers.evaluation import error_system
-from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator, predict_pose, ramp, unicycle_arc
+from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator, predict_pose, unicycle_arc
 from controllers.pretrained import load_pretrained
 from controllers.reference import LineThenCircle
 
@@ -79,8 +79,7 @@ def _late_robot(dead: float, seconds: float = 30.0, seed: int = 0, sip_phase: in
             if j == sip_phase:  # the SIP reports the wheels as they are at tau
                 estimator.add_measurement(tau, velocity[0] + rng.normal(0, 0.003), velocity[1] + rng.normal(0, 0.01))
             target = np.array(log.in_force(tau - dead + 1e-9))
-            velocity = ramp(velocity, target, np.array([acc.trans_accel, acc.rot_accel]),
-                            np.array([acc.trans_decel, acc.rot_decel]), 0.01)
+            velocity = acc.ramp(velocity, target, 0.01)
     return log, estimator
 
 
