@@ -37,6 +37,8 @@ class LinkHealth:
     fault: str | None = None
 
 
+RATE_WINDOW_S = 1.0  # s: rates (SIPs, agents' messages) are counted over the last second
+
 
 class RateMeter:
     """Events per second over the last `window` seconds: the intervals between them over their span.
@@ -44,7 +46,7 @@ class RateMeter:
     `min_span` keeps a burst (two messages 1 ms apart) from reading as a rate of 1000 Hz.
     """
 
-    def __init__(self, window: float = 1.0, min_span: float = 0.0) -> None:
+    def __init__(self, window: float = RATE_WINDOW_S, min_span: float = 0.0) -> None:
         self.window, self.min_span = window, min_span
         self._times: deque[float] = deque()
 

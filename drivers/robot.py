@@ -56,7 +56,6 @@ W_LIMIT = 0.4  # rad/s: the project's absolute rotational limit
 REFRESH_S = 0.4
 POLL_STEP_S = 0.01  # simulated-time step of a wait that found nothing to read
 CLOSE_LINGER_S = 0.2  # after CLOSE, drain the link this long so the robot reads it before we hang up
-RATE_WINDOW_S = 1.0
 RECONNECT_FIRST_S = 0.5  # back-off of `reconnect`: the first wait, doubled up to the last
 RECONNECT_MAX_S = 4.0
 POLL_WAIT_S = 0.05  # a back-off wait looks this often whether the robot was closed meanwhile
@@ -207,7 +206,7 @@ class P3dx:
         self._odometry: OdometryTracker | None = None
         self._latest: Sample | None = None
         self._sips = 0
-        self._sip_rate = RateMeter(RATE_WINDOW_S)
+        self._sip_rate = RateMeter()
         self._command: tuple[int, int] | None = None  # (VEL mm/s, RVEL deg/s) being reflected
         self._rvel_carry = 0.0  # deg/s the last RVEL's rounding left over (see wire_velocity)
         self._commanded_at = 0.0

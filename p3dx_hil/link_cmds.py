@@ -22,11 +22,11 @@ from serial.tools import list_ports
 
 from drivers.clock import WallClock
 from drivers.errors import InputError, LinkFault
+from drivers.health import RATE_WINDOW_S
 from drivers.robot import AUTO_BAUD, V_LIMIT, W_LIMIT, P3dx, Sample, clamp_velocity
 from drivers.sip import BAUD_CODES
 
 BY_ID_DIR = Path("/dev/serial/by-id")
-RATE_WINDOW_S = 1.0
 PRINT_EVERY_S = 0.5
 COMMAND_EVERY_S = 0.1
 

@@ -560,7 +560,7 @@ def connect_robots(
             driver = P3dx(
                 urls.get(rc.name, rc.port), baud=rc.baud, clock=clock, v_max=config.limits.v_max,
                 w_max=config.limits.w_max, stale_after=config.stale_after, hostbaud=rc.hostbaud, sonar=rc.sonar,
-                threaded=not clock.simulated, start_pose=rc.start_pose, subclass=rc.subclass,
+                start_pose=rc.start_pose, subclass=rc.subclass,
                 simulator=rc.simulator, opener=(openers or {}).get(rc.name, open_link),
             )
             drivers.append(driver)

@@ -17,7 +17,7 @@ from typing import Any, Protocol, Sequence
 
 from drivers.clock import Clock
 from drivers.errors import LinkError
-from drivers.health import RateMeter
+from drivers.health import RATE_WINDOW_S, RateMeter
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +82,6 @@ def _floats(value: Any, n: int) -> Any:
     return tuple(float(v) for v in value)
 
 
-RATE_WINDOW_S = 1.0
 
 
 @dataclass(frozen=True)
