@@ -65,14 +65,17 @@ class Pose:
 MOVE_DONE_MM = 1.0  # a MOVE within this of its goal stops there
 
 
-def _ramp(current: float, target: float, accel: float, decel: float, dt: float) -> float:
-    """Move `current` toward `target`: `accel` while speeding up, `decel` while slowing or reversing."""
-    speeding_up = current * target > 0 and abs(target) > abs(current) or current == 0.0
-    rate = accel if speeding_up else decel
-    step = rate * dt
+def _toward(current: float, target: float, step: float) -> float:
+    """`current` moved at most `step` toward `target`."""
     if abs(target - current) <= step:
         return target
     return current + math.copysign(step, target - current)
+
+
+def _ramp(current: float, target: float, accel: float, decel: float, dt: float) -> float:
+    """Move `current` toward `target`: `accel` while speeding up, `decel` while slowing or reversing."""
+    speeding_up = current * target > 0 and abs(target) > abs(current) or current == 0.0
+    return _toward(current, target, (accel if speeding_up else decel) * dt)
 
 
 STAGE_SNAP = (10.0, 0.05)  # mm/s, rad/s: Stage's accel_thresh and rot_accel_thresh
@@ -90,10 +93,7 @@ def _stage_ramp(current: float, target: float, accel: float, decel: float, dt: f
     if abs(abs(current) - abs(target)) <= snap or current > 0.0 > target:
         return target
     speeding_up = (current >= 0.0 and target > current) or (current <= 0.0 and target < current)
-    step = (accel if speeding_up else decel) * dt
-    if abs(target - current) <= step:
-        return target
-    return current + math.copysign(step, target - current)
+    return _toward(current, target, (accel if speeding_up else decel) * dt)
 
 
 class Drive:
