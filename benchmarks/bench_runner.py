@@ -40,9 +40,12 @@ class TimedExperiment(Experiment):
     """Times each tick, and its command path: from the tick's start to the snapshot, which the loop takes
     once every command is written (the recording and the display come after)."""
 
-    def _tick(self, k):
+    def sense(self):
         self._start = time.perf_counter()
-        reason = super()._tick(k)
+        return super().sense()
+
+    def act(self, actions=None):
+        reason = super().act(actions)
         self.tick_times.append(time.perf_counter() - self._start)
         return reason
 

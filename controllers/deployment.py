@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
-from typing import Protocol, Sequence
+from typing import Protocol, Sequence, cast
 
 import numpy as np
 
@@ -135,14 +135,19 @@ class FormationController:
         self.formation, self.reference, self.policy = formation, reference, policy
         self.lookahead, self.dt = float(lookahead), float(dt)
 
-    def step(self, t: float, poses: Array, velocities: Array) -> ControlStep:
+    def step(self, t: float, poses: Array, velocities: Array, actions: Array | None = None) -> ControlStep:
+        """The commands of the team at run time `t`; `actions` (N, 2), the u_i of eq. 22, replace the
+        policy's (an external learner's, an exploring one's); the errors are the same either way."""
         poses, velocities = np.asarray(poses, dtype=float), np.asarray(velocities, dtype=float)
         q, p = controlled_points(poses, velocities, self.lookahead)
         q0, p0, a0 = self.reference.at(t)
         adjacency = range_adjacency(q, self.formation.comm_range)
         pinning = effective_pinning(adjacency, self.formation.pinning_array)
         errors = local_errors(q, p, self.formation.offset_array, adjacency, pinning, *point_reference(q0, p0, a0, self.lookahead))
-        actions = self.policy.actions(errors, a0)
+        if actions is None:
+            actions = self.policy.actions(errors, a0)
+        else:
+            actions = np.asarray(actions, dtype=float).reshape(-1, 2)
         v, omega = unicycle_commands(p + actions * self.dt, poses[:, 2], self.lookahead)
         return ControlStep(v=v, omega=omega, errors=errors, adjacency=adjacency, reference=(q0, p0), actions=actions)
 
@@ -176,32 +181,42 @@ class Control(Protocol):
     def step(self, t: float, poses: Array, velocities: Array) -> ControlStep: ...
 
 
-def step_planned(controller: Control, t: float, now: float, plans: Sequence[Plan], ahead: Sequence[float | None]) -> ControlStep:
+class Actuated(Control, Protocol):
+    """A controller whose policy can be replaced, step by step, by given actions (`FormationController`)."""
+
+    def step(self, t: float, poses: Array, velocities: Array, actions: Array | None = None) -> ControlStep: ...
+
+
+def step_planned(controller: Control, t: float, now: float, plans: Sequence[Plan], ahead: Sequence[float | None],
+                 actions: Array | None = None) -> ControlStep:
     """Each robot's command from the team as it will be when that command takes effect.
 
     `ahead[i]` is robot i's dead time (None: not ours to command, a peer's). Robots with the same dead
     time share one controller step at run time `t + ahead`; the other plans are carried to that time.
+    `actions` (N, 2), if given, replace the policy's u_i (the controller must be `Actuated`).
     """
     n = len(plans)
     steps: dict[float, ControlStep] = {}
     v, omega = np.zeros(n), np.zeros(n)
-    errors, actions = np.zeros((n, 4)), np.zeros((n, 2))
+    errors, used = np.zeros((n, 4)), np.zeros((n, 2))
     first: ControlStep | None = None
     for i, d in enumerate(ahead):
         if d is None:
             continue
         if d not in steps:
             poses = np.array([p.pose_at(now + d) for p in plans])
-            steps[d] = controller.step(t + d, poses, np.array([p.velocity for p in plans]))
+            velocities = np.array([p.velocity for p in plans])
+            steps[d] = (controller.step(t + d, poses, velocities) if actions is None
+                        else cast(Actuated, controller).step(t + d, poses, velocities, actions))
         out = steps[d]
         first = out if first is None else first
         v[i], omega[i] = np.asarray(out.v, float)[i], np.asarray(out.omega, float)[i]
         if out.errors is not None:
             errors[i] = np.asarray(out.errors)[i]
         if out.actions is not None:
-            actions[i] = np.asarray(out.actions)[i]
+            used[i] = np.asarray(out.actions)[i]
     return ControlStep(v=v, omega=omega, errors=errors, adjacency=None if first is None else first.adjacency,
-                       reference=None if first is None else first.reference, actions=actions)
+                       reference=None if first is None else first.reference, actions=used)
 
 
 def unicycle_move(poses: Array, v: Array, omega: Array, dt: float) -> Array:

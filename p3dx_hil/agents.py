@@ -1,0 +1,84 @@
+"""The agent protocol: what one laptop's loop says to the other laptops' agents, and when.
+
+Over a `Transport` (`p3dx_hil.transport`): at the start, each agent says where its robots are until every
+other robot's agent has said so too; each tick it publishes its robots' states, `e_i`, `u_i` and plans and
+hears the others' (`Peer.heard`); once, when it stops, it says why (the others stop theirs). The first
+agent through its steps says COMPLETED, which ends the run for all.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+from controllers.deployment import Plan
+from drivers.clock import Clock
+from drivers.errors import LinkFault
+from p3dx_hil.team import COMPLETED, LocalRobot, Peer, RobotState
+from p3dx_hil.transport import AgentMessage, Transport
+
+
+def _floats(values: Any, n: int) -> tuple[float, ...]:
+    """`n` floats of `values` (an array row) as the message's tuple; zeros when there are none."""
+    return tuple(float(c) for c in values) if values is not None else (0.0,) * n
+
+
+class AgentProtocol:
+    """One agent's side of the team's conversation: its peers, its messages, its stop announcement."""
+
+    def __init__(self, transport: Transport, peers: Sequence[str], policy: str, timeout: float) -> None:
+        self.transport, self.policy = transport, policy
+        self.peers = [Peer(name, policy, timeout) for name in peers]
+        self.announced = False
+
+    def hear(self) -> None:
+        """Every peer's latest message, as of now."""
+        heard = self.transport.latest()
+        for peer in self.peers:
+            peer.heard = heard.get(peer.name, peer.heard)
+
+    def completed(self) -> bool:
+        """Another agent has done all its steps: the team's run is over."""
+        return any(p.heard is not None and p.message.stop == COMPLETED for p in self.peers)
+
+    def wait_for_peers(self, robots: Sequence[LocalRobot], read: Callable[[], None], clock: Clock, period: float,
+                       timeout: float) -> None:
+        """Say where our robots are (`read` takes their SIPs), at the run's rate, until every other robot's agent
+        has said so too."""
+        end = clock.now() + timeout
+        while True:
+            read()
+            now = clock.now()
+            for r in robots:
+                self.publish(r, 0, 0.0, RobotState.of(r.filter.predict(now)))
+            self.hear()
+            missing = [p.name for p in self.peers if p.heard is None]
+            if not missing:
+                return
+            if now >= end:
+                raise LinkFault(f"no agent of {', '.join(missing)} heard within {timeout:g} s")
+            clock.sleep(period)
+
+    def publish(self, robot: LocalRobot, seq: int, t: float, state: RobotState, error: Any = None, action: Any = None,
+                stop: str | None = None, plan: Plan | None = None, now: float = 0.0) -> None:
+        """`plan`: where the robot will be when this tick's command acts (its new velocity is `command`)."""
+        sample = robot.driver.latest
+        self.transport.publish(AgentMessage(
+            robot=robot.name, seq=seq, t=t, state=state.wire(),
+            command=(robot.v_cmd, robot.omega_cmd) if not stop else (0.0, 0.0),
+            error=_floats(error, 4), action=_floats(action, 2),  # type: ignore[arg-type]
+            policy=self.policy, enabled=bool(sample and sample.sip.motors_enabled), stop=stop,
+            ahead=plan.at - now if plan is not None else 0.0, planned=plan.pose if plan is not None else None,
+            truth=robot.truth,
+        ))
+
+    def announce_stop(self, robots: Sequence[LocalRobot], seq: int, t: float, now: float, why: str) -> None:
+        """Tell the other agents, once, that this one has stopped its robots (they stop theirs)."""
+        if self.announced:
+            return
+        self.announced = True
+        for robot in robots:
+            if robot.started:
+                try:
+                    self.publish(robot, seq, t, RobotState.of(robot.filter.predict(now)), stop=why)
+                except Exception:  # noqa: BLE001 - the robots are stopped already; a dead transport must not mask why
+                    pass

@@ -1,0 +1,336 @@
+"""The run loop of the formation experiment, steppable: `start`, then `sense` and `act` each tick, `wait`
+between ticks, `close` on every way out.
+
+Each tick: latest SIP of every robot -> odometry filter -> where each robot will be when the tick's
+command acts (`sense`: the team, their plans, the controller's errors and policy) -> the given actions or
+the policy's through eq. 22 -> the supervisor's checks -> the driver's clamp -> VEL/RVEL out (`act`); then
+one frozen snapshot goes to every listener (`p3dx_hil.listener`: the recorder first, then the telemetry
+and any sink of the caller's). `run` drives it with the controller's own policy; the agent, the RL
+environment and the learner drive the same loop. On a `SimClock` the loop sleeps on the simulated clock,
+which steps the embedded emulators, so the whole chain runs in lock-step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from controllers.deployment import Control, ControlStep, Plan, step_planned
+from drivers.capture import FIRST_READ, RUN_START, WireCapture
+from drivers.clock import Clock
+from drivers.errors import LinkFault
+from drivers.health import LinkState
+from drivers.odometry import FilterNoise
+from drivers.robot import P3dx
+from p3dx_hil.agents import AgentProtocol
+from p3dx_hil.listener import Listener
+from p3dx_hil.recording import RunRecorder
+from p3dx_hil.runconfig import RunConfig
+from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
+from p3dx_hil.supervisor import Supervisor, uninterrupted
+from p3dx_hil.team import COMPLETED, LocalRobot, Member, dead_time_estimator
+from p3dx_hil.transport import Transport
+
+
+class Terminated(Exception):
+    """SIGTERM arrived (raised in the main thread by the signal handler)."""
+
+
+@dataclass
+class RunResult:
+    """How a run ended and where its records are."""
+
+    stop_reason: str
+    steps: int
+    summary: dict[str, Any]
+    run_dir: Path
+    last_tick: TickSnapshot | None = None
+    completed: bool = False
+    halted_at: float | None = None  # clock time at which every robot was sent its stop
+
+
+@dataclass(frozen=True)
+class Sensed:
+    """A tick up to its decision: its step, run time `t` and clock time `now`, every member's plan, and
+    the controller's step on them (its errors, and the policy's actions and commands)."""
+
+    step: int
+    t: float
+    now: float
+    plans: tuple[Plan, ...]
+    control: ControlStep
+
+
+def filter_noise(config: RunConfig) -> FilterNoise:
+    """The filter's noise from the run config's `filter` block: each key to its own noise."""
+    f = config.filter
+    return FilterNoise(position=f.position_std, heading=f.heading_std, velocity=f.velocity_std,
+                       turn_rate=f.turn_rate_std, gate=f.gate)
+
+
+def reason_of(exc: BaseException) -> str:
+    """How a run that ended by `exc` is said to have ended."""
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (Ctrl-C)"
+    if isinstance(exc, Terminated):
+        return "terminated (SIGTERM)"
+    return f"exception: {type(exc).__name__}: {exc}"
+
+
+class Experiment:
+    """One run of the loop: robots already connected, a controller, a clock, the recorder and other listeners.
+
+    The recorder is the first listener and the run's own record (`RunResult.summary`, `run_dir`); every
+    listener hears each tick, each event and the close, in order.
+
+    With `peers`, this is one agent of several: it drives only the robots named in `local` (their
+    drivers, in that order) and hears the others' states through the transport; it stops when any of
+    them stops or falls silent for `peer_timeout`, and tells them when it stops.
+    """
+
+    def __init__(
+        self,
+        config: RunConfig,
+        drivers: Sequence[P3dx],
+        controller: Control,
+        clock: Clock,
+        recorder: RunRecorder,
+        listeners: Sequence[Listener] = (),
+        phase_of: Callable[[float], str] = lambda t: "",
+        *,
+        peers: Transport | None = None,
+        local: Sequence[str] | None = None,
+        policy: str = "",
+        captures: Sequence[WireCapture] = (),
+    ) -> None:
+        self.config, self.controller, self.clock = config, controller, clock
+        self.captures = tuple(captures)  # marked where the filters start and at t = 0, for `p3dx-hil replay`
+        self.recorder, self.phase_of = recorder, phase_of
+        self.listeners: tuple[Listener, ...] = (recorder, *listeners)
+        names = [rc.name for rc in config.robots]
+        local_names = list(local) if local is not None else names
+        noise = filter_noise(config)
+        self.robots = [LocalRobot(name, d, noise, dead_time_estimator(config, d), config.dead_time is None)
+                       for name, d in zip(local_names, drivers, strict=True)]
+        self.agents = None if peers is None else AgentProtocol(
+            peers, [n for n in names if n not in local_names], policy, config.agents.peer_timeout)
+        members: dict[str, Member] = {r.name: r for r in self.robots}
+        members.update({p.name: p for p in (self.agents.peers if self.agents else ())})
+        self.team: list[Member] = [members[n] for n in names]  # in the config's order, as the controller's rows
+        decels = [d.config.trans_decel / 1000.0 for d in drivers if d.config is not None and d.config.trans_decel]
+        safety = config.safety
+        self.supervisor = Supervisor(drivers, config.safety_distance, min(decels, default=0.3), config.dt,
+                                     stop_on_stall=safety.stop_on_stall, battery_floor=safety.battery_floor,
+                                     v_max=config.limits.v_max, max_jump=safety.max_jump)
+        self.offsets = [rc.offset for rc in config.robots]
+        self.deadline_misses = 0
+        self.min_separation = math.inf
+        self.last_tick: TickSnapshot | None = None
+        self.step = 0
+        self.result: RunResult | None = None
+        self._t0 = self._deadline = 0.0
+        self._sensed: Sensed | None = None
+
+    # -- the run's own driver -----------------------------------------------------------------------
+
+    def run(self) -> RunResult:
+        """Run to the configured number of steps or to the first stop; always halts every robot."""
+        reason = COMPLETED
+        try:
+            self.start()
+            for _ in range(self.config.steps):
+                self.sense()
+                reason_now = self.act()
+                if reason_now:
+                    reason = reason_now
+                    break
+                self.wait()
+        except BaseException as exc:  # noqa: BLE001 - every way out stops the robots first, then it goes on up
+            reason = reason_of(exc)
+            raise
+        finally:
+            self.close(reason)
+        assert self.result is not None
+        return self.result
+
+    # -- the steps ------------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Every filter starts from a real SIP, not from a guess; every peer has been heard from; t = 0."""
+        self._mark(FIRST_READ)
+        timeout = 2.0
+        end = self.clock.now() + timeout
+        while True:
+            self._read_all()
+            missing = [r.name for r in self.robots if not r.started]
+            if not missing:
+                break
+            if self.clock.now() >= end:
+                raise LinkFault(f"no SIP from {', '.join(missing)} within {timeout:g} s of connecting")
+            self.clock.sleep(0.01)
+        if self.agents is not None:
+            self.agents.wait_for_peers(self.robots, self._read_all, self.clock, self.config.dt,
+                                       self.config.agents.start_timeout)
+        self._t0 = self._deadline = self.clock.now()
+        self.recorder.start()
+        self._mark(RUN_START)
+
+    def sense(self) -> Sensed:
+        """The next tick up to its decision: fresh SIPs, the team as it will be when the tick's command acts,
+        and the controller's step on it (its errors; its policy's commands unless `act` is given others)."""
+        self.step = k = self.step + 1
+        self._read_all()
+        now = self.clock.now()
+        t = (k - 1) * self.config.dt if self.clock.simulated else now - self._t0
+        if self.agents is not None:
+            self.agents.hear()
+        for member in self.team:
+            member.view(now)
+        for i, r in enumerate(self.robots):
+            r.maybe_identify(k, i)
+        plans = tuple(m.plan(now) for m in self.team)
+        control = step_planned(self.controller, t, now, plans, [m.ahead for m in self.team])
+        self._sensed = Sensed(k, t, now, plans, control)
+        return self._sensed
+
+    def act(self, actions: np.ndarray | None = None) -> str | None:
+        """Finish the sensed tick: each robot's command from `actions` (N, 2), the u_i of eq. 22, or from the
+        controller's policy when None; the checks; the commands out (or every robot stopped); the snapshot to
+        every listener. Returns why the run must stop, or None."""
+        sensed = self._sensed
+        assert sensed is not None, "act() before sense()"
+        self._sensed = None
+        k, t, now, control = sensed.step, sensed.t, sensed.now, sensed.control
+        if actions is not None:
+            control = step_planned(self.controller, t, now, sensed.plans, [m.ahead for m in self.team], actions=actions)
+        v, omega = np.asarray(control.v, float), np.asarray(control.omega, float)
+        reason = self.supervisor.check([m.check(now) for m in self.team], v.tolist(), omega.tolist())
+        if not reason and self.agents is not None and self.agents.completed():
+            reason = COMPLETED  # the first agent through the schedule ends the team's run for all
+        if reason:  # stop our robots now; close their ports only after the other agents are told
+            self.supervisor.halt(reason, now, close=self.agents is None)
+        else:
+            for m, vi, wi in zip(self.team, v, omega, strict=True):
+                if isinstance(m, LocalRobot):
+                    m.command(float(vi), float(wi), now)
+        if self.agents is not None:
+            for i, m in enumerate(self.team):
+                if isinstance(m, LocalRobot):
+                    self.agents.publish(m, k, t, m.state, _row(control.errors, i), _row(control.actions, i), reason,
+                                        sensed.plans[i], now)
+            self.agents.announced = bool(reason)
+        tick = self._snapshot(sensed, control, reason)
+        for listener in self.listeners:
+            listener.on_tick(tick)
+        self.last_tick = tick
+        return reason
+
+    def wait(self) -> None:
+        """Sleep to the next tick's deadline; a missed one is counted and re-anchored, not caught up in a burst."""
+        self._deadline += self.config.dt
+        now = self.clock.now()
+        if now > self._deadline:
+            self.deadline_misses += 1
+            self._event(self._t(), "deadline", f"tick {self.step} ended {now - self._deadline:.4f} s late")
+            self._deadline = now
+        else:
+            self.clock.sleep(self._deadline - now)
+
+    def close(self, reason: str) -> RunResult:
+        """Every robot stopped (the first cause wins over how the loop ended), the other agents told, the ports
+        let go, every listener closed. Idempotent: the first close's result stands."""
+        if self.result is not None:
+            return self.result
+        with uninterrupted():  # a second Ctrl-C must not cut the stop or the records short
+            self.supervisor.halt(reason, self.clock.now(), close=False)  # every robot's stop goes out first,
+            why = self.supervisor.reason or reason
+            if self.agents is not None:  # then the other agents hear of it,
+                self.agents.announce_stop(self.robots, self.step + 1, self._t(), self.clock.now(), why)
+            self.supervisor.halt(why)  # then the ports are let go
+            final = self._final_tick(why)
+            self.result = RunResult(stop_reason=why, steps=self.step, summary=self.recorder.summary,
+                                    run_dir=self.recorder.out_dir, last_tick=final, completed=reason == COMPLETED,
+                                    halted_at=self.supervisor.halted_at)
+            self._close_listeners(final, why)
+            self.result.summary = self.recorder.summary
+        return self.result
+
+    # -- inside a tick --------------------------------------------------------------------------------
+
+    def _read_all(self) -> None:
+        for robot in self.robots:
+            state = robot.read()
+            if state is not None and not state.accepted:
+                self._event(self._t(), "gate", f"{robot.name}: odometry jump rejected")
+
+    def _close_listeners(self, final: TickSnapshot | None, why: str) -> None:
+        """Close every listener, also after one fails to close; then raise the first failure."""
+        failure: BaseException | None = None
+        for listener in self.listeners:
+            try:
+                listener.close(final, why)
+            except BaseException as exc:  # noqa: BLE001 - the others still close
+                failure = failure or exc
+        if failure is not None:
+            raise failure
+
+    def _event(self, t: float, kind: str, text: str) -> None:
+        for listener in self.listeners:
+            listener.on_event(t, kind, text)
+
+    def _t(self) -> float:
+        return max(self.clock.now() - self._t0, 0.0) if self._t0 else 0.0
+
+    def _mark(self, text: str) -> None:
+        for capture in self.captures:
+            capture.mark(text)
+
+    def _snapshot(self, sensed: Sensed, control: ControlStep, reason: str | None) -> TickSnapshot:
+        pairs = _pairs(control.adjacency)
+        measures = separation_measures([(m.state.x, m.state.y) for m in self.team], self.offsets, pairs)
+        self.min_separation = min(self.min_separation, measures.min_separation)
+        truths = [m.truth for m in self.team]
+        true = None
+        if all(p is not None for p in truths):  # every robot's truth: a local simulator's, a peer's message
+            true = separation_measures([p[:2] for p in truths if p is not None], self.offsets, pairs)
+        errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(self.team), 4)))
+        robots = tuple(m.snapshot(float(np.linalg.norm(errors[i])) if errors.size else 0.0, bool(reason), sensed.now)
+                       for i, m in enumerate(self.team))
+        ref = control.reference
+        q0 = (float(ref[0][0]), float(ref[0][1])) if ref is not None else (math.nan, math.nan)
+        p0 = np.asarray(ref[1]).reshape(-1)[:2] if ref is not None else None
+        path_heading = math.atan2(p0[1], p0[0]) if p0 is not None and np.hypot(*p0) > 1e-6 else math.nan
+        return TickSnapshot(
+            step=sensed.step, steps_total=self.config.steps, t=sensed.t, robots=robots, reference=q0,
+            phase=self.phase_of(sensed.t), separation=measures.separation, min_separation=measures.min_separation,
+            separation_error=measures.separation_error, min_separation_so_far=self.min_separation,
+            deadline_misses=self.deadline_misses, stop_reason=reason, path_heading=path_heading,
+            true_separation=true.separation if true else math.nan,
+            true_separation_error=true.separation_error if true else math.nan,
+        )
+
+    def _final_tick(self, reason: str) -> TickSnapshot | None:
+        last = self.last_tick
+        if last is None:
+            return None
+        robots = tuple(
+            RobotSnapshot(**{**r.__dict__, "v_cmd": 0.0, "omega_cmd": 0.0, "link": LinkState.CLOSED}) for r in last.robots
+        )
+        return TickSnapshot(**{**last.__dict__, "robots": robots, "stop_reason": reason})
+
+
+def _row(values: np.ndarray | None, i: int) -> np.ndarray | None:
+    """Robot i's row of a per-robot array of the control step (None: the controller has none)."""
+    return None if values is None else np.asarray(values)[i]
+
+
+def _pairs(adjacency: Any) -> list[tuple[int, int]] | None:
+    if adjacency is None:
+        return None
+    a = np.asarray(adjacency)
+    pairs = [(i, j) for i in range(len(a)) for j in range(i + 1, len(a)) if a[i, j]]
+    return pairs or None

@@ -1,0 +1,216 @@
+"""The robots of a formation as one tick of the loop sees them: members with one interface.
+
+A `LocalRobot` is driven by this process (its driver, its tracker, its commands and dead time); a `Peer`
+is another laptop's robot, heard through its agent's messages. The loop asks each member the same
+things: where it is (`view`), where it will be when this tick's command acts (`plan`), what the safety
+checks need (`check`) and what the records show (`snapshot`); only a local robot is commanded.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+from controllers.deployment import Plan, plan
+from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator
+from drivers.health import LinkState
+from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
+from drivers.robot import P3dx, Truth
+from p3dx_hil.runconfig import RunConfig
+from p3dx_hil.snapshot import RobotSnapshot
+from p3dx_hil.supervisor import Check
+from p3dx_hil.tracking import RobotTracker
+from p3dx_hil.transport import AgentMessage, Received
+
+COMPLETED = "completed"  # how a run that did all its steps ends; an agent's peers end theirs with it
+# ticks between re-identifications of a robot's dead time (a few ms each): often until it has held for
+# a few windows, then rarely (a robot's lag does not change; a reconnect or another robot could)
+IDENTIFY_EVERY, IDENTIFY_SETTLED = 10, 50
+DEAD_TIME_PRIOR = 0.15  # s, until the first informative window: the middle of the 0-0.3 s a P3-DX may show
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """Where a robot is and how fast it goes, as the loop uses it: a local robot's filtered estimate or
+    what a peer's agent said (on the wire a list of five, `AgentMessage.state`)."""
+
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+
+    @classmethod
+    def of(cls, s: FilteredState) -> "RobotState":
+        return cls(s.x, s.y, s.theta, s.v, s.omega)
+
+    @classmethod
+    def from_wire(cls, state: Sequence[float]) -> "RobotState":
+        x, y, theta, v, omega = (float(c) for c in state)
+        return cls(x, y, theta, v, omega)
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.theta)
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        return (self.v, self.omega)
+
+    def wire(self) -> tuple[float, float, float, float, float]:
+        return (self.x, self.y, self.theta, self.v, self.omega)
+
+
+def true_pose(truth: Truth | None) -> tuple[float, float, float] | None:
+    return None if truth is None else (truth.x, truth.y, truth.theta)
+
+
+def dead_time_estimator(config: RunConfig, driver: P3dx) -> DeadTimeEstimator:
+    """The robot's dead time: the config's, or identified online with its own CONFIG accelerations."""
+    c = driver.config
+    acc = Accelerations() if c is None or not c.trans_accel else Accelerations(
+        c.trans_accel / 1000.0, (c.trans_decel or c.trans_accel) / 1000.0,
+        math.radians(c.rot_accel or 100), math.radians(c.rot_decel or c.rot_accel or 100))
+    prior = DEAD_TIME_PRIOR if config.dead_time is None else config.dead_time
+    return DeadTimeEstimator(prior, acc, lever=config.look_ahead)
+
+
+class LocalRobot:
+    """A robot this process drives: its driver, the tracker of its SIPs, its commands and its dead time."""
+
+    def __init__(self, name: str, driver: P3dx, noise: FilterNoise, dead_time: DeadTimeEstimator, identify: bool) -> None:
+        self.name, self.driver, self.identify = name, driver, identify
+        self.dead_time = dead_time  # its estimate is fixed when the config gives `dead_time`
+        self.tracker = RobotTracker.of(name, noise, dead_time)
+        self.commands = CommandLog()
+        self.v_cmd = self.omega_cmd = 0.0
+        self.state = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)  # set by `view`, before any use
+
+    @property
+    def filter(self) -> OdometryFilter:
+        return self.tracker.filter
+
+    @property
+    def started(self) -> bool:
+        return self.tracker.state is not None
+
+    @property
+    def ahead(self) -> float:
+        """The dead time the controller plans this robot's commands over."""
+        return self.dead_time.estimate
+
+    @property
+    def truth(self) -> tuple[float, float, float] | None:
+        return true_pose(self.driver.truth)
+
+    def read(self) -> FilteredState | None:
+        """Take the driver's latest SIP into the filter; the new state, or None if no new SIP came."""
+        if not self.driver.threaded:
+            self.driver.poll()
+        return self.tracker.update(self.driver.latest)
+
+    def maybe_identify(self, k: int, i: int) -> None:
+        """Re-identify the dead time on this robot's turn (staggered by `i`: each costs a few ms)."""
+        every = IDENTIFY_SETTLED if self.dead_time.settled >= 3 else IDENTIFY_EVERY
+        if self.identify and (k + i) % every == 0:
+            self.dead_time.update(self.commands)
+
+    def view(self, now: float) -> RobotState:
+        self.state = RobotState.of(self.tracker.filter.predict(now))  # every filter has a SIP: the loop's start
+        return self.state
+
+    def plan(self, now: float) -> Plan:
+        """Where the robot will be when this tick's command takes effect (its dead time from now)."""
+        s = self.tracker.state
+        assert s is not None
+        return plan((s.x, s.y, s.theta), s.t, (s.v, s.omega), now, self.commands, self.dead_time.estimate)
+
+    def check(self, now: float) -> Check:
+        s, health, last = self.state, self.driver.health, self.tracker.last
+        sip = last.sip if last is not None else None
+        return Check(self.name, s.x, s.y, self.driver.stale, health.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
+                     stall_bits=sip.wheel_stall if sip else 0, battery_v=sip.battery_volts if sip else math.nan,
+                     moved=self.tracker.moved[0], moved_dt=self.tracker.moved[1])
+
+    def command(self, v: float, omega: float, now: float) -> None:
+        """Through the driver's clamp; what was sent is what the plan and the records use."""
+        self.v_cmd, self.omega_cmd = self.driver.set_velocity(v, omega)
+        self.commands.add(now, self.v_cmd, self.omega_cmd)
+
+    def snapshot(self, e_norm: float, stopped: bool, now: float) -> RobotSnapshot:
+        s, h, truth = self.state, self.driver.health, self.driver.truth
+        sample = self.driver.latest
+        sip = sample.sip if sample is not None else None
+        return RobotSnapshot(
+            name=self.name, x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega,
+            v_cmd=0.0 if stopped else self.v_cmd, omega_cmd=0.0 if stopped else self.omega_cmd,
+            battery_v=sip.battery_volts if sip else math.nan, motors_enabled=bool(sip and sip.motors_enabled),
+            sip_rate_hz=h.sip_rate_hz, sips_received=h.sips, checksum_errors=h.checksum_errors,
+            dropped_bytes=h.dropped_bytes, e_norm=e_norm,
+            sip_age_s=h.last_sip_age if h.last_sip_age is not None else math.inf,
+            dead_time=self.dead_time.estimate, link=h.state,
+            **({} if truth is None else {"true_x": truth.x, "true_y": truth.y, "true_theta": truth.theta,
+                                         "drift": truth.drift}),
+        )
+
+
+class Peer:
+    """Another laptop's robot: what its agent said last (`heard`, set by the agent protocol each tick)."""
+
+    ahead = None  # not ours to command
+
+    def __init__(self, name: str, policy: str, timeout: float) -> None:
+        self.name, self.policy, self.timeout = name, policy, timeout
+        self.heard: Received | None = None
+
+    @property
+    def message(self) -> AgentMessage:
+        assert self.heard is not None  # every peer has been heard before the first tick: the agents' start
+        return self.heard.message
+
+    @property
+    def state(self) -> RobotState:
+        return RobotState.from_wire(self.message.state)
+
+    @property
+    def truth(self) -> tuple[float, float, float] | None:
+        return self.message.truth
+
+    def view(self, now: float) -> RobotState:
+        return self.state
+
+    def plan(self, now: float) -> Plan:
+        """Its agent planned it; its message left about when it came."""
+        msg, at = self.message, self.heard.at if self.heard is not None else now
+        if msg.planned is None:  # an older agent: its filtered state, as it was
+            return Plan(at, self.state.pose, self.state.velocity)
+        return Plan(at + msg.ahead, msg.planned, msg.command)
+
+    def stale(self, now: float) -> bool:
+        return self.heard is not None and now - self.heard.at > self.timeout
+
+    def check(self, now: float) -> Check:
+        msg, s = self.message, self.state
+        stopped = msg.stop if msg.stop != COMPLETED else None  # a completed run ends ours as COMPLETED
+        if not stopped and msg.policy != self.policy:  # consensus means one policy for all
+            stopped = f"it runs another policy ({msg.policy or 'none'}; this agent: {self.policy or 'none'})"
+        return Check(self.name, s.x, s.y, self.stale(now), None, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
+                     stopped=stopped, stale_why=f"no message from its agent in {self.timeout:g} s")
+
+    def snapshot(self, e_norm: float, stopped: bool, now: float) -> RobotSnapshot:
+        """What its agent said, and how fresh that is ("sips" are its messages)."""
+        heard, msg, s = self.heard, self.message, self.state
+        assert heard is not None
+        link = LinkState.CLOSED if msg.stop else (LinkState.STALE if self.stale(now) else LinkState.OK)
+        return RobotSnapshot(
+            name=self.name, x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega,
+            v_cmd=msg.command[0], omega_cmd=msg.command[1], battery_v=math.nan,
+            motors_enabled=msg.enabled, sip_rate_hz=heard.rate_hz, sips_received=heard.count,
+            checksum_errors=0, dropped_bytes=0, sip_age_s=now - heard.at, e_norm=e_norm,
+            dead_time=msg.ahead, link=link,
+            **({} if msg.truth is None else dict(zip(("true_x", "true_y", "true_theta"), msg.truth, strict=True))),
+        )
+
+
+Member = LocalRobot | Peer
