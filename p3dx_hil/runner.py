@@ -5,8 +5,9 @@
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
 from controllers.deployment import Control
 from drivers.capture import WireCapture, capturing
@@ -15,14 +16,17 @@ from drivers.errors import LinkError, P3dxError
 from drivers.link import is_url, open_link
 from drivers.robot import Opener, P3dx
 from p3dx_hil.listener import Listener
-from p3dx_hil.loop import Experiment, RunResult, Terminated, filter_noise
+from p3dx_hil.loop import Experiment, RunResult, Terminated, filter_noise, reason_of
 from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.supervisor import Supervisor, uninterrupted
 from p3dx_hil.transport import Transport
 
+if TYPE_CHECKING:
+    from p3dx_hil.embedded import EmbeddedFleet
+
 __all__ = ["Experiment", "RunResult", "Terminated", "build_controller", "connect_robots", "filter_noise",
-           "policy_fingerprint", "preflight", "run_experiment"]
+           "open_experiment", "policy_fingerprint", "preflight", "run_experiment"]
 
 WIRE_SUFFIX = ".wire.jsonl"  # <robot>.wire.jsonl: a link's raw bytes in the run folder
 
@@ -99,7 +103,8 @@ def _no_phase(t: float) -> str:
     return ""
 
 
-def run_experiment(
+@contextmanager
+def open_experiment(
     config: RunConfig,
     *,
     clock: Clock,
@@ -107,16 +112,16 @@ def run_experiment(
     listeners: Sequence[Listener] = (),
     controller: Control | None = None,
     faults: dict[str, Any] | None = None,
-    on_start: Callable[[Experiment], None] | None = None,
     local: Sequence[str] | None = None,
     peers: Transport | None = None,
-) -> tuple[RunResult, Any]:
-    """Start the embedded robots, connect all robots, run, and take everything down on every path.
+) -> Iterator[tuple[Experiment, EmbeddedFleet]]:
+    """The run's loop, its robots connected (the embedded ones started), not yet started; on the way out,
+    on every path, every robot stopped (`Experiment.close`, if the caller did not), the embedded robots
+    and the captures taken down and the run folder closed.
 
     With `peers` this is one agent: only the robots in `local` are started, connected and driven; the
     others' states come through the transport. `listeners` hear the run after its recorder (the
-    telemetry, a sink of the caller's). Returns the result and the embedded fleet (already
-    stopped; tests read its firmware logs).
+    telemetry, a sink of the caller's).
     """
     from p3dx_hil.embedded import start_embedded
 
@@ -141,11 +146,35 @@ def run_experiment(
             experiment = Experiment(config, drivers, controller, clock, recorder, listeners, phase_of,
                                     peers=peers, local=local, policy=policy_fingerprint(controller),
                                     captures=list(captures.values()))
-            if on_start is not None:
-                on_start(experiment)
-            result = experiment.run()
+            try:
+                yield experiment, fleet
+            except BaseException as exc:
+                experiment.close(reason_of(exc))
+                raise
+            experiment.close("closed")  # a no-op after the loop's own close: its first reason stands
         finally:
             fleet.stop()
             for capture in captures.values():
                 capture.close()
-    return result, fleet
+
+
+def run_experiment(
+    config: RunConfig,
+    *,
+    clock: Clock,
+    run_dir: str | Path,
+    listeners: Sequence[Listener] = (),
+    controller: Control | None = None,
+    faults: dict[str, Any] | None = None,
+    on_start: Callable[[Experiment], None] | None = None,
+    local: Sequence[str] | None = None,
+    peers: Transport | None = None,
+) -> tuple[RunResult, EmbeddedFleet]:
+    """Start the embedded robots, connect all robots, run, and take everything down on every path
+    (`open_experiment`). Returns the result and the embedded fleet (already stopped; tests read its
+    firmware logs)."""
+    with open_experiment(config, clock=clock, run_dir=run_dir, listeners=listeners, controller=controller,
+                         faults=faults, local=local, peers=peers) as (experiment, fleet):
+        if on_start is not None:
+            on_start(experiment)
+        return experiment.run(), fleet
