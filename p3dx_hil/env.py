@@ -1,0 +1,256 @@
+"""The formation as a PettingZoo `ParallelEnv`: the robots of a run config, driven by any learner's actions.
+
+It is the run loop (`p3dx_hil.loop.Experiment`), not a copy: the same robots, filter, reference, dead-time
+prediction, controlled points, eq. 22, clamp, safety supervisor and run folder as `p3dx-hil run`; an
+episode is one run of it, and `step` is one tick with the agents' actions in place of the policy's.
+
+- Agents: the config's robot names.
+- Observation of agent i, a Box of `4 + 5 (N - 1)` floats, what the paper lets robot i see: its own local
+  error `(e_qx, e_qy, e_px, e_py)` (eq. 3, of the controlled points, as the deployed controller forms it),
+  then for every other robot j in the config's order `(a_ij, e_j)`: 1 and j's local error if j is its
+  neighbour on the range graph now, else five zeros.
+- Action of agent i: `u_i`, the acceleration of robot i's controlled point (eq. 22 turns `p_i + u_i dt`
+  into `(v, omega)`), in a Box of +/- `2 hypot(v_max, w_max l) / dt` per axis: the largest change of the
+  point's velocity between two commands the clamp lets through in one tick. The clamp still bounds every
+  command, inside the box or not; a non-finite action stops the robots, as a non-finite controller output.
+- Reward of agent i: `-r_i`, eq. 5: `r_i = q |e_i|^2 + R_ii |u_i|^2 + R_ij sum_j a_ij |u_j|^2` (`cost`).
+- Termination: a safety stop (the supervisor's: collision distance, a stale link, a fault, what the SIPs
+  report); truncation: the episode's `steps`. `info` per agent: the separation error, its link state and
+  dead time, and on a simulator its true pose. `state()`: every robot's local error, stacked.
+
+`reset(seed, options)` starts a new episode. Embedded robots are started afresh each episode, at starts
+drawn from the config (its start poses plus a seeded spread; `options={"starts": [[x, y, theta], ...]}`
+gives them exactly, `options={"emulator_seed": n}` the emulators' noise seed), placed there by
+SIM_SET_POSE as every simulated run is; so `reset(seed=s)` twice gives the same episode under the same
+actions. Each episode is recorded in its own run folder, `RUN_DIR/episode-NNNN/`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from contextlib import ExitStack
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence, cast
+
+import numpy as np
+
+try:
+    from gymnasium import spaces
+    from pettingzoo import ParallelEnv
+except ImportError as exc:  # pragma: no cover - the core package does not need them
+    raise ImportError("FormationEnv needs pettingzoo and gymnasium: pip install -e '.[rl]'") from exc
+
+from controllers.lqr import PAPER_COST, CostWeights
+from drivers.clock import Clock, SimClock, WallClock
+from p3dx_hil.listener import Listener
+from p3dx_hil.loop import Experiment, RunResult, Sensed, reason_of
+from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
+from p3dx_hil.runner import open_experiment
+from p3dx_hil.team import COMPLETED
+
+if TYPE_CHECKING:
+    from p3dx_hil.embedded import EmbeddedFleet
+
+Pose = tuple[float, float, float]
+
+
+class EpisodeOver(RuntimeError):
+    """`step` after the episode ended (a stop or its last step): call `reset` first."""
+
+
+def observations(errors: np.ndarray, adjacency: np.ndarray | None) -> np.ndarray:
+    """Every agent's observation (N, 4 + 5 (N - 1)) from the local errors (N, 4) and the graph (N, N)."""
+    n = errors.shape[0]
+    linked = np.ones((n, n)) - np.eye(n) if adjacency is None else np.asarray(adjacency, float)
+    rows = []
+    for i in range(n):
+        others = [np.concatenate([[linked[i, j]], errors[j] * linked[i, j]]) for j in range(n) if j != i]
+        rows.append(np.concatenate([errors[i], *others]))
+    return np.asarray(rows, dtype=np.float32)
+
+
+def stage_costs(errors: np.ndarray, actions: np.ndarray, adjacency: np.ndarray | None, cost: CostWeights) -> np.ndarray:
+    """`r_i` of eq. 5 for every agent (N,)."""
+    n = errors.shape[0]
+    a = np.ones((n, n)) - np.eye(n) if adjacency is None else np.asarray(adjacency, float)
+    effort = np.sum(actions * actions, axis=1)
+    return cost.q_weight * np.sum(errors * errors, axis=1) + cost.r_self * effort + cost.r_neighbour * a.dot(effort)
+
+
+class FormationEnv(ParallelEnv):
+    """The robots of a run config as a multi-agent RL environment (see the module's docstring)."""
+
+    metadata = {"name": "p3dx_formation_v0", "render_modes": ["ansi"], "is_parallelizable": True}
+
+    def __init__(
+        self,
+        config: RunConfig | str | Path | None = None,
+        *,
+        steps: int | None = None,
+        clock: Clock | None = None,
+        run_dir: str | Path | None = None,
+        spread: tuple[float, float] = (0.3, math.pi / 8),
+        cost: CostWeights = PAPER_COST,
+        listeners: Sequence[Listener] = (),
+        render_mode: str | None = None,
+    ) -> None:
+        """`spread`: the starts' seeded spread about the config's start poses, (m, rad), uniform in +/-;
+        `clock`: None runs embedded robots lock-step on a `SimClock` (a new one each episode) and any other on
+        the wall clock."""
+        if config is None or isinstance(config, (str, Path)):
+            config = default_config() if config is None else load_run_config(str(config))
+        self.config = replace(config, steps=steps) if steps is not None else config
+        embedded = all(r.embedded for r in self.config.robots)
+        self._fresh_clock = clock is None and embedded  # each episode at t = 0: the same episode for the same seed
+        self.clock = clock if clock is not None else (SimClock() if embedded else WallClock())
+        self.run_dir = Path(run_dir) if run_dir is not None else _new_run_dir(self.config)
+        self.spread, self.cost, self.listeners, self.render_mode = spread, cost, tuple(listeners), render_mode
+        self.possible_agents = [r.name for r in self.config.robots]
+        self.agents: list[str] = []
+        n, limits = len(self.possible_agents), self.config.limits
+        self.action_bound = 2 * math.hypot(limits.v_max, limits.w_max * self.config.look_ahead) / self.config.dt
+        self._obs_size = 4 + 5 * (n - 1)
+        self.episode = 0
+        self.experiment: Experiment | None = None
+        self.fleet: EmbeddedFleet | None = None  # the episode's embedded robots (their firmware logs)
+        self._stack = ExitStack()
+        self._sensed: Sensed | None = None
+        self._rng = np.random.default_rng()
+        self.stop_reason: str | None = None
+        self.result: RunResult | None = None  # the last episode's, once it has ended
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019 - one space object per agent, as PettingZoo asks
+    def observation_space(self, agent: str) -> spaces.Box:
+        return spaces.Box(-np.inf, np.inf, (self._obs_size,), np.float32)
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019 - one space object per agent, as PettingZoo asks
+    def action_space(self, agent: str) -> spaces.Box:
+        return spaces.Box(-self.action_bound, self.action_bound, (2,), np.float32)
+
+    # -- episodes --------------------------------------------------------------------------------------
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
+        """A new episode: the last one closed (its robots stopped, its folder written), the robots placed
+        at new starts, the loop started and sensed once."""
+        self._end_episode("reset")
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        options = options or {}
+        starts = [tuple(map(float, s)) for s in options["starts"]] if "starts" in options else self._draw_starts()
+        if len(starts) != len(self.possible_agents):
+            raise ValueError(f"options['starts']: {len(starts)} poses for {len(self.possible_agents)} robots")
+        emulator_seed = int(options.get("emulator_seed", self._rng.integers(2**31)))
+        robots = tuple(replace(rc, start_pose=cast(Pose, pose)) for rc, pose in zip(self.config.robots, starts, strict=True))
+        config = replace(self.config, robots=robots, emulator=replace(self.config.emulator, seed=emulator_seed))
+        self.episode += 1
+        if self._fresh_clock:
+            self.clock = SimClock()
+        try:
+            self.experiment, self.fleet = self._stack.enter_context(open_experiment(
+                config, clock=self.clock, run_dir=self.run_dir / f"episode-{self.episode:04d}", listeners=self.listeners))
+            self.experiment.start()
+            self._sensed = self.experiment.sense()
+        except BaseException:
+            self._end_episode("reset failed")
+            raise
+        self.agents = list(self.possible_agents)
+        self.stop_reason = None
+        return self._observe(), self._infos()
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """One tick with the agents' actions (a missing agent's: zero), then the next tick sensed."""
+        experiment, sensed = self.experiment, self._sensed
+        if experiment is None or sensed is None:
+            raise EpisodeOver(f"FormationEnv.step after the episode ended ({self.stop_reason or 'not started'}); call reset()")
+        u = np.array([np.asarray(actions.get(a, (0.0, 0.0)), dtype=float).reshape(2) for a in self.possible_agents])
+        try:
+            reason = experiment.act(u)
+            truncated = not reason and experiment.step >= self.config.steps
+            if not reason and not truncated:
+                experiment.wait()
+                self._sensed = experiment.sense()
+        except BaseException as exc:  # Ctrl-C, a fault: the robots are stopped before it goes on up
+            self._end_episode(reason_of(exc))
+            raise
+        rewards = -stage_costs(sensed.control.errors if sensed.control.errors is not None else np.zeros((len(u), 4)),
+                               u, sensed.control.adjacency, self.cost)
+        names = self.possible_agents
+        observations_ = self._observe() if not (reason or truncated) else self._last_observation(sensed)
+        infos = self._infos()
+        if reason or truncated:
+            self._end_episode(reason or COMPLETED)
+        self.agents = [] if (reason or truncated) else list(names)
+        return (observations_, {a: float(r) for a, r in zip(names, rewards, strict=True)},
+                {a: bool(reason) for a in names}, {a: bool(truncated) for a in names}, infos)
+
+    def state(self) -> np.ndarray:
+        """The global view for centralised critics: every robot's local error, stacked (4 N,)."""
+        sensed = self._sensed
+        errors = sensed.control.errors if sensed is not None and sensed.control.errors is not None else None
+        return np.zeros(4 * len(self.possible_agents), np.float32) if errors is None else np.asarray(errors, np.float32).ravel()
+
+    def render(self) -> str | None:
+        tick = self.experiment.last_tick if self.experiment is not None else None
+        if self.render_mode != "ansi" or tick is None:
+            return None
+        return (f"episode {self.episode} step {tick.step}: separation {tick.separation:.3f} m "
+                f"(error {tick.separation_error * 100:.1f} cm)")
+
+    def close(self) -> None:
+        """Every robot stopped (VEL 0, RVEL 0, ENABLE 0, CLOSE) and the episode's folder closed."""
+        self._end_episode("closed")
+        self.agents = []
+
+    # -- inside ----------------------------------------------------------------------------------------
+
+    def _end_episode(self, reason: str) -> None:
+        experiment, self.experiment, self._sensed = self.experiment, None, None
+        if experiment is not None:
+            try:
+                self.result = experiment.close(reason)
+                self.stop_reason = self.result.stop_reason
+            finally:
+                self._stack.close()
+
+    def _draw_starts(self) -> list[Pose]:
+        """The config's start poses plus the seeded spread, drawn again while two would start too close."""
+        nominal = np.array([rc.start_pose for rc in self.config.robots], float)
+        position, heading = self.spread
+        for _ in range(100):
+            offsets = self._rng.uniform(-1.0, 1.0, nominal.shape) * [position, position, heading]
+            starts = nominal + offsets
+            gaps = [math.dist(a[:2], b[:2]) for i, a in enumerate(starts) for b in starts[i + 1:]]
+            if min(gaps, default=math.inf) > 1.5 * self.config.safety_distance:
+                return [cast(Pose, tuple(map(float, s))) for s in starts]
+        raise ValueError(f"cannot draw starts {1.5 * self.config.safety_distance:g} m apart with a spread of {position:g} m")
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        assert self._sensed is not None
+        return self._last_observation(self._sensed)
+
+    def _last_observation(self, sensed: Sensed) -> dict[str, np.ndarray]:
+        control, n = sensed.control, len(self.possible_agents)
+        errors = np.asarray(control.errors) if control.errors is not None else np.zeros((n, 4))
+        return dict(zip(self.possible_agents, observations(errors, control.adjacency), strict=True))
+
+    def _infos(self) -> dict[str, dict[str, Any]]:
+        experiment = self.experiment
+        tick = experiment.last_tick if experiment is not None else None
+        infos: dict[str, dict[str, Any]] = {}
+        for i, name in enumerate(self.possible_agents):
+            info: dict[str, Any] = {"episode": self.episode}
+            if tick is not None:
+                r = tick.robots[i]
+                info.update(separation_error=tick.separation_error, link=str(r.link), dead_time=r.dead_time)
+                if not math.isnan(r.true_x):
+                    info["true_pose"] = (r.true_x, r.true_y, r.true_theta)
+            infos[name] = info
+        return infos
+
+
+def _new_run_dir(config: RunConfig) -> Path:
+    from p3dx_hil.recording import new_run_dir
+
+    return Path(new_run_dir(config.record.out_dir, suffix="-env"))

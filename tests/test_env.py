@@ -1,0 +1,188 @@
+"""The formation as a PettingZoo environment: the run loop driven by a learner's actions, on embedded robots."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pettingzoo")
+
+from pettingzoo.test import parallel_api_test  # noqa: E402
+
+from controllers.pretrained import load_pretrained  # noqa: E402
+from drivers.clock import SimClock  # noqa: E402
+from drivers.sip import Command  # noqa: E402
+from p3dx_hil.env import EpisodeOver, FormationEnv, observations  # noqa: E402
+from p3dx_hil.runconfig import default_config, load_run_config  # noqa: E402
+from p3dx_hil.runner import run_experiment  # noqa: E402
+
+FOUR = "configs/four_robot_sim.yaml"
+
+
+def shipped_actions(obs, config):
+    """The shipped actor's u_i on each agent's own error, as the deployed policy computes it."""
+    policy = load_pretrained(config.controller).policy()
+    return {a: -policy.k_q * o[:2].astype(float) - policy.k_p * o[2:4].astype(float) for a, o in obs.items()}
+
+
+def nominal(config):
+    return {"starts": [rc.start_pose for rc in config.robots], "emulator_seed": config.emulator.seed}
+
+
+@pytest.mark.parametrize("config", [None, FOUR], ids=["2 robots", "4 robots"])
+def test_pettingzoo_parallel_api(tmp_path, config):
+    env = FormationEnv(config, steps=40, run_dir=tmp_path)
+    parallel_api_test(env, num_cycles=60)
+    env.close()
+    assert sorted(p.name for p in tmp_path.iterdir())[:2] == ["episode-0001", "episode-0002"]
+
+
+def test_pettingzoo_seed_test(tmp_path):
+    seed_test = pytest.importorskip("pettingzoo.test.seed_test")
+    runs = iter(range(10))
+    seed_test.parallel_seed_test(lambda: FormationEnv(steps=30, run_dir=tmp_path / str(next(runs))), num_cycles=30)
+
+
+def rollout(env, seed, steps):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(7)
+    trace = []
+    for _ in range(steps):
+        actions = {a: rng.uniform(-0.5, 0.5, 2) for a in env.agents}
+        obs, rewards, *_ = env.step(actions)
+        trace.append((np.concatenate(list(obs.values())), tuple(rewards.values())))
+    return trace
+
+
+def test_a_seeded_reset_gives_the_same_episode_and_another_seed_another(tmp_path):
+    env = FormationEnv(steps=50, run_dir=tmp_path)
+    first, again, other = rollout(env, 3, 20), rollout(env, 3, 20), rollout(env, 4, 20)
+    env.close()
+    for (o1, r1), (o2, r2) in zip(first, again, strict=True):
+        assert np.array_equal(o1, o2) and r1 == r2
+    assert not np.allclose(first[0][0], other[0][0])  # other starts
+
+
+def test_the_starts_are_the_config_s_plus_a_seeded_spread_placed_by_sim_set_pose(tmp_path):
+    env = FormationEnv(steps=5, run_dir=tmp_path, spread=(0.2, 0.3))
+    env.reset(seed=11)
+    config = env.config
+    for rc in config.robots:
+        truth = env.fleet.robots[rc.name].true_world_pose()
+        assert math.dist(truth[:2], rc.start_pose[:2]) <= 0.2 * math.sqrt(2) + 1e-3
+        assert env.fleet.robots[rc.name].firmware.commands(Command.SIM_SET_POSE)
+    env.close()
+
+
+def test_the_shipped_actor_through_the_env_reproduces_run_fast(tmp_path):
+    config = replace(default_config(), steps=120)
+    result, _ = run_experiment(config, clock=SimClock(), run_dir=tmp_path / "run")
+    env = FormationEnv(config, run_dir=tmp_path / "env")
+    obs, _ = env.reset(options=nominal(config))
+    while env.agents:
+        obs, *_ = env.step(shipped_actions(obs, config))
+    env.close()
+    assert env.stop_reason == result.stop_reason == "completed"
+    ran = (tmp_path / "run" / "ticks.csv").read_text()
+    stepped = (tmp_path / "env" / "episode-0001" / "ticks.csv").read_text()
+    assert len(ran.splitlines()) == 121 and stepped == ran
+
+
+def test_rewards_are_minus_eq5_on_the_errors_acted_on(tmp_path):
+    env = FormationEnv(steps=10, run_dir=tmp_path)
+    obs, _ = env.reset(seed=0)
+    u = {"r0": np.array([0.1, -0.2]), "r1": np.array([0.0, 0.3])}
+    _, rewards, *_ = env.step(u)
+    env.close()
+    linked = obs["r0"][4]  # r1 is r0's neighbour (1 m apart, inside the range)
+    effort = {a: float(np.sum(v * v)) for a, v in u.items()}
+    for a, b in (("r0", "r1"), ("r1", "r0")):
+        e = obs[a][:4].astype(float)
+        assert rewards[a] == pytest.approx(-(np.sum(e * e) + effort[a] + 0.3 * linked * effort[b]), rel=1e-6)
+
+
+def test_observation_layout():
+    errors = np.arange(12, dtype=float).reshape(3, 4)
+    adjacency = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], float)
+    obs = observations(errors, adjacency)
+    assert obs.shape == (3, 14)
+    assert obs[0].tolist() == [0, 1, 2, 3, 1, 4, 5, 6, 7, 0, 0, 0, 0, 0]
+    assert obs[1].tolist() == [4, 5, 6, 7, 1, 0, 1, 2, 3, 1, 8, 9, 10, 11]
+
+
+def assert_every_robot_stopped(env):
+    """Each robot got VEL 0, RVEL 0, ENABLE 0 and CLOSE within a cycle of the stop, and nothing that moves
+    after them (judged in the order the firmware received them, not by the clock)."""
+    t_stop = env.result.halted_at
+    for name, robot in env.fleet.robots.items():
+        log = robot.firmware.commands(since=t_stop - 1e-9)
+        kinds = [(c.command, c.int_arg()) for _, c in log]
+        assert (Command.ENABLE, 0) in kinds and (Command.CLOSE, 1) in kinds, name
+        first_stop = kinds.index((Command.ENABLE, 0))
+        assert log[kinds.index((Command.CLOSE, 1))][0] <= t_stop + 0.1 + 1e-9, name
+        assert kinds[first_stop - 2:first_stop] == [(Command.VEL, 0), (Command.RVEL, 0)], name
+        moving = [k for k in kinds[first_stop:] if k[0] in (Command.VEL, Command.RVEL) and k[1]]
+        assert not moving, f"{name} was commanded to move after the stop: {moving}"
+
+
+def test_a_non_finite_action_stops_the_robots_and_a_step_after_it_is_refused(tmp_path):
+    env = FormationEnv(steps=50, run_dir=tmp_path)
+    env.reset(seed=0)
+    env.step({"r0": [0.1, 0.0], "r1": [0.1, 0.0]})
+    _, _, terminated, truncated, _ = env.step({"r0": [math.nan, 0.0], "r1": [0.0, 0.0]})
+    assert terminated == {"r0": True, "r1": True} and not any(truncated.values()) and env.agents == []
+    assert "non-finite" in env.stop_reason
+    assert_every_robot_stopped(env)
+    with pytest.raises(EpisodeOver, match="non-finite.*reset"):
+        env.step({"r0": [0.0, 0.0], "r1": [0.0, 0.0]})
+    env.reset(seed=1)  # a new episode drives again
+    env.step({"r0": [0.1, 0.0], "r1": [0.1, 0.0]})
+    env.close()
+    assert env.stop_reason == "closed"
+    assert_every_robot_stopped(env)
+
+
+def test_a_collision_course_terminates_on_the_safety_distance(tmp_path):
+    config = default_config()
+    env = FormationEnv(config, steps=300, run_dir=tmp_path)
+    obs, _ = env.reset(options=nominal(config))
+    toward = {"r0": np.array([-2.0, -3.0]), "r1": np.array([2.0, 3.0])}  # r0 starts up and right of r1
+    terminated = {"r0": False}
+    while env.agents:
+        obs, _, terminated, _, _ = env.step(toward)
+    assert terminated["r0"] and "safety distance" in env.stop_reason
+    assert_every_robot_stopped(env)
+    env.close()
+
+
+def test_ctrl_c_during_a_step_stops_every_robot(tmp_path):
+    class CtrlC:
+        def on_tick(self, tick):
+            if tick.step == 5:
+                raise KeyboardInterrupt
+
+        def on_event(self, t, kind, text):
+            pass
+
+        def close(self, final, reason):
+            pass
+
+    env = FormationEnv(steps=50, run_dir=tmp_path, listeners=[CtrlC()])
+    env.reset(seed=0)
+    with pytest.raises(KeyboardInterrupt):
+        for _ in range(10):
+            env.step({"r0": [0.2, 0.0], "r1": [0.2, 0.0]})
+    assert env.stop_reason == "interrupted (Ctrl-C)"
+    assert_every_robot_stopped(env)
+
+
+def test_four_robot_config_loads_from_a_path(tmp_path):
+    env = FormationEnv(FOUR, steps=3, run_dir=tmp_path)
+    obs, _ = env.reset(seed=0)
+    assert env.possible_agents == [r.name for r in load_run_config(FOUR).robots]
+    assert all(o.shape == (19,) for o in obs.values())
+    assert env.state().shape == (16,)
+    env.close()
