@@ -8,8 +8,8 @@ exactly for `l > 0`; so the formation errors `e_i` are formed from these points,
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
-from typing import Protocol, Sequence, cast
+from dataclasses import dataclass, field, replace
+from typing import Protocol, Sequence
 
 import numpy as np
 
@@ -84,6 +84,8 @@ class ControlStep:
     adjacency: Array | None = None  # (N, N) who hears whom; None: all pairs (the separation is over them)
     reference: tuple[Array, Array] | None = None  # (q0, p0) at t; None: no reference
     actions: Array | None = None  # (N, 2) the policy's u_i; None: no policy
+    points: Array | None = None  # (N, 2) the controlled points' velocities p_i and ...
+    headings: Array | None = None  # (N,) ... the headings eq. 22 turns `p_i + u_i dt` into (v, omega) with
 
 
 def controlled_points(poses: Array, velocities: Array, lookahead: float) -> tuple[Array, Array]:
@@ -135,21 +137,24 @@ class FormationController:
         self.formation, self.reference, self.policy = formation, reference, policy
         self.lookahead, self.dt = float(lookahead), float(dt)
 
-    def step(self, t: float, poses: Array, velocities: Array, actions: Array | None = None) -> ControlStep:
-        """The commands of the team at run time `t`; `actions` (N, 2), the u_i of eq. 22, replace the
-        policy's (an external learner's, an exploring one's); the errors are the same either way."""
+    def step(self, t: float, poses: Array, velocities: Array) -> ControlStep:
         poses, velocities = np.asarray(poses, dtype=float), np.asarray(velocities, dtype=float)
         q, p = controlled_points(poses, velocities, self.lookahead)
         q0, p0, a0 = self.reference.at(t)
         adjacency = range_adjacency(q, self.formation.comm_range)
         pinning = effective_pinning(adjacency, self.formation.pinning_array)
         errors = local_errors(q, p, self.formation.offset_array, adjacency, pinning, *point_reference(q0, p0, a0, self.lookahead))
-        if actions is None:
-            actions = self.policy.actions(errors, a0)
-        else:
-            actions = np.asarray(actions, dtype=float).reshape(-1, 2)
-        v, omega = unicycle_commands(p + actions * self.dt, poses[:, 2], self.lookahead)
-        return ControlStep(v=v, omega=omega, errors=errors, adjacency=adjacency, reference=(q0, p0), actions=actions)
+        step = ControlStep(v=p[:, 0], omega=p[:, 1], errors=errors, adjacency=adjacency, reference=(q0, p0),
+                           points=p, headings=poses[:, 2])
+        return self.command(step, self.policy.actions(errors, a0))
+
+    def command(self, step: ControlStep, actions: Array) -> ControlStep:
+        """`step` with the commands of eq. 22 for `actions` (N, 2), the u_i of each robot's controlled point:
+        the policy's, or an external learner's or an exploring one's in its place (the errors are the same)."""
+        assert step.points is not None and step.headings is not None, "a step of this controller"
+        actions = np.asarray(actions, dtype=float).reshape(-1, 2)
+        v, omega = unicycle_commands(step.points + actions * self.dt, step.headings, self.lookahead)
+        return replace(step, v=v, omega=omega, actions=actions)
 
 
 @dataclass(frozen=True)
@@ -181,42 +186,35 @@ class Control(Protocol):
     def step(self, t: float, poses: Array, velocities: Array) -> ControlStep: ...
 
 
-class Actuated(Control, Protocol):
-    """A controller whose policy can be replaced, step by step, by given actions (`FormationController`)."""
-
-    def step(self, t: float, poses: Array, velocities: Array, actions: Array | None = None) -> ControlStep: ...
-
-
-def step_planned(controller: Control, t: float, now: float, plans: Sequence[Plan], ahead: Sequence[float | None],
-                 actions: Array | None = None) -> ControlStep:
+def step_planned(controller: Control, t: float, now: float, plans: Sequence[Plan], ahead: Sequence[float | None]) -> ControlStep:
     """Each robot's command from the team as it will be when that command takes effect.
 
     `ahead[i]` is robot i's dead time (None: not ours to command, a peer's). Robots with the same dead
     time share one controller step at run time `t + ahead`; the other plans are carried to that time.
-    `actions` (N, 2), if given, replace the policy's u_i (the controller must be `Actuated`).
     """
     n = len(plans)
     steps: dict[float, ControlStep] = {}
     v, omega = np.zeros(n), np.zeros(n)
-    errors, used = np.zeros((n, 4)), np.zeros((n, 2))
+    errors, actions, points, headings = np.zeros((n, 4)), np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n)
     first: ControlStep | None = None
     for i, d in enumerate(ahead):
         if d is None:
             continue
         if d not in steps:
             poses = np.array([p.pose_at(now + d) for p in plans])
-            velocities = np.array([p.velocity for p in plans])
-            steps[d] = (controller.step(t + d, poses, velocities) if actions is None
-                        else cast(Actuated, controller).step(t + d, poses, velocities, actions))
+            steps[d] = controller.step(t + d, poses, np.array([p.velocity for p in plans]))
         out = steps[d]
         first = out if first is None else first
         v[i], omega[i] = np.asarray(out.v, float)[i], np.asarray(out.omega, float)[i]
         if out.errors is not None:
             errors[i] = np.asarray(out.errors)[i]
         if out.actions is not None:
-            used[i] = np.asarray(out.actions)[i]
+            actions[i] = np.asarray(out.actions)[i]
+        if out.points is not None and out.headings is not None:
+            points[i], headings[i] = out.points[i], out.headings[i]
     return ControlStep(v=v, omega=omega, errors=errors, adjacency=None if first is None else first.adjacency,
-                       reference=None if first is None else first.reference, actions=used)
+                       reference=None if first is None else first.reference, actions=actions,
+                       points=points if first is not None and first.points is not None else None, headings=headings)
 
 
 def unicycle_move(poses: Array, v: Array, omega: Array, dt: float) -> Array:

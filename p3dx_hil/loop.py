@@ -15,11 +15,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Sequence, cast
 
 import numpy as np
 
-from controllers.deployment import Control, ControlStep, Plan, step_planned
+from controllers.deployment import Control, ControlStep, FormationController, Plan, step_planned
 from drivers.capture import FIRST_READ, RUN_START, WireCapture
 from drivers.clock import Clock
 from drivers.errors import LinkFault
@@ -198,15 +198,16 @@ class Experiment:
         return self._sensed
 
     def act(self, actions: np.ndarray | None = None) -> str | None:
-        """Finish the sensed tick: each robot's command from `actions` (N, 2), the u_i of eq. 22, or from the
-        controller's policy when None; the checks; the commands out (or every robot stopped); the snapshot to
-        every listener. Returns why the run must stop, or None."""
+        """Finish the sensed tick: each robot's command from `actions` (N, 2), the u_i of eq. 22 (the
+        controller must be a `FormationController`), or from the controller's policy when None; the checks;
+        the commands out (or every robot stopped); the snapshot to every listener. Returns why the run must
+        stop, or None."""
         sensed = self._sensed
         assert sensed is not None, "act() before sense()"
         self._sensed = None
         k, t, now, control = sensed.step, sensed.t, sensed.now, sensed.control
-        if actions is not None:
-            control = step_planned(self.controller, t, now, sensed.plans, [m.ahead for m in self.team], actions=actions)
+        if actions is not None:  # each robot's row of the step it was sensed in, with the given u_i
+            control = cast(FormationController, self.controller).command(control, actions)
         v, omega = np.asarray(control.v, float), np.asarray(control.omega, float)
         reason = self.supervisor.check([m.check(now) for m in self.team], v.tolist(), omega.tolist())
         if not reason and self.agents is not None and self.agents.completed():

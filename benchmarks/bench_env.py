@@ -1,0 +1,62 @@
+"""FormationEnv steps per second against `run --fast` ticks per second, on the same embedded robots, lock-step.
+
+    python benchmarks/bench_env.py [--steps 500] [--repeat 3]
+
+Both drive the same loop; the environment adds the observation, the reward and eq. 22 again for the given
+actions. Each figure is the best of `--repeat` runs (whole episodes, setup included), in CPU time of this
+process (the machine may be shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+from controllers.pretrained import load_pretrained
+from drivers.clock import SimClock
+from p3dx_hil.env import FormationEnv
+from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
+from p3dx_hil.runner import run_experiment
+
+FOUR = Path(__file__).resolve().parent.parent / "configs" / "four_robot_sim.yaml"
+
+
+def run_fast(config: RunConfig) -> float:
+    with TemporaryDirectory() as tmp:
+        start = time.process_time()
+        run_experiment(config, clock=SimClock(), run_dir=tmp)
+        return config.steps / (time.process_time() - start)
+
+
+def env_steps(config: RunConfig) -> float:
+    policy = load_pretrained(config.controller).policy()
+    with TemporaryDirectory() as tmp:
+        start = time.process_time()
+        env = FormationEnv(config, run_dir=tmp)
+        obs, _ = env.reset(options={"starts": [r.start_pose for r in config.robots], "emulator_seed": config.emulator.seed})
+        steps = 0
+        while env.agents:
+            obs, *_ = env.step({a: -policy.k_q * o[:2] - policy.k_p * o[2:4] for a, o in obs.items()})
+            steps += 1
+        env.close()
+        return steps / (time.process_time() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=500)
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    for label, config in (("2 robots", default_config()), ("4 robots", load_run_config(str(FOUR)))):
+        config = replace(config, steps=args.steps, record=replace(config.record, mcap=True))
+        fast = max(run_fast(config) for _ in range(args.repeat))
+        env = max(env_steps(config) for _ in range(args.repeat))
+        print(f"{label}: run --fast {fast:7.0f} ticks/s, FormationEnv {env:7.0f} steps/s "
+              f"(the env costs {100 * (fast / env - 1):+.1f} %)")
+
+
+if __name__ == "__main__":
+    main()
