@@ -7,134 +7,18 @@ Drawn with matplotlib's Agg canvas (no display, no pyplot state).
 
 from __future__ import annotations
 
-import csv
-import io
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 from matplotlib.figure import Figure
 
-from drivers.errors import InputError
-from p3dx_hil.recording import TICKS_CSV, robot_column
+from p3dx_hil.record import TICKS_CSV
+from p3dx_hil.record.ticks import RunTrace, read_ticks, robot_column
 
 FIGURE_PNG = "formation.png"
 FIGSIZE_IN, DPI = (15.0, 8.4), 100  # 1500 x 840 px
-TICK_NUMBERS = ("step", "t", "ref_x", "ref_y", "min_separation", "separation_error")
-ROBOT_NUMBERS = ("x", "y", "theta", "v")
-OPTIONAL_TICK_NUMBERS = ("true_separation_error",)  # a simulator's truth: NaN or absent without one
-OPTIONAL_ROBOT_NUMBERS = ("true_x", "true_y", "drift")
-
-
-@dataclass(frozen=True)
-class RunTrace:
-    """The columns of ticks.csv a figure needs, as arrays."""
-
-    columns: dict[str, np.ndarray]
-    robots: tuple[str, ...]
-    phases: tuple[str, ...]
-    stop_reason: str
-
-    def __getitem__(self, column: str) -> np.ndarray:
-        return self.columns[column]
-
-    def robot(self, name: str, field: str) -> np.ndarray:
-        return self.columns[robot_column(name, field)]
-
-    def known(self, column: str) -> np.ndarray | None:
-        """An optional column (a simulator's truth) if it holds any number, else None."""
-        values = self.columns.get(column)
-        return values if values is not None and np.isfinite(values).any() else None
-
-
-def read_ticks(path: str | Path, warn: Callable[[str], None] | None = None) -> RunTrace:
-    """Read a ticks.csv, or raise InputError naming the file and the row and column that are wrong.
-
-    A last line without its line end is a write that was cut (a run killed mid-row, a full disk): it is
-    skipped, and `warn`ed about; the complete rows before it are the record."""
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file (a run folder holds {TICKS_CSV})") from None
-    except OSError as exc:
-        raise InputError(f"{path}: {exc.strerror or exc}") from None
-    f = io.StringIO(_complete_lines(raw, path, warn), newline="")
-    with f:
-        reader = _Rows(f, path)
-        header = next(reader, None)
-        if not header:
-            raise InputError(f"{path}: empty file, expected a header row")
-        robots = tuple(c[: -len(".x")] for c in header if c.endswith(".x"))
-        wanted = [*TICK_NUMBERS, *(robot_column(r, f) for r in robots for f in ROBOT_NUMBERS), "phase"]
-        missing = [c for c in wanted if c not in header]
-        if missing or not robots:
-            raise InputError(f"{path}: header: missing column {(missing or ['<robot>.x'])[0]!r}")
-        optional = [c for c in (*OPTIONAL_TICK_NUMBERS, *(robot_column(r, f) for r in robots for f in OPTIONAL_ROBOT_NUMBERS))
-                    if c in header]
-        index = {c: header.index(c) for c in wanted + optional}
-        values: dict[str, list[float]] = {c: [] for c in wanted + optional if c != "phase"}
-        phases: list[str] = []
-        stop_reason = ""
-        for row_number, row in enumerate(reader, 1):
-            where = f"{path}: row {row_number} (line {reader.line_num})"
-            if len(row) != len(header):
-                raise InputError(f"{where}: found {len(row)} fields, expected {len(header)} like the header")
-            for column, column_values in values.items():
-                text = row[index[column]]
-                column_values.append(math.nan if column in optional and not text else
-                                     _number(text, f"{where}, column {column!r}"))
-            phases.append(row[index["phase"]])
-            if "stop_reason" in header:
-                stop_reason = row[header.index("stop_reason")] or stop_reason
-    if not phases:
-        raise InputError(f"{path}: no tick rows after the header")
-    columns = {c: np.asarray(v, dtype=float) for c, v in values.items()}
-    return RunTrace(columns, robots, tuple(phases), stop_reason)
-
-
-def _complete_lines(raw: bytes, path: Path, warn: Callable[[str], None] | None) -> str:
-    """The file as text, up to its last line end; one line naming the byte offset if it is not UTF-8."""
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(f"{path}: byte offset {exc.start}: found {raw[exc.start:exc.end]!r}, "
-                         "expected UTF-8 text (is this a ticks.csv?)") from None
-    end = text.rfind("\n") + 1
-    if end < len(text) and warn is not None:
-        warn(f"{path}: line {text.count(chr(10)) + 1}: skipped, cut short (no line end; the run stopped mid-write)")
-    return text[:end]
-
-
-class _Rows:
-    """csv.reader whose errors (a field past the size limit in a binary file) are InputErrors naming the line."""
-
-    def __init__(self, f: io.StringIO, path: Path) -> None:
-        self._reader, self._path = csv.reader(f), path
-
-    @property
-    def line_num(self) -> int:
-        return self._reader.line_num
-
-    def __iter__(self) -> "_Rows":
-        return self
-
-    def __next__(self) -> list[str]:
-        try:
-            return next(self._reader)
-        except csv.Error as exc:
-            raise InputError(f"{self._path}: line {self._reader.line_num}: {exc} (is this a ticks.csv?)") from None
-
-
-def _number(text: str, where: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise InputError(f"{where}: found {text!r}, expected a number") from None
-
-
 def plot_run(run_dir: str | Path, out_png: str | Path | None = None,
              warn: Callable[[str], None] | None = None) -> Path:
     """Draw RUN_DIR/ticks.csv to a PNG (default RUN_DIR/formation.png) and return its path."""

@@ -27,18 +27,15 @@ from drivers.link import is_url, open_link
 from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
 from drivers.robot import LinkHealth, Opener, P3dx, Sample, Truth
 from p3dx_hil.listener import Listener
-from p3dx_hil.recording import RunRecorder
+from p3dx_hil.record.folder import RunRecorder
 from p3dx_hil.runconfig import RunConfig
+from p3dx_hil.signals import Terminated, uninterrupted
 from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
-from p3dx_hil.supervisor import Check, Supervisor, uninterrupted
+from p3dx_hil.supervisor import Check, Supervisor
 from p3dx_hil.transport import AgentMessage, Received, Transport
 
 WIRE_SUFFIX = ".wire.jsonl"  # <robot>.wire.jsonl: a link's raw bytes in the run folder
 COMPLETED = "completed"  # how a run that did all its steps ends; an agent's peers end theirs with it
-
-
-class Terminated(Exception):
-    """SIGTERM arrived (raised in the main thread by the signal handler)."""
 
 
 @dataclass

@@ -7,28 +7,10 @@ latched: a halted supervisor never lets a command through again; only a new run 
 
 from __future__ import annotations
 
-import contextlib
 import math
-import signal
 from dataclasses import dataclass
 from itertools import combinations
-from typing import Iterator, Protocol, Sequence
-
-
-@contextlib.contextmanager
-def uninterrupted() -> Iterator[None]:
-    """Ctrl-C is ignored inside, so a second one cannot cut a stop (or its records) short.
-
-    Only the main thread can set signal handlers; signals arrive only there, so elsewhere this is a no-op."""
-    try:
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
+from typing import Protocol, Sequence
 
 
 class Stoppable(Protocol):

@@ -15,7 +15,7 @@ from test_telemetry import ANSI, rendered
 import p3dx_hil.embedded as embedded
 from drivers.clock import SimClock
 from drivers.sip import Command
-from p3dx_hil.recording import iter_mcap_messages
+from p3dx_hil.record.mcap_log import iter_mcap_messages
 from p3dx_hil.runconfig import default_config
 from p3dx_hil.runner import run_experiment
 from p3dx_hil.telemetry import plain_line

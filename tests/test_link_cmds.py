@@ -16,7 +16,8 @@ from mock_robot import Firmware, RobotSettings
 from mock_robot.faults import Faults
 from mock_robot.pty import PtyRobot
 from mock_robot.tcp import TcpRobotServer
-from p3dx_hil import cli, link_cmds
+from p3dx_hil import cli
+from p3dx_hil.cli import link
 
 CLOSING = [Command.VEL, Command.RVEL, Command.ENABLE, Command.CLOSE]
 
@@ -125,10 +126,10 @@ def test_ports_lists_by_id_first_with_a_permission_note(tmp_path, monkeypatch, c
         SimpleNamespace(device=str(tmp_path / "ttyS0"), description="n/a", hwid="n/a"),
         SimpleNamespace(device=str(usb), description="FT232R USB UART", hwid="USB VID:PID=0403:6001"),
     ]
-    monkeypatch.setattr(link_cmds, "BY_ID_DIR", by_id)
-    monkeypatch.setattr(link_cmds.list_ports, "comports", lambda: fake)
-    monkeypatch.setattr(link_cmds.os, "access", lambda path, mode: path != str(usb))  # root: fake EACCES
-    monkeypatch.setattr(link_cmds.os, "getgroups", lambda: [])
+    monkeypatch.setattr(link, "BY_ID_DIR", by_id)
+    monkeypatch.setattr(link.list_ports, "comports", lambda: fake)
+    monkeypatch.setattr(link.os, "access", lambda path, mode: path != str(usb))  # root: fake EACCES
+    monkeypatch.setattr(link.os, "getgroups", lambda: [])
     assert cli.main(["ports"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith(f"{by_id / 'usb-FTDI_FT232R_A1B2-if00-port0'} -> {usb}  FT232R USB UART")
@@ -137,7 +138,7 @@ def test_ports_lists_by_id_first_with_a_permission_note(tmp_path, monkeypatch, c
 
 
 def test_ports_with_none(monkeypatch, capsys):
-    monkeypatch.setattr(link_cmds.list_ports, "comports", lambda: [])
+    monkeypatch.setattr(link.list_ports, "comports", lambda: [])
     assert cli.main(["ports"]) == 0
     assert "no serial ports found" in capsys.readouterr().out
 

@@ -11,7 +11,7 @@ from test_recording import record_run
 from drivers.errors import InputError
 from p3dx_hil import cli
 from p3dx_hil.plots import FIGURE_PNG, plot_run, read_ticks
-from p3dx_hil.recording import TICKS_CSV
+from p3dx_hil.record import TICKS_CSV
 
 
 @pytest.fixture(autouse=True)

@@ -17,16 +17,9 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from p3dx_hil.recording import (
-    CONFIG_YAML,
-    EVENTS_LOG,
-    RUN_MCAP,
-    SUMMARY_JSON,
-    TICKS_CSV,
-    RunRecorder,
-    iter_mcap_messages,
-    new_run_dir,
-)
+from p3dx_hil.record import CONFIG_YAML, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, TICKS_CSV
+from p3dx_hil.record.folder import RunRecorder, new_run_dir
+from p3dx_hil.record.mcap_log import iter_mcap_messages
 from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
 
 NAMES = ("r0", "r1")
@@ -134,7 +127,7 @@ CRASHING_RUN = textwrap.dedent(
     import os, sys
     sys.path.insert(0, {tests!r})
     from test_recording import NAMES, synthetic_tick
-    from p3dx_hil.recording import RunRecorder
+    from p3dx_hil.record.folder import RunRecorder
     recorder = RunRecorder({run_dir!r}, {{"controller": "two_robot_1m"}}, NAMES, source="crash.yaml")
     recorder.event(0.0, "connect", "both robots")
     for step in range(1, 26):

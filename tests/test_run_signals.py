@@ -144,7 +144,8 @@ def test_a_ctrl_c_that_an_extension_import_turns_into_an_import_error_is_still_a
     # pybind11 modules (scipy's HiGHS) report a KeyboardInterrupt during their init as ImportError
     import os
 
-    from p3dx_hil import cli, link_cmds
+    from p3dx_hil import cli
+    from p3dx_hil.cli import link
 
     def importing(args):
         try:
@@ -153,9 +154,9 @@ def test_a_ctrl_c_that_an_extension_import_turns_into_an_import_error_is_still_a
         except KeyboardInterrupt:
             raise ImportError("initialization failed") from None
 
-    monkeypatch.setattr(link_cmds, "ports", importing)
+    monkeypatch.setattr(link, "ports", importing)
     assert cli.main(["ports"]) == 130
     assert capsys.readouterr().err == "p3dx-hil ports: interrupted\n"
     with pytest.raises(ImportError):  # without a Ctrl-C, an ImportError is a bug to show whole
-        monkeypatch.setattr(link_cmds, "ports", lambda args: __import__("no_such_module_p3dx"))
+        monkeypatch.setattr(link, "ports", lambda args: __import__("no_such_module_p3dx"))
         cli.main(["ports"])

@@ -21,7 +21,7 @@ from mock_robot.faults import Faults
 from mock_robot.firmware import State
 from mock_robot.response import RESPONSE_PROFILES
 from p3dx_hil.listener import Listener
-from p3dx_hil.recording import iter_mcap_messages
+from p3dx_hil.record.mcap_log import iter_mcap_messages
 from p3dx_hil.runconfig import RobotEntry, default_config, load_run_config
 from p3dx_hil.runner import run_experiment
 

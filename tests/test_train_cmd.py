@@ -46,7 +46,7 @@ def test_bad_configs_are_one_line_and_exit_2(tmp_path, capsys, text, key) -> Non
 
 
 def test_shipped_configs_match_the_shipped_actors() -> None:
-    from p3dx_hil.train_cmd import read_config
+    from p3dx_hil.cli.train import read_config
 
     shipped = (("configs/train_two_robot_1m.yaml", "two_robot_1m"), ("configs/train_four_robot.yaml", "four_robot_sim"))
     for config, name in shipped:

@@ -16,14 +16,14 @@ if TYPE_CHECKING:
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("p3dx_hil.run_cmd", "run the formation experiment (default: two embedded emulated robots)"),
-    "agent": ("p3dx_hil.agent_cmd", "run one robot's agent of a formation spread over several laptops (Zenoh)"),
-    "train": ("p3dx_hil.train_cmd", "train the consensus actor-critic in simulation"),
-    "probe": ("p3dx_hil.link_cmds", "connect to one robot and print its identity, pose, battery, SIP rate"),
-    "drive": ("p3dx_hil.link_cmds", "drive one robot at a fixed (v, omega) for some seconds, then stop"),
-    "ports": ("p3dx_hil.link_cmds", "list serial ports, /dev/serial/by-id paths first"),
-    "plot": ("p3dx_hil.plot_cmd", "draw the figure of a recorded run folder"),
-    "replay": ("p3dx_hil.replay_cmd", "decode a wire capture through the driver and the filter, as the run saw it"),
+    "run": ("p3dx_hil.cli.run", "run the formation experiment (default: two embedded emulated robots)"),
+    "agent": ("p3dx_hil.cli.agent", "run one robot's agent of a formation spread over several laptops (Zenoh)"),
+    "train": ("p3dx_hil.cli.train", "train the consensus actor-critic in simulation"),
+    "probe": ("p3dx_hil.cli.link", "connect to one robot and print its identity, pose, battery, SIP rate"),
+    "drive": ("p3dx_hil.cli.link", "drive one robot at a fixed (v, omega) for some seconds, then stop"),
+    "ports": ("p3dx_hil.cli.link", "list serial ports, /dev/serial/by-id paths first"),
+    "plot": ("p3dx_hil.cli.plot", "draw the figure of a recorded run folder"),
+    "replay": ("p3dx_hil.cli.replay", "decode a wire capture through the driver and the filter, as the run saw it"),
 }
 
 
@@ -58,52 +58,38 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     import signal
 
+    from p3dx_hil.signals import raising
+
     as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     prog = f"p3dx-hil {next((a for a in argv if not a.startswith('-')), '')}".rstrip()
-    heard: list[int] = []
+    # once the answer is in, a late Ctrl-C must not turn a program's exit code into death by SIGINT
+    with raising(signal.SIGINT, KeyboardInterrupt, after=signal.SIG_IGN if as_program else None) as heard:
+        try:  # everything, imports included, so an early Ctrl-C is one line too
+            import logging
 
-    def interrupt(signum: int, frame: object) -> None:  # Python's own handler, remembering that it ran
-        heard.append(signum)
-        raise KeyboardInterrupt
-
-    try:
-        previous = signal.signal(signal.SIGINT, interrupt)
-    except ValueError:  # not the main thread: no signal arrives here
-        previous = None
-    try:  # everything, imports included, so an early Ctrl-C is one line too
-        import logging
-
-        # A fault is reported once, by the line below; without a handler of ours the driver's log.error
-        # would reach stderr a second time through logging's last-resort handler.
-        if not logging.getLogger().handlers:
-            logging.getLogger().addHandler(logging.NullHandler())
-        args = build_parser(argv).parse_args(argv)
-        prog = f"p3dx-hil {args.command}"
-        return int(args._module.main(args) or 0)
-    except KeyboardInterrupt:
-        return _interrupted(prog)
-    except user_errors() as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2
-    except Exception:
-        if heard:  # a Ctrl-C inside a C extension's import comes out as that import's ImportError
+            # A fault is reported once, by the line below; without a handler of ours the driver's log.error
+            # would reach stderr a second time through logging's last-resort handler.
+            if not logging.getLogger().handlers:
+                logging.getLogger().addHandler(logging.NullHandler())
+            args = build_parser(argv).parse_args(argv)
+            prog = f"p3dx-hil {args.command}"
+            return int(args._module.main(args) or 0)
+        except KeyboardInterrupt:
             return _interrupted(prog)
-        raise
-    finally:
-        if as_program:  # the answer is in: a late Ctrl-C must not turn the exit code into death by SIGINT
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-        elif previous is not None:
-            signal.signal(signal.SIGINT, previous)
+        except user_errors() as exc:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
+            return 2
+        except Exception:
+            if heard:  # a Ctrl-C inside a C extension's import comes out as that import's ImportError
+                return _interrupted(prog)
+            raise
 
 
 def _interrupted(prog: str) -> int:
-    from p3dx_hil.supervisor import uninterrupted
+    from p3dx_hil.signals import uninterrupted
 
     with uninterrupted():  # a second Ctrl-C must not cut this line short
         print(f"{prog}: interrupted", file=sys.stderr)
     return 130
 
-
-if __name__ == "__main__":
-    sys.exit(main())

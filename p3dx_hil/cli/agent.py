@@ -11,12 +11,12 @@ records its own run folder, with the whole team in it.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from drivers.clock import WallClock
+from p3dx_hil.cli.options import add_run_options, available_controllers, with_options
+from p3dx_hil.cli.run import run_and_report
 from p3dx_hil.configfile import ConfigError
-from p3dx_hil.recording import new_run_dir
-from p3dx_hil.run_cmd import add_capture_option, available_controllers, run_and_report, with_capture, with_steps
+from p3dx_hil.record.folder import new_run_dir
 from p3dx_hil.runconfig import RunConfig, load_run_config
 from p3dx_hil.transport import ZenohTransport
 
@@ -24,10 +24,7 @@ from p3dx_hil.transport import ZenohTransport
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("config", help="run config YAML with an agents section naming every robot's endpoint")
     parser.add_argument("--robot", required=True, help="the robot of this laptop (a name under robots)")
-    parser.add_argument("--out", type=Path, help="the run folder (default: runs/<timestamp>-<robot>/)")
-    parser.add_argument("--steps", type=int, help="override the number of ticks")
-    parser.add_argument("--no-plot", action="store_true", help="do not draw the figure at the end")
-    add_capture_option(parser)
+    add_run_options(parser, "runs/<timestamp>-<robot>/")
 
 
 def endpoints(config: RunConfig, robot: str) -> tuple[list[str], list[str]]:
@@ -44,7 +41,7 @@ def endpoints(config: RunConfig, robot: str) -> tuple[list[str], list[str]]:
 
 
 def main(args: argparse.Namespace) -> int:
-    config = with_capture(with_steps(load_run_config(args.config, available_controllers()), args.steps), args.capture)
+    config = with_options(load_run_config(args.config, available_controllers()), args)
     listen, connect = endpoints(config, args.robot)
     run_dir = args.out if args.out is not None else new_run_dir(config.record.out_dir, suffix=f"-{args.robot}")
     clock = WallClock()

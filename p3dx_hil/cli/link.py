@@ -9,14 +9,11 @@ first, with a note when the user may not open them.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import grp
 import math
 import os
 import signal
-import threading
 from pathlib import Path
-from typing import Iterator
 
 from serial.tools import list_ports
 
@@ -25,6 +22,7 @@ from drivers.errors import InputError, LinkFault
 from drivers.health import RATE_WINDOW_S
 from drivers.robot import AUTO_BAUD, V_LIMIT, W_LIMIT, P3dx, Sample, clamp_velocity
 from drivers.sip import BAUD_CODES
+from p3dx_hil.signals import raising
 
 BY_ID_DIR = Path("/dev/serial/by-id")
 PRINT_EVERY_S = 0.5
@@ -102,23 +100,6 @@ def probe(args: argparse.Namespace) -> int:
     return 0
 
 
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM stops the robot the way Ctrl-C does (only the main thread may set handlers)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def drive(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.seconds) and args.seconds > 0):
         raise InputError(f"--seconds {args.seconds} must be a positive number")
@@ -126,8 +107,8 @@ def drive(args: argparse.Namespace) -> int:
     if (v, omega) != (args.v, args.omega):
         print(f"clamped   (v, omega) = ({args.v}, {args.omega}) to ({v}, {omega})")
     clock = WallClock()
-    with _sigterm_as_interrupt(), P3dx(args.url, baud=args.baud, clock=clock, hostbaud=args.hostbaud,
-                                       place=False) as robot:
+    with raising(signal.SIGTERM, KeyboardInterrupt), P3dx(  # SIGTERM stops the robot as Ctrl-C does
+            args.url, baud=args.baud, clock=clock, hostbaud=args.hostbaud, place=False) as robot:
         robot.wait_sample()
         start = clock.now()
         next_print = start

@@ -20,7 +20,8 @@ from drivers.capture import FIRST_READ, RUN_START, read_capture
 from drivers.errors import InputError
 from drivers.replay import TICK_SLACK_S, Replay, replay_filter, replay_sips
 from p3dx_hil.configfile import load_yaml
-from p3dx_hil.recording import CONFIG_YAML, TICKS_CSV
+from p3dx_hil.record import CONFIG_YAML, TICKS_CSV
+from p3dx_hil.record.ticks import read_ticks
 from p3dx_hil.runconfig import RunConfig, parse_run_config
 from p3dx_hil.runner import filter_noise
 
@@ -75,8 +76,7 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
     ticks, kind = None, "SIPs"
     ticks_csv = args.capture.parent / TICKS_CSV
     if not args.sips and RUN_START in capture.marks and ticks_csv.is_file():
-        with open(ticks_csv, newline="") as f:
-            ticks = [capture.marks[RUN_START] + float(row["t"]) for row in csv.DictReader(f)]
+        ticks = [capture.marks[RUN_START] + t for t in read_ticks(ticks_csv, _note)["t"].tolist()]
         kind = "ticks"
     noise = filter_noise(config) if config is not None else filter_noise(RunConfig("", "", ()))
     states = replay_filter(replay.sips, noise, ticks, capture.marks.get(FIRST_READ))
@@ -88,6 +88,10 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
                   odo.v, odo.omega, state.x, state.y, state.theta, state.v, state.omega, *truth)
         out.append(dict(zip(COLUMNS, values, strict=True)))
     return out, replay, kind
+
+
+def _note(text: str) -> None:
+    print(f"p3dx-hil replay: {text}", file=sys.stderr)
 
 
 def main(args: argparse.Namespace) -> int:

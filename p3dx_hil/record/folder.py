@@ -1,16 +1,5 @@
-"""The run folder, written as the run goes so that a crash loses nothing up to the crash.
+"""The run folder and `RunRecorder`, the run loop's listener that writes it as the run goes."""
 
-    runs/<YYYYmmdd-HHMMSS>/
-      config.yaml    the effective config, written first
-      ticks.csv      one row per tick, flushed every tick (true pose columns: NaN without a simulator)
-      events.log     one timestamped line per event (connect, fault, stop), flushed every line
-      run.mcap       Foxglove-viewable poses, true poses, telemetry, formation and events, flushed every tick
-      summary.json   statistics, replaced atomically every `summary_every` ticks and at the end
-      <robot>.wire.jsonl  the raw bytes of each captured link (`drivers.capture`), flushed every chunk
-
-Each file has its module: `ticks_csv`, `mcap_log`, `run_stats` (summary.json's statistics); this one
-holds the folder and `RunRecorder`, the run loop's listener that writes it.
-"""
 
 from __future__ import annotations
 
@@ -28,20 +17,11 @@ import yaml
 from controllers.deployment import SETTLE_STEP
 from drivers.capture import utc_text
 from p3dx_hil.listener import Listener
-from p3dx_hil.mcap_log import McapLog, iter_mcap_messages
-from p3dx_hil.run_stats import ErrorSeries, ErrorStats, LinkStats, RunStats
+from p3dx_hil.record import CONFIG_YAML, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, TICKS_CSV
+from p3dx_hil.record.mcap_log import McapLog
+from p3dx_hil.record.stats import RunStats
+from p3dx_hil.record.ticks import csv_header, csv_row
 from p3dx_hil.snapshot import TickSnapshot
-from p3dx_hil.ticks_csv import TICK_COLUMNS, csv_header, csv_row, robot_column
-
-__all__ = [
-    "CONFIG_YAML", "EVENTS_LOG", "RUN_MCAP", "SUMMARY_JSON", "TICKS_CSV", "TICK_COLUMNS", "ErrorSeries", "ErrorStats",
-    "LinkStats", "McapLog", "RunRecorder", "RunStats", "csv_header", "csv_row", "iter_mcap_messages", "new_run_dir",
-    "robot_column",
-]
-
-TICKS_CSV, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, CONFIG_YAML = (
-    "ticks.csv", "events.log", "run.mcap", "summary.json", "config.yaml",
-)
 
 
 def new_run_dir(base: str | Path, suffix: str = "") -> Path:

@@ -25,9 +25,9 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from drivers.health import LinkState
-from p3dx_hil.run_stats import finite
+from p3dx_hil.record.stats import finite
+from p3dx_hil.record.ticks import TICK_COLUMNS, tick_fields
 from p3dx_hil.snapshot import ROBOT_FIELDS, RobotSnapshot, TickSnapshot
-from p3dx_hil.ticks_csv import TICK_COLUMNS, tick_fields
 
 WORLD_FRAME = "world"
 

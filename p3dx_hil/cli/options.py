@@ -1,0 +1,36 @@
+"""The options `run` and `agent` share, and how each changes the run config."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from p3dx_hil.configfile import ConfigError
+from p3dx_hil.runconfig import RunConfig
+
+
+def add_run_options(parser: argparse.ArgumentParser, out_default: str) -> None:
+    parser.add_argument("--out", type=Path, help=f"the run folder (default: {out_default})")
+    parser.add_argument("--steps", type=int, help="override the number of 10 Hz ticks")
+    parser.add_argument("--no-plot", action="store_true", help="do not draw the figure at the end")
+    parser.add_argument("--capture", action=argparse.BooleanOptionalAction, default=None,
+                        help="record every link's raw bytes into <robot>.wire.jsonl in the run folder "
+                             "(default: record.capture, auto = every robot that is not embedded)")
+
+
+def with_options(config: RunConfig, args: argparse.Namespace) -> RunConfig:
+    """The config with `--steps` and `--capture`/`--no-capture` applied, where given."""
+    if args.steps is not None:
+        if args.steps < 1:
+            raise ConfigError("--steps", "", args.steps, "an integer >= 1")
+        config = replace(config, steps=args.steps)
+    if args.capture is not None:
+        config = replace(config, record=replace(config.record, capture=args.capture))
+    return config
+
+
+def available_controllers() -> list[str]:
+    from controllers.pretrained import SHIPPED
+
+    return list(SHIPPED)
