@@ -23,6 +23,7 @@ from controllers.reference import LineThenCircle, Reference
 V_MAX = 0.4  # m/s
 OMEGA_MAX = 0.4  # rad/s
 SETTLE_STEP = 200
+LAST_STEPS = 150  # the settled end of a run: its statistics are over the last 150 steps
 # Look-ahead of the controlled point. Measured on the 2-robot run with the learned gain (noisy odometry):
 # circle spacing RMS 0.9 / 0.45 / 0.7 cm for l = 0.25 / 0.3 / 0.35 m (2.0 cm at the usual 0.15 m).
 DEFAULT_LOOKAHEAD = 0.3  # the runner judges the spacing from this step on
@@ -306,7 +307,7 @@ def simulate_deployment(
 
 def _phase_stats(separation: Array, reference: Reference, dt: float, steps: int) -> dict[str, SpacingStats]:
     """Spacing statistics after the settling step, and on the straight part and the circle of a LineThenCircle."""
-    windows = {"after_settle": (SETTLE_STEP, steps + 1), "last_150": (max(steps + 1 - 150, 0), steps + 1)}
+    windows = {"after_settle": (SETTLE_STEP, steps + 1), "last_150": (max(steps + 1 - LAST_STEPS, 0), steps + 1)}
     if isinstance(reference, LineThenCircle):
         turn = int(round(reference.turn_time / dt))
         windows["straight"] = (SETTLE_STEP, turn)

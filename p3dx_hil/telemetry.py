@@ -21,11 +21,13 @@ from rich.text import Text
 
 from drivers.health import LinkState
 from p3dx_hil.listener import Listener
+from p3dx_hil.runconfig import RunConfig, SafetyConfig
 from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot
 
 REFRESH_HZ = 4
 PLAIN_PERIOD_S = 1.0
-BATTERY_WARN_V = 11.5  # the run config's safety.battery_warn default: the battery shows in yellow below it
+# the run config's defaults (one home): a SIP this old shows red, a pair this close, a battery this low yellow
+STALE_AFTER, SAFETY_DISTANCE, BATTERY_WARN = RunConfig.stale_after, RunConfig.safety_distance, SafetyConfig.battery_warn
 LINK_STYLES = {
     LinkState.CONNECTING: "bold yellow",
     LinkState.OK: "green",
@@ -39,8 +41,8 @@ LINK_STYLES = {
 class Telemetry(Listener):
     """Shows the latest tick; `close(final_tick)` leaves the final state (and why the run ended) on screen."""
 
-    def __init__(self, console: Console | None = None, *, stale_after: float = 0.5, safety_distance: float = 0.4,
-                 battery_warn: float = BATTERY_WARN_V):
+    def __init__(self, console: Console | None = None, *, stale_after: float = STALE_AFTER,
+                 safety_distance: float = SAFETY_DISTANCE, battery_warn: float = BATTERY_WARN):
         self.console = console or Console()
         self.stale_after, self.safety_distance, self.battery_warn = stale_after, safety_distance, battery_warn
         self.latest: TickSnapshot | None = None
@@ -86,8 +88,8 @@ class Telemetry(Listener):
         self.close()
 
 
-def dashboard(tick: TickSnapshot, stale_after: float = 0.5, safety_distance: float = 0.4,
-              battery_warn: float = BATTERY_WARN_V) -> RenderableType:
+def dashboard(tick: TickSnapshot, stale_after: float = STALE_AFTER, safety_distance: float = SAFETY_DISTANCE,
+              battery_warn: float = BATTERY_WARN) -> RenderableType:
     """The whole screen: a header with progress, one row per robot, the formation panel."""
     robots = Panel(robots_table(tick, stale_after, battery_warn), title="robots", title_align="left", expand=False)
     return Group(_header(tick), robots, formation_panel(tick, safety_distance))
@@ -110,7 +112,7 @@ def has_truth(tick: TickSnapshot) -> bool:
     return any(math.isfinite(r.true_x) for r in tick.robots)
 
 
-def robots_table(tick: TickSnapshot, stale_after: float = 0.5, battery_warn: float = BATTERY_WARN_V) -> Table:
+def robots_table(tick: TickSnapshot, stale_after: float = STALE_AFTER, battery_warn: float = BATTERY_WARN) -> Table:
     table = Table(box=box.SIMPLE_HEAD, pad_edge=False, expand=False)
     truth = has_truth(tick)
     for column in ("robot", "x m", "y m", "θ°", "v cmd/meas", "ω cmd/meas", "batt V", "motors",
@@ -147,7 +149,7 @@ def _sip_age(robot: RobotSnapshot, stale_after: float) -> Text:
     return Text(f"{age:.2f} s", style=style)
 
 
-def formation_panel(tick: TickSnapshot, safety_distance: float = 0.4) -> Panel:
+def formation_panel(tick: TickSnapshot, safety_distance: float = SAFETY_DISTANCE) -> Panel:
     grid = Table.grid(padding=(0, 2))
     too_close = "bold red" if tick.min_separation_so_far < safety_distance else ""
     grid.add_row("separation", f"{tick.separation:.3f} m", "error", f"{tick.separation_error * 100:.1f} cm")

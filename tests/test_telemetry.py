@@ -95,3 +95,14 @@ def test_the_battery_warns_below_the_configured_level() -> None:
         return str(table.columns[6]._cells[0].style)
 
     assert battery_style(12.0) == "" and battery_style(13.0) == "bold yellow"
+
+
+def test_the_dashboard_warns_at_the_run_configs_safety_distance_by_default() -> None:
+    from dataclasses import replace
+
+    from p3dx_hil.runconfig import default_config
+
+    safety = default_config().safety_distance  # 0.6 m
+    tick = replace(synthetic_tick(120), min_separation_so_far=safety - 0.1)  # closer than it: bold red
+    assert re.search(rf"\x1b\[1;31m{safety - 0.1:.3f} m", rendered(tick))
+    assert "\x1b[1;31m" not in rendered(replace(tick, min_separation_so_far=safety + 0.1))

@@ -8,12 +8,10 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
-from controllers.deployment import SETTLE_STEP
+from controllers.deployment import LAST_STEPS, SETTLE_STEP
 from drivers.geometry import wrap_angle
 from drivers.health import LinkState
 from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot
-
-LAST_STEPS = 150  # the settled part of a run: RMS over the last 150 steps
 
 
 @dataclass
