@@ -43,7 +43,7 @@ def endpoints(config: RunConfig, robot: str) -> tuple[list[str], list[str]]:
 def main(args: argparse.Namespace) -> int:
     config = with_options(load_run_config(args.config, available_controllers()), args)
     listen, connect = endpoints(config, args.robot)
-    run_dir = args.out if args.out is not None else new_run_dir(config.record.out_dir, suffix=f"-{args.robot}")
+    run_dir = args.out or new_run_dir(config.record.out_dir, f"-{args.robot}", f"{config.source}: record.out_dir")
     clock = WallClock()
     transport = ZenohTransport(args.robot, clock, prefix=config.agents.key_prefix, listen=listen, connect=connect)
     try:

@@ -11,7 +11,7 @@ from typing import Any
 from drivers.clock import Clock, SimClock, WallClock
 from p3dx_hil.cli.options import add_run_options, available_controllers, with_options
 from p3dx_hil.configfile import ConfigError
-from p3dx_hil.record.folder import new_run_dir
+from p3dx_hil.record.folder import RecordFault, new_run_dir
 from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
 from p3dx_hil.runner import run_experiment
 from p3dx_hil.signals import Terminated, raising
@@ -31,7 +31,7 @@ def main(args: argparse.Namespace) -> int:
         real = next(r for r in config.robots if not r.embedded)
         raise ConfigError(config.source, "robots", f"{real.name} on {real.port}",
                           "only embedded robots with --fast (real robots run in real time)")
-    run_dir = args.out if args.out is not None else new_run_dir(config.record.out_dir)
+    run_dir = args.out or new_run_dir(config.record.out_dir, where=f"{config.source}: record.out_dir")
     return run_and_report("run", "robots", config, run_dir, SimClock() if args.fast else WallClock(),
                           plot=not args.no_plot)
 
@@ -40,7 +40,8 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
                    **run: Any) -> int:
     """Run with live telemetry, SIGTERM made an exception; draw the figure; say how it ended.
 
-    Exit codes: 0 completed, 1 stopped early, 130 Ctrl-C, 143 SIGTERM (the robots stopped in every case).
+    Exit codes: 0 completed, 1 stopped early (a full disk too), 130 Ctrl-C, 143 SIGTERM (the robots stopped in
+    every case).
     """
     from p3dx_hil.telemetry import Telemetry
 
@@ -55,6 +56,9 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
     except KeyboardInterrupt:
         print(f"p3dx-hil {command}: interrupted; {robots} stopped; records in {run_dir}", file=sys.stderr)
         return 130
+    except RecordFault as exc:  # a full disk: what was written is readable up to the fault
+        print(f"p3dx-hil {command}: error: {exc}; {robots} stopped", file=sys.stderr)
+        return 1
     if plot:
         from p3dx_hil.plots import plot_run
 

@@ -8,7 +8,8 @@ agents on two laptops line up in a viewer as far as the laptops' clocks agree.
 A file whose writer never finished (a crash, a kill) has no summary section or footer, so indexed readers
 (`mcap.reader.make_reader`) refuse it, but `mcap.stream_reader.StreamReader` reads every message up to the
 last complete record and then raises `EndOfFile`; `iter_mcap_messages` does exactly that, and Foxglove
-opens such files too (`mcap recover` rewrites one with an index).
+opens such files too (`mcap recover` rewrites one with an index). A write that fails (a full disk) is cut
+back to the last whole tick (`AppendFile`), and the summary is still tried at the close.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import json
 import math
 from dataclasses import fields
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence, get_type_hints
+from typing import IO, Any, Iterator, Mapping, Sequence, cast, get_type_hints
 
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Message
@@ -25,6 +26,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from drivers.health import LinkState
+from p3dx_hil.record.appendfile import AppendFile
 from p3dx_hil.record.stats import finite
 from p3dx_hil.record.ticks import TICK_COLUMNS, tick_fields
 from p3dx_hil.snapshot import ROBOT_FIELDS, RobotSnapshot, TickSnapshot
@@ -39,8 +41,9 @@ class McapLog:
 
     def __init__(self, path: Path, robot_names: Sequence[str], start_utc_ns: int = 0) -> None:
         self.start_utc_ns = start_utc_ns
-        self._file = open(path, "wb")
-        self._writer = Writer(self._file, use_chunking=False, compression=CompressionType.NONE)
+        self._file = AppendFile(path)  # a failed flush (a full disk) leaves whole records only
+        # the writer needs only write and tell of its stream
+        self._writer = Writer(cast(IO[bytes], self._file), use_chunking=False, compression=CompressionType.NONE)
         self._writer.start(profile="", library="p3dx-hil")
         pose = self._schema("foxglove.PoseInFrame", POSE_IN_FRAME_SCHEMA)
         telemetry = self._schema(
