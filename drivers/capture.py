@@ -143,8 +143,9 @@ class Capture:
         return (c for c in self.chunks if c.direction == R2H)
 
 
-def read_capture(path: str | Path) -> Capture:
-    """Read a capture (ours or the plain AMRISim format); a bad line is one `InputError` naming file and line."""
+def read_capture(path: str | Path, warn: Callable[[str], None] | None = None) -> Capture:
+    """Read a capture (ours or the plain AMRISim format); a bad line is one `InputError` naming file and line.
+    A last line without its line end is a write that was cut (a full disk, a kill): skipped, and `warn`ed about."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -153,7 +154,12 @@ def read_capture(path: str | Path) -> Capture:
     except UnicodeDecodeError as exc:
         raise InputError(f"{path}: not a text capture (byte offset {exc.start} is not UTF-8)") from None
     capture = Capture(path)
-    for number, line in enumerate(text.splitlines(), 1):
+    lines = text.splitlines()
+    if lines and not text.endswith("\n"):
+        if warn is not None:
+            warn(f"{path}:{len(lines)}: skipped, cut short (no line end; the capture stopped mid-write)")
+        lines.pop()
+    for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
         where = f"{path}:{number}"

@@ -129,3 +129,11 @@ def test_a_cut_last_row_is_skipped_and_the_rest_drawn(run_dir: Path, tmp_path: P
     assert err == (f"p3dx-hil plot: {tmp_path / TICKS_CSV}: line 41: skipped, cut short "
                    "(no line end; the run stopped mid-write)\n")
     assert len(read_ticks(tmp_path / TICKS_CSV)["t"]) == 39
+
+
+def test_a_ticks_csv_cut_inside_its_header_is_one_line(run_dir: Path, tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / TICKS_CSV).write_text((run_dir / TICKS_CSV).read_text()[:30])  # the disk filled at the header
+    assert cli.main(["plot", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == (f"p3dx-hil plot: error: {tmp_path / TICKS_CSV}: line 1: the header is cut "
+                                       "short (no line end; the run stopped mid-write)\n")

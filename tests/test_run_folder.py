@@ -185,3 +185,16 @@ def test_a_run_folder_on_a_read_only_or_full_disk_is_one_line_exit_2(tmp_path, o
                        options=options)
     assert "rc=2" in done.stdout, done.stdout + done.stderr
     assert one_line(done.stderr) == f"p3dx-hil run: error: run folder {tmp_path / 'mnt' / 'run'}: {cause}"
+
+
+def test_replay_of_a_capture_cut_mid_line_replays_its_whole_lines_with_a_note(tmp_path, capsys):
+    lines = (ROOT / "tests" / "data" / "amrisim" / "step_profile.wire.jsonl").read_text().splitlines()
+    whole, cut = tmp_path / "whole.wire.jsonl", tmp_path / "cut.wire.jsonl"
+    whole.write_text("\n".join(lines[:-1]) + "\n")
+    cut.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:20])  # what a full disk leaves
+    assert main(["replay", str(whole), "--quiet"]) == 0
+    expected = capsys.readouterr().out.replace(str(whole), str(cut))
+    assert main(["replay", str(cut), "--quiet"]) == 0
+    out, err = capsys.readouterr()
+    assert out == expected and "500 SIPs" not in out  # the same replay as the whole lines alone
+    assert err == f"p3dx-hil replay: {cut}:{len(lines)}: skipped, cut short (no line end; the capture stopped mid-write)\n"

@@ -61,7 +61,7 @@ def _run_config(args: argparse.Namespace) -> RunConfig | None:
 
 def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
     """The replayed rows, the replay, and what the rows are ("ticks" or "SIPs")."""
-    capture = read_capture(args.capture)
+    capture = read_capture(args.capture, _note)
     config = _run_config(args)
     robot = args.robot or capture.header.get("robot")
     rc = None

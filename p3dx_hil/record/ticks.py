@@ -131,6 +131,8 @@ def _complete_lines(raw: bytes, path: Path, warn: Callable[[str], None] | None) 
         raise InputError(f"{path}: byte offset {exc.start}: found {raw[exc.start:exc.end]!r}, "
                          "expected UTF-8 text (is this a ticks.csv?)") from None
     end = text.rfind("\n") + 1
+    if end == 0 and text:
+        raise InputError(f"{path}: line 1: the header is cut short (no line end; the run stopped mid-write)")
     if end < len(text) and warn is not None:
         warn(f"{path}: line {text.count(chr(10)) + 1}: skipped, cut short (no line end; the run stopped mid-write)")
     return text[:end]
