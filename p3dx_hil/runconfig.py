@@ -211,6 +211,8 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
     record = _record(top.section("record", {}))
     agents = _agents(top.section("agents", {}), [r.name for r in robots])
     top.done()
+    if controllers is not None or controller.endswith(".npz"):  # an actor to deploy (a replay's config names none)
+        _same_team(top, controller, len(robots))
     return RunConfig(
         source=source,
         controller=controller,
@@ -229,6 +231,16 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
         record=record,
         agents=agents,
     )
+
+
+def _same_team(top: Section, controller: str, robots: int) -> None:
+    """The actor's scenario (its offsets, graph and reference) is for as many robots as the config drives."""
+    from controllers.pretrained import load_pretrained
+
+    scenario = load_pretrained(controller).scenario
+    if scenario.size != robots:
+        raise top.error("controller", controller,
+                        f"an actor for the {robots} robots under robots (its scenario {scenario.name} has {scenario.size})")
 
 
 def _dead_time(top: Section) -> float | None:

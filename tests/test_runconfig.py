@@ -371,3 +371,17 @@ def test_safety_keys_are_checked(tmp_path):
         "FILE: safety.stop_on_stall: found 'no', allowed true or false")
     assert refused({**minimal(), "safety": {"max_jump": 0}}, tmp_path) == (
         "FILE: safety.max_jump: found 0, allowed a number in (0, 10]")
+
+
+def test_an_actor_for_another_team_is_refused_naming_both_counts(tmp_path, capsys):
+    from p3dx_hil.cli import main
+
+    data = yaml.safe_load((ROOT / "configs" / "two_robot_embedded.yaml").read_text())
+    data["controller"] = "four_robot_sim"  # the shipped 4-robot actor in a 2-robot config
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--fast", "--steps", "5", "--no-plot", "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (f"p3dx-hil run: error: {path}: controller: found 'four_robot_sim', allowed an "
+                                       "actor for the 2 robots under robots (its scenario four_robot_sim has 4)\n")
+    assert not out.exists()
