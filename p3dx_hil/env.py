@@ -251,6 +251,6 @@ class FormationEnv(ParallelEnv):
 
 
 def _new_run_dir(config: RunConfig) -> Path:
-    from p3dx_hil.recording import new_run_dir
+    from p3dx_hil.record.folder import new_run_dir
 
     return Path(new_run_dir(config.record.out_dir, suffix="-env"))

@@ -28,16 +28,13 @@ from drivers.odometry import FilterNoise
 from drivers.robot import P3dx
 from p3dx_hil.agents import AgentProtocol
 from p3dx_hil.listener import Listener
-from p3dx_hil.recording import RunRecorder
+from p3dx_hil.record.folder import RunRecorder
 from p3dx_hil.runconfig import RunConfig
+from p3dx_hil.signals import Terminated, uninterrupted
 from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
-from p3dx_hil.supervisor import Supervisor, uninterrupted
+from p3dx_hil.supervisor import Supervisor
 from p3dx_hil.team import COMPLETED, LocalRobot, Member, dead_time_estimator
 from p3dx_hil.transport import Transport
-
-
-class Terminated(Exception):
-    """SIGTERM arrived (raised in the main thread by the signal handler)."""
 
 
 @dataclass

@@ -16,10 +16,11 @@ from drivers.errors import LinkError, P3dxError
 from drivers.link import is_url, open_link
 from drivers.robot import Opener, P3dx
 from p3dx_hil.listener import Listener
-from p3dx_hil.loop import Experiment, RunResult, Terminated, filter_noise, reason_of
-from p3dx_hil.recording import RunRecorder
+from p3dx_hil.loop import Experiment, RunResult, filter_noise, reason_of
+from p3dx_hil.record.folder import RunRecorder
 from p3dx_hil.runconfig import RunConfig
-from p3dx_hil.supervisor import Supervisor, uninterrupted
+from p3dx_hil.signals import Terminated, uninterrupted
+from p3dx_hil.supervisor import Supervisor
 from p3dx_hil.transport import Transport
 
 if TYPE_CHECKING:

@@ -1,0 +1,95 @@
+"""`p3dx-hil`: one entry point, one module per subcommand (imported only when it is used).
+
+Each subcommand module exposes `configure(parser)` and `main(args) -> int`. A user error (bad config,
+bad port, bad input) is one line on stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import TYPE_CHECKING, Sequence
+
+if TYPE_CHECKING:
+    import argparse
+
+# Everything else is imported inside `main`, within its guard: a Ctrl-C during imports is one line too.
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("p3dx_hil.cli.run", "run the formation experiment (default: two embedded emulated robots)"),
+    "agent": ("p3dx_hil.cli.agent", "run one robot's agent of a formation spread over several laptops (Zenoh)"),
+    "train": ("p3dx_hil.cli.train", "train the consensus actor-critic in simulation"),
+    "probe": ("p3dx_hil.cli.link", "connect to one robot and print its identity, pose, battery, SIP rate"),
+    "drive": ("p3dx_hil.cli.link", "drive one robot at a fixed (v, omega) for some seconds, then stop"),
+    "ports": ("p3dx_hil.cli.link", "list serial ports, /dev/serial/by-id paths first"),
+    "plot": ("p3dx_hil.cli.plot", "draw the figure of a recorded run folder"),
+    "replay": ("p3dx_hil.cli.replay", "decode a wire capture through the driver and the filter, as the run saw it"),
+}
+
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """The errors shown as one line (imported late: a Ctrl-C during imports is still caught)."""
+    from controllers.errors import ControllersError
+    from drivers.errors import P3dxError
+    from p3dx_hil.configfile import ConfigError
+
+    return (ConfigError, P3dxError, ControllersError)
+
+
+def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
+    """Every subcommand is listed; only the one named in `argv` is imported and configured."""
+    import argparse
+    import importlib
+
+    parser = argparse.ArgumentParser(
+        prog="p3dx-hil", description="Hardware-in-the-loop formation control on Pioneer P3-DX robots."
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    for name, (module_name, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == chosen:
+            module = importlib.import_module(module_name)
+            module.configure(p, name)
+            p.set_defaults(_module=module)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import signal
+
+    from p3dx_hil.signals import raising
+
+    as_program = argv is None
+    argv = list(sys.argv[1:] if argv is None else argv)
+    prog = f"p3dx-hil {next((a for a in argv if not a.startswith('-')), '')}".rstrip()
+    # once the answer is in, a late Ctrl-C must not turn a program's exit code into death by SIGINT
+    with raising(signal.SIGINT, KeyboardInterrupt, after=signal.SIG_IGN if as_program else None) as heard:
+        try:  # everything, imports included, so an early Ctrl-C is one line too
+            import logging
+
+            # A fault is reported once, by the line below; without a handler of ours the driver's log.error
+            # would reach stderr a second time through logging's last-resort handler.
+            if not logging.getLogger().handlers:
+                logging.getLogger().addHandler(logging.NullHandler())
+            args = build_parser(argv).parse_args(argv)
+            prog = f"p3dx-hil {args.command}"
+            return int(args._module.main(args) or 0)
+        except KeyboardInterrupt:
+            return _interrupted(prog)
+        except user_errors() as exc:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
+            return 2
+        except Exception:
+            if heard:  # a Ctrl-C inside a C extension's import comes out as that import's ImportError
+                return _interrupted(prog)
+            raise
+
+
+def _interrupted(prog: str) -> int:
+    from p3dx_hil.signals import uninterrupted
+
+    with uninterrupted():  # a second Ctrl-C must not cut this line short
+        print(f"{prog}: interrupted", file=sys.stderr)
+    return 130
+
