@@ -21,37 +21,59 @@ INITIAL_WEIGHTS = (1.5, 1.0, 1.0)
 
 
 class Basis(Protocol):
-    """Quadratic features of the 4-vector local error `(e_qx, e_qy, e_px, e_py)` (rows are agents)."""
+    """Quadratic features of the 4-vector local error `(e_qx, e_qy, e_px, e_py)`; rows are agents.
+
+    `weights` rows are `[W_c | W_a]` (critic, then actor, `size` each). Each method is a few batched
+    expressions over agents: a training step on tiny arrays costs numpy calls, not arithmetic.
+    """
 
     size: int
 
     def features(self, e: Array) -> Array: ...  # (N, F)
 
-    def policy(self, e: Array, actor: Array) -> Array: ...  # (N, 2): -1/2 grad_phi_p(e)' W_a (R_ii = 1)
+    def policy(self, e: Array, weights: Array) -> Array: ...  # (N, 2): -1/2 grad_phi_p(e)' W_a (R_ii = 1)
 
-    def regressor(self, e: Array, p_rate: Array) -> tuple[Array, Array]: ...
-    # (phi, sigma), each (N, F): features and grad_phi(e) edot, with edot = [e_p; p_rate]
+    def regressor(self, e: Array, p_rate: Array) -> Array: ...
+    # (N, 2F): [phi | sigma], the features and grad_phi(e) edot with edot = [e_p; p_rate]
 
-    def outer_terms(self, e: Array, phi: Array) -> Array: ...  # (N, T): the entries of D = grad_phi_p grad_phi_p'
+    def outer_terms(self, e: Array, regressor: Array) -> Array: ...
+    # (N, T): per agent, the entries of D = grad_phi_p grad_phi_p' (to be mixed over agents by the coupling)
 
-    def apply_outer(self, terms: Array, actor: Array) -> Array: ...  # (N, F): D(terms) W_a for mixed terms
+    def step_terms(self, regressor: Array, mixed: Array, weights: Array, cost: Array, units: Array) -> Array: ...
+    # (N, 2F + 3): [w_ii sigma | D_mix W_a | r + sigma'W_c | sigma'W_c | 1 + |sigma|^2], `units` = [1, w_ii] per agent
 
     def lift(self, weights3: Array) -> Array: ...  # 3-term weights -> (F,) weights of the same value
 
 
-# Constant matrices of the isotropic basis: each turns a batched product into the wanted terms in one matmul
-# (`.dot`, which costs half of `@` on these tiny arrays). The regressor multiplies column pairs of
-# (e_q, e_p, p_rate) into qq, qp, pp, q.r, p.r and combines them into
-# [|e_q|^2, e_q.e_p, |e_p|^2 | 2 e_q.e_p, |e_p|^2 + e_q.p_rate, 2 e_p.p_rate].
+def _products_matrix(rows: int, outputs: list[list[tuple[int, float]]]) -> Array:
+    """The (products, outputs) matrix summing numbered pair products into outputs, with their factors."""
+    table = np.zeros((rows, len(outputs)))
+    for out, terms in enumerate(outputs):
+        for product, factor in terms:
+            table[product, out] = factor
+    return table
+
+
+# Constant matrices of the isotropic basis: each step multiplies chosen column pairs of one stacked array
+# (`take` twice, one product) and sums the products into the wanted terms with one matmul (`.dot`, which
+# costs half of `@` on these tiny arrays). The regressor's stack is (e_q, e_p, p_rate): products qq, qp,
+# pp, q.r, p.r give [|e_q|^2, e_q.e_p, |e_p|^2 | 2 e_q.e_p, |e_p|^2 + e_q.p_rate, 2 e_p.p_rate].
 _LEFT = np.array([0, 1, 0, 1, 2, 3, 0, 1, 2, 3])
 _RIGHT = np.array([0, 1, 2, 3, 2, 3, 4, 5, 4, 5])
-_PRODUCTS_TO_TERMS = np.zeros((10, 6))
-for _out, _products, _w in ((0, (0, 1), 1), (1, (2, 3), 1), (2, (4, 5), 1), (3, (2, 3), 2), (4, (4, 5, 6, 7), 1), (5, (8, 9), 2)):
-    _PRODUCTS_TO_TERMS[list(_products), _out] = _w
-_OUTER_SPREAD = np.array([[1, 0, 0, 0], [0, 2, 2, 0], [0, 0, 0, 4]], dtype=float)  # h -> [h0, 2h1, 2h1, 4h2]
-_ACTOR_PICK = np.array([[0, 0, 0, 0], [1, 0, 1, 0], [0, 1, 0, 1]], dtype=float)  # W -> [W1, W2, W1, W2]
-_PUSH_GATHER = np.array([[0, 1, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1]], dtype=float)
-_POLICY_PICK = np.array([[0, 0, 0, 0], [0.5, 0.5, 0, 0], [0, 0, 1, 1]])  # W -> [W1/2, W1/2, W2, W2]
+_PRODUCTS_TO_TERMS = _products_matrix(10, [
+    [(0, 1), (1, 1)], [(2, 1), (3, 1)], [(4, 1), (5, 1)], [(2, 2), (3, 2)], [(4, 1), (5, 1), (6, 1), (7, 1)],
+    [(8, 2), (9, 2)],
+])
+# The step's stack: regressor [phi 0-2 | sigma 3-5], mixed terms h (6-8 used), weights [W_c 12-14 | W_a 15-17],
+# cost 18, one 19, w_ii 20. D(h) W_a = [0, h0 W_a1 + 2 h1 W_a2, 2 h1 W_a1 + 4 h2 W_a2] (D held as the features).
+_STEP_LEFT = np.array([3, 4, 5, 6, 7, 7, 8, 18, 3, 4, 5, 19, 3, 4, 5])
+_STEP_RIGHT = np.array([20, 20, 20, 16, 17, 16, 17, 19, 12, 13, 14, 19, 3, 4, 5])
+_STEP_TERMS = _products_matrix(15, [
+    [(0, 1)], [(1, 1)], [(2, 1)],  # w_ii sigma
+    [], [(3, 1), (4, 2)], [(5, 2), (6, 4)],  # D_mix W_a
+    [(7, 1), (8, 1), (9, 1), (10, 1)], [(8, 1), (9, 1), (10, 1)], [(11, 1), (12, 1), (13, 1), (14, 1)],
+])
+_POLICY_PICK = np.array([[0, 0, 0, 0]] * 4 + [[0.5, 0.5, 0, 0], [0, 0, 1, 1]])  # rows -> [W_a1/2, W_a1/2, W_a2, W_a2]
 _POLICY_SUM = -np.vstack([np.eye(2), np.eye(2)])
 
 
@@ -65,20 +87,21 @@ class IsotropicBasis:
     size = 3
 
     def features(self, e: Array) -> Array:
-        return self.regressor(e, np.zeros((e.shape[0], 2)))[0]
+        return self.regressor(e, np.zeros((e.shape[0], 2)))[:, :3]
 
-    def policy(self, e: Array, actor: Array) -> Array:
-        return (e * actor.dot(_POLICY_PICK)).dot(_POLICY_SUM)
+    def policy(self, e: Array, weights: Array) -> Array:
+        return (e * weights.dot(_POLICY_PICK)).dot(_POLICY_SUM)
 
-    def regressor(self, e: Array, p_rate: Array) -> tuple[Array, Array]:
-        terms = (e.take(_LEFT, 1) * np.concatenate([e, p_rate], axis=1).take(_RIGHT, 1)).dot(_PRODUCTS_TO_TERMS)
-        return terms[:, :3], terms[:, 3:]
+    def regressor(self, e: Array, p_rate: Array) -> Array:
+        stack = np.concatenate((e, p_rate), 1)
+        return (stack.take(_LEFT, 1) * stack.take(_RIGHT, 1)).dot(_PRODUCTS_TO_TERMS)
 
-    def outer_terms(self, e: Array, phi: Array) -> Array:
-        return phi
+    def outer_terms(self, e: Array, regressor: Array) -> Array:
+        return regressor  # its first three columns are D's entries; the step reads only those
 
-    def apply_outer(self, terms: Array, actor: Array) -> Array:
-        return (terms.dot(_OUTER_SPREAD) * actor.dot(_ACTOR_PICK)).dot(_PUSH_GATHER)
+    def step_terms(self, regressor: Array, mixed: Array, weights: Array, cost: Array, units: Array) -> Array:
+        stack = np.concatenate((regressor, mixed, weights, cost[:, None], units), 1)
+        return (stack.take(_STEP_LEFT, 1) * stack.take(_STEP_RIGHT, 1)).dot(_STEP_TERMS)
 
     def lift(self, weights3: Array) -> Array:
         return np.asarray(weights3, dtype=float)
@@ -100,19 +123,22 @@ class MonomialBasis:
         jac[:, rows, self._pairs[:, 1]] += e[:, self._pairs[:, 0]]
         return jac
 
-    def policy(self, e: Array, actor: Array) -> Array:
-        return -0.5 * np.einsum("nfk,nf->nk", self.jacobian(e)[:, :, 2:], actor)
+    def policy(self, e: Array, weights: Array) -> Array:
+        return -0.5 * np.einsum("nfk,nf->nk", self.jacobian(e)[:, :, 2:], weights[:, self.size :])
 
-    def regressor(self, e: Array, p_rate: Array) -> tuple[Array, Array]:
+    def regressor(self, e: Array, p_rate: Array) -> Array:
         edot = np.concatenate([e[:, 2:], p_rate], axis=1)
-        return self.features(e), np.einsum("nfk,nk->nf", self.jacobian(e), edot)
+        return np.concatenate([self.features(e), np.einsum("nfk,nk->nf", self.jacobian(e), edot)], axis=1)
 
-    def outer_terms(self, e: Array, phi: Array) -> Array:
+    def outer_terms(self, e: Array, regressor: Array) -> Array:
         jp = self.jacobian(e)[:, :, 2:]
         return np.einsum("nfk,ngk->nfg", jp, jp).reshape(e.shape[0], -1)
 
-    def apply_outer(self, terms: Array, actor: Array) -> Array:
-        return np.einsum("nfg,ng->nf", terms.reshape(-1, self.size, self.size), actor)
+    def step_terms(self, regressor: Array, mixed: Array, weights: Array, cost: Array, units: Array) -> Array:
+        sigma, critic, actor = regressor[:, self.size :], weights[:, : self.size], weights[:, self.size :]
+        sigma_w = np.einsum("nf,nf->n", sigma, critic)
+        push = np.einsum("nfg,ng->nf", mixed.reshape(-1, self.size, self.size), actor)
+        return np.column_stack([units[:, 1:] * sigma, push, cost + sigma_w, sigma_w, 1.0 + np.einsum("nf,nf->n", sigma, sigma)])
 
     def lift(self, weights3: Array) -> Array:
         wq, wqp, wp = np.asarray(weights3, dtype=float)
@@ -131,31 +157,10 @@ def make_basis(name: str) -> Basis:
 
 def gain_matrix(basis: Basis, actor_weights: Array, r_self: float = 1.0) -> Array:
     """The 2x4 linear gain `K` of one agent's actor (`u = -K e`); the policy is linear in `e`."""
-    return -basis.policy(np.eye(4), np.tile(actor_weights, (4, 1))).T / r_self
+    rows = np.tile(np.concatenate([np.zeros(basis.size), actor_weights]), (4, 1))
+    return -basis.policy(np.eye(4), rows).T / r_self
 
 
 def equivalent_gains(gain: Array) -> tuple[float, float]:
     """`(k_q, k_p)` of `u = -k_q e_q - k_p e_p` (exact for the isotropic basis: `W_a2/2`, `W_a3`)."""
     return float(np.trace(gain[:, :2]) / 2), float(np.trace(gain[:, 2:]) / 2)
-
-
-def pull_matrix(size: int, pull_gain: float) -> Array:
-    """The linear part of one local step on rows `[W_c | W_a]`: `W_a -= pull_gain (W_a - W_c)`, `W_c` kept."""
-    eye = np.eye(size)
-    return np.block([[eye, pull_gain * eye], [np.zeros((size, size)), (1.0 - pull_gain) * eye]])
-
-
-def local_step(
-    weights: Array, pull: Array, sigma: Array, delta: Array, sigma_w: Array, norm: Array, push: Array,
-    critic_gains: Array, actor_gains: Array,
-) -> Array:
-    """One critic and one actor step of every agent on rows `[W_c | W_a]` (before gossip).
-
-    Critic, normalised LMS (eq. 16): `W_c,i -= g_c w_ii sigma_i delta_i / (1 + |sigma_i|^2)`, `critic_gains = g_c w_ii`.
-    Actor, Vamvoudakis-Lewis: `W_a,i -= g_a [F2 (W_a,i - W_c,i) - 1/4 D_mix,i W_a,i (m_i' W_c,i)]` with
-    `m_i = sigma_i / norm_i^2`, `norm_i = 1 + |sigma_i|^2`; `pull = pull_matrix(F, g_a F2)`
-    is its linear part, `push = D_mix W_a`; `actor_gains = g_a` per agent.
-    """
-    inv = np.reciprocal(norm)
-    critic_scale, actor_scale = critic_gains * delta * inv, actor_gains * sigma_w * inv * inv
-    return weights.dot(pull) + np.concatenate([sigma * -critic_scale[:, None], push * (0.25 * actor_scale)[:, None]], axis=1)

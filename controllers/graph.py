@@ -75,9 +75,10 @@ def consensus_weights(name: str) -> ConsensusWeights:
     return WEIGHTINGS[name]()
 
 
-def gossip(weights: Array, values: Array) -> Array:
-    """One consensus step (eq. 15): every agent's row becomes its weighted neighbourhood average."""
-    return weights @ values
+def gossip(weights: Array, consensus: Array) -> Array:
+    """One consensus step (eq. 15): every agent's row of `weights` becomes its neighbourhood average,
+    weighted by the (N, N) `consensus` weights (a rule's output, as `GraphTerms.consensus`)."""
+    return consensus.dot(weights)
 
 
 def disagreement(values: Array) -> float:

@@ -19,19 +19,6 @@ import scipy.optimize as sopt
 from controllers.graph import Array, pinned_laplacian
 
 
-@dataclass(frozen=True)
-class CostWeights:
-    """The weights of the cost rate `r_i = q |e_i|^2 + R_ii |u_i|^2 + R_ij sum_j a_ij |u_j|^2` (eq. 5)."""
-
-    q_weight: float = 1.0
-    r_self: float = 1.0
-    r_neighbour: float = 0.3
-
-
-# The paper's cost (Q = I, R_ii = 1, R_ij = 0.3): the one every ratio to LQR is measured in unless a config says otherwise.
-PAPER_COST = CostWeights()
-
-
 def shared_gain(k_q: float, k_p: float) -> Array:
     """The 2x4 gain of `u = -k_q e_q - k_p e_p`."""
     return np.hstack([k_q * np.eye(2), k_p * np.eye(2)])

@@ -11,11 +11,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from controllers.actor_critic import BASES, INITIAL_WEIGHTS, equivalent_gains, gain_matrix, local_step, make_basis, pull_matrix
+from controllers.actor_critic import BASES, INITIAL_WEIGHTS, equivalent_gains, gain_matrix, make_basis
 from controllers.errors import TrainingConfigError
 from controllers.evaluation import scenario_comparison, stabilises
-from controllers.graph import WEIGHTINGS, Array, consensus_weights, disagreement, effective_pinning, pinned_laplacian
-from controllers.lqr import PAPER_COST, CostWeights
+from controllers.graph import WEIGHTINGS, Array, disagreement
+from controllers.learning import PAPER_COST, CostWeights, GraphTerms, StepGains, gossip, local_update, policy_actions, stage_cost
 from controllers.scenarios import SCENARIOS, get_scenario, sample_initial_states
 
 
@@ -65,6 +65,11 @@ class TrainingConfig:
     @property
     def episode_steps(self) -> int:
         return self.steps if self.steps is not None else get_scenario(self.scenario).steps
+
+    @property
+    def cost(self) -> CostWeights:
+        """The cost the agents learn on."""
+        return CostWeights(self.q_weight, self.r_self, self.r_neighbour)
 
     @property
     def benchmark_weights(self) -> dict[str, float]:
@@ -181,60 +186,40 @@ class EpisodeSummary:
 
 
 @dataclass(frozen=True)
-class _GraphTerms:
-    """Everything a step needs that depends only on the current graph (recomputed when it changes)."""
+class _ModelGraph:
+    """The graph of one step on the model: its learning terms and what the model adds (recomputed when it changes)."""
 
     key: bytes  # the pairwise (in range, colliding) flags it was built from
     collision: bool
-    pinned_acceleration: Array  # (Z, N, 2): b_i a0(t_k), the reference's push on each local error
-    laplacian: Array  # M = L + B
-    gossip: Array  # consensus weights
-    self_weight: Array  # w_ii
-    coupling: Array  # w_ii / R_ii on the diagonal, w_ij a_ij R_ij / R_jj^2 off it
-    effort_weights: Array  # R_ii I + R_ij A: cost of everyone's |u_j|^2 in r_i
+    terms: GraphTerms
+    pinned_acceleration: Array  # (Z, N, 2): b_i a0(t_k), the reference's push on each local error rate
 
 
-def _graph_terms(
-    near: Array, pairs: Array, pinning0: Array, rule: Callable[[Array], Array], config: TrainingConfig, ref_a: Array
-) -> _GraphTerms:
-    n = pinning0.size
-    adjacency = np.zeros((n, n))
+def _model_graph(near: Array, pairs: Array, pinning0: Array, config: TrainingConfig, ref_a: Array) -> _ModelGraph:
+    adjacency = np.zeros((pinning0.size, pinning0.size))
     linked = pairs[near[0]]
     adjacency[linked[:, 0], linked[:, 1]] = adjacency[linked[:, 1], linked[:, 0]] = 1.0
-    pinning = effective_pinning(adjacency, pinning0)
-    gossip_w = rule(adjacency)
-    coupling = gossip_w * adjacency * (config.r_neighbour / config.r_self**2)
-    coupling[np.diag_indices_from(coupling)] = np.diag(gossip_w) / config.r_self
-    return _GraphTerms(
-        key=near.tobytes(),
-        collision=bool(near[1].any()),
-        pinned_acceleration=pinning[None, :, None] * ref_a[:, None, :],
-        laplacian=pinned_laplacian(adjacency, pinning),
-        gossip=gossip_w,
-        self_weight=np.diag(gossip_w).copy(),
-        coupling=coupling,
-        effort_weights=config.r_self * np.eye(n) + config.r_neighbour * adjacency,
-    )
+    terms = GraphTerms.of(adjacency, pinning0, config.weighting, config.cost)
+    return _ModelGraph(near.tobytes(), bool(near[1].any()), terms, terms.pinning[None, :, None] * ref_a[:, None, :])
 
 
 def train(config: TrainingConfig, progress: ProgressCallback | None = None, track_cost: bool = True) -> TrainingResult:
     """Run the consensus actor-critic training on `config.scenario`; `progress(episode, summary)` after each episode.
 
-    Per step: graph, local errors, policy actions, regressor and cost from the noise-free policy, one critic
-    and one actor step per agent, gossip of both, then the robots move under the excited actions.
+    Per step: graph, local errors, policy actions, their error rates and cost, one `local_update` and one
+    `gossip` (the functions a learner on robots uses), then the robots move under the excited actions.
     """
     config.validate()
     scenario = get_scenario(config.scenario)
     basis = make_basis(config.basis)
-    rule = consensus_weights(config.weighting)
     rng = np.random.default_rng(config.seed)
     n, dt, z, f = scenario.size, config.dt, config.episode_steps, basis.size
     offsets, pinning0 = scenario.formation.offset_array, scenario.formation.pinning_array
     range2, collision2 = scenario.formation.comm_range**2, config.collision_distance**2
     pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=int).reshape(-1, 2)
-    pair_diff = np.zeros((len(pairs), n))  # (P, N): row = e_i - e_j of one pair
+    pair_diff = np.zeros((len(pairs), n))  # (P, N): row = y_i - y_j of one pair
     pair_diff[np.arange(len(pairs)), pairs[:, 0]], pair_diff[np.arange(len(pairs)), pairs[:, 1]] = 1.0, -1.0
-    offset_diff = pair_diff @ offsets
+    offset_diff = np.pad(pair_diff @ offsets, ((0, 0), (0, 2)))  # (P, 4): the velocity columns are not read
     # One comparison per step gives both the graph and the collisions: its bytes change only if either does.
     thresholds = np.array([[range2], [collision2]])
     weights = np.tile(basis.lift(np.array(config.initial_weights)), (n, 2))  # [critic | actor] per agent
@@ -249,53 +234,38 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
     phi_t = np.block([[np.eye(2), np.zeros((2, 2))], [dt * np.eye(2), np.eye(2)]])
     gamma_t = np.hstack([0.5 * dt * dt * np.eye(2), dt * np.eye(2)])
     drift = ref_x[:-1] @ phi_t - ref_x[1:]
-    error_weights = np.full(4, config.q_weight)
-    ones_f, ones_n = np.ones(f), np.ones(n)
-    inv_r_self = np.full((n, 2), 1.0 / config.r_self)
 
     records: dict[str, list[Any]] = {fl.name: [] for fl in fields(TrainingHistory)}
     moving: list[Array] = []
-    terms: _GraphTerms | None = None
+    graph: _ModelGraph | None = None
     for episode in range(config.episodes):
         q, p = sample_initial_states(rng, scenario, config.start_spread, config.start_speed, config.start_heading)
         phases = rng.uniform(0.0, 2 * np.pi, (n, 2, freqs.size))
         noise = config.excitation_amplitude * np.sin(times[:-1, None, None, None] * freqs + phases).sum(-1)
         forcing = noise @ gamma_t + drift[:, None, :]
-        step_gain = dt / (1.0 + config.rate_decay * episode)
-        critic_gain, actor_gain = step_gain * config.critic_rate, step_gain * config.actor_rate
-        pull = pull_matrix(f, actor_gain * config.actor_pull)
-        # Per-agent arrays, not Python floats: array-array products are the cheaper numpy path. The
-        # critic's gain g_c w_ii changes with the episode (g_c) and with the graph (w_ii): set on both.
-        actor_gains = np.full(n, actor_gain)
-        critic_gains = critic_gain * terms.self_weight if terms is not None else None
+        gains = StepGains.at_episode(episode, dt, config.critic_rate, config.actor_rate, config.actor_pull,
+                                     config.rate_decay)
         y = np.concatenate([q - offsets, p], axis=1) - ref_x[0]
         trace: list[Array] = []
         collided, steps_run = False, z
         for k in range(z + 1):
             trace.append(y)
-            gaps = pair_diff.dot(y[:, :2]) + offset_diff
-            near = (gaps * gaps).dot(_ONES2) < thresholds
-            if terms is None or near.tobytes() != terms.key:
-                terms = _graph_terms(near, pairs, pinning0, rule, config, ref_a)
-                critic_gains = critic_gain * terms.self_weight
-            if terms.collision and k:
+            gaps = pair_diff.dot(y) + offset_diff
+            near = (gaps * gaps).dot(_POSITION) < thresholds
+            if graph is None or near.tobytes() != graph.key:
+                graph = _model_graph(near, pairs, pinning0, config, ref_a)
+                terms, lap = graph.terms, graph.terms.laplacian
+            if graph.collision and k:
                 collided, steps_run = True, k
                 break
             if k == z:
                 break
-            lap = terms.laplacian
-            critic, actor = weights[:, :f], weights[:, f:]
             e = lap.dot(y)
-            u_pi = basis.policy(e, actor) * inv_r_self
-            phi, sigma = basis.regressor(e, lap.dot(u_pi) - terms.pinned_acceleration[k])
-            cost = (e * e).dot(error_weights) + terms.effort_weights.dot((u_pi * u_pi).dot(_ONES2))
-            sigma_w = (sigma * critic).dot(ones_f)
-            norm = (sigma * sigma).dot(ones_f) + ones_n
-            push = basis.apply_outer(terms.coupling.dot(basis.outer_terms(e, phi)), actor)
-            assert critic_gains is not None  # set with the graph, before the first step
-            local = local_step(weights, pull, sigma, cost + sigma_w, sigma_w, norm, push, critic_gains, actor_gains)
-            weights = terms.gossip.dot(local)
-            y = y.dot(phi_t) + u_pi.dot(gamma_t) + forcing[k]
+            u = policy_actions(basis, weights, e, config.r_self)
+            p_rate = lap.dot(u) - graph.pinned_acceleration[k]
+            cost = stage_cost(e, u, terms)
+            weights = gossip(local_update(basis, weights, e, p_rate, cost, terms, gains), terms.consensus)
+            y = y.dot(phi_t) + u.dot(gamma_t) + forcing[k]
         critic, actor = weights[:, :f], weights[:, f:]
         ratio = comparison.ratio(gain_matrix(basis, actor.mean(0), config.r_self)) if comparison else float("nan")
         spread = disagreement(actor)
@@ -317,7 +287,7 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
     return TrainingResult(config, weights[:, :f].copy(), weights[:, f:].copy(), history, positions, ref_q[:z])
 
 
-_ONES2 = np.ones(2)
+_POSITION = np.array([1.0, 1.0, 0.0, 0.0])  # |gap|^2 from its position columns
 
 
 def _settled(means: list[Array], window: int, tolerance: float) -> bool:

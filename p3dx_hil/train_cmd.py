@@ -18,7 +18,7 @@ import numpy as np
 from controllers.actor_critic import BASES
 from controllers.errors import TrainingConfigError
 from controllers.graph import WEIGHTINGS
-from controllers.lqr import CostWeights
+from controllers.learning import CostWeights
 from controllers.pretrained import metadata_for, weight_arrays
 from controllers.scenarios import SCENARIOS
 from controllers.training import EpisodeSummary, TrainingConfig, TrainingResult, train

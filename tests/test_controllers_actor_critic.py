@@ -1,10 +1,12 @@
-"""The vectorised bases and the local step against a per-agent transcription of the update law."""
+"""The vectorised bases and the learning step against a per-agent transcription of the update law."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from controllers.actor_critic import IsotropicBasis, MonomialBasis, gain_matrix, local_step, pull_matrix
+from controllers.actor_critic import IsotropicBasis, MonomialBasis, gain_matrix
+from controllers.learning import CostWeights, GraphTerms, StepGains, local_update, policy_actions, stage_cost
 
 RNG = np.random.default_rng(5)
 
@@ -18,33 +20,55 @@ def _jacobian3(e: np.ndarray) -> np.ndarray:
 def test_isotropic_basis_matches_its_jacobian_and_the_monomials() -> None:
     iso, mono = IsotropicBasis(), MonomialBasis()
     e, rate, actor = RNG.normal(size=(5, 4)), RNG.normal(size=(5, 2)), RNG.normal(size=(5, 3))
-    phi, sigma = iso.regressor(e, rate)
+    phi, sigma = np.split(iso.regressor(e, rate), 2, axis=1)
     b = np.vstack([np.zeros((2, 2)), np.eye(2)])
     for i in range(5):
         jac = _jacobian3(e[i])
         assert np.allclose(sigma[i], jac @ np.r_[e[i, 2:], rate[i]])
-        assert np.allclose(iso.policy(e, actor)[i], -0.5 * b.T @ jac.T @ actor[i])
-        d = jac @ b @ b.T @ jac.T  # D_i with R = 1
-        assert np.allclose(iso.apply_outer(iso.outer_terms(e, phi), actor)[i], d @ actor[i])
+        assert np.allclose(iso.policy(e, np.hstack([actor, actor]))[i], -0.5 * b.T @ jac.T @ actor[i])
     assert np.allclose(phi, iso.features(e))
     lifted = np.array([mono.lift(w) for w in actor])
-    assert np.allclose(mono.policy(e, lifted), iso.policy(e, actor))
-    assert np.allclose(mono.features(e) @ mono.lift(actor[0]), phi @ actor[0])  # the same value function
+    assert np.allclose(mono.policy(e, np.hstack([lifted, lifted])), iso.policy(e, np.hstack([actor, actor])))
+    mono_phi, mono_sigma = np.split(mono.regressor(e, rate), 2, axis=1)
+    assert np.allclose(mono_phi @ mono.lift(actor[0]), phi @ actor[0])  # the same value function ...
+    assert np.allclose(mono_sigma @ mono.lift(actor[0]), sigma @ actor[0])  # ... and the same rate of it
     assert np.allclose(gain_matrix(mono, lifted[0]), gain_matrix(iso, actor[0]))
 
 
-def test_local_step_is_the_recipe_per_agent() -> None:
-    n, f = 4, 3
-    weights, sigma, push = RNG.normal(size=(n, 2 * f)), RNG.normal(size=(n, f)), RNG.normal(size=(n, f))
-    cost, w_ii, g_c, g_a, pull = RNG.uniform(0, 2, n), RNG.uniform(0.2, 1, n), 0.15, 0.04, 0.7
-    critic, actor = weights[:, :f], weights[:, f:]
-    sigma_w = (sigma * critic).sum(1)
-    norm = 1 + (sigma * sigma).sum(1)
-    got = local_step(weights, pull_matrix(f, g_a * pull), sigma, cost + sigma_w, sigma_w, norm, push,
-                     g_c * w_ii, np.full(n, g_a))
+@pytest.mark.parametrize("basis", [IsotropicBasis(), MonomialBasis()], ids=["isotropic3", "monomial10"])
+def test_local_update_is_the_recipe_per_agent(basis) -> None:
+    """local_update and stage_cost against the README's update law, written out agent by agent."""
+    n, f = 4, basis.size
+    adjacency = np.array([[0, 1, 1, 0], [1, 0, 0, 0], [1, 0, 0, 1], [0, 0, 1, 0]], dtype=float)
+    cost_weights = CostWeights(q_weight=1.7, r_self=1.3, r_neighbour=0.4)
+    terms = GraphTerms.of(adjacency, np.array([1.0, 0, 0, 0]), "metropolis_hastings", cost_weights)
+    gains = StepGains.at_episode(3, 0.1, critic_rate=2.0, actor_rate=0.5, actor_pull=0.7, rate_decay=0.05)
+    weights = np.hstack([np.array([basis.lift(w) for w in RNG.uniform(0.5, 1.5, (n, 3))])] * 2)
+    weights += 0.01 * RNG.normal(size=weights.shape)
+    e, rate = RNG.normal(size=(n, 4)), RNG.normal(size=(n, 2))
+    u = policy_actions(basis, weights, e, cost_weights.r_self)
+    cost = stage_cost(e, u, terms)
+    got = local_update(basis, weights, e, rate, cost, terms, gains)
+    b = np.vstack([np.zeros((2, 2)), np.eye(2)])
+    jac = [_jacobian(basis, e[i]) for i in range(n)]
+    w = terms.consensus
+    g_c, g_a = gains.critic, gains.actor
     for i in range(n):
-        delta = cost[i] + critic[i] @ sigma[i]
-        want_c = critic[i] - g_c * w_ii[i] * sigma[i] * delta / (1 + sigma[i] @ sigma[i])
-        m = sigma[i] / (1 + sigma[i] @ sigma[i]) ** 2
-        want_a = actor[i] - g_a * (pull * (actor[i] - critic[i]) - 0.25 * push[i] * (m @ critic[i]))
-        assert np.allclose(got[i], np.r_[want_c, want_a], rtol=1e-13, atol=1e-15)
+        critic, actor = weights[i, :f], weights[i, f:]
+        assert np.allclose(u[i], -0.5 / cost_weights.r_self * b.T @ jac[i].T @ actor)
+        r = (cost_weights.q_weight * e[i] @ e[i] + cost_weights.r_self * u[i] @ u[i]
+             + cost_weights.r_neighbour * sum(adjacency[i, j] * u[j] @ u[j] for j in range(n)))
+        assert cost[i] == pytest.approx(r, rel=1e-13)
+        sigma = jac[i] @ np.r_[e[i, 2:], rate[i]]
+        delta = r + critic @ sigma
+        want_c = critic - g_c * w[i, i] * sigma * delta / (1 + sigma @ sigma)
+        m = sigma / (1 + sigma @ sigma) ** 2
+        d = [jac[j] @ b @ b.T @ jac[j].T for j in range(n)]
+        mix = w[i, i] * d[i] / cost_weights.r_self + sum(
+            w[i, j] * adjacency[i, j] * cost_weights.r_neighbour / cost_weights.r_self**2 * d[j] for j in range(n))
+        want_a = actor - g_a * (gains.pull * (actor - critic) - 0.25 * mix @ actor * (m @ critic))
+        assert np.allclose(got[i], np.r_[want_c, want_a], rtol=1e-12, atol=1e-14)
+
+
+def _jacobian(basis, e: np.ndarray) -> np.ndarray:
+    return _jacobian3(e) if isinstance(basis, IsotropicBasis) else basis.jacobian(e[None])[0]

@@ -38,7 +38,7 @@ def test_weights_doubly_stochastic_and_gossip_reaches_the_average(rule) -> None:
     values = rng.normal(size=(6, 3))
     mixed = values
     for _ in range(400):
-        mixed = gossip(rule(path), mixed)
+        mixed = gossip(mixed, rule(path))
         assert np.allclose(mixed.mean(0), values.mean(0))
     assert disagreement(mixed) < 1e-8
 

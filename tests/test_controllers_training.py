@@ -12,7 +12,8 @@ import pytest
 from controllers.deployment import FormationController, Policy, simulate_deployment
 from controllers.errors import PretrainedError, TrainingConfigError
 from controllers.evaluation import scenario_comparison
-from controllers.lqr import CostWeights, shared_gain
+from controllers.learning import CostWeights
+from controllers.lqr import shared_gain
 from controllers.pretrained import PRETRAINED_DIR, load_pretrained
 from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig, train
