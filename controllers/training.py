@@ -53,11 +53,13 @@ class TrainingConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "TrainingConfig":
+        """A config from plain data (a YAML or JSON mapping); unknown keys are refused here, values by `validate`."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
             raise TrainingConfigError(unknown[0], data[unknown[0]], "known keys only: " + ", ".join(sorted(known)))
-        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        defaults = cls()
+        values = {k: _plain(v, getattr(defaults, k)) for k, v in data.items()}
         if "benchmark" in values:
             values["benchmark"] = _cost_weights(values["benchmark"])
         return cls(**values)
@@ -78,8 +80,7 @@ class TrainingConfig:
 
     def validate(self) -> None:
         """Refuse, in one line, a config that cannot train; checks the initial policy's stability last."""
-        if self.scenario not in SCENARIOS:
-            raise TrainingConfigError("scenario", self.scenario, "one of " + ", ".join(sorted(SCENARIOS)))
+        _choice("scenario", self.scenario, SCENARIOS)
         _choice("basis", self.basis, BASES)
         _choice("weighting", self.weighting, WEIGHTINGS)
         _integer("seed", self.seed, 0)
@@ -94,11 +95,13 @@ class TrainingConfig:
             _number(name, getattr(self, name), positive=False)
         for name in ("q_weight", "r_self", "r_neighbour"):
             _number(f"benchmark.{name}", getattr(self.benchmark, name), positive=name != "r_neighbour")
-        if not self.excitation_frequencies or not all(_finite(w) and w > 0 for w in self.excitation_frequencies):
-            raise TrainingConfigError("excitation_frequencies", list(self.excitation_frequencies),
-                                      "a non-empty list of positive numbers")
-        if len(self.initial_weights) != 3 or not all(_finite(w) for w in self.initial_weights):
-            raise TrainingConfigError("initial_weights", list(self.initial_weights), "a list of 3 numbers")
+        freqs = self.excitation_frequencies
+        if not isinstance(freqs, tuple) or not freqs or not all(_finite(w) and w > 0 for w in freqs):
+            raise TrainingConfigError("excitation_frequencies", _listed(freqs), "a non-empty list of positive numbers")
+        if not isinstance(self.initial_weights, tuple) or len(self.initial_weights) != 3 or not all(
+            _finite(w) for w in self.initial_weights
+        ):
+            raise TrainingConfigError("initial_weights", _listed(self.initial_weights), "a list of 3 numbers")
         gain = gain_matrix(make_basis(self.basis), make_basis(self.basis).lift(np.array(self.initial_weights)), self.r_self)
         if not stabilises(get_scenario(self.scenario), gain, self.dt):
             k_q, k_p = equivalent_gains(gain)
@@ -109,21 +112,37 @@ class TrainingConfig:
             )
 
 
+def _plain(value: Any, default: Any) -> Any:
+    """Lists as tuples, and whole numbers as floats in float fields (YAML's `1` is 1.0 there): equal configs compare
+    and serialise alike."""
+    if isinstance(value, list):
+        return tuple(_plain(v, 0.0) for v in value)
+    whole = isinstance(value, int) and not isinstance(value, bool)
+    return float(value) if whole and isinstance(default, (float, tuple)) else value
+
+
 def _cost_weights(value: Any) -> CostWeights:
     if isinstance(value, CostWeights):
         return value
     known = {f.name for f in fields(CostWeights)}
-    if not isinstance(value, dict) or not set(value) <= known:
+    if not isinstance(value, dict):
         raise TrainingConfigError("benchmark", value, "a mapping of " + ", ".join(sorted(known)))
-    return CostWeights(**value)
+    unknown = sorted(set(value) - known)
+    if unknown:
+        raise TrainingConfigError(f"benchmark.{unknown[0]}", value[unknown[0]], "known keys only: " + ", ".join(sorted(known)))
+    return CostWeights(**{k: _plain(v, 0.0) for k, v in value.items()})
+
+
+def _listed(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
 
 
 def _finite(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
-def _choice(key: str, value: str, options: dict[str, Any]) -> None:
-    if value not in options:
+def _choice(key: str, value: Any, options: dict[str, Any]) -> None:
+    if not isinstance(value, str) or value not in options:
         raise TrainingConfigError(key, value, "one of " + ", ".join(sorted(options)))
 
 

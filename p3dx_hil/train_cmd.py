@@ -11,18 +11,13 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from controllers.actor_critic import BASES
 from controllers.errors import TrainingConfigError
-from controllers.graph import WEIGHTINGS
-from controllers.learning import CostWeights
 from controllers.pretrained import metadata_for, weight_arrays
-from controllers.scenarios import SCENARIOS
 from controllers.training import EpisodeSummary, TrainingConfig, TrainingResult, train
-from p3dx_hil.configfile import ConfigError, Section, load_yaml
+from p3dx_hil.configfile import ConfigError, load_yaml
 
 DEFAULT_SOURCE = "(built-in defaults)"
 
@@ -36,39 +31,14 @@ def configure(parser: argparse.ArgumentParser, name: str = "train") -> None:
 
 
 def read_config(path: str | Path) -> TrainingConfig:
-    """A TrainingConfig from YAML; every problem is one `ConfigError` naming the file and key."""
+    """A validated TrainingConfig from YAML (its keys and their rules are TrainingConfig's); every problem is one
+    `ConfigError` naming the file and key."""
     source = str(path)
-    top = Section(load_yaml(path), source)
-    defaults = TrainingConfig()
-    values: dict[str, Any] = {
-        "scenario": top.string("scenario", defaults.scenario, choices=sorted(SCENARIOS)),
-        "seed": top.integer("seed", defaults.seed, lo=0),
-        "episodes": top.integer("episodes", defaults.episodes, lo=1),
-        "steps": top.integer("steps", lo=1) if top.has("steps") and top.raw("steps") is not None else None,
-        "basis": top.string("basis", defaults.basis, choices=sorted(BASES)),
-        "weighting": top.string("weighting", defaults.weighting, choices=sorted(WEIGHTINGS)),
-        "initial_weights": top.vector("initial_weights", 3, list(defaults.initial_weights)),
-        "stop_window": top.integer("stop_window", defaults.stop_window, lo=1),
-    }
-    for key in ("dt", "critic_rate", "actor_rate", "actor_pull", "q_weight", "r_self"):
-        values[key] = top.number(key, getattr(defaults, key), lo=0, lo_open=True)
-    for key in ("rate_decay", "excitation_amplitude", "r_neighbour", "start_spread", "start_speed",
-                "start_heading", "collision_distance", "stop_tolerance"):
-        values[key] = top.number(key, getattr(defaults, key), lo=0)
-    freqs = top.raw("excitation_frequencies", list(defaults.excitation_frequencies))
-    if (not isinstance(freqs, list) or not freqs
-            or not all(isinstance(w, (int, float)) and not isinstance(w, bool) and w > 0 for w in freqs)):
-        raise top.error("excitation_frequencies", freqs, "a non-empty list of positive numbers")
-    values["excitation_frequencies"] = tuple(float(w) for w in freqs)
-    bench = top.section("benchmark", {})
-    values["benchmark"] = CostWeights(
-        q_weight=bench.number("q_weight", defaults.benchmark.q_weight, lo=0, lo_open=True),
-        r_self=bench.number("r_self", defaults.benchmark.r_self, lo=0, lo_open=True),
-        r_neighbour=bench.number("r_neighbour", defaults.benchmark.r_neighbour, lo=0),
-    )
-    bench.done()
-    top.done()
-    return TrainingConfig(**values)
+    try:
+        config = TrainingConfig.from_dict(load_yaml(path))
+    except TrainingConfigError as exc:
+        raise ConfigError(source, exc.key, exc.found, exc.allowed) from None
+    return checked(config, source)
 
 
 def checked(config: TrainingConfig, source: str) -> TrainingConfig:
@@ -84,7 +54,8 @@ def main(args: argparse.Namespace) -> int:
     source = args.config or DEFAULT_SOURCE
     config = read_config(args.config) if args.config else TrainingConfig()
     overrides = {k: getattr(args, k) for k in ("seed", "episodes") if getattr(args, k) is not None}
-    config = checked(dataclasses.replace(config, **overrides), source if not overrides else f"{source} (with options)")
+    if overrides or not args.config:
+        config = checked(dataclasses.replace(config, **overrides), f"{source} (with options)" if overrides else source)
     name = args.name or config.scenario
     print(f"training {config.scenario}: {config.episodes} episodes of {config.episode_steps} steps, seed {config.seed}")
     result = _train_with_progress(config)

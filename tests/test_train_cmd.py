@@ -34,6 +34,11 @@ def test_train_writes_weights_metadata_and_figure(tmp_path, capsys) -> None:
         ("benchmark:\n  q_wieght: 1.0\n", "benchmark.q_wieght"),
         ("benchmark:\n  r_self: 0\n", "benchmark.r_self"),
         ("benchmark: 1.0\n", "benchmark"),
+        ("seed: 1.5\n", "seed"),
+        ("steps: many\n", "steps"),
+        ("scenario: {a: 1}\n", "scenario"),
+        ("excitation_frequencies: 3\n", "excitation_frequencies"),
+        ("initial_weights: [1.5, one, 1.0]\n", "initial_weights"),
     ],
 )
 def test_bad_configs_are_one_line_and_exit_2(tmp_path, capsys, text, key) -> None:
