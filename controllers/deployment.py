@@ -87,6 +87,8 @@ class ControlStep:
     actions: Array | None = None  # (N, 2) the policy's u_i; None: no policy
     points: Array | None = None  # (N, 2) the controlled points' velocities p_i and ...
     headings: Array | None = None  # (N,) ... the headings eq. 22 turns `p_i + u_i dt` into (v, omega) with
+    pinning: Array | None = None  # (N,) b_i, isolated robots included: who sees the reference
+    accelerations: Array | None = None  # (N, 2) the reference's acceleration a0 at each row's run time
 
 
 def controlled_points(poses: Array, velocities: Array, lookahead: float) -> tuple[Array, Array]:
@@ -146,7 +148,7 @@ class FormationController:
         pinning = effective_pinning(adjacency, self.formation.pinning_array)
         errors = local_errors(q, p, self.formation.offset_array, adjacency, pinning, *point_reference(q0, p0, a0, self.lookahead))
         step = ControlStep(v=p[:, 0], omega=p[:, 1], errors=errors, adjacency=adjacency, reference=(q0, p0),
-                           points=p, headings=poses[:, 2])
+                           points=p, headings=poses[:, 2], pinning=pinning, accelerations=np.tile(a0, (len(p), 1)))
         return self.command(step, self.policy.actions(errors, a0))
 
     def command(self, step: ControlStep, actions: Array) -> ControlStep:
@@ -197,6 +199,7 @@ def step_planned(controller: Control, t: float, now: float, plans: Sequence[Plan
     steps: dict[float, ControlStep] = {}
     v, omega = np.zeros(n), np.zeros(n)
     errors, actions, points, headings = np.zeros((n, 4)), np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n)
+    pinning, accelerations = np.zeros(n), np.zeros((n, 2))
     first: ControlStep | None = None
     for i, d in enumerate(ahead):
         if d is None:
@@ -213,9 +216,13 @@ def step_planned(controller: Control, t: float, now: float, plans: Sequence[Plan
             actions[i] = np.asarray(out.actions)[i]
         if out.points is not None and out.headings is not None:
             points[i], headings[i] = out.points[i], out.headings[i]
+        if out.pinning is not None and out.accelerations is not None:
+            pinning[i], accelerations[i] = out.pinning[i], out.accelerations[i]
+    formed = first is not None and first.points is not None  # by a FormationController: its rows are all there
     return ControlStep(v=v, omega=omega, errors=errors, adjacency=None if first is None else first.adjacency,
                        reference=None if first is None else first.reference, actions=actions,
-                       points=points if first is not None and first.points is not None else None, headings=headings)
+                       points=points if formed else None, headings=headings if formed else None,
+                       pinning=pinning if formed else None, accelerations=accelerations if formed else None)
 
 
 def unicycle_move(poses: Array, v: Array, omega: Array, dt: float) -> Array:

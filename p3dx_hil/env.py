@@ -15,8 +15,10 @@ episode is one run of it, and `step` is one tick with the agents' actions in pla
   command, inside the box or not; a non-finite action stops the robots, as a non-finite controller output.
 - Reward of agent i: `-r_i`, eq. 5: `r_i = q |e_i|^2 + R_ii |u_i|^2 + R_ij sum_j a_ij |u_j|^2` (`cost`).
 - Termination: a safety stop (the supervisor's: collision distance, a stale link, a fault, what the SIPs
-  report); truncation: the episode's `steps`. `info` per agent: the separation error, its link state and
-  dead time, and on a simulator its true pose. `state()`: every robot's local error, stacked.
+  report) or a robot leaving the `arena`; truncation: the episode's `steps`. `info` per agent: the
+  separation error, its link state and dead time, on a simulator its true pose, and what a learner's
+  model needs of the reference: `pinning` (b_i: 1 if the robot sees the reference) and `reference_acceleration`
+  (a0 at the robot's time, m/s^2). `state()`: every robot's local error, stacked.
 
 `reset(seed, options)` starts a new episode. Embedded robots are started afresh each episode, at starts
 drawn from the config (its start poses plus a seeded spread; `options={"starts": [[x, y, theta], ...]}`
@@ -42,7 +44,7 @@ try:
 except ImportError as exc:  # pragma: no cover - the core package does not need them
     raise ImportError("FormationEnv needs pettingzoo and gymnasium: pip install -e '.[rl]'") from exc
 
-from controllers.lqr import PAPER_COST, CostWeights
+from controllers.learning import PAPER_COST, CostWeights, GraphTerms, stage_cost
 from drivers.clock import Clock, SimClock, WallClock
 from p3dx_hil.listener import Listener
 from p3dx_hil.loop import Experiment, RunResult, Sensed, reason_of
@@ -71,12 +73,17 @@ def observations(errors: np.ndarray, adjacency: np.ndarray | None) -> np.ndarray
     return np.asarray(rows, dtype=np.float32)
 
 
-def stage_costs(errors: np.ndarray, actions: np.ndarray, adjacency: np.ndarray | None, cost: CostWeights) -> np.ndarray:
-    """`r_i` of eq. 5 for every agent (N,)."""
-    n = errors.shape[0]
-    a = np.ones((n, n)) - np.eye(n) if adjacency is None else np.asarray(adjacency, float)
-    effort = np.sum(actions * actions, axis=1)
-    return cost.q_weight * np.sum(errors * errors, axis=1) + cost.r_self * effort + cost.r_neighbour * a.dot(effort)
+def team_view(obs: dict[str, np.ndarray], agents: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """The local errors (N, 4) and the graph (N, N) of a team, from its agents' observations (the inverse of
+    `observations`): what one process of every agent's learners sees."""
+    n = len(agents)
+    errors, adjacency = np.zeros((n, 4)), np.zeros((n, n))
+    for i, agent in enumerate(agents):
+        o = np.asarray(obs[agent], dtype=float)
+        errors[i] = o[:4]
+        others = [j for j in range(n) if j != i]
+        adjacency[i, others] = o[4::5][: n - 1]
+    return errors, adjacency
 
 
 class FormationEnv(ParallelEnv):
@@ -92,11 +99,13 @@ class FormationEnv(ParallelEnv):
         clock: Clock | None = None,
         run_dir: str | Path | None = None,
         spread: tuple[float, float] = (0.3, math.pi / 8),
+        arena: tuple[float, float, float, float] | None = None,
         cost: CostWeights = PAPER_COST,
         listeners: Sequence[Listener] = (),
         render_mode: str | None = None,
     ) -> None:
         """`spread`: the starts' seeded spread about the config's start poses, (m, rad), uniform in +/-;
+        `arena` (x_min, y_min, x_max, y_max, m): a robot's filtered position outside it ends the episode;
         `clock`: None runs embedded robots lock-step on a `SimClock` (a new one each episode) and any other on
         the wall clock."""
         if config is None or isinstance(config, (str, Path)):
@@ -106,7 +115,8 @@ class FormationEnv(ParallelEnv):
         self._fresh_clock = clock is None and embedded  # each episode at t = 0: the same episode for the same seed
         self.clock = clock if clock is not None else (SimClock() if embedded else WallClock())
         self.run_dir = Path(run_dir) if run_dir is not None else _new_run_dir(self.config)
-        self.spread, self.cost, self.listeners, self.render_mode = spread, cost, tuple(listeners), render_mode
+        self.spread, self.arena, self.cost = spread, arena, cost
+        self.listeners, self.render_mode = tuple(listeners), render_mode
         self.possible_agents = [r.name for r in self.config.robots]
         self.agents: list[str] = []
         n, limits = len(self.possible_agents), self.config.limits
@@ -120,6 +130,8 @@ class FormationEnv(ParallelEnv):
         self._rng = np.random.default_rng()
         self.stop_reason: str | None = None
         self.result: RunResult | None = None  # the last episode's, once it has ended
+        self._terms: GraphTerms | None = None  # of the last graph a reward was computed on
+        self._terms_key = b""
 
     @functools.lru_cache(maxsize=None)  # noqa: B019 - one space object per agent, as PettingZoo asks
     def observation_space(self, agent: str) -> spaces.Box:
@@ -166,7 +178,7 @@ class FormationEnv(ParallelEnv):
             raise EpisodeOver(f"FormationEnv.step after the episode ended ({self.stop_reason or 'not started'}); call reset()")
         u = np.array([np.asarray(actions.get(a, (0.0, 0.0)), dtype=float).reshape(2) for a in self.possible_agents])
         try:
-            reason = experiment.act(u)
+            reason = experiment.act(u) or self._outside_arena()
             truncated = not reason and experiment.step >= self.config.steps
             if not reason and not truncated:
                 experiment.wait()
@@ -174,8 +186,7 @@ class FormationEnv(ParallelEnv):
         except BaseException as exc:  # Ctrl-C, a fault: the robots are stopped before it goes on up
             self._end_episode(reason_of(exc))
             raise
-        rewards = -stage_costs(sensed.control.errors if sensed.control.errors is not None else np.zeros((len(u), 4)),
-                               u, sensed.control.adjacency, self.cost)
+        rewards = -self._stage_costs(sensed, u)
         names = self.possible_agents
         observations_ = self._observe() if not (reason or truncated) else self._last_observation(sensed)
         infos = self._infos()
@@ -214,6 +225,29 @@ class FormationEnv(ParallelEnv):
             finally:
                 self._stack.close()
 
+    def _outside_arena(self) -> str | None:
+        tick = self.experiment.last_tick if self.experiment is not None else None
+        if self.arena is None or tick is None:
+            return None
+        x0, y0, x1, y1 = self.arena
+        for r in tick.robots:
+            if not (x0 <= r.x <= x1 and y0 <= r.y <= y1):
+                return f"{r.name} left the arena at ({r.x:.2f}, {r.y:.2f}) m"
+        return None
+
+    def _stage_costs(self, sensed: Sensed, u: np.ndarray) -> np.ndarray:
+        """`r_i` of eq. 5 for every agent on the tick acted on (its errors and graph, the given actions)."""
+        control, n = sensed.control, len(u)
+        adjacency = np.ones((n, n)) - np.eye(n) if control.adjacency is None else np.asarray(control.adjacency, float)
+        pinning = np.zeros(n) if control.pinning is None else control.pinning
+        key = adjacency.tobytes() + pinning.tobytes()
+        terms = self._terms
+        if terms is None or key != self._terms_key:
+            terms = self._terms = GraphTerms.of(adjacency, pinning, cost=self.cost)
+            self._terms_key = key
+        errors = np.zeros((n, 4)) if control.errors is None else np.asarray(control.errors)
+        return stage_cost(errors, u, terms)
+
     def _draw_starts(self) -> list[Pose]:
         """The config's start poses plus the seeded spread, drawn again while two would start too close."""
         nominal = np.array([rc.start_pose for rc in self.config.robots], float)
@@ -239,8 +273,11 @@ class FormationEnv(ParallelEnv):
         experiment = self.experiment
         tick = experiment.last_tick if experiment is not None else None
         infos: dict[str, dict[str, Any]] = {}
+        control = self._sensed.control if self._sensed is not None else None
         for i, name in enumerate(self.possible_agents):
             info: dict[str, Any] = {"episode": self.episode}
+            if control is not None and control.pinning is not None and control.accelerations is not None:
+                info.update(pinning=float(control.pinning[i]), reference_acceleration=control.accelerations[i].copy())
             if tick is not None:
                 r = tick.robots[i]
                 info.update(separation_error=tick.separation_error, link=str(r.link), dead_time=r.dead_time)

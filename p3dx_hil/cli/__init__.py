@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("p3dx_hil.cli.run", "run the formation experiment (default: two embedded emulated robots)"),
     "agent": ("p3dx_hil.cli.agent", "run one robot's agent of a formation spread over several laptops (Zenoh)"),
     "train": ("p3dx_hil.cli.train", "train the consensus actor-critic in simulation"),
+    "learn": ("p3dx_hil.cli.learn", "the robots learn the controller by experience, as the paper's Sections IV-V"),
     "probe": ("p3dx_hil.cli.link", "connect to one robot and print its identity, pose, battery, SIP rate"),
     "drive": ("p3dx_hil.cli.link", "drive one robot at a fixed (v, omega) for some seconds, then stop"),
     "ports": ("p3dx_hil.cli.link", "list serial ports, /dev/serial/by-id paths first"),

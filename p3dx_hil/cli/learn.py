@@ -1,0 +1,66 @@
+"""`p3dx-hil learn CONFIG`: the robots learn the formation controller by experience (the paper's Sections IV-V).
+
+Episodes of the consensus actor-critic on the config's robots through the PettingZoo environment: each tick
+every agent's actor acts on its measured local error (plus the bounded excitation), its critic and actor
+take one step, and the agents gossip their weights. Writes the learning folder (`p3dx_hil.learn`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from drivers.clock import SimClock
+from p3dx_hil.cli.options import available_controllers
+from p3dx_hil.configfile import ConfigError
+from p3dx_hil.learn import LearnConfig, learn, load_learn_config, with_overrides
+from p3dx_hil.learner import EpisodeRecord
+from p3dx_hil.record.folder import new_run_dir
+
+
+def configure(parser: argparse.ArgumentParser, name: str = "learn") -> None:
+    parser.add_argument("config", help="learn config YAML: a run config with a learning block")
+    parser.add_argument("--fast", action="store_true", help="lock-step simulated time (embedded robots only)")
+    parser.add_argument("--episodes", type=int, help="override learning.episodes")
+    parser.add_argument("--steps", type=int, help="override the ticks of each episode")
+    parser.add_argument("--from", dest="initial", metavar="ACTOR",
+                        help="fine-tune a shipped actor (a name) or a learned one (a .npz) instead of the initial policy")
+    parser.add_argument("--out", type=Path, help="the learning folder (default: runs/<timestamp>-learn/)")
+    parser.add_argument("--resume", type=Path, metavar="DIR", help="go on from a learning folder's last episode")
+
+
+def main(args: argparse.Namespace) -> int:
+    config = with_overrides(load_learn_config(args.config, available_controllers()), args.steps)
+    _check(config, args)
+    out = args.resume or args.out or new_run_dir(config.run.record.out_dir, suffix="-learn")
+    total = args.episodes if args.episodes is not None else config.training.episodes
+    clock = SimClock() if args.fast else None
+    print(f"learning on {', '.join(r.name for r in config.run.robots)}: {total} episodes, into {out}")
+    result = learn(config, out, clock=clock, episodes=total, initial=args.initial, resume=args.resume is not None,
+                   progress=_progress_line)
+    s = result.summary
+    print(f"k_q={s['k_q']:.4f} k_p={s['k_p']:.4f}  cost/LQR {s['cost_over_lqr']:.4f}  "
+          f"weight disagreement {s['weight_disagreement']:.2e}  episodes {s['episodes']}")
+    print(f"learned actor: {s['learned']} (deploy it with `controller: {s['learned']}`)")
+    if result.stopped:
+        print(f"p3dx-hil learn: learning stopped: {result.stopped}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _check(config: LearnConfig, args: argparse.Namespace) -> None:
+    if args.episodes is not None and args.episodes < 1:
+        raise ConfigError("--episodes", "", args.episodes, "an integer >= 1")
+    if args.fast and not all(r.embedded for r in config.run.robots):
+        real = next(r for r in config.run.robots if not r.embedded)
+        raise ConfigError(config.source, "robots", f"{real.name} on {real.port}",
+                          "only embedded robots with --fast (real robots and simulators run in real time)")
+    if args.resume is not None and args.out is not None:
+        raise ConfigError("--resume", "", str(args.resume), "either --resume DIR or --out DIR, not both")
+
+
+def _progress_line(record: EpisodeRecord, total: int) -> None:
+    print(f"episode {record.episode}/{total}: {record.steps} steps, {record.ended}; cost {record.cost:.3f}, "
+          f"cost/LQR {record.cost_over_lqr:.4f}, k_q={record.k_q:.3f} k_p={record.k_p:.3f}, "
+          f"disagreement {record.disagreement:.1e}", flush=True)

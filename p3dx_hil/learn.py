@@ -1,0 +1,314 @@
+"""Learning by experience on the config's robots: episodes of the paper's algorithm through `FormationEnv`.
+
+A learn config is a run config (the robots, the controlled points, the clamp, the supervisor, the
+records) with a `learning` block: the training config's keys (the update's rates, the excitation, the
+consensus weighting, the cost learned on and the benchmark, the start spread, the episodes and their
+steps, the seed, the scenario whose error system judges the actor), plus `arena` and `reset`.
+
+The learning folder (`--out DIR`) holds `episodes/episode-NNNN/` (each episode's run folder, as `run`
+writes it), `episodes.csv` and `learning.mcap` (one record per episode: how it ended, its cost, every
+agent's weights, their disagreement after the gossip, the actor's gains and cost over LQR),
+`learned.npz` + `learned.json` (the agents' actor so far, deployable as `controller: DIR/learned.npz`,
+with its provenance), `summary.json`, `learning.png` (like the paper's Fig. 2g/2h) and `state.json`
+(where `--resume DIR` goes on from).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import platform
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from controllers.errors import TrainingConfigError
+from controllers.pretrained import load_pretrained, metadata_for, weight_arrays
+from controllers.scenarios import get_scenario
+from controllers.training import TrainingConfig, TrainingHistory, TrainingResult
+from drivers.clock import Clock
+from p3dx_hil.configfile import ConfigError, Section, load_yaml
+from p3dx_hil.env import FormationEnv, team_view
+from p3dx_hil.learner import ConsensusLearner, EpisodeRecord, LearningStopped
+from p3dx_hil.listener import Listener
+from p3dx_hil.runconfig import RunConfig, parse_run_config
+
+RESETS = ("auto",)  # how the next episode's starts are reached: SIM_SET_POSE (simulators, embedded robots)
+LEARNED = "learned"  # learned.npz, learned.json
+
+
+@dataclass(frozen=True)
+class LearnConfig:
+    """A run config and how to learn on its robots."""
+
+    run: RunConfig
+    training: TrainingConfig
+    arena: tuple[float, float, float, float] | None = None  # x_min, y_min, x_max, y_max (m)
+    reset: str = "auto"
+
+    @property
+    def source(self) -> str:
+        return self.run.source
+
+
+def load_learn_config(path: str | Path, controllers: list[str] | None = None) -> LearnConfig:
+    """A learn config from YAML; every problem is one `ConfigError` naming the file and the key."""
+    source = str(path)
+    data = load_yaml(path)
+    block = Section(data.pop("learning", {}), source, "learning")
+    arena = block.vector("arena", 4) if block.has("arena") else None
+    if arena is not None and not (arena[0] < arena[2] and arena[1] < arena[3]):
+        raise block.error("arena", list(arena), "[x_min, y_min, x_max, y_max] with x_min < x_max, y_min < y_max")
+    reset = block.string("reset", "auto", choices=RESETS)
+    values = {k: v for k, v in block.data.items() if k not in ("arena", "reset")}
+    run = parse_run_config(data, source, controllers)
+    try:
+        training = TrainingConfig.from_dict(values)
+        training.validate()
+    except TrainingConfigError as exc:
+        raise ConfigError(source, f"learning.{exc.key}", exc.found, exc.allowed) from None
+    size = get_scenario(training.scenario).size
+    if size != len(run.robots):
+        raise ConfigError(source, "learning.scenario", training.scenario,
+                          f"a scenario of {len(run.robots)} robots, as the config's robots (this one has {size})")
+    return LearnConfig(run, training, None if arena is None else (arena[0], arena[1], arena[2], arena[3]), reset)
+
+
+@dataclass
+class LearnResult:
+    """How a learning session ended and where its records are."""
+
+    out_dir: Path
+    records: list[EpisodeRecord]
+    stopped: str | None  # why learning stopped before its episodes (a failed check), None if it did them all
+    summary: dict[str, Any]
+
+
+Progress = Callable[[EpisodeRecord, int], None]
+
+
+def learn(
+    config: LearnConfig,
+    out_dir: str | Path,
+    *,
+    clock: Clock | None = None,
+    episodes: int | None = None,
+    initial: str | Path | None = None,
+    resume: bool = False,
+    listeners: tuple[Listener, ...] = (),
+    progress: Progress | None = None,
+) -> LearnResult:
+    """Run the episodes (to `episodes`, default the config's) and write the learning folder as it goes.
+
+    `initial`: a shipped or learned actor to fine-tune (its weights on every agent); None: the training
+    config's initial (admissible) policy. `resume`: go on from `out_dir`'s `state.json`."""
+    out = Path(out_dir)
+    training = config.training
+    total = episodes if episodes is not None else training.episodes
+    state = _read_state(out) if resume else None
+    if state is not None:
+        learner = ConsensusLearner(training, np.array(state["weights"]))
+        records = [EpisodeRecord(**r) for r in state["records"]]
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        learner = ConsensusLearner(training, None if initial is None else _weights_of(initial, training))
+        records = []
+        (out / "config.json").write_text(json.dumps({"run": config.run.to_dict(), "learning": training.to_dict(),
+                                                     "arena": config.arena, "reset": config.reset,
+                                                     "from": None if initial is None else str(initial)}, indent=1))
+    env = FormationEnv(config.run, steps=training.steps, clock=clock, run_dir=out / "episodes",
+                       spread=(training.start_spread, training.start_heading), arena=config.arena,
+                       cost=training.cost, listeners=listeners)
+    env.episode = len(records)
+    dt, names = config.run.dt, env.possible_agents
+    stopped: str | None = None
+    identities: dict[str, Any] = {}
+    try:
+        for episode in range(len(records), total):
+            learner.begin(episode, training.seed)
+            obs, infos = env.reset(seed=training.seed * 1_000_003 + episode)
+            identities = _identities(env)
+            cost, steps = 0.0, 0
+            try:
+                while env.agents:
+                    errors, adjacency = team_view(obs, names)
+                    pinning = np.array([infos[a]["pinning"] for a in names])
+                    a0 = np.array([infos[a]["reference_acceleration"] for a in names])
+                    u = learner.step(errors, adjacency, pinning, a0, steps * dt)
+                    obs, rewards, _, _, infos = env.step(dict(zip(names, u, strict=True)))
+                    cost -= sum(rewards.values()) * dt
+                    steps += 1
+                learner.end_episode()
+            except LearningStopped as exc:
+                stopped = str(exc)
+                env.close()
+            record = learner.record(episode + 1, steps, env.stop_reason or "", cost)
+            records.append(record)
+            _write_episode(out, record, learner, config, records, identities)
+            if progress is not None:
+                progress(record, total)
+            if stopped:
+                break
+    finally:
+        env.close()
+    summary = _summary(out, config, learner, records, stopped, identities)
+    _figure(out, training, records)
+    return LearnResult(out, records, stopped, summary)
+
+
+def _weights_of(actor: str | Path, training: TrainingConfig) -> np.ndarray:
+    """Every agent's [critic | actor] rows from a shipped or learned actor (its mean actor and critic)."""
+    pretrained = load_pretrained(actor)
+    n = len(pretrained.actor)
+    row = np.concatenate([pretrained.critic.mean(0), pretrained.actor.mean(0)])
+    if pretrained.config.basis != training.basis:
+        raise ConfigError(str(actor), "basis", pretrained.config.basis, f"the learn config's basis {training.basis}")
+    return np.tile(row, (n, 1))
+
+
+def _identities(env: FormationEnv) -> dict[str, Any]:
+    """Who the robots said they were, and the dead times the episode identified."""
+    out: dict[str, Any] = {}
+    experiment = env.experiment
+    if experiment is None:
+        return out
+    for robot in experiment.robots:
+        identity = robot.driver.identity
+        out[robot.name] = {"identity": None if identity is None else f"{identity.name} ({identity.robot_class} "
+                                                                        f"{identity.subclass})",
+                           "url": robot.driver.url, "dead_time_s": robot.dead_time.estimate}
+    return out
+
+
+def _read_state(out: Path) -> dict[str, Any]:
+    path = out / "state.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(str(out), "--resume", str(out), "a learning folder with a state.json (from p3dx-hil learn)") from None
+    except ValueError as exc:
+        raise ConfigError(str(path), "", "not JSON", f"the state learn writes ({exc})") from None
+
+
+def _write_episode(out: Path, record: EpisodeRecord, learner: ConsensusLearner, config: LearnConfig,
+                   records: list[EpisodeRecord], identities: dict[str, Any]) -> None:
+    """The episode's row and message, the actor so far, and the state to resume from; each file whole."""
+    row = record.row()
+    path = out / "episodes.csv"
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+    _append_mcap(out / "learning.mcap", records)
+    _write_actor(out, learner, config, records, identities)
+    _atomic(out / "state.json", json.dumps({"weights": learner.weights.tolist(),
+                                            "records": [asdict(r) for r in records]}))
+
+
+def _history(records: list[EpisodeRecord]) -> TrainingHistory:
+    return TrainingHistory(
+        actor_sum=np.array([r.actor_sum for r in records]), critic_sum=np.array([r.critic_sum for r in records]),
+        actor_disagreement=np.array([r.disagreement for r in records]),
+        critic_disagreement=np.array([r.disagreement for r in records]),
+        collisions=np.array([r.ended not in ("completed", "reset") for r in records]),
+        steps=np.array([r.steps for r in records]), cost_ratio=np.array([r.cost_over_lqr for r in records]),
+    )
+
+
+def _write_actor(out: Path, learner: ConsensusLearner, config: LearnConfig, records: list[EpisodeRecord],
+                 identities: dict[str, Any]) -> None:
+    """learned.npz and its JSON: loadable by `load_pretrained`, so a run config can deploy it."""
+    f = learner.size
+    weights = learner.good
+    result = TrainingResult(config.training, weights[:, :f].copy(), weights[:, f:].copy(), _history(records),
+                            np.zeros((0, weights.shape[0], 2)), np.zeros((0, 2)))
+    metadata = metadata_for(result, LEARNED)
+    metadata["learned_on"] = {"config": config.run.to_dict(), "source": config.source, "robots": identities,
+                              "episodes": len(records), "arena": config.arena, "reset": config.reset,
+                              "host": platform.node()}
+    arrays = weight_arrays(result)
+    tmp = out / f".{LEARNED}.tmp.npz"
+    np.savez(tmp, **arrays)
+    os.replace(tmp, out / f"{LEARNED}.npz")
+    _atomic(out / f"{LEARNED}.json", json.dumps(metadata, indent=1) + "\n")
+
+
+def _summary(out: Path, config: LearnConfig, learner: ConsensusLearner, records: list[EpisodeRecord],
+             stopped: str | None, identities: dict[str, Any]) -> dict[str, Any]:
+    last = records[-1] if records else None
+    summary = {
+        "episodes": len(records),
+        "stopped": stopped,
+        "cost_over_lqr": float(learner.cost_over_lqr()),
+        "weight_disagreement": learner.disagreement(),
+        "k_q": last.k_q if last else math.nan,
+        "k_p": last.k_p if last else math.nan,
+        "ended": {reason: sum(r.ended == reason for r in records) for reason in sorted({r.ended for r in records})},
+        "robots": identities,
+        "learned": str(out / f"{LEARNED}.npz"),
+    }
+    _atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def _figure(out: Path, training: TrainingConfig, records: list[EpisodeRecord]) -> None:
+    """Like the paper's Fig. 2g/2h: the weight sums per agent and their disagreement, per episode."""
+    if not records:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    episodes = [r.episode for r in records]
+    axes[0].plot(episodes, [r.actor_sum for r in records])
+    axes[0].plot(episodes, [r.critic_sum for r in records], "--")
+    axes[0].set(title="sum of each agent's weights (actor -, critic --)", xlabel="episode")
+    axes[1].semilogy(episodes, np.maximum([r.disagreement for r in records], 1e-17))
+    axes[1].set(title="max ||W_i - W_j|| after the gossip", xlabel="episode")
+    axes[2].plot(episodes, [r.cost_over_lqr for r in records])
+    axes[2].set(title="cost over the centralised LQR", xlabel="episode")
+    fig.suptitle(f"learned on the robots ({training.scenario}): k_q={records[-1].k_q:.3f}, k_p={records[-1].k_p:.3f}")
+    fig.tight_layout()
+    fig.savefig(out / "learning.png", dpi=100)
+    plt.close(fig)
+
+
+def _append_mcap(path: Path, records: list[EpisodeRecord]) -> None:
+    """The episodes so far as `/learning/episode` messages (rewritten whole: a few hundred small records)."""
+    from mcap.writer import Writer
+
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("wb") as f:
+        writer = Writer(f)
+        writer.start()
+        schema = writer.register_schema("p3dx_hil.LearningEpisode", "jsonschema",
+                                        json.dumps({"type": "object"}).encode())
+        channel = writer.register_channel("/learning/episode", "json", schema)
+        for r in records:
+            ns = r.episode * 1_000_000_000
+            writer.add_message(channel, log_time=ns, publish_time=ns, data=json.dumps(asdict(r)).encode())
+        writer.finish()
+    os.replace(tmp, path)
+
+
+def _atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def with_overrides(config: LearnConfig, steps: int | None) -> LearnConfig:
+    """The config with `--steps` applied (each episode's ticks)."""
+    if steps is None:
+        return config
+    if steps < 1:
+        raise ConfigError("--steps", "", steps, "an integer >= 1")
+    return replace(config, training=replace(config.training, steps=steps))

@@ -1,0 +1,144 @@
+"""The paper's learning on robots: each agent's actor-critic steps on the tick's measured errors, then gossip.
+
+The update is `controllers.learning`'s, the code `train` runs on the error model: here the errors `e_i`
+and the graph are what the robots measured (their filtered states through the deployed controller's
+controlled points), the applied action is the actor's plus the training config's bounded excitation, and
+the critic's regressor is built from the policy actions as the recipe says (erratum 3).
+
+Weights are checked after every step (finite) and at every episode's end (the actor still stabilises the
+error system, as `train` checks its initial policy): a failed check stops the learning and the last good
+weights stand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from controllers.actor_critic import equivalent_gains, gain_matrix, make_basis
+from controllers.evaluation import scenario_comparison, stabilises
+from controllers.graph import Array, disagreement
+from controllers.learning import GraphTerms, StepGains, gossip, local_update, policy_actions, stage_cost
+from controllers.scenarios import get_scenario
+from controllers.training import TrainingConfig
+
+
+class LearningStopped(Exception):
+    """The weights failed a check: learning stops, the last good weights stand."""
+
+
+@dataclass
+class EpisodeRecord:
+    """One episode of learning as the records keep it."""
+
+    episode: int  # from 1
+    steps: int
+    ended: str  # the stop reason: "completed" at its last step, else why it ended early
+    cost: float  # sum over ticks and agents of r_i dt, under the applied actions
+    cost_over_lqr: float  # the mean actor's cost over the centralised LQR on the benchmark
+    k_q: float
+    k_p: float
+    disagreement: float  # max_ij |W_i - W_j| of [critic | actor] after the episode's last gossip
+    actor_sum: list[float] = field(default_factory=list)  # per agent
+    critic_sum: list[float] = field(default_factory=list)
+    weights: list[list[float]] = field(default_factory=list)  # per agent [critic | actor]
+
+    def row(self) -> dict[str, Any]:
+        """A flat row for the CSV (weights per agent and feature)."""
+        out: dict[str, Any] = {k: getattr(self, k) for k in ("episode", "steps", "ended", "cost", "cost_over_lqr",
+                                                           "k_q", "k_p", "disagreement")}
+        for i, w in enumerate(self.weights):
+            half = len(w) // 2
+            out.update({f"a{i}.critic{j}": c for j, c in enumerate(w[:half])})
+            out.update({f"a{i}.actor{j}": a for j, a in enumerate(w[half:])})
+        return out
+
+
+class ConsensusLearner:
+    """The learning agents of a team, one row each: their weights, their excitation, their update."""
+
+    def __init__(self, training: TrainingConfig, weights: Array | None = None) -> None:
+        self.training = training
+        self.scenario = get_scenario(training.scenario)
+        self.basis = make_basis(training.basis)
+        n = self.scenario.size
+        initial = np.tile(self.basis.lift(np.array(training.initial_weights)), (n, 2))
+        self.weights = np.array(initial if weights is None else weights, dtype=float)
+        if self.weights.shape != initial.shape:
+            raise ValueError(f"weights of shape {self.weights.shape}, expected {initial.shape} for {training.scenario}")
+        self.good = self.weights.copy()  # the last weights that passed every check
+        self._comparison = scenario_comparison(self.scenario, "formation", **training.benchmark_weights)  # type: ignore[arg-type]
+        self._terms: GraphTerms | None = None
+        self._terms_key = b""
+        self._phases = np.zeros((n, 2, len(training.excitation_frequencies)))
+        self._gains = StepGains.at_episode(0, training.dt)
+
+    @property
+    def size(self) -> int:
+        return self.basis.size
+
+    def begin(self, episode: int, seed: int) -> None:
+        """Episode `episode` (from 0): its step sizes, and its excitation phases drawn from `(seed, episode)`."""
+        t = self.training
+        self._gains = StepGains.at_episode(episode, t.dt, t.critic_rate, t.actor_rate, t.actor_pull, t.rate_decay)
+        rng = np.random.default_rng([seed, episode])
+        self._phases = rng.uniform(0.0, 2 * np.pi, self._phases.shape)
+
+    def excitation(self, t: float) -> Array:
+        """(N, 2) the bounded probing noise at run time `t`: amplitude times a sum of sines per axis."""
+        freqs = np.asarray(self.training.excitation_frequencies)
+        return self.training.excitation_amplitude * np.sin(t * freqs + self._phases).sum(-1)
+
+    def policy(self, errors: Array) -> Array:
+        """(N, 2) each agent's actor on its own error (eq. 9)."""
+        return policy_actions(self.basis, self.weights, errors, self.training.r_self)
+
+    def step(self, errors: Array, adjacency: Array, pinning: Array, a0: Array, t: float) -> Array:
+        """One tick: the actions to apply (the actors' plus the excitation), then every agent's local step on
+        this tick's errors and graph and the gossip. `a0` (N, 2): the reference acceleration at each agent's time."""
+        u = self.policy(errors)
+        terms = self._graph(adjacency, pinning)
+        p_rate = terms.laplacian.dot(u) - terms.pinning[:, None] * a0
+        new = gossip(local_update(self.basis, self.weights, errors, p_rate, stage_cost(errors, u, terms), terms,
+                                  self._gains), terms.consensus)
+        if not np.all(np.isfinite(new)):
+            raise LearningStopped("the weights went non-finite; the last good weights stand")
+        self.weights = new
+        return u + self.excitation(t)
+
+    def end_episode(self) -> None:
+        """Check the actor still stabilises the error system; keep the weights as the last good ones if so."""
+        gain = self.gain
+        if not stabilises(self.scenario, gain, self.training.dt):
+            k_q, k_p = equivalent_gains(gain)
+            self.weights = self.good.copy()
+            raise LearningStopped(f"the actor no longer stabilises the error system (k_q={k_q:.4g}, k_p={k_p:.4g}); "
+                                  "the last good weights stand")
+        self.good = self.weights.copy()
+
+    @property
+    def gain(self) -> Array:
+        """The 2x4 gain of the agents' mean actor."""
+        return gain_matrix(self.basis, self.weights[:, self.size:].mean(0), self.training.r_self)
+
+    def cost_over_lqr(self) -> float:
+        return float(self._comparison.ratio(self.gain))
+
+    def disagreement(self) -> float:
+        return float(disagreement(self.weights))
+
+    def record(self, episode: int, steps: int, ended: str, cost: float) -> EpisodeRecord:
+        k_q, k_p = equivalent_gains(self.gain)
+        f = self.size
+        return EpisodeRecord(episode, steps, ended, cost, self.cost_over_lqr(), k_q, k_p, self.disagreement(),
+                             self.weights[:, f:].sum(1).tolist(), self.weights[:, :f].sum(1).tolist(),
+                             self.weights.tolist())
+
+    def _graph(self, adjacency: Array, pinning: Array) -> GraphTerms:
+        key = adjacency.tobytes() + pinning.tobytes()
+        if self._terms is None or key != self._terms_key:
+            self._terms = GraphTerms.of(adjacency, pinning, self.training.weighting, self.training.cost)
+            self._terms_key = key
+        return self._terms
