@@ -8,9 +8,9 @@ steps, the seed, the scenario whose error system judges the actor), plus `arena`
 The learning folder (`--out DIR`) holds `episodes/episode-NNNN/` (each episode's run folder, as `run`
 writes it), `episodes.csv` and `learning.mcap` (one record per episode: how it ended, its cost, every
 agent's weights, their disagreement after the gossip, the actor's gains and cost over LQR),
-`learned.npz` + `learned.json` (the agents' actor so far, deployable as `controller: DIR/learned.npz`,
-with its provenance), `summary.json`, `learning.png` (like the paper's Fig. 2g/2h) and `state.json`
-(where `--resume DIR` goes on from).
+`learned.npz` + `learned.json` (the agents' last good actor, written at the end and on every way out,
+deployable as `controller: DIR/learned.npz`, with its provenance), `summary.json`, `learning.png`
+(like the paper's Fig. 2g/2h) and `state.json` (where `--resume DIR` goes on from).
 """
 
 from __future__ import annotations
@@ -155,6 +155,8 @@ def learn(
                 break
     finally:
         env.close()
+        if records:  # also on the way out of a Ctrl-C: the weights so far are deployable
+            _write_actor(out, learner, config, records, identities)
     summary = _summary(out, config, learner, records, stopped, identities)
     _figure(out, training, records)
     return LearnResult(out, records, stopped, summary)
@@ -196,7 +198,7 @@ def _read_state(out: Path) -> dict[str, Any]:
 
 def _write_episode(out: Path, record: EpisodeRecord, learner: ConsensusLearner, config: LearnConfig,
                    records: list[EpisodeRecord], identities: dict[str, Any]) -> None:
-    """The episode's row and message, the actor so far, and the state to resume from; each file whole."""
+    """The episode's row and message, and the weights and records to resume from; each file whole."""
     row = record.row()
     path = out / "episodes.csv"
     new = not path.exists()
@@ -206,7 +208,6 @@ def _write_episode(out: Path, record: EpisodeRecord, learner: ConsensusLearner, 
             writer.writeheader()
         writer.writerow(row)
     _append_mcap(out / "learning.mcap", records)
-    _write_actor(out, learner, config, records, identities)
     _atomic(out / "state.json", json.dumps({"weights": learner.weights.tolist(),
                                             "records": [asdict(r) for r in records]}))
 
@@ -245,7 +246,8 @@ def _summary(out: Path, config: LearnConfig, learner: ConsensusLearner, records:
     summary = {
         "episodes": len(records),
         "stopped": stopped,
-        "cost_over_lqr": float(learner.cost_over_lqr()),
+        "cost_over_lqr": float(learner.cost_over_lqr()),  # on the formation's graph, as `train` reports it
+        "cost_over_lqr_start": float(learner.cost_over_lqr("start")),  # on the starts' graph (a star on 4 robots)
         "weight_disagreement": learner.disagreement(),
         "k_q": last.k_q if last else math.nan,
         "k_p": last.k_p if last else math.nan,

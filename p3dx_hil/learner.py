@@ -19,7 +19,7 @@ import numpy as np
 
 from controllers.actor_critic import equivalent_gains, gain_matrix, make_basis
 from controllers.evaluation import scenario_comparison, stabilises
-from controllers.graph import Array, disagreement
+from controllers.graph import Array
 from controllers.learning import GraphTerms, StepGains, gossip, local_update, policy_actions, stage_cost
 from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig
@@ -69,7 +69,7 @@ class ConsensusLearner:
         if self.weights.shape != initial.shape:
             raise ValueError(f"weights of shape {self.weights.shape}, expected {initial.shape} for {training.scenario}")
         self.good = self.weights.copy()  # the last weights that passed every check
-        self._comparison = scenario_comparison(self.scenario, "formation", **training.benchmark_weights)  # type: ignore[arg-type]
+        self._comparisons: dict[str, Any] = {}
         self._terms: GraphTerms | None = None
         self._terms_key = b""
         self._phases = np.zeros((n, 2, len(training.excitation_frequencies)))
@@ -123,11 +123,16 @@ class ConsensusLearner:
         """The 2x4 gain of the agents' mean actor."""
         return gain_matrix(self.basis, self.weights[:, self.size:].mean(0), self.training.r_self)
 
-    def cost_over_lqr(self) -> float:
-        return float(self._comparison.ratio(self.gain))
+    def cost_over_lqr(self, graph: str = "formation") -> float:
+        """The mean actor's cost over the centralised LQR on the scenario's frozen `graph` (as `train` reports)."""
+        if graph not in self._comparisons:
+            self._comparisons[graph] = scenario_comparison(self.scenario, graph, **self.training.benchmark_weights)  # type: ignore[arg-type]
+        return float(self._comparisons[graph].ratio(self.gain))
 
     def disagreement(self) -> float:
-        return float(disagreement(self.weights))
+        """max_ij ||W_i - W_j|| over the agents' [critic | actor] rows."""
+        w = self.weights
+        return max((float(np.linalg.norm(w[i] - w[j])) for i in range(len(w)) for j in range(i + 1, len(w))), default=0.0)
 
     def record(self, episode: int, steps: int, ended: str, cost: float) -> EpisodeRecord:
         k_q, k_p = equivalent_gains(self.gain)
