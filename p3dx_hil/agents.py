@@ -25,16 +25,19 @@ def _floats(values: Any, n: int) -> tuple[float, ...]:
 class AgentProtocol:
     """One agent's side of the team's conversation: its peers, its messages, its stop announcement."""
 
-    def __init__(self, transport: Transport, peers: Sequence[str], policy: str, timeout: float) -> None:
-        self.transport, self.policy = transport, policy
+    def __init__(self, transport: Transport, peers: Sequence[str], policy: str, timeout: float, episode: int = 0) -> None:
+        """`episode`: of a learning session (0: a run); the messages of another episode are not heard."""
+        self.transport, self.policy, self.episode = transport, policy, episode
         self.peers = [Peer(name, policy, timeout) for name in peers]
         self.announced = False
 
     def hear(self) -> None:
-        """Every peer's latest message, as of now."""
+        """Every peer's latest message of this episode, as of now."""
         heard = self.transport.latest()
         for peer in self.peers:
-            peer.heard = heard.get(peer.name, peer.heard)
+            latest = heard.get(peer.name)
+            if latest is not None and latest.message.episode == self.episode:
+                peer.heard = latest
 
     def completed(self) -> bool:
         """Another agent has done all its steps: the team's run is over."""
@@ -59,8 +62,9 @@ class AgentProtocol:
             clock.sleep(period)
 
     def publish(self, robot: LocalRobot, seq: int, t: float, state: RobotState, error: Any = None, action: Any = None,
-                stop: str | None = None, plan: Plan | None = None, now: float = 0.0) -> None:
-        """`plan`: where the robot will be when this tick's command acts (its new velocity is `command`)."""
+                stop: str | None = None, plan: Plan | None = None, now: float = 0.0, **shared: Any) -> None:
+        """`plan`: where the robot will be when this tick's command acts (its new velocity is `command`);
+        `shared`: what a learning agent adds (its `weights`)."""
         sample = robot.driver.latest
         self.transport.publish(AgentMessage(
             robot=robot.name, seq=seq, t=t, state=state.wire(),
@@ -68,7 +72,7 @@ class AgentProtocol:
             error=_floats(error, 4), action=_floats(action, 2),  # type: ignore[arg-type]
             policy=self.policy, enabled=bool(sample and sample.sip.motors_enabled), stop=stop,
             ahead=plan.at - now if plan is not None else 0.0, planned=plan.pose if plan is not None else None,
-            truth=robot.truth,
+            truth=robot.truth, episode=self.episode, **shared,
         ))
 
     def announce_stop(self, robots: Sequence[LocalRobot], seq: int, t: float, now: float, why: str) -> None:

@@ -17,8 +17,9 @@ episode is one run of it, and `step` is one tick with the agents' actions in pla
 - Termination: a safety stop (the supervisor's: collision distance, a stale link, a fault, what the SIPs
   report) or a robot leaving the `arena`; truncation: the episode's `steps`. `info` per agent: the
   separation error, its link state and dead time, on a simulator its true pose, and what a learner's
-  model needs of the reference: `pinning` (b_i: 1 if the robot sees the reference) and `reference_acceleration`
-  (a0 at the robot's time, m/s^2). `state()`: every robot's local error, stacked.
+  model needs: `pinning` (b_i: 1 if the robot sees the reference), `reference_acceleration` (a0 at the
+  robot's time, m/s^2) and `graph` (the range graph a_ij as this process forms it from every robot's state,
+  for the consensus weights). `state()`: every robot's local error, stacked.
 
 `reset(seed, options)` starts a new episode. Embedded robots are started afresh each episode, at starts
 drawn from the config (its start poses plus a seeded spread; `options={"starts": [[x, y, theta], ...]}`
@@ -50,7 +51,8 @@ from p3dx_hil.listener import Listener
 from p3dx_hil.loop import Experiment, RunResult, Sensed, reason_of
 from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
 from p3dx_hil.runner import open_experiment
-from p3dx_hil.team import COMPLETED
+from p3dx_hil.team import COMPLETED, Peer
+from p3dx_hil.transport import Transport
 
 if TYPE_CHECKING:
     from p3dx_hil.embedded import EmbeddedFleet
@@ -73,19 +75,6 @@ def observations(errors: np.ndarray, adjacency: np.ndarray | None) -> np.ndarray
     return np.asarray(rows, dtype=np.float32)
 
 
-def team_view(obs: dict[str, np.ndarray], agents: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
-    """The local errors (N, 4) and the graph (N, N) of a team, from its agents' observations (the inverse of
-    `observations`): what one process of every agent's learners sees."""
-    n = len(agents)
-    errors, adjacency = np.zeros((n, 4)), np.zeros((n, n))
-    for i, agent in enumerate(agents):
-        o = np.asarray(obs[agent], dtype=float)
-        errors[i] = o[:4]
-        others = [j for j in range(n) if j != i]
-        adjacency[i, others] = o[4::5][: n - 1]
-    return errors, adjacency
-
-
 class FormationEnv(ParallelEnv):
     """The robots of a run config as a multi-agent RL environment (see the module's docstring)."""
 
@@ -103,23 +92,31 @@ class FormationEnv(ParallelEnv):
         cost: CostWeights = PAPER_COST,
         listeners: Sequence[Listener] = (),
         render_mode: str | None = None,
+        local: Sequence[str] | None = None,
+        peers: Transport | None = None,
     ) -> None:
         """`spread`: the starts' seeded spread about the config's start poses, (m, rad), uniform in +/-;
         `arena` (x_min, y_min, x_max, y_max, m): a robot's filtered position outside it ends the episode;
         `clock`: None runs embedded robots lock-step on a `SimClock` (a new one each episode) and any other on
-        the wall clock."""
+        the wall clock. With `peers` (a transport to the other laptops' agents) this is one laptop's part of
+        the team: its agents are the robots in `local`, the others' states and errors come in their agents'
+        messages (`info["neighbours"]` has each one's latest `action` and `weights`), in real time."""
         if config is None or isinstance(config, (str, Path)):
             config = default_config() if config is None else load_run_config(str(config))
         self.config = replace(config, steps=steps) if steps is not None else config
-        embedded = all(r.embedded for r in self.config.robots)
-        self._fresh_clock = clock is None and embedded  # each episode at t = 0: the same episode for the same seed
-        self.clock = clock if clock is not None else (SimClock() if embedded else WallClock())
+        lockstep = all(r.embedded for r in self.config.robots) and peers is None
+        self._fresh_clock = clock is None and lockstep  # each episode at t = 0: the same episode for the same seed
+        self.clock = clock if clock is not None else (SimClock() if lockstep else WallClock())
         self.run_dir = Path(run_dir) if run_dir is not None else _new_run_dir(self.config)
         self.spread, self.arena, self.cost = spread, arena, cost
         self.listeners, self.render_mode = tuple(listeners), render_mode
-        self.possible_agents = [r.name for r in self.config.robots]
+        self.team = [r.name for r in self.config.robots]  # every robot of the formation, the controller's rows
+        self.local, self.peers = (list(local) if local is not None else None), peers
+        self.possible_agents = list(self.local) if self.local is not None else list(self.team)
+        self._rows = [self.team.index(a) for a in self.possible_agents]
         self.agents: list[str] = []
-        n, limits = len(self.possible_agents), self.config.limits
+        self._share: dict[str, dict[str, Any]] = {}
+        n, limits = len(self.team), self.config.limits
         self.action_bound = 2 * math.hypot(limits.v_max, limits.w_max * self.config.look_ahead) / self.config.dt
         self._obs_size = 4 + 5 * (n - 1)
         self.episode = 0
@@ -151,8 +148,8 @@ class FormationEnv(ParallelEnv):
             self._rng = np.random.default_rng(seed)
         options = options or {}
         starts = [tuple(map(float, s)) for s in options["starts"]] if "starts" in options else self._draw_starts()
-        if len(starts) != len(self.possible_agents):
-            raise ValueError(f"options['starts']: {len(starts)} poses for {len(self.possible_agents)} robots")
+        if len(starts) != len(self.team):
+            raise ValueError(f"options['starts']: {len(starts)} poses for {len(self.team)} robots")
         emulator_seed = int(options.get("emulator_seed", self._rng.integers(2**31)))
         robots = tuple(replace(rc, start_pose=cast(Pose, pose)) for rc, pose in zip(self.config.robots, starts, strict=True))
         config = replace(self.config, robots=robots, emulator=replace(self.config.emulator, seed=emulator_seed))
@@ -161,7 +158,8 @@ class FormationEnv(ParallelEnv):
             self.clock = SimClock()
         try:
             self.experiment, self.fleet = self._stack.enter_context(open_experiment(
-                config, clock=self.clock, run_dir=self.run_dir / f"episode-{self.episode:04d}", listeners=self.listeners))
+                config, clock=self.clock, run_dir=self.run_dir / f"episode-{self.episode:04d}", listeners=self.listeners,
+                local=self.local, peers=self.peers, episode=self.episode))
             self.experiment.start()
             self._sensed = self.experiment.sense()
         except BaseException:
@@ -176,9 +174,10 @@ class FormationEnv(ParallelEnv):
         experiment, sensed = self.experiment, self._sensed
         if experiment is None or sensed is None:
             raise EpisodeOver(f"FormationEnv.step after the episode ended ({self.stop_reason or 'not started'}); call reset()")
-        u = np.array([np.asarray(actions.get(a, (0.0, 0.0)), dtype=float).reshape(2) for a in self.possible_agents])
+        u = np.array([np.asarray(actions.get(a, (0.0, 0.0)), dtype=float).reshape(2) for a in self.team])
+        share, self._share = self._share, {}
         try:
-            reason = experiment.act(u) or self._outside_arena()
+            reason = experiment.act(u, share) or self._outside_arena()
             truncated = not reason and experiment.step >= self.config.steps
             if not reason and not truncated:
                 experiment.wait()
@@ -186,7 +185,7 @@ class FormationEnv(ParallelEnv):
         except BaseException as exc:  # Ctrl-C, a fault: the robots are stopped before it goes on up
             self._end_episode(reason_of(exc))
             raise
-        rewards = -self._stage_costs(sensed, u)
+        rewards = -self._stage_costs(sensed, u)[self._rows]
         names = self.possible_agents
         observations_ = self._observe() if not (reason or truncated) else self._last_observation(sensed)
         infos = self._infos()
@@ -198,9 +197,13 @@ class FormationEnv(ParallelEnv):
 
     def state(self) -> np.ndarray:
         """The global view for centralised critics: every robot's local error, stacked (4 N,)."""
-        sensed = self._sensed
-        errors = sensed.control.errors if sensed is not None and sensed.control.errors is not None else None
-        return np.zeros(4 * len(self.possible_agents), np.float32) if errors is None else np.asarray(errors, np.float32).ravel()
+        if self._sensed is None:
+            return np.zeros(4 * len(self.team), np.float32)
+        return np.asarray(self._team_errors(self._sensed), np.float32).ravel()
+
+    def share(self, agent: str, **fields: Any) -> None:
+        """What `agent`'s next message to the other laptops adds (a learner's `weights`, its policy's `action`)."""
+        self._share[agent] = fields
 
     def render(self) -> str | None:
         tick = self.experiment.last_tick if self.experiment is not None else None
@@ -245,8 +248,10 @@ class FormationEnv(ParallelEnv):
         if terms is None or key != self._terms_key:
             terms = self._terms = GraphTerms.of(adjacency, pinning, cost=self.cost)
             self._terms_key = key
-        errors = np.zeros((n, 4)) if control.errors is None else np.asarray(control.errors)
-        return stage_cost(errors, u, terms)
+        actions = u.copy()
+        for j, peer in self._peers():  # a peer's u_j as its agent said
+            actions[j] = peer.message.action
+        return stage_cost(self._team_errors(sensed), actions, terms)
 
     def _draw_starts(self) -> list[Pose]:
         """The config's start poses plus the seeded spread, drawn again while two would start too close."""
@@ -265,19 +270,35 @@ class FormationEnv(ParallelEnv):
         return self._last_observation(self._sensed)
 
     def _last_observation(self, sensed: Sensed) -> dict[str, np.ndarray]:
-        control, n = sensed.control, len(self.possible_agents)
-        errors = np.asarray(control.errors) if control.errors is not None else np.zeros((n, 4))
-        return dict(zip(self.possible_agents, observations(errors, control.adjacency), strict=True))
+        rows = observations(self._team_errors(sensed), sensed.control.adjacency)
+        return {a: rows[i] for a, i in zip(self.possible_agents, self._rows, strict=True)}
+
+    def _peers(self) -> list[tuple[int, Peer]]:
+        team = self.experiment.team if self.experiment is not None else []
+        return [(j, m) for j, m in enumerate(team) if isinstance(m, Peer) and m.heard is not None]
+
+    def _team_errors(self, sensed: Sensed) -> np.ndarray:
+        """(N, 4): our robots' local errors as the controller formed them, a peer's as its agent said."""
+        control = sensed.control
+        errors = np.zeros((len(self.team), 4)) if control.errors is None else np.array(control.errors, dtype=float)
+        for j, peer in self._peers():
+            errors[j] = peer.message.error
+        return errors
 
     def _infos(self) -> dict[str, dict[str, Any]]:
         experiment = self.experiment
         tick = experiment.last_tick if experiment is not None else None
         infos: dict[str, dict[str, Any]] = {}
         control = self._sensed.control if self._sensed is not None else None
-        for i, name in enumerate(self.possible_agents):
+        neighbours = {p.name: {"action": np.array(p.message.action), "weights": p.message.weights}
+                      for _, p in self._peers()}
+        for name, i in zip(self.possible_agents, self._rows, strict=True):
             info: dict[str, Any] = {"episode": self.episode}
+            if neighbours:
+                info["neighbours"] = neighbours
             if control is not None and control.pinning is not None and control.accelerations is not None:
-                info.update(pinning=float(control.pinning[i]), reference_acceleration=control.accelerations[i].copy())
+                info.update(pinning=float(control.pinning[i]), reference_acceleration=control.accelerations[i].copy(),
+                            graph=None if control.adjacency is None else np.array(control.adjacency))
             if tick is not None:
                 r = tick.robots[i]
                 info.update(separation_error=tick.separation_error, link=str(r.link), dead_time=r.dead_time)

@@ -32,10 +32,11 @@ from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig, TrainingHistory, TrainingResult
 from drivers.clock import Clock
 from p3dx_hil.configfile import ConfigError, Section, load_yaml
-from p3dx_hil.env import FormationEnv, team_view
+from p3dx_hil.env import FormationEnv
 from p3dx_hil.learner import ConsensusLearner, EpisodeRecord, LearningStopped
 from p3dx_hil.listener import Listener
 from p3dx_hil.runconfig import RunConfig, parse_run_config
+from p3dx_hil.transport import Transport
 
 RESETS = ("auto",)  # how the next episode's starts are reached: SIM_SET_POSE (simulators, embedded robots)
 LEARNED = "learned"  # learned.npz, learned.json
@@ -101,11 +102,15 @@ def learn(
     resume: bool = False,
     listeners: tuple[Listener, ...] = (),
     progress: Progress | None = None,
+    robot: str | None = None,
+    peers: Transport | None = None,
 ) -> LearnResult:
     """Run the episodes (to `episodes`, default the config's) and write the learning folder as it goes.
 
     `initial`: a shipped or learned actor to fine-tune (its weights on every agent); None: the training
-    config's initial (admissible) policy. `resume`: go on from `out_dir`'s `state.json`."""
+    config's initial (admissible) policy. `resume`: go on from `out_dir`'s `state.json`. With `robot` and
+    `peers` this is one laptop's learner: it drives its robot and learns its own row, the others' states,
+    errors, policy actions and weights coming over the transport every tick (gossip with what it heard)."""
     out = Path(out_dir)
     training = config.training
     total = episodes if episodes is not None else training.episodes
@@ -122,9 +127,11 @@ def learn(
                                                      "from": None if initial is None else str(initial)}, indent=1))
     env = FormationEnv(config.run, steps=training.steps, clock=clock, run_dir=out / "episodes",
                        spread=(training.start_spread, training.start_heading), arena=config.arena,
-                       cost=training.cost, listeners=listeners)
+                       cost=training.cost, listeners=listeners, local=None if robot is None else [robot], peers=peers)
     env.episode = len(records)
-    dt, names = config.run.dt, env.possible_agents
+    dt, team, agents = config.run.dt, env.team, env.possible_agents
+    pinning = np.array([1.0 if rc.pinned else 0.0 for rc in config.run.robots])
+    own = None if robot is None else team.index(robot)
     stopped: str | None = None
     identities: dict[str, Any] = {}
     try:
@@ -135,11 +142,21 @@ def learn(
             cost, steps = 0.0, 0
             try:
                 while env.agents:
-                    errors, adjacency = team_view(obs, names)
-                    pinning = np.array([infos[a]["pinning"] for a in names])
-                    a0 = np.array([infos[a]["reference_acceleration"] for a in names])
-                    u = learner.step(errors, adjacency, pinning, a0, steps * dt)
-                    obs, rewards, _, _, infos = env.step(dict(zip(names, u, strict=True)))
+                    errors = env.state().astype(float).reshape(-1, 4)
+                    adjacency = infos[agents[0]]["graph"]
+                    a0 = np.zeros((len(team), 2))
+                    for a in agents:
+                        a0[team.index(a)] = infos[a]["reference_acceleration"]
+                    if own is None:
+                        u = learner.step(errors, adjacency, pinning, a0, steps * dt)
+                    else:
+                        heard = {team.index(n): (h["action"], None if h["weights"] is None else np.array(h["weights"]))
+                                 for n, h in infos[agents[0]].get("neighbours", {}).items()}
+                        u_own, u_pi = learner.step_agent(own, errors, adjacency, pinning, a0, steps * dt, heard)
+                        env.share(agents[0], weights=tuple(learner.weights[own]), action=tuple(u_pi))
+                        u = np.zeros((len(team), 2))
+                        u[own] = u_own
+                    obs, rewards, _, _, infos = env.step({a: u[team.index(a)] for a in agents})
                     cost -= sum(rewards.values()) * dt
                     steps += 1
                 learner.end_episode()

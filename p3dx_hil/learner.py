@@ -13,7 +13,7 @@ weights stand.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -107,6 +107,30 @@ class ConsensusLearner:
             raise LearningStopped("the weights went non-finite; the last good weights stand")
         self.weights = new
         return u + self.excitation(t)
+
+    def step_agent(self, own: int, errors: Array, adjacency: Array, pinning: Array, a0: Array, t: float,
+                   heard: Mapping[int, tuple[Array, Array | None]]) -> tuple[Array, Array]:
+        """One tick of agent `own` alone (one laptop's learner): the local steps of the team on its errors, the
+        neighbours' with their policy actions and weights as their agents last said (`heard[j] = (u_j, W_j)`),
+        then its gossip over them. Returns the action to apply (its actor's plus its excitation) and the
+        actor's alone (what its message says)."""
+        team = self.weights.copy()
+        u = np.zeros((len(team), 2))
+        for j, (action, weights) in heard.items():
+            u[j] = action
+            if weights is not None:
+                team[j] = weights
+        u[own] = self.policy(errors)[own]  # every row's actor on its own error; only our row is ours to use
+        terms = self._graph(adjacency, pinning)
+        p_rate = terms.laplacian.dot(u) - terms.pinning[:, None] * a0
+        # every row's local step: ours on our tick, a neighbour's on what its agent last said (its e_j, u_j, W_j,
+        # the paper's exchange), so the gossip averages the steps the neighbours take, not the weights before them
+        local = local_update(self.basis, team, errors, p_rate, stage_cost(errors, u, terms), terms, self._gains)
+        team[own] = terms.consensus[own].dot(local)
+        if not np.all(np.isfinite(team[own])):
+            raise LearningStopped("the weights went non-finite; the last good weights stand")
+        self.weights = team
+        return u[own] + self.excitation(t)[own], u[own]
 
     def end_episode(self) -> None:
         """Check the actor still stabilises the error system; keep the weights as the last good ones if so."""

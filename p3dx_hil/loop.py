@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence, cast
+from typing import Any, Callable, Mapping, Sequence, cast
 
 import numpy as np
 
@@ -85,8 +85,9 @@ class Experiment:
     listener hears each tick, each event and the close, in order.
 
     With `peers`, this is one agent of several: it drives only the robots named in `local` (their
-    drivers, in that order) and hears the others' states through the transport; it stops when any of
-    them stops or falls silent for `peer_timeout`, and tells them when it stops.
+    drivers, in that order) and hears the others' states through the transport (of its `episode`, in a
+    learning session); it stops when any of them stops or falls silent for `peer_timeout`, and tells them
+    when it stops.
     """
 
     def __init__(
@@ -103,6 +104,7 @@ class Experiment:
         local: Sequence[str] | None = None,
         policy: str = "",
         captures: Sequence[WireCapture] = (),
+        episode: int = 0,
     ) -> None:
         self.config, self.controller, self.clock = config, controller, clock
         self.captures = tuple(captures)  # marked where the filters start and at t = 0, for `p3dx-hil replay`
@@ -114,7 +116,7 @@ class Experiment:
         self.robots = [LocalRobot(name, d, noise, dead_time_estimator(config, d), config.dead_time is None)
                        for name, d in zip(local_names, drivers, strict=True)]
         self.agents = None if peers is None else AgentProtocol(
-            peers, [n for n in names if n not in local_names], policy, config.agents.peer_timeout)
+            peers, [n for n in names if n not in local_names], policy, config.agents.peer_timeout, episode)
         members: dict[str, Member] = {r.name: r for r in self.robots}
         members.update({p.name: p for p in (self.agents.peers if self.agents else ())})
         self.team: list[Member] = [members[n] for n in names]  # in the config's order, as the controller's rows
@@ -194,11 +196,11 @@ class Experiment:
         self._sensed = Sensed(k, t, now, plans, control)
         return self._sensed
 
-    def act(self, actions: np.ndarray | None = None) -> str | None:
+    def act(self, actions: np.ndarray | None = None, share: Mapping[str, Mapping[str, Any]] | None = None) -> str | None:
         """Finish the sensed tick: each robot's command from `actions` (N, 2), the u_i of eq. 22 (the
         controller must be a `FormationController`), or from the controller's policy when None; the checks;
-        the commands out (or every robot stopped); the snapshot to every listener. Returns why the run must
-        stop, or None."""
+        the commands out (or every robot stopped); the other agents told (`share`: what a local robot's
+        message adds, by name); the snapshot to every listener. Returns why the run must stop, or None."""
         sensed = self._sensed
         assert sensed is not None, "act() before sense()"
         self._sensed = None
@@ -218,8 +220,9 @@ class Experiment:
         if self.agents is not None:
             for i, m in enumerate(self.team):
                 if isinstance(m, LocalRobot):
-                    self.agents.publish(m, k, t, m.state, _row(control.errors, i), _row(control.actions, i), reason,
-                                        sensed.plans[i], now)
+                    extra = dict((share or {}).get(m.name, {}))
+                    self.agents.publish(m, k, t, m.state, _row(control.errors, i), extra.pop("action", _row(control.actions, i)),
+                                        reason, sensed.plans[i], now, **extra)
             self.agents.announced = bool(reason)
         tick = self._snapshot(sensed, control, reason)
         for listener in self.listeners:

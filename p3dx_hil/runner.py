@@ -115,14 +115,15 @@ def open_experiment(
     faults: dict[str, Any] | None = None,
     local: Sequence[str] | None = None,
     peers: Transport | None = None,
+    episode: int = 0,
 ) -> Iterator[tuple[Experiment, EmbeddedFleet]]:
     """The run's loop, its robots connected (the embedded ones started), not yet started; on the way out,
     on every path, every robot stopped (`Experiment.close`, if the caller did not), the embedded robots
     and the captures taken down and the run folder closed.
 
     With `peers` this is one agent: only the robots in `local` are started, connected and driven; the
-    others' states come through the transport. `listeners` hear the run after its recorder (the
-    telemetry, a sink of the caller's).
+    others' states come through the transport (of `episode`, in a learning session). `listeners` hear the
+    run after its recorder (the telemetry, a sink of the caller's).
     """
     from p3dx_hil.embedded import start_embedded
 
@@ -146,7 +147,7 @@ def open_experiment(
             drivers = connect_robots(config, urls, clock, recorder, only=local, openers=openers)
             experiment = Experiment(config, drivers, controller, clock, recorder, listeners, phase_of,
                                     peers=peers, local=local, policy=policy_fingerprint(controller),
-                                    captures=list(captures.values()))
+                                    captures=list(captures.values()), episode=episode)
             try:
                 yield experiment, fleet
             except BaseException as exc:

@@ -43,6 +43,8 @@ class AgentMessage:
     ahead: float = 0.0  # s: `planned` is the robot's pose this long after `t`, when this tick's command acts
     planned: tuple[float, float, float] | None = None  # predicted x, y, theta (None: an older agent's, use state)
     truth: tuple[float, float, float] | None = None  # a simulator's true pose of the robot (x, y, theta)
+    episode: int = 0  # a learning session's episode (0: a run); an agent hears only its own episode's messages
+    weights: tuple[float, ...] | None = None  # a learning agent's [critic | actor] after this tick's gossip
 
     def encode(self) -> bytes:
         return json.dumps(asdict(self), separators=(",", ":")).encode()
@@ -68,16 +70,20 @@ class AgentMessage:
                 ahead=float(raw.get("ahead", 0.0)),
                 planned=None if raw.get("planned") is None else _floats(raw["planned"], 3),
                 truth=None if raw.get("truth") is None else _floats(raw["truth"], 3),
+                episode=int(raw.get("episode", 0)),
+                weights=None if raw.get("weights") is None else _floats(raw["weights"], len(raw["weights"])),
             )
         except (TypeError, ValueError) as exc:
             raise TransportError(f"agent message from {raw.get('robot')!r}: {exc}") from None
         if not all(math.isfinite(v) for v in (*message.state, *(message.planned or ()), message.ahead)):
             raise TransportError(f"agent message from {message.robot!r}: non-finite state {message.state}")
+        if not all(math.isfinite(w) for w in message.weights or ()):
+            raise TransportError(f"agent message from {message.robot!r}: non-finite weights")
         return message
 
 
 def _floats(value: Any, n: int) -> Any:
-    if not isinstance(value, (list, tuple)) or len(value) != n:
+    if not isinstance(value, (list, tuple)) or len(value) != n or not n:
         raise ValueError(f"expected {n} numbers, found {value!r}")
     return tuple(float(v) for v in value)
 
@@ -120,8 +126,8 @@ class _Inbox:
         now = self.clock.now()
         with self._lock:
             before = self._latest.get(message.robot)
-            if before is not None and message.seq < before.message.seq:
-                return  # late and out of order: the newer state stands
+            if before is not None and (message.episode, message.seq) < (before.message.episode, before.message.seq):
+                return  # late and out of order: the newer state stands (a new episode counts from 0 again)
             meter = self._arrivals.setdefault(message.robot, RateMeter(RATE_WINDOW_S, min_span=RATE_WINDOW_S / 2))
             meter.add(now)
             self._latest[message.robot] = Received(message, now, 1 + (before.count if before else 0), meter.rate)

@@ -11,12 +11,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from drivers.clock import SimClock
+from drivers.clock import Clock, SimClock, WallClock
+from p3dx_hil.cli.agent import endpoints
 from p3dx_hil.cli.options import available_controllers
 from p3dx_hil.configfile import ConfigError
 from p3dx_hil.learn import LearnConfig, learn, load_learn_config, with_overrides
 from p3dx_hil.learner import EpisodeRecord
 from p3dx_hil.record.folder import new_run_dir
+from p3dx_hil.transport import ZenohTransport
 
 
 def configure(parser: argparse.ArgumentParser, name: str = "learn") -> None:
@@ -28,17 +30,30 @@ def configure(parser: argparse.ArgumentParser, name: str = "learn") -> None:
                         help="fine-tune a shipped actor (a name) or a learned one (a .npz) instead of the initial policy")
     parser.add_argument("--out", type=Path, help="the learning folder (default: runs/<timestamp>-learn/)")
     parser.add_argument("--resume", type=Path, metavar="DIR", help="go on from a learning folder's last episode")
+    parser.add_argument("--robot", help="this laptop's robot: learn its own row, the others' agents over Zenoh "
+                                        "(the config's agents section)")
 
 
 def main(args: argparse.Namespace) -> int:
     config = with_overrides(load_learn_config(args.config, available_controllers()), args.steps)
     _check(config, args)
-    out = args.resume or args.out or new_run_dir(config.run.record.out_dir, suffix="-learn")
+    suffix = "-learn" if args.robot is None else f"-learn-{args.robot}"
+    out = args.resume or args.out or new_run_dir(config.run.record.out_dir, suffix=suffix)
     total = args.episodes if args.episodes is not None else config.training.episodes
-    clock = SimClock() if args.fast else None
-    print(f"learning on {', '.join(r.name for r in config.run.robots)}: {total} episodes, into {out}")
-    result = learn(config, out, clock=clock, episodes=total, initial=args.initial, resume=args.resume is not None,
-                   progress=_progress_line)
+    clock: Clock | None = SimClock() if args.fast else None
+    transport = None
+    if args.robot is not None:
+        listen, connect = endpoints(config.run, args.robot)
+        clock = WallClock()
+        transport = ZenohTransport(args.robot, clock, prefix=config.run.agents.key_prefix, listen=listen, connect=connect)
+    who = args.robot or ", ".join(r.name for r in config.run.robots)
+    print(f"learning on {who}: {total} episodes, into {out}", flush=True)
+    try:
+        result = learn(config, out, clock=clock, episodes=total, initial=args.initial, resume=args.resume is not None,
+                       progress=_progress_line, robot=args.robot, peers=transport)
+    finally:
+        if transport is not None:
+            transport.close()
     s = result.summary
     print(f"k_q={s['k_q']:.4f} k_p={s['k_p']:.4f}  cost/LQR {s['cost_over_lqr']:.4f}  "
           f"weight disagreement {s['weight_disagreement']:.2e}  episodes {s['episodes']}")
@@ -56,6 +71,8 @@ def _check(config: LearnConfig, args: argparse.Namespace) -> None:
         real = next(r for r in config.run.robots if not r.embedded)
         raise ConfigError(config.source, "robots", f"{real.name} on {real.port}",
                           "only embedded robots with --fast (real robots and simulators run in real time)")
+    if args.fast and args.robot is not None:
+        raise ConfigError("--fast", "", "--robot", "real time for one agent per laptop (the agents share the wall clock)")
     if args.resume is not None and args.out is not None:
         raise ConfigError("--resume", "", str(args.resume), "either --resume DIR or --out DIR, not both")
 
