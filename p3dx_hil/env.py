@@ -100,7 +100,8 @@ class FormationEnv(ParallelEnv):
         `clock`: None runs embedded robots lock-step on a `SimClock` (a new one each episode) and any other on
         the wall clock. With `peers` (a transport to the other laptops' agents) this is one laptop's part of
         the team: its agents are the robots in `local`, the others' states and errors come in their agents'
-        messages (`info["neighbours"]` has each one's latest `action` and `weights`), in real time."""
+        messages (`info["neighbours"]` has each one's latest `error`, `action`, `weights` and the `tick` they are
+        of), in real time."""
         if config is None or isinstance(config, (str, Path)):
             config = default_config() if config is None else load_run_config(str(config))
         self.config = replace(config, steps=steps) if steps is not None else config
@@ -196,10 +197,11 @@ class FormationEnv(ParallelEnv):
                 {a: bool(reason) for a in names}, {a: bool(truncated) for a in names}, infos)
 
     def state(self) -> np.ndarray:
-        """The global view for centralised critics: every robot's local error, stacked (4 N,)."""
+        """The global view for centralised critics: every robot's local error, stacked (4 N,), in float64 (as
+        the agents' messages carry them)."""
         if self._sensed is None:
-            return np.zeros(4 * len(self.team), np.float32)
-        return np.asarray(self._team_errors(self._sensed), np.float32).ravel()
+            return np.zeros(4 * len(self.team))
+        return self._team_errors(self._sensed).ravel()
 
     def share(self, agent: str, **fields: Any) -> None:
         """What `agent`'s next message to the other laptops adds (a learner's `weights`, its policy's `action`)."""
@@ -290,7 +292,8 @@ class FormationEnv(ParallelEnv):
         tick = experiment.last_tick if experiment is not None else None
         infos: dict[str, dict[str, Any]] = {}
         control = self._sensed.control if self._sensed is not None else None
-        neighbours = {p.name: {"action": np.array(p.message.action), "weights": p.message.weights}
+        neighbours = {p.name: {"error": np.array(p.message.error), "action": np.array(p.message.action),
+                               "weights": p.message.weights, "tick": p.message.seq}
                       for _, p in self._peers()}
         for name, i in zip(self.possible_agents, self._rows, strict=True):
             info: dict[str, Any] = {"episode": self.episode}

@@ -31,9 +31,10 @@ from controllers.pretrained import load_pretrained, metadata_for, weight_arrays
 from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig, TrainingHistory, TrainingResult
 from drivers.clock import Clock
+from drivers.errors import P3dxError
 from p3dx_hil.configfile import ConfigError, Section, load_yaml
 from p3dx_hil.env import FormationEnv
-from p3dx_hil.learner import ConsensusLearner, EpisodeRecord, LearningStopped
+from p3dx_hil.learner import ConsensusLearner, EpisodeRecord, Heard, LearningStopped
 from p3dx_hil.listener import Listener
 from p3dx_hil.runconfig import RunConfig, parse_run_config
 from p3dx_hil.transport import Transport
@@ -129,7 +130,7 @@ def learn(
                        spread=(training.start_spread, training.start_heading), arena=config.arena,
                        cost=training.cost, listeners=listeners, local=None if robot is None else [robot], peers=peers)
     env.episode = len(records)
-    dt, team, agents = config.run.dt, env.team, env.possible_agents
+    dt, team = config.run.dt, env.team
     pinning = np.array([1.0 if rc.pinned else 0.0 for rc in config.run.robots])
     own = None if robot is None else team.index(robot)
     stopped: str | None = None
@@ -137,33 +138,34 @@ def learn(
     try:
         for episode in range(len(records), total):
             learner.begin(episode, training.seed)
-            obs, infos = env.reset(seed=training.seed * 1_000_003 + episode)
+            _set_aside(out / "episodes" / f"episode-{episode + 1:04d}")  # a stopped session's unkept episode
+            try:
+                obs, infos = env.reset(seed=training.seed * 1_000_003 + episode)
+            except P3dxError as exc:  # the robots cannot start another episode: the first one's is a bad setup
+                if not records:
+                    raise
+                stopped = f"episode {episode + 1} could not start: {exc}"
+                break
             identities = _identities(env)
-            cost, steps = 0.0, 0
+            start, cost, steps = learner.weights.copy(), 0.0, 0
             try:
                 while env.agents:
-                    errors = env.state().astype(float).reshape(-1, 4)
-                    adjacency = infos[agents[0]]["graph"]
-                    a0 = np.zeros((len(team), 2))
-                    for a in agents:
-                        a0[team.index(a)] = infos[a]["reference_acceleration"]
-                    if own is None:
-                        u = learner.step(errors, adjacency, pinning, a0, steps * dt)
-                    else:
-                        heard = {team.index(n): (h["action"], None if h["weights"] is None else np.array(h["weights"]))
-                                 for n, h in infos[agents[0]].get("neighbours", {}).items()}
-                        u_own, u_pi = learner.step_agent(own, errors, adjacency, pinning, a0, steps * dt, heard)
-                        env.share(agents[0], weights=tuple(learner.weights[own]), action=tuple(u_pi))
-                        u = np.zeros((len(team), 2))
-                        u[own] = u_own
-                    obs, rewards, _, _, infos = env.step({a: u[team.index(a)] for a in agents})
+                    actions = _tick(env, learner, infos, pinning, own, steps + 1, dt)
+                    obs, rewards, _, _, infos = env.step(actions)
                     cost -= sum(rewards.values()) * dt
                     steps += 1
                 learner.end_episode()
             except LearningStopped as exc:
                 stopped = str(exc)
                 env.close()
-            record = learner.record(episode + 1, steps, env.stop_reason or "", cost)
+            ended = env.stop_reason or ""
+            if own is not None and any(ended.startswith(f"stale link on {p}") for p in team if p != robot):
+                # the other agent vanished (killed, unplugged) and may not have recorded this episode: it is not
+                # kept, so that both resume from the same one
+                learner.weights = start
+                stopped = f"episode {episode + 1}: {ended}"
+                break
+            record = learner.record(episode + 1, steps, ended, cost)
             records.append(record)
             _write_episode(out, record, learner, config, records, identities)
             if progress is not None:
@@ -177,6 +179,27 @@ def learn(
     summary = _summary(out, config, learner, records, stopped, identities)
     _figure(out, training, records)
     return LearnResult(out, records, stopped, summary)
+
+
+def _tick(env: FormationEnv, learner: ConsensusLearner, infos: dict[str, dict[str, Any]], pinning: np.ndarray,
+          own: int | None, tick: int, dt: float) -> dict[str, np.ndarray]:
+    """This tick's actions of the env's agents: every agent's step (one process), or this laptop's agent's
+    step on what its neighbours said, its weights and policy action shared for their next tick."""
+    team, agents, t = env.team, env.possible_agents, (tick - 1) * dt
+    errors = env.state().reshape(-1, 4)
+    adjacency = infos[agents[0]]["graph"]
+    a0 = np.zeros((len(team), 2))
+    for a in agents:
+        a0[team.index(a)] = infos[a]["reference_acceleration"]
+    if own is None:
+        u = learner.step(errors, adjacency, pinning, a0, t)
+        return {a: u[team.index(a)] for a in agents}
+    heard = {team.index(n): Heard(h["error"], h["action"], None if h["weights"] is None else np.array(h["weights"]),
+                                  h["tick"])
+             for n, h in infos[agents[0]].get("neighbours", {}).items()}
+    u_own, u_pi = learner.step_agent(own, errors, adjacency, pinning, a0, t, heard, tick)
+    env.share(agents[0], weights=tuple(learner.weights[own]), action=tuple(u_pi))
+    return {agents[0]: u_own}
 
 
 def _weights_of(actor: str | Path, training: TrainingConfig) -> np.ndarray:
@@ -201,6 +224,15 @@ def _identities(env: FormationEnv) -> dict[str, Any]:
                                                                         f"{identity.subclass})",
                            "url": robot.driver.url, "dead_time_s": robot.dead_time.estimate}
     return out
+
+
+def _set_aside(folder: Path) -> None:
+    """Rename a run folder of an episode that was not kept, so that the episode's new run has the name."""
+    if folder.exists():
+        k = 1
+        while folder.with_name(f"{folder.name}.interrupted-{k}").exists():
+            k += 1
+        folder.rename(folder.with_name(f"{folder.name}.interrupted-{k}"))
 
 
 def _read_state(out: Path) -> dict[str, Any]:

@@ -56,6 +56,27 @@ class EpisodeRecord:
         return out
 
 
+@dataclass(frozen=True)
+class Heard:
+    """What a neighbour's agent said of one tick: its local error, its actor's action, its weights then."""
+
+    error: Array
+    action: Array
+    weights: Array | None
+    tick: int
+
+
+@dataclass(frozen=True)
+class _Said:
+    """What this agent said of one tick, and the graph and reference acceleration it saw then."""
+
+    tick: int
+    error: Array
+    action: Array
+    a0: Array
+    adjacency: Array
+
+
 class ConsensusLearner:
     """The learning agents of a team, one row each: their weights, their excitation, their update."""
 
@@ -74,6 +95,14 @@ class ConsensusLearner:
         self._terms_key = b""
         self._phases = np.zeros((n, 2, len(training.excitation_frequencies)))
         self._gains = StepGains.at_episode(0, training.dt)
+        # one laptop's agent: what it and its neighbours said of the ticks not yet updated on, its weights
+        # after the last updates, how far each neighbour's were after the same one, and how many updates
+        # had to take a neighbour's message of a later tick (one missed in transit)
+        self._said: dict[int, _Said] = {}
+        self._heard: dict[int, dict[int, Heard]] = {}
+        self._after: dict[int, Array] = {}
+        self._agreement: dict[int, float] = {}
+        self.skewed = 0
 
     @property
     def size(self) -> int:
@@ -85,6 +114,7 @@ class ConsensusLearner:
         self._gains = StepGains.at_episode(episode, t.dt, t.critic_rate, t.actor_rate, t.actor_pull, t.rate_decay)
         rng = np.random.default_rng([seed, episode])
         self._phases = rng.uniform(0.0, 2 * np.pi, self._phases.shape)
+        self._said, self._heard, self._after, self._agreement = {}, {}, {}, {}
 
     def excitation(self, t: float) -> Array:
         """(N, 2) the bounded probing noise at run time `t`: amplitude times a sum of sines per axis."""
@@ -109,28 +139,53 @@ class ConsensusLearner:
         return u + self.excitation(t)
 
     def step_agent(self, own: int, errors: Array, adjacency: Array, pinning: Array, a0: Array, t: float,
-                   heard: Mapping[int, tuple[Array, Array | None]]) -> tuple[Array, Array]:
-        """One tick of agent `own` alone (one laptop's learner): the local steps of the team on its errors, the
-        neighbours' with their policy actions and weights as their agents last said (`heard[j] = (u_j, W_j)`),
-        then its gossip over them. Returns the action to apply (its actor's plus its excitation) and the
-        actor's alone (what its message says)."""
-        team = self.weights.copy()
-        u = np.zeros((len(team), 2))
-        for j, (action, weights) in heard.items():
-            u[j] = action
-            if weights is not None:
-                team[j] = weights
-        u[own] = self.policy(errors)[own]  # every row's actor on its own error; only our row is ours to use
-        terms = self._graph(adjacency, pinning)
-        p_rate = terms.laplacian.dot(u) - terms.pinning[:, None] * a0
-        # every row's local step: ours on our tick, a neighbour's on what its agent last said (its e_j, u_j, W_j,
-        # the paper's exchange), so the gossip averages the steps the neighbours take, not the weights before them
-        local = local_update(self.basis, team, errors, p_rate, stage_cost(errors, u, terms), terms, self._gains)
-        team[own] = terms.consensus[own].dot(local)
-        if not np.all(np.isfinite(team[own])):
+                   heard: Mapping[int, Heard], tick: int) -> tuple[Array, Array]:
+        """One tick of agent `own` alone (one laptop's learner). The team's update of a tick is formed from what
+        every agent said of it (its e_j, u_j: the paper's exchange; `heard[j]` is a neighbour's latest message,
+        ours is kept), tick by tick in order as the messages come in, so that every agent forms the same
+        update from the same data and they hold the same weights; then our actor acts on our error now.
+        Returns the action to apply (the actor's plus the excitation) and the actor's alone (what our
+        message says, with our error and our weights)."""
+        for j, h in heard.items():
+            self._heard.setdefault(j, {})[h.tick] = h
+        while self._said:
+            first = min(self._said)
+            theirs = {j: self._of_tick(j, first) for j in self._heard}
+            if any(h is None for h in theirs.values()):
+                break  # a neighbour has not said it yet
+            self._update(own, self._said.pop(first), theirs, pinning)  # type: ignore[arg-type]
+        action = self.policy(errors)[own]
+        self._said[tick] = _Said(tick, errors[own].copy(), action, a0.copy(), np.array(adjacency, dtype=float))
+        for j, h in heard.items():
+            if h.weights is not None and h.tick - 1 in self._after:  # its weights then, against ours then
+                self._agreement[j] = float(np.linalg.norm(self._after[h.tick - 1] - h.weights))
+        return action + self.excitation(t)[own], action
+
+    def _of_tick(self, j: int, tick: int) -> Heard | None:
+        """Neighbour j's message of `tick`; one of a later tick if that one was missed (superseded in transit)."""
+        said = self._heard[j]
+        if tick in said:
+            return said.pop(tick)
+        later = [k for k in said if k > tick]
+        if not later:
+            return None
+        self.skewed += 1
+        return said[min(later)]
+
+    def _update(self, own: int, mine: "_Said", theirs: Mapping[int, Heard], pinning: Array) -> None:
+        e, u = np.zeros((len(self.weights), 4)), np.zeros((len(self.weights), 2))
+        e[own], u[own] = mine.error, mine.action
+        for j, h in theirs.items():
+            e[j], u[j] = h.error, h.action
+        terms = self._graph(mine.adjacency, pinning)
+        p_rate = terms.laplacian.dot(u) - terms.pinning[:, None] * mine.a0
+        new = gossip(local_update(self.basis, self.weights, e, p_rate, stage_cost(e, u, terms), terms, self._gains),
+                     terms.consensus)
+        if not np.all(np.isfinite(new)):
             raise LearningStopped("the weights went non-finite; the last good weights stand")
-        self.weights = team
-        return u[own] + self.excitation(t)[own], u[own]
+        self.weights = new
+        self._after = {k: w for k, w in self._after.items() if k > mine.tick - 5}
+        self._after[mine.tick] = new[own].copy()
 
     def end_episode(self) -> None:
         """Check the actor still stabilises the error system; keep the weights as the last good ones if so."""
@@ -154,7 +209,10 @@ class ConsensusLearner:
         return float(self._comparisons[graph].ratio(self.gain))
 
     def disagreement(self) -> float:
-        """max_ij ||W_i - W_j|| over the agents' [critic | actor] rows."""
+        """max_ij ||W_i - W_j|| over the agents' [critic | actor] rows after the same gossip (one laptop's
+        agent: its own against each neighbour's after the same tick's update, as they said)."""
+        if self._agreement:
+            return max(self._agreement.values())
         w = self.weights
         return max((float(np.linalg.norm(w[i] - w[j])) for i in range(len(w)) for j in range(i + 1, len(w))), default=0.0)
 
