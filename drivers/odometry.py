@@ -1,4 +1,5 @@
-"""Odometry: SIP counters to SI units in the world frame, then a unicycle EKF (filterpy).
+"""Odometry: SIP counters to SI units in the world frame, as measured (estimating beyond that is
+the application's business, so the driver needs neither filterpy nor scipy).
 
 `OdometryTracker` must see every SIP in order: it unwraps the 15-bit counters the way ARIA does,
 so a skipped SIP is harmless only while the robot moved less than the wrap window in between.
@@ -9,10 +10,7 @@ frame moved to the first SIP's pose, and the world frame places the start pose w
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-
-import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter
+from dataclasses import dataclass
 
 from drivers.geometry import wrap_angle
 from drivers.params import RobotParams
@@ -66,146 +64,4 @@ class OdometryTracker:
             theta=wrap_angle(sth + self._dth * p.angle_conv_rad),
             v=v,
             omega=omega,
-        )
-
-
-@dataclass(frozen=True)
-class FilterNoise:
-    """Standard deviations of the filter's models (SI units)."""
-
-    position: float = 0.005  # m, odometry pose measurement
-    heading: float = 0.005  # rad
-    velocity: float = 0.01  # m/s, wheel-speed measurement
-    turn_rate: float = 0.01  # rad/s
-    accel: float = 0.5  # m/s^2, process: unmodelled translational acceleration
-    angular_accel: float = 1.0  # rad/s^2, process: unmodelled rotational acceleration
-    gate: float = 5.0  # Mahalanobis distance beyond which a measurement is an impossible jump
-    max_rejections: int = 5  # consecutive rejections after which the filter restarts from odometry
-
-
-@dataclass(frozen=True)
-class FilteredState:
-    """The filter's estimate: state [x, y, theta, v, omega] and its covariance."""
-
-    t: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    omega: float
-    covariance: np.ndarray = field(repr=False, compare=False)
-    accepted: bool = True  # False: the last measurement was gated out
-
-    @property
-    def vector(self) -> np.ndarray:
-        return np.array([self.x, self.y, self.theta, self.v, self.omega])
-
-
-def _residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Measurement minus prediction, the heading taken the short way round."""
-    r = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
-    flat = r.reshape(-1)
-    flat[2] = wrap_angle(flat[2].item())
-    return r
-
-
-class _UnicycleEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the unicycle motion model over a variable time step."""
-
-    x: np.ndarray  # the state column [x, y, theta, v, omega] (set by filterpy's constructor)
-    dt = 0.1
-
-    def predict_x(self, u=0) -> None:
-        x, y, th, v, w = self.x[:, 0]
-        dt = self.dt
-        self.x = np.array([[x + v * math.cos(th) * dt], [y + v * math.sin(th) * dt], [wrap_angle(th + w * dt)], [v], [w]])
-
-
-class OdometryFilter:
-    """A unicycle EKF over [x, y, theta, v, omega] fed by the SIP pose and wheel speeds.
-
-    Call `update(odometry, t)` for each new SIP; `predict(t)` gives the estimate at a time with no
-    new measurement. A measurement further than `noise.gate` (Mahalanobis) from the prediction is
-    rejected as an impossible jump; after `noise.max_rejections` in a row the filter restarts from
-    the odometry, so a real relocation is not rejected for ever.
-    """
-
-    def __init__(self, noise: FilterNoise = FilterNoise()) -> None:
-        self.noise = noise
-        self.rejected = 0
-        self.restarts = 0
-        self._streak = 0
-        self._t: float | None = None
-        self._ekf = _UnicycleEKF(dim_x=5, dim_z=5)
-        self._ekf.R = np.diag(
-            [noise.position**2, noise.position**2, noise.heading**2, noise.velocity**2, noise.turn_rate**2]
-        )
-
-    @property
-    def started(self) -> bool:
-        return self._t is not None
-
-    def _start(self, z: np.ndarray, t: float) -> None:
-        self._ekf.x = z.reshape(5, 1).copy()
-        self._ekf.P = self._ekf.R.copy() * 4.0
-        self._t = t
-        self._streak = 0
-
-    def _propagate(self, t: float) -> None:
-        dt = max(t - (self._t if self._t is not None else t), 0.0)
-        if dt == 0.0:
-            return
-        ekf, n = self._ekf, self.noise
-        th, v = float(ekf.x[2, 0]), float(ekf.x[3, 0])
-        ekf.dt = dt
-        ekf.F = np.array(
-            [
-                [1, 0, -v * math.sin(th) * dt, math.cos(th) * dt, 0],
-                [0, 1, v * math.cos(th) * dt, math.sin(th) * dt, 0],
-                [0, 0, 1, 0, dt],
-                [0, 0, 0, 1, 0],
-                [0, 0, 0, 0, 1],
-            ]
-        )
-        # white acceleration noise entering v and omega, integrated into the pose
-        qa, qw = n.accel**2, n.angular_accel**2
-        g = np.array([[0.5 * dt**2 * math.cos(th), 0], [0.5 * dt**2 * math.sin(th), 0], [0, 0.5 * dt**2], [dt, 0], [0, dt]])
-        ekf.Q = g @ np.diag([qa, qw]) @ g.T + np.eye(5) * 1e-12
-        ekf.predict()
-        self._t = t
-
-    def update(self, odometry: Odometry, t: float) -> FilteredState:
-        z = np.array([odometry.x, odometry.y, odometry.theta, odometry.v, odometry.omega])
-        if self._t is None:
-            self._start(z, t)
-            return self._state(True)
-        self._propagate(t)
-        ekf = self._ekf
-        y = _residual(z, ekf.x[:, 0])
-        s = ekf.P + ekf.R  # H = I
-        distance = math.sqrt(float(y @ np.linalg.solve(s, y)))
-        if distance > self.noise.gate:
-            self.rejected += 1
-            self._streak += 1
-            if self._streak >= self.noise.max_rejections:
-                self.restarts += 1
-                self._start(z, t)
-                return self._state(True)
-            return self._state(False)
-        self._streak = 0
-        ekf.update(z.reshape(5, 1), HJacobian=lambda _x: np.eye(5), Hx=lambda x: x, residual=_residual)
-        ekf.x[2, 0] = wrap_angle(float(ekf.x[2, 0]))
-        return self._state(True)
-
-    def predict(self, t: float) -> FilteredState:
-        """The estimate propagated to `t` without a measurement."""
-        if self._t is None:
-            raise RuntimeError("the filter has no measurement yet")
-        self._propagate(t)
-        return self._state(True)
-
-    def _state(self, accepted: bool) -> FilteredState:
-        x = self._ekf.x[:, 0]
-        return FilteredState(
-            self._t or 0.0, float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), self._ekf.P.copy(), accepted
         )

@@ -1,5 +1,5 @@
-"""Replay a wire capture without a robot: its robot-to-host bytes through the driver's codec, odometry
-and filter, as `P3dx` and the run loop use them.
+"""Replay a wire capture without a robot: its robot-to-host bytes through the driver's codec and
+odometry, as `P3dx` uses them.
 
 This is the regression path from hardware: a session recorded on a robot (or AMRISim) becomes a test
 that the driver still decodes what it decoded then. `replay_sips` mirrors `P3dx._handle` (SIPs in
@@ -11,11 +11,10 @@ SYNC2 continuing from the last pose as `reconnect` does); `replay_filter` mirror
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Sequence
 
 from drivers.capture import Capture
 from drivers.errors import InputError
-from drivers.odometry import FilteredState, FilterNoise, Odometry, OdometryFilter, OdometryTracker
+from drivers.odometry import Odometry, OdometryTracker
 from drivers.params import params_for
 from drivers.sip import (
     SIP_TYPES,
@@ -31,8 +30,6 @@ from drivers.sip import (
     decode_simstat,
     decode_sip,
 )
-
-TICK_SLACK_S = 1e-9  # a SIP read at a tick's own time belongs to that tick (float sums of dt differ by ~1e-15)
 
 
 @dataclass(frozen=True)
@@ -91,38 +88,4 @@ def replay_sips(capture: Capture, start_pose: tuple[float, float, float] = (0.0,
                 pending = None
     except (CodecError, InputError) as exc:
         raise InputError(f"{capture.path}: cannot replay: {exc}") from None
-    return out
-
-
-def replay_filter(sips: Sequence[ReplayedSip], noise: FilterNoise, ticks: Sequence[float] | None = None,
-                  first_read: float | None = None) -> list[tuple[float, FilteredState]]:
-    """The filtered state the run saw: at each of `ticks` (capture times), the latest new SIP, then a
-    prediction to the tick, as `Experiment._read_all` and `_member` do. Before the first tick, the
-    latest SIP at `first_read` (when the run's filters started) and every SIP after it. Without
-    ticks: one update per SIP, at its time."""
-    kf, out = OdometryFilter(noise), []
-    if not ticks:
-        for s in sips:
-            out.append((s.t, kf.update(s.odometry, s.t)))
-        return out
-    i, fed = 0, -1
-    start = ticks[0] if first_read is None else first_read
-    while i < len(sips) and sips[i].t <= start + TICK_SLACK_S:
-        i += 1
-    if first_read is not None and i:
-        fed = i - 1
-        kf.update(sips[fed].odometry, sips[fed].t)
-    for k, tick in enumerate(ticks):
-        limit = tick + TICK_SLACK_S
-        if k == 0 and first_read is not None:  # the wait for first SIPs: each SIP as it came
-            while i < len(sips) and sips[i].t <= limit:
-                kf.update(sips[i].odometry, sips[i].t)
-                fed, i = i, i + 1
-        while i < len(sips) and sips[i].t <= limit:
-            i += 1
-        if i - 1 > fed:
-            fed = i - 1
-            kf.update(sips[fed].odometry, sips[fed].t)
-        if kf.started:
-            out.append((tick, kf.predict(tick)))
     return out

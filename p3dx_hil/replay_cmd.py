@@ -18,11 +18,10 @@ from typing import Any, Sequence
 
 from drivers.capture import FIRST_READ, RUN_START, read_capture
 from drivers.errors import InputError
-from drivers.replay import TICK_SLACK_S, Replay, replay_filter, replay_sips
+from drivers.replay import Replay, replay_sips
 from p3dx_hil.configfile import load_yaml
 from p3dx_hil.recording import CONFIG_YAML, TICKS_CSV
 from p3dx_hil.runconfig import RunConfig, parse_run_config
-from p3dx_hil.runner import filter_noise
 
 COLUMNS = ("t", "seq", "x", "y", "theta", "v", "omega", "f_x", "f_y", "f_theta", "f_v", "f_omega",
            "true_x", "true_y", "true_theta")
@@ -78,6 +77,9 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
         with open(ticks_csv, newline="") as f:
             ticks = [capture.marks[RUN_START] + float(row["t"]) for row in csv.DictReader(f)]
         kind = "ticks"
+    from p3dx_hil.estimation import filter_noise  # the filter (filterpy) only when replaying: `--help` stays light
+    from p3dx_hil.tracking import TICK_SLACK_S, replay_filter
+
     noise = filter_noise(config) if config is not None else filter_noise(RunConfig("", "", ()))
     states = replay_filter(replay.sips, noise, ticks, capture.marks.get(FIRST_READ))
     times, out = [s.t for s in replay.sips], []

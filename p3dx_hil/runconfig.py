@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from controllers.deployment import SETTLE_STEP
-from drivers.odometry import FilterNoise
 from drivers.robot import V_LIMIT, W_LIMIT
 from drivers.sip import BAUD_CODES
 from mock_robot.response import RESPONSE_PROFILES
@@ -46,12 +45,13 @@ class Limits:
 
 @dataclass(frozen=True)
 class FilterConfig:
-    """Noise model of the odometry Kalman filter (measurement std devs) and its innovation gate."""
+    """Noise model of the odometry Kalman filter (measurement std devs) and its innovation gate: the
+    defaults of the filter too (`p3dx_hil.estimation.FilterNoise`)."""
 
     position_std: float = 0.01  # m
     heading_std: float = 0.02  # rad
     velocity_std: float = 0.02  # m/s
-    turn_rate_std: float = FilterNoise.turn_rate  # rad/s, the wheel-speed turn rate's
+    turn_rate_std: float = 0.01  # rad/s, the wheel-speed turn rate's
     gate: float = 5.0  # Mahalanobis distance beyond which a SIP is rejected as an odometry jump
 
 

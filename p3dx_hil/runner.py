@@ -24,8 +24,8 @@ from drivers.clock import Clock
 from drivers.errors import LinkError, LinkFault, P3dxError
 from drivers.health import LinkState
 from drivers.link import is_url, open_link
-from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
 from drivers.robot import LinkHealth, Opener, P3dx, Sample, Truth
+from p3dx_hil.estimation import FilteredState, OdometryFilter, filter_noise
 from p3dx_hil.listener import Listener
 from p3dx_hil.recording import RunRecorder
 from p3dx_hil.runconfig import RunConfig
@@ -84,13 +84,6 @@ def _dead_time_estimator(config: RunConfig, driver: P3dx) -> DeadTimeEstimator:
         math.radians(c.rot_accel or 100), math.radians(c.rot_decel or c.rot_accel or 100))
     prior = DEAD_TIME_PRIOR if config.dead_time is None else config.dead_time
     return DeadTimeEstimator(prior, acc, lever=config.look_ahead)
-
-
-def filter_noise(config: RunConfig) -> FilterNoise:
-    """The filter's noise from the run config's `filter` block: each key to its own noise."""
-    f = config.filter
-    return FilterNoise(position=f.position_std, heading=f.heading_std, velocity=f.velocity_std,
-                       turn_rate=f.turn_rate_std, gate=f.gate)
 
 
 @dataclass(frozen=True)

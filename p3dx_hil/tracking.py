@@ -8,10 +8,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 from controllers.latency import DeadTimeEstimator
-from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
+from drivers.replay import ReplayedSip
 from drivers.robot import Sample
+from p3dx_hil.estimation import FilteredState, FilterNoise, OdometryFilter
+
+TICK_SLACK_S = 1e-9  # a SIP read at a tick's own time belongs to that tick (float sums of dt differ by ~1e-15)
 
 
 @dataclass
@@ -47,3 +51,37 @@ class RobotTracker:
         if self.dead_time is not None:
             self.dead_time.add_measurement(sample.received_at, sample.odometry.v, sample.odometry.omega)
         return self.state
+
+
+def replay_filter(sips: Sequence[ReplayedSip], noise: FilterNoise, ticks: Sequence[float] | None = None,
+                  first_read: float | None = None) -> list[tuple[float, FilteredState]]:
+    """The filtered state the run saw: at each of `ticks` (capture times), the latest new SIP, then a
+    prediction to the tick, as `Experiment._read_all` and `_member` do. Before the first tick, the
+    latest SIP at `first_read` (when the run's filters started) and every SIP after it. Without
+    ticks: one update per SIP, at its time."""
+    kf, out = OdometryFilter(noise), []
+    if not ticks:
+        for s in sips:
+            out.append((s.t, kf.update(s.odometry, s.t)))
+        return out
+    i, fed = 0, -1
+    start = ticks[0] if first_read is None else first_read
+    while i < len(sips) and sips[i].t <= start + TICK_SLACK_S:
+        i += 1
+    if first_read is not None and i:
+        fed = i - 1
+        kf.update(sips[fed].odometry, sips[fed].t)
+    for k, tick in enumerate(ticks):
+        limit = tick + TICK_SLACK_S
+        if k == 0 and first_read is not None:  # the wait for first SIPs: each SIP as it came
+            while i < len(sips) and sips[i].t <= limit:
+                kf.update(sips[i].odometry, sips[i].t)
+                fed, i = i, i + 1
+        while i < len(sips) and sips[i].t <= limit:
+            i += 1
+        if i - 1 > fed:
+            fed = i - 1
+            kf.update(sips[fed].odometry, sips[fed].t)
+        if kf.started:
+            out.append((tick, kf.predict(tick)))
+    return out

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from functools import cache
 from pathlib import Path
 from typing import Any, Callable
 
+from drivers.sip import StandardSip
+
 DATA = Path(__file__).parent / "data"
+ANGLE = 2 * math.pi / 4096  # rad per THPOS unit
 
 
 @cache
@@ -25,3 +29,15 @@ def wait_until(condition: Callable[[], object], timeout: float = 5.0, what: str 
     while not condition():
         assert time.monotonic() < deadline, f"{what} not met within {timeout:g} s"
         time.sleep(0.01)
+
+
+def firmware_sip(x_mm, y_mm, th_rad, params, lvel=0, rvel=0, rotvel=None):
+    """What the firmware would send for a pose in its own frame (wrapping like the counters)."""
+    return StandardSip(
+        xpos=round(x_mm / params.dist_conv_mm) % 32768,
+        ypos=round(y_mm / params.dist_conv_mm) % 32768,
+        thpos=(round(th_rad / ANGLE) + 2048) % 4096 - 2048,
+        lvel=lvel,
+        rvel=rvel,
+        rotvel_x10=rotvel,
+    )
