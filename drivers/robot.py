@@ -17,34 +17,19 @@ import logging
 import math
 import threading
 import weakref
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, fields, replace
+from typing import Any, Callable
 
 import serial
 
 from drivers.clock import Clock, WallClock
+from drivers.decoder import Pose, Sample, SipDecoder, Truth
 from drivers.errors import InputError, LinkFault, P3dxError, WrongRobotError
-from drivers.health import LinkHealth, LinkState, RateMeter
+from drivers.health import LinkHealth, LinkState
 from drivers.link import open_link
-from drivers.odometry import Odometry, OdometryTracker
 from drivers.params import RobotParams
-from drivers.session import AUTO_BAUD, DISLODGE_BAUDS, PacketLink, connect_session
-from drivers.sip import (
-    BAUD_CODES,
-    SIP_TYPES,
-    CodecError,
-    Command,
-    ConfigPacket,
-    Identity,
-    Packet,
-    PacketType,
-    ReaderStats,
-    StandardSip,
-    decode_config,
-    decode_simstat,
-    decode_sip,
-    encode_command,
-)
+from drivers.session import AUTO_BAUD, DISLODGE_BAUDS, POLL_STEP_S, PacketLink, connect_session
+from drivers.sip import BAUD_CODES, Command, ConfigPacket, Identity, ReaderStats, encode_command
 
 log = logging.getLogger(__name__)
 
@@ -54,7 +39,6 @@ W_LIMIT = 0.4  # rad/s: the project's absolute rotational limit
 # keep-alive: ARIA re-sends every 500 ms; re-sending once 400 ms have passed keeps every gap
 # within 500 ms as long as the link is serviced at least every 100 ms (reader thread: every 50 ms)
 REFRESH_S = 0.4
-POLL_STEP_S = 0.01  # simulated-time step of a wait that found nothing to read
 CLOSE_LINGER_S = 0.2  # after CLOSE, drain the link this long so the robot reads it before we hang up
 RECONNECT_FIRST_S = 0.5  # back-off of `reconnect`: the first wait, doubled up to the last
 RECONNECT_MAX_S = 4.0
@@ -87,32 +71,58 @@ def wire_velocity(v: float, omega: float, w_max: float = W_LIMIT, carry: float =
 
 
 @dataclass(frozen=True)
-class Sample:
-    """The latest good SIP, when it arrived (clock seconds), its sequence number and the odometry."""
+class LinkSettings:
+    """How the host reaches the robot and watches the link.
 
-    sip: StandardSip
-    received_at: float
-    seq: int
-    odometry: Odometry
+    `baud="auto"` tries every P3-DX rate on a serial link before the handshake. `hostbaud` (serial
+    links only, as ARIA's SwitchToBaudRate 38400): 9600 baud carries a SIP with 16 sonar readings
+    (89 bytes) in 93 of every 100 ms. `threaded` None: a reader thread unless the clock is simulated
+    (a thread would spin on it). `reconnect_for`: after a link fault (adapter unplugged, socket
+    closed) the reader thread calls `reconnect(reconnect_for)` itself; None leaves the fault standing.
+    """
+
+    baud: int | str = 9600
+    hostbaud: bool = True
+    low_latency: bool = False
+    threaded: bool | None = None
+    stale_after: float = 0.5  # s without a good SIP: the link is stale
+    reconnect_for: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.baud != AUTO_BAUD and self.baud not in BAUD_CODES:
+            raise InputError(f"baud {self.baud} is not a P3-DX host rate; allowed: {sorted(BAUD_CODES)} or {AUTO_BAUD!r}")
 
 
 @dataclass(frozen=True)
-class Truth:
-    """A simulator's true pose (SIMSTAT, world frame: SIM_SET_POSE put the robot at its start pose) and
-    the odometry of the SIP it came with. AMRISim sends the SIMSTAT just before that SIP, so both are
-    the same instant and their difference is the odometry's drift, free of timing."""
+class SessionOptions:
+    """What a session does with the robot: the clamp, the command watchdog, what it must be, where it is.
 
-    x: float  # m
-    y: float  # m
-    theta: float  # rad
-    received_at: float
-    seq: int  # the SIP's sequence number
-    odometry: Odometry
+    `subclass`, if given, is what the robot must report (a p3dx-sh read as p3dx halves the odometry).
+    `command_timeout`: with no `set_velocity` for that long the keep-alive sends zero instead of the
+    last command, so a dead control thread cannot leave the robot driving. `sonar=False` sends SONAR 0
+    after connecting: nothing here reads the sonar, and a SIP without it is 41 bytes. `simulator` (None:
+    ask the robot, as ARIA does): a simulator gets SIM_SET_POSE to `start_pose` on connect (unless
+    `place` is False: a probe must not move it), so its world is the run's, and SIM_STAT 2, so every
+    SIP brings the true pose (`P3dx.truth`).
+    """
 
-    @property
-    def drift(self) -> float:
-        """Distance (m) of the odometric position from the true one."""
-        return math.hypot(self.odometry.x - self.x, self.odometry.y - self.y)
+    v_max: float = V_LIMIT
+    w_max: float = W_LIMIT
+    command_timeout: float | None = 1.0
+    sonar: bool = False
+    start_pose: Pose = (0.0, 0.0, 0.0)
+    subclass: str | None = None
+    simulator: bool | None = None
+    place: bool = True
+
+    def __post_init__(self) -> None:
+        for name, value, limit in (("v_max", self.v_max, V_LIMIT), ("w_max", self.w_max, W_LIMIT)):
+            if not (0.0 < value <= limit):
+                raise InputError(f"{name} = {value} is outside (0, {limit}]")
+
+
+_LINK_FIELDS = {f.name for f in fields(LinkSettings)}
+_SESSION_FIELDS = {f.name for f in fields(SessionOptions)}
 
 
 Opener = Callable[..., serial.SerialBase]
@@ -128,88 +138,69 @@ def _close_all() -> None:
 
 
 class P3dx:
-    """One P3-DX over one link: connect, read SIPs, command (v, omega), stop, close."""
+    """One P3-DX over one link: connect, read SIPs, command (v, omega), stop, close.
+
+    Its `LinkSettings` and `SessionOptions` are given whole (`link=`, `session=`) or field by field
+    as keywords (`P3dx(url, baud="auto", start_pose=(1, 0, 0))`), which override the whole ones.
+    The link's state (`health.state`) is stored and changes only through `_become`: CONNECTING ->
+    OK -> FAULT | RECONNECTING -> OK ..., and CLOSED, for good, from any of them.
+    """
 
     def __init__(
         self,
         url: str,
+        link: LinkSettings | None = None,
+        session: SessionOptions | None = None,
         *,
-        baud: int | str = 9600,
         clock: Clock | None = None,
-        v_max: float = V_LIMIT,
-        w_max: float = W_LIMIT,
-        stale_after: float = 0.5,
-        hostbaud: bool = True,
-        sonar: bool = False,
-        threaded: bool | None = None,  # None: threaded unless the clock is simulated (a thread spins on one)
-        start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-        subclass: str | None = None,
-        command_timeout: float | None = 1.0,
-        low_latency: bool = False,
-        reconnect_for: float | None = None,
         opener: Opener = open_link,
-        simulator: bool | None = None,
-        place: bool = True,
+        **overrides: Any,
     ) -> None:
-        """`subclass`, if given, is what the robot must report (a p3dx-sh read as p3dx halves the
-        odometry). `command_timeout`: with no `set_velocity` for that long the keep-alive sends zero
-        instead of the last command, so a dead control thread cannot leave the robot driving.
-        `baud="auto"` tries every P3-DX rate on a serial link before the handshake (`self.baud` then
-        says which answered). `reconnect_for`: after a link fault (adapter unplugged, socket closed)
-        the reader thread calls `reconnect(reconnect_for)` itself; None leaves the fault standing.
-        `hostbaud` (serial links only, as ARIA's SwitchToBaudRate 38400): 9600 baud carries a SIP with
-        16 sonar readings (89 bytes) in 93 of every 100 ms. `sonar=False` sends SONAR 0 after
-        connecting: nothing here reads the sonar, and a SIP without it is 41 bytes.
-        `simulator` (None: ask the robot, as ARIA does): a simulator gets SIM_SET_POSE to `start_pose` on
-        connect (unless `place` is False: a probe must not move it), so its world is the run's, and
-        SIM_STAT 2, so every SIP brings the true pose (`truth`)."""
-        for name, value, limit in (("v_max", v_max, V_LIMIT), ("w_max", w_max, W_LIMIT)):
-            if not (0.0 < value <= limit):
-                raise InputError(f"{name} = {value} is outside (0, {limit}]")
-        self.auto_baud = baud == AUTO_BAUD
-        if not self.auto_baud and baud not in BAUD_CODES:
-            raise InputError(f"baud {baud} is not a P3-DX host rate; allowed: {sorted(BAUD_CODES)} or {AUTO_BAUD!r}")
+        unknown = set(overrides) - _LINK_FIELDS - _SESSION_FIELDS
+        if unknown:
+            raise TypeError(f"P3dx() got unexpected keyword arguments: {', '.join(sorted(unknown))}")
+        self.settings = replace(link or LinkSettings(), **{k: v for k, v in overrides.items() if k in _LINK_FIELDS})
+        self.options = replace(session or SessionOptions(), **{k: v for k, v in overrides.items() if k in _SESSION_FIELDS})
         self.url = url
-        self.baud: int = DISLODGE_BAUDS[0] if self.auto_baud else int(baud)
+        self.auto_baud = self.settings.baud == AUTO_BAUD
+        self.baud: int = DISLODGE_BAUDS[0] if self.auto_baud else int(self.settings.baud)
         self._first_baud = self.baud  # every session starts here: a HOSTBAUD holds for one session only
-        self.v_max, self.w_max = float(v_max), float(w_max)
-        self.stale_after = float(stale_after)
-        self.hostbaud = hostbaud
-        self.sonar = sonar
+        threaded = self.settings.threaded
         self.threaded = not (clock is not None and clock.simulated) if threaded is None else threaded
-        self.start_pose = start_pose
-        self.expected_subclass = subclass
-        self.command_timeout = command_timeout
-        self.low_latency = low_latency
-        self.reconnect_for = reconnect_for
-        self.simulator_setting = simulator
-        self.place = place
         self.simulator = False  # known after connect
-        self._pending_truth: tuple[float, float, float] | None = None
-        self._truth: Truth | None = None
         self.reconnects = 0
-        self._reconnecting = False
         self._opener = opener
         self._clock: Clock = clock or WallClock()
         self._lock = threading.RLock()
         self._link: PacketLink | None = None
         self._thread: threading.Thread | None = None
-        self._is_shutdown = False
-        self._connected = False
-        self._closed = False  # halted: the stop has been sent, nothing moves the robot again
-        self._released = False  # closed: the port is let go
-        self._estopped = False
-        self.fault: BaseException | None = None
+        self._is_shutdown = False  # the reader thread's loop guard
+        self._state = LinkState.CONNECTING
+        self._released = False  # close() has let the port go
+        self._stop_sent = False  # halt() wrote the stop on an ENABLEd session
+        self._estopped = False  # latched: every later command is zero
+        self.fault: BaseException | None = None  # why the link is (or was, before it closed) down
         self.identity: Identity | None = None
-        self.config: ConfigPacket | None = None
         self.params: RobotParams | None = None
-        self._odometry: OdometryTracker | None = None
-        self._latest: Sample | None = None
-        self._sips = 0
-        self._sip_rate = RateMeter()
+        self._rx = SipDecoder(url)
         self._command: tuple[int, int] | None = None  # (VEL mm/s, RVEL deg/s) being reflected
         self._rvel_carry = 0.0  # deg/s the last RVEL's rounding left over (see wire_velocity)
         self._commanded_at = 0.0
+
+    @property
+    def stale_after(self) -> float:
+        return self.settings.stale_after
+
+    @property
+    def config(self) -> ConfigPacket | None:
+        """The robot's CONFIG packet (None: it sent none within 1 s of OPEN)."""
+        return self._rx.config
+
+    def _become(self, state: LinkState) -> None:
+        """The one place the link's state changes. CLOSED is latched: nothing leaves it."""
+        with self._lock:
+            if self._state is not LinkState.CLOSED:
+                self._state = state
 
     # --- life cycle ----------------------------------------------------------------------------
 
@@ -220,11 +211,11 @@ class P3dx:
         No SETO: like ARIA, odometry is anchored at the first SIP (which the tracker maps to
         `start_pose`), and a SETO racing SIPs already in flight would read as a jump.
         """
-        if self._closed:
+        if self._state is LinkState.CLOSED:
             raise LinkFault(f"{self.url}: robot was closed; make a new P3dx to reconnect")
-        if self._connected:
+        if self._state is not LinkState.CONNECTING:
             raise P3dxError(f"{self.url}: already connected")
-        self.identity = self._open_session(self.start_pose)
+        self.identity = self._open_session(self.options.start_pose)
         if self.threaded:
             self._start_reader()
         log.info("%s: connected to %s (%s)", self.url, self.identity.name, self.identity.subclass)
@@ -240,18 +231,18 @@ class P3dx:
         robot answering on the port is refused. Raises `LinkFault` when it gives up.
         """
         with self._lock:
-            if self._closed:
+            if self._state is LinkState.CLOSED:
                 raise LinkFault(f"{self.url}: robot was closed; make a new P3dx to reconnect")
             if self.identity is None:
                 raise P3dxError(f"{self.url}: never connected; call connect() first")
-            self._reconnecting, self._connected = True, False
+            self._become(LinkState.RECONNECTING)
             self._command = (0, 0)
-            previous, latest = self.identity, self._latest
+            previous, latest = self.identity, self._rx.latest
         if threading.current_thread() is not self._thread:
             self._join_reader()
         self._close_port()
         self._link = None
-        pose = self.start_pose if latest is None else (latest.odometry.x, latest.odometry.y, latest.odometry.theta)
+        pose = self.options.start_pose if latest is None else latest.pose
         deadline, delay = self._clock.now() + within, RECONNECT_FIRST_S
         try:
             while True:
@@ -261,7 +252,7 @@ class P3dx:
                 except WrongRobotError as exc:
                     raise LinkFault(str(exc)) from exc
                 except (P3dxError, serial.SerialException, OSError) as exc:
-                    if self._closed:
+                    if self._state is LinkState.CLOSED:
                         raise LinkFault(f"{self.url}: closed while reconnecting") from exc
                     if self._clock.now() + delay > deadline:
                         raise LinkFault(f"{self.url}: gave up reconnecting after {within:g} s; last: {exc}") from exc
@@ -271,10 +262,9 @@ class P3dx:
         except LinkFault as exc:
             with self._lock:
                 self.fault = exc  # what the health shows: why the link is down for good
+                self._become(LinkState.FAULT)
             log.error("%s: %s", self.url, exc)
             raise
-        finally:
-            self._reconnecting = False
         with self._lock:
             self.identity, self.fault = identity, None
             self.reconnects += 1
@@ -285,29 +275,29 @@ class P3dx:
         log.warning("%s: reconnected to %s (reconnect %d)", self.url, identity.name, self.reconnects)
         return identity
 
-    def _open_session(self, start_pose: tuple[float, float, float], expect: Identity | None = None) -> Identity:
+    def _open_session(self, start_pose: Pose, expect: Identity | None = None) -> Identity:
         """Open the port, run the session's connect sequence, ENABLE; on any failure tell the robot to
         CLOSE and let go. With `expect` (a reconnect), another robot is refused and a simulator stays put."""
         timeout = 0.0 if not self.threaded else 0.05
         self.baud = self._first_baud
-        port = self._opener(self.url, baud=self.baud, timeout=timeout, low_latency=self.low_latency)
+        port = self._opener(self.url, baud=self.baud, timeout=timeout, low_latency=self.settings.low_latency)
         link = self._link = PacketLink(port, self._clock, self.url, self.baud, self._lock)
         _open_robots.add(self)
         try:
+            o = self.options
             session = connect_session(
-                link, auto_baud=self.auto_baud, hostbaud=self.hostbaud, sonar=self.sonar,
-                subclass=self.expected_subclass, expect=expect, simulator=self.simulator_setting,
-                place_at=start_pose if expect is None and self.place else None,
+                link, auto_baud=self.auto_baud, hostbaud=self.settings.hostbaud, sonar=o.sonar,
+                subclass=o.subclass, expect=expect, simulator=o.simulator,
+                place_at=start_pose if expect is None and o.place else None,
             )
-            self.baud, self.params, self.config = session.baud, session.params, session.config
-            self.simulator = session.simulator
-            # the wire has 1 mm and 1 degree: anchor the odometry where a simulator really put the robot
-            self._odometry = OdometryTracker(self.params, session.placed or start_pose)
+            self.baud, self.params, self.simulator = session.baud, session.params, session.simulator
             with self._lock:  # halt() takes the same lock: a robot closed meanwhile is never enabled
-                if self._closed:
+                if self._state is LinkState.CLOSED:
                     raise LinkFault(f"{self.url}: closed while connecting")
+                # the wire has 1 mm and 1 degree: anchor the odometry where a simulator really put the robot
+                self._rx.start(session.params, session.placed or start_pose, session.config)
                 self._write(encode_command(Command.ENABLE, 1))
-                self._connected = True
+                self._become(LinkState.OK)
         except (serial.SerialException, OSError) as exc:  # the peer hung up mid-sequence: one clear error
             self._abandon()
             raise LinkFault(f"{self.url}: link lost while connecting: {exc}") from exc
@@ -318,7 +308,7 @@ class P3dx:
 
     def _wait_unless_closed(self, seconds: float) -> None:
         until = self._clock.now() + seconds
-        while not self._closed and self._clock.now() < until:
+        while self._state is not LinkState.CLOSED and self._clock.now() < until:
             self._clock.sleep(min(POLL_WAIT_S, until - self._clock.now()))
 
     def _start_reader(self) -> None:
@@ -333,13 +323,15 @@ class P3dx:
         another's linger.
         """
         with self._lock:
-            if self._closed:
+            if self._state is LinkState.CLOSED:
                 return
-            self._closed = True
+            was_connected = self._state in (LinkState.OK, LinkState.FAULT)  # a session was ENABLEd on this link
+            self._become(LinkState.CLOSED)
             self._is_shutdown = True
             self._command = (0, 0)
-            link, was_connected = self._link, self._connected
-        if link is not None and was_connected:
+            link = self._link
+            self._stop_sent = link is not None and was_connected
+        if self._stop_sent:
             try:  # even after a reader fault: the write side may still reach the robot
                 self._write(
                     encode_command(Command.VEL, 0),
@@ -356,15 +348,14 @@ class P3dx:
             if self._released:
                 return
             self._released = True
-            link, was_connected = self._link, self._connected
         self.halt()
         self._join_reader()
-        if link is not None and was_connected and self.fault is None:
+        if self._stop_sent and self.fault is None:
             self._linger()
         self._close_port()
 
     def __enter__(self) -> "P3dx":
-        if not self._connected:
+        if self._state is LinkState.CONNECTING:
             self.connect()
         return self
 
@@ -378,12 +369,13 @@ class P3dx:
 
         After `e_stop()` only zero is sent. The command is re-sent by the keep-alive until replaced.
         """
-        v_c, w_c = clamp_velocity(v, omega, self.v_max, self.w_max)
+        v_max, w_max = self.options.v_max, self.options.w_max
+        v_c, w_c = clamp_velocity(v, omega, v_max, w_max)
         with self._lock:
             self._check_usable()
             if self._estopped:
                 v_c, w_c = 0.0, 0.0
-            vel, rvel, self._rvel_carry = wire_velocity(v_c, w_c, self.w_max, self._rvel_carry)
+            vel, rvel, self._rvel_carry = wire_velocity(v_c, w_c, w_max, self._rvel_carry)
             command = self._command = (vel, rvel)
             self._commanded_at = self._clock.now()
             self._send_command(command)
@@ -401,7 +393,7 @@ class P3dx:
         with self._lock:
             self._estopped = True
             self._command = (0, 0)
-            if self._link is None or self._closed:
+            if self._link is None or self._state is LinkState.CLOSED:
                 return False
             try:
                 self._write(
@@ -429,13 +421,13 @@ class P3dx:
         with self._lock:
             self._check_usable()
         if self.threaded:
-            return self._latest
+            return self._rx.latest
         try:
             self._service()
         except Exception as exc:
             self._set_fault(exc)
             raise LinkFault(f"{self.url}: link fault: {exc}") from exc
-        return self._latest
+        return self._rx.latest
 
     def wait_sample(self, timeout: float = 1.0) -> Sample:
         """Wait (on the clock) for a first SIP after connect; LinkFault if none comes in `timeout`."""
@@ -448,38 +440,29 @@ class P3dx:
 
     @property
     def latest(self) -> Sample | None:
-        return self._latest
+        return self._rx.latest
 
     @property
     def truth(self) -> Truth | None:
         """The latest true pose from a simulator (None for a real robot, or before the first SIMSTAT)."""
-        return self._truth
+        return self._rx.truth
 
     @property
     def stale(self) -> bool:
         """No good SIP within `stale_after` seconds of the injected clock."""
-        latest = self._latest
+        latest = self._rx.latest
         return latest is None or self._clock.now() - latest.received_at > self.stale_after
 
     @property
     def health(self) -> LinkHealth:
         now = self._clock.now()
         with self._lock:
-            latest, stats = self._latest, self._link.reader.stats if self._link is not None else ReaderStats()
-            if self._reconnecting:
-                state = LinkState.RECONNECTING
-            elif self.fault is not None:
-                state = LinkState.FAULT
-            elif self._closed:
-                state = LinkState.CLOSED
-            elif not self._connected:
-                state = LinkState.CONNECTING
-            else:
-                state = LinkState.STALE if self.stale else LinkState.OK
+            latest, stats = self._rx.latest, self._link.reader.stats if self._link is not None else ReaderStats()
+            state = LinkState.STALE if self._state is LinkState.OK and self.stale else self._state
             return LinkHealth(
                 state=state,
                 sip_rate_hz=self._sip_rate_at(now),
-                sips=self._sips,
+                sips=self._rx.sips,
                 checksum_errors=stats.bad_checksum,
                 dropped_bytes=stats.garbage_bytes,
                 last_sip_age=None if latest is None else now - latest.received_at,
@@ -496,10 +479,10 @@ class P3dx:
                 if self._is_shutdown:
                     return
                 self._set_fault(exc)
-                if self.reconnect_for is None:
+                if self.settings.reconnect_for is None:
                     return
                 try:
-                    self.reconnect(self.reconnect_for)
+                    self.reconnect(self.settings.reconnect_for)
                 except P3dxError:
                     return  # gave up: the fault stands
 
@@ -507,47 +490,24 @@ class P3dx:
         """Handle queued packets, read and handle what has arrived, then keep the robot alive."""
         link = self._link
         assert link is not None
-        while link.inbox:
-            self._handle(link.inbox.popleft())
-        for packet in link.read_packets():
-            self._handle(packet)
+        packets = list(link.inbox) + link.read_packets()
+        link.inbox.clear()
+        for packet in packets:
+            with self._lock:  # what `health` reads together changes together
+                self._rx.feed(packet, self._clock.now())
         self._reflect_state()
-
-    def _handle(self, packet: Packet) -> None:
-        if packet.id in SIP_TYPES:
-            try:
-                sip = decode_sip(packet)
-            except CodecError as exc:
-                log.debug("%s: undecodable SIP: %s", self.url, exc)
-                return
-            assert self._odometry is not None
-            odometry = self._odometry.update(sip)
-            now = self._clock.now()
-            with self._lock:
-                self._sips += 1
-                self._latest = Sample(sip, now, self._sips, odometry)
-                if self._pending_truth is not None:
-                    self._truth = Truth(*self._pending_truth, now, self._sips, odometry)
-                    self._pending_truth = None
-                self._sip_rate.add(now)
-        elif packet.id == PacketType.CONFIG:
-            self.config = decode_config(packet)
-        elif packet.id == PacketType.SIMSTAT:
-            try:
-                self._pending_truth = decode_simstat(packet).pose.to_si()  # the next SIP's instant
-            except CodecError as exc:
-                log.debug("%s: undecodable SIMSTAT: %s", self.url, exc)
 
     def _reflect_state(self) -> None:
         """ARIA's state reflector: re-send the command (or PULSE) so no gap exceeds 500 ms."""
         now = self._clock.now()
         with self._lock:
-            if self._closed or not self._connected or self._link is None or now - self._link.sent_at < REFRESH_S:
+            if self._state is not LinkState.OK or self._link is None or now - self._link.sent_at < REFRESH_S:
                 return
             command = self._command
-            if command is not None and self.command_timeout is not None:
-                if command != (0, 0) and now - self._commanded_at > self.command_timeout:
-                    log.warning("%s: no velocity command for %.1f s; sending zero", self.url, self.command_timeout)
+            timeout = self.options.command_timeout
+            if command is not None and timeout is not None:
+                if command != (0, 0) and now - self._commanded_at > timeout:
+                    log.warning("%s: no velocity command for %.1f s; sending zero", self.url, timeout)
                     command = self._command = (0, 0)
             if command is None:
                 self._write(encode_command(Command.PULSE))
@@ -556,8 +516,8 @@ class P3dx:
 
     def _sip_rate_at(self, now: float) -> float:
         """SIPs per second over the last second; 0 once the link is stale."""
-        last = self._sip_rate.last
-        return 0.0 if last is None or now - last > self.stale_after else self._sip_rate.rate
+        last = self._rx.rate.last
+        return 0.0 if last is None or now - last > self.stale_after else self._rx.rate.rate
 
     # --- writing, faults, shutdown -------------------------------------------------------------
 
@@ -573,13 +533,14 @@ class P3dx:
             link.write(*packets)
 
     def _check_usable(self) -> None:
-        if self._reconnecting:
+        state = self._state
+        if state is LinkState.RECONNECTING:
             raise LinkFault(f"{self.url}: reconnecting after a link fault: {self.fault}")
-        if self.fault is not None:
+        if state is LinkState.FAULT:
             raise LinkFault(f"{self.url}: link fault: {self.fault}") from self.fault
-        if self._closed:
+        if state is LinkState.CLOSED:
             raise LinkFault(f"{self.url}: robot link is closed")
-        if not self._connected:
+        if state is LinkState.CONNECTING:
             raise LinkFault(f"{self.url}: not connected; call connect() first")
 
     def _set_fault(self, exc: BaseException) -> None:
@@ -587,6 +548,8 @@ class P3dx:
             if self.fault is None:
                 self.fault = exc
                 log.error("%s: link fault: %s", self.url, exc)
+            if self._state is LinkState.OK:
+                self._become(LinkState.FAULT)
 
     def _join_reader(self) -> None:
         self._is_shutdown = True

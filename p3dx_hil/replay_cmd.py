@@ -82,12 +82,13 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
 
     noise = filter_noise(config) if config is not None else filter_noise(RunConfig("", "", ()))
     states = replay_filter(replay.sips, noise, ticks, capture.marks.get(FIRST_READ))
-    times, out = [s.t for s in replay.sips], []
+    times, out = [s.received_at for s in replay.sips], []
     for n, (t, state) in enumerate(states):  # a tick shows the latest SIP read by then; else one row a SIP
         sip = replay.sips[bisect_right(times, t + TICK_SLACK_S) - 1] if ticks is not None else replay.sips[n]
-        odo, truth = sip.odometry, sip.truth or (math.nan, math.nan, math.nan)
+        odo, truth = sip.odometry, replay.truths.get(sip.seq)
+        true_pose = (truth.x, truth.y, truth.theta) if truth is not None else (math.nan, math.nan, math.nan)
         values = (t - capture.marks.get(RUN_START, 0.0), sip.seq, odo.x, odo.y, odo.theta,
-                  odo.v, odo.omega, state.x, state.y, state.theta, state.v, state.omega, *truth)
+                  odo.v, odo.omega, state.x, state.y, state.theta, state.v, state.omega, *true_pose)
         out.append(dict(zip(COLUMNS, values, strict=True)))
     return out, replay, kind
 
@@ -108,7 +109,7 @@ def main(args: argparse.Namespace) -> int:
     if args.plot is not None:
         plot_replay(table, args.plot, f"{args.capture.name}: {who}")
     sips, stats = replay.sips, replay.stats
-    span = sips[-1].t - sips[0].t if len(sips) > 1 else 0.0
+    span = sips[-1].received_at - sips[0].received_at if len(sips) > 1 else 0.0
     rate = (len(sips) - 1) / span if span > 0 else 0.0
     last = sips[-1].odometry if sips else None
     end = f"; last odometry ({last.x:+.3f}, {last.y:+.3f}, {last.theta:+.3f})" if last else ""

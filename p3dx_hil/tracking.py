@@ -11,7 +11,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from controllers.latency import DeadTimeEstimator
-from drivers.replay import ReplayedSip
 from drivers.robot import Sample
 from p3dx_hil.estimation import FilteredState, FilterNoise, OdometryFilter
 
@@ -53,35 +52,35 @@ class RobotTracker:
         return self.state
 
 
-def replay_filter(sips: Sequence[ReplayedSip], noise: FilterNoise, ticks: Sequence[float] | None = None,
+def replay_filter(sips: Sequence[Sample], noise: FilterNoise, ticks: Sequence[float] | None = None,
                   first_read: float | None = None) -> list[tuple[float, FilteredState]]:
-    """The filtered state the run saw: at each of `ticks` (capture times), the latest new SIP, then a
-    prediction to the tick, as `Experiment._read_all` and `_member` do. Before the first tick, the
-    latest SIP at `first_read` (when the run's filters started) and every SIP after it. Without
-    ticks: one update per SIP, at its time."""
-    kf, out = OdometryFilter(noise), []
+    """The filtered state the run saw, through the run's own `RobotTracker`: at each of `ticks` (capture
+    times), the latest new SIP, then a prediction to the tick, as the loop reads and predicts. Before the
+    first tick, the latest SIP at `first_read` (when the run's filters started) and every SIP after it.
+    Without ticks: one update per SIP, at its time."""
+    tracker = RobotTracker.of("replay", noise)
+    out: list[tuple[float, FilteredState]] = []
     if not ticks:
         for s in sips:
-            out.append((s.t, kf.update(s.odometry, s.t)))
+            if (state := tracker.update(s)) is not None:
+                out.append((s.received_at, state))
         return out
-    i, fed = 0, -1
+    i = 0
     start = ticks[0] if first_read is None else first_read
-    while i < len(sips) and sips[i].t <= start + TICK_SLACK_S:
+    while i < len(sips) and sips[i].received_at <= start + TICK_SLACK_S:
         i += 1
     if first_read is not None and i:
-        fed = i - 1
-        kf.update(sips[fed].odometry, sips[fed].t)
+        tracker.update(sips[i - 1])
     for k, tick in enumerate(ticks):
         limit = tick + TICK_SLACK_S
         if k == 0 and first_read is not None:  # the wait for first SIPs: each SIP as it came
-            while i < len(sips) and sips[i].t <= limit:
-                kf.update(sips[i].odometry, sips[i].t)
-                fed, i = i, i + 1
-        while i < len(sips) and sips[i].t <= limit:
+            while i < len(sips) and sips[i].received_at <= limit:
+                tracker.update(sips[i])
+                i += 1
+        while i < len(sips) and sips[i].received_at <= limit:
             i += 1
-        if i - 1 > fed:
-            fed = i - 1
-            kf.update(sips[fed].odometry, sips[fed].t)
-        if kf.started:
-            out.append((tick, kf.predict(tick)))
+        if i:
+            tracker.update(sips[i - 1])  # nothing unless it is a SIP the tracker has not taken
+        if tracker.state is not None:
+            out.append((tick, tracker.filter.predict(tick)))
     return out

@@ -14,7 +14,8 @@ import drivers.robot as robot_mod
 from drivers.clock import SimClock
 from drivers.errors import HandshakeError, InputError, LinkFault
 from drivers.link import open_link
-from drivers.robot import P3dx, clamp_velocity
+from drivers.odometry import OdometryTracker
+from drivers.robot import LinkSettings, P3dx, SessionOptions, clamp_velocity
 from drivers.sip import Command, CommandPacket, encode_command
 from helpers import wait_until
 from mock_robot import Firmware, RobotSettings, inprocess
@@ -391,7 +392,7 @@ def test_odometry_exception_in_the_reader_is_a_fault(monkeypatch):
         def broken(self, sip):
             raise ZeroDivisionError("odometry broke")
 
-        monkeypatch.setattr(robot_mod.OdometryTracker, "update", broken)
+        monkeypatch.setattr(OdometryTracker, "update", broken)
         wait_until(lambda: robot.fault is not None)
         with pytest.raises(LinkFault, match="odometry broke"):
             robot.poll()
@@ -525,3 +526,12 @@ def test_emulator_over_tcp_in_a_thread():
         robot.set_velocity(0.2, 0.0)
         wait_until(lambda: robot.latest.odometry.v > 0.1 and robot.latest.seq > first.seq + 3)
         assert robot.health.state == "ok"
+
+
+def test_settings_come_grouped_or_field_by_field():
+    link, session = LinkSettings(baud=38400, stale_after=0.8), SessionOptions(v_max=0.3, start_pose=(1.0, 0.0, 0.0))
+    robot = P3dx("p3dxsim://nobody", link, session, baud=19200, clock=SimClock())
+    assert robot.settings == LinkSettings(baud=19200, stale_after=0.8) and robot.options == session
+    assert robot.baud == 19200 and robot.stale_after == 0.8 and not robot.threaded
+    with pytest.raises(TypeError, match="unexpected keyword arguments: bogus"):
+        P3dx("p3dxsim://nobody", bogus=1)
