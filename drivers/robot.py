@@ -45,6 +45,12 @@ RECONNECT_MAX_S = 4.0
 POLL_WAIT_S = 0.05  # a back-off wait looks this often whether the robot was closed meanwhile
 
 
+# the stop, in one write: what every way out of a run sends each robot (DESIGN.md)
+STOP_PACKETS = (encode_command(Command.VEL, 0), encode_command(Command.RVEL, 0), encode_command(Command.ENABLE, 0),
+                encode_command(Command.CLOSE, 1))
+STOP_SET = frozenset(STOP_PACKETS)
+
+
 def clamp_velocity(v: float, omega: float, v_max: float = V_LIMIT, w_max: float = W_LIMIT) -> tuple[float, float]:
     """THE clamp: |v| <= v_max, |omega| <= w_max; NaN or infinity in either means stop (0, 0)."""
     if not (math.isfinite(v) and math.isfinite(omega)):
@@ -322,25 +328,19 @@ class P3dx:
         A supervisor halts every robot first and closes them after, so no robot's stop waits for
         another's linger.
         """
-        with self._lock:
+        with self._lock:  # one critical section: no tick or keep-alive can write between the state and the stop
             if self._state is LinkState.CLOSED:
                 return
             was_connected = self._state in (LinkState.OK, LinkState.FAULT)  # a session was ENABLEd on this link
             self._become(LinkState.CLOSED)
             self._is_shutdown = True
             self._command = (0, 0)
-            link = self._link
-            self._stop_sent = link is not None and was_connected
-        if self._stop_sent:
-            try:  # even after a reader fault: the write side may still reach the robot
-                self._write(
-                    encode_command(Command.VEL, 0),
-                    encode_command(Command.RVEL, 0),
-                    encode_command(Command.ENABLE, 0),
-                    encode_command(Command.CLOSE, 1),
-                )
-            except Exception as exc:  # noqa: BLE001 - a stop must not raise
-                log.warning("%s: could not send the closing commands: %s", self.url, exc)
+            self._stop_sent = self._link is not None and was_connected
+            if self._stop_sent:
+                try:  # even after a reader fault: the write side may still reach the robot
+                    self._write(*STOP_PACKETS)
+                except Exception as exc:  # noqa: BLE001 - a stop must not raise
+                    log.warning("%s: could not send the closing commands: %s", self.url, exc)
 
     def close(self) -> None:
         """`halt()`, then let the robot read it and close the port. Latched, idempotent, never raises."""
@@ -525,11 +525,16 @@ class P3dx:
         self._write(encode_command(Command.VEL, command[0]), encode_command(Command.RVEL, command[1]))
 
     def _write(self, *packets: bytes) -> None:
-        """Write whole packets in one `write()` under the lock (ARIA drops a packet split by 100 ms)."""
+        """Write whole packets in one `write()` under the lock (ARIA drops a packet split by 100 ms).
+
+        The one gate of the wire: once the stop has begun (CLOSED) only the stop's own packets pass,
+        whoever asks (a tick that checked the state before the stop, the keep-alive thread)."""
         with self._lock:
             link = self._link
             if link is None:
                 raise LinkFault(f"{self.url}: link is not open")
+            if self._state is LinkState.CLOSED and not set(packets) <= STOP_SET:
+                raise LinkFault(f"{self.url}: robot link is closed; only the stop goes out")
             link.write(*packets)
 
     def _check_usable(self) -> None:

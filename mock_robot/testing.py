@@ -106,3 +106,20 @@ def sim_robot(settings: RobotSettings | None = None, faults: Faults | None = Non
     fw.attach(rec)
     fw.start()
     return SimRobot(fw, clock, rec)
+
+
+STOP = [(Command.VEL, 0), (Command.RVEL, 0), (Command.ENABLE, 0)]  # the host's stop, as one write sends it
+
+
+def from_the_stop(firmware: Firmware) -> list[tuple[int, int | None]]:
+    """Every command the robot received from the host's stop (VEL 0, RVEL 0, ENABLE 0 in a row) on,
+    in order; empty if no stop came. Motion judged against this is judged against the robot's own
+    stop, not against a clock the host does not share."""
+    names = [(c.command, c.arg) for _, c in firmware.commands()]
+    starts = (i for i in range(len(names)) if names[i:i + len(STOP)] == STOP)
+    return names[next(starts, len(names)):]
+
+
+def motion_after_the_stop(firmware: Firmware) -> list[tuple[int, int | None]]:
+    """Non-zero VEL or RVEL the robot received after the stop began: a safety defect if not empty."""
+    return [(c, a) for c, a in from_the_stop(firmware) if c in (Command.VEL, Command.RVEL) and a]

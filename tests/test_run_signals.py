@@ -22,6 +22,7 @@ from drivers.sip import Command
 from mock_robot.firmware import Firmware
 from mock_robot.settings import RobotSettings
 from mock_robot.tcp import TcpRobotServer
+from mock_robot.testing import STOP, from_the_stop, motion_after_the_stop
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,15 +67,14 @@ def test_signal_stops_every_robot_and_keeps_the_run_folder(tmp_path, two_tcp_rob
     assert proc.returncode == code, stderr
     assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1
     for server in two_tcp_robots:
+        # judged against each robot's own stop, in the order it received the commands: a command the run
+        # wrote just before the signal may still reach the robot after `sent_at` without being wrong
         fw = server.firmware
-        after = [(t, c.command, c.arg) for t, c in fw.commands(since=sent_at)]
-        names = [(cmd, arg) for _, cmd, arg in after]
-        close_at = next(t for t, cmd, _ in after if cmd == Command.CLOSE)
-        assert close_at - sent_at < 1.0  # long before the firmware's 2 s watchdog
-        stop = names.index((Command.ENABLE, 0))
-        assert (Command.VEL, 0) in names[:stop] and (Command.RVEL, 0) in names[:stop]
-        assert names.index((Command.CLOSE, 1)) > stop
-        assert not [n for n in names if n[0] in (Command.VEL, Command.RVEL) and n[1]], "motion after the signal"
+        sent = from_the_stop(fw)
+        assert sent[:len(STOP)] == STOP and (Command.CLOSE, 1) in sent, sent
+        assert not motion_after_the_stop(fw), f"motion after the stop: {sent}"
+        close_at = fw.commands(Command.CLOSE)[-1][0]
+        assert close_at - sent_at < 1.0  # long before the firmware's 2 s watchdog (one cycle: test_runner.py)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["finished"] and reason in summary["stop_reason"]
     rows = len((out / "ticks.csv").read_text().splitlines()) - 1
