@@ -39,7 +39,13 @@ W_LIMIT = 0.4  # rad/s: the project's absolute rotational limit
 # keep-alive: ARIA re-sends every 500 ms; re-sending once 400 ms have passed keeps every gap
 # within 500 ms as long as the link is serviced at least every 100 ms (reader thread: every 50 ms)
 REFRESH_S = 0.4
-CLOSE_LINGER_S = 0.2  # after CLOSE, drain the link this long so the robot reads it before we hang up
+# the motors: a lost ENABLE must not leave a robot disabled while the run commands it (issue 19)
+MOTORS_RESEND_S = 0.2  # SIPs report the motors off: ENABLE again this often
+MOTORS_GIVE_UP_S = 1.0  # SIPs still report them off this long after the first that did: a fault
+# the stop on a link still open is repeated until the robot shows it took it, then the port is closed
+STOP_CONFIRM_S = 0.5  # at most this long
+STOP_RESEND_S = 0.1  # a SIP this long after the last stop still reports the motors on: the stop again
+STOP_SILENT_S = 0.3  # no good SIP this long after the stop: the robot took CLOSE (it ends its SIP stream)
 RECONNECT_FIRST_S = 0.5  # back-off of `reconnect`: the first wait, doubled up to the last
 RECONNECT_MAX_S = 4.0
 POLL_WAIT_S = 0.05  # a back-off wait looks this often whether the robot was closed meanwhile
@@ -120,6 +126,7 @@ class SessionOptions:
     subclass: str | None = None
     simulator: bool | None = None
     place: bool = True
+    name: str | None = None  # what messages call the robot (None: its URL)
 
     def __post_init__(self) -> None:
         for name, value, limit in (("v_max", self.v_max, V_LIMIT), ("w_max", self.w_max, W_LIMIT)):
@@ -184,6 +191,10 @@ class P3dx:
         self._state = LinkState.CONNECTING
         self._released = False  # close() has let the port go
         self._stop_sent = False  # halt() wrote the stop on an ENABLEd session
+        self.stop_report: str | None = None  # after close(): what the robot showed of the stop, one line
+        self._enable_sent_at = 0.0
+        self._enables = 0  # ENABLE 1 sent this session
+        self._motors_off_since: float | None = None  # the first of the SIPs, still the latest, reporting the motors off
         self._estopped = False  # latched: every later command is zero
         self.fault: BaseException | None = None  # why the link is (or was, before it closed) down
         self.identity: Identity | None = None
@@ -192,6 +203,11 @@ class P3dx:
         self._command: tuple[int, int] | None = None  # (VEL mm/s, RVEL deg/s) being reflected
         self._rvel_carry = 0.0  # deg/s the last RVEL's rounding left over (see wire_velocity)
         self._commanded_at = 0.0
+
+    @property
+    def name(self) -> str:
+        """What messages call the robot: `SessionOptions.name`, or its URL."""
+        return self.options.name or self.url
 
     @property
     def stale_after(self) -> float:
@@ -302,7 +318,8 @@ class P3dx:
                     raise LinkFault(f"{self.url}: closed while connecting")
                 # the wire has 1 mm and 1 degree: anchor the odometry where a simulator really put the robot
                 self._rx.start(session.params, session.placed or start_pose, session.config)
-                self._write(encode_command(Command.ENABLE, 1))
+                self._enables, self._motors_off_since = 0, None
+                self._enable()
                 self._become(LinkState.OK)
         except (serial.SerialException, OSError) as exc:  # the peer hung up mid-sequence: one clear error
             self._abandon()
@@ -351,7 +368,8 @@ class P3dx:
         self.halt()
         self._join_reader()
         if self._stop_sent and self.fault is None:
-            self._linger()
+            self.stop_report = f"{self.name}: {self._confirm_stop()}"
+            log.info(self.stop_report)
         self._close_port()
 
     def __enter__(self) -> "P3dx":
@@ -494,8 +512,30 @@ class P3dx:
         link.inbox.clear()
         for packet in packets:
             with self._lock:  # what `health` reads together changes together
-                self._rx.feed(packet, self._clock.now())
+                sample = self._rx.feed(packet, self._clock.now())
+                if sample is not None:
+                    self._watch_motors(sample)
         self._reflect_state()
+
+    def _enable(self) -> None:
+        self._write(encode_command(Command.ENABLE, 1))
+        self._enable_sent_at, self._enables = self._clock.now(), self._enables + 1
+
+    def _watch_motors(self, sample: Sample) -> None:
+        """ENABLE again while the SIPs report the motors off (as the keep-alive re-sends a command);
+        still off `MOTORS_GIVE_UP_S` after the first SIP that said so: a fault, which stops the run.
+        Not after an e-stop or the stop, which disable them on purpose."""
+        if sample.sip.motors_enabled or self._estopped or self._state is not LinkState.OK:
+            self._motors_off_since = None
+            return
+        if self._motors_off_since is None:
+            self._motors_off_since = sample.received_at
+        off_for = sample.received_at - self._motors_off_since
+        if off_for > MOTORS_GIVE_UP_S:
+            raise LinkFault(f"motors of {self.name} not enabled: its SIPs report them off {off_for:.1f} s "
+                            f"after {self._enables} ENABLE commands (motor switch off? a line losing commands?)")
+        if sample.received_at - self._enable_sent_at >= MOTORS_RESEND_S:
+            self._enable()
 
     def _reflect_state(self) -> None:
         """ARIA's state reflector: re-send the command (or PULSE) so no gap exceeds 500 ms."""
@@ -562,15 +602,32 @@ class P3dx:
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=2.0)
 
-    def _linger(self) -> None:
-        """Give the robot time to read CLOSE (an in-process emulator steps on our clock)."""
-        deadline = self._clock.now() + CLOSE_LINGER_S
-        link = self._link
+    def _confirm_stop(self) -> str:
+        """Read the robot after the stop until it shows it took it: a SIP reporting the motors off, or
+        its SIPs ending (a robot ends its stream on CLOSE). A SIP that still reports them on a cycle
+        after the last stop means the stop was lost: send it again. At most `STOP_CONFIRM_S`, which
+        also gives an in-process emulator, stepped by our clock, the time to read CLOSE."""
+        clock, link = self._clock, self._link
+        start = last_sent = heard = clock.now()
+        stops = 1
         try:
-            while link is not None and link.next_packet(deadline - self._clock.now()) is not None:
-                pass
-        except Exception:  # noqa: BLE001 - the robot hanging up after CLOSE is expected
-            pass
+            while link is not None and (now := clock.now()) < start + STOP_CONFIRM_S:
+                if now - heard >= STOP_SILENT_S:
+                    return f"stop confirmed: no SIP for {STOP_SILENT_S:g} s after {stops} stop(s) (the robot took CLOSE)"
+                packet = link.next_packet(min(start + STOP_CONFIRM_S, heard + STOP_SILENT_S) - now)
+                with self._lock:
+                    sample = None if packet is None else self._rx.feed(packet, clock.now())
+                if sample is None:
+                    continue
+                heard = sample.received_at
+                if not sample.sip.motors_enabled:
+                    return f"stop confirmed: SIPs report the motors disabled after {stops} stop(s)"
+                if heard - last_sent >= STOP_RESEND_S:
+                    self._write(*STOP_PACKETS)
+                    last_sent, stops = clock.now(), stops + 1
+        except Exception as exc:  # noqa: BLE001 - the robot hanging up after CLOSE is expected
+            return f"stop sent {stops} time(s); the link ended: {exc}"
+        return f"stop NOT confirmed within {STOP_CONFIRM_S:g} s: its SIPs still report the motors on after {stops} stops"
 
     def _abandon(self) -> None:
         """A failed connect: tell a robot that may be half open to CLOSE, then let the port go."""

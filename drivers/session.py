@@ -1,7 +1,7 @@
 """ARIA's connect sequence over a small packet link: what a robot is and how to talk to it.
 
-`connect_session` runs SYNC0/1/2 (auto-baud, a stale session CLOSEd, a silent robot dislodged), OPEN,
-CONFIG, [HOSTBAUD], [SONAR 0] and a simulator's placement, and returns a `Session`: identity, params,
+`connect_session` runs SYNC0/1/2 (auto-baud, a stale session CLOSEd, a silent robot dislodged), OPEN
+(again until SIPs flow), CONFIG, [HOSTBAUD], [SONAR 0] and a simulator's placement, and returns a `Session`: identity, params,
 CONFIG, the baud in use, whether it is a simulator. ENABLE is left to the caller, which must check
 under its own lock that it was not stopped meanwhile. Packets that are not the sequence's business
 (SIPs after OPEN, SIMSTATs) stay queued on the `PacketLink` for whoever runs the link next.
@@ -48,6 +48,8 @@ SYNC_MAX_ATTEMPTS = 50  # ARIA: "Failed to connect to robot" after 50 attempts
 STALE_CLOSE_S = 0.2  # after a stale SIP, CLOSE every SIP seen for 2 cycles
 CONFIG_WAIT_S = 1.0  # the CONFIG packet is optional: wait at most 1 s after OPEN
 CONFIG_RESEND_S = 0.2
+OPEN_RESEND_S = 0.3  # OPEN's answer is the SIP stream (one every 100 ms): none this long, OPEN again
+OPEN_WAIT_S = 2.0  # and give up re-sending this long after the first OPEN (the caller's wait for SIPs says so)
 SWITCH_BAUD = 38400  # P3-DX `SwitchToBaudRate`
 BAUD_VERIFY_S = 0.9
 BAUD_SETTLE_S = 0.05  # after HOSTBAUD has left, before our UART changes rate: the robot switches first
@@ -168,10 +170,12 @@ def connect_session(
                               f"{identity.name!r} ({identity.subclass}), was {expect.name!r} ({expect.subclass})")
     params = _params_for(link.url, identity, subclass)
     link.clock.sleep(CYCLE_S)  # ARIA sleeps one cycle before OPEN
+    opened_at = link.clock.now()
     link.write(encode_command(Command.OPEN, 1))
     config = _await_config(link)
-    if hostbaud and config is not None:
-        _switch_baud(link, config)
+    if is_serial_device(link.port) and _await_sips(link, opened_at):  # a serial line can lose OPEN; TCP cannot
+        if hostbaud and config is not None:  # only SIPs can tell whether the switch took: after them
+            _switch_baud(link, config)
     if not sonar:
         link.write(encode_command(Command.SONAR, 0))
     sim = is_simulator(identity, config) if simulator is None else simulator
@@ -324,6 +328,30 @@ def _await_config(link: PacketLink) -> ConfigPacket | None:
         link.inbox.extendleft(reversed(held))
     log.info("%s: no CONFIG packet within %.0f ms; continuing without it", link.url, CONFIG_WAIT_S * 1000)
     return None
+
+
+def _await_sips(link: PacketLink, opened_at: float) -> bool:
+    """Whether SIPs flow: OPEN again every `OPEN_RESEND_S` without one (a line may lose OPEN; an open
+    robot ignores another), for up to `OPEN_WAIT_S` after the first. The packets stay queued."""
+    clock, held = link.clock, list(link.inbox)
+    link.inbox.clear()
+    sent, deadline = opened_at, opened_at + OPEN_WAIT_S
+    try:
+        while not any(p.id in SIP_TYPES for p in held):
+            now = clock.now()
+            if now >= deadline:
+                log.warning("%s: no SIP within %.1f s of OPEN", link.url, OPEN_WAIT_S)
+                return False
+            if now - sent >= OPEN_RESEND_S - 1e-9:
+                log.info("%s: no SIP %.1f s after OPEN; OPEN again", link.url, now - sent)
+                link.write(encode_command(Command.OPEN, 1))
+                sent = now
+            packet = link.next_packet(min(deadline, sent + OPEN_RESEND_S) - now)
+            if packet is not None:
+                held.append(packet)
+        return True
+    finally:
+        link.inbox.extendleft(reversed(held))
 
 
 def _switch_baud(link: PacketLink, config: ConfigPacket) -> None:

@@ -172,7 +172,8 @@ class Experiment:
         safety = config.safety
         self.supervisor = Supervisor(drivers, config.safety_distance, min(decels, default=0.3), config.dt,
                                      stop_on_stall=safety.stop_on_stall, battery_floor=safety.battery_floor,
-                                     v_max=config.limits.v_max, max_jump=safety.max_jump)
+                                     v_max=config.limits.v_max, max_jump=safety.max_jump,
+                                     on_event=lambda kind, message: recorder.event(self._t(), kind, message))
         self.offsets = [rc.offset for rc in config.robots]
         self.deadline_misses = 0
         self.min_separation = math.inf
@@ -553,7 +554,7 @@ def connect_robots(
             driver = P3dx(
                 urls.get(rc.name, rc.port), baud=rc.baud, clock=clock, v_max=config.limits.v_max,
                 w_max=config.limits.w_max, stale_after=config.stale_after, hostbaud=rc.hostbaud, sonar=rc.sonar,
-                start_pose=rc.start_pose, subclass=rc.subclass,
+                start_pose=rc.start_pose, subclass=rc.subclass, name=rc.name,
                 simulator=rc.simulator, opener=(openers or {}).get(rc.name, open_link),
             )
             drivers.append(driver)

@@ -12,7 +12,7 @@ import math
 import signal
 from dataclasses import dataclass
 from itertools import combinations
-from typing import Iterator, Protocol, Sequence
+from typing import Callable, Iterator, Protocol, Sequence
 
 
 @contextlib.contextmanager
@@ -37,6 +37,9 @@ class Stoppable(Protocol):
     def halt(self) -> None: ...  # send the stop at once (VEL 0, RVEL 0, ENABLE 0, CLOSE); latched
 
     def close(self) -> None: ...  # then let the robot read it and release the port
+
+    @property
+    def stop_report(self) -> str | None: ...  # after close: what the robot showed of the stop, one line
 
 
 @dataclass(frozen=True)
@@ -69,19 +72,23 @@ class Supervisor:
     def __init__(
         self, robots: Sequence[Stoppable], safety_distance: float, decel: float = 0.3, cycle: float = 0.1, *,
         stop_on_stall: bool = False, battery_floor: float = 0.0, v_max: float = 0.4, max_jump: float = math.inf,
+        on_event: Callable[[str, str], None] | None = None,
     ) -> None:
         """`decel` (m/s^2) is how hard a halted robot brakes (the firmware's TransDecel) and `cycle`
         the latency of a stop; together they say how much closer two robots get after a halt.
         A robot's SIPs stop the run when they report a stalled wheel (`stop_on_stall`), a battery
         below `battery_floor` volts, or odometry that moved more than `max_jump` metres farther
-        between two SIPs than `v_max` (the clamp) allows: that is the link lying, not the robot moving."""
+        between two SIPs than `v_max` (the clamp) allows: that is the link lying, not the robot moving.
+        `on_event(kind, message)` hears what each robot showed of its stop once its port is closed."""
         self.robots = list(robots)
         self.safety_distance = safety_distance
         self.decel, self.cycle = decel, cycle
         self.stop_on_stall, self.battery_floor = stop_on_stall, battery_floor
         self.v_max, self.max_jump = v_max, max_jump
+        self.on_event = on_event
         self.reason: str | None = None
         self.halted_at: float | None = None
+        self._reported: set[int] = set()  # robots whose stop report went to `on_event`
 
     @property
     def halted(self) -> bool:
@@ -140,3 +147,7 @@ class Supervisor:
                     getattr(robot, step)()
                 except Exception:  # noqa: BLE001 - one robot's dead link must not keep the others moving
                     pass
+                report = getattr(robot, "stop_report", None) if step == "close" else None
+                if report and self.on_event is not None and id(robot) not in self._reported:
+                    self._reported.add(id(robot))
+                    self.on_event("stop", report)

@@ -9,7 +9,7 @@ from pathlib import Path
 import yaml
 
 from drivers.clock import WallClock
-from drivers.robot import CLOSE_LINGER_S
+from drivers.robot import STOP_SILENT_S
 from drivers.sip import Command
 from mock_robot.firmware import Firmware
 from mock_robot.settings import RobotSettings
@@ -48,5 +48,5 @@ def test_a_refused_port_names_file_and_key_and_stops_all_before_closing(tmp_path
         assert [(cmd, arg) for _, cmd, arg in log][-4:] == [
             (Command.VEL, 0), (Command.RVEL, 0), (Command.ENABLE, 0), (Command.CLOSE, 1)]
         stops.append(next(t for t, cmd, arg in log if (cmd, arg) == (Command.ENABLE, 0)))
-    # all stops went out together, not one robot's close (its linger, pyserial's 0.3 s) after another's
-    assert max(stops) - min(stops) < CLOSE_LINGER_S
+    # all stops went out together, not one robot's close (its wait for the robot to show it stopped) after another's
+    assert max(stops) - min(stops) < STOP_SILENT_S  # the shortest a close waits for the robot to show it stopped
