@@ -43,9 +43,9 @@ REFRESH_S = 0.4
 MOTORS_RESEND_S = 0.2  # SIPs report the motors off: ENABLE again this often
 MOTORS_GIVE_UP_S = 1.0  # SIPs still report them off this long after the first that did: a fault
 # the stop on a link still open is repeated until the robot shows it took it, then the port is closed
-STOP_CONFIRM_S = 0.5  # at most this long
 STOP_RESEND_S = 0.1  # a SIP this long after the last stop still reports the motors on: the stop again
-STOP_SILENT_S = 0.3  # no good SIP this long after the stop: the robot took CLOSE (it ends its SIP stream)
+STOP_SILENT_S = 0.25  # no good SIP for 2.5 cycles after the stop: the robot took CLOSE (it ends its SIP stream)
+STOP_CONFIRM_S = 0.7  # at most this long: the silence after a stop that had to be sent three times
 RECONNECT_FIRST_S = 0.5  # back-off of `reconnect`: the first wait, doubled up to the last
 RECONNECT_MAX_S = 4.0
 POLL_WAIT_S = 0.05  # a back-off wait looks this often whether the robot was closed meanwhile
