@@ -194,7 +194,7 @@ class P3dx:
         self.stop_report: str | None = None  # after close(): what the robot showed of the stop, one line
         self._enable_sent_at = 0.0
         self._enables = 0  # ENABLE 1 sent this session
-        self._motors_off_since: float | None = None  # the first of the SIPs, still the latest, reporting the motors off
+        self._motors_off_since: float | None = None  # since when the SIPs report the motors off (None: on)
         self._estopped = False  # latched: every later command is zero
         self.fault: BaseException | None = None  # why the link is (or was, before it closed) down
         self.identity: Identity | None = None
@@ -360,7 +360,9 @@ class P3dx:
                     log.warning("%s: could not send the closing commands: %s", self.url, exc)
 
     def close(self) -> None:
-        """`halt()`, then let the robot read it and close the port. Latched, idempotent, never raises."""
+        """`halt()`, then wait until the robot shows it took the stop (sending it again meanwhile, see
+        `_confirm_stop`; `stop_report` says how it went), then close the port. Latched, idempotent,
+        never raises."""
         with self._lock:
             if self._released:
                 return
