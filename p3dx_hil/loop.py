@@ -24,9 +24,9 @@ from drivers.capture import FIRST_READ, RUN_START, WireCapture
 from drivers.clock import Clock
 from drivers.errors import LinkFault
 from drivers.health import LinkState
-from drivers.odometry import FilterNoise
 from drivers.robot import P3dx
 from p3dx_hil.agents import AgentProtocol
+from p3dx_hil.estimation import filter_noise
 from p3dx_hil.listener import Listener
 from p3dx_hil.record.folder import RunRecorder
 from p3dx_hil.runconfig import RunConfig
@@ -60,13 +60,6 @@ class Sensed:
     now: float
     plans: tuple[Plan, ...]
     control: ControlStep
-
-
-def filter_noise(config: RunConfig) -> FilterNoise:
-    """The filter's noise from the run config's `filter` block: each key to its own noise."""
-    f = config.filter
-    return FilterNoise(position=f.position_std, heading=f.heading_std, velocity=f.velocity_std,
-                       turn_rate=f.turn_rate_std, gate=f.gate)
 
 
 def reason_of(exc: BaseException) -> str:
@@ -124,7 +117,8 @@ class Experiment:
         safety = config.safety
         self.supervisor = Supervisor(drivers, config.safety_distance, min(decels, default=0.3), config.dt,
                                      stop_on_stall=safety.stop_on_stall, battery_floor=safety.battery_floor,
-                                     v_max=config.limits.v_max, max_jump=safety.max_jump)
+                                     v_max=config.limits.v_max, max_jump=safety.max_jump,
+                                     on_event=lambda kind, message: recorder.event(self._t(), kind, message))
         self.offsets = [rc.offset for rc in config.robots]
         self.deadline_misses = 0
         self.min_separation = math.inf

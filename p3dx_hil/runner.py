@@ -15,8 +15,9 @@ from drivers.clock import Clock
 from drivers.errors import LinkError, P3dxError
 from drivers.link import is_url, open_link
 from drivers.robot import Opener, P3dx
+from p3dx_hil.estimation import filter_noise
 from p3dx_hil.listener import Listener
-from p3dx_hil.loop import Experiment, RunResult, filter_noise, reason_of
+from p3dx_hil.loop import Experiment, RunResult, reason_of
 from p3dx_hil.record.folder import RunRecorder
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.signals import Terminated, uninterrupted
@@ -83,7 +84,7 @@ def connect_robots(
             driver = P3dx(
                 urls.get(rc.name, rc.port), baud=rc.baud, clock=clock, v_max=config.limits.v_max,
                 w_max=config.limits.w_max, stale_after=config.stale_after, hostbaud=rc.hostbaud, sonar=rc.sonar,
-                start_pose=rc.start_pose, subclass=rc.subclass,
+                start_pose=rc.start_pose, subclass=rc.subclass, name=rc.name,
                 simulator=rc.simulator, opener=(openers or {}).get(rc.name, open_link),
             )
             drivers.append(driver)

@@ -15,8 +15,8 @@ from typing import Sequence
 from controllers.deployment import Plan, plan
 from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator
 from drivers.health import LinkState
-from drivers.odometry import FilteredState, FilterNoise, OdometryFilter
 from drivers.robot import P3dx, Truth
+from p3dx_hil.estimation import FilteredState, FilterNoise, OdometryFilter
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.snapshot import RobotSnapshot
 from p3dx_hil.supervisor import Check

@@ -18,12 +18,11 @@ from typing import Any, Sequence
 
 from drivers.capture import FIRST_READ, RUN_START, read_capture
 from drivers.errors import InputError
-from drivers.replay import TICK_SLACK_S, Replay, replay_filter, replay_sips
+from drivers.replay import Replay, replay_sips
 from p3dx_hil.configfile import load_yaml
 from p3dx_hil.record import CONFIG_YAML, TICKS_CSV
 from p3dx_hil.record.ticks import read_ticks
 from p3dx_hil.runconfig import RunConfig, parse_run_config
-from p3dx_hil.runner import filter_noise
 
 COLUMNS = ("t", "seq", "x", "y", "theta", "v", "omega", "f_x", "f_y", "f_theta", "f_v", "f_omega",
            "true_x", "true_y", "true_theta")
@@ -78,14 +77,18 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
     if not args.sips and RUN_START in capture.marks and ticks_csv.is_file():
         ticks = [capture.marks[RUN_START] + t for t in read_ticks(ticks_csv, _note)["t"].tolist()]
         kind = "ticks"
+    from p3dx_hil.estimation import filter_noise  # the filter (filterpy) only when replaying: `--help` stays light
+    from p3dx_hil.tracking import TICK_SLACK_S, replay_filter
+
     noise = filter_noise(config) if config is not None else filter_noise(RunConfig("", "", ()))
     states = replay_filter(replay.sips, noise, ticks, capture.marks.get(FIRST_READ))
-    times, out = [s.t for s in replay.sips], []
+    times, out = [s.received_at for s in replay.sips], []
     for n, (t, state) in enumerate(states):  # a tick shows the latest SIP read by then; else one row a SIP
         sip = replay.sips[bisect_right(times, t + TICK_SLACK_S) - 1] if ticks is not None else replay.sips[n]
-        odo, truth = sip.odometry, sip.truth or (math.nan, math.nan, math.nan)
+        odo, truth = sip.odometry, replay.truths.get(sip.seq)
+        true_pose = (truth.x, truth.y, truth.theta) if truth is not None else (math.nan, math.nan, math.nan)
         values = (t - capture.marks.get(RUN_START, 0.0), sip.seq, odo.x, odo.y, odo.theta,
-                  odo.v, odo.omega, state.x, state.y, state.theta, state.v, state.omega, *truth)
+                  odo.v, odo.omega, state.x, state.y, state.theta, state.v, state.omega, *true_pose)
         out.append(dict(zip(COLUMNS, values, strict=True)))
     return out, replay, kind
 
@@ -110,7 +113,7 @@ def main(args: argparse.Namespace) -> int:
     if args.plot is not None:
         plot_replay(table, args.plot, f"{args.capture.name}: {who}")
     sips, stats = replay.sips, replay.stats
-    span = sips[-1].t - sips[0].t if len(sips) > 1 else 0.0
+    span = sips[-1].received_at - sips[0].received_at if len(sips) > 1 else 0.0
     rate = (len(sips) - 1) / span if span > 0 else 0.0
     last = sips[-1].odometry if sips else None
     end = f"; last odometry ({last.x:+.3f}, {last.y:+.3f}, {last.theta:+.3f})" if last else ""
