@@ -29,7 +29,7 @@ from drivers.health import LinkHealth, LinkState
 from drivers.link import open_link
 from drivers.params import RobotParams
 from drivers.session import AUTO_BAUD, DISLODGE_BAUDS, POLL_STEP_S, PacketLink, connect_session
-from drivers.sip import BAUD_CODES, Command, ConfigPacket, Identity, ReaderStats, encode_command
+from drivers.sip import BAUD_CODES, Command, ConfigPacket, Identity, ReaderStats, SimPose, encode_command, encode_sim_set_pose
 
 log = logging.getLogger(__name__)
 
@@ -404,6 +404,24 @@ class P3dx:
     def stop(self) -> None:
         """VEL 0, RVEL 0 (what ARIA's `stop()` sends); not latched."""
         self.set_velocity(0.0, 0.0)
+
+    def relocate(self, pose: Pose) -> Pose:
+        """Make `pose` (world frame) where the robot stands from its next SIP on, for a new episode of a session
+        on the same link: a simulator is moved there first (SIM_SET_POSE, which leaves its odometry alone), a
+        real robot must have been put there (by hand, or driven). Call it with the robot standing still: the
+        odometry is anchored at whichever SIP comes next. Returns the pose as anchored (on a simulator, to
+        the wire's 1 mm and 1 degree)."""
+        with self._lock:
+            self._check_usable()
+            assert self.params is not None  # a usable robot is connected
+            placed = pose
+            if self.simulator:
+                sim = SimPose.from_si(*pose)
+                self._write(encode_sim_set_pose(sim))
+                placed = sim.to_si()
+            self._rx.start(self.params, placed)
+            self._rx.latest = self._rx.truth = None  # no SIP yet in the new frame: a run waits for the next
+        return placed
 
     def e_stop(self) -> bool:
         """E_STOP, VEL 0, RVEL 0, ENABLE 0, latched: later commands only send zero.

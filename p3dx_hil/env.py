@@ -35,7 +35,7 @@ import math
 from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence, cast
+from typing import TYPE_CHECKING, Any, Callable, Sequence, cast
 
 import numpy as np
 
@@ -47,10 +47,13 @@ except ImportError as exc:  # pragma: no cover - the core package does not need 
 
 from controllers.learning import PAPER_COST, CostWeights, GraphTerms, stage_cost
 from drivers.clock import Clock, SimClock, WallClock
+from drivers.errors import LinkFault
+from drivers.health import LinkState
+from drivers.robot import P3dx
 from p3dx_hil.listener import Listener
 from p3dx_hil.loop import Experiment, RunResult, Sensed, reason_of
 from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
-from p3dx_hil.runner import open_experiment
+from p3dx_hil.runner import Robots, open_experiment, open_robots
 from p3dx_hil.team import COMPLETED, Peer
 from p3dx_hil.transport import Transport
 
@@ -58,6 +61,9 @@ if TYPE_CHECKING:
     from p3dx_hil.embedded import EmbeddedFleet
 
 Pose = tuple[float, float, float]
+
+
+PLACEMENTS = ("auto", "manual")  # how a persistent session's robots reach an episode's starts
 
 
 class EpisodeOver(RuntimeError):
@@ -94,11 +100,18 @@ class FormationEnv(ParallelEnv):
         render_mode: str | None = None,
         local: Sequence[str] | None = None,
         peers: Transport | None = None,
+        persistent: bool | None = None,
+        placement: str = "auto",
+        ask: Callable[[str], object] = input,
     ) -> None:
         """`spread`: the starts' seeded spread about the config's start poses, (m, rad), uniform in +/-;
         `arena` (x_min, y_min, x_max, y_max, m): a robot's filtered position outside it ends the episode;
         `clock`: None runs embedded robots lock-step on a `SimClock` (a new one each episode) and any other on
-        the wall clock. With `peers` (a transport to the other laptops' agents) this is one laptop's part of
+        the wall clock. `persistent` (None: unless every robot is embedded) keeps the robots connected from
+        episode to episode (a simulator that takes one client per run, a real robot): an episode's end leaves
+        them standing, enabled, and the next one's starts are reached by `placement`: "auto", SIM_SET_POSE on
+        a simulator, or "manual", the operator puts each robot there (`ask` says where and waits for Enter).
+        With `peers` (a transport to the other laptops' agents) this is one laptop's part of
         the team: its agents are the robots in `local`, the others' states and errors come in their agents'
         messages (`info["neighbours"]` has each one's latest `error`, `action`, `weights` and the `tick` they are
         of), in real time."""
@@ -106,7 +119,9 @@ class FormationEnv(ParallelEnv):
             config = default_config() if config is None else load_run_config(str(config))
         self.config = replace(config, steps=steps) if steps is not None else config
         lockstep = all(r.embedded for r in self.config.robots) and peers is None
-        self._fresh_clock = clock is None and lockstep  # each episode at t = 0: the same episode for the same seed
+        self.persistent = not all(r.embedded for r in self.config.robots) if persistent is None else persistent
+        # each episode at t = 0 (the same episode for the same seed), unless the session's robots hold the clock
+        self._fresh_clock = clock is None and lockstep and not self.persistent
         self.clock = clock if clock is not None else (SimClock() if lockstep else WallClock())
         self.run_dir = Path(run_dir) if run_dir is not None else _new_run_dir(self.config)
         self.spread, self.arena, self.cost = spread, arena, cost
@@ -123,7 +138,12 @@ class FormationEnv(ParallelEnv):
         self.episode = 0
         self.experiment: Experiment | None = None
         self.fleet: EmbeddedFleet | None = None  # the episode's embedded robots (their firmware logs)
-        self._stack = ExitStack()
+        self._stack = ExitStack()  # the episode's run
+        if placement not in PLACEMENTS:
+            raise ValueError(f"placement {placement!r}: one of {', '.join(PLACEMENTS)}")
+        self.placement, self._ask = placement, ask
+        self._session = ExitStack()  # a persistent session's robots
+        self.robots: Robots | None = None
         self._sensed: Sensed | None = None
         self._rng = np.random.default_rng()
         self.stop_reason: str | None = None
@@ -144,7 +164,7 @@ class FormationEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         """A new episode: the last one closed (its robots stopped, its folder written), the robots placed
         at new starts, the loop started and sensed once."""
-        self._end_episode("reset")
+        self._end_episode("reset", release=not self.persistent)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         options = options or {}
@@ -157,10 +177,13 @@ class FormationEnv(ParallelEnv):
         self.episode += 1
         if self._fresh_clock:
             self.clock = SimClock()
+        run_dir = self.run_dir / f"episode-{self.episode:04d}"
         try:
+            if self.persistent:
+                self._place(config, run_dir)
             self.experiment, self.fleet = self._stack.enter_context(open_experiment(
-                config, clock=self.clock, run_dir=self.run_dir / f"episode-{self.episode:04d}", listeners=self.listeners,
-                local=self.local, peers=self.peers, episode=self.episode))
+                config, clock=self.clock, run_dir=run_dir, listeners=self.listeners, local=self.local,
+                peers=self.peers, episode=self.episode, robots=self.robots))
             self.experiment.start()
             self._sensed = self.experiment.sense()
         except BaseException:
@@ -190,8 +213,8 @@ class FormationEnv(ParallelEnv):
         names = self.possible_agents
         observations_ = self._observe() if not (reason or truncated) else self._last_observation(sensed)
         infos = self._infos()
-        if reason or truncated:
-            self._end_episode(reason or COMPLETED)
+        if reason or truncated:  # a safety stop halts the robots for good; its last step or the arena does not
+            self._end_episode(reason or COMPLETED, release=experiment.supervisor.halted or not self.persistent)
         self.agents = [] if (reason or truncated) else list(names)
         return (observations_, {a: float(r) for a, r in zip(names, rewards, strict=True)},
                 {a: bool(reason) for a in names}, {a: bool(truncated) for a in names}, infos)
@@ -216,19 +239,59 @@ class FormationEnv(ParallelEnv):
 
     def close(self) -> None:
         """Every robot stopped (VEL 0, RVEL 0, ENABLE 0, CLOSE) and the episode's folder closed."""
-        self._end_episode("closed")
+        try:
+            self._end_episode("closed")
+        finally:
+            self._session.close()
+            self.robots = None
         self.agents = []
 
     # -- inside ----------------------------------------------------------------------------------------
 
-    def _end_episode(self, reason: str) -> None:
+    def _end_episode(self, reason: str, release: bool = True) -> None:
         experiment, self.experiment, self._sensed = self.experiment, None, None
         if experiment is not None:
             try:
-                self.result = experiment.close(reason)
+                self.result = experiment.close(reason, release=release)
                 self.stop_reason = self.result.stop_reason
             finally:
                 self._stack.close()
+
+    def _place(self, config: RunConfig, run_dir: Path) -> None:
+        """A persistent session's robots at the episode's starts: connected there the first time (a simulator
+        is put there on connect), then, standing, moved there (SIM_SET_POSE) or put there by the operator."""
+        if self.robots is None:
+            self.robots = self._session.enter_context(open_robots(config, clock=self.clock, run_dir=run_dir,
+                                                                  local=self.local))
+            return
+        halted = [d.name for d in self.robots.drivers if d.health.state is LinkState.CLOSED]
+        if halted:
+            raise EpisodeOver(f"{', '.join(halted)} stopped for good ({self.stop_reason}): a new session "
+                              "(a new FormationEnv) connects them again")
+        drivers = {d.name: d for d in self.robots.drivers}
+        starts = {rc.name: rc.start_pose for rc in config.robots if rc.name in drivers}
+        self._wait_standing(list(drivers.values()))
+        if self.placement == "manual":
+            where = "; ".join(f"{n} at x {p[0]:.2f} m, y {p[1]:.2f} m, heading {math.degrees(p[2]):.0f} deg"
+                              for n, p in starts.items())
+            self._ask(f"episode {self.episode}: put {where}, then press Enter ")
+        for name, pose in starts.items():
+            drivers[name].relocate(pose)
+
+    def _wait_standing(self, drivers: Sequence[P3dx], timeout: float = 5.0) -> None:
+        """Until every robot's SIPs show it standing (its zero command has taken), at most `timeout` s."""
+        end = self.clock.now() + timeout
+        while True:
+            for d in drivers:
+                if not d.threaded:
+                    d.poll()
+            moving = [d.name for d in drivers
+                      if d.latest is None or abs(d.latest.odometry.v) > 0.005 or abs(d.latest.odometry.omega) > 0.01]
+            if not moving:
+                return
+            if self.clock.now() >= end:
+                raise LinkFault(f"{', '.join(moving)} still moving {timeout:g} s after the episode's end")
+            self.clock.sleep(0.05)
 
     def _outside_arena(self) -> str | None:
         tick = self.experiment.last_tick if self.experiment is not None else None

@@ -39,7 +39,9 @@ from p3dx_hil.listener import Listener
 from p3dx_hil.runconfig import RunConfig, parse_run_config
 from p3dx_hil.transport import Transport
 
-RESETS = ("auto",)  # how the next episode's starts are reached: SIM_SET_POSE (simulators, embedded robots)
+# how the next episode's starts are reached: embedded robots start afresh there; a simulator's robots are
+# moved there (SIM_SET_POSE); a real robot is put there by the operator ("manual": told where, Enter goes on)
+RESETS = ("auto", "manual")
 LEARNED = "learned"  # learned.npz, learned.json
 
 
@@ -128,7 +130,8 @@ def learn(
                                                      "from": None if initial is None else str(initial)}, indent=1))
     env = FormationEnv(config.run, steps=training.steps, clock=clock, run_dir=out / "episodes",
                        spread=(training.start_spread, training.start_heading), arena=config.arena,
-                       cost=training.cost, listeners=listeners, local=None if robot is None else [robot], peers=peers)
+                       cost=training.cost, listeners=listeners, local=None if robot is None else [robot], peers=peers,
+                       placement=config.reset)
     env.episode = len(records)
     dt, team = config.run.dt, env.team
     pinning = np.array([1.0 if rc.pinned else 0.0 for rc in config.run.robots])

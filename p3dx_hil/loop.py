@@ -235,17 +235,30 @@ class Experiment:
         else:
             self.clock.sleep(self._deadline - now)
 
-    def close(self, reason: str) -> RunResult:
+    def close(self, reason: str, release: bool = True) -> RunResult:
         """Every robot stopped (the first cause wins over how the loop ended), the other agents told, the ports
-        let go, every listener closed. Idempotent: the first close's result stands."""
+        let go, every listener closed. Idempotent: the first close's result stands.
+
+        `release=False` ends one episode of a session whose robots go on (a learning session on a simulator or
+        real robots): unless the supervisor stopped them for good already, each robot is only commanded to
+        stand (VEL 0, RVEL 0) and stays connected and enabled for the next episode's run."""
         if self.result is not None:
             return self.result
         with uninterrupted():  # a second Ctrl-C must not cut the stop or the records short
-            self.supervisor.halt(reason, self.clock.now(), close=False)  # every robot's stop goes out first,
+            stand = not release and not self.supervisor.halted
+            if stand:
+                try:
+                    for robot in self.robots:
+                        robot.driver.stop()
+                except Exception:  # noqa: BLE001 - a robot that cannot be told to stand is stopped for good
+                    stand = False
+            if not stand:
+                self.supervisor.halt(reason, self.clock.now(), close=False)  # every robot's stop goes out first,
             why = self.supervisor.reason or reason
             if self.agents is not None:  # then the other agents hear of it,
                 self.agents.announce_stop(self.robots, self.step + 1, self._t(), self.clock.now(), why)
-            self.supervisor.halt(why)  # then the ports are let go
+            if not stand:
+                self.supervisor.halt(why)  # then the ports are let go
             final = self._final_tick(why)
             self.result = RunResult(stop_reason=why, steps=self.step, summary=self.recorder.summary,
                                     run_dir=self.recorder.out_dir, last_tick=final, completed=reason == COMPLETED,

@@ -5,7 +5,8 @@
 from __future__ import annotations
 
 import os
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
@@ -28,7 +29,7 @@ if TYPE_CHECKING:
     from p3dx_hil.embedded import EmbeddedFleet
 
 __all__ = ["Experiment", "RunResult", "Terminated", "build_controller", "connect_robots", "filter_noise",
-           "open_experiment", "policy_fingerprint", "preflight", "run_experiment"]
+           "Robots", "open_experiment", "open_robots", "policy_fingerprint", "preflight", "run_experiment"]
 
 WIRE_SUFFIX = ".wire.jsonl"  # <robot>.wire.jsonl: a link's raw bytes in the run folder
 
@@ -71,11 +72,12 @@ def preflight(config: RunConfig, only: Sequence[str] | None = None) -> None:
 
 
 def connect_robots(
-    config: RunConfig, urls: dict[str, str], clock: Clock, recorder: RunRecorder, only: Sequence[str] | None = None,
+    config: RunConfig, urls: dict[str, str], clock: Clock, say: Callable[[str], None], only: Sequence[str] | None = None,
     openers: dict[str, Opener] | None = None,
 ) -> list[P3dx]:
     """Connect every robot of the config (of those in `only`) in order; on any failure close those connected.
-    `openers` (by robot name) open a robot's link another way, e.g. captured (`drivers.capture.capturing`)."""
+    `say` hears one line a robot connected; `openers` (by robot name) open a robot's link another way, e.g.
+    captured (`drivers.capture.capturing`)."""
     drivers: list[P3dx] = []
     try:
         for i, rc in enumerate(config.robots):  # noqa: B007 - i names the failing robot in the except below
@@ -89,9 +91,8 @@ def connect_robots(
             )
             drivers.append(driver)
             identity = driver.connect()
-            recorder.event(0.0, "connect",
-                           f"{rc.name}: {identity.name} ({identity.robot_class} {identity.subclass}) on {driver.url}"
-                           + (f"; a simulator: placed at {list(rc.start_pose)}, true pose requested" if driver.simulator else ""))
+            say(f"{rc.name}: {identity.name} ({identity.robot_class} {identity.subclass}) on {driver.url}"
+                + (f"; a simulator: placed at {list(rc.start_pose)}, true pose requested" if driver.simulator else ""))
     except BaseException as exc:
         with uninterrupted():  # every robot connected so far gets its stop before any port is closed
             Supervisor(drivers, config.safety_distance).halt("connect failed")
@@ -103,6 +104,44 @@ def connect_robots(
 
 def _no_phase(t: float) -> str:
     return ""
+
+
+@dataclass
+class Robots:
+    """The connected robots of a run or of a learning session: their drivers (in the config's order), the
+    embedded fleet serving them, their wire captures, and what each said when it connected."""
+
+    drivers: list[P3dx]
+    fleet: EmbeddedFleet
+    captures: dict[str, WireCapture] = field(default_factory=dict)
+    connected: list[str] = field(default_factory=list)  # one line a robot, for the run's events.log
+
+
+@contextmanager
+def open_robots(config: RunConfig, *, clock: Clock, run_dir: str | Path, faults: dict[str, Any] | None = None,
+                local: Sequence[str] | None = None) -> Iterator[Robots]:
+    """The config's robots (those in `local`) connected, the embedded ones started first; on the way out every
+    robot halted (VEL 0, RVEL 0, ENABLE 0, CLOSE: a no-op for those a run halted already), the emulators
+    taken down and the captures closed."""
+    from p3dx_hil.embedded import start_embedded
+
+    fleet = start_embedded(config, clock, faults, only=local)
+    robots = Robots([], fleet)
+    try:
+        urls = {n: r.url for n, r in fleet.robots.items()}
+        for rc in config.robots:
+            if (local is None or rc.name in local) and config.record.captures(rc):
+                robots.captures[rc.name] = WireCapture(Path(run_dir) / f"{rc.name}{WIRE_SUFFIX}", clock, robot=rc.name,
+                                                       url=urls.get(rc.name, rc.port))
+        openers = {name: capturing(open_link, c) for name, c in robots.captures.items()}
+        robots.drivers = connect_robots(config, urls, clock, robots.connected.append, only=local, openers=openers)
+        yield robots
+    finally:
+        with uninterrupted():
+            Supervisor(robots.drivers, config.safety_distance).halt("closed")
+        fleet.stop()
+        for capture in robots.captures.values():
+            capture.close()
 
 
 @contextmanager
@@ -117,6 +156,7 @@ def open_experiment(
     local: Sequence[str] | None = None,
     peers: Transport | None = None,
     episode: int = 0,
+    robots: Robots | None = None,
 ) -> Iterator[tuple[Experiment, EmbeddedFleet]]:
     """The run's loop, its robots connected (the embedded ones started), not yet started; on the way out,
     on every path, every robot stopped (`Experiment.close`, if the caller did not), the embedded robots
@@ -124,10 +164,9 @@ def open_experiment(
 
     With `peers` this is one agent: only the robots in `local` are started, connected and driven; the
     others' states come through the transport (of `episode`, in a learning session). `listeners` hear the
-    run after its recorder (the telemetry, a sink of the caller's).
+    run after its recorder (the telemetry, a sink of the caller's). `robots`: a session's robots, already
+    connected (`open_robots`), which outlive this run unless it halts them.
     """
-    from p3dx_hil.embedded import start_embedded
-
     preflight(config, only=local)
     run_dir = Path(run_dir)
     phase_of: Callable[[float], str] = _no_phase
@@ -136,29 +175,20 @@ def open_experiment(
     names = [r.name for r in config.robots]
     with RunRecorder(run_dir, config.to_dict(), names, source=config.source, mcap=config.record.mcap,
                      settle_step=config.settle_step) as recorder:
-        fleet = start_embedded(config, clock, faults, only=local)
-        captures: dict[str, WireCapture] = {}
-        try:
-            urls = {n: r.url for n, r in fleet.robots.items()}
-            for rc in config.robots:
-                if (local is None or rc.name in local) and config.record.captures(rc):
-                    captures[rc.name] = WireCapture(run_dir / f"{rc.name}{WIRE_SUFFIX}", clock, robot=rc.name,
-                                                    url=urls.get(rc.name, rc.port))
-            openers = {name: capturing(open_link, c) for name, c in captures.items()}
-            drivers = connect_robots(config, urls, clock, recorder, only=local, openers=openers)
-            experiment = Experiment(config, drivers, controller, clock, recorder, listeners, phase_of,
+        given = nullcontext(robots) if robots is not None else open_robots(config, clock=clock, run_dir=run_dir,
+                                                                           faults=faults, local=local)
+        with given as team:
+            for line in team.connected:
+                recorder.event(0.0, "connect", line)
+            experiment = Experiment(config, team.drivers, controller, clock, recorder, listeners, phase_of,
                                     peers=peers, local=local, policy=policy_fingerprint(controller),
-                                    captures=list(captures.values()), episode=episode)
+                                    captures=list(team.captures.values()), episode=episode)
             try:
-                yield experiment, fleet
+                yield experiment, team.fleet
             except BaseException as exc:
                 experiment.close(reason_of(exc))
                 raise
             experiment.close("closed")  # a no-op after the loop's own close: its first reason stands
-        finally:
-            fleet.stop()
-            for capture in captures.values():
-                capture.close()
 
 
 def run_experiment(

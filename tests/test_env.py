@@ -186,3 +186,51 @@ def test_four_robot_config_loads_from_a_path(tmp_path):
     assert all(o.shape == (19,) for o in obs.values())
     assert env.state().shape == (16,)
     env.close()
+
+
+def test_a_persistent_session_keeps_its_robots_and_places_them_by_sim_set_pose(tmp_path):
+    """As on AMRISim (one client per robot per run): one connection for every episode, each episode's starts
+    reached by SIM_SET_POSE with the robots standing, their odometry anchored there."""
+    env = FormationEnv(steps=30, run_dir=tmp_path, persistent=True, spread=(0.3, 0.3))
+    for seed in (1, 2, 3):
+        env.reset(seed=seed)
+        starts = [rc.start_pose for rc in env.experiment.config.robots]
+        for rc, start in zip(env.config.robots, starts, strict=True):
+            firmware = env.fleet.robots[rc.name].firmware
+            truth = env.fleet.robots[rc.name].true_world_pose()
+            assert math.dist(truth[:2], start[:2]) < 0.002 and abs(truth[2] - start[2]) < math.radians(1)
+        state = {r.name: r.tracker.state for r in env.experiment.robots}
+        for rc, start in zip(env.config.robots, starts, strict=True):
+            assert math.dist((state[rc.name].x, state[rc.name].y), start[:2]) < 0.002
+        while env.agents:
+            env.step({"r0": [0.3, 0.0], "r1": [0.3, 0.0]})
+        assert env.stop_reason == "completed"
+    for rc in env.config.robots:
+        firmware = env.fleet.robots[rc.name].firmware
+        assert all(t < 1.0 for t, _ in firmware.commands(Command.OPEN))  # one session, opened at the start
+        assert len(firmware.commands(Command.SIM_SET_POSE)) == 3  # on connect, then before episodes 2 and 3
+        assert not firmware.commands(Command.CLOSE, since=1.0)  # the episodes' ends left the robots standing
+    env.close()
+    for rc in env.config.robots:
+        assert env.fleet.robots[rc.name].firmware.commands(Command.CLOSE)  # the session's end closed them
+
+
+def test_manual_placement_says_where_each_robot_goes_and_waits(tmp_path):
+    asked = []
+    env = FormationEnv(steps=5, run_dir=tmp_path, persistent=True, placement="manual", ask=asked.append)
+    env.reset(seed=0)
+    while env.agents:
+        env.step({})
+    env.reset(seed=1)
+    assert len(asked) == 1 and "episode 2: put r0 at x" in asked[0] and "r1 at x" in asked[0]
+    env.close()
+
+
+def test_a_safety_stop_ends_a_persistent_session(tmp_path):
+    env = FormationEnv(steps=50, run_dir=tmp_path, persistent=True)
+    env.reset(seed=0)
+    env.step({"r0": [math.nan, 0.0]})
+    assert_every_robot_stopped(env)
+    with pytest.raises(EpisodeOver, match="stopped for good"):
+        env.reset(seed=1)
+    env.close()
