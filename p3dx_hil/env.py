@@ -180,7 +180,7 @@ class FormationEnv(ParallelEnv):
         run_dir = self.run_dir / f"episode-{self.episode:04d}"
         try:
             if self.persistent:
-                self._place(config, run_dir)
+                self._place(config)
             self.experiment, self.fleet = self._stack.enter_context(open_experiment(
                 config, clock=self.clock, run_dir=run_dir, listeners=self.listeners, local=self.local,
                 peers=self.peers, episode=self.episode, robots=self.robots))
@@ -257,12 +257,12 @@ class FormationEnv(ParallelEnv):
             finally:
                 self._stack.close()
 
-    def _place(self, config: RunConfig, run_dir: Path) -> None:
+    def _place(self, config: RunConfig) -> None:
         """A persistent session's robots at the episode's starts: connected there the first time (a simulator
         is put there on connect), then, standing, moved there (SIM_SET_POSE) or put there by the operator."""
         if self.robots is None:
-            self.robots = self._session.enter_context(open_robots(config, clock=self.clock, run_dir=run_dir,
-                                                                  local=self.local))
+            self.robots = self._session.enter_context(open_robots(config, clock=self.clock, run_dir=self.run_dir,
+                                                                  local=self.local))  # captures: one for the session
             return
         halted = [d.name for d in self.robots.drivers if d.health.state is LinkState.CLOSED]
         if halted:
@@ -270,6 +270,10 @@ class FormationEnv(ParallelEnv):
                               "(a new FormationEnv) connects them again")
         drivers = {d.name: d for d in self.robots.drivers}
         starts = {rc.name: rc.start_pose for rc in config.robots if rc.name in drivers}
+        real = [n for n, d in drivers.items() if not d.simulator]
+        if self.placement == "auto" and real:
+            raise EpisodeOver(f"{', '.join(real)} cannot be moved to the next start by SIM_SET_POSE (not a simulator): "
+                              "place real robots by hand (learn's reset: manual, FormationEnv(placement='manual'))")
         self._wait_standing(list(drivers.values()))
         if self.placement == "manual":
             where = "; ".join(f"{n} at x {p[0]:.2f} m, y {p[1]:.2f} m, heading {math.degrees(p[2]):.0f} deg"

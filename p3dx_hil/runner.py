@@ -131,6 +131,7 @@ def open_robots(config: RunConfig, *, clock: Clock, run_dir: str | Path, faults:
         urls = {n: r.url for n, r in fleet.robots.items()}
         for rc in config.robots:
             if (local is None or rc.name in local) and config.record.captures(rc):
+                Path(run_dir).mkdir(parents=True, exist_ok=True)
                 robots.captures[rc.name] = WireCapture(Path(run_dir) / f"{rc.name}{WIRE_SUFFIX}", clock, robot=rc.name,
                                                        url=urls.get(rc.name, rc.port))
         openers = {name: capturing(open_link, c) for name, c in robots.captures.items()}

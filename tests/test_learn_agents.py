@@ -10,13 +10,15 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-pytest.importorskip("zenoh")
+from drivers.sip import Command
+
 pytest.importorskip("pettingzoo")
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,6 +50,7 @@ def weights(folder: Path) -> np.ndarray:
 
 
 def test_two_learners_over_zenoh_end_with_the_same_weights(tmp_path):
+    pytest.importorskip("zenoh")
     path = agents_config(tmp_path)
     outs = {name: tmp_path / name for name in ("r0", "r1")}
     procs = {name: learner(path, name, outs[name], "--episodes", "2", "--steps", "40", "--out", str(outs[name]))
@@ -68,6 +71,7 @@ def test_two_learners_over_zenoh_end_with_the_same_weights(tmp_path):
 
 @pytest.mark.slow  # about 80 s of real time: two sessions of two learners
 def test_killing_one_learner_stops_the_others_robot_and_resume_goes_on(tmp_path):
+    pytest.importorskip("zenoh")
     path = agents_config(tmp_path, start_timeout=3.0)
     outs = {name: tmp_path / name for name in ("r0", "r1")}
     procs = {name: learner(path, name, outs[name], "--episodes", "4", "--steps", "60", "--out", str(outs[name]))
@@ -102,3 +106,31 @@ def test_killing_one_learner_stops_the_others_robot_and_resume_goes_on(tmp_path)
         assert [r["episode"] for r in rows] == ["1", "2"] and rows[1]["ended"] == "completed"
     assert (outs["r1"] / "episodes" / "episode-0002.interrupted-1" / "ticks.csv").is_file()
     assert np.max(np.abs(weights(outs["r0"]) - weights(outs["r1"]))) < 1e-3
+
+
+def test_learning_on_simulator_robots_that_take_one_client(tmp_path):
+    """configs/learn_two_robot_mobilesim.yaml against two AMRISim stand-ins over TCP that, as AMRISim, never take
+    a second client: one session for every episode, the starts reached by SIM_SET_POSE, real time."""
+    from drivers.clock import WallClock
+    from mock_robot.faults import Faults
+    from mock_robot.firmware import Firmware
+    from mock_robot.settings import RobotSettings
+    from mock_robot.tcp import TcpRobotServer
+    from p3dx_hil.learn import learn, load_learn_config
+
+    clock = WallClock()
+    firmwares = {n: Firmware(RobotSettings(name="AMRISim", serial="SIM"), clock, faults=Faults(one_client=True))
+                 for n in ("r0", "r1")}
+    data = yaml.safe_load((ROOT / "configs" / "learn_two_robot_mobilesim.yaml").read_text())
+    with TcpRobotServer(firmwares["r0"]) as s0, TcpRobotServer(firmwares["r1"]) as s1:
+        data["robots"][0]["port"], data["robots"][1]["port"] = s0.url, s1.url
+        path = tmp_path / "learn_sim.yaml"
+        path.write_text(yaml.safe_dump(data))
+        config = load_learn_config(path)
+        config = replace(config, training=replace(config.training, steps=30))
+        result = learn(config, tmp_path / "out", episodes=2, clock=clock)  # real time, as the CLI runs it
+        assert result.stopped is None and [r.ended for r in result.records] == ["completed", "completed"]
+    for fw in firmwares.values():
+        assert len(fw.commands(Command.SIM_SET_POSE)) == 2  # on connect, then before episode 2
+        assert fw.commands(Command.CLOSE, since=1.0)  # the session's end
+    assert (tmp_path / "out" / "episodes" / "r0.wire.jsonl").is_file()  # one capture of the session's link
