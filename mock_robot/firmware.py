@@ -2,7 +2,8 @@
 
 Bytes in (`receive`, from a transport thread), time in (`tick`, from the clock), packets out (the
 `send` callback a transport attaches, one whole packet per call). Everything runs on the injected
-clock: with a `SimClock` the firmware is a clock listener and needs no thread.
+clock: with a `SimClock` the firmware is a clock listener and needs no thread. Transports reach it
+through a `mock_robot.link.FaultyLink`, which applies the link's faults; the robot's own are here.
 
 Choices where the sources disagree or are silent:
 * Handshake: IDs 0/1/2 are SYNCs until SYNC2 is answered; an out-of-sequence SYNC is answered and its
@@ -58,7 +59,7 @@ from drivers.sip import (
     frame,
     split_vel2,
 )
-from mock_robot.faults import DelayLine, FaultInjector, Faults
+from mock_robot.faults import Faults
 from mock_robot.kinematics import Drive, MotionLimits, Pose, Setpoint
 from mock_robot.settings import RobotSettings, SipTypePolicy
 from mock_robot.timer import attach, detach
@@ -113,8 +114,8 @@ class Firmware:
         self.params = settings.params
         self.cycle_s = settings.sip_cycle_ms / 1000.0
         seeds = np.random.SeedSequence(settings.seed).spawn(2)
-        fault_rng = np.random.default_rng(faults.seed if faults.seed is not None else seeds[1])
-        self.faults = FaultInjector(faults, fault_rng)
+        self.faults = faults  # the robot's own are applied here; the link's by the transport's FaultyLink
+        self.link_seed = seeds[1]  # the link's byte faults draw from it (mock_robot.link)
         self.drive = Drive(self.params, np.random.default_rng(seeds[0]), substep_s=settings.substep_s,
                            encoder_noise=settings.encoder_noise, slip=settings.slip,
                            stage_ramp=settings.response.stage_ramp)
@@ -128,9 +129,7 @@ class Firmware:
         self._hang_up: Callable[[], None] | None = None
         self.on_deadline: Callable[["Firmware", float], None] | None = None  # set by a wall ticker
         self._started = False
-        self._tx, self._rx = DelayLine(), DelayLine()
         self.t0 = self._t = self.clock.now()
-        self._disconnected = False
         self._battest_dv: int = 0  # BATTEST's voltage override, decivolts (0: none)
         self.host_baud: int | None = None  # last HOSTBAUD, in baud, kept for inspection
         self.line_baud = settings.serial_baud  # the rate the serial port talks now (only a pty models it)
@@ -253,13 +252,8 @@ class Firmware:
             now = self.clock.now()
             before = self.next_deadline()
             self._advance(now)
-            self._fault_events(now)
-            if self.state is State.OFF or self.faults.link_down(now - self.t0):
-                return
-            data = self.faults.inbound(data)
-            if self.faults.faults.latency_s > 0:
-                self._rx.put(now + self.faults.faults.latency_s, data)
-            else:
+            self._power_events(now)
+            if self.state is not State.OFF:
                 self._feed(data, now)
             after = self.next_deadline()
             if after < before and self.on_deadline is not None:
@@ -474,15 +468,13 @@ class Firmware:
     # --- time -------------------------------------------------------------------------------
 
     def next_deadline(self) -> float:
-        """The next clock time at which `tick` has something to do (a SIP, a setpoint due, delayed bytes,
-        a fault)."""
+        """The next clock time at which `tick` has something to do (a SIP, a setpoint due, the power)."""
         with self._lock:
             due = self._pending[0][0] if self._pending else math.inf
-            return min(self._next_sip, due, self._tx.next_due, self._rx.next_due,
-                       self.t0 + self.faults.next_event(self._t - self.t0))
+            return min(self._next_sip, due, self.t0 + self.faults.next_power_event(self._t - self.t0))
 
     def tick(self, now: float, wait: bool = True) -> float | None:
-        """Advance to `now`: kinematics, watchdog, faults, every SIP whose slot has come; returns the
+        """Advance to `now`: kinematics, watchdog, power, every SIP whose slot has come; returns the
         next deadline. `wait=False` (the wall ticker all robots share) returns None at once if the
         robot is busy with its input, so a client flooding one robot cannot hold up the others."""
         if not self._lock.acquire(blocking=wait):
@@ -494,22 +486,17 @@ class Firmware:
             self._lock.release()
 
     def _tick(self, now: float) -> None:
-        self._fault_events(now)
-        for data in self._rx.take_due(now):
-            self._advance(now)
-            self._feed(data, now)
+        self._power_events(now)
         while self._next_sip <= now:
             slot = self._next_sip
             self._advance(slot)
-            self._fault_events(slot)
+            self._power_events(slot)
             if self.state is not State.OPEN:
                 break
             self._sip(now, slot)
             self._sip_index += 1  # slots from a count, not a running sum: no drift
             self._next_sip = self._sip_base + self._sip_index * self.cycle_s
         self._advance(now)
-        for data in self._tx.take_due(now):
-            self._write(data)
 
     def _advance(self, t: float) -> None:
         """Integrate the drive to t, applying pending setpoints at their due times on the way."""
@@ -546,25 +533,17 @@ class Firmware:
             self.drive.advance(dt, Setpoint() if self._halted else self.setpoint,
                                self.response.drive_limits(self.limits))
 
-    def _fault_events(self, now: float) -> None:
-        rel = now - self.t0
-        if self.faults.power_off(rel):
+    def _power_events(self, now: float) -> None:
+        if self.faults.power_off(now - self.t0):
             if self.state is not State.OFF:
                 self._advance(now)
                 self.drive.halt()
                 self._reset_controller()
                 self.state = State.OFF
-                self._tx.clear()
-                self._rx.clear()
         elif self.state is State.OFF:  # power back: a fresh boot
             self._reset_controller()
             self.drive.reset_odometry()
             self.counters.boots += 1
-        if not self._disconnected and self.faults.link_down(rel):
-            self._disconnected = True
-            hang_up = self._hang_up
-            if hang_up is not None:
-                hang_up()
 
     # --- output -----------------------------------------------------------------------------
 
@@ -624,18 +603,8 @@ class Firmware:
         )
 
     def _emit(self, packet: bytes) -> None:
-        now = self._t
-        if self.state is State.OFF or self.faults.link_down(now - self.t0):
-            return
-        data = self.faults.outbound(packet)
-        if self.faults.faults.latency_s > 0:
-            self._tx.put(now + self.faults.faults.latency_s, data)
-        else:
-            self._write(data)
-
-    def _write(self, data: bytes) -> None:
-        if self._send is not None and data:
-            self._send(data)
+        if self.state is not State.OFF and self._send is not None:
+            self._send(packet)
 
 
 def _thpos(theta: float, angle_conv: float) -> int:

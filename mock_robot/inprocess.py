@@ -10,46 +10,50 @@ import threading
 
 from drivers.errors import LinkError
 from mock_robot.firmware import Firmware
+from mock_robot.link import FaultyLink
 
-_registry: dict[str, Firmware] = {}
+_registry: dict[str, FaultyLink] = {}  # each robot behind its link
 _lock = threading.Lock()
 
 
 def register(name: str, firmware: Firmware) -> str:
     """Make `firmware` reachable as p3dxsim://NAME and start it on its clock; returns the URL."""
     with _lock:
-        if name in _registry and _registry[name] is not firmware:
+        link = _registry.get(name)
+        if link is not None and link.firmware is not firmware:
             raise LinkError(f"an emulated robot named {name!r} is already registered")
-        _registry[name] = firmware
-    firmware.start()
+        if link is None:
+            link = _registry[name] = FaultyLink(firmware)
+    link.start()
     return f"p3dxsim://{name}"
 
 
 def unregister(name: str) -> None:
     with _lock:
-        firmware = _registry.pop(name, None)
-    if firmware is not None:
-        firmware.stop()
+        link = _registry.pop(name, None)
+    if link is not None:
+        link.stop()
 
 
-def lookup(name: str) -> Firmware:
+def lookup(name: str) -> FaultyLink:
+    """The link to the robot registered as p3dxsim://NAME."""
     with _lock:
-        firmware = _registry.get(name)
-    if firmware is None:
+        link = _registry.get(name)
+    if link is None:
         raise LinkError(f"no emulated robot registered as p3dxsim://{name} (known: {', '.join(sorted(_registry)) or 'none'})")
-    return firmware
+    return link
 
 
 class Endpoint:
     """The host's end of an in-process link: a receive buffer the firmware's `send` fills."""
 
-    def __init__(self, firmware: Firmware) -> None:
-        self.firmware = firmware
+    def __init__(self, link: FaultyLink) -> None:
+        self.link = link
         self._buf = bytearray()
         self._cond = threading.Condition()
-        if firmware.attached:
-            raise LinkError(f"emulated robot {firmware.settings.name!r} already has a client")
-        firmware.attach(self._deliver)
+        if link.attached:
+            raise LinkError(f"emulated robot {link.settings.name!r} already has a client")
+        link.attach(self._deliver)
 
     def _deliver(self, data: bytes) -> None:
         with self._cond:
@@ -74,5 +78,5 @@ class Endpoint:
             self._buf.clear()
 
     def close(self) -> None:
-        self.firmware.detach()
-        self.firmware.link_closed()
+        self.link.detach()
+        self.link.link_closed()

@@ -54,13 +54,13 @@ class Serial(SerialBase):
 
     def read(self, size: int = 1) -> bytes:
         endpoint = self._check()
-        timeout = 0 if getattr(endpoint.firmware.clock, "simulated", False) else self._timeout
+        timeout = 0 if getattr(endpoint.link.clock, "simulated", False) else self._timeout
         return endpoint.take(size, timeout)
 
     def write(self, data: bytes) -> int:
         endpoint = self._check()
         data = bytes(data)
-        endpoint.firmware.receive(data)
+        endpoint.link.receive(data)
         return len(data)
 
     def reset_input_buffer(self) -> None:

@@ -33,6 +33,7 @@ from collections import deque
 
 from drivers.sip import BAUD_CODES
 from mock_robot.firmware import Firmware
+from mock_robot.link import FaultyLink
 
 # termios speed constants of the P3-DX's host rates
 _SPEEDS = {getattr(termios, f"B{baud}"): baud for baud in BAUD_CODES}
@@ -95,6 +96,7 @@ class PtyRobot:
 
     def __init__(self, firmware: Firmware, *, paced: bool = True, log_limit: int = 10_000) -> None:
         self.firmware = firmware
+        self.link = FaultyLink(firmware)
         self.paced = paced
         self._master = self._slave = -1
         self.path = ""
@@ -112,14 +114,14 @@ class PtyRobot:
         os.set_blocking(self._master, False)
         self.path = os.ttyname(self._slave)
         self._running = True
-        self.firmware.attach(self._write)
+        self.link.attach(self._write)
         name = f"p3dx-mock-{self.firmware.settings.name}-pty"
         self._threads = [threading.Thread(target=self._read_loop, daemon=True, name=name)]
         if self.paced and not self._simulated:
             self._threads.append(threading.Thread(target=self._pace_loop, daemon=True, name=name + "-wire"))
         for thread in self._threads:
             thread.start()
-        self.firmware.start()
+        self.link.start()
         if self.paced and self._simulated:
             self.firmware.clock.add_listener(self._deliver)  # type: ignore[attr-defined]  # after the firmware's
         return self
@@ -132,8 +134,8 @@ class PtyRobot:
             thread.join(timeout=2.0)
         if self.paced and self._simulated:
             self.firmware.clock.remove_listener(self._deliver)  # type: ignore[attr-defined]
-        self.firmware.stop()
-        self.firmware.detach()
+        self.link.stop()
+        self.link.detach()
         for fd in (self._master, self._slave):
             if fd >= 0:
                 os.close(fd)
@@ -195,7 +197,7 @@ class PtyRobot:
                 self._to_firmware(baud, data)
 
     def _to_firmware(self, baud: int | None, data: bytes) -> None:
-        self.firmware.receive(data if baud == self.firmware.line_baud else _noise(data))
+        self.link.receive(data if baud == self.firmware.line_baud else _noise(data))
 
     # --- the wire ---------------------------------------------------------------------------
 

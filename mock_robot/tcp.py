@@ -18,6 +18,7 @@ from typing import Iterable, Sequence
 
 from drivers.errors import LinkError
 from mock_robot.firmware import Firmware
+from mock_robot.link import FaultyLink
 
 # Sends never block: the firmware sends under its lock, from the one ticker thread all robots share, so
 # a client that stops reading must not stall the others. Each client has an outbox of at most
@@ -47,6 +48,7 @@ class TcpRobotServer:
 
     def __init__(self, firmware: Firmware, host: str = "127.0.0.1", port: int = 0) -> None:
         self.firmware = firmware
+        self.link = FaultyLink(firmware)
         self.host = host
         self._requested_port = port
         self._listener: socket.socket | None = None
@@ -80,7 +82,7 @@ class TcpRobotServer:
         self._listener.settimeout(0.1)
         self._running = True
         self._spawn(self._accept_loop, "accept")
-        self.firmware.start()
+        self.link.start()
         return self
 
     def stop(self) -> None:
@@ -92,7 +94,7 @@ class TcpRobotServer:
         self._threads.clear()
         if self._listener is not None:
             self._listener.close()
-        self.firmware.stop()
+        self.link.stop()
 
     def __enter__(self) -> "TcpRobotServer":
         return self.start()
@@ -135,7 +137,7 @@ class TcpRobotServer:
             if finishing:  # the last client was hung up: its thread is about to let go; not a second client
                 self._free.wait(1.0)
             with self._lock:
-                busy = self._client is not None or not self.firmware_link_up()
+                busy = self._client is not None or not self.link.up
                 if not busy:
                     self._client, self._hung_up = conn, False
                     self._free.clear()
@@ -146,16 +148,12 @@ class TcpRobotServer:
             self.clients_served += 1
             self._spawn(self._serve, "client", conn)
 
-    def firmware_link_up(self) -> bool:
-        fw = self.firmware
-        return not fw.faults.link_down(fw.clock.now() - fw.t0)
-
     def _serve(self, conn: socket.socket) -> None:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         conn.setblocking(False)
         with self._out_lock:
             self._outbox.clear()
-        self.firmware.attach(lambda data: self._send(conn, data), self.hang_up)
+        self.link.attach(lambda data: self._send(conn, data), self.hang_up)
         try:
             while self._running:
                 with self._out_lock:
@@ -173,15 +171,15 @@ class TcpRobotServer:
                     break
                 if not data:
                     break
-                self.firmware.receive(data)
+                self.link.receive(data)
         finally:
-            self.firmware.detach()
-            self.firmware.link_closed()
+            self.link.detach()
+            self.link.link_closed()
             with self._lock:
                 self._client = None
                 self._free.set()
             conn.close()
-            self._sealed = self.firmware.faults.faults.one_client  # AMRISim: its ArSocket never really closes
+            self._sealed = self.link.one_client  # AMRISim: its ArSocket never really closes
 
     def _send(self, conn: socket.socket, data: bytes) -> None:
         """Queue one whole packet and send what the socket takes now; never blocks (see the module doc)."""

@@ -1,7 +1,7 @@
 """Helpers for tests that talk to an emulated robot as a host would, with raw bytes.
 
 `ARIA_CONNECT` is ARIA's connect sequence as captured on the wire (recorded from an unmodified ARIA client); `Recorder` collects
-what a firmware sends, decoded by the shared codec.
+what a firmware sends, decoded by the shared codec; `sim_robot` puts one behind its link on a `SimClock`.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from drivers.clock import SimClock
 from drivers.sip import Command, Packet, PacketReader, encode_command
 from mock_robot.faults import Faults
 from mock_robot.firmware import Firmware
+from mock_robot.link import FaultyLink
 from mock_robot.settings import RobotSettings
 
 ARIA_CONNECT_SERIAL_PREFIX = b"WMS2\r"  # ARIA's radio-modem string, serial links only
@@ -72,18 +73,19 @@ class Recorder:
 
 @dataclass
 class SimRobot:
-    """A firmware on a fresh `SimClock` with a `Recorder` attached: no threads, no sockets."""
+    """A firmware on a fresh `SimClock`, a `Recorder` at the far end of its link: no threads, no sockets."""
 
     firmware: Firmware
+    link: FaultyLink
     clock: SimClock
     sent: Recorder
 
     def send(self, *packets: bytes) -> None:
         for p in packets:
-            self.firmware.receive(p)
+            self.link.receive(p)
 
     def command(self, number: int, arg: int | None = None) -> None:
-        self.firmware.receive(encode_command(number, arg))
+        self.link.receive(encode_command(number, arg))
 
     def run(self, seconds: float, step: float = 0.1, pulse: bool = False) -> None:
         """Advance simulated time in steps, optionally PULSEing each step (a live host)."""
@@ -102,7 +104,7 @@ class SimRobot:
 def sim_robot(settings: RobotSettings | None = None, faults: Faults | None = None) -> SimRobot:
     clock = SimClock()
     fw = Firmware(settings or RobotSettings(), clock, faults or Faults())
-    rec = Recorder()
-    fw.attach(rec)
-    fw.start()
-    return SimRobot(fw, clock, rec)
+    link, rec = FaultyLink(fw), Recorder()
+    link.attach(rec)
+    link.start()
+    return SimRobot(fw, link, clock, rec)

@@ -11,31 +11,39 @@ import heapq
 import itertools
 import math
 import threading
-from typing import TYPE_CHECKING
+from typing import Callable, Protocol
 
 from drivers.clock import Clock
-
-if TYPE_CHECKING:
-    from mock_robot.firmware import Firmware
-
 
 BUSY_RETRY_S = 0.002  # a robot whose lock its transport holds is ticked again this much later
 
 
+class Ticking(Protocol):
+    """What runs on a clock: a firmware, or the faulty link in front of one."""
+
+    clock: Clock
+    on_deadline: Callable[..., None] | None  # set by a wall ticker: called (self, deadline) when it moves earlier
+
+    def tick(self, now: float, wait: bool = True) -> float | None: ...
+
+    def next_deadline(self) -> float: ...
+
+
+
 class WallTicker:
-    """One daemon thread that calls `firmware.tick(now)` at each robot's next deadline."""
+    """One daemon thread that calls `tick(now)` of each robot (and link) at its next deadline."""
 
     def __init__(self, clock: Clock, max_sleep_s: float = 0.05) -> None:
         self.clock = clock
         self.max_sleep_s = max_sleep_s
         self._cond = threading.Condition()
-        self._heap: list[tuple[float, int, Firmware]] = []
+        self._heap: list[tuple[float, int, Ticking]] = []
         self._due: dict[int, float] = {}  # id(firmware) -> the deadline its live heap entry holds
-        self._robots: dict[int, Firmware] = {}
+        self._robots: dict[int, Ticking] = {}
         self._seq = itertools.count()
         self._thread: threading.Thread | None = None
 
-    def add(self, fw: Firmware) -> None:
+    def add(self, fw: Ticking) -> None:
         fw.on_deadline = self.schedule
         with self._cond:
             self._robots[id(fw)] = fw
@@ -44,13 +52,13 @@ class WallTicker:
                 self._thread.start()
         self.schedule(fw, fw.next_deadline())
 
-    def remove(self, fw: Firmware) -> None:
+    def remove(self, fw: Ticking) -> None:
         fw.on_deadline = None
         with self._cond:
             self._robots.pop(id(fw), None)
             self._due.pop(id(fw), None)
 
-    def schedule(self, fw: Firmware, deadline: float) -> None:
+    def schedule(self, fw: Ticking, deadline: float) -> None:
         """(Re)schedule a robot whose deadline moved earlier; stale heap entries are skipped later."""
         if math.isinf(deadline):
             return
@@ -63,7 +71,7 @@ class WallTicker:
 
     def _run(self) -> None:
         while True:
-            due: list[Firmware] = []
+            due: list[Ticking] = []
             with self._cond:
                 if not self._robots:
                     self._thread = None
@@ -87,7 +95,7 @@ _tickers: dict[int, WallTicker] = {}
 _tickers_lock = threading.Lock()
 
 
-def attach(fw: Firmware) -> None:
+def attach(fw: Ticking) -> None:
     """Make `fw` run on its clock: a listener of a simulated clock, else the wall ticker of that clock."""
     clock = fw.clock
     if getattr(clock, "simulated", False):
@@ -98,7 +106,7 @@ def attach(fw: Firmware) -> None:
     ticker.add(fw)
 
 
-def detach(fw: Firmware) -> None:
+def detach(fw: Ticking) -> None:
     clock = fw.clock
     if getattr(clock, "simulated", False):
         clock.remove_listener(fw.tick)  # type: ignore[attr-defined]

@@ -78,6 +78,6 @@ def test_response_profile_and_dead_time_flags():
 def test_simulator_and_one_client_options():
     robots = robots_from(build_parser().parse_args(["--robots", "2", "--simulator", "--one-client"]))
     assert [fw.settings.serial for fw in robots] == ["SIM", "SIM"]
-    assert all(fw.faults.faults.one_client for fw in robots)
+    assert all(fw.faults.one_client for fw in robots)
     plain = robots_from(build_parser().parse_args([]))
-    assert plain[0].settings.serial != "SIM" and not plain[0].faults.faults.one_client
+    assert plain[0].settings.serial != "SIM" and not plain[0].faults.one_client

@@ -35,7 +35,7 @@ def test_corrupted_bytes_fail_the_hosts_checksum_deterministically():
 def test_dropped_bytes_lose_packets():
     r = streaming(Faults(drop_rate=0.01, seed=1))
     r.run(10.0, pulse=True)
-    assert r.firmware.faults.bytes_dropped > 0 and len(r.sent.packets) < r.firmware.counters.sips_sent
+    assert r.link.bytes_dropped > 0 and len(r.sent.packets) < r.firmware.counters.sips_sent
 
 
 def test_inbound_corruption_is_counted_by_the_firmware():
