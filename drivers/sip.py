@@ -15,6 +15,8 @@ from dataclasses import dataclass, field, fields
 from enum import IntEnum
 from typing import Any, Iterator
 
+from drivers.geometry import wrap_angle
+
 HEADER = b"\xfa\xfb"
 MAX_COUNT = 249  # manual: byte count at most 249
 MIN_COUNT = 3  # id + two checksum bytes
@@ -603,8 +605,7 @@ class SimPose:
 
     def to_si(self) -> tuple[float, float, float]:
         """(x m, y m, theta rad in [-pi, pi))."""
-        theta = (math.radians(self.th_deg) + math.pi) % (2.0 * math.pi) - math.pi
-        return self.x_mm / 1000.0, self.y_mm / 1000.0, theta
+        return self.x_mm / 1000.0, self.y_mm / 1000.0, wrap_angle(math.radians(self.th_deg))
 
 
 def encode_sim_set_pose(pose: SimPose) -> bytes:
