@@ -5,6 +5,8 @@
 1. A recorded-style stream of standard SIPs (MobileSim-like: 16 sonar readings and the optional
    tail) with a CONFIG packet and some line noise, fed in serial-sized and TCP-sized chunks through
    `PacketReader`, then `decode_sip`, then `OdometryTracker.update` (the reader thread's path).
+   Framing + decode is also timed against `plain_decode` below, a hand-written framer with one
+   precompiled `struct` per packet layout (for comparison only: the codec stays declarative).
 2. `P3dx.set_velocity` against the emulator, in-process (`p3dxsim://`) and over TCP with the reader
    thread running: nanoseconds from the call to the moment `write()` is entered, p50 and p99.
 """
@@ -13,8 +15,9 @@ from __future__ import annotations
 
 import math
 import statistics
+import struct
 import time
-from typing import Callable
+from typing import Any, Callable, Iterator
 
 from drivers.clock import SimClock
 from drivers.odometry import OdometryTracker
@@ -50,6 +53,51 @@ def chunks(data: bytes, size: int) -> list[bytes]:
     return [data[i : i + size] for i in range(0, len(data), size)]
 
 
+# the stream's SIP layout, written out by hand: head, sonar count, 16 x (disc, range), tail through SoC
+_PLAIN_SIP = struct.Struct("<HHhhhBHhHBB" + "BH" * 16 + "BBBBBHBhHhbb")
+
+
+def plain_decode(parts: list[bytes]) -> Iterator[tuple[int, tuple[int, ...] | bytes]]:
+    """The floor to compare with: find FA FB, check count and checksum, one struct.unpack per SIP."""
+    buf = bytearray()
+    for part in parts:
+        buf += part
+        pos, n = 0, len(buf)
+        while True:
+            start = buf.find(b"\xfa\xfb", pos)
+            if start < 0 or start + 3 > n:
+                break
+            count = buf[start + 2]
+            if not 3 <= count <= 249:
+                pos = start + 1
+                continue
+            end = start + 3 + count
+            if end > n:
+                pos = start
+                break
+            body = buf[start + 3 : end - 2]
+            m = len(body) & ~1
+            ck = (sum(body[0:m:2]) << 8) + sum(body[1:m:2]) & 0xFFFF
+            if len(body) & 1:
+                ck ^= body[-1]
+            if ck != (buf[end - 2] << 8 | buf[end - 1]):
+                pos = start + 1
+                continue
+            pos = end
+            if body[0] in (0x32, 0x33) and len(body) - 1 == _PLAIN_SIP.size:
+                yield body[0], _PLAIN_SIP.unpack_from(body, 1)
+            else:
+                yield body[0], bytes(body[1:])
+        del buf[:pos]
+
+
+def bench_plain(stream: bytes, size: int) -> float:
+    parts = chunks(stream, size)
+    start = time.perf_counter()
+    packets = sum(1 for _ in plain_decode(parts))
+    return packets / (time.perf_counter() - start)
+
+
 def bench_stream(stream: bytes, size: int, decode: bool, odometry: bool) -> float:
     """Packets per second through the framer (and the decoder, and the odometry)."""
     parts = chunks(stream, size)
@@ -64,6 +112,11 @@ def bench_stream(stream: bytes, size: int, decode: bool, odometry: bool) -> floa
                 if odometry:
                     tracker.update(sip)
     return packets / (time.perf_counter() - start)
+
+
+def best(run: Callable[..., float], *args: Any, **kwargs: Any) -> float:
+    """The best of five runs: the figure least disturbed by whatever else the machine runs."""
+    return max(run(*args, **kwargs) for _ in range(5))
 
 
 def timed_writes(robot: P3dx) -> list[int]:
@@ -99,11 +152,14 @@ def main() -> None:
     stream = recorded_stream()
     print(f"SIP stream: {N_SIPS} SIPs, {len(stream)} bytes ({len(stream) / N_SIPS:.0f} bytes/SIP with 16 sonar readings)")
     for size, what in ((64, "64-byte chunks (serial)"), (4096, "4096-byte chunks (TCP)")):
-        framed = bench_stream(stream, size, decode=False, odometry=False)
-        decoded = bench_stream(stream, size, decode=True, odometry=False)
-        full = bench_stream(stream, size, decode=True, odometry=True)
+        framed = best(bench_stream, stream, size, decode=False, odometry=False)
+        decoded = best(bench_stream, stream, size, decode=True, odometry=False)
+        full = best(bench_stream, stream, size, decode=True, odometry=True)
+        plain = best(bench_plain, stream, size)
         print(f"  {what:26s} PacketReader {framed:9.0f} pkt/s | + decode_sip {decoded:8.0f} pkt/s"
               f" | + odometry {full:8.0f} pkt/s")
+        print(f"  {'':26s} plain struct decoder {plain:9.0f} pkt/s: framing {framed / plain:.2f} of it,"
+              f" framing + decode {decoded / plain:.2f}")
     noisy = recorded_stream(junk=b"\xfa\xfb\xf9")  # a header-shaped burst (count 249) every 50 SIPs
     for size, what in ((64, "64-byte chunks (serial)"), (4096, "4096-byte chunks (TCP)")):
         print(f"  {what:26s} PacketReader {bench_stream(noisy, size, decode=False, odometry=False):9.0f} pkt/s"

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, is_dataclass
 from enum import IntEnum
-from typing import Any, Iterator
+from typing import Annotated, Any, NamedTuple, get_type_hints
 
 from drivers.geometry import wrap_angle
 
@@ -94,15 +94,13 @@ class CodecError(ValueError):
     """A value that cannot be put on the wire, or a packet that cannot be decoded."""
 
 
-def checksum(body: bytes) -> int:
-    """ARIA's checksum over id + data: sum of big-endian 16-bit words, an odd last byte XORed in."""
-    n = len(body)
-    c = 0
-    for i in range(0, n - 1, 2):
-        c = (c + (body[i] << 8 | body[i + 1])) & 0xFFFF
-    if n & 1:
-        c ^= body[-1]
-    return c
+def checksum(body: bytes | bytearray, start: int = 0, end: int | None = None) -> int:
+    """ARIA's checksum over id + data (`body[start:end]`): sum of big-endian 16-bit words, an odd last
+    byte XORed in. Summed as high bytes * 256 + low bytes: two C-level sums instead of a loop per word."""
+    end = len(body) if end is None else end
+    words_end = end - ((end - start) & 1)
+    c = ((sum(body[start:words_end:2]) << 8) + sum(body[start + 1 : words_end : 2])) & 0xFFFF
+    return c ^ body[end - 1] if words_end != end else c
 
 
 def frame(packet_id: int, data: bytes = b"") -> bytes:
@@ -150,9 +148,9 @@ def split_vel2(arg: int, divisor: int = 20) -> tuple[int, int]:
     return (left - 256 if left & 0x80 else left) * divisor, (right - 256 if right & 0x80 else right) * divisor
 
 
-@dataclass(frozen=True)
-class Packet:
-    """A packet that passed framing and checksum."""
+class Packet(NamedTuple):
+    """A packet that passed framing and checksum. A named tuple, as `StandardSip`: the framer makes
+    one per packet, and a tuple is made in one call (a frozen dataclass pays a call per field)."""
 
     id: int
     data: bytes = b""
@@ -244,7 +242,7 @@ class PacketReader:
                 self.reset()
             self._last_at = now
         self._buf += chunk
-        return list(self._drain())
+        return self._drain()
 
     def _valid_at(self, i: int) -> bool:
         """Whether a whole packet with a good checksum starts at buf[i] (a header is there)."""
@@ -255,55 +253,61 @@ class PacketReader:
         end = i + 3 + count
         if count < MIN_COUNT or count > self.max_count or len(buf) < end:
             return False
-        return checksum(bytes(buf[i + 3 : end - 2])) == (buf[end - 2] << 8 | buf[end - 1])
+        return checksum(buf, i + 3, end - 2) == (buf[end - 2] << 8 | buf[end - 1])
 
-    def _resync(self) -> bool:
-        """A partial packet is pending: drop it if a later header begins a whole, valid packet."""
+    def _resync(self, pos: int) -> int:
+        """A partial packet is pending at `pos`: where a later header begins a whole, valid packet
+        (the partial one was noise), or -1."""
         buf = self._buf
-        i = buf.find(HEADER, 1)
+        i = buf.find(HEADER, pos + 1)
         while i >= 0:
             if self._valid_at(i):
-                self.stats.resyncs += 1
-                self.stats.garbage_bytes += i
-                del buf[:i]
-                return True
+                return i
             i = buf.find(HEADER, i + 1)
-        return False
+        return -1
 
-    def _drain(self) -> Iterator[Packet]:
-        buf, st = self._buf, self.stats
+    def _drain(self) -> list[Packet]:
+        """Every whole packet in the buffer. Walks it by index and cuts what it used once at the end
+        (cutting per packet moves the rest of the buffer each time)."""
+        buf, st, max_count = self._buf, self.stats, self.max_count
+        out: list[Packet] = []
+        pos, n = 0, len(buf)
         while True:
-            start = buf.find(HEADER)
+            start = buf.find(HEADER, pos)
             if start < 0:
-                keep = 1 if buf[-1:] == HEADER[:1] else 0
-                st.garbage_bytes += len(buf) - keep
-                del buf[: len(buf) - keep]
-                return
-            if start:
-                st.garbage_bytes += start
-                del buf[:start]
-            if len(buf) < 3:
-                return
-            count = buf[2]
-            if count < MIN_COUNT or count > self.max_count:
+                keep = 1 if n > pos and buf[n - 1] == HEADER[0] else 0
+                st.garbage_bytes += n - pos - keep
+                pos = n - keep
+                break
+            st.garbage_bytes += start - pos
+            pos = start
+            if n - pos < 3:
+                break
+            count = buf[pos + 2]
+            if count < MIN_COUNT or count > max_count:
                 st.bad_count += 1
                 st.garbage_bytes += 1
-                del buf[:1]
+                pos += 1
                 continue
-            end = 3 + count
-            if len(buf) < end:
-                if len(buf) > 3 + MIN_COUNT and self._resync():
-                    continue
-                return
-            body = bytes(buf[3 : end - 2])
-            if checksum(body) != (buf[end - 2] << 8 | buf[end - 1]):
+            end = pos + 3 + count
+            if end > n:
+                later = self._resync(pos) if n - pos > 3 + MIN_COUNT else -1
+                if later < 0:
+                    break
+                st.resyncs += 1
+                st.garbage_bytes += later - pos
+                pos = later
+                continue
+            if checksum(buf, pos + 3, end - 2) != (buf[end - 2] << 8 | buf[end - 1]):
                 st.bad_checksum += 1
                 st.garbage_bytes += 1
-                del buf[:1]
+                pos += 1
                 continue
-            del buf[:end]
             st.packets += 1
-            yield Packet(body[0], body[1:])
+            out.append(Packet(buf[pos + 3], bytes(buf[pos + 4 : end - 2])))
+            pos = end
+        del buf[:pos]
+        return out
 
 
 # --- robot -> host: typed field tables ---------------------------------------------------------
@@ -346,7 +350,11 @@ def _pack(kind: str, value: Any) -> bytes:
 
 
 def _kinds(cls: type) -> list[tuple[str, str]]:
-    return [(f.name, f.metadata["wire"]) for f in fields(cls) if "wire" in f.metadata]
+    """(field, wire kind) in wire order: `_wire` metadata of a dataclass, `Annotated` of a named tuple."""
+    if is_dataclass(cls):
+        return [(f.name, f.metadata["wire"]) for f in fields(cls) if "wire" in f.metadata]
+    hints = get_type_hints(cls, include_extras=True)
+    return [(name, hint.__metadata__[0]) for name, hint in hints.items() if hasattr(hint, "__metadata__")]
 
 
 def _wire(kind: str, default: Any = None) -> Any:
@@ -377,41 +385,42 @@ def _read_present(cur: _Cursor, table: list[tuple[str, str]]) -> dict[str, Any]:
 WHEEL_STALL_BITS = 0x0101  # of a SIP's StallAndBumpers: the wheels; the other bits are bumper segments
 
 
-@dataclass(frozen=True)
-class StandardSip:
+class StandardSip(NamedTuple):
     """The standard server information packet (0x32 stopped, 0x33 moving), in firmware units.
 
     `xpos`/`ypos` are the raw 16-bit counters (15 significant bits); tail fields after the sonar
-    block are optional on the wire and None when absent.
+    block are optional on the wire and None when absent. A named tuple (wire kinds `Annotated`), not
+    a dataclass as the rarer packets: it is decoded 10 times a second per robot and in bulk when
+    replaying, and a tuple is made in one call where a frozen dataclass pays a call per field.
     """
 
     moving: bool = False
-    xpos: int = _wire("u16", 0)
-    ypos: int = _wire("u16", 0)
-    thpos: int = _wire("i16", 0)
-    lvel: int = _wire("i16", 0)
-    rvel: int = _wire("i16", 0)
-    battery: int = _wire("u8", 0)
-    stall_bumpers: int = _wire("u16", 0)
-    control: int = _wire("i16", 0)
-    flags: int = _wire("u16", 0)
-    compass: int = _wire("u8", 0)
+    xpos: Annotated[int, "u16"] = 0
+    ypos: Annotated[int, "u16"] = 0
+    thpos: Annotated[int, "i16"] = 0
+    lvel: Annotated[int, "i16"] = 0
+    rvel: Annotated[int, "i16"] = 0
+    battery: Annotated[int, "u8"] = 0
+    stall_bumpers: Annotated[int, "u16"] = 0
+    control: Annotated[int, "i16"] = 0
+    flags: Annotated[int, "u16"] = 0
+    compass: Annotated[int, "u8"] = 0
     sonars: tuple[tuple[int, int], ...] = ()
     # optional tail, in wire order
-    grip_state: int | None = _wire("u8")
-    anport: int | None = _wire("u8")
-    analog: int | None = _wire("u8")
-    digin: int | None = _wire("u8")
-    digout: int | None = _wire("u8")
-    battery_x10: int | None = _wire("u16")
-    charge_state: int | None = _wire("u8")
-    rotvel_x10: int | None = _wire("i16")
-    fault_flags: int | None = _wire("u16")
-    latvel: int | None = _wire("i16")
-    temperature: int | None = _wire("i8")
-    soc: int | None = _wire("i8")
-    uc_time: int | None = _wire("u32")
-    flags3: int | None = _wire("u32")
+    grip_state: Annotated[int | None, "u8"] = None
+    anport: Annotated[int | None, "u8"] = None
+    analog: Annotated[int | None, "u8"] = None
+    digin: Annotated[int | None, "u8"] = None
+    digout: Annotated[int | None, "u8"] = None
+    battery_x10: Annotated[int | None, "u16"] = None
+    charge_state: Annotated[int | None, "u8"] = None
+    rotvel_x10: Annotated[int | None, "i16"] = None
+    fault_flags: Annotated[int | None, "u16"] = None
+    latvel: Annotated[int | None, "i16"] = None
+    temperature: Annotated[int | None, "i8"] = None
+    soc: Annotated[int | None, "i8"] = None
+    uc_time: Annotated[int | None, "u32"] = None
+    flags3: Annotated[int | None, "u32"] = None
 
     @property
     def motors_enabled(self) -> bool:
@@ -429,6 +438,45 @@ class StandardSip:
 
 _SIP_HEAD = _kinds(StandardSip)[:10]
 _SIP_TAIL = _kinds(StandardSip)[10:]
+_SIP_HEAD_SIZE = struct.calcsize("<" + "".join(_FORMATS[kind][1] for _, kind in _SIP_HEAD))
+
+
+_SONAR = struct.Struct("<BH")  # one reading: disc number, range
+
+
+class _SipLayout:
+    """One shape of SIP (how many sonar readings, how much of the optional tail) compiled from the field
+    tables into one `struct` of its head and tail, as a hand-written decoder would spell it out; the
+    sonar block between them is skipped there and read as (number, range) pairs."""
+
+    def __init__(self, sonars: int | None, tail: int) -> None:
+        block = 0 if sonars is None else 1 + _SONAR.size * sonars  # the count byte, the readings
+        kinds = [kind for _, kind in _SIP_HEAD], [kind for _, kind in _SIP_TAIL[:tail]]
+        head, rest = ("".join(_FORMATS[kind][1] for kind in part) for part in kinds)
+        self.struct = struct.Struct(f"<{head}{block}x{rest}")
+        self.sonars = slice(_SIP_HEAD_SIZE + 1, _SIP_HEAD_SIZE + block) if block else slice(0, 0)
+        self.absent = (None,) * (len(_SIP_TAIL) - tail)
+
+
+_SIP_LAYOUTS: dict[tuple[int, int | None], _SipLayout] = {}  # by (data length, sonar count)
+_SIP_LAYOUTS_KEPT = 256  # shapes a stream may show: a few; a hostile one is not given unbounded memory
+
+
+def _sip_layout(data: bytes, key: tuple[int, int | None]) -> _SipLayout:
+    """The layout of a SIP of a shape not seen before: read field by field first (a packet cut short
+    raises CodecError naming the field and its byte), then compiled."""
+    cur = _Cursor(data)
+    for _, kind in _SIP_HEAD:
+        cur.read(kind)
+    sonars = None
+    if cur.remaining:
+        sonars = cur.read("u8")
+        for _ in range(sonars):
+            cur.read("u8"), cur.read("u16")
+    layout = _SipLayout(sonars, len(_read_present(cur, _SIP_TAIL)))
+    if len(_SIP_LAYOUTS) < _SIP_LAYOUTS_KEPT:
+        _SIP_LAYOUTS[key] = layout
+    return layout
 
 
 def encode_sip(sip: StandardSip) -> bytes:
@@ -437,7 +485,7 @@ def encode_sip(sip: StandardSip) -> bytes:
         out += _pack(kind, getattr(sip, name))
     out += bytes((len(sip.sonars),))
     for number, rng in sip.sonars:
-        out += struct.pack("<BH", number, rng)
+        out += _SONAR.pack(number, rng)
     out += _pack_present(sip, _SIP_TAIL)
     return frame(PacketType.SIP_MOVING if sip.moving else PacketType.SIP_STOPPED, bytes(out))
 
@@ -446,14 +494,13 @@ def decode_sip(packet: Packet) -> StandardSip:
     """Decode a 0x32/0x33 packet; raises CodecError (with the byte offset) if the head is cut short."""
     if packet.id not in SIP_TYPES:
         raise CodecError(f"packet 0x{packet.id:02X} is not a standard SIP")
-    cur = _Cursor(packet.data)
-    values: dict[str, Any] = {name: cur.read(kind) for name, kind in _SIP_HEAD}
-    sonars = []
-    if cur.remaining:
-        for _ in range(cur.read("u8")):
-            sonars.append((cur.read("u8"), cur.read("u16")))
-    values.update(_read_present(cur, _SIP_TAIL))
-    return StandardSip(moving=packet.id == PacketType.SIP_MOVING, sonars=tuple(sonars), **values)
+    data = packet.data
+    key = (len(data), data[_SIP_HEAD_SIZE] if len(data) > _SIP_HEAD_SIZE else None)
+    layout = _SIP_LAYOUTS.get(key) or _sip_layout(data, key)
+    fixed = layout.struct.unpack_from(data)
+    sonars = tuple(_SONAR.iter_unpack(data[layout.sonars]))
+    head = len(_SIP_HEAD)
+    return StandardSip._make((packet.id == PacketType.SIP_MOVING,) + fixed[:head] + (sonars,) + fixed[head:] + layout.absent)
 
 
 @dataclass(frozen=True)

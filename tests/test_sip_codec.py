@@ -198,8 +198,7 @@ def test_command_round_trip(command, arg):
         assert got.arg is None and got.text is None
 
 
-sip_strategy = st.builds(
-    StandardSip,
+sip_strategy = st.fixed_dictionaries(dict(  # the rest at their defaults (builds() would draw them too)
     moving=st.booleans(),
     xpos=st.integers(0, 0xFFFF),
     ypos=st.integers(0, 0xFFFF),
@@ -215,12 +214,12 @@ sip_strategy = st.builds(
     digin=st.integers(0, 255),
     digout=st.integers(0, 255),
     battery_x10=st.one_of(st.none(), st.integers(0, 0xFFFF)),
-)
+)).map(lambda fields: StandardSip(**fields))
 
 
 def _normalised(s: StandardSip) -> StandardSip:
     """Optional fields end at the first absent one."""
-    values = dict(s.__dict__)
+    values = s._asdict()
     gone = False
     for name, _kind in sip._SIP_TAIL:
         gone = gone or values[name] is None
