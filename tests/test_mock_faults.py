@@ -7,11 +7,14 @@ import socket
 import subprocess
 import sys
 
+import serial
+
 from drivers.clock import SimClock
 from drivers.sip import Command, PacketReader, PacketType, decode_sip, encode_command
 from mock_robot import Faults, Firmware, RobotSettings, State
+from mock_robot.pty import PtyRobot
 from mock_robot.tcp import TcpRobotServer
-from mock_robot.testing import ARIA_SYNC, sim_robot
+from mock_robot.testing import ARIA_SYNC, Recorder, sim_robot
 
 
 def streaming(faults: Faults, settings: RobotSettings | None = None):
@@ -43,6 +46,37 @@ def test_inbound_corruption_is_counted_by_the_firmware():
     for _ in range(100):
         r.command(Command.VEL, 100)
     assert r.firmware.bad_packets > 0 and r.firmware.counters.commands[Command.VEL] < 100
+
+
+def test_link_faults_act_on_the_link_and_never_in_the_firmware():
+    lossy = Faults(drop_rate=1.0, rx_corrupt_rate=1.0, latency_s=5.0)
+    bare = Firmware(RobotSettings(), SimClock(), lossy)  # no link in front: nothing is lost or late
+    heard = Recorder()
+    bare.attach(heard)
+    bare.receive(encode_command(0))
+    assert heard.ids() == [0] and bare.bad_packets == 0
+    r = sim_robot(faults=Faults(drop_rate=1.0))  # behind its link every byte out is lost
+    r.send(encode_command(0))
+    assert len(r.firmware.commands()) == 1 and r.sent.raw == b""
+    assert r.link.bytes_dropped == len(encode_command(0))
+
+
+def test_disconnect_on_a_pty_is_silence_until_the_link_is_back():
+    clock = SimClock()
+    fw = Firmware(RobotSettings(), clock, Faults(disconnect_at=1.0, disconnect_for=1.0))
+    with PtyRobot(fw, paced=False) as robot:
+        port = serial.Serial(robot.path, 9600, timeout=0.5)
+        try:
+            port.write(encode_command(0))
+            assert port.read(6) == encode_command(0)
+            clock.advance(1.1)
+            port.write(encode_command(0))
+            assert port.read(6) == b"" and len(fw.commands(0)) == 1  # the SYNC0 never reached the robot
+            clock.advance(1.0)
+            port.write(encode_command(0))
+            assert port.read(6) == encode_command(0)
+        finally:
+            port.close()
 
 
 def test_latency_delays_replies_both_ways():
