@@ -93,17 +93,20 @@ def plain_decode(parts: list[bytes]) -> Iterator[tuple[int, tuple[int, ...] | by
 
 def bench_plain(stream: bytes, size: int) -> float:
     parts = chunks(stream, size)
-    start = time.perf_counter()
-    packets = sum(1 for _ in plain_decode(parts))
-    return packets / (time.perf_counter() - start)
+    packets = 0
+    start = time.process_time()
+    for _ in plain_decode(parts):
+        packets += 1
+    return packets / (time.process_time() - start)
 
 
 def bench_stream(stream: bytes, size: int, decode: bool, odometry: bool) -> float:
-    """Packets per second through the framer (and the decoder, and the odometry)."""
+    """Packets per CPU second through the framer (and the decoder, and the odometry). CPU time, so the
+    figure leaves out the time other processes held the core."""
     parts = chunks(stream, size)
     reader, tracker = PacketReader(), OdometryTracker(P3DX)
     packets = 0
-    start = time.perf_counter()
+    start = time.process_time()
     for part in parts:
         for packet in reader.feed(part):
             packets += 1
@@ -111,7 +114,7 @@ def bench_stream(stream: bytes, size: int, decode: bool, odometry: bool) -> floa
                 sip = decode_sip(packet)
                 if odometry:
                     tracker.update(sip)
-    return packets / (time.perf_counter() - start)
+    return packets / (time.process_time() - start)
 
 
 def best(run: Callable[..., float], *args: Any, **kwargs: Any) -> float:

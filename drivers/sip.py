@@ -85,6 +85,7 @@ class PacketType(IntEnum):
 
 
 SIP_TYPES = frozenset({PacketType.SIP_STOPPED, PacketType.SIP_MOVING})
+_SIP_MOVING = int(PacketType.SIP_MOVING)  # a plain int: compared with every SIP's id
 
 # HOSTBAUD codes (CONFIG HostBaud uses the same table).
 BAUD_CODES: dict[int, int] = {9600: 0, 19200: 1, 38400: 2, 57600: 3, 115200: 4}
@@ -220,7 +221,7 @@ class PacketReader:
     """
 
     def __init__(self, max_count: int = MAX_COUNT, partial_timeout: float = 0.1) -> None:
-        self._buf = bytearray()
+        self._buf = b""  # immutable: a packet's data is then one slice, not a slice and a copy
         self.max_count = max_count
         self.partial_timeout = partial_timeout
         self._last_at: float | None = None  # when the last chunk came (only if the caller gives times)
@@ -229,20 +230,64 @@ class PacketReader:
     def reset(self) -> None:
         """Forget a partial packet (ARIA drops one whose bytes stop for 100 ms)."""
         self.stats.garbage_bytes += len(self._buf)
-        self._buf.clear()
+        self._buf = b""
 
     @property
     def pending(self) -> int:
         return len(self._buf)
 
     def feed(self, chunk: bytes, now: float | None = None) -> list[Packet]:
+        """Every whole packet the buffer holds once `chunk` is added. Walks the buffer by index and cuts
+        what it used once at the end (cutting per packet would copy the rest of it each time)."""
         if now is not None:
             if self._buf and self._last_at is not None and now - self._last_at > self.partial_timeout:
                 self.stats.timeouts += 1
                 self.reset()
             self._last_at = now
-        self._buf += chunk
-        return self._drain()
+        buf = self._buf = self._buf + chunk
+        st, max_count = self.stats, self.max_count
+        out: list[Packet] = []
+        pos, n = 0, len(buf)
+        while True:
+            start = buf.find(HEADER, pos)
+            if start < 0:
+                keep = 1 if n > pos and buf[n - 1] == HEADER[0] else 0
+                st.garbage_bytes += n - pos - keep
+                pos = n - keep
+                break
+            if start != pos:
+                st.garbage_bytes += start - pos
+                pos = start
+            if n - pos < 3:
+                break
+            count = buf[pos + 2]
+            if count < MIN_COUNT or count > max_count:
+                st.bad_count += 1
+                st.garbage_bytes += 1
+                pos += 1
+                continue
+            end = pos + 3 + count
+            if end > n:  # a partial packet: noise, if a later header already begins a valid one
+                later = buf.find(HEADER, pos + 1) if n - pos > 3 + MIN_COUNT else -1
+                if later >= 0:
+                    later = self._valid_from(later)
+                if later < 0:
+                    break
+                st.resyncs += 1
+                st.garbage_bytes += later - pos
+                pos = later
+                continue
+            if checksum(buf, pos + 3, end - 2) != (buf[end - 2] << 8 | buf[end - 1]):
+                st.bad_checksum += 1
+                st.garbage_bytes += 1
+                pos += 1
+                continue
+            out.append(tuple.__new__(Packet, (buf[pos + 3], buf[pos + 4 : end - 2])))  # Packet(...) minus a call
+            pos = end
+        self._buf = buf[pos:]
+        if out:
+            st.packets += len(out)
+        return out
 
     def _valid_at(self, i: int) -> bool:
         """Whether a whole packet with a good checksum starts at buf[i] (a header is there)."""
@@ -255,59 +300,11 @@ class PacketReader:
             return False
         return checksum(buf, i + 3, end - 2) == (buf[end - 2] << 8 | buf[end - 1])
 
-    def _resync(self, pos: int) -> int:
-        """A partial packet is pending at `pos`: where a later header begins a whole, valid packet
-        (the partial one was noise), or -1."""
-        buf = self._buf
-        i = buf.find(HEADER, pos + 1)
-        while i >= 0:
-            if self._valid_at(i):
-                return i
-            i = buf.find(HEADER, i + 1)
-        return -1
-
-    def _drain(self) -> list[Packet]:
-        """Every whole packet in the buffer. Walks it by index and cuts what it used once at the end
-        (cutting per packet moves the rest of the buffer each time)."""
-        buf, st, max_count = self._buf, self.stats, self.max_count
-        out: list[Packet] = []
-        pos, n = 0, len(buf)
-        while True:
-            start = buf.find(HEADER, pos)
-            if start < 0:
-                keep = 1 if n > pos and buf[n - 1] == HEADER[0] else 0
-                st.garbage_bytes += n - pos - keep
-                pos = n - keep
-                break
-            st.garbage_bytes += start - pos
-            pos = start
-            if n - pos < 3:
-                break
-            count = buf[pos + 2]
-            if count < MIN_COUNT or count > max_count:
-                st.bad_count += 1
-                st.garbage_bytes += 1
-                pos += 1
-                continue
-            end = pos + 3 + count
-            if end > n:
-                later = self._resync(pos) if n - pos > 3 + MIN_COUNT else -1
-                if later < 0:
-                    break
-                st.resyncs += 1
-                st.garbage_bytes += later - pos
-                pos = later
-                continue
-            if checksum(buf, pos + 3, end - 2) != (buf[end - 2] << 8 | buf[end - 1]):
-                st.bad_checksum += 1
-                st.garbage_bytes += 1
-                pos += 1
-                continue
-            st.packets += 1
-            out.append(Packet(buf[pos + 3], bytes(buf[pos + 4 : end - 2])))
-            pos = end
-        del buf[:pos]
-        return out
+    def _valid_from(self, i: int) -> int:
+        """The first header from buf[i] on that begins a whole packet whose checksum holds, or -1."""
+        while i >= 0 and not self._valid_at(i):
+            i = self._buf.find(HEADER, i + 1)
+        return i
 
 
 # --- robot -> host: typed field tables ---------------------------------------------------------
@@ -438,6 +435,7 @@ class StandardSip(NamedTuple):
 
 _SIP_HEAD = _kinds(StandardSip)[:10]
 _SIP_TAIL = _kinds(StandardSip)[10:]
+_SIP_HEAD_FIELDS = len(_SIP_HEAD)
 _SIP_HEAD_SIZE = struct.calcsize("<" + "".join(_FORMATS[kind][1] for _, kind in _SIP_HEAD))
 
 
@@ -453,16 +451,16 @@ class _SipLayout:
         block = 0 if sonars is None else 1 + _SONAR.size * sonars  # the count byte, the readings
         kinds = [kind for _, kind in _SIP_HEAD], [kind for _, kind in _SIP_TAIL[:tail]]
         head, rest = ("".join(_FORMATS[kind][1] for kind in part) for part in kinds)
-        self.struct = struct.Struct(f"<{head}{block}x{rest}")
+        self.unpack = struct.Struct(f"<{head}{block}x{rest}").unpack_from
         self.sonars = slice(_SIP_HEAD_SIZE + 1, _SIP_HEAD_SIZE + block) if block else slice(0, 0)
         self.absent = (None,) * (len(_SIP_TAIL) - tail)
 
 
-_SIP_LAYOUTS: dict[tuple[int, int | None], _SipLayout] = {}  # by (data length, sonar count)
+_SIP_LAYOUTS: dict[tuple[int, bytes], _SipLayout] = {}  # by (data length, sonar count byte)
 _SIP_LAYOUTS_KEPT = 256  # shapes a stream may show: a few; a hostile one is not given unbounded memory
 
 
-def _sip_layout(data: bytes, key: tuple[int, int | None]) -> _SipLayout:
+def _sip_layout(data: bytes, key: tuple[int, bytes]) -> _SipLayout:
     """The layout of a SIP of a shape not seen before: read field by field first (a packet cut short
     raises CodecError naming the field and its byte), then compiled."""
     cur = _Cursor(data)
@@ -492,15 +490,15 @@ def encode_sip(sip: StandardSip) -> bytes:
 
 def decode_sip(packet: Packet) -> StandardSip:
     """Decode a 0x32/0x33 packet; raises CodecError (with the byte offset) if the head is cut short."""
-    if packet.id not in SIP_TYPES:
-        raise CodecError(f"packet 0x{packet.id:02X} is not a standard SIP")
-    data = packet.data
-    key = (len(data), data[_SIP_HEAD_SIZE] if len(data) > _SIP_HEAD_SIZE else None)
+    packet_id, data = packet
+    if packet_id not in SIP_TYPES:
+        raise CodecError(f"packet 0x{packet_id:02X} is not a standard SIP")
+    key = (len(data), data[_SIP_HEAD_SIZE : _SIP_HEAD_SIZE + 1])  # the sonar count byte, b"" if none
     layout = _SIP_LAYOUTS.get(key) or _sip_layout(data, key)
-    fixed = layout.struct.unpack_from(data)
+    fixed, head = layout.unpack(data), _SIP_HEAD_FIELDS
     sonars = tuple(_SONAR.iter_unpack(data[layout.sonars]))
-    head = len(_SIP_HEAD)
-    return StandardSip._make((packet.id == PacketType.SIP_MOVING,) + fixed[:head] + (sonars,) + fixed[head:] + layout.absent)
+    values = (packet_id == _SIP_MOVING,) + fixed[:head] + (sonars,) + fixed[head:] + layout.absent
+    return tuple.__new__(StandardSip, values)  # not StandardSip._make: the layout holds every field
 
 
 @dataclass(frozen=True)
