@@ -17,7 +17,7 @@ import math
 import statistics
 import struct
 import time
-from typing import Any, Callable, Iterator
+from typing import Callable, Iterator
 
 from drivers.clock import SimClock
 from drivers.odometry import OdometryTracker
@@ -117,9 +117,11 @@ def bench_stream(stream: bytes, size: int, decode: bool, odometry: bool) -> floa
     return packets / (time.process_time() - start)
 
 
-def best(run: Callable[..., float], *args: Any, **kwargs: Any) -> float:
-    """The best of five runs: the figure least disturbed by whatever else the machine runs."""
-    return max(run(*args, **kwargs) for _ in range(5))
+def best(rounds: Callable[[], tuple[float, ...]], times: int = 5) -> tuple[float, ...]:
+    """Each figure's best of `times` rounds, the figures of one round taken in turn (so a busy spell of the
+    machine slows all of them, not one): the figures least disturbed by whatever else it runs."""
+    runs = [rounds() for _ in range(times)]
+    return tuple(max(figures) for figures in zip(*runs, strict=True))
 
 
 def timed_writes(robot: P3dx) -> list[int]:
@@ -155,18 +157,19 @@ def main() -> None:
     stream = recorded_stream()
     print(f"SIP stream: {N_SIPS} SIPs, {len(stream)} bytes ({len(stream) / N_SIPS:.0f} bytes/SIP with 16 sonar readings)")
     for size, what in ((64, "64-byte chunks (serial)"), (4096, "4096-byte chunks (TCP)")):
-        framed = best(bench_stream, stream, size, decode=False, odometry=False)
-        decoded = best(bench_stream, stream, size, decode=True, odometry=False)
-        full = best(bench_stream, stream, size, decode=True, odometry=True)
-        plain = best(bench_plain, stream, size)
+        framed, decoded, full, plain = best(
+            lambda size=size: (bench_stream(stream, size, decode=False, odometry=False),
+                               bench_stream(stream, size, decode=True, odometry=False),
+                               bench_stream(stream, size, decode=True, odometry=True),
+                               bench_plain(stream, size)))
         print(f"  {what:26s} PacketReader {framed:9.0f} pkt/s | + decode_sip {decoded:8.0f} pkt/s"
               f" | + odometry {full:8.0f} pkt/s")
         print(f"  {'':26s} plain struct decoder {plain:9.0f} pkt/s: framing {framed / plain:.2f} of it,"
               f" framing + decode {decoded / plain:.2f}")
     noisy = recorded_stream(junk=b"\xfa\xfb\xf9")  # a header-shaped burst (count 249) every 50 SIPs
     for size, what in ((64, "64-byte chunks (serial)"), (4096, "4096-byte chunks (TCP)")):
-        print(f"  {what:26s} PacketReader {bench_stream(noisy, size, decode=False, odometry=False):9.0f} pkt/s"
-              " with FA FB F9 every 50 SIPs")
+        (framed,) = best(lambda size=size: (bench_stream(noisy, size, decode=False, odometry=False),))
+        print(f"  {what:26s} PacketReader {framed:9.0f} pkt/s with FA FB F9 every 50 SIPs")
 
     clock = SimClock()
     firmware = Firmware(RobotSettings(name="bench"), clock)
