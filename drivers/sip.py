@@ -388,10 +388,11 @@ class StandardSip(NamedTuple):
     `xpos`/`ypos` are the raw 16-bit counters (15 significant bits); tail fields after the sonar
     block are optional on the wire and None when absent. A named tuple (wire kinds `Annotated`), not
     a dataclass as the rarer packets: it is decoded 10 times a second per robot and in bulk when
-    replaying, and a tuple is made in one call where a frozen dataclass pays a call per field.
+    replaying, and a tuple is made in one call where a frozen dataclass pays a call per field. Its
+    fields: the fixed ones in wire order (head, optional tail), then the two that are not (the packet
+    type's motion bit, the sonar block), so a decoded SIP is one struct's values and those two.
     """
 
-    moving: bool = False
     xpos: Annotated[int, "u16"] = 0
     ypos: Annotated[int, "u16"] = 0
     thpos: Annotated[int, "i16"] = 0
@@ -402,8 +403,7 @@ class StandardSip(NamedTuple):
     control: Annotated[int, "i16"] = 0
     flags: Annotated[int, "u16"] = 0
     compass: Annotated[int, "u8"] = 0
-    sonars: tuple[tuple[int, int], ...] = ()
-    # optional tail, in wire order
+    # optional tail, in wire order (after the sonar block)
     grip_state: Annotated[int | None, "u8"] = None
     anport: Annotated[int | None, "u8"] = None
     analog: Annotated[int | None, "u8"] = None
@@ -418,6 +418,8 @@ class StandardSip(NamedTuple):
     soc: Annotated[int | None, "i8"] = None
     uc_time: Annotated[int | None, "u32"] = None
     flags3: Annotated[int | None, "u32"] = None
+    moving: bool = False  # the packet type: 0x33 moving, 0x32 stopped
+    sonars: tuple[tuple[int, int], ...] = ()  # (disc, range) readings, between the head and the tail
 
     @property
     def motors_enabled(self) -> bool:
@@ -435,7 +437,6 @@ class StandardSip(NamedTuple):
 
 _SIP_HEAD = _kinds(StandardSip)[:10]
 _SIP_TAIL = _kinds(StandardSip)[10:]
-_SIP_HEAD_FIELDS = len(_SIP_HEAD)
 _SIP_HEAD_SIZE = struct.calcsize("<" + "".join(_FORMATS[kind][1] for _, kind in _SIP_HEAD))
 
 
@@ -495,9 +496,8 @@ def decode_sip(packet: Packet) -> StandardSip:
         raise CodecError(f"packet 0x{packet_id:02X} is not a standard SIP")
     key = (len(data), data[_SIP_HEAD_SIZE : _SIP_HEAD_SIZE + 1])  # the sonar count byte, b"" if none
     layout = _SIP_LAYOUTS.get(key) or _sip_layout(data, key)
-    fixed, head = layout.unpack(data), _SIP_HEAD_FIELDS
     sonars = tuple(_SONAR.iter_unpack(data[layout.sonars]))
-    values = (packet_id == _SIP_MOVING,) + fixed[:head] + (sonars,) + fixed[head:] + layout.absent
+    values = layout.unpack(data) + layout.absent + (packet_id == _SIP_MOVING, sonars)
     return tuple.__new__(StandardSip, values)  # not StandardSip._make: the layout holds every field
 
 
