@@ -457,11 +457,11 @@ class _SipLayout:
         self.absent = (None,) * (len(_SIP_TAIL) - tail)
 
 
-_SIP_LAYOUTS: dict[tuple[int, bytes], _SipLayout] = {}  # by (data length, sonar count byte)
+_SIP_LAYOUTS: dict[int, _SipLayout] = {}  # by data length << 8 | sonar count
 _SIP_LAYOUTS_KEPT = 256  # shapes a stream may show: a few; a hostile one is not given unbounded memory
 
 
-def _sip_layout(data: bytes, key: tuple[int, bytes]) -> _SipLayout:
+def _sip_layout(data: bytes, key: int) -> _SipLayout:
     """The layout of a SIP of a shape not seen before: read field by field first (a packet cut short
     raises CodecError naming the field and its byte), then compiled."""
     cur = _Cursor(data)
@@ -494,7 +494,8 @@ def decode_sip(packet: Packet) -> StandardSip:
     packet_id, data = packet
     if packet_id not in SIP_TYPES:
         raise CodecError(f"packet 0x{packet_id:02X} is not a standard SIP")
-    key = (len(data), data[_SIP_HEAD_SIZE : _SIP_HEAD_SIZE + 1])  # the sonar count byte, b"" if none
+    n = len(data)
+    key = n << 8 | data[_SIP_HEAD_SIZE] if n > _SIP_HEAD_SIZE else n << 8  # length and sonar count
     layout = _SIP_LAYOUTS.get(key) or _sip_layout(data, key)
     sonars = tuple(_SONAR.iter_unpack(data[layout.sonars]))
     values = layout.unpack(data) + layout.absent + (packet_id == _SIP_MOVING, sonars)
