@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, is_dataclass
 from enum import IntEnum
-from typing import Any, Iterator
+from typing import Annotated, Any, NamedTuple, get_type_hints
+
+from drivers.geometry import wrap_angle
 
 HEADER = b"\xfa\xfb"
 MAX_COUNT = 249  # manual: byte count at most 249
@@ -83,6 +85,7 @@ class PacketType(IntEnum):
 
 
 SIP_TYPES = frozenset({PacketType.SIP_STOPPED, PacketType.SIP_MOVING})
+_SIP_MOVING = int(PacketType.SIP_MOVING)  # a plain int: compared with every SIP's id
 
 # HOSTBAUD codes (CONFIG HostBaud uses the same table).
 BAUD_CODES: dict[int, int] = {9600: 0, 19200: 1, 38400: 2, 57600: 3, 115200: 4}
@@ -92,15 +95,13 @@ class CodecError(ValueError):
     """A value that cannot be put on the wire, or a packet that cannot be decoded."""
 
 
-def checksum(body: bytes) -> int:
-    """ARIA's checksum over id + data: sum of big-endian 16-bit words, an odd last byte XORed in."""
-    n = len(body)
-    c = 0
-    for i in range(0, n - 1, 2):
-        c = (c + (body[i] << 8 | body[i + 1])) & 0xFFFF
-    if n & 1:
-        c ^= body[-1]
-    return c
+def checksum(body: bytes | bytearray, start: int = 0, end: int | None = None) -> int:
+    """ARIA's checksum over id + data (`body[start:end]`): sum of big-endian 16-bit words, an odd last
+    byte XORed in. Summed as high bytes * 256 + low bytes: two C-level sums instead of a loop per word."""
+    end = len(body) if end is None else end
+    words_end = end - ((end - start) & 1)
+    c = ((sum(body[start:words_end:2]) << 8) + sum(body[start + 1 : words_end : 2])) & 0xFFFF
+    return c ^ body[end - 1] if words_end != end else c
 
 
 def frame(packet_id: int, data: bytes = b"") -> bytes:
@@ -148,9 +149,9 @@ def split_vel2(arg: int, divisor: int = 20) -> tuple[int, int]:
     return (left - 256 if left & 0x80 else left) * divisor, (right - 256 if right & 0x80 else right) * divisor
 
 
-@dataclass(frozen=True)
-class Packet:
-    """A packet that passed framing and checksum."""
+class Packet(NamedTuple):
+    """A packet that passed framing and checksum. A named tuple, as `StandardSip`: the framer makes
+    one per packet, and a tuple is made in one call (a frozen dataclass pays a call per field)."""
 
     id: int
     data: bytes = b""
@@ -220,7 +221,7 @@ class PacketReader:
     """
 
     def __init__(self, max_count: int = MAX_COUNT, partial_timeout: float = 0.1) -> None:
-        self._buf = bytearray()
+        self._buf = b""  # immutable: a packet's data is then one slice, not a slice and a copy
         self.max_count = max_count
         self.partial_timeout = partial_timeout
         self._last_at: float | None = None  # when the last chunk came (only if the caller gives times)
@@ -229,20 +230,64 @@ class PacketReader:
     def reset(self) -> None:
         """Forget a partial packet (ARIA drops one whose bytes stop for 100 ms)."""
         self.stats.garbage_bytes += len(self._buf)
-        self._buf.clear()
+        self._buf = b""
 
     @property
     def pending(self) -> int:
         return len(self._buf)
 
     def feed(self, chunk: bytes, now: float | None = None) -> list[Packet]:
+        """Every whole packet the buffer holds once `chunk` is added. Walks the buffer by index and cuts
+        what it used once at the end (cutting per packet would copy the rest of it each time)."""
         if now is not None:
             if self._buf and self._last_at is not None and now - self._last_at > self.partial_timeout:
                 self.stats.timeouts += 1
                 self.reset()
             self._last_at = now
-        self._buf += chunk
-        return list(self._drain())
+        buf = self._buf = self._buf + chunk
+        st, max_count = self.stats, self.max_count
+        out: list[Packet] = []
+        pos, n = 0, len(buf)
+        while True:
+            start = buf.find(HEADER, pos)
+            if start < 0:
+                keep = 1 if n > pos and buf[n - 1] == HEADER[0] else 0
+                st.garbage_bytes += n - pos - keep
+                pos = n - keep
+                break
+            if start != pos:
+                st.garbage_bytes += start - pos
+                pos = start
+            if n - pos < 3:
+                break
+            count = buf[pos + 2]
+            if count < MIN_COUNT or count > max_count:
+                st.bad_count += 1
+                st.garbage_bytes += 1
+                pos += 1
+                continue
+            end = pos + 3 + count
+            if end > n:  # a partial packet: noise, if a later header already begins a valid one
+                later = buf.find(HEADER, pos + 1) if n - pos > 3 + MIN_COUNT else -1
+                if later >= 0:
+                    later = self._valid_from(later)
+                if later < 0:
+                    break
+                st.resyncs += 1
+                st.garbage_bytes += later - pos
+                pos = later
+                continue
+            if checksum(buf, pos + 3, end - 2) != (buf[end - 2] << 8 | buf[end - 1]):
+                st.bad_checksum += 1
+                st.garbage_bytes += 1
+                pos += 1
+                continue
+            out.append(tuple.__new__(Packet, (buf[pos + 3], buf[pos + 4 : end - 2])))  # Packet(...) minus a call
+            pos = end
+        self._buf = buf[pos:]
+        if out:
+            st.packets += len(out)
+        return out
 
     def _valid_at(self, i: int) -> bool:
         """Whether a whole packet with a good checksum starts at buf[i] (a header is there)."""
@@ -253,55 +298,13 @@ class PacketReader:
         end = i + 3 + count
         if count < MIN_COUNT or count > self.max_count or len(buf) < end:
             return False
-        return checksum(bytes(buf[i + 3 : end - 2])) == (buf[end - 2] << 8 | buf[end - 1])
+        return checksum(buf, i + 3, end - 2) == (buf[end - 2] << 8 | buf[end - 1])
 
-    def _resync(self) -> bool:
-        """A partial packet is pending: drop it if a later header begins a whole, valid packet."""
-        buf = self._buf
-        i = buf.find(HEADER, 1)
-        while i >= 0:
-            if self._valid_at(i):
-                self.stats.resyncs += 1
-                self.stats.garbage_bytes += i
-                del buf[:i]
-                return True
-            i = buf.find(HEADER, i + 1)
-        return False
-
-    def _drain(self) -> Iterator[Packet]:
-        buf, st = self._buf, self.stats
-        while True:
-            start = buf.find(HEADER)
-            if start < 0:
-                keep = 1 if buf[-1:] == HEADER[:1] else 0
-                st.garbage_bytes += len(buf) - keep
-                del buf[: len(buf) - keep]
-                return
-            if start:
-                st.garbage_bytes += start
-                del buf[:start]
-            if len(buf) < 3:
-                return
-            count = buf[2]
-            if count < MIN_COUNT or count > self.max_count:
-                st.bad_count += 1
-                st.garbage_bytes += 1
-                del buf[:1]
-                continue
-            end = 3 + count
-            if len(buf) < end:
-                if len(buf) > 3 + MIN_COUNT and self._resync():
-                    continue
-                return
-            body = bytes(buf[3 : end - 2])
-            if checksum(body) != (buf[end - 2] << 8 | buf[end - 1]):
-                st.bad_checksum += 1
-                st.garbage_bytes += 1
-                del buf[:1]
-                continue
-            del buf[:end]
-            st.packets += 1
-            yield Packet(body[0], body[1:])
+    def _valid_from(self, i: int) -> int:
+        """The first header from buf[i] on that begins a whole packet whose checksum holds, or -1."""
+        while i >= 0 and not self._valid_at(i):
+            i = self._buf.find(HEADER, i + 1)
+        return i
 
 
 # --- robot -> host: typed field tables ---------------------------------------------------------
@@ -344,7 +347,11 @@ def _pack(kind: str, value: Any) -> bytes:
 
 
 def _kinds(cls: type) -> list[tuple[str, str]]:
-    return [(f.name, f.metadata["wire"]) for f in fields(cls) if "wire" in f.metadata]
+    """(field, wire kind) in wire order: `_wire` metadata of a dataclass, `Annotated` of a named tuple."""
+    if is_dataclass(cls):
+        return [(f.name, f.metadata["wire"]) for f in fields(cls) if "wire" in f.metadata]
+    hints = get_type_hints(cls, include_extras=True)
+    return [(name, hint.__metadata__[0]) for name, hint in hints.items() if hasattr(hint, "__metadata__")]
 
 
 def _wire(kind: str, default: Any = None) -> Any:
@@ -375,41 +382,44 @@ def _read_present(cur: _Cursor, table: list[tuple[str, str]]) -> dict[str, Any]:
 WHEEL_STALL_BITS = 0x0101  # of a SIP's StallAndBumpers: the wheels; the other bits are bumper segments
 
 
-@dataclass(frozen=True)
-class StandardSip:
+class StandardSip(NamedTuple):
     """The standard server information packet (0x32 stopped, 0x33 moving), in firmware units.
 
     `xpos`/`ypos` are the raw 16-bit counters (15 significant bits); tail fields after the sonar
-    block are optional on the wire and None when absent.
+    block are optional on the wire and None when absent. A named tuple (wire kinds `Annotated`), not
+    a dataclass as the rarer packets: it is decoded 10 times a second per robot and in bulk when
+    replaying, and a tuple is made in one call where a frozen dataclass pays a call per field. Its
+    fields: the fixed ones in wire order (head, optional tail), then the two that are not (the packet
+    type's motion bit, the sonar block), so a decoded SIP is one struct's values and those two.
     """
 
-    moving: bool = False
-    xpos: int = _wire("u16", 0)
-    ypos: int = _wire("u16", 0)
-    thpos: int = _wire("i16", 0)
-    lvel: int = _wire("i16", 0)
-    rvel: int = _wire("i16", 0)
-    battery: int = _wire("u8", 0)
-    stall_bumpers: int = _wire("u16", 0)
-    control: int = _wire("i16", 0)
-    flags: int = _wire("u16", 0)
-    compass: int = _wire("u8", 0)
-    sonars: tuple[tuple[int, int], ...] = ()
-    # optional tail, in wire order
-    grip_state: int | None = _wire("u8")
-    anport: int | None = _wire("u8")
-    analog: int | None = _wire("u8")
-    digin: int | None = _wire("u8")
-    digout: int | None = _wire("u8")
-    battery_x10: int | None = _wire("u16")
-    charge_state: int | None = _wire("u8")
-    rotvel_x10: int | None = _wire("i16")
-    fault_flags: int | None = _wire("u16")
-    latvel: int | None = _wire("i16")
-    temperature: int | None = _wire("i8")
-    soc: int | None = _wire("i8")
-    uc_time: int | None = _wire("u32")
-    flags3: int | None = _wire("u32")
+    xpos: Annotated[int, "u16"] = 0
+    ypos: Annotated[int, "u16"] = 0
+    thpos: Annotated[int, "i16"] = 0
+    lvel: Annotated[int, "i16"] = 0
+    rvel: Annotated[int, "i16"] = 0
+    battery: Annotated[int, "u8"] = 0
+    stall_bumpers: Annotated[int, "u16"] = 0
+    control: Annotated[int, "i16"] = 0
+    flags: Annotated[int, "u16"] = 0
+    compass: Annotated[int, "u8"] = 0
+    # optional tail, in wire order (after the sonar block)
+    grip_state: Annotated[int | None, "u8"] = None
+    anport: Annotated[int | None, "u8"] = None
+    analog: Annotated[int | None, "u8"] = None
+    digin: Annotated[int | None, "u8"] = None
+    digout: Annotated[int | None, "u8"] = None
+    battery_x10: Annotated[int | None, "u16"] = None
+    charge_state: Annotated[int | None, "u8"] = None
+    rotvel_x10: Annotated[int | None, "i16"] = None
+    fault_flags: Annotated[int | None, "u16"] = None
+    latvel: Annotated[int | None, "i16"] = None
+    temperature: Annotated[int | None, "i8"] = None
+    soc: Annotated[int | None, "i8"] = None
+    uc_time: Annotated[int | None, "u32"] = None
+    flags3: Annotated[int | None, "u32"] = None
+    moving: bool = False  # the packet type: 0x33 moving, 0x32 stopped
+    sonars: tuple[tuple[int, int], ...] = ()  # (disc, range) readings, between the head and the tail
 
     @property
     def motors_enabled(self) -> bool:
@@ -427,6 +437,45 @@ class StandardSip:
 
 _SIP_HEAD = _kinds(StandardSip)[:10]
 _SIP_TAIL = _kinds(StandardSip)[10:]
+_SIP_HEAD_SIZE = struct.calcsize("<" + "".join(_FORMATS[kind][1] for _, kind in _SIP_HEAD))
+
+
+_SONAR = struct.Struct("<BH")  # one reading: disc number, range
+
+
+class _SipLayout:
+    """One shape of SIP (how many sonar readings, how much of the optional tail) compiled from the field
+    tables into one `struct` of its head and tail, as a hand-written decoder would spell it out; the
+    sonar block between them is skipped there and read as (number, range) pairs."""
+
+    def __init__(self, sonars: int | None, tail: int) -> None:
+        block = 0 if sonars is None else 1 + _SONAR.size * sonars  # the count byte, the readings
+        kinds = [kind for _, kind in _SIP_HEAD], [kind for _, kind in _SIP_TAIL[:tail]]
+        head, rest = ("".join(_FORMATS[kind][1] for kind in part) for part in kinds)
+        self.unpack = struct.Struct(f"<{head}{block}x{rest}").unpack_from
+        self.sonars = slice(_SIP_HEAD_SIZE + 1, _SIP_HEAD_SIZE + block) if block else slice(0, 0)
+        self.absent = (None,) * (len(_SIP_TAIL) - tail)
+
+
+_SIP_LAYOUTS: dict[int, _SipLayout] = {}  # by data length << 8 | sonar count
+_SIP_LAYOUTS_KEPT = 256  # shapes a stream may show: a few; a hostile one is not given unbounded memory
+
+
+def _sip_layout(data: bytes, key: int) -> _SipLayout:
+    """The layout of a SIP of a shape not seen before: read field by field first (a packet cut short
+    raises CodecError naming the field and its byte), then compiled."""
+    cur = _Cursor(data)
+    for _, kind in _SIP_HEAD:
+        cur.read(kind)
+    sonars = None
+    if cur.remaining:
+        sonars = cur.read("u8")
+        for _ in range(sonars):
+            cur.read("u8"), cur.read("u16")
+    layout = _SipLayout(sonars, len(_read_present(cur, _SIP_TAIL)))
+    if len(_SIP_LAYOUTS) < _SIP_LAYOUTS_KEPT:
+        _SIP_LAYOUTS[key] = layout
+    return layout
 
 
 def encode_sip(sip: StandardSip) -> bytes:
@@ -435,23 +484,22 @@ def encode_sip(sip: StandardSip) -> bytes:
         out += _pack(kind, getattr(sip, name))
     out += bytes((len(sip.sonars),))
     for number, rng in sip.sonars:
-        out += struct.pack("<BH", number, rng)
+        out += _SONAR.pack(number, rng)
     out += _pack_present(sip, _SIP_TAIL)
     return frame(PacketType.SIP_MOVING if sip.moving else PacketType.SIP_STOPPED, bytes(out))
 
 
 def decode_sip(packet: Packet) -> StandardSip:
     """Decode a 0x32/0x33 packet; raises CodecError (with the byte offset) if the head is cut short."""
-    if packet.id not in SIP_TYPES:
-        raise CodecError(f"packet 0x{packet.id:02X} is not a standard SIP")
-    cur = _Cursor(packet.data)
-    values: dict[str, Any] = {name: cur.read(kind) for name, kind in _SIP_HEAD}
-    sonars = []
-    if cur.remaining:
-        for _ in range(cur.read("u8")):
-            sonars.append((cur.read("u8"), cur.read("u16")))
-    values.update(_read_present(cur, _SIP_TAIL))
-    return StandardSip(moving=packet.id == PacketType.SIP_MOVING, sonars=tuple(sonars), **values)
+    packet_id, data = packet
+    if packet_id not in SIP_TYPES:
+        raise CodecError(f"packet 0x{packet_id:02X} is not a standard SIP")
+    n = len(data)
+    key = n << 8 | data[_SIP_HEAD_SIZE] if n > _SIP_HEAD_SIZE else n << 8  # length and sonar count
+    layout = _SIP_LAYOUTS.get(key) or _sip_layout(data, key)
+    sonars = tuple(_SONAR.iter_unpack(data[layout.sonars]))
+    values = layout.unpack(data) + layout.absent + (packet_id == _SIP_MOVING, sonars)
+    return tuple.__new__(StandardSip, values)  # not StandardSip._make: the layout holds every field
 
 
 @dataclass(frozen=True)
@@ -603,8 +651,7 @@ class SimPose:
 
     def to_si(self) -> tuple[float, float, float]:
         """(x m, y m, theta rad in [-pi, pi))."""
-        theta = (math.radians(self.th_deg) + math.pi) % (2.0 * math.pi) - math.pi
-        return self.x_mm / 1000.0, self.y_mm / 1000.0, theta
+        return self.x_mm / 1000.0, self.y_mm / 1000.0, wrap_angle(math.radians(self.th_deg))
 
 
 def encode_sim_set_pose(pose: SimPose) -> bytes:
