@@ -22,11 +22,11 @@ from controllers.reference import LineThenCircle, Reference
 # `W_LIMIT`: this package is pure math and may not import the driver, so the model keeps its own copy.
 V_MAX = 0.4  # m/s
 OMEGA_MAX = 0.4  # rad/s
-SETTLE_STEP = 200
+SETTLE_STEP = 200  # the formation has formed by this step: spacing statistics are judged from it on
 LAST_STEPS = 150  # the settled end of a run: its statistics are over the last 150 steps
 # Look-ahead of the controlled point. Measured on the 2-robot run with the learned gain (noisy odometry):
 # circle spacing RMS 0.9 / 0.45 / 0.7 cm for l = 0.25 / 0.3 / 0.35 m (2.0 cm at the usual 0.15 m).
-DEFAULT_LOOKAHEAD = 0.3  # the runner judges the spacing from this step on
+DEFAULT_LOOKAHEAD = 0.3
 
 
 @dataclass(frozen=True)
@@ -225,17 +225,6 @@ def step_planned(controller: Control, t: float, now: float, plans: Sequence[Plan
                        pinning=pinning if formed else None, accelerations=accelerations if formed else None)
 
 
-def unicycle_move(poses: Array, v: Array, omega: Array, dt: float) -> Array:
-    """Exact unicycle motion over `dt` at constant `(v, omega)` (arcs; straight lines when omega ~ 0)."""
-    theta = poses[:, 2]
-    turn = omega * dt
-    straight = np.abs(turn) < 1e-9
-    safe = np.where(straight, 1.0, omega)
-    sin_term = np.where(straight, np.cos(theta) * dt, (np.sin(theta + turn) - np.sin(theta)) / safe)
-    cos_term = np.where(straight, np.sin(theta) * dt, (np.cos(theta) - np.cos(theta + turn)) / safe)
-    return np.stack([poses[:, 0] + v * sin_term, poses[:, 1] + v * cos_term, theta + turn], axis=1)
-
-
 @dataclass(frozen=True)
 class SpacingStats:
     rms: float
@@ -304,7 +293,7 @@ def simulate_deployment(
             while given and given[0][0] <= t + j * h + 1e-9:
                 target = given.pop(0)[1]
             velocities = target if accelerations is None else accelerations.ramp(velocities, target, h)
-            poses = unicycle_move(poses, velocities[:, 0], velocities[:, 1], h)
+            poses = np.array([unicycle_arc(x, y, th, v, w, h) for (x, y, th), (v, w) in zip(poses, velocities, strict=True)])
         history_poses.append(poses)
         commands.append(command)
         errors.append(out.errors)

@@ -17,7 +17,7 @@ from p3dx_hil.team import COMPLETED, LocalRobot, Peer, RobotState
 from p3dx_hil.transport import AgentMessage, Transport
 
 
-def _floats(values: Any, n: int) -> tuple[float, ...]:
+def _row_or_zeros(values: Any, n: int) -> tuple[float, ...]:
     """`n` floats of `values` (an array row) as the message's tuple; zeros when there are none."""
     return tuple(float(c) for c in values) if values is not None else (0.0,) * n
 
@@ -69,7 +69,7 @@ class AgentProtocol:
         self.transport.publish(AgentMessage(
             robot=robot.name, seq=seq, t=t, state=state.wire(),
             command=(robot.v_cmd, robot.omega_cmd) if not stop else (0.0, 0.0),
-            error=_floats(error, 4), action=_floats(action, 2),  # type: ignore[arg-type]
+            error=_row_or_zeros(error, 4), action=_row_or_zeros(action, 2),  # type: ignore[arg-type]
             policy=self.policy, enabled=bool(sample and sample.sip.motors_enabled), stop=stop,
             ahead=plan.at - now if plan is not None else 0.0, planned=plan.pose if plan is not None else None,
             truth=robot.truth, episode=self.episode, **shared,

@@ -1,8 +1,8 @@
 """What the run loop knows at the end of one 10 Hz tick, frozen, for telemetry and the recorder.
 
-The loop builds one `TickSnapshot` per tick and hands the same object to `Telemetry.update` and
-`RunRecorder.record`; neither keeps a reference to live driver state, so rendering or writing can never
-race with the loop.
+The loop builds one `TickSnapshot` per tick and hands the same object to every listener's `on_tick` (the
+recorder's, the telemetry's, a caller's); none keeps a reference to live driver state, so rendering or
+writing can never race with the loop.
 """
 
 from __future__ import annotations
