@@ -1,7 +1,8 @@
 """Distributed RL formation control on Pioneer P3-DX robots: the application (configs, run loop, safety, telemetry, CLI).
 
 The front door of a script: everything an experiment needs is importable from here (the robot, the
-clocks, the run config, the experiment and its listeners, the emulator and how to serve it), e.g.
+clocks, the run config, the experiment and its listeners, the RL environment and learning on the robots,
+the emulator and how to serve it), e.g.
 `from p3dx_hil import SimClock, default_config, run_experiment`. Each name is imported when first
 used, so `import p3dx_hil` (and with it `p3dx-hil --help`) stays cheap.
 """
@@ -21,9 +22,11 @@ if TYPE_CHECKING:
     from mock_robot.inprocess import unregister as stop_in_process
     from mock_robot.settings import RobotSettings
     from mock_robot.tcp import TcpRobotServer
+    from p3dx_hil.env import FormationEnv
+    from p3dx_hil.learn import learn, load_learn_config
     from p3dx_hil.listener import Listener
     from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
-    from p3dx_hil.runner import Experiment, RunResult, run_experiment
+    from p3dx_hil.runner import Experiment, RunResult, open_experiment, run_experiment
     from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot
 
 # name -> (module, its name there)
@@ -37,7 +40,11 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "Experiment": ("p3dx_hil.runner", "Experiment"),
     "RunResult": ("p3dx_hil.runner", "RunResult"),
     "run_experiment": ("p3dx_hil.runner", "run_experiment"),
+    "open_experiment": ("p3dx_hil.runner", "open_experiment"),  # the loop connected, to drive step by step
     "ControlStep": ("controllers.deployment", "ControlStep"),  # what a controller's step returns
+    "FormationEnv": ("p3dx_hil.env", "FormationEnv"),  # the robots as a PettingZoo ParallelEnv (the rl extra)
+    "learn": ("p3dx_hil.learn", "learn"),  # learning by experience on the robots, episode after episode
+    "load_learn_config": ("p3dx_hil.learn", "load_learn_config"),
     "Listener": ("p3dx_hil.listener", "Listener"),  # a sink of the run: on_tick, on_event, close
     "TickSnapshot": ("p3dx_hil.snapshot", "TickSnapshot"),
     "RobotSnapshot": ("p3dx_hil.snapshot", "RobotSnapshot"),
@@ -50,9 +57,10 @@ _EXPORTS: dict[str, tuple[str, str]] = {
 }
 
 __all__ = [
-    "ControlStep", "Experiment", "Faults", "Firmware", "Listener", "P3dx", "RobotSettings", "RobotSnapshot",
-    "RunConfig", "RunResult", "SimClock", "TcpRobotServer", "TickSnapshot", "WallClock", "default_config",
-    "load_run_config", "run_experiment", "serve_in_process", "stop_in_process"
+    "ControlStep", "Experiment", "Faults", "Firmware", "FormationEnv", "Listener", "P3dx", "RobotSettings",
+    "RobotSnapshot", "RunConfig", "RunResult", "SimClock", "TcpRobotServer", "TickSnapshot", "WallClock",
+    "default_config", "learn", "load_learn_config", "load_run_config", "open_experiment", "run_experiment",
+    "serve_in_process", "stop_in_process",
 ]
 
 

@@ -122,6 +122,9 @@ class AgentsConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
+    """A checked run config: the controller, the robots and how the loop, the clamp, the supervisor, the
+    emulated robots, the records and the agents are set (`load_run_config`, `default_config`)."""
+
     source: str  # the file it came from (not a key of the file)
     controller: str  # name of a shipped pretrained actor, or the path of a trained .npz
     robots: tuple[RobotEntry, ...]
