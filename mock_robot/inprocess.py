@@ -29,7 +29,7 @@ def register(name: str, firmware: Firmware) -> str:
 
 
 def unregister(name: str) -> None:
-    """Stop serving `p3dxsim://name` (a client's open link to it goes silent)."""
+    """Stop serving `p3dxsim://name`, and its emulated robot."""
     with _lock:
         link = _registry.pop(name, None)
     if link is not None:
