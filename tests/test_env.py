@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -234,3 +235,17 @@ def test_a_safety_stop_ends_a_persistent_session(tmp_path):
     with pytest.raises(EpisodeOver, match="stopped for good"):
         env.reset(seed=1)
     env.close()
+
+
+def test_the_readme_example_evaluates_a_policy_through_the_env(tmp_path, monkeypatch, capsys):
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("## The robots as a multi-agent RL environment", 1)[1]
+    code = section.split("```python\n", 1)[1].split("```", 1)[0]
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {"__name__": "readme_env_example"}
+    exec(compile(code, "README.md", "exec"), namespace)
+    env = namespace["env"]
+    assert env.stop_reason == "completed" and set(namespace["returns"]) == {"r0", "r1"}
+    assert all(r < 0 for r in namespace["returns"].values())  # minus a cost
+    assert (tmp_path / "runs" / "env-example" / "episode-0001" / "ticks.csv").is_file()
+    assert capsys.readouterr().out.startswith("completed {")
