@@ -2,9 +2,10 @@
 
     python benchmarks/bench_env.py [--steps 500] [--repeat 3]
 
-Both drive the same loop; the environment adds the observation, the reward and eq. 22 again for the given
-actions. Each figure is the best of `--repeat` runs (whole episodes, setup included), in CPU time of this
-process (the machine may be shared).
+Both drive the same loop; the environment adds the observation, the reward, the info and eq. 22 again for
+the given actions. Each figure is the best of `--repeat` runs (whole episodes, setup included), in CPU time
+of this process; the environment's own work per step (outside the loop's sense, act and wait) is measured
+inside the same episodes, so it does not depend on two runs taken apart on a shared machine.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from tempfile import TemporaryDirectory
 from controllers.pretrained import load_pretrained
 from drivers.clock import SimClock
 from p3dx_hil.env import FormationEnv
+from p3dx_hil.loop import Experiment
 from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
 from p3dx_hil.runner import run_experiment
 
@@ -31,18 +33,39 @@ def run_fast(config: RunConfig) -> float:
         return config.steps / (time.process_time() - start)
 
 
-def env_steps(config: RunConfig) -> float:
+def env_steps(config: RunConfig) -> tuple[float, float]:
+    """Steps per CPU second, and the CPU time a step spends in the environment itself (outside the loop)."""
     policy = load_pretrained(config.controller).policy()
-    with TemporaryDirectory() as tmp:
-        start = time.process_time()
-        env = FormationEnv(config, run_dir=tmp)
-        obs, _ = env.reset(options={"starts": [r.start_pose for r in config.robots], "emulator_seed": config.emulator.seed})
-        steps = 0
-        while env.agents:
-            obs, *_ = env.step({a: -policy.k_q * o[:2] - policy.k_p * o[2:4] for a, o in obs.items()})
-            steps += 1
-        env.close()
-        return steps / (time.process_time() - start)
+    in_loop = [0.0]
+    timed = {name: getattr(Experiment, name) for name in ("act", "wait", "sense")}
+
+    def timing(method):
+        def run(self, *args, **kwargs):
+            start = time.process_time()
+            try:
+                return method(self, *args, **kwargs)
+            finally:
+                in_loop[0] += time.process_time() - start
+        return run
+
+    for name, method in timed.items():
+        setattr(Experiment, name, timing(method))
+    try:
+        with TemporaryDirectory() as tmp:
+            start = time.process_time()
+            env = FormationEnv(config, run_dir=tmp)
+            obs, _ = env.reset(options={"starts": [r.start_pose for r in config.robots],
+                                        "emulator_seed": config.emulator.seed})
+            steps, in_loop[0], stepping = 0, 0.0, time.process_time()
+            while env.agents:
+                obs, *_ = env.step({a: -policy.k_q * o[:2] - policy.k_p * o[2:4] for a, o in obs.items()})
+                steps += 1
+            own = (time.process_time() - stepping - in_loop[0]) / steps
+            env.close()
+            return steps / (time.process_time() - start), own
+    finally:
+        for name, method in timed.items():
+            setattr(Experiment, name, method)
 
 
 def main() -> None:
@@ -53,9 +76,10 @@ def main() -> None:
     for label, config in (("2 robots", default_config()), ("4 robots", load_run_config(str(FOUR)))):
         config = replace(config, steps=args.steps, record=replace(config.record, mcap=True))
         fast = max(run_fast(config) for _ in range(args.repeat))
-        env = max(env_steps(config) for _ in range(args.repeat))
-        print(f"{label}: run --fast {fast:7.0f} ticks/s, FormationEnv {env:7.0f} steps/s "
-              f"(the env costs {100 * (fast / env - 1):+.1f} %)")
+        env, own = max(env_steps(config) for _ in range(args.repeat))
+        print(f"{label}: run --fast {fast:5.0f} ticks/s, FormationEnv {env:5.0f} steps/s "
+              f"({100 * (fast / env - 1):+.1f} %); a step's own work outside the loop {own * 1e3:.3f} ms "
+              f"= {100 * own * fast:.1f} % of a tick")
 
 
 if __name__ == "__main__":
