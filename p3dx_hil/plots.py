@@ -1,6 +1,7 @@
-"""The figure of a recorded run, in the manner of the paper's Fig. 3, drawn from its ticks.csv.
+"""The figure of a recorded run, in the manner of the paper's Fig. 3, drawn from its ticks.csv; and the
+figure of a training, in the manner of its Fig. 2.
 
-Panels: trajectories of every robot with the reference, minimum separation, separation error,
+Run panels: trajectories of every robot with the reference, minimum separation, separation error,
 x and y velocities, headings; time panels mark where the reference changes phase (straight -> circle).
 Drawn with matplotlib's Agg canvas (no display, no pyplot state).
 """
@@ -12,13 +13,16 @@ import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from drivers.errors import InputError
 from p3dx_hil.recording import TICKS_CSV, robot_column
+
+if TYPE_CHECKING:  # the run figure must not import the training (and scipy with it)
+    from controllers.training import TrainingResult
 
 FIGURE_PNG = "formation.png"
 FIGSIZE_IN, DPI = (15.0, 8.4), 100  # 1500 x 840 px
@@ -203,3 +207,31 @@ def _mark_phases(ax, t: np.ndarray, phases: tuple[str, ...]) -> None:
             ax.axvline(t[i], color="grey", linestyle=":", linewidth=1)
             ax.text(t[i], 1.0, f" {phases[i]}", transform=ax.get_xaxis_transform(), va="top", fontsize="small",
                     color="grey")
+
+
+def plot_training(result: TrainingResult, path: str | Path) -> None:
+    """A training's figure (the paper's Fig. 2): last episode's paths, weight sums, weight disagreement, cost."""
+    # Fixed margins, not a layout engine: measuring the text to place the panels doubles the drawing time.
+    figure = Figure(figsize=(11, 8), dpi=DPI)
+    figure.subplots_adjust(left=0.06, right=0.98, bottom=0.07, top=0.92, wspace=0.18, hspace=0.3)
+    axes = figure.subplots(2, 2)
+    history = result.history
+    ax = axes[0, 0]
+    for i in range(result.positions.shape[1]):
+        ax.plot(result.positions[:, i, 0], result.positions[:, i, 1], label=f"robot {i + 1}")
+    ax.plot(result.reference[:, 0], result.reference[:, 1], "k--", label="reference")
+    ax.set(title="last episode", xlabel="x [m]", ylabel="y [m]", aspect="equal")
+    ax.legend(fontsize=8)
+    ax = axes[0, 1]
+    ax.plot(history.actor_sum)
+    ax.set(title="sum of actor weights per agent", xlabel="episode")
+    ax = axes[1, 0]
+    ax.semilogy(np.maximum(history.actor_disagreement, 1e-17), label="actor")
+    ax.semilogy(np.maximum(history.critic_disagreement, 1e-17), label="critic")
+    ax.set(title="inter-agent weight difference max |W_i - W_j|", xlabel="episode")
+    ax.legend(fontsize=8)
+    ax = axes[1, 1]
+    ax.plot(history.cost_ratio)
+    ax.set(title="cost ratio to centralised LQR", xlabel="episode")
+    figure.suptitle(f"{result.config.scenario}: k_q={result.gains[0]:.3f}, k_p={result.gains[1]:.3f}")
+    figure.savefig(path)

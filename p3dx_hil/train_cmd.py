@@ -1,7 +1,8 @@
 """`p3dx-hil train [CONFIG]`: train the consensus actor-critic in simulation, write weights, metadata and a figure.
 
 With no CONFIG it trains the default 2-robot scenario (`two_robot_1m`) with its shipped settings.
-Writes `<out>/<name>.npz`, `<name>.json` (loadable by `controllers.pretrained.load_pretrained`) and `<name>.png`.
+Writes `<out>/<name>.npz`, `<name>.json` (loadable by `controllers.pretrained.load_pretrained`) and, unless
+`--no-plot`, the figure `<name>.png`.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ def configure(parser: argparse.ArgumentParser, name: str = "train") -> None:
     parser.add_argument("--name", help="file name stem (default: the scenario's name)")
     parser.add_argument("--seed", type=int, help="override the config's seed")
     parser.add_argument("--episodes", type=int, help="override the config's number of episodes")
+    parser.add_argument("--no-plot", action="store_true", help="do not draw the figure")
 
 
 def read_config(path: str | Path) -> TrainingConfig:
@@ -64,14 +66,17 @@ def main(args: argparse.Namespace) -> int:
     metadata = metadata_for(result, name)
     np.savez(out / f"{name}.npz", **weight_arrays(result))
     (out / f"{name}.json").write_text(json.dumps(metadata, indent=1) + "\n", encoding="utf-8")
-    write_report(result, out / f"{name}.png")
+    if not args.no_plot:
+        from p3dx_hil.plots import plot_training  # matplotlib only when drawing
+
+        plot_training(result, out / f"{name}.png")
     ratios = metadata["cost_ratios"]
     print(
         f"k_q={metadata['k_q']:.4f} k_p={metadata['k_p']:.4f}  cost/LQR {ratios['formation_continuous_to_lqr']:.4f} "
         f"(initial {ratios['formation_continuous_initial_to_lqr']:.4f}, best shared "
         f"{ratios['formation_continuous_best_shared_to_lqr']:.4f})  collisions {int(result.history.collisions.sum())}"
     )
-    print(f"wrote {out / (name + '.npz')}, {name}.json, {name}.png")
+    print(f"wrote {out / (name + '.npz')}, {name}.json" + ("" if args.no_plot else f", {name}.png"))
     return 0
 
 
@@ -91,35 +96,3 @@ def _train_with_progress(config: TrainingConfig) -> TrainingResult:
             bar.update(task, completed=episode + 1,
                        status=f"cost/LQR {s.cost_ratio:.4f}  disagreement {s.disagreement:.1e}")
         return train(config, update)
-
-
-def write_report(result: TrainingResult, path: Path) -> None:
-    """A figure in the manner of the paper's Fig. 2: last episode's paths, weight sums, weight disagreement."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    history = result.history
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
-    ax = axes[0, 0]
-    for i in range(result.positions.shape[1]):
-        ax.plot(result.positions[:, i, 0], result.positions[:, i, 1], label=f"robot {i + 1}")
-    ax.plot(result.reference[:, 0], result.reference[:, 1], "k--", label="reference")
-    ax.set(title="last episode", xlabel="x [m]", ylabel="y [m]", aspect="equal")
-    ax.legend(fontsize=8)
-    ax = axes[0, 1]
-    ax.plot(history.actor_sum)
-    ax.set(title="sum of actor weights per agent", xlabel="episode")
-    ax = axes[1, 0]
-    ax.semilogy(np.maximum(history.actor_disagreement, 1e-17), label="actor")
-    ax.semilogy(np.maximum(history.critic_disagreement, 1e-17), label="critic")
-    ax.set(title="inter-agent weight difference max |W_i - W_j|", xlabel="episode")
-    ax.legend(fontsize=8)
-    ax = axes[1, 1]
-    ax.plot(history.cost_ratio)
-    ax.set(title="cost ratio to centralised LQR", xlabel="episode")
-    fig.suptitle(f"{result.config.scenario}: k_q={result.gains[0]:.3f}, k_p={result.gains[1]:.3f}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)

@@ -20,6 +20,12 @@ def test_train_writes_weights_metadata_and_figure(tmp_path, capsys) -> None:
     assert "episode 2/2" in capsys.readouterr().out
 
 
+def test_no_plot_writes_no_figure(tmp_path, capsys) -> None:
+    assert main(["train", "--episodes", "1", "--out", str(tmp_path), "--no-plot"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["two_robot_1m.json", "two_robot_1m.npz"]
+    assert ".png" not in capsys.readouterr().out
+
+
 @pytest.mark.parametrize(
     "text, key",
     [
