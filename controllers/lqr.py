@@ -9,7 +9,7 @@ A shared local gain `K` (2x4) applies `u_i = -K e_i` on every robot. Costs from 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterable
 
 import numpy as np
@@ -32,6 +32,7 @@ class ErrorSystem:
     B: Array
     Q: Array
     R: Array
+    _held: dict[float, tuple[Array, Array]] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     def from_graph(
@@ -54,12 +55,14 @@ class ErrorSystem:
         return self.A.shape[0] // 4
 
     def discretised(self, dt: float) -> tuple[Array, Array]:
-        """Zero-order-hold `(A_d, B_d)` at step `dt`."""
-        n, m = self.B.shape
-        block = np.zeros((n + m, n + m))
-        block[:n, :n], block[:n, n:] = self.A * dt, self.B * dt
-        exp = sla.expm(block)
-        return exp[:n, :n], exp[:n, n:]
+        """Zero-order-hold `(A_d, B_d)` at step `dt`, computed once per `dt` (a gain search asks for it at every cost)."""
+        if dt not in self._held:
+            n, m = self.B.shape
+            block = np.zeros((n + m, n + m))
+            block[:n, :n], block[:n, n:] = self.A * dt, self.B * dt
+            exp = sla.expm(block)
+            self._held[dt] = exp[:n, :n], exp[:n, n:]
+        return self._held[dt]
 
     def global_gain(self, local_gain: Array) -> Array:
         return np.kron(np.eye(self.agents), local_gain)
@@ -74,26 +77,32 @@ class ErrorSystem:
         return np.linalg.solve(self.R * dt + bd.T @ p @ bd, bd.T @ p @ ad), p
 
     def closed_loop(self, local_gain: Array, dt: float | None = None) -> Array:
-        k = self.global_gain(local_gain)
+        return self._closed(self.global_gain(local_gain), dt)
+
+    def _closed(self, k: Array, dt: float | None) -> Array:
         if dt is None:
             return self.A - self.B @ k
         ad, bd = self.discretised(dt)
         return ad - bd @ k
 
     def is_stable(self, local_gain: Array, dt: float | None = None) -> bool:
-        eig = np.linalg.eigvals(self.closed_loop(local_gain, dt))
-        return bool(np.all(eig.real < 0) if dt is None else np.all(np.abs(eig) < 1))
+        return _stable(self.closed_loop(local_gain, dt), dt)
 
     def shared_cost(self, local_gain: Array, dt: float | None = None) -> Array:
         """Cost matrix `P` of the shared gain (all `inf` if the closed loop is unstable)."""
         k = self.global_gain(local_gain)
-        if not self.is_stable(local_gain, dt):
+        acl = self._closed(k, dt)
+        if not _stable(acl, dt):
             return np.full(self.A.shape, np.inf)
-        acl = self.closed_loop(local_gain, dt)
         stage = self.Q + k.T @ self.R @ k
         if dt is None:
             return sla.solve_continuous_lyapunov(acl.T, -stage)
         return sla.solve_discrete_lyapunov(acl.T, stage * dt)
+
+
+def _stable(closed_loop: Array, dt: float | None) -> bool:
+    eig = np.linalg.eigvals(closed_loop)
+    return bool(np.all(eig.real < 0) if dt is None else np.all(np.abs(eig) < 1))
 
 
 def _costs(p: Array, e0: Array) -> Array:
