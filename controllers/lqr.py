@@ -14,7 +14,6 @@ from typing import Iterable
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.optimize as sopt
 
 from controllers.graph import Array, pinned_laplacian
 
@@ -133,6 +132,8 @@ class CostComparison:
 
     def best_shared_gain(self, start: Iterable[float] = (0.5, 1.0)) -> tuple[float, float, float]:
         """`(k_q, k_p, ratio)` of the best gain of the form `u = -k_q e_q - k_p e_p`."""
+        import scipy.optimize as sopt  # a third of the package's import time, for this search alone
+
         result = sopt.minimize(
             lambda k: self.ratio(shared_gain(*k)), np.asarray(list(start), float), method="Nelder-Mead",
             options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 2000},
