@@ -1,11 +1,16 @@
-"""Training time, N-scaling, cost ratios to LQR and deployment spacing errors; prints figures.
+"""Training time (the whole `p3dx-hil train` process and its parts), N-scaling, cost ratios to LQR and
+deployment spacing errors; prints figures.
 
-Run: `python benchmarks/bench_training.py` (about a minute on 2 cores).
+Run: `python benchmarks/bench_training.py` (about two minutes on 2 cores).
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 from unittest import mock
 
 import numpy as np
@@ -15,11 +20,51 @@ from controllers.deployment import FormationController, Policy, simulate_deploym
 from controllers.evaluation import scenario_comparison
 from controllers.latency import Accelerations
 from controllers.lqr import shared_gain
-from controllers.pretrained import load_pretrained
+from controllers.pretrained import load_pretrained, metadata_for
 from controllers.scenarios import SCENARIOS, get_scenario, ring_scenario
 from controllers.training import TrainingConfig, train
 
 STARTS = np.array([[0.0, 0.0, 0.0], [-1.0, -1.5, 0.0]])
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train_two_robot_1m.yaml"
+CLI = "from p3dx_hil.cli import main; raise SystemExit(main())"
+
+
+def best_wall(command: list[str], runs: int = 3) -> float:
+    """The shortest wall time of `runs` runs of a process (the least disturbed by the machine's other work)."""
+    times = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def whole_process() -> None:
+    """`p3dx-hil train configs/train_two_robot_1m.yaml` as a user runs it, and where its time goes."""
+    with tempfile.TemporaryDirectory() as out:
+        train_cmd = [sys.executable, "-c", CLI, "train", str(CONFIG), "--out", out]
+        drawn, bare = best_wall(train_cmd), best_wall(train_cmd + ["--no-plot"])
+    python = best_wall([sys.executable, "-c", "pass"])
+    imports = best_wall([sys.executable, "-c", "import p3dx_hil.train_cmd"]) - python
+    print(f"p3dx-hil train {CONFIG.name}: best of 3 {drawn:.2f} s with the figure, {bare:.2f} s with --no-plot "
+          f"(python itself {python:.2f} s, imports {imports:.2f} s)")
+    config = load_pretrained("two_robot_1m").config
+    untracked, result = timed(config)
+    start = time.perf_counter()
+    tracked = train(config)
+    with_cost = time.perf_counter() - start
+    start = time.perf_counter()
+    metadata_for(tracked, "bench")
+    metadata = time.perf_counter() - start
+    from p3dx_hil.plots import plot_training
+
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        plot_training(tracked, Path(out) / "figure.png")
+        figure = time.perf_counter() - start
+    print(f"  of it: loop {untracked:.2f} s ({1e6 * untracked / result.history.steps.sum():.1f} us/step), "
+          f"per-episode cost {with_cost - untracked:.2f} s, metadata (cost report, best shared gains) {metadata:.2f} s, "
+          f"figure {figure:.2f} s (matplotlib's import included)")
 
 
 def timed(config: TrainingConfig) -> tuple[float, training.TrainingResult]:
@@ -29,6 +74,7 @@ def timed(config: TrainingConfig) -> tuple[float, training.TrainingResult]:
 
 
 def main() -> None:
+    whole_process()
     two = load_pretrained("two_robot_1m")
     runs = [timed(two.config) for _ in range(3)]
     seconds, result = min(runs, key=lambda run: run[0])

@@ -60,19 +60,15 @@ def stabilises(scenario: Scenario, gain: Array, dt: float) -> bool:
 
 
 def cost_report(scenario: Scenario, gain: Array, initial_gain: Array, dt: float, **cost_weights: float) -> dict[str, float]:
-    """Cost ratios of `gain` to LQR and to `initial_gain`, and of the best shared gain, on both frozen graphs,
-    in continuous time and sampled at `dt` (keys like `formation_continuous_to_lqr`)."""
+    """Cost ratios of `gain` to LQR and to `initial_gain` on both frozen graphs, in continuous time and sampled
+    at `dt` (keys like `formation_continuous_to_lqr`). Not the best shared gain's: a property of the scenario,
+    not of the gain, its search costs more than the rest (`CostComparison.best_shared_gain`)."""
     report: dict[str, float] = {}
-    best: dict[tuple[bytes, float | None], float] = {}  # by graph: on 2 robots `start` and `formation` are one graph
     for graph in GRAPHS:
-        key = b"".join(a.tobytes() for a in evaluation_graph(scenario, graph))
         for label, step in (("continuous", None), ("sampled", dt)):
             comparison = scenario_comparison(scenario, graph, step, **cost_weights)  # type: ignore[arg-type]  # CostWeights' keys
             ratio, initial = comparison.ratio(gain), comparison.ratio(initial_gain)
             report[f"{graph}_{label}_to_lqr"] = ratio
             report[f"{graph}_{label}_initial_to_lqr"] = initial
             report[f"{graph}_{label}_to_initial"] = ratio / initial
-            if (key, step) not in best:
-                best[key, step] = comparison.best_shared_gain()[2]
-            report[f"{graph}_{label}_best_shared_to_lqr"] = best[key, step]
     return report

@@ -73,8 +73,7 @@ def main(args: argparse.Namespace) -> int:
     ratios = metadata["cost_ratios"]
     print(
         f"k_q={metadata['k_q']:.4f} k_p={metadata['k_p']:.4f}  cost/LQR {ratios['formation_continuous_to_lqr']:.4f} "
-        f"(initial {ratios['formation_continuous_initial_to_lqr']:.4f}, best shared "
-        f"{ratios['formation_continuous_best_shared_to_lqr']:.4f})  collisions {int(result.history.collisions.sum())}"
+        f"(initial {ratios['formation_continuous_initial_to_lqr']:.4f})  collisions {int(result.history.collisions.sum())}"
     )
     print(f"wrote {out / (name + '.npz')}, {name}.json" + ("" if args.no_plot else f", {name}.png"))
     return 0
