@@ -2,9 +2,10 @@
 
 Each agent `i` holds critic weights `W_c,i` and actor weights `W_a,i` over a quadratic basis `phi(e_i)`.
 The actor is eq. 9: `u_i = -1/2 R_ii^-1 B' grad_phi(e_i)' W_a,i` with `B = [0; I2]`. Rows are agents.
-A basis supplies the four things the updates need, each as one batched expression over agents:
-the policy, the critic regressor `sigma = grad_phi(e) edot`, the terms of `D_j = grad_phi_p grad_phi_p'`
-and the product of a mix of such terms with the actor weights.
+A basis supplies what the learning step (`controllers.learning`) needs, each a few batched expressions
+over agents: the policy, the features with the critic regressor `sigma = grad_phi(e) edot`, the entries
+of `D_j = grad_phi_p grad_phi_p'`, and the products of one step (the mixed `D` with the actor weights,
+`sigma` with the critic's, `|sigma|^2`).
 """
 
 from __future__ import annotations

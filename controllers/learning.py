@@ -87,11 +87,6 @@ class GraphTerms:
             units=np.stack([np.ones_like(self_weight), self_weight], axis=1),
         )
 
-    @property
-    def self_weight(self) -> Array:
-        """(N,) w_ii, the weight of each agent's own critic step."""
-        return self.units[:, 1]
-
 
 @dataclass(frozen=True)
 class StepGains:
