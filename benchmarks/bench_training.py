@@ -63,7 +63,7 @@ def whole_process() -> None:
         plot_training(tracked, Path(out) / "figure.png")
         figure = time.perf_counter() - start
     print(f"  of it: loop {untracked:.2f} s ({1e6 * untracked / result.history.steps.sum():.1f} us/step), "
-          f"per-episode cost {with_cost - untracked:.2f} s, metadata (cost report, best shared gains) {metadata:.2f} s, "
+          f"per-episode cost {with_cost - untracked:.2f} s, metadata (cost report) {metadata:.2f} s, "
           f"figure {figure:.2f} s (matplotlib's import included)")
 
 
