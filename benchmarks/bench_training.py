@@ -110,4 +110,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from p3dx_hil.train_cmd import single_threaded_blas
+
+    with single_threaded_blas():  # as `p3dx-hil train` runs
+        main()

@@ -12,6 +12,7 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -60,10 +61,11 @@ def main(args: argparse.Namespace) -> int:
         config = checked(dataclasses.replace(config, **overrides), f"{source} (with options)" if overrides else source)
     name = args.name or config.scenario
     print(f"training {config.scenario}: {config.episodes} episodes of {config.episode_steps} steps, seed {config.seed}")
-    result = _train_with_progress(config)
+    with single_threaded_blas():
+        result = _train_with_progress(config)
+        metadata = metadata_for(result, name)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    metadata = metadata_for(result, name)
     np.savez(out / f"{name}.npz", **weight_arrays(result))
     (out / f"{name}.json").write_text(json.dumps(metadata, indent=1) + "\n", encoding="utf-8")
     if not args.no_plot:
@@ -77,6 +79,14 @@ def main(args: argparse.Namespace) -> int:
     )
     print(f"wrote {out / (name + '.npz')}, {name}.json" + ("" if args.no_plot else f", {name}.png"))
     return 0
+
+
+def single_threaded_blas() -> Any:
+    """A context in which BLAS runs on one thread: training's matrices are tiny (4N x 4N at most), threads only
+    wait for each other, and on a busy machine an `expm` or a 32-robot product then takes milliseconds."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _train_with_progress(config: TrainingConfig) -> TrainingResult:
