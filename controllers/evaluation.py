@@ -60,8 +60,9 @@ def stabilises(scenario: Scenario, gain: Array, dt: float) -> bool:
 
 
 def cost_report(scenario: Scenario, gain: Array, initial_gain: Array, dt: float, **cost_weights: float) -> dict[str, float]:
-    """Cost ratios of `gain` to LQR and to `initial_gain`, and of the best shared gain, on both frozen graphs,
-    in continuous time and sampled at `dt` (keys like `formation_continuous_to_lqr`)."""
+    """Cost ratios of `gain` to LQR and to `initial_gain` on both frozen graphs, in continuous time and sampled
+    at `dt` (keys like `formation_continuous_to_lqr`). Not the best shared gain's: a property of the scenario,
+    not of the gain, its search costs more than the rest (`CostComparison.best_shared_gain`)."""
     report: dict[str, float] = {}
     for graph in GRAPHS:
         for label, step in (("continuous", None), ("sampled", dt)):
@@ -70,5 +71,4 @@ def cost_report(scenario: Scenario, gain: Array, initial_gain: Array, dt: float,
             report[f"{graph}_{label}_to_lqr"] = ratio
             report[f"{graph}_{label}_initial_to_lqr"] = initial
             report[f"{graph}_{label}_to_initial"] = ratio / initial
-            report[f"{graph}_{label}_best_shared_to_lqr"] = comparison.best_shared_gain()[2]
     return report
