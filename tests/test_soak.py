@@ -1,0 +1,69 @@
+"""Memory flat over a long run: what the run loop, the recorder, the statistics, the telemetry and the
+drivers keep per tick is on disk, a running sum or a window of fixed length. Measured with tracemalloc
+(RSS is too noisy for a test): what is held at one tick against what is held 800 ticks later, with the
+emulators' own command logs (bounded, for tests to read) emptied at both."""
+
+from __future__ import annotations
+
+import gc
+import os
+import tracemalloc
+from dataclasses import replace
+from typing import Any
+
+from rich.console import Console
+
+from drivers.clock import SimClock
+from p3dx_hil import embedded
+from p3dx_hil.listener import Listener
+from p3dx_hil.runconfig import default_config
+from p3dx_hil.runner import run_experiment
+from p3dx_hil.telemetry import Telemetry
+
+WARM_UP, FIRST, LAST = 200, 600, 1400  # steps: tracing starts, then the two snapshots
+OURS = (tracemalloc.Filter(False, tracemalloc.__file__),)
+
+
+class Held(Listener):
+    """Snapshots of what is held, at steps FIRST and LAST."""
+
+    def __init__(self, fleets: list[Any]) -> None:
+        self.fleets = fleets
+        self.snapshots: list[tracemalloc.Snapshot] = []
+
+    def on_tick(self, tick) -> None:
+        if tick.step == WARM_UP:
+            tracemalloc.start(1)  # one frame: cheap enough for a test
+        elif tick.step in (FIRST, LAST):
+            for fleet in self.fleets:  # the emulators' logs: what they were sent, and when
+                for robot in fleet.robots.values():
+                    robot.firmware.log.clear()
+                    robot.firmware.sip_lateness.clear()
+            gc.collect()
+            self.snapshots.append(tracemalloc.take_snapshot().filter_traces(OURS))
+            if tick.step == LAST:
+                tracemalloc.stop()
+
+
+def test_a_long_run_holds_nothing_per_tick(tmp_path, monkeypatch):
+    fleets: list[Any] = []
+    start_embedded = embedded.start_embedded
+
+    def keeping(*args, **kwargs):
+        fleets.append(start_embedded(*args, **kwargs))
+        return fleets[-1]
+
+    monkeypatch.setattr(embedded, "start_embedded", keeping)
+    held = Held(fleets)
+    with open(os.devnull, "w") as devnull:
+        plain = Telemetry(Console(file=devnull, force_terminal=False))  # the dashboard's plain lines
+        config = replace(default_config(), steps=LAST + 1)
+        result, _ = run_experiment(config, clock=SimClock(), run_dir=tmp_path / "run", listeners=[plain, held])
+    assert result.completed
+    diff = held.snapshots[1].compare_to(held.snapshots[0], "lineno")
+    top = "\n".join(f"{d.size_diff:+} B {d.count_diff:+} blocks at {d.traceback}" for d in diff[:5])
+    ticks = LAST - FIRST
+    # Something kept every tick is a block a tick at one line (800 here); the interpreter's and numpy's own
+    # caches leave at most ~100 blocks a line, and ~40 kB in all, however long the run (measured to 2400 ticks).
+    assert max(d.count_diff for d in diff) < ticks / 4, top
+    assert sum(d.size_diff for d in diff) < 100 * ticks, top
