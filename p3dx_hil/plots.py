@@ -14,7 +14,8 @@ from typing import Callable
 import numpy as np
 from matplotlib.figure import Figure
 
-from p3dx_hil.record import TICKS_CSV
+from drivers.errors import InputError
+from p3dx_hil.record import TICKS_CSV, cause
 from p3dx_hil.record.ticks import RunTrace, read_ticks, robot_column
 
 FIGURE_PNG = "formation.png"
@@ -26,7 +27,10 @@ def plot_run(run_dir: str | Path, out_png: str | Path | None = None,
     trace = read_ticks(run_dir / TICKS_CSV, warn)
     out = Path(out_png) if out_png is not None else run_dir / FIGURE_PNG
     figure = draw(trace, title=f"{run_dir.name}" + (f": {trace.stop_reason}" if trace.stop_reason else ""))
-    figure.savefig(out, dpi=DPI)
+    try:
+        figure.savefig(out, dpi=DPI)
+    except OSError as exc:  # a full disk, a read-only folder: one line
+        raise InputError(f"{out}: figure not written: {cause(exc, out)}") from None
     return out
 
 

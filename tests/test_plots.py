@@ -137,3 +137,12 @@ def test_a_ticks_csv_cut_inside_its_header_is_one_line(run_dir: Path, tmp_path: 
     assert cli.main(["plot", str(tmp_path)]) == 2
     assert capsys.readouterr().err == (f"p3dx-hil plot: error: {tmp_path / TICKS_CSV}: line 1: the header is cut "
                                        "short (no line end; the run stopped mid-write)\n")
+
+
+def test_a_figure_that_cannot_be_written_is_one_line(run_dir: Path, tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "file" / "formation.png"
+    (tmp_path / "file").write_text("")  # a file where the folder should be
+    assert cli.main(["plot", str(run_dir), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == (f"p3dx-hil plot: error: {out}: figure not written: {tmp_path / 'file'} "
+                                       "is a file, not a folder\n")

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.clock import Clock, SimClock, WallClock
+from drivers.errors import InputError
 from p3dx_hil.cli.options import add_run_options, available_controllers, with_options
 from p3dx_hil.configfile import ConfigError
 from p3dx_hil.record.folder import RecordFault, new_run_dir
@@ -62,7 +63,10 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
     if plot:
         from p3dx_hil.plots import plot_run
 
-        plot_run(result.run_dir)
+        try:
+            plot_run(result.run_dir)
+        except InputError as exc:  # the run is recorded: say so, and how it ended
+            print(f"p3dx-hil {command}: {exc}", file=sys.stderr)
     print(f"run folder: {result.run_dir}")
     print(f"stopped: {result.stop_reason} after {result.steps} of {config.steps} steps")
     if result.completed:

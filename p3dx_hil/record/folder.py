@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import errno
 import json
 import os
 import time
@@ -23,7 +22,7 @@ from controllers.deployment import SETTLE_STEP
 from drivers.capture import utc_text
 from drivers.errors import InputError
 from p3dx_hil.listener import Listener
-from p3dx_hil.record import CONFIG_YAML, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, TICKS_CSV
+from p3dx_hil.record import CONFIG_YAML, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, TICKS_CSV, cause
 from p3dx_hil.record.appendfile import AppendFile
 from p3dx_hil.record.mcap_log import McapLog
 from p3dx_hil.record.stats import RunStats
@@ -55,17 +54,6 @@ def new_run_dir(base: str | Path, suffix: str = "", where: str = "runs folder") 
     except OSError as exc:
         raise RunFolderError(f"{where} {base}: {cause(exc, Path(base))}") from None
     raise RunFolderError(f"{where} {base}: no free run folder name for {stamp}")
-
-
-def cause(exc: OSError, path: Path) -> str:
-    """Why `path` cannot be written, in a few words."""
-    if exc.errno == errno.EEXIST:  # mkdir(exist_ok=True) raises it only for a non-folder
-        return "names a file, not a folder"
-    if exc.errno == errno.ENOTDIR:
-        file = next((p for p in reversed(path.parents) if p.exists() and not p.is_dir()), None)
-        return f"{file} is a file, not a folder" if file else "a part of it is not a folder"
-    words = {errno.ENOSPC: "disk full", errno.EDQUOT: "disk quota exceeded", errno.EFBIG: "file too large"}
-    return words.get(exc.errno or 0) or (exc.strerror or str(exc)).lower()
 
 
 class RunRecorder(Listener):
