@@ -123,7 +123,7 @@ class Firmware:
         self._pending: deque[tuple[float, CommandPacket]] = deque()  # (due time, motion command)
         self.counters = Counters()
         self.log: deque[tuple[float, CommandPacket]] = deque(maxlen=log_limit)
-        self.sip_lateness: deque[float] = deque(maxlen=100_000)  # seconds each SIP left after its slot
+        self.sip_lateness: deque[float] = deque(maxlen=log_limit)  # seconds each SIP left after its slot
         self._lock = threading.RLock()
         self._send: Send | None = None
         self._hang_up: Callable[[], None] | None = None

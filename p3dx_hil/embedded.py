@@ -26,6 +26,10 @@ from mock_robot.tcp import TcpRobotServer
 from p3dx_hil.runconfig import RobotEntry, RunConfig
 
 _run_ids = itertools.count(1)
+# Commands (and SIP timings) each embedded robot keeps for tests and tools to read: 2.5 minutes of a run
+# at 10 Hz (a VEL and an RVEL a tick), the longest run a test reads whole (900 ticks) with room to spare.
+# The emulator's own default (100 000) would grow a long run's memory by ~25 MB a robot.
+LOG_LIMIT = 3000
 
 
 @dataclass
@@ -99,7 +103,7 @@ def start_embedded(
                 response=response,
             )
             kwargs = {"faults": faults[rc.name]} if faults and rc.name in faults else {}
-            firmware = Firmware(settings, clock, **kwargs)
+            firmware = Firmware(settings, clock, **kwargs, log_limit=LOG_LIMIT)
             if clock.simulated:
                 name = f"run{run_id}-{rc.name}"
                 inprocess.register(name, firmware)
