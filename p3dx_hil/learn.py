@@ -30,7 +30,7 @@ from controllers.errors import TrainingConfigError
 from controllers.pretrained import load_pretrained, metadata_for, weight_arrays
 from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig, TrainingHistory, TrainingResult
-from drivers.clock import Clock
+from drivers.clock import Clock, SimClock
 from p3dx_hil.configfile import ConfigError, Section, load_yaml
 from p3dx_hil.env import FormationEnv, team_view
 from p3dx_hil.learner import ConsensusLearner, EpisodeRecord, LearningStopped
@@ -120,9 +120,11 @@ def learn(
         (out / "config.json").write_text(json.dumps({"run": config.run.to_dict(), "learning": training.to_dict(),
                                                      "arena": config.arena, "reset": config.reset,
                                                      "from": None if initial is None else str(initial)}, indent=1))
-    env = FormationEnv(config.run, steps=training.steps, clock=clock, run_dir=out / "episodes",
-                       spread=(training.start_spread, training.start_heading), arena=config.arena,
-                       cost=training.cost, listeners=listeners)
+    # lock-step: each episode on a fresh SimClock from t = 0 (FormationEnv's own), not one clock running on
+    # across episodes, so an episode is a function of its seed alone and --resume goes on as if never stopped
+    env = FormationEnv(config.run, steps=training.steps, clock=None if isinstance(clock, SimClock) else clock,
+                       run_dir=out / "episodes", spread=(training.start_spread, training.start_heading),
+                       arena=config.arena, cost=training.cost, listeners=listeners)
     env.episode = len(records)
     dt, names = config.run.dt, env.possible_agents
     stopped: str | None = None
