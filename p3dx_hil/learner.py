@@ -101,9 +101,11 @@ class ConsensusLearner:
         u = self.policy(errors)
         terms = self._graph(adjacency, pinning)
         p_rate = terms.laplacian.dot(u) - terms.pinning[:, None] * a0
-        new = gossip(local_update(self.basis, self.weights, errors, p_rate, stage_cost(errors, u, terms), terms,
-                                  self._gains), terms.consensus)
+        with np.errstate(over="ignore", invalid="ignore"):  # weights blowing up are checked for just below
+            new = gossip(local_update(self.basis, self.weights, errors, p_rate, stage_cost(errors, u, terms), terms,
+                                      self._gains), terms.consensus)
         if not np.all(np.isfinite(new)):
+            self.weights = self.good.copy()
             raise LearningStopped("the weights went non-finite; the last good weights stand")
         self.weights = new
         return u + self.excitation(t)
