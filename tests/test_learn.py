@@ -1,0 +1,278 @@
+"""Learning by experience (`p3dx-hil learn`): episodes of the paper's local step and gossip on embedded
+robots, lock-step; the learning folder, determinism, the gossip, safety as run, the CLI's bad input.
+
+The slow-marked acceptance tests (`pytest -m slow tests/test_learn.py`) learn on the config's whole budget.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("pettingzoo")
+
+from mcap.reader import make_reader  # noqa: E402
+
+import p3dx_hil.learn as learn_module  # noqa: E402
+import p3dx_hil.learner as learner_module  # noqa: E402
+from controllers.actor_critic import make_basis  # noqa: E402
+from controllers.pretrained import load_pretrained  # noqa: E402
+from drivers.clock import SimClock  # noqa: E402
+from drivers.sip import Command  # noqa: E402
+from p3dx_hil.cli import main  # noqa: E402
+from p3dx_hil.env import FormationEnv  # noqa: E402
+from p3dx_hil.learn import learn, load_learn_config  # noqa: E402
+from p3dx_hil.runconfig import load_run_config  # noqa: E402
+from p3dx_hil.runner import run_experiment  # noqa: E402
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+TWO, FOUR = CONFIGS / "learn_two_robot.yaml", CONFIGS / "learn_four_robot.yaml"
+FOLDER = ("config.json", "episodes.csv", "learning.mcap", "learned.npz", "learned.json", "summary.json",
+          "learning.png", "state.json")
+EPISODE_FOLDER = ("config.yaml", "events.log", "summary.json", "ticks.csv")
+V_CAP_MM_S, W_CAP_DEG_S = 400, math.floor(math.degrees(0.4))  # the clamp on the wire: VEL mm/s, RVEL whole deg/s
+
+
+def learn_yaml(tmp_path: Path, base: Path = TWO, name: str = "learn.yaml", top: dict | None = None, **learning) -> Path:
+    """A copy of a shipped learn config with some keys of its learning block (and of the top level) replaced."""
+    data = yaml.safe_load(base.read_text())
+    data["learning"].update(learning)
+    data.update(top or {})
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def cli(capsys, *argv) -> tuple[int, str, str]:
+    code = main(["learn", *map(str, argv)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def learned_weights(folder: Path) -> np.ndarray:
+    """Every agent's [critic | actor] of a learning folder's learned.npz."""
+    with np.load(folder / "learned.npz") as f:
+        return np.hstack([f["critic"], f["actor"]])
+
+
+def test_a_short_session_writes_the_learning_folder_and_its_actor_deploys(tmp_path):
+    config = load_learn_config(learn_yaml(tmp_path, steps=80))
+    result = learn(config, tmp_path / "learned", episodes=3)
+    out = result.out_dir
+    assert result.stopped is None and [r.episode for r in result.records] == [1, 2, 3]
+    assert all((out / name).stat().st_size > 0 for name in FOLDER)
+    for episode in ("episode-0001", "episode-0002", "episode-0003"):
+        assert all((out / "episodes" / episode / name).is_file() for name in EPISODE_FOLDER), episode
+        ticks = (out / "episodes" / episode / "ticks.csv").read_text().splitlines()
+        assert len(ticks) == 81  # header + the episode's 80 ticks
+    rows = list(csv.DictReader((out / "episodes.csv").open()))
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3] and {r["ended"] for r in rows} == {"completed"}
+    with (out / "learning.mcap").open("rb") as f:
+        messages = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/learning/episode"])]
+    assert [m["episode"] for m in messages] == [1, 2, 3]
+    assert messages[-1]["weights"] == result.records[-1].weights
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"] == 3 and summary["stopped"] is None and summary["ended"] == {"completed": 3}
+    assert summary["weight_disagreement"] <= 1e-6 and 0.95 < summary["cost_over_lqr"] < 1.5
+    actor = load_pretrained(out / "learned.npz")
+    assert actor.gains == pytest.approx((summary["k_q"], summary["k_p"]), rel=1e-12)
+    assert actor.scenario.name == "two_robot_1m"
+    assert actor.gains != pytest.approx(load_pretrained("two_robot_1m").gains, rel=1e-3)  # it is not the shipped one
+    provenance = json.loads((out / "learned.json").read_text())["learned_on"]
+    assert provenance["episodes"] == 3 and sorted(provenance["robots"]) == ["r0", "r1"]
+    assert all(r["dead_time_s"] is not None for r in provenance["robots"].values())
+
+    deploy = yaml.safe_load(TWO.read_text())
+    del deploy["learning"]
+    deploy.update(controller=str(out / "learned.npz"), steps=100)
+    (tmp_path / "deploy.yaml").write_text(yaml.safe_dump(deploy))
+    run = load_run_config(str(tmp_path / "deploy.yaml"))
+    ran, _ = run_experiment(run, clock=SimClock(), run_dir=tmp_path / "run")
+    assert ran.stop_reason == "completed" and ran.steps == 100
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["finished"] is True
+
+
+def test_a_session_is_deterministic_for_its_seed_and_resume_goes_on_as_if_never_stopped(tmp_path, capsys):
+    path = learn_yaml(tmp_path)
+    common = ("--fast", "--steps", 60)
+    assert cli(capsys, path, *common, "--episodes", 4, "--out", tmp_path / "a")[0] == 0
+    assert cli(capsys, path, *common, "--episodes", 4, "--out", tmp_path / "b")[0] == 0
+    assert cli(capsys, path, *common, "--episodes", 2, "--out", tmp_path / "c")[0] == 0
+    assert len(list((tmp_path / "c" / "episodes").iterdir())) == 2
+    code, out, _ = cli(capsys, path, *common, "--episodes", 4, "--resume", tmp_path / "c")
+    assert code == 0 and "episode 3/4" in out and "episode 1/4" not in out
+    a, b, c = (learned_weights(tmp_path / d) for d in "abc")
+    assert np.abs(a - b).max() <= 1e-12 and np.abs(a - c).max() <= 1e-12
+    assert np.abs(a - learned_weights(tmp_path / "c")).max() <= 1e-12
+    initial = np.tile(make_basis("isotropic3").lift(np.array([1.5, 1.0, 1.0])), (2, 2))
+    assert np.abs(a - initial).max() > 1e-3  # it learned something
+    rows = list(csv.DictReader((tmp_path / "c" / "episodes.csv").open()))
+    assert [int(r["episode"]) for r in rows] == [1, 2, 3, 4]
+    assert (tmp_path / "a" / "episodes.csv").read_text() == (tmp_path / "c" / "episodes.csv").read_text()
+    other = learn_yaml(tmp_path, name="other.yaml", seed=1)
+    assert cli(capsys, other, *common, "--episodes", 4, "--out", tmp_path / "d")[0] == 0
+    assert np.abs(a - learned_weights(tmp_path / "d")).max() > 1e-6  # another seed, other weights
+
+
+class GossipLog:
+    """Every gossip of a session: the weights before it, the consensus matrix and the weights after."""
+
+    def __init__(self, monkeypatch) -> None:
+        self.calls: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        real = learner_module.gossip
+
+        def gossip(weights, consensus):
+            after = real(weights, consensus)
+            self.calls.append((weights.copy(), consensus.copy(), after.copy()))
+            return after
+
+        monkeypatch.setattr(learner_module, "gossip", gossip)
+
+
+def spread(w: np.ndarray) -> float:
+    return float(np.max(w.max(0) - w.min(0)))
+
+
+def test_on_two_robots_every_gossip_leaves_the_agents_agreeing(tmp_path, monkeypatch):
+    log = GossipLog(monkeypatch)
+    result = learn(load_learn_config(learn_yaml(tmp_path, steps=80)), tmp_path / "l", episodes=2)
+    assert len(log.calls) == sum(r.steps for r in result.records) == 160
+    assert max(spread(after) for _, _, after in log.calls) <= 1e-6
+    assert max(spread(before) for before, _, _ in log.calls) > 1e-4  # the local steps do pull them apart
+    assert all(r.disagreement <= 1e-6 for r in result.records)
+
+
+def test_on_four_robots_the_gossip_keeps_the_mean_never_widens_and_agrees_once_all_are_in_range(tmp_path, monkeypatch):
+    """max_degree on a graph that is not complete is not one exact average: each gossip keeps the agents'
+    mean and leaves every weight within the range the local steps gave (a convex combination); once every
+    robot is in range of every other it is the exact average."""
+    log = GossipLog(monkeypatch)
+    result = learn(load_learn_config(learn_yaml(tmp_path, FOUR, steps=120)), tmp_path / "l", episodes=1)
+    complete = incomplete = 0
+    for before, consensus, after in log.calls:
+        assert np.abs(after.mean(0) - before.mean(0)).max() <= 1e-12
+        assert np.all(after.max(0) <= before.max(0) + 1e-12) and np.all(after.min(0) >= before.min(0) - 1e-12)
+        if np.all(consensus > 0):
+            complete += 1
+            assert spread(after) <= 1e-6
+        else:
+            incomplete += 1
+    assert complete and incomplete  # the robots start out of range (up to 6.6 m apart) and gather
+    assert result.records[0].disagreement <= 1e-6
+
+
+def test_every_command_of_learning_stays_inside_the_clamp(tmp_path, monkeypatch):
+    fleets = []
+
+    class Watched(FormationEnv):
+        def reset(self, seed=None, options=None):
+            out = super().reset(seed=seed, options=options)
+            fleets.append(self.fleet)
+            return out
+
+    monkeypatch.setattr(learn_module, "FormationEnv", Watched)
+    # excitation strong enough that the actors' commands plus it would often pass the clamp
+    config = load_learn_config(learn_yaml(tmp_path, steps=100, excitation_amplitude=1.0))
+    result = learn(config, tmp_path / "l", episodes=2)
+    assert len(fleets) == 2 and result.stopped is None
+    vel = [abs(c.int_arg()) for fleet in fleets for robot in fleet.robots.values()
+           for _, c in robot.firmware.commands(Command.VEL)]
+    rvel = [abs(c.int_arg()) for fleet in fleets for robot in fleet.robots.values()
+            for _, c in robot.firmware.commands(Command.RVEL)]
+    assert len(vel) >= 4 * 100 * 0.9 and len(rvel) == len(vel)
+    assert max(vel) <= V_CAP_MM_S and max(rvel) <= W_CAP_DEG_S
+    assert max(rvel) == W_CAP_DEG_S  # the clamp did bite
+
+
+def test_weights_that_blow_up_stop_learning_keep_the_last_good_ones_and_exit_1(tmp_path, capsys):
+    path = learn_yaml(tmp_path, actor_rate=1e6, critic_rate=1e6)
+    code, out, err = cli(capsys, path, "--fast", "--episodes", 3, "--steps", 60, "--out", tmp_path / "l")
+    assert code == 1
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("p3dx-hil learn: learning stopped: ") and "last good weights" in lines[0]
+    summary = json.loads((tmp_path / "l" / "summary.json").read_text())
+    assert summary["stopped"] in lines[0] and summary["episodes"] == 1
+    initial = np.tile(make_basis("isotropic3").lift(np.array([1.5, 1.0, 1.0])), (2, 2))
+    assert np.array_equal(learned_weights(tmp_path / "l"), initial)  # stopped in the first episode: the initial ones
+    state = json.loads((tmp_path / "l" / "state.json").read_text())
+    assert np.array_equal(np.array(state["weights"]), initial)  # --resume would go on from the good ones
+    assert summary["k_q"] == pytest.approx(0.5) and summary["k_p"] == pytest.approx(1.0)
+    assert np.isfinite(summary["cost_over_lqr"])
+
+
+@pytest.mark.parametrize("case, learning, top, named", [
+    ("a wrong key", {"actor_rat": 0.5}, None, "learning.actor_rat"),
+    ("arena min > max", {"arena": [6.0, -5.0, -4.0, 4.0]}, None, "learning.arena"),
+    ("a scenario of the wrong size", {"scenario": "four_robot_sim"}, None, "learning.scenario"),
+    ("a real port with --fast", {}, {"robots": [{"name": "r0", "port": "tcp://127.0.0.1:9", "offset": [0, 0],
+                                                 "pinned": True},
+                                                {"name": "r1", "port": "embedded", "offset": [0, -1]}]}, "robots"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, case, learning, top, named):
+    path = learn_yaml(tmp_path, top=top, **learning)
+    code, out, err = cli(capsys, path, "--fast", "--episodes", 1, "--steps", 10, "--out", tmp_path / "l")
+    assert code == 2, case
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("p3dx-hil learn: error: ") and str(path) in lines[0], lines
+    assert named in lines[0], case
+    assert "Traceback" not in err and not (tmp_path / "l").exists()
+
+
+# -- acceptance, on the configs' whole budgets (slow) -------------------------------------------------------
+
+
+def trained_cost_over_lqr(tmp_path: Path, config: str) -> float:
+    """What `p3dx-hil train` reaches on the model for the same scenario and update."""
+    assert main(["train", str(CONFIGS / config), "--out", str(tmp_path / "trained"), "--name", "t"]) == 0
+    return json.loads((tmp_path / "trained" / "t.json").read_text())["cost_ratios"]["formation_continuous_to_lqr"]
+
+
+def deployed_spacing(tmp_path: Path, actor: Path | str, name: str, steps: int = 500) -> dict:
+    """`p3dx-hil run --fast` of the learn config's robots with `actor`: the spacing after the settle step."""
+    deploy = yaml.safe_load(TWO.read_text())
+    del deploy["learning"]
+    deploy.update(controller=str(actor), steps=steps)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(deploy))
+    assert main(["run", str(path), "--fast", "--no-plot", "--out", str(tmp_path / name)]) == 0
+    summary = json.loads((tmp_path / name / "summary.json").read_text())
+    return summary["separation_error"][f"after_step_{load_run_config(str(path)).settle_step}"]
+
+
+@pytest.mark.slow
+def test_two_robots_learn_to_train_s_cost_and_the_learned_actor_keeps_the_spacing(tmp_path, capsys):
+    code, out, err = cli(capsys, TWO, "--fast", "--out", tmp_path / "l")
+    assert code == 0, err
+    summary = json.loads((tmp_path / "l" / "summary.json").read_text())
+    trained = trained_cost_over_lqr(tmp_path, "train_two_robot_1m.yaml")
+    print(f"learned cost/LQR {summary['cost_over_lqr']:.4f}, train's {trained:.4f}")
+    assert abs(summary["cost_over_lqr"] - trained) <= 0.02
+    spacing = deployed_spacing(tmp_path, tmp_path / "l" / "learned.npz", "deployed")
+    print(f"deployed: after the settle step max {spacing['max_m'] * 100:.2f} cm, RMS {spacing['rms_m'] * 100:.2f} cm")
+    assert spacing["max_m"] <= 0.03 and spacing["rms_m"] <= 0.015
+
+
+@pytest.mark.slow
+def test_fine_tuning_the_shipped_actor_on_amrisim_s_lag_keeps_the_spacing_and_is_no_worse(tmp_path, capsys):
+    assert yaml.safe_load(TWO.read_text())["emulator"]["response"] == "amrisim"
+    code, _, err = cli(capsys, TWO, "--fast", "--episodes", 10, "--from", "two_robot_1m", "--out", tmp_path / "l")
+    assert code == 0, err
+    for episode in sorted((tmp_path / "l" / "episodes").iterdir()):
+        summary = json.loads((episode / "summary.json").read_text())
+        after = summary["separation_error"]["after_step_200"]
+        print(f"{episode.name}: after step 200 max {after['max_m'] * 100:.2f} cm, RMS {after['rms_m'] * 100:.2f} cm")
+        assert summary["stop_reason"] == "completed", episode.name
+        assert after["max_m"] <= 0.03 and after["rms_m"] <= 0.015, episode.name
+    tuned = deployed_spacing(tmp_path, tmp_path / "l" / "learned.npz", "tuned")
+    shipped = deployed_spacing(tmp_path, "two_robot_1m", "shipped")
+    print(f"deployed after the settle step: fine-tuned max {tuned['max_m'] * 100:.2f} cm RMS {tuned['rms_m'] * 100:.2f} cm; "
+          f"shipped max {shipped['max_m'] * 100:.2f} cm RMS {shipped['rms_m'] * 100:.2f} cm")
+    assert tuned["max_m"] <= 0.03 and tuned["rms_m"] <= 0.015
+    assert tuned["rms_m"] <= shipped["rms_m"] * 1.05 and tuned["max_m"] <= shipped["max_m"] * 1.05
