@@ -1,0 +1,61 @@
+"""A whole learning session on embedded robots, lock-step, against `train` on the model; prints figures.
+
+    python benchmarks/bench_learning.py [--episodes 200] [--robots 2|4]
+
+Learns with configs/learn_two_robot.yaml or configs/learn_four_robot.yaml (`p3dx-hil learn CONFIG --fast`):
+wall and CPU time of this process (the machine may be shared), ticks, the real-time factor (simulated s
+over wall s), the learned actor's cost over the centralised LQR on both frozen graphs, the weight
+disagreement after the last gossip; then the same update on the error model (`train` with the config's
+learning block) for the same episodes, and its cost over LQR measured the same way.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
+from tempfile import TemporaryDirectory
+
+import numpy as np
+
+from controllers.training import train
+from drivers.clock import SimClock
+from p3dx_hil.learn import learn, load_learn_config
+from p3dx_hil.learner import ConsensusLearner
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+LEARN_CONFIGS = {2: CONFIGS / "learn_two_robot.yaml", 4: CONFIGS / "learn_four_robot.yaml"}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--robots", type=int, choices=sorted(LEARN_CONFIGS), default=2)
+    args = parser.parse_args()
+    config = load_learn_config(LEARN_CONFIGS[args.robots])
+    with TemporaryDirectory() as tmp:
+        wall, cpu = time.perf_counter(), time.process_time()
+        result = learn(config, tmp, clock=SimClock(), episodes=args.episodes)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    ticks = sum(r.steps for r in result.records)
+    simulated = ticks * config.run.dt
+    s = result.summary
+    print(f"learn {LEARN_CONFIGS[args.robots].name} --fast: {len(result.records)} episodes, {ticks} ticks "
+          f"({simulated:.0f} s simulated) in {wall:.1f} s wall, {cpu:.1f} s CPU: real-time factor {simulated / wall:.0f} "
+          f"(wall), {simulated / cpu:.0f} (CPU); {1e3 * cpu / ticks:.2f} ms CPU/tick")
+    print(f"  learned: cost/LQR {s['cost_over_lqr']:.4f} (formation graph), {s['cost_over_lqr_start']:.4f} (start graph); "
+          f"k_q={s['k_q']:.4f} k_p={s['k_p']:.4f}; weight disagreement {s['weight_disagreement']:.1e}; "
+          f"episodes ended: {s['ended']}" + (f"; STOPPED: {result.stopped}" if result.stopped else ""))
+    training = replace(config.training, episodes=args.episodes)
+    cpu = time.process_time()
+    trained = train(training, track_cost=False)
+    cpu = time.process_time() - cpu
+    model = ConsensusLearner(training, np.hstack([trained.critic, trained.actor]))
+    k_q, k_p = trained.gains
+    print(f"  train on the model, the same update and episodes: cost/LQR {model.cost_over_lqr():.4f} (formation graph), "
+          f"{model.cost_over_lqr('start'):.4f} (start graph); k_q={k_q:.4f} k_p={k_p:.4f}; {cpu:.1f} s CPU")
+
+
+if __name__ == "__main__":
+    main()
