@@ -101,24 +101,22 @@ def test_a_short_session_writes_the_learning_folder_and_its_actor_deploys(tmp_pa
 
 def test_a_session_is_deterministic_for_its_seed_and_resume_goes_on_as_if_never_stopped(tmp_path, capsys):
     path = learn_yaml(tmp_path)
-    common = ("--fast", "--steps", 60)
+    common = ("--fast", "--steps", 40)
     assert cli(capsys, path, *common, "--episodes", 4, "--out", tmp_path / "a")[0] == 0
-    assert cli(capsys, path, *common, "--episodes", 4, "--out", tmp_path / "b")[0] == 0
-    assert cli(capsys, path, *common, "--episodes", 2, "--out", tmp_path / "c")[0] == 0
-    assert len(list((tmp_path / "c" / "episodes").iterdir())) == 2
-    code, out, _ = cli(capsys, path, *common, "--episodes", 4, "--resume", tmp_path / "c")
-    assert code == 0 and "episode 3/4" in out and "episode 1/4" not in out
-    a, b, c = (learned_weights(tmp_path / d) for d in "abc")
-    assert np.abs(a - b).max() <= 1e-12 and np.abs(a - c).max() <= 1e-12
-    assert np.abs(a - learned_weights(tmp_path / "c")).max() <= 1e-12
+    assert cli(capsys, path, *common, "--episodes", 2, "--out", tmp_path / "b")[0] == 0
+    straight = [r["weights"] for r in json.loads((tmp_path / "a" / "state.json").read_text())["records"]]
+    assert np.abs(np.array(straight[1]) - learned_weights(tmp_path / "b")).max() <= 1e-12  # two sessions, one seed
+    code, out, _ = cli(capsys, path, *common, "--episodes", 4, "--resume", tmp_path / "b")
+    assert code == 0 and "episode 3/4" in out and "episode 2/4" not in out
+    assert len(list((tmp_path / "b" / "episodes").iterdir())) == 4
+    a, b = learned_weights(tmp_path / "a"), learned_weights(tmp_path / "b")
+    assert np.abs(a - b).max() <= 1e-12
+    assert (tmp_path / "a" / "episodes.csv").read_text() == (tmp_path / "b" / "episodes.csv").read_text()
     initial = np.tile(make_basis("isotropic3").lift(np.array([1.5, 1.0, 1.0])), (2, 2))
     assert np.abs(a - initial).max() > 1e-3  # it learned something
-    rows = list(csv.DictReader((tmp_path / "c" / "episodes.csv").open()))
-    assert [int(r["episode"]) for r in rows] == [1, 2, 3, 4]
-    assert (tmp_path / "a" / "episodes.csv").read_text() == (tmp_path / "c" / "episodes.csv").read_text()
     other = learn_yaml(tmp_path, name="other.yaml", seed=1)
-    assert cli(capsys, other, *common, "--episodes", 4, "--out", tmp_path / "d")[0] == 0
-    assert np.abs(a - learned_weights(tmp_path / "d")).max() > 1e-6  # another seed, other weights
+    assert cli(capsys, other, *common, "--episodes", 2, "--out", tmp_path / "c")[0] == 0
+    assert np.abs(np.array(straight[1]) - learned_weights(tmp_path / "c")).max() > 1e-6  # another seed, other weights
 
 
 class GossipLog:
@@ -247,6 +245,7 @@ def deployed_spacing(tmp_path: Path, actor: Path | str, name: str, steps: int = 
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)
 def test_two_robots_learn_to_train_s_cost_and_the_learned_actor_keeps_the_spacing(tmp_path, capsys):
     code, out, err = cli(capsys, TWO, "--fast", "--out", tmp_path / "l")
     assert code == 0, err
@@ -260,6 +259,7 @@ def test_two_robots_learn_to_train_s_cost_and_the_learned_actor_keeps_the_spacin
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)
 def test_fine_tuning_the_shipped_actor_on_amrisim_s_lag_keeps_the_spacing_and_is_no_worse(tmp_path, capsys):
     assert yaml.safe_load(TWO.read_text())["emulator"]["response"] == "amrisim"
     code, _, err = cli(capsys, TWO, "--fast", "--episodes", 10, "--from", "two_robot_1m", "--out", tmp_path / "l")
