@@ -1,11 +1,20 @@
 # The robots learn the controller themselves, on the paper's Section V scenario: four robots in a 2 m
-# square, started up to 6 m apart, here four embedded emulated robots that answer with AMRISim's lag.
+# square, started some 6 m apart, here four embedded emulated robots that answer with AMRISim's lag.
 # `p3dx-hil learn configs/learn_four_robot.yaml --fast` (lock-step, no hardware); drop --fast for real time.
 # The update's settings are configs/train_four_robot.yaml's: what `p3dx-hil train` runs on the model.
+# Measured (seed 0, 200 episodes, `p3dx-hil learn configs/learn_four_robot.yaml --fast`): cost/LQR 1.135 on
+# the formation graph and 1.078 on the start graph, where train reaches 1.0028 and 1.039 on the model; 196
+# episodes completed, 4 ended on the safety distance while gathering. The gap is the clamp, not the update:
+# from starts some 6 m apart the robots drive at the clamp's 0.4 m/s for up to 15 s of an episode
+# (r0 on 130 of its 300 ticks), transitions the update's model (an unbounded double integrator) does
+# not describe, and k_p drifts up (1.31 against train's 0.80). Started at their formation offsets (little
+# clamping) the same update reaches 1.021 after 10 episodes, 1.025 after 25. Nothing here is relaxed to
+# hide the gap: the clamp, the safety distance and the starts are the run's and the paper's.
 controller: four_robot_sim      # the deployed controller's scenario (reference, graph range); its policy is
                                 # not used while learning: the agents' own actors act
 steps: 900                      # ticks of a run of the learned actor (`learning.steps` is an episode's)
-settle_step: 400                # a run's statistics "after step 400": the robots gather in 20-40 s
+settle_step: 400                # a run's statistics "after step 400": the robots gather in 20-40 s (an
+                                # episode's 300 steps end before it: its summary's "after" is empty)
 rate_hz: 10                     # control rate, Hz; 10 matches the robot's 100 ms SIP cycle
 look_ahead: 1.0                 # m, the controlled point ahead of the axle centre (l of eq. 22); at 1.0 the
                                 # point can move sideways at 0.4 m/s, twice the reference's 0.2 m/s
@@ -64,5 +73,6 @@ learning:                       # configs/train_four_robot.yaml's keys and value
   benchmark: {q_weight: 1.0, r_self: 1.0, r_neighbour: 0.3}  # the paper's cost, for the ratio to LQR
   start_spread: 0.5             # m, each episode's starts: nominal +/- this per axis
   start_heading: 0.7853981633974483  # rad, and the heading +/- this (pi/4)
-  arena: [-6.0, -6.0, 8.0, 12.0] # x_min, y_min, x_max, y_max (m): leaving it ends the episode
+  arena: [-6.0, -6.0, 8.0, 12.0] # x_min, y_min, x_max, y_max (m): leaving it ends the episode; the starts
+                                # (-3.5..3.5 m) and the square about q0 in 30 s (to x 2.5, y 6.9 m) with room
   reset: auto                   # the next starts: SIM_SET_POSE (simulators and embedded robots)
