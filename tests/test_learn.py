@@ -55,6 +55,16 @@ def cli(capsys, *argv) -> tuple[int, str, str]:
     return code, out, err
 
 
+def deploy_config(tmp_path: Path, actor: Path | str, name: str, steps: int) -> Path:
+    """The learn config's run config (its robots, emulator, clamp) deploying `actor`: `controller: ACTOR`."""
+    data = yaml.safe_load(TWO.read_text())
+    del data["learning"]
+    data.update(controller=str(actor), steps=steps)
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 def learned_weights(folder: Path) -> np.ndarray:
     """Every agent's [critic | actor] of a learning folder's learned.npz."""
     with np.load(folder / "learned.npz") as f:
@@ -89,11 +99,7 @@ def test_a_short_session_writes_the_learning_folder_and_its_actor_deploys(tmp_pa
     assert provenance["episodes"] == 3 and sorted(provenance["robots"]) == ["r0", "r1"]
     assert all(r["dead_time_s"] is not None for r in provenance["robots"].values())
 
-    deploy = yaml.safe_load(TWO.read_text())
-    del deploy["learning"]
-    deploy.update(controller=str(out / "learned.npz"), steps=100)
-    (tmp_path / "deploy.yaml").write_text(yaml.safe_dump(deploy))
-    run = load_run_config(str(tmp_path / "deploy.yaml"))
+    run = load_run_config(str(deploy_config(tmp_path, out / "learned.npz", "deploy", steps=100)))
     ran, _ = run_experiment(run, clock=SimClock(), run_dir=tmp_path / "run")
     assert ran.stop_reason == "completed" and ran.steps == 100
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["finished"] is True
@@ -234,11 +240,7 @@ def trained_cost_over_lqr(tmp_path: Path, config: str) -> float:
 
 def deployed_spacing(tmp_path: Path, actor: Path | str, name: str, steps: int = 500) -> dict:
     """`p3dx-hil run --fast` of the learn config's robots with `actor`: the spacing after the settle step."""
-    deploy = yaml.safe_load(TWO.read_text())
-    del deploy["learning"]
-    deploy.update(controller=str(actor), steps=steps)
-    path = tmp_path / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(deploy))
+    path = deploy_config(tmp_path, actor, name, steps)
     assert main(["run", str(path), "--fast", "--no-plot", "--out", str(tmp_path / name)]) == 0
     summary = json.loads((tmp_path / name / "summary.json").read_text())
     return summary["separation_error"][f"after_step_{load_run_config(str(path)).settle_step}"]
