@@ -72,7 +72,7 @@ class AgentProtocol:
             error=_row_or_zeros(error, 4), action=_row_or_zeros(action, 2),  # type: ignore[arg-type]
             policy=self.policy, enabled=bool(sample and sample.sip.motors_enabled), stop=stop,
             ahead=plan.at - now if plan is not None else 0.0, planned=plan.pose if plan is not None else None,
-            truth=robot.truth, episode=self.episode, **shared,
+            truth=robot.truth, episode=self.episode, clamped=robot.clamped, **shared,
         ))
 
     def announce_stop(self, robots: Sequence[LocalRobot], seq: int, t: float, now: float, why: str) -> None:

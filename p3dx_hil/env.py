@@ -16,7 +16,8 @@ episode is one run of it, and `step` is one tick with the agents' actions in pla
 - Reward of agent i: `-r_i`, eq. 5: `r_i = q |e_i|^2 + R_ii |u_i|^2 + R_ij sum_j a_ij |u_j|^2` (`cost`).
 - Termination: a safety stop (the supervisor's: collision distance, a stale link, a fault, what the SIPs
   report) or a robot leaving the `arena`; truncation: the episode's `steps`. `info` per agent: the
-  separation error, its link state and dead time, on a simulator its true pose, and what a learner's
+  separation error, its link state and dead time, whether the clamp cut its last command (`clamped`), on a
+  simulator its true pose, and what a learner's
   model needs: `pinning` (b_i: 1 if the robot sees the reference), `reference_acceleration` (a0 at the
   robot's time, m/s^2) and `graph` (the range graph a_ij as this process forms it from every robot's state,
   for the consensus weights). `state()`: every robot's local error, stacked.
@@ -54,7 +55,7 @@ from p3dx_hil.listener import Listener
 from p3dx_hil.loop import Experiment, RunResult, Sensed, reason_of
 from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
 from p3dx_hil.runner import Robots, open_experiment, open_robots
-from p3dx_hil.team import COMPLETED, Peer
+from p3dx_hil.team import COMPLETED, LocalRobot, Peer
 from p3dx_hil.transport import Transport
 
 if TYPE_CHECKING:
@@ -360,10 +361,13 @@ class FormationEnv(ParallelEnv):
         infos: dict[str, dict[str, Any]] = {}
         control = self._sensed.control if self._sensed is not None else None
         neighbours = {p.name: {"error": np.array(p.message.error), "action": np.array(p.message.action),
-                               "weights": p.message.weights, "tick": p.message.seq}
+                               "weights": p.message.weights, "tick": p.message.seq, "clamped": p.message.clamped}
                       for _, p in self._peers()}
         for name, i in zip(self.possible_agents, self._rows, strict=True):
             info: dict[str, Any] = {"episode": self.episode}
+            member = experiment.team[i] if experiment is not None else None
+            if isinstance(member, LocalRobot):
+                info["clamped"] = member.clamped  # the clamp cut its last command
             if neighbours:
                 info["neighbours"] = neighbours
             if control is not None and control.pinning is not None and control.accelerations is not None:

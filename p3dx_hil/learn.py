@@ -155,10 +155,16 @@ def learn(
             start, cost, steps = learner.weights.copy(), 0.0, 0
             try:
                 while env.agents:
-                    actions = _tick(env, learner, infos, pinning, own, steps + 1, dt)
+                    errors, adjacency, a0 = _view(env, infos)
+                    actions, u_pi = _act(env, learner, errors, adjacency, pinning, a0, infos, own, steps + 1, dt)
                     obs, rewards, _, _, infos = env.step(actions)
-                    cost -= sum(rewards.values()) * dt
                     steps += 1
+                    clamped = any(infos[a]["clamped"] for a in env.possible_agents)
+                    if own is not None:
+                        learner.commanded(steps, clamped)  # the team learns from the tick once every agent said it
+                    elif not clamped:
+                        learner.update(errors, adjacency, pinning, a0, u_pi)
+                    cost -= sum(rewards.values()) * dt
                 learner.end_episode()
             except LearningStopped as exc:
                 stopped = str(exc)
@@ -186,25 +192,32 @@ def learn(
     return LearnResult(out, records, stopped, summary)
 
 
-def _tick(env: FormationEnv, learner: ConsensusLearner, infos: dict[str, dict[str, Any]], pinning: np.ndarray,
-          own: int | None, tick: int, dt: float) -> dict[str, np.ndarray]:
-    """This tick's actions of the env's agents: every agent's step (one process), or this laptop's agent's
-    step on what its neighbours said, its weights and policy action shared for their next tick."""
-    team, agents, t = env.team, env.possible_agents, (tick - 1) * dt
-    errors = env.state().reshape(-1, 4)
-    adjacency = infos[agents[0]]["graph"]
+def _view(env: FormationEnv, infos: dict[str, dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The team's local errors (N, 4), its graph (N, N) and the reference acceleration at each of the env's
+    agents' time (N, 2), as the env's state and infos give them."""
+    team, agents = env.team, env.possible_agents
     a0 = np.zeros((len(team), 2))
     for a in agents:
         a0[team.index(a)] = infos[a]["reference_acceleration"]
+    return env.state().reshape(-1, 4), infos[agents[0]]["graph"], a0
+
+
+def _act(env: FormationEnv, learner: ConsensusLearner, errors: np.ndarray, adjacency: np.ndarray, pinning: np.ndarray,
+         a0: np.ndarray, infos: dict[str, dict[str, Any]], own: int | None, tick: int,
+         dt: float) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """This tick's actions of the env's agents and the actors' alone: every agent's (one process), or this
+    laptop's agent's, after the team's update of the ticks every agent has said (its weights and policy
+    action shared for the others)."""
+    team, agents, t = env.team, env.possible_agents, (tick - 1) * dt
     if own is None:
-        u = learner.step(errors, adjacency, pinning, a0, t)
-        return {a: u[team.index(a)] for a in agents}
+        u, u_pi = learner.act(errors, t)
+        return {a: u[team.index(a)] for a in agents}, u_pi
     heard = {team.index(n): Heard(h["error"], h["action"], None if h["weights"] is None else np.array(h["weights"]),
-                                  h["tick"])
+                                  h["tick"], h["clamped"])
              for n, h in infos[agents[0]].get("neighbours", {}).items()}
     u_own, u_pi = learner.step_agent(own, errors, adjacency, pinning, a0, t, heard, tick)
     env.share(agents[0], weights=tuple(learner.weights[own]), action=tuple(u_pi))
-    return {agents[0]: u_own}
+    return {agents[0]: u_own}, u_pi
 
 
 def _weights_of(actor: str | Path, training: TrainingConfig) -> np.ndarray:

@@ -41,6 +41,7 @@ class EpisodeRecord:
     k_q: float
     k_p: float
     disagreement: float  # max_ij |W_i - W_j| of [critic | actor] after the episode's last gossip
+    learned: int = 0  # ticks learned from (those the clamp did not cut)
     actor_sum: list[float] = field(default_factory=list)  # per agent
     critic_sum: list[float] = field(default_factory=list)
     weights: list[list[float]] = field(default_factory=list)  # per agent [critic | actor]
@@ -48,7 +49,7 @@ class EpisodeRecord:
     def row(self) -> dict[str, Any]:
         """A flat row for the CSV (weights per agent and feature)."""
         out: dict[str, Any] = {k: getattr(self, k) for k in ("episode", "steps", "ended", "cost", "cost_over_lqr",
-                                                           "k_q", "k_p", "disagreement")}
+                                                           "k_q", "k_p", "disagreement", "learned")}
         for i, w in enumerate(self.weights):
             half = len(w) // 2
             out.update({f"a{i}.critic{j}": c for j, c in enumerate(w[:half])})
@@ -64,6 +65,7 @@ class Heard:
     action: Array
     weights: Array | None
     tick: int
+    clamped: bool = False  # the clamp cut its command of that tick
 
 
 @dataclass(frozen=True)
@@ -102,7 +104,9 @@ class ConsensusLearner:
         self._heard: dict[int, dict[int, Heard]] = {}
         self._after: dict[int, Array] = {}
         self._agreement: dict[int, float] = {}
+        self._clamped: dict[int, bool] = {}  # our ticks whose command is out: whether the clamp cut it
         self.skewed = 0
+        self.updates = 0  # ticks learned from, this episode
 
     @property
     def size(self) -> int:
@@ -114,7 +118,8 @@ class ConsensusLearner:
         self._gains = StepGains.at_episode(episode, t.dt, t.critic_rate, t.actor_rate, t.actor_pull, t.rate_decay)
         rng = np.random.default_rng([seed, episode])
         self._phases = rng.uniform(0.0, 2 * np.pi, self._phases.shape)
-        self._said, self._heard, self._after, self._agreement = {}, {}, {}, {}
+        self._said, self._heard, self._after, self._agreement, self._clamped = {}, {}, {}, {}, {}
+        self.updates = 0
 
     def excitation(self, t: float) -> Array:
         """(N, 2) the bounded probing noise at run time `t`: amplitude times a sum of sines per axis."""
@@ -125,10 +130,17 @@ class ConsensusLearner:
         """(N, 2) each agent's actor on its own error (eq. 9)."""
         return policy_actions(self.basis, self.weights, errors, self.training.r_self)
 
-    def step(self, errors: Array, adjacency: Array, pinning: Array, a0: Array, t: float) -> Array:
-        """One tick: the actions to apply (the actors' plus the excitation), then every agent's local step on
-        this tick's errors and graph and the gossip. `a0` (N, 2): the reference acceleration at each agent's time."""
+    def act(self, errors: Array, t: float) -> tuple[Array, Array]:
+        """(N, 2) every agent's actor on its own error (eq. 9) plus the excitation at run time `t`, and the
+        actors' alone."""
         u = self.policy(errors)
+        return u + self.excitation(t), u
+
+    def update(self, errors: Array, adjacency: Array, pinning: Array, a0: Array, u: Array) -> None:
+        """Every agent's local step on one tick's errors, graph and policy actions `u` (the model's regressor is
+        built from these, erratum 3), then the gossip. `a0` (N, 2): the reference acceleration at each agent's
+        time. A tick whose commands the clamp cut is not learned from (`learn` skips it): the robots then do
+        not move as the error model the critic's regressor assumes."""
         terms = self._graph(adjacency, pinning)
         p_rate = terms.laplacian.dot(u) - terms.pinning[:, None] * a0
         with np.errstate(over="ignore", invalid="ignore"):  # weights blowing up are checked for just below
@@ -138,7 +150,7 @@ class ConsensusLearner:
             self.weights = self.good.copy()
             raise LearningStopped("the weights went non-finite; the last good weights stand")
         self.weights = new
-        return u + self.excitation(t)
+        self.updates += 1
 
     def step_agent(self, own: int, errors: Array, adjacency: Array, pinning: Array, a0: Array, t: float,
                    heard: Mapping[int, Heard], tick: int) -> tuple[Array, Array]:
@@ -150,12 +162,12 @@ class ConsensusLearner:
         message says, with our error and our weights)."""
         for j, h in heard.items():
             self._heard.setdefault(j, {})[h.tick] = h
-        while self._said:
+        while self._said and min(self._said) in self._clamped:  # our tick is done (its command is out)
             first = min(self._said)
             theirs = {j: self._of_tick(j, first) for j in self._heard}
             if any(h is None for h in theirs.values()):
                 break  # a neighbour has not said it yet
-            self._update(own, self._said.pop(first), theirs, pinning)  # type: ignore[arg-type]
+            self._update(own, self._said.pop(first), self._clamped.pop(first), theirs, pinning)  # type: ignore[arg-type]
         action = self.policy(errors)[own]
         self._said[tick] = _Said(tick, errors[own].copy(), action, a0.copy(), np.array(adjacency, dtype=float))
         for j, h in heard.items():
@@ -174,20 +186,19 @@ class ConsensusLearner:
         self.skewed += 1
         return said[min(later)]
 
-    def _update(self, own: int, mine: "_Said", theirs: Mapping[int, Heard], pinning: Array) -> None:
-        e, u = np.zeros((len(self.weights), 4)), np.zeros((len(self.weights), 2))
-        e[own], u[own] = mine.error, mine.action
-        for j, h in theirs.items():
-            e[j], u[j] = h.error, h.action
-        terms = self._graph(mine.adjacency, pinning)
-        p_rate = terms.laplacian.dot(u) - terms.pinning[:, None] * mine.a0
-        new = gossip(local_update(self.basis, self.weights, e, p_rate, stage_cost(e, u, terms), terms, self._gains),
-                     terms.consensus)
-        if not np.all(np.isfinite(new)):
-            raise LearningStopped("the weights went non-finite; the last good weights stand")
-        self.weights = new
+    def commanded(self, tick: int, clamped: bool) -> None:
+        """Our command of `tick` is out; whether the clamp cut it (then no agent learns from that tick)."""
+        self._clamped[tick] = clamped
+
+    def _update(self, own: int, mine: "_Said", clamped: bool, theirs: Mapping[int, Heard], pinning: Array) -> None:
+        if not (clamped or any(h.clamped for h in theirs.values())):
+            e, u = np.zeros((len(self.weights), 4)), np.zeros((len(self.weights), 2))
+            e[own], u[own] = mine.error, mine.action
+            for j, h in theirs.items():
+                e[j], u[j] = h.error, h.action
+            self.update(e, mine.adjacency, pinning, mine.a0, u)
         self._after = {k: w for k, w in self._after.items() if k > mine.tick - 5}
-        self._after[mine.tick] = new[own].copy()
+        self._after[mine.tick] = self.weights[own].copy()
 
     def end_episode(self) -> None:
         """Check the actor still stabilises the error system; keep the weights as the last good ones if so."""
@@ -222,8 +233,8 @@ class ConsensusLearner:
         k_q, k_p = equivalent_gains(self.gain)
         f = self.size
         return EpisodeRecord(episode, steps, ended, cost, self.cost_over_lqr(), k_q, k_p, self.disagreement(),
-                             self.weights[:, f:].sum(1).tolist(), self.weights[:, :f].sum(1).tolist(),
-                             self.weights.tolist())
+                             learned=self.updates, actor_sum=self.weights[:, f:].sum(1).tolist(),
+                             critic_sum=self.weights[:, :f].sum(1).tolist(), weights=self.weights.tolist())
 
     def _graph(self, adjacency: Array, pinning: Array) -> GraphTerms:
         key = adjacency.tobytes() + pinning.tobytes()

@@ -85,6 +85,7 @@ class LocalRobot:
         self.tracker = RobotTracker.of(name, noise, dead_time)
         self.commands = CommandLog()
         self.v_cmd = self.omega_cmd = 0.0
+        self.clamped = False  # the clamp cut the last command
         self.state = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)  # set by `view`, before any use
 
     @property
@@ -134,7 +135,10 @@ class LocalRobot:
                      moved=self.tracker.moved[0], moved_dt=self.tracker.moved[1])
 
     def command(self, v: float, omega: float, now: float) -> None:
-        """Through the driver's clamp; what was sent is what the plan and the records use."""
+        """Through the driver's clamp; what was sent is what the plan and the records use, and whether the
+        clamp cut it (a learner does not learn from such a tick: the robot does not move as asked)."""
+        options = self.driver.options
+        self.clamped = not (abs(v) <= options.v_max and abs(omega) <= options.w_max)
         self.v_cmd, self.omega_cmd = self.driver.set_velocity(v, omega)
         self.commands.add(now, self.v_cmd, self.omega_cmd)
 

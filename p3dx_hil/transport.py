@@ -45,6 +45,7 @@ class AgentMessage:
     truth: tuple[float, float, float] | None = None  # a simulator's true pose of the robot (x, y, theta)
     episode: int = 0  # a learning session's episode (0: a run); an agent hears only its own episode's messages
     weights: tuple[float, ...] | None = None  # a learning agent's [critic | actor] after this tick's gossip
+    clamped: bool = False  # the clamp cut this tick's command (the robot does not move as the policy asked)
 
     def encode(self) -> bytes:
         return json.dumps(asdict(self), separators=(",", ":")).encode()
@@ -70,7 +71,7 @@ class AgentMessage:
                 ahead=float(raw.get("ahead", 0.0)),
                 planned=None if raw.get("planned") is None else _floats(raw["planned"], 3),
                 truth=None if raw.get("truth") is None else _floats(raw["truth"], 3),
-                episode=int(raw.get("episode", 0)),
+                episode=int(raw.get("episode", 0)), clamped=bool(raw.get("clamped", False)),
                 weights=None if raw.get("weights") is None else _floats(raw["weights"], len(raw["weights"])),
             )
         except (TypeError, ValueError) as exc:

@@ -147,7 +147,7 @@ def spread(w: np.ndarray) -> float:
 def test_on_two_robots_every_gossip_leaves_the_agents_agreeing(tmp_path, monkeypatch):
     log = GossipLog(monkeypatch)
     result = learn(load_learn_config(learn_yaml(tmp_path, steps=80)), tmp_path / "l", episodes=2)
-    assert len(log.calls) == sum(r.steps for r in result.records) == 160
+    assert len(log.calls) == sum(r.learned for r in result.records) > 20  # a gossip a tick learned from
     assert max(spread(after) for _, _, after in log.calls) <= 1e-6
     assert max(spread(before) for before, _, _ in log.calls) > 1e-4  # the local steps do pull them apart
     assert all(r.disagreement <= 1e-6 for r in result.records)
@@ -158,7 +158,7 @@ def test_on_four_robots_the_gossip_keeps_the_mean_never_widens_and_agrees_once_a
     mean and leaves every weight within the range the local steps gave (a convex combination); once every
     robot is in range of every other it is the exact average."""
     log = GossipLog(monkeypatch)
-    result = learn(load_learn_config(learn_yaml(tmp_path, FOUR, steps=120)), tmp_path / "l", episodes=1)
+    result = learn(load_learn_config(learn_yaml(tmp_path, FOUR, steps=300, seed=1)), tmp_path / "l", episodes=1)
     complete = incomplete = 0
     for before, consensus, after in log.calls:
         assert np.abs(after.mean(0) - before.mean(0)).max() <= 1e-12
@@ -287,3 +287,15 @@ def test_fine_tuning_the_shipped_actor_on_amrisim_s_lag_keeps_the_spacing_and_is
           f"shipped max {shipped['max_m'] * 100:.2f} cm RMS {shipped['rms_m'] * 100:.2f} cm")
     assert tuned["max_m"] <= 0.03 and tuned["rms_m"] <= 0.015
     assert tuned["rms_m"] <= shipped["rms_m"] + 1e-3 and tuned["max_m"] <= shipped["max_m"] + 1e-3  # within 1 mm
+
+
+def test_a_tick_whose_commands_the_clamp_cut_is_not_learned_from(tmp_path):
+    """The critic's regressor assumes the robots move as the error model does: not while the clamp holds a
+    command back. With a clamp of 1 cm/s every tick's command is cut: nothing is learned, nothing moves the
+    weights; with the usual clamp, most ticks are learned from once the formation has formed."""
+    tight = load_learn_config(learn_yaml(tmp_path, name="tight.yaml", steps=60, top={"limits": {"v_max": 0.01, "w_max": 0.4}}))
+    held = learn(tight, tmp_path / "tight", episodes=1)
+    initial = np.tile(make_basis("isotropic3").lift(np.array(tight.training.initial_weights)), (2, 2))
+    assert held.records[0].learned == 0 and np.array_equal(np.array(held.records[0].weights), initial)
+    free = learn(load_learn_config(learn_yaml(tmp_path, steps=150)), tmp_path / "free", episodes=1)
+    assert 0 < free.records[0].learned < 150 and not np.array_equal(np.array(free.records[0].weights), initial)
