@@ -191,6 +191,7 @@ class P3dx:
         self._state = LinkState.CONNECTING
         self._released = False  # close() has let the port go
         self._stop_sent = False  # halt() wrote the stop on an ENABLEd session
+        self._stop_sent_at = 0.0
         self.stop_report: str | None = None  # after close(): what the robot showed of the stop, one line
         self._enable_sent_at = 0.0
         self._enables = 0  # ENABLE 1 sent this session
@@ -353,6 +354,7 @@ class P3dx:
             self._is_shutdown = True
             self._command = (0, 0)
             self._stop_sent = self._link is not None and was_connected
+            self._stop_sent_at = self._clock.now()
             if self._stop_sent:
                 try:  # even after a reader fault: the write side may still reach the robot
                     self._write(*STOP_PACKETS)
@@ -369,7 +371,7 @@ class P3dx:
             self._released = True
         self.halt()
         self._join_reader()
-        if self._stop_sent and self.fault is None:
+        if self._stop_sent:  # also after a fault: the motors', or a reader's whose link still writes
             self.stop_report = f"{self.name}: {self._confirm_stop()}"
             log.info(self.stop_report)
         self._close_port()
@@ -606,17 +608,22 @@ class P3dx:
 
     def _confirm_stop(self) -> str:
         """Read the robot after the stop until it shows it took it: a SIP reporting the motors off, or
-        its SIPs ending (a robot ends its stream on CLOSE). A SIP that still reports them on a cycle
-        after the last stop means the stop was lost: send it again. At most `STOP_CONFIRM_S`, which
-        also gives an in-process emulator, stepped by our clock, the time to read CLOSE."""
-        clock, link = self._clock, self._link
-        start = last_sent = heard = clock.now()
-        stops = 1
+        its SIPs ending (a robot ends its stream on CLOSE; silence counts only if SIPs were coming
+        before the stop). A SIP that still reports them on a cycle after the last stop means the stop
+        was lost: send it again. At most `STOP_CONFIRM_S`, which also gives an in-process emulator,
+        stepped by our clock, the time to read CLOSE. A link that fails meanwhile ends the wait."""
+        clock, link, latest = self._clock, self._link, self._rx.latest
+        start, last_sent, stops = clock.now(), self._stop_sent_at, 1
+        heard = latest.received_at if latest is not None else -math.inf  # the last good SIP
+        flowing = last_sent - heard < STOP_SILENT_S
         try:
             while link is not None and (now := clock.now()) < start + STOP_CONFIRM_S:
-                if now - heard >= STOP_SILENT_S:
+                quiet_since = max(heard, last_sent)
+                if now - quiet_since >= STOP_SILENT_S:
+                    if not flowing:
+                        return f"stop sent, not confirmed: no SIP came for {now - heard:.1f} s, before it or after"
                     return f"stop confirmed: no SIP for {STOP_SILENT_S:g} s after {stops} stop(s) (the robot took CLOSE)"
-                packet = link.next_packet(min(start + STOP_CONFIRM_S, heard + STOP_SILENT_S) - now)
+                packet = link.next_packet(min(start + STOP_CONFIRM_S, quiet_since + STOP_SILENT_S) - now)
                 with self._lock:
                     sample = None if packet is None else self._rx.feed(packet, clock.now())
                 if sample is None:

@@ -71,7 +71,7 @@ def test_a_run_whose_robot_stays_disabled_stops_and_says_which(tmp_path, capsys)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert "motors of r1 not enabled" in summary["stop_reason"]
     events = (tmp_path / "run" / "events.log").read_text()
-    assert "motors of r1 not enabled" in events and "r0: stop confirmed" in events  # what r0 showed of its stop
+    assert "motors of r1 not enabled" in events and "r0: stop confirmed" in events and "r1: stop confirmed" in events
     assert firmwares[0].state is State.NOSYNC and not firmwares[0].motors_enabled
 
 

@@ -535,3 +535,17 @@ def test_settings_come_grouped_or_field_by_field():
     assert robot.baud == 19200 and robot.stale_after == 0.8 and not robot.threaded
     with pytest.raises(TypeError, match="unexpected keyword arguments: bogus"):
         P3dx("p3dxsim://nobody", bogus=1)
+
+
+def test_close_reports_what_the_robot_showed_of_the_stop(lockstep):
+    robot, firmware, clock = lockstep()
+    robot.connect()
+    run_for(robot, clock, 0.5)
+    robot.close()  # the emulator ends its SIP stream on CLOSE
+    assert robot.stop_report == f"{robot.url}: stop confirmed: no SIP for 0.25 s after 1 stop(s) (the robot took CLOSE)"
+    hung, firmware, clock = lockstep(faults=Faults(sips_stop_after=3), name="hung")
+    hung.connect()
+    run_for(hung, clock, 1.0)
+    hung.close()  # silence after the stop proves nothing when there was silence before it
+    assert hung.stop_report.startswith("hung: stop sent, not confirmed: no SIP came for ")
+    assert closing_sequence(firmware) == CLOSE_ORDER
