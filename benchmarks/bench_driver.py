@@ -17,7 +17,7 @@ import math
 import statistics
 import struct
 import time
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 from drivers.clock import SimClock
 from drivers.odometry import OdometryTracker

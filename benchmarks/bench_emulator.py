@@ -27,7 +27,7 @@ from mock_robot.tcp import Fleet
 ON_TIME_S = 0.010  # a SIP more than 10 ms after its slot counts as late (ARIA waits up to 2 cycles)
 
 
-def client(ports: list[int], seconds: float, ready: "mp.synchronize.Event") -> None:
+def client(ports: list[int], seconds: float, ready: mp.synchronize.Event) -> None:
     """Connect, handshake, OPEN, ENABLE, then drain and keep alive like ARIA until `seconds` pass."""
     sel = selectors.DefaultSelector()
     socks = []

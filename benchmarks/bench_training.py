@@ -43,7 +43,7 @@ def whole_process() -> None:
     """`p3dx-hil train configs/train_two_robot_1m.yaml` as a user runs it, and where its time goes."""
     with tempfile.TemporaryDirectory() as out:
         train_cmd = [sys.executable, "-c", CLI, "train", str(CONFIG), "--out", out]
-        drawn, bare = best_wall(train_cmd), best_wall(train_cmd + ["--no-plot"])
+        drawn, bare = best_wall(train_cmd), best_wall([*train_cmd, "--no-plot"])
     python = best_wall([sys.executable, "-c", "pass"])
     imports = best_wall([sys.executable, "-c", "import p3dx_hil.train_cmd"]) - python
     print(f"p3dx-hil train {CONFIG.name}: best of 3 {drawn:.2f} s with the figure, {bare:.2f} s with --no-plot "

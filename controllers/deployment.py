@@ -8,8 +8,9 @@ exactly for `l > 0`; so the formation errors `e_i` are formed from these points,
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Protocol, Sequence
+from typing import Protocol
 
 import numpy as np
 

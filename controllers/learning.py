@@ -69,7 +69,7 @@ class GraphTerms:
     def of(
         cls, adjacency: Array, pinning: Array, weighting: str | ConsensusWeights = "max_degree",
         cost: CostWeights = PAPER_COST,
-    ) -> "GraphTerms":
+    ) -> GraphTerms:
         """The terms of the graph `adjacency` with scenario pinning `pinning` (0/1 per agent), gossip weights
         by the rule `weighting` (a name of `controllers.graph.WEIGHTINGS` or a rule) and the cost `cost`
         the agents learn on (its `R_ii`, `R_ij` weigh both the stage cost and the actor's step)."""
@@ -100,7 +100,7 @@ class StepGains:
     def at_episode(
         cls, episode: int, dt: float, critic_rate: float = 2.0, actor_rate: float = 0.5, actor_pull: float = 1.0,
         rate_decay: float = 0.05,
-    ) -> "StepGains":
+    ) -> StepGains:
         """The recipe's decaying gains at episode `episode` (from 0): s_k = 1 / (1 + rate_decay k)."""
         step = dt / (1.0 + rate_decay * episode)
         return cls(step * critic_rate, step * actor_rate, actor_pull)

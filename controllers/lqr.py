@@ -9,8 +9,8 @@ A shared local gain `K` (2x4) applies `u_i = -K e_i` on every robot. Costs from 
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Iterable
 
 import numpy as np
 import scipy.linalg as sla
@@ -36,7 +36,7 @@ class ErrorSystem:
     @classmethod
     def from_graph(
         cls, adjacency: Array, pinning: Array, r_self: float = 1.0, r_neighbour: float = 0.3, q_weight: float = 1.0
-    ) -> "ErrorSystem":
+    ) -> ErrorSystem:
         n = adjacency.shape[0]
         m = pinned_laplacian(adjacency, pinning)
         a_local = np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 4))]])

@@ -6,8 +6,9 @@ Every reference accepts a scalar time or an array of times (the result then has 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 

@@ -75,7 +75,7 @@ def sample_initial_states(
     """Episode starts: nominal + U(-spread, spread) per axis, speed U(-max_speed, max_speed) at heading
     U(-max_heading, max_heading). Shapes (N, 2), or (samples, N, 2) if `samples` is given."""
     shape = (scenario.size,) if samples is None else (samples, scenario.size)
-    q = scenario.start_array + rng.uniform(-spread, spread, shape + (2,))
+    q = scenario.start_array + rng.uniform(-spread, spread, (*shape, 2))
     speed = rng.uniform(-max_speed, max_speed, shape)
     heading = rng.uniform(-max_heading, max_heading, shape)
     p = np.stack([speed * np.cos(heading), speed * np.sin(heading)], axis=-1)

@@ -6,8 +6,9 @@ Vectorised over agents (one numpy expression per quantity per step), determinist
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -52,7 +53,7 @@ class TrainingConfig:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "TrainingConfig":
+    def from_dict(cls, data: dict[str, Any]) -> TrainingConfig:
         """A config from plain data (a YAML or JSON mapping); unknown keys are refused here, values by `validate`."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)

@@ -20,10 +20,11 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import serial
 
@@ -50,7 +51,7 @@ class WireCapture:
         self._clock = clock
         self._lock = threading.Lock()
         self.failed: str | None = None  # why the capture stopped early (a full disk), if it did
-        self._file = open(self.path, "w", encoding="utf-8")
+        self._file = open(self.path, "w", encoding="utf-8")  # noqa: SIM115 - open for the capture's life, closed by close()
         self.t0 = clock.now()
         self.utc0 = time.time()  # --fast: the run's start; t then counts simulated seconds
         self._line({"capture": FORMAT, "version": VERSION, "robot": robot, "url": url, "utc": utc_text(self.utc0)})

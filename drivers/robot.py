@@ -17,8 +17,9 @@ import logging
 import math
 import threading
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
-from typing import Any, Callable
+from typing import Any
 
 import serial
 
@@ -140,7 +141,7 @@ _SESSION_FIELDS = {f.name for f in fields(SessionOptions)}
 
 Opener = Callable[..., serial.SerialBase]
 
-_open_robots: "weakref.WeakSet[P3dx]" = weakref.WeakSet()
+_open_robots: weakref.WeakSet[P3dx] = weakref.WeakSet()
 
 
 @atexit.register
@@ -358,7 +359,7 @@ class P3dx:
             if self._stop_sent:
                 try:  # even after a reader fault: the write side may still reach the robot
                     self._write(*STOP_PACKETS)
-                except Exception as exc:  # noqa: BLE001 - a stop must not raise
+                except Exception as exc:
                     log.warning("%s: could not send the closing commands: %s", self.url, exc)
 
     def close(self) -> None:
@@ -376,7 +377,7 @@ class P3dx:
             log.info(self.stop_report)
         self._close_port()
 
-    def __enter__(self) -> "P3dx":
+    def __enter__(self) -> P3dx:
         if self._state is LinkState.CONNECTING:
             self.connect()
         return self
@@ -442,7 +443,7 @@ class P3dx:
                     encode_command(Command.RVEL, 0),
                     encode_command(Command.ENABLE, 0),
                 )
-            except Exception as exc:  # noqa: BLE001 - an emergency stop reports, it does not raise
+            except Exception as exc:
                 self._set_fault(exc)
                 return False
         return True
@@ -515,7 +516,7 @@ class P3dx:
         while not self._is_shutdown:
             try:
                 self._service()
-            except Exception as exc:  # noqa: BLE001 - a dead reader becomes a visible fault
+            except Exception as exc:
                 if self._is_shutdown:
                     return
                 self._set_fault(exc)
@@ -567,10 +568,9 @@ class P3dx:
                 return
             command = self._command
             timeout = self.options.command_timeout
-            if command is not None and timeout is not None:
-                if command != (0, 0) and now - self._commanded_at > timeout:
-                    log.warning("%s: no velocity command for %.1f s; sending zero", self.url, timeout)
-                    command = self._command = (0, 0)
+            if command not in (None, (0, 0)) and timeout is not None and now - self._commanded_at > timeout:
+                log.warning("%s: no velocity command for %.1f s; sending zero", self.url, timeout)
+                command = self._command = (0, 0)
             if command is None:
                 self._write(encode_command(Command.PULSE))
             else:
@@ -652,7 +652,7 @@ class P3dx:
                 if heard - last_sent >= STOP_RESEND_S:
                     self._write(*STOP_PACKETS)
                     last_sent, stops = clock.now(), stops + 1
-        except Exception as exc:  # noqa: BLE001 - the robot hanging up after CLOSE is expected
+        except Exception as exc:
             return f"stop sent {stops} time(s); the link ended: {exc}"
         return f"stop NOT confirmed within {STOP_CONFIRM_S:g} s: its SIPs still report the motors on after {stops} stops"
 
@@ -660,7 +660,7 @@ class P3dx:
         """A failed connect: tell a robot that may be half open to CLOSE, then let the port go."""
         try:
             self._write(encode_command(Command.CLOSE, 1))
-        except Exception:  # noqa: BLE001
+        except Exception:
             pass
         self._close_port()
         self._link = None
@@ -670,7 +670,7 @@ class P3dx:
         if link is not None:
             try:
                 link.close()
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 log.debug("%s: closing the port: %s", self.url, exc)
         _open_robots.discard(self)
 

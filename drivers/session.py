@@ -173,9 +173,10 @@ def connect_session(
     opened_at = link.clock.now()
     link.write(encode_command(Command.OPEN, 1))
     config = _await_config(link)
-    if is_serial_device(link.port) and _await_sips(link, opened_at):  # a serial line can lose OPEN; TCP cannot
-        if hostbaud and config is not None:  # only SIPs can tell whether the switch took: after them
-            _switch_baud(link, config)
+    # a serial line can lose OPEN (TCP cannot): wait for SIPs, re-sending it; only SIPs can tell whether a
+    # HOSTBAUD switch took, so it comes after them
+    if is_serial_device(link.port) and _await_sips(link, opened_at) and hostbaud and config is not None:
+        _switch_baud(link, config)
     if not sonar:
         link.write(encode_command(Command.SONAR, 0))
     sim = is_simulator(identity, config) if simulator is None else simulator

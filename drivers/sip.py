@@ -645,7 +645,7 @@ class SimPose:
     th_deg: int
 
     @classmethod
-    def from_si(cls, x: float, y: float, theta: float) -> "SimPose":
+    def from_si(cls, x: float, y: float, theta: float) -> SimPose:
         """From metres and radians (rounded: the wire has 1 mm and 1 degree)."""
         return cls(int(round(x * 1000.0)), int(round(y * 1000.0)), int(round(math.degrees(theta))))
 

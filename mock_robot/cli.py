@@ -14,8 +14,8 @@ import argparse
 import signal
 import sys
 import threading
+from collections.abc import Sequence
 from dataclasses import replace
-from typing import Sequence
 
 from drivers.errors import P3dxError
 from drivers.sip import BAUD_CODES

@@ -29,9 +29,10 @@ from __future__ import annotations
 import math
 import threading
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Callable
+from typing import ClassVar
 
 import numpy as np
 
@@ -127,7 +128,7 @@ class Firmware:
         self._lock = threading.RLock()
         self._send: Send | None = None
         self._hang_up: Callable[[], None] | None = None
-        self.on_deadline: Callable[["Firmware", float], None] | None = None  # set by a wall ticker
+        self.on_deadline: Callable[[Firmware, float], None] | None = None  # set by a wall ticker
         self._started = False
         self.t0 = self._t = self.clock.now()
         self._battest_dv: int = 0  # BATTEST's voltage override, decivolts (0: none)
@@ -443,7 +444,7 @@ class Firmware:
         return SimStat(flags=modelled, sim_interval_ms=cycle, real_interval_ms=cycle, last_interval_ms=cycle,
                        x_mm=pose.x_mm, y_mm=pose.y_mm, th_deg=pose.th_deg)
 
-    _HANDLERS: dict[int, Callable[["Firmware", CommandPacket], None]] = {
+    _HANDLERS: ClassVar[dict[int, Callable[[Firmware, CommandPacket], None]]] = {
         Command.PULSE: _pulse,
         Command.OPEN: _open,
         Command.ENABLE: _enable,

@@ -27,7 +27,7 @@ class MotionLimits:
     rot_accel: float
     rot_decel: float
 
-    def with_(self, **changes: float) -> "MotionLimits":
+    def with_(self, **changes: float) -> MotionLimits:
         return replace(self, **changes)
 
 
@@ -74,7 +74,7 @@ def _toward(current: float, target: float, step: float) -> float:
 
 def _ramp(current: float, target: float, accel: float, decel: float, dt: float) -> float:
     """Move `current` toward `target`: `accel` while speeding up, `decel` while slowing or reversing."""
-    speeding_up = current * target > 0 and abs(target) > abs(current) or current == 0.0
+    speeding_up = (current * target > 0 and abs(target) > abs(current)) or current == 0.0
     return _toward(current, target, (accel if speeding_up else decel) * dt)
 
 

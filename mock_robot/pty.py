@@ -108,7 +108,7 @@ class PtyRobot:
         self.delivered: deque[tuple[float, bytes]] = deque(maxlen=log_limit)  # (clock time, bytes) to the host
         self._simulated = bool(getattr(firmware.clock, "simulated", False))
 
-    def start(self) -> "PtyRobot":
+    def start(self) -> PtyRobot:
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)
         os.set_blocking(self._master, False)
@@ -141,7 +141,7 @@ class PtyRobot:
                 os.close(fd)
         self._master = self._slave = -1
 
-    def __enter__(self) -> "PtyRobot":
+    def __enter__(self) -> PtyRobot:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

@@ -31,7 +31,7 @@ class Response:
     def lags(self) -> bool:
         return self.dead_time_ms > 0 or self.on_cycle
 
-    def with_dead_time(self, ms: float) -> "Response":
+    def with_dead_time(self, ms: float) -> Response:
         """The same drive with another dead time (lag sweeps)."""
         if ms < 0:
             raise ValueError(f"dead time must be >= 0 ms, got {ms}")

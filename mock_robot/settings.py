@@ -132,7 +132,7 @@ class RobotSettings:
             firmware_version=self.firmware_version,
         )
 
-    def numbered(self, index: int) -> "RobotSettings":
+    def numbered(self, index: int) -> RobotSettings:
         """The settings of robot `index` (1-based) of a fleet: its own name, serial and seed."""
         return replace(self, name=f"{self.name}{index}", serial=f"{self.serial}-{index}", seed=self.seed + index)
 

@@ -14,7 +14,7 @@ import select
 import socket
 import threading
 import time
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 from drivers.errors import LinkError
 from mock_robot.firmware import Firmware
@@ -77,7 +77,7 @@ class TcpRobotServer:
         """The pyserial URL a host opens: socket://HOST:PORT."""
         return f"socket://{self.host}:{self.port}"
 
-    def start(self) -> "TcpRobotServer":
+    def start(self) -> TcpRobotServer:
         self._listener = listen(self.host, self._requested_port, self.firmware.settings.name)
         self._listener.settimeout(0.1)
         self._running = True
@@ -96,7 +96,7 @@ class TcpRobotServer:
             self._listener.close()
         self.link.stop()
 
-    def __enter__(self) -> "TcpRobotServer":
+    def __enter__(self) -> TcpRobotServer:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -128,7 +128,7 @@ class TcpRobotServer:
                 continue
             try:
                 conn, _ = self._listener.accept()
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -223,7 +223,7 @@ class Fleet:
     def ports(self) -> list[int]:
         return [s.port for s in self.servers]
 
-    def start(self) -> "Fleet":
+    def start(self) -> Fleet:
         started: list[TcpRobotServer] = []
         try:
             for server in self.servers:
@@ -236,7 +236,7 @@ class Fleet:
     def stop(self) -> None:
         _stop_all(self.servers)
 
-    def __enter__(self) -> "Fleet":
+    def __enter__(self) -> Fleet:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

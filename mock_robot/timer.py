@@ -11,7 +11,8 @@ import heapq
 import itertools
 import math
 import threading
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 from drivers.clock import Clock
 

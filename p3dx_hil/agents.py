@@ -8,7 +8,8 @@ agent through its steps says COMPLETED, which ends the run for all.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 from controllers.deployment import Plan
 from drivers.clock import Clock
@@ -84,5 +85,5 @@ class AgentProtocol:
             if robot.started:
                 try:
                     self.publish(robot, seq, t, RobotState.of(robot.filter.predict(now)), stop=why)
-                except Exception:  # noqa: BLE001 - the robots are stopped already; a dead transport must not mask why
+                except Exception:
                     pass

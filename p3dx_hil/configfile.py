@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import math
 import reprlib
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import yaml
 
@@ -70,7 +71,7 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         where = f"line {line}, byte offset {exc.start}"
         raise ConfigError(source, where, raw[exc.start : exc.end], "UTF-8 text") from None
     try:
-        data = yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader
+        data = yaml.load(text, Loader=_Loader)
     except yaml.reader.ReaderError as exc:  # a character YAML does not allow (NUL, most controls)
         raise ConfigError(source, f"character {exc.position}", chr(exc.character), "printable text") from None
     except yaml.YAMLError as exc:
@@ -115,10 +116,10 @@ class Section:
             return default
         return self.data[name]
 
-    def section(self, name: str, default: Any = _MISSING) -> "Section":
+    def section(self, name: str, default: Any = _MISSING) -> Section:
         return Section(self.raw(name, default), self.source, self.key(name))
 
-    def sections(self, name: str) -> list["Section"]:
+    def sections(self, name: str) -> list[Section]:
         items = self.raw(name)
         if not isinstance(items, list) or not items:
             raise self.error(name, items, "a non-empty list of mappings")

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 from drivers.clock import Clock
 from drivers.sip import Command
@@ -72,7 +73,7 @@ class EmbeddedFleet:
             else:
                 inprocess.unregister(robot.url.split("://", 1)[1])
 
-    def __enter__(self) -> "EmbeddedFleet":
+    def __enter__(self) -> EmbeddedFleet:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -33,10 +33,11 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Sequence, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -85,7 +86,7 @@ def observations(errors: np.ndarray, adjacency: np.ndarray | None) -> np.ndarray
 class FormationEnv(ParallelEnv):
     """The robots of a run config as a multi-agent RL environment (see the module's docstring)."""
 
-    metadata = {"name": "p3dx_formation_v0", "render_modes": ["ansi"], "is_parallelizable": True}
+    metadata = {"name": "p3dx_formation_v0", "render_modes": ["ansi"], "is_parallelizable": True}  # noqa: RUF012 - ParallelEnv's attribute
 
     def __init__(
         self,
@@ -152,11 +153,11 @@ class FormationEnv(ParallelEnv):
         self._terms: GraphTerms | None = None  # of the last graph a reward was computed on
         self._terms_key = b""
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - one space object per agent, as PettingZoo asks
+    @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo asks
     def observation_space(self, agent: str) -> spaces.Box:
         return spaces.Box(-np.inf, np.inf, (self._obs_size,), np.float32)
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - one space object per agent, as PettingZoo asks
+    @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo asks
     def action_space(self, agent: str) -> spaces.Box:
         return spaces.Box(-self.action_bound, self.action_bound, (2,), np.float32)
 

@@ -20,9 +20,10 @@ import json
 import math
 import os
 import platform
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -145,7 +146,7 @@ def learn(
             learner.begin(episode, training.seed)
             _set_aside(out / "episodes" / f"episode-{episode + 1:04d}")  # a stopped session's unkept episode
             try:
-                obs, infos = env.reset(seed=training.seed * 1_000_003 + episode)
+                _, infos = env.reset(seed=training.seed * 1_000_003 + episode)
             except P3dxError as exc:  # the robots cannot start another episode: the first one's is a bad setup
                 if not records:
                     raise
@@ -157,7 +158,7 @@ def learn(
                 while env.agents:
                     errors, adjacency, a0 = _view(env, infos)
                     actions, u_pi = _act(env, learner, errors, adjacency, pinning, a0, infos, own, steps + 1, dt)
-                    obs, rewards, _, _, infos = env.step(actions)
+                    _obs, rewards, _, _, infos = env.step(actions)
                     steps += 1
                     clamped = any(infos[a]["clamped"] for a in env.possible_agents)
                     if own is not None:

@@ -12,8 +12,9 @@ weights stand.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -190,7 +191,7 @@ class ConsensusLearner:
         """Our command of `tick` is out; whether the clamp cut it (then no agent learns from that tick)."""
         self._clamped[tick] = clamped
 
-    def _update(self, own: int, mine: "_Said", clamped: bool, theirs: Mapping[int, Heard], pinning: Array) -> None:
+    def _update(self, own: int, mine: _Said, clamped: bool, theirs: Mapping[int, Heard], pinning: Array) -> None:
         if not (clamped or any(h.clamped for h in theirs.values())):
             e, u = np.zeros((len(self.weights), 4)), np.zeros((len(self.weights), 2))
             e[own], u[own] = mine.error, mine.action

@@ -13,9 +13,10 @@ which steps the embedded emulators, so the whole chain runs in lock-step.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence, cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -142,7 +143,7 @@ class Experiment:
                     reason = reason_now
                     break
                 self.wait()
-        except BaseException as exc:  # noqa: BLE001 - every way out stops the robots first, then it goes on up
+        except BaseException as exc:
             reason = reason_of(exc)
             raise
         finally:
@@ -250,7 +251,7 @@ class Experiment:
                 try:
                     for robot in self.robots:
                         robot.driver.stop()
-                except Exception:  # noqa: BLE001 - a robot that cannot be told to stand is stopped for good
+                except Exception:
                     stand = False
             if not stand:
                 self.supervisor.halt(reason, self.clock.now(), close=False)  # every robot's stop goes out first,
@@ -281,7 +282,7 @@ class Experiment:
         for listener in self.listeners:
             try:
                 listener.close(final, why)
-            except BaseException as exc:  # noqa: BLE001 - the others still close
+            except BaseException as exc:
                 failure = failure or exc
         if failure is not None:
             raise failure

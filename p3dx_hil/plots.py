@@ -9,8 +9,9 @@ Drawn with matplotlib's Agg canvas (no display, no pyplot state).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure

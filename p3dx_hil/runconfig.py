@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from controllers.deployment import SETTLE_STEP
 from drivers.robot import V_LIMIT, W_LIMIT
@@ -380,7 +381,7 @@ def _robot(s: Section) -> RobotEntry:
     robot = RobotEntry(
         name=name,
         port=port,
-        baud=_choice(s, "baud", d.baud, ("auto",) + BAUDS),
+        baud=_choice(s, "baud", d.baud, ("auto", *BAUDS)),
         hostbaud=s.boolean("hostbaud", d.hostbaud),
         sonar=s.boolean("sonar", d.sonar),
         start_pose=_triple(s.vector("start_pose", 3)),

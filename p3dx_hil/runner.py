@@ -5,10 +5,11 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any
 
 from controllers.deployment import Control
 from drivers.capture import WireCapture, capturing
@@ -28,8 +29,20 @@ from p3dx_hil.transport import Transport
 if TYPE_CHECKING:
     from p3dx_hil.embedded import EmbeddedFleet
 
-__all__ = ["Experiment", "RunResult", "Terminated", "build_controller", "connect_robots", "filter_noise",
-           "Robots", "open_experiment", "open_robots", "policy_fingerprint", "preflight", "run_experiment"]
+__all__ = [
+    "Experiment",
+    "Robots",
+    "RunResult",
+    "Terminated",
+    "build_controller",
+    "connect_robots",
+    "filter_noise",
+    "open_experiment",
+    "open_robots",
+    "policy_fingerprint",
+    "preflight",
+    "run_experiment",
+]
 
 WIRE_SUFFIX = ".wire.jsonl"  # <robot>.wire.jsonl: a link's raw bytes in the run folder
 

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import contextlib
 import signal
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 
 class Terminated(Exception):

@@ -8,9 +8,9 @@ writing can never race with the loop.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
 from itertools import combinations
-from typing import Iterable, Sequence
 
 from drivers.health import LinkState
 

@@ -8,9 +8,10 @@ latched: a halted supervisor never lets a command through again; only a new run 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import combinations
-from typing import Callable, Protocol, Sequence
+from typing import Protocol
 
 
 class Stoppable(Protocol):
@@ -127,7 +128,7 @@ class Supervisor:
             for robot in self.robots:
                 try:
                     getattr(robot, step)()
-                except Exception:  # noqa: BLE001 - one robot's dead link must not keep the others moving
+                except Exception:
                     pass
                 report = getattr(robot, "stop_report", None) if step == "close" else None
                 if report and self.on_event is not None and id(robot) not in self._reported:

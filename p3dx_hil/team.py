@@ -9,8 +9,8 @@ checks need (`check`) and what the records show (`snapshot`); only a local robot
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 from controllers.deployment import Plan, plan
 from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator
@@ -42,11 +42,11 @@ class RobotState:
     omega: float
 
     @classmethod
-    def of(cls, s: FilteredState) -> "RobotState":
+    def of(cls, s: FilteredState) -> RobotState:
         return cls(s.x, s.y, s.theta, s.v, s.omega)
 
     @classmethod
-    def from_wire(cls, state: Sequence[float]) -> "RobotState":
+    def from_wire(cls, state: Sequence[float]) -> RobotState:
         x, y, theta, v, omega = (float(c) for c in state)
         return cls(x, y, theta, v, omega)
 

@@ -81,7 +81,7 @@ class Telemetry(Listener):
             return Text("waiting for the first tick...", style="dim")
         return dashboard(self.latest, self.stale_after, self.safety_distance, self.battery_warn)
 
-    def __enter__(self) -> "Telemetry":
+    def __enter__(self) -> Telemetry:
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:

@@ -7,8 +7,8 @@ saw is what the run saw: one path from a decoded SIP to the filtered state.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 from controllers.latency import DeadTimeEstimator
 from drivers.robot import Sample
@@ -34,7 +34,7 @@ class RobotTracker:
     moved: tuple[float, float] = (0.0, 0.0)  # (m, s) between the last two SIPs: the supervisor's impossible-motion check
 
     @classmethod
-    def of(cls, name: str, noise: FilterNoise, dead_time: DeadTimeEstimator | None = None) -> "RobotTracker":
+    def of(cls, name: str, noise: FilterNoise, dead_time: DeadTimeEstimator | None = None) -> RobotTracker:
         return cls(name, OdometryFilter(noise), dead_time)
 
     def update(self, sample: Sample | None) -> FilteredState | None:

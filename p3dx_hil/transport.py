@@ -12,8 +12,9 @@ import json
 import logging
 import math
 import threading
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Protocol, Sequence
+from typing import Any, Protocol
 
 from drivers.clock import Clock
 from drivers.errors import LinkError
@@ -51,7 +52,7 @@ class AgentMessage:
         return json.dumps(asdict(self), separators=(",", ":")).encode()
 
     @classmethod
-    def decode(cls, data: bytes) -> "AgentMessage":
+    def decode(cls, data: bytes) -> AgentMessage:
         """The message in `data`; a `TransportError` naming what is wrong otherwise."""
         try:
             raw = json.loads(data)
@@ -152,7 +153,7 @@ class InProcessBus:
         self.clock = clock
         self._inboxes: list[_Inbox] = []
 
-    def transport(self, own: Sequence[str]) -> "InProcessTransport":
+    def transport(self, own: Sequence[str]) -> InProcessTransport:
         inbox = _Inbox(self.clock, own)
         self._inboxes.append(inbox)
         return InProcessTransport(self, inbox)
@@ -198,7 +199,7 @@ class ZenohTransport:
         self._inbox = _Inbox(clock, [own])
         try:
             self._session = zenoh.open(config)
-        except Exception as exc:  # noqa: BLE001 - zenoh raises its own error type for a bad endpoint
+        except Exception as exc:
             raise TransportError(f"cannot open a Zenoh session listening on {list(listen)}: {exc}") from None
         self._publisher = self._session.declare_publisher(self.key)
         self._subscriber = self._session.declare_subscriber(
@@ -224,6 +225,6 @@ class ZenohTransport:
         for thing in (self._subscriber, self._publisher):
             try:
                 thing.undeclare()
-            except Exception:  # noqa: BLE001 - closing must not raise
+            except Exception:
                 pass
         self._session.close()

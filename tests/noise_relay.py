@@ -30,7 +30,7 @@ class NoiseRelay:
         self._thread: threading.Thread | None = None
         self.path = ""
 
-    def start(self) -> "NoiseRelay":
+    def start(self) -> NoiseRelay:
         self._robot = os.open(self.robot_path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         tty.setraw(self._robot)
         self._master, self._slave = os.openpty()
@@ -49,7 +49,7 @@ class NoiseRelay:
         for fd in (self._master, self._slave, self._robot):
             os.close(fd)
 
-    def __enter__(self) -> "NoiseRelay":
+    def __enter__(self) -> NoiseRelay:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

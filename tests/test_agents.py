@@ -69,7 +69,7 @@ def run_agents(tmp_path, config, faults=None, controllers=None, transports=None)
             results[name], fleets[name] = run_experiment(
                 config, clock=WallClock(), run_dir=tmp_path / name, local=[name], peers=peers,
                 faults=faults, controller=(controllers or {}).get(name))
-        except BaseException as exc:  # noqa: BLE001 - reported by the test
+        except BaseException as exc:
             errors.append(exc)
 
     threads = [threading.Thread(target=agent, args=(r.name,)) for r in config.robots]
@@ -257,7 +257,7 @@ def test_ctrl_c_on_one_agent_stops_the_other_at_once(tmp_path):
                                               peers=peers)
         except KeyboardInterrupt:
             results[name] = "interrupted"
-        except BaseException as exc:  # noqa: BLE001
+        except BaseException as exc:
             errors.append(exc)
 
     threads = [threading.Thread(target=agent, args=("r0", Interrupting(bus.transport(["r0"])))),

@@ -77,7 +77,7 @@ def test_line_then_circle_is_continuous_in_position_and_velocity() -> None:
     # velocity is the derivative of position, acceleration of velocity (finite differences)
     t = np.array([10.0, 40.0])
     for r in (ref, PaperSinusoid()):
-        q0, p0, a0 = r.at(t)
+        _q0, p0, a0 = r.at(t)
         assert np.allclose((r.at(t + 1e-5)[0] - r.at(t - 1e-5)[0]) / 2e-5, p0, atol=1e-6)
         assert np.allclose((r.at(t + 1e-5)[1] - r.at(t - 1e-5)[1]) / 2e-5, a0, atol=1e-6)
 
@@ -87,7 +87,9 @@ def test_unknown_names_are_one_line_errors() -> None:
         with pytest.raises(UnknownNameError) as info:
             lookup("nope")
         assert isinstance(info.value, (ControllersError, ValueError)) and "\n" not in str(info.value)
-    assert "two_robot_1m" in str(pytest.raises(UnknownNameError, get_scenario, "x").value)
+    with pytest.raises(UnknownNameError) as unknown:
+        get_scenario("x")
+    assert "two_robot_1m" in str(unknown.value)
 
 
 def test_paper_scenarios() -> None:

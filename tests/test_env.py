@@ -11,14 +11,14 @@ import pytest
 
 pytest.importorskip("pettingzoo")
 
-from pettingzoo.test import parallel_api_test  # noqa: E402
+from pettingzoo.test import parallel_api_test
 
-from controllers.pretrained import load_pretrained  # noqa: E402
-from drivers.clock import SimClock  # noqa: E402
-from drivers.sip import Command  # noqa: E402
-from p3dx_hil.env import EpisodeOver, FormationEnv, observations  # noqa: E402
-from p3dx_hil.runconfig import default_config, load_run_config  # noqa: E402
-from p3dx_hil.runner import run_experiment  # noqa: E402
+from controllers.pretrained import load_pretrained
+from drivers.clock import SimClock
+from drivers.sip import Command
+from p3dx_hil.env import EpisodeOver, FormationEnv, observations
+from p3dx_hil.runconfig import default_config, load_run_config
+from p3dx_hil.runner import run_experiment
 
 FOUR = "configs/four_robot_sim.yaml"
 
@@ -137,7 +137,7 @@ def test_a_non_finite_action_stops_the_robots_and_a_step_after_it_is_refused(tmp
     assert terminated == {"r0": True, "r1": True} and not any(truncated.values()) and env.agents == []
     assert "non-finite" in env.stop_reason
     assert_every_robot_stopped(env)
-    with pytest.raises(EpisodeOver, match="non-finite.*reset"):
+    with pytest.raises(EpisodeOver, match=r"non-finite.*reset"):
         env.step({"r0": [0.0, 0.0], "r1": [0.0, 0.0]})
     env.reset(seed=1)  # a new episode drives again
     env.step({"r0": [0.1, 0.0], "r1": [0.1, 0.0]})
@@ -149,11 +149,11 @@ def test_a_non_finite_action_stops_the_robots_and_a_step_after_it_is_refused(tmp
 def test_a_collision_course_terminates_on_the_safety_distance(tmp_path):
     config = default_config()
     env = FormationEnv(config, steps=300, run_dir=tmp_path)
-    obs, _ = env.reset(options=nominal(config))
+    env.reset(options=nominal(config))
     toward = {"r0": np.array([-2.0, -3.0]), "r1": np.array([2.0, 3.0])}  # r0 starts up and right of r1
     terminated = {"r0": False}
     while env.agents:
-        obs, _, terminated, _, _ = env.step(toward)
+        _obs, _, terminated, _, _ = env.step(toward)
     assert terminated["r0"] and "safety distance" in env.stop_reason
     assert_every_robot_stopped(env)
     env.close()

@@ -50,7 +50,7 @@ def test_true_separation_error_is_what_the_emulators_really_did(tmp_path, monkey
     monkeypatch.setattr(embedded, "start_embedded", lambda *a, **k: fleets.append(start(*a, **k)) or fleets[-1])
     config = replace(default_config(None), steps=260)
     witness = Witness(fleets)
-    result, fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path, listeners=[witness])
+    result, _fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path, listeners=[witness])
     assert result.completed and len(witness.errors) == 260
     rows = _rows(tmp_path / "ticks.csv")
     reported = [float(r["true_separation_error"]) for r in rows]

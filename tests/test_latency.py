@@ -143,5 +143,5 @@ def test_closing_the_loop_on_the_measured_velocity_weaves_on_a_late_robot() -> N
     sc = actor.scenario
     controller = FormationController(sc.formation, sc.reference(), actor.policy(), 0.3)
     result = simulate_deployment(controller, TWO_STARTS, dead_time=0.3, accelerations=Accelerations(), planned=None)
-    rms, worst, heading = _spacing(result, 200, sc)
+    _rms, worst, heading = _spacing(result, 200, sc)
     assert worst > 0.1 and heading > 30.0

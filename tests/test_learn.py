@@ -17,19 +17,19 @@ import yaml
 
 pytest.importorskip("pettingzoo")
 
-from mcap.reader import make_reader  # noqa: E402
+from mcap.reader import make_reader
 
-import p3dx_hil.learn as learn_module  # noqa: E402
-import p3dx_hil.learner as learner_module  # noqa: E402
-from controllers.actor_critic import make_basis  # noqa: E402
-from controllers.pretrained import load_pretrained  # noqa: E402
-from drivers.clock import SimClock  # noqa: E402
-from drivers.sip import Command  # noqa: E402
-from p3dx_hil.cli import main  # noqa: E402
-from p3dx_hil.env import FormationEnv  # noqa: E402
-from p3dx_hil.learn import learn, load_learn_config  # noqa: E402
-from p3dx_hil.runconfig import load_run_config  # noqa: E402
-from p3dx_hil.runner import run_experiment  # noqa: E402
+import p3dx_hil.learn as learn_module
+import p3dx_hil.learner as learner_module
+from controllers.actor_critic import make_basis
+from controllers.pretrained import load_pretrained
+from drivers.clock import SimClock
+from drivers.sip import Command
+from p3dx_hil.cli import main
+from p3dx_hil.env import FormationEnv
+from p3dx_hil.learn import learn, load_learn_config
+from p3dx_hil.runconfig import load_run_config
+from p3dx_hil.runner import run_experiment
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 TWO, FOUR = CONFIGS / "learn_two_robot.yaml", CONFIGS / "learn_four_robot.yaml"
@@ -197,7 +197,7 @@ def test_every_command_of_learning_stays_inside_the_clamp(tmp_path, monkeypatch)
 
 def test_weights_that_blow_up_stop_learning_keep_the_last_good_ones_and_exit_1(tmp_path, capsys):
     path = learn_yaml(tmp_path, actor_rate=1e6, critic_rate=1e6)
-    code, out, err = cli(capsys, path, "--fast", "--episodes", 3, "--steps", 60, "--out", tmp_path / "l")
+    code, _out, err = cli(capsys, path, "--fast", "--episodes", 3, "--steps", 60, "--out", tmp_path / "l")
     assert code == 1
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("p3dx-hil learn: learning stopped: ") and "last good weights" in lines[0]
@@ -221,7 +221,7 @@ def test_weights_that_blow_up_stop_learning_keep_the_last_good_ones_and_exit_1(t
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, case, learning, top, named):
     path = learn_yaml(tmp_path, top=top, **learning)
-    code, out, err = cli(capsys, path, "--fast", "--episodes", 1, "--steps", 10, "--out", tmp_path / "l")
+    code, _out, err = cli(capsys, path, "--fast", "--episodes", 1, "--steps", 10, "--out", tmp_path / "l")
     assert code == 2, case
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("p3dx-hil learn: error: ") and str(path) in lines[0], lines
@@ -249,7 +249,7 @@ def deployed_spacing(tmp_path: Path, actor: Path | str, name: str, steps: int = 
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
 def test_two_robots_learn_to_train_s_cost_and_the_learned_actor_keeps_the_spacing(tmp_path, capsys):
-    code, out, err = cli(capsys, TWO, "--fast", "--out", tmp_path / "l")
+    code, _out, err = cli(capsys, TWO, "--fast", "--out", tmp_path / "l")
     assert code == 0, err
     summary = json.loads((tmp_path / "l" / "summary.json").read_text())
     trained = trained_cost_over_lqr(tmp_path, "train_two_robot_1m.yaml")

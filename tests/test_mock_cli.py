@@ -71,7 +71,7 @@ def test_response_profile_and_dead_time_flags():
     (fw,) = robots_from(parse(["--response", "amrisim", "--dead-time", "250"]))
     assert fw.settings.response == RESPONSE_PROFILES["amrisim"].with_dead_time(250)
     proc = start("--response", "amrisim", "--dead-time", "-5")
-    out, err = proc.communicate(timeout=20)
+    _out, err = proc.communicate(timeout=20)
     assert proc.returncode == 2 and "--dead-time" in err and len(err.strip().splitlines()) == 1
 
 

@@ -32,9 +32,9 @@ def test_three_robots_drive_and_all_stop_within_one_cycle(faults):
             robot.close()
         for fw in firmwares:
             tail = [c.command for t, c in fw.commands(since=t_stop) if t <= t_stop + 0.1]
-            assert [Command.VEL, Command.RVEL, Command.ENABLE, Command.CLOSE] == [
+            assert [
                 c for c in tail if c in (Command.VEL, Command.RVEL, Command.ENABLE, Command.CLOSE)
-            ][:4]
+            ][:4] == [Command.VEL, Command.RVEL, Command.ENABLE, Command.CLOSE]
             assert fw.counters.watchdog_trips == 0
     finally:
         for i in range(3):

@@ -49,7 +49,7 @@ def tcp_host(port: int) -> tuple[Host, socket.socket]:
     def read():
         try:
             return sock.recv(4096)
-        except socket.timeout:
+        except TimeoutError:
             return None
 
     return Host(sock.sendall, read), sock
@@ -315,7 +315,7 @@ def test_a_client_that_never_reads_does_not_freeze_the_other_robots():
                         hostile.sendall(data)
                         flooded[0] += len(data)
                         data = encode_command(Command.CONFIG, 1) * 300
-                    except (socket.timeout, OSError):
+                    except (TimeoutError, OSError):
                         pass
 
             thread = threading.Thread(target=flooding, daemon=True)

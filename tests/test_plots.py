@@ -74,7 +74,7 @@ def test_a_bad_number_names_file_row_and_column(run_dir: Path, tmp_path: Path) -
 
 def test_a_short_row_is_refused(run_dir: Path, tmp_path: Path) -> None:
     lines = (run_dir / TICKS_CSV).read_text().splitlines()
-    (tmp_path / TICKS_CSV).write_text("\n".join(lines[:3] + [lines[3][:20]]) + "\n")
+    (tmp_path / TICKS_CSV).write_text("\n".join([*lines[:3], lines[3][:20]]) + "\n")
     with pytest.raises(InputError) as caught:
         plot_run(tmp_path)
     fields = lines[0].count(",") + 1

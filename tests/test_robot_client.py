@@ -255,7 +255,7 @@ def test_a_turn_rate_between_whole_degrees_is_kept_on_average(lockstep):
 
 def receive_gaps(firmware: Firmware, since: float) -> list[float]:
     times = [t for t, _ in firmware.commands(since=since)]
-    return [b - a for a, b in zip(times, times[1:], strict=False)]
+    return [b - a for a, b in itertools.pairwise(times)]
 
 
 def test_keep_alive_pulses_at_least_every_500_ms_when_idle(lockstep):

@@ -145,7 +145,7 @@ def test_driver_places_a_simulator_robot_at_its_start_pose_and_reads_the_truth(s
     _drive_straight(robot, clock, 3.0)
     truth, sample = robot.truth, robot.latest
     assert truth is not None and truth.seq == sample.seq  # the SIMSTAT came with the latest SIP
-    x, y, th = firmware.true_pose
+    x, y, _th = firmware.true_pose
     assert (truth.x, truth.y) == pytest.approx((x, y), abs=0.032)  # one SIP old at 0.3 m/s, 1 mm steps
     assert truth.drift == pytest.approx(math.hypot(sample.odometry.x - truth.x, sample.odometry.y - truth.y))
     # the heading went out as 29 whole degrees; the odometry is anchored there too, so no drift grows

@@ -198,23 +198,23 @@ def test_command_round_trip(command, arg):
         assert got.arg is None and got.text is None
 
 
-sip_strategy = st.fixed_dictionaries(dict(  # the rest at their defaults (builds() would draw them too)
-    moving=st.booleans(),
-    xpos=st.integers(0, 0xFFFF),
-    ypos=st.integers(0, 0xFFFF),
-    thpos=st.integers(-2048, 2047),
-    lvel=st.integers(-32768, 32767),
-    rvel=st.integers(-32768, 32767),
-    battery=st.integers(0, 255),
-    flags=st.integers(0, 0xFFFF),
-    sonars=st.lists(st.tuples(st.integers(0, 31), st.integers(0, 0xFFFF)), max_size=16).map(tuple),
-    grip_state=st.integers(0, 255),
-    anport=st.integers(0, 255),
-    analog=st.integers(0, 255),
-    digin=st.integers(0, 255),
-    digout=st.integers(0, 255),
-    battery_x10=st.one_of(st.none(), st.integers(0, 0xFFFF)),
-)).map(lambda fields: StandardSip(**fields))
+sip_strategy = st.fixed_dictionaries({  # the rest at their defaults (builds() would draw them too)
+    "moving": st.booleans(),
+    "xpos": st.integers(0, 0xFFFF),
+    "ypos": st.integers(0, 0xFFFF),
+    "thpos": st.integers(-2048, 2047),
+    "lvel": st.integers(-32768, 32767),
+    "rvel": st.integers(-32768, 32767),
+    "battery": st.integers(0, 255),
+    "flags": st.integers(0, 0xFFFF),
+    "sonars": st.lists(st.tuples(st.integers(0, 31), st.integers(0, 0xFFFF)), max_size=16).map(tuple),
+    "grip_state": st.integers(0, 255),
+    "anport": st.integers(0, 255),
+    "analog": st.integers(0, 255),
+    "digin": st.integers(0, 255),
+    "digout": st.integers(0, 255),
+    "battery_x10": st.one_of(st.none(), st.integers(0, 0xFFFF)),
+}).map(lambda fields: StandardSip(**fields))
 
 
 def _normalised(s: StandardSip) -> StandardSip:

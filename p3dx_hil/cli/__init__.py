@@ -7,7 +7,8 @@ bad port, bad input) is one line on stderr and exit code 2, never a traceback.
 from __future__ import annotations
 
 import sys
-from typing import TYPE_CHECKING, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import argparse

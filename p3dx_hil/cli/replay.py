@@ -13,8 +13,9 @@ import csv
 import math
 import sys
 from bisect import bisect_right
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from drivers.capture import FIRST_READ, RUN_START, read_capture
 from drivers.errors import InputError

@@ -46,7 +46,7 @@ class AppendFile:
             os.close(self._fd)
             self._fd = -1
 
-    def __enter__(self) -> "AppendFile":
+    def __enter__(self) -> AppendFile:
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:

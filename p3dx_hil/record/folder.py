@@ -12,9 +12,10 @@ import csv
 import json
 import os
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import yaml
 
@@ -204,7 +205,7 @@ class RunRecorder(Listener):
     def close(self, final: TickSnapshot | None, reason: str) -> None:
         self.finish(reason)
 
-    def __enter__(self) -> "RunRecorder":
+    def __enter__(self) -> RunRecorder:
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import fields
 from pathlib import Path
-from typing import IO, Any, Iterator, Mapping, Sequence, cast, get_type_hints
+from typing import IO, Any, cast, get_type_hints
 
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Message

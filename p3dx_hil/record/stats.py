@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from controllers.deployment import LAST_STEPS, SETTLE_STEP
 from drivers.geometry import wrap_angle
