@@ -23,6 +23,7 @@ import p3dx_hil.learn as learn_module  # noqa: E402
 import p3dx_hil.learner as learner_module  # noqa: E402
 from controllers.actor_critic import make_basis  # noqa: E402
 from controllers.pretrained import load_pretrained  # noqa: E402
+from controllers.scenarios import get_scenario  # noqa: E402
 from drivers.clock import SimClock  # noqa: E402
 from drivers.sip import Command  # noqa: E402
 from p3dx_hil.cli import main  # noqa: E402
@@ -69,6 +70,15 @@ def learned_weights(folder: Path) -> np.ndarray:
     """Every agent's [critic | actor] of a learning folder's learned.npz."""
     with np.load(folder / "learned.npz") as f:
         return np.hstack([f["critic"], f["actor"]])
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("learn_*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_learn_config_loads_and_every_line_is_commented(path):
+    config = load_learn_config(path)
+    assert len(config.run.robots) == get_scenario(config.training.scenario).size
+    assert config.run.limits.v_max <= 0.4 and config.run.limits.w_max <= 0.4 and config.arena is not None
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        assert not line.strip() or "#" in line, f"{path.name}:{n} has no comment"
 
 
 def test_a_short_session_writes_the_learning_folder_and_its_actor_deploys(tmp_path):

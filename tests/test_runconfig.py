@@ -21,7 +21,7 @@ from p3dx_hil.runconfig import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = sorted(p for p in (ROOT / "configs").glob("*.yaml") if not p.name.startswith("train_"))  # run configs
+SHIPPED = sorted(p for p in (ROOT / "configs").glob("*.yaml") if not p.name.startswith(("train_", "learn_")))  # run configs
 CONTROLLERS = ["two_robot_1m", "four_robot_sim"]
 
 
