@@ -2,12 +2,12 @@
 # square, started some 6 m apart, here four embedded emulated robots that answer with AMRISim's lag.
 # `p3dx-hil learn configs/learn_four_robot.yaml --fast` (lock-step, no hardware); drop --fast for real time.
 # The update's settings are configs/train_four_robot.yaml's: what `p3dx-hil train` runs on the model.
-# Measured (seed 0, 200 episodes, `p3dx-hil learn configs/learn_four_robot.yaml --fast`): cost/LQR 1.135 on
-# the formation graph and 1.078 on the start graph, where train reaches 1.0028 and 1.039 on the model; 196
-# episodes completed, 4 ended on the safety distance while gathering. The gap is the clamp, not the update:
+# Measured (seed 0, 200 episodes, `python benchmarks/bench_learning.py --robots 4`): cost/LQR 1.140 on
+# the formation graph and 1.081 on the start graph, where train reaches 1.0028 and 1.039 on the model; 195
+# episodes completed, 5 ended on the safety distance while gathering. The gap is the clamp, not the update:
 # from starts some 6 m apart the robots drive at the clamp's 0.4 m/s for up to 15 s of an episode
 # (r0 on 130 of its 300 ticks), transitions the update's model (an unbounded double integrator) does
-# not describe, and k_p drifts up (1.31 against train's 0.80). Started at their formation offsets (little
+# not describe, and k_p drifts up (1.32 against train's 0.80). Started at their formation offsets (little
 # clamping) the same update reaches 1.021 after 10 episodes, 1.025 after 25. Nothing here is relaxed to
 # hide the gap: the clamp, the safety distance and the starts are the run's and the paper's.
 controller: four_robot_sim      # the deployed controller's scenario (reference, graph range); its policy is
