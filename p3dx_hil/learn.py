@@ -319,12 +319,26 @@ def _summary(out: Path, config: LearnConfig, learner: ConsensusLearner, records:
         "weight_disagreement": learner.disagreement(),
         "k_q": last.k_q if last else math.nan,
         "k_p": last.k_p if last else math.nan,
-        "ended": {reason: sum(r.ended == reason for r in records) for reason in sorted({r.ended for r in records})},
+        "ended": _ended(records),
         "robots": identities,
         "learned": str(out / f"{LEARNED}.npz"),
     }
     _atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def _ended(records: list[EpisodeRecord]) -> dict[str, int]:
+    """How many episodes ended which way: completed, the safety distance, the arena, a stale link, or the
+    stop reason's first words for any other (the full reasons are in episodes.csv)."""
+    def kind(reason: str) -> str:
+        for marker, name in (("safety distance", "safety distance"), ("left the arena", "arena"),
+                             ("stale link", "stale link")):
+            if marker in reason:
+                return name
+        return reason.split(":", 1)[0]
+
+    kinds = [kind(r.ended) for r in records]
+    return {k: kinds.count(k) for k in sorted(set(kinds))}
 
 
 def _figure(out: Path, training: TrainingConfig, records: list[EpisodeRecord]) -> None:

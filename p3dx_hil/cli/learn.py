@@ -40,11 +40,10 @@ def main(args: argparse.Namespace) -> int:
     suffix = "-learn" if args.robot is None else f"-learn-{args.robot}"
     out = args.resume or args.out or new_run_dir(config.run.record.out_dir, suffix=suffix)
     total = args.episodes if args.episodes is not None else config.training.episodes
-    clock: Clock | None = SimClock() if args.fast else None
+    clock: Clock = SimClock() if args.fast else WallClock()  # embedded robots too run in real time without --fast
     transport = None
     if args.robot is not None:
         listen, connect = endpoints(config.run, args.robot)
-        clock = WallClock()
         transport = ZenohTransport(args.robot, clock, prefix=config.run.agents.key_prefix, listen=listen, connect=connect)
     who = args.robot or ", ".join(r.name for r in config.run.robots)
     print(f"learning on {who}: {total} episodes, into {out}", flush=True)
