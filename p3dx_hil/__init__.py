@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from mock_robot.settings import RobotSettings
     from mock_robot.tcp import TcpRobotServer
     from p3dx_hil.env import FormationEnv
-    from p3dx_hil.learn import learn, load_learn_config
+    from p3dx_hil.learn import load_learn_config
     from p3dx_hil.listener import Listener
     from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
     from p3dx_hil.runner import Experiment, RunResult, open_experiment, run_experiment
@@ -43,7 +43,8 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "open_experiment": ("p3dx_hil.runner", "open_experiment"),  # the loop connected, to drive step by step
     "ControlStep": ("controllers.deployment", "ControlStep"),  # what a controller's step returns
     "FormationEnv": ("p3dx_hil.env", "FormationEnv"),  # the robots as a PettingZoo ParallelEnv (the rl extra)
-    "learn": ("p3dx_hil.learn", "learn"),  # learning by experience on the robots, episode after episode
+    # learning by experience on the robots: `p3dx_hil.learn.learn(load_learn_config(path), out_dir)` (the
+    # function is not a name here: `p3dx_hil.learn` is its module, which an import puts on the package)
     "load_learn_config": ("p3dx_hil.learn", "load_learn_config"),
     "Listener": ("p3dx_hil.listener", "Listener"),  # a sink of the run: on_tick, on_event, close
     "TickSnapshot": ("p3dx_hil.snapshot", "TickSnapshot"),
@@ -59,7 +60,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
 __all__ = [
     "ControlStep", "Experiment", "Faults", "Firmware", "FormationEnv", "Listener", "P3dx", "RobotSettings",
     "RobotSnapshot", "RunConfig", "RunResult", "SimClock", "TcpRobotServer", "TickSnapshot", "WallClock",
-    "default_config", "learn", "load_learn_config", "load_run_config", "open_experiment", "run_experiment",
+    "default_config", "load_learn_config", "load_run_config", "open_experiment", "run_experiment",
     "serve_in_process", "stop_in_process",
 ]
 
