@@ -359,7 +359,7 @@ class P3dx:
             if self._stop_sent:
                 try:  # even after a reader fault: the write side may still reach the robot
                     self._write(*STOP_PACKETS)
-                except Exception as exc:
+                except Exception as exc:  # a stop must not raise
                     log.warning("%s: could not send the closing commands: %s", self.url, exc)
 
     def close(self) -> None:
@@ -443,7 +443,7 @@ class P3dx:
                     encode_command(Command.RVEL, 0),
                     encode_command(Command.ENABLE, 0),
                 )
-            except Exception as exc:
+            except Exception as exc:  # an emergency stop reports, it does not raise
                 self._set_fault(exc)
                 return False
         return True
@@ -516,7 +516,7 @@ class P3dx:
         while not self._is_shutdown:
             try:
                 self._service()
-            except Exception as exc:
+            except Exception as exc:  # a dead reader becomes a visible fault
                 if self._is_shutdown:
                     return
                 self._set_fault(exc)
@@ -652,7 +652,7 @@ class P3dx:
                 if heard - last_sent >= STOP_RESEND_S:
                     self._write(*STOP_PACKETS)
                     last_sent, stops = clock.now(), stops + 1
-        except Exception as exc:
+        except Exception as exc:  # the robot hanging up after CLOSE is expected
             return f"stop sent {stops} time(s); the link ended: {exc}"
         return f"stop NOT confirmed within {STOP_CONFIRM_S:g} s: its SIPs still report the motors on after {stops} stops"
 

@@ -85,5 +85,5 @@ class AgentProtocol:
             if robot.started:
                 try:
                     self.publish(robot, seq, t, RobotState.of(robot.filter.predict(now)), stop=why)
-                except Exception:
+                except Exception:  # the robots are stopped already; a dead transport must not mask why
                     pass

@@ -71,7 +71,7 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         where = f"line {line}, byte offset {exc.start}"
         raise ConfigError(source, where, raw[exc.start : exc.end], "UTF-8 text") from None
     try:
-        data = yaml.load(text, Loader=_Loader)
+        data = yaml.load(text, Loader=_Loader)  # a SafeLoader
     except yaml.reader.ReaderError as exc:  # a character YAML does not allow (NUL, most controls)
         raise ConfigError(source, f"character {exc.position}", chr(exc.character), "printable text") from None
     except yaml.YAMLError as exc:

@@ -143,7 +143,7 @@ class Experiment:
                     reason = reason_now
                     break
                 self.wait()
-        except BaseException as exc:
+        except BaseException as exc:  # every way out stops the robots first, then it goes on up
             reason = reason_of(exc)
             raise
         finally:
@@ -251,7 +251,7 @@ class Experiment:
                 try:
                     for robot in self.robots:
                         robot.driver.stop()
-                except Exception:
+                except Exception:  # a robot that cannot be told to stand is stopped for good
                     stand = False
             if not stand:
                 self.supervisor.halt(reason, self.clock.now(), close=False)  # every robot's stop goes out first,
@@ -282,7 +282,7 @@ class Experiment:
         for listener in self.listeners:
             try:
                 listener.close(final, why)
-            except BaseException as exc:
+            except BaseException as exc:  # the others still close
                 failure = failure or exc
         if failure is not None:
             raise failure

@@ -128,7 +128,7 @@ class Supervisor:
             for robot in self.robots:
                 try:
                     getattr(robot, step)()
-                except Exception:
+                except Exception:  # one robot's dead link must not keep the others moving
                     pass
                 report = getattr(robot, "stop_report", None) if step == "close" else None
                 if report and self.on_event is not None and id(robot) not in self._reported:

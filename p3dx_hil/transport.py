@@ -199,7 +199,7 @@ class ZenohTransport:
         self._inbox = _Inbox(clock, [own])
         try:
             self._session = zenoh.open(config)
-        except Exception as exc:
+        except Exception as exc:  # zenoh raises its own error type for a bad endpoint
             raise TransportError(f"cannot open a Zenoh session listening on {list(listen)}: {exc}") from None
         self._publisher = self._session.declare_publisher(self.key)
         self._subscriber = self._session.declare_subscriber(
@@ -225,6 +225,6 @@ class ZenohTransport:
         for thing in (self._subscriber, self._publisher):
             try:
                 thing.undeclare()
-            except Exception:
+            except Exception:  # closing must not raise
                 pass
         self._session.close()

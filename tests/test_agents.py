@@ -69,7 +69,7 @@ def run_agents(tmp_path, config, faults=None, controllers=None, transports=None)
             results[name], fleets[name] = run_experiment(
                 config, clock=WallClock(), run_dir=tmp_path / name, local=[name], peers=peers,
                 faults=faults, controller=(controllers or {}).get(name))
-        except BaseException as exc:
+        except BaseException as exc:  # reported by the test
             errors.append(exc)
 
     threads = [threading.Thread(target=agent, args=(r.name,)) for r in config.robots]
