@@ -57,7 +57,7 @@ from p3dx_hil.loop import Experiment, RunResult, Sensed, reason_of
 from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
 from p3dx_hil.runner import Robots, open_experiment, open_robots
 from p3dx_hil.team import COMPLETED, LocalRobot, Peer
-from p3dx_hil.transport import Transport
+from p3dx_hil.transport import AgentMessage, Transport
 
 if TYPE_CHECKING:
     from p3dx_hil.embedded import EmbeddedFleet
@@ -115,8 +115,8 @@ class FormationEnv(ParallelEnv):
         a simulator, or "manual", the operator puts each robot there (`ask` says where and waits for Enter).
         With `peers` (a transport to the other laptops' agents) this is one laptop's part of
         the team: its agents are the robots in `local`, the others' states and errors come in their agents'
-        messages (`info["neighbours"]` has each one's latest `error`, `action`, `weights` and the `tick` they are
-        of), in real time."""
+        messages (`info["neighbours"]` has each one's last messages of this episode, oldest first: the `tick`
+        each is of, its `error`, `action`, `weights` and `clamped`), in real time."""
         if config is None or isinstance(config, (str, Path)):
             config = default_config() if config is None else load_run_config(str(config))
         self.config = replace(config, steps=steps) if steps is not None else config
@@ -361,9 +361,8 @@ class FormationEnv(ParallelEnv):
         tick = experiment.last_tick if experiment is not None else None
         infos: dict[str, dict[str, Any]] = {}
         control = self._sensed.control if self._sensed is not None else None
-        neighbours = {p.name: {"error": np.array(p.message.error), "action": np.array(p.message.action),
-                               "weights": p.message.weights, "tick": p.message.seq, "clamped": p.message.clamped}
-                      for _, p in self._peers()}
+        neighbours = {p.name: [_said(m) for m in self.peers.recent(p.name) if m.episode == self.episode]
+                      for _, p in self._peers()} if self.peers is not None else {}
         for name, i in zip(self.possible_agents, self._rows, strict=True):
             info: dict[str, Any] = {"episode": self.episode}
             member = experiment.team[i] if experiment is not None else None
@@ -381,6 +380,12 @@ class FormationEnv(ParallelEnv):
                     info["true_pose"] = (r.true_x, r.true_y, r.true_theta)
             infos[name] = info
         return infos
+
+
+def _said(message: AgentMessage) -> dict[str, Any]:
+    """What a learner needs of a peer's message of one tick."""
+    return {"tick": message.seq, "error": np.array(message.error), "action": np.array(message.action),
+            "weights": message.weights, "clamped": message.clamped}
 
 
 def _new_run_dir(config: RunConfig) -> Path:

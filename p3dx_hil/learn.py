@@ -213,9 +213,9 @@ def _act(env: FormationEnv, learner: ConsensusLearner, errors: np.ndarray, adjac
     if own is None:
         u, u_pi = learner.act(errors, t)
         return {a: u[team.index(a)] for a in agents}, u_pi
-    heard = {team.index(n): Heard(h["error"], h["action"], None if h["weights"] is None else np.array(h["weights"]),
-                                  h["tick"], h["clamped"])
-             for n, h in infos[agents[0]].get("neighbours", {}).items()}
+    heard = {team.index(n): [Heard(h["error"], h["action"], None if h["weights"] is None else np.array(h["weights"]),
+                                   h["tick"], h["clamped"]) for h in said]
+             for n, said in infos[agents[0]].get("neighbours", {}).items()}
     u_own, u_pi = learner.step_agent(own, errors, adjacency, pinning, a0, t, heard, tick)
     env.share(agents[0], weights=tuple(learner.weights[own]), action=tuple(u_pi))
     return {agents[0]: u_own}, u_pi

@@ -12,7 +12,7 @@ weights stand.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -106,6 +106,7 @@ class ConsensusLearner:
         self._after: dict[int, Array] = {}
         self._agreement: dict[int, float] = {}
         self._clamped: dict[int, bool] = {}  # our ticks whose command is out: whether the clamp cut it
+        self._done = 0  # the last tick the team's update has been formed of
         self.skewed = 0
         self.updates = 0  # ticks learned from, this episode
 
@@ -120,6 +121,7 @@ class ConsensusLearner:
         rng = np.random.default_rng([seed, episode])
         self._phases = rng.uniform(0.0, 2 * np.pi, self._phases.shape)
         self._said, self._heard, self._after, self._agreement, self._clamped = {}, {}, {}, {}, {}
+        self._done = 0
         self.updates = 0
 
     def excitation(self, t: float) -> Array:
@@ -154,26 +156,32 @@ class ConsensusLearner:
         self.updates += 1
 
     def step_agent(self, own: int, errors: Array, adjacency: Array, pinning: Array, a0: Array, t: float,
-                   heard: Mapping[int, Heard], tick: int) -> tuple[Array, Array]:
+                   heard: Mapping[int, Sequence[Heard]], tick: int) -> tuple[Array, Array]:
         """One tick of agent `own` alone (one laptop's learner). The team's update of a tick is formed from what
-        every agent said of it (its e_j, u_j: the paper's exchange; `heard[j]` is a neighbour's latest message,
-        ours is kept), tick by tick in order as the messages come in, so that every agent forms the same
+        every agent said of it (its e_j, u_j: the paper's exchange; `heard[j]` are a neighbour's last messages,
+        ours are kept), tick by tick in order as the messages come in, so that every agent forms the same
         update from the same data and they hold the same weights; then our actor acts on our error now.
         Returns the action to apply (the actor's plus the excitation) and the actor's alone (what our
         message says, with our error and our weights)."""
-        for j, h in heard.items():
-            self._heard.setdefault(j, {})[h.tick] = h
+        for j, said in heard.items():
+            kept = self._heard.setdefault(j, {})
+            kept.update({h.tick: h for h in said if h.tick > self._done})
         while self._said and min(self._said) in self._clamped:  # our tick is done (its command is out)
             first = min(self._said)
             theirs = {j: self._of_tick(j, first) for j in self._heard}
             if any(h is None for h in theirs.values()):
                 break  # a neighbour has not said it yet
             self._update(own, self._said.pop(first), self._clamped.pop(first), theirs, pinning)  # type: ignore[arg-type]
+            self._done = first
+            for kept in self._heard.values():  # what came before the tick done is not needed again
+                for old in [k for k in kept if k <= first]:
+                    del kept[old]
         action = self.policy(errors)[own]
         self._said[tick] = _Said(tick, errors[own].copy(), action, a0.copy(), np.array(adjacency, dtype=float))
-        for j, h in heard.items():
-            if h.weights is not None and h.tick - 1 in self._after:  # its weights then, against ours then
-                self._agreement[j] = float(np.linalg.norm(self._after[h.tick - 1] - h.weights))
+        for j, said in heard.items():
+            for h in said:  # its weights after a tick's update, against ours after the same
+                if h.weights is not None and h.tick - 1 in self._after:
+                    self._agreement[j] = float(np.linalg.norm(self._after[h.tick - 1] - h.weights))
         return action + self.excitation(t)[own], action
 
     def _of_tick(self, j: int, tick: int) -> Heard | None:

@@ -12,6 +12,7 @@ import json
 import logging
 import math
 import threading
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
@@ -109,15 +110,21 @@ class Transport(Protocol):
 
     def latest(self) -> dict[str, Received]: ...  # every robot heard from, except this agent's own
 
+    def recent(self, robot: str) -> list[AgentMessage]: ...  # its last RECENT messages, oldest first
+
     def close(self) -> None: ...
 
 
+RECENT = 16  # messages kept per robot beside its latest: a reader a few ticks late still sees each one
+
+
 class _Inbox:
-    """Latest message per robot, kept under a lock (a transport's callback thread writes it)."""
+    """Latest message per robot and its last few, kept under a lock (a transport's callback thread writes it)."""
 
     def __init__(self, clock: Clock, own: Sequence[str]) -> None:
         self.clock, self.own = clock, set(own)
         self._latest: dict[str, Received] = {}
+        self._recent: dict[str, deque[AgentMessage]] = {}
         self._arrivals: dict[str, RateMeter] = {}
         self._lock = threading.Lock()
         self.bad_messages = 0
@@ -133,6 +140,7 @@ class _Inbox:
             meter = self._arrivals.setdefault(message.robot, RateMeter(RATE_WINDOW_S, min_span=RATE_WINDOW_S / 2))
             meter.add(now)
             self._latest[message.robot] = Received(message, now, 1 + (before.count if before else 0), meter.rate)
+            self._recent.setdefault(message.robot, deque(maxlen=RECENT)).append(message)
 
     def deliver_bytes(self, data: bytes) -> None:
         try:
@@ -144,6 +152,10 @@ class _Inbox:
     def latest(self) -> dict[str, Received]:
         with self._lock:
             return dict(self._latest)
+
+    def recent(self, robot: str) -> list[AgentMessage]:
+        with self._lock:
+            return list(self._recent.get(robot, ()))
 
 
 class InProcessBus:
@@ -174,6 +186,9 @@ class InProcessTransport:
 
     def latest(self) -> dict[str, Received]:
         return self._inbox.latest()
+
+    def recent(self, robot: str) -> list[AgentMessage]:
+        return self._inbox.recent(robot)
 
     def close(self) -> None:
         self.closed = True
@@ -217,6 +232,9 @@ class ZenohTransport:
 
     def latest(self) -> dict[str, Received]:
         return self._inbox.latest()
+
+    def recent(self, robot: str) -> list[AgentMessage]:
+        return self._inbox.recent(robot)
 
     def close(self) -> None:
         if self.closed:
