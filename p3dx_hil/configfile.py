@@ -15,6 +15,10 @@ from typing import Any
 import yaml
 
 
+class MissingExtra(ImportError):
+    """An optional part of the package whose dependencies are not installed; `str()` says how to install them."""
+
+
 class ConfigError(ValueError):
     """A config that must not be used; `str()` is the one line shown to the user."""
 

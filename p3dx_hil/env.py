@@ -44,8 +44,10 @@ import numpy as np
 try:
     from gymnasium import spaces
     from pettingzoo import ParallelEnv
-except ImportError as exc:  # pragma: no cover - the core package does not need them
-    raise ImportError("FormationEnv needs pettingzoo and gymnasium: pip install -e '.[rl]'") from exc
+except ImportError as exc:  # the core package does not need them
+    from p3dx_hil.configfile import MissingExtra
+
+    raise MissingExtra("FormationEnv and learn need pettingzoo and gymnasium: pip install -e '.[rl]'") from exc
 
 from controllers.learning import PAPER_COST, CostWeights, GraphTerms, stage_cost
 from drivers.clock import Clock, SimClock, WallClock

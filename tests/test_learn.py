@@ -309,3 +309,17 @@ def test_a_tick_whose_commands_the_clamp_cut_is_not_learned_from(tmp_path):
     assert held.records[0].learned == 0 and np.array_equal(np.array(held.records[0].weights), initial)
     free = learn(load_learn_config(learn_yaml(tmp_path, steps=150)), tmp_path / "free", episodes=1)
     assert 0 < free.records[0].learned < 150 and not np.array_equal(np.array(free.records[0].weights), initial)
+
+
+def test_learn_without_the_rl_extra_is_one_line_naming_it(tmp_path):
+    """pettingzoo and gymnasium are the `rl` extra, not the core package's: their absence is one line, exit 2."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['pettingzoo'] = None; from p3dx_hil.cli import main; "
+            f"sys.exit(main(['learn', {str(TWO)!r}, '--fast', '--out', {str(tmp_path / 'l')!r}]))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        "p3dx-hil learn: error: FormationEnv and learn need pettingzoo and gymnasium: pip install -e '.[rl]'"]
+    assert not (tmp_path / "l").exists()

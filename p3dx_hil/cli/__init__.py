@@ -33,9 +33,9 @@ def user_errors() -> tuple[type[BaseException], ...]:
     """The errors shown as one line (imported late: a Ctrl-C during imports is still caught)."""
     from controllers.errors import ControllersError
     from drivers.errors import P3dxError
-    from p3dx_hil.configfile import ConfigError
+    from p3dx_hil.configfile import ConfigError, MissingExtra
 
-    return (ConfigError, P3dxError, ControllersError)
+    return (ConfigError, P3dxError, ControllersError, MissingExtra)
 
 
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
