@@ -32,7 +32,10 @@ from controllers.graph import (
     pinned_laplacian,
 )
 
-__all__ = ["PAPER_COST", "CostWeights", "GraphTerms", "StepGains", "gossip", "local_update", "policy_actions", "stage_cost"]
+__all__ = [
+    "PAPER_COST", "CostWeights", "GraphCache", "GraphTerms", "StepGains",
+    "gossip", "local_update", "policy_actions", "stage_cost",
+]
 
 _ONES2 = np.ones(2)
 _INVERSE_POWERS = np.array([-1.0, -2.0])  # norm -> [1/norm, 1/norm^2]
@@ -86,6 +89,23 @@ class GraphTerms:
             effort_weights=cost.r_self * np.eye(len(adjacency)) + cost.r_neighbour * adjacency,
             units=np.stack([np.ones_like(self_weight), self_weight], axis=1),
         )
+
+
+class GraphCache:
+    """`GraphTerms.of` a measured graph, built again only when the graph or the pinning changes (from tick to
+    tick a robot team's rarely does, and the terms cost a consensus rule and a few matrices)."""
+
+    def __init__(self, weighting: str | ConsensusWeights = "max_degree", cost: CostWeights = PAPER_COST) -> None:
+        self.weighting, self.cost = weighting, cost
+        self._key = b""
+        self._terms: GraphTerms | None = None
+
+    def __call__(self, adjacency: Array, pinning: Array) -> GraphTerms:
+        adjacency, pinning = np.asarray(adjacency, dtype=float), np.asarray(pinning, dtype=float)
+        key = adjacency.tobytes() + pinning.tobytes()
+        if self._terms is None or key != self._key:
+            self._terms, self._key = GraphTerms.of(adjacency, pinning, self.weighting, self.cost), key
+        return self._terms
 
 
 @dataclass(frozen=True)

@@ -49,7 +49,7 @@ except ImportError as exc:  # the core package does not need them
 
     raise MissingExtra("FormationEnv and learn need pettingzoo and gymnasium: pip install -e '.[rl]'") from exc
 
-from controllers.learning import PAPER_COST, CostWeights, GraphTerms, stage_cost
+from controllers.learning import PAPER_COST, CostWeights, GraphCache, stage_cost
 from drivers.clock import Clock, SimClock, WallClock
 from drivers.errors import LinkFault
 from drivers.health import LinkState
@@ -152,8 +152,7 @@ class FormationEnv(ParallelEnv):
         self._rng = np.random.default_rng()
         self.stop_reason: str | None = None
         self.result: RunResult | None = None  # the last episode's, once it has ended
-        self._terms: GraphTerms | None = None  # of the last graph a reward was computed on
-        self._terms_key = b""
+        self._graph = GraphCache(cost=cost)  # the terms of the graph a reward was last computed on
 
     @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo asks
     def observation_space(self, agent: str) -> spaces.Box:
@@ -316,11 +315,7 @@ class FormationEnv(ParallelEnv):
         control, n = sensed.control, len(u)
         adjacency = np.ones((n, n)) - np.eye(n) if control.adjacency is None else np.asarray(control.adjacency, float)
         pinning = np.zeros(n) if control.pinning is None else control.pinning
-        key = adjacency.tobytes() + pinning.tobytes()
-        terms = self._terms
-        if terms is None or key != self._terms_key:
-            terms = self._terms = GraphTerms.of(adjacency, pinning, cost=self.cost)
-            self._terms_key = key
+        terms = self._graph(adjacency, pinning)
         actions = u.copy()
         for j, peer in self._peers():  # a peer's u_j as its agent said
             actions[j] = peer.message.action

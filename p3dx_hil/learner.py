@@ -21,7 +21,7 @@ import numpy as np
 from controllers.actor_critic import equivalent_gains, gain_matrix, make_basis
 from controllers.evaluation import scenario_comparison, stabilises
 from controllers.graph import Array
-from controllers.learning import GraphTerms, StepGains, gossip, local_update, policy_actions, stage_cost
+from controllers.learning import GraphCache, StepGains, gossip, local_update, policy_actions, stage_cost
 from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig
 
@@ -94,20 +94,21 @@ class ConsensusLearner:
             raise ValueError(f"weights of shape {self.weights.shape}, expected {initial.shape} for {training.scenario}")
         self.good = self.weights.copy()  # the last weights that passed every check
         self._comparisons: dict[str, Any] = {}
-        self._terms: GraphTerms | None = None
-        self._terms_key = b""
+        self._graph = GraphCache(training.weighting, training.cost)
         self._phases = np.zeros((n, 2, len(training.excitation_frequencies)))
         self._gains = StepGains.at_episode(0, training.dt)
-        # one laptop's agent: what it and its neighbours said of the ticks not yet updated on, its weights
-        # after the last updates, how far each neighbour's were after the same one, and how many updates
-        # had to take a neighbour's message of a later tick (one missed in transit)
+        self.skewed = 0  # one laptop's agent: updates that took a neighbour's message of a later tick (one missed)
+        self._clear_episode()
+
+    def _clear_episode(self) -> None:
+        """What one episode keeps: one laptop's agent's ticks said and heard but not yet updated on, its weights
+        after its last updates and how far each neighbour's were after the same one; the ticks learned from."""
         self._said: dict[int, _Said] = {}
         self._heard: dict[int, dict[int, Heard]] = {}
         self._after: dict[int, Array] = {}
         self._agreement: dict[int, float] = {}
         self._clamped: dict[int, bool] = {}  # our ticks whose command is out: whether the clamp cut it
         self._done = 0  # the last tick the team's update has been formed of
-        self.skewed = 0
         self.updates = 0  # ticks learned from, this episode
 
     @property
@@ -120,9 +121,7 @@ class ConsensusLearner:
         self._gains = StepGains.at_episode(episode, t.dt, t.critic_rate, t.actor_rate, t.actor_pull, t.rate_decay)
         rng = np.random.default_rng([seed, episode])
         self._phases = rng.uniform(0.0, 2 * np.pi, self._phases.shape)
-        self._said, self._heard, self._after, self._agreement, self._clamped = {}, {}, {}, {}, {}
-        self._done = 0
-        self.updates = 0
+        self._clear_episode()
 
     def excitation(self, t: float) -> Array:
         """(N, 2) the bounded probing noise at run time `t`: amplitude times a sum of sines per axis."""
@@ -244,10 +243,3 @@ class ConsensusLearner:
         return EpisodeRecord(episode, steps, ended, cost, self.cost_over_lqr(), k_q, k_p, self.disagreement(),
                              learned=self.updates, actor_sum=self.weights[:, f:].sum(1).tolist(),
                              critic_sum=self.weights[:, :f].sum(1).tolist(), weights=self.weights.tolist())
-
-    def _graph(self, adjacency: Array, pinning: Array) -> GraphTerms:
-        key = adjacency.tobytes() + pinning.tobytes()
-        if self._terms is None or key != self._terms_key:
-            self._terms = GraphTerms.of(adjacency, pinning, self.training.weighting, self.training.cost)
-            self._terms_key = key
-        return self._terms
