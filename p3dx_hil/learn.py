@@ -34,15 +34,15 @@ from controllers.training import TrainingConfig, TrainingHistory, TrainingResult
 from drivers.clock import Clock, SimClock
 from drivers.errors import P3dxError
 from p3dx_hil.configfile import ConfigError, Section, load_yaml
-from p3dx_hil.env import FormationEnv
+from p3dx_hil.env import PLACEMENTS, FormationEnv
 from p3dx_hil.learner import ConsensusLearner, EpisodeRecord, Heard, LearningStopped
 from p3dx_hil.listener import Listener
 from p3dx_hil.runconfig import RunConfig, parse_run_config
 from p3dx_hil.transport import Transport
 
-# how the next episode's starts are reached: embedded robots start afresh there; a simulator's robots are
-# moved there (SIM_SET_POSE); a real robot is put there by the operator ("manual": told where, Enter goes on)
-RESETS = ("auto", "manual")
+# how the next episode's starts are reached (FormationEnv's placements): embedded robots start afresh there;
+# a simulator's robots are moved there (SIM_SET_POSE); a real robot is put there by the operator ("manual")
+RESETS = PLACEMENTS
 LEARNED = "learned"  # learned.npz, learned.json
 
 
