@@ -53,7 +53,7 @@ class AgentProtocol:
             read()
             now = clock.now()
             for r in robots:
-                self.publish(r, 0, 0.0, RobotState.of(r.filter.predict(now)))
+                self.publish(r, 0, 0.0, r.view(now))
             self.hear()
             missing = [p.name for p in self.peers if p.heard is None]
             if not missing:
@@ -84,6 +84,6 @@ class AgentProtocol:
         for robot in robots:
             if robot.started:
                 try:
-                    self.publish(robot, seq, t, RobotState.of(robot.filter.predict(now)), stop=why)
+                    self.publish(robot, seq, t, robot.view(now), stop=why)
                 except Exception:  # the robots are stopped already; a dead transport must not mask why
                     pass
