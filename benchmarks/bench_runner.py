@@ -26,14 +26,14 @@ from p3dx_hil.runner import Experiment
 def ring_config(n: int, ticks: int):
     base = default_config(None)
     if n == 2:
-        return replace(base, steps=ticks)
+        return replace(base, steps=ticks, cycle="timer")  # every robot's command in one timed tick
     radius = 1.2 * n / (2 * math.pi) + 1.0
     robots = tuple(
         RobotEntry(f"r{i}", "embedded", start_pose=(radius * math.cos(a), radius * math.sin(a), a + math.pi / 2),
                     offset=(radius * math.cos(a), radius * math.sin(a)), pinned=i == 0)
         for i, a in enumerate(float(a) for a in np.linspace(0, 2 * math.pi, n, endpoint=False))
     )
-    return replace(base, robots=robots, steps=ticks, safety_distance=0.3)
+    return replace(base, robots=robots, steps=ticks, safety_distance=0.3, cycle="timer")
 
 
 class TimedExperiment(Experiment):

@@ -14,6 +14,8 @@ dead_time: auto                 # s from a command to the robot acting on it: au
 safety_distance: 0.6            # m between centres (a P3-DX is 0.25 m in radius): a pair that would
                                 # come closer than this even if halted now (braking) stops the run
 stale_after: 0.5                # s without a good SIP before a robot's link counts as stale (run stops)
+cycle: sip                      # when a robot's command is computed: on its own SIP, from its fresh pose
+                                # (as ARIA's chained cycle), or `timer`: every robot's at each tick's start
 limits:                         # the one clamp every command passes through (0.4 is the ceiling)
   v_max: 0.4                    # m/s
   w_max: 0.4                    # rad/s

@@ -10,8 +10,16 @@ from __future__ import annotations
 
 import errno
 import logging
+import struct
 
 import serial
+from serial.urlhandler import protocol_socket
+
+try:
+    from fcntl import ioctl
+    from termios import FIONREAD
+except ImportError:  # Windows: pyserial's own count
+    ioctl = None  # type: ignore[assignment]
 
 from drivers.errors import LinkError
 
@@ -25,6 +33,18 @@ WRITE_TIMEOUT_S = 1.0  # a write that cannot drain in 1 s means the link is gone
 _MISSING = {errno.ENOENT, errno.ENODEV, errno.ENXIO}
 _DENIED = {errno.EACCES, errno.EPERM}
 _BUSY = {errno.EAGAIN, errno.EWOULDBLOCK, errno.EBUSY}
+
+
+class SocketLink(protocol_socket.Serial):
+    """pyserial's ``socket://`` with a true `in_waiting`: pyserial's says 1 however many bytes wait, so a
+    reader that asks for what waits took a SIP a byte a call (~3 ms a SIP on loopback, every byte a pass
+    through the reader). The socket's receive queue says how many there are (FIONREAD)."""
+
+    @property
+    def in_waiting(self) -> int:
+        if ioctl is None or not self.is_open:
+            return int(super().in_waiting)
+        return int(struct.unpack("i", ioctl(self.fileno(), FIONREAD, b"\0\0\0\0"))[0])
 
 
 def is_url(port: str) -> bool:
@@ -88,7 +108,7 @@ def open_link(
     if not is_url(url):
         kwargs["exclusive"] = exclusive
     try:
-        link = serial.serial_for_url(url, **kwargs)
+        link = SocketLink(url, **kwargs) if url.startswith("socket://") else serial.serial_for_url(url, **kwargs)
     except (serial.SerialException, OSError, ValueError) as exc:
         raise LinkError(explain_open_error(url, exc)) from exc
     if low_latency and is_serial_device(link):

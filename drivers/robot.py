@@ -205,6 +205,8 @@ class P3dx:
         self._command: tuple[int, int] | None = None  # (VEL mm/s, RVEL deg/s) being reflected
         self._rvel_carry = 0.0  # deg/s the last RVEL's rounding left over (see wire_velocity)
         self._commanded_at = 0.0
+        # set by whoever waits for this robot's SIPs (the run loop): set by the reader on every new SIP
+        self.arrivals: threading.Event | None = None
 
     @property
     def name(self) -> str:
@@ -538,6 +540,8 @@ class P3dx:
                 sample = self._rx.feed(packet, self._clock.now())
                 if sample is not None:
                     self._watch_motors(sample)
+                    if self.arrivals is not None:
+                        self.arrivals.set()
         self._reflect_state()
 
     def _enable(self) -> None:

@@ -125,6 +125,7 @@ class Firmware:
         self.counters = Counters()
         self.log: deque[tuple[float, CommandPacket]] = deque(maxlen=log_limit)
         self.sip_lateness: deque[float] = deque(maxlen=log_limit)  # seconds each SIP left after its slot
+        self.sip_sent: deque[float] = deque(maxlen=log_limit)  # the clock time each SIP left
         self._lock = threading.RLock()
         self._send: Send | None = None
         self._hang_up: Callable[[], None] | None = None
@@ -554,6 +555,7 @@ class Firmware:
             return
         self.counters.sips_sent += 1
         self.sip_lateness.append(now - slot)
+        self.sip_sent.append(now)
         if self.simstat_stream:
             self._emit(encode_simstat(self.simstat()))
         self._emit(self.faults.sip_bytes(encode_sip(self.standard_sip()), self.counters.sips_sent))

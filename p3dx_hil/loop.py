@@ -5,16 +5,25 @@ Each tick: latest SIP of every robot -> odometry filter -> where each robot will
 command acts (`sense`: the team, their plans, the controller's errors and policy) -> the given actions or
 the policy's through eq. 22 -> the supervisor's checks -> the driver's clamp -> VEL/RVEL out (`act`); then
 one frozen snapshot goes to every listener (`p3dx_hil.listener`: the recorder first, then the telemetry
-and any sink of the caller's). `run` drives it with the controller's own policy; the agent, the RL
-environment and the learner drive the same loop. On a `SimClock` the loop sleeps on the simulated clock,
-which steps the embedded emulators, so the whole chain runs in lock-step.
+and any sink of the caller's). The RL environment and the learner drive it so, one decision a tick.
+
+`run` drives it with the controller's own policy, and by default (`cycle: sip`) each robot's command
+follows that robot's own SIP, as ARIA chains its task cycle to each SIP: `turns` computes robot i's command
+when its SIP has been handled, from its fresh pose and the others' states predicted to that instant, so no
+pose is older than the SIP's handling (`cycle: timer`: every command at the tick's start, from poses up to
+a SIP cycle old). The records stay one row a tick, at the tick's start; the checks run at every command and
+at every tick's end, so a robot whose SIPs stop trips the stale-link stop on time.
+
+On a `SimClock` the loop sleeps on the simulated clock, which steps the embedded emulators, so the whole
+chain runs in lock-step.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, cast
 
@@ -34,8 +43,12 @@ from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.signals import Terminated, uninterrupted
 from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
 from p3dx_hil.supervisor import Supervisor
-from p3dx_hil.team import COMPLETED, LocalRobot, Member, dead_time_estimator
+from p3dx_hil.team import COMPLETED, LocalRobot, Member, RobotState, dead_time_estimator
 from p3dx_hil.transport import Transport
+
+# s from a SIP's slot to the loop holding it: the link and the reader (~1 ms measured on loopback, bench_pose_age);
+# a tick of one decision starts this long after the SIP it waits for
+SIP_HANDLING_S = 0.003
 
 
 @dataclass
@@ -53,14 +66,17 @@ class RunResult:
 
 @dataclass(frozen=True)
 class Sensed:
-    """A tick up to its decision: its step, run time `t` and clock time `now`, every member's plan, and
-    the controller's step on them (its errors, and the policy's actions and commands)."""
+    """A tick up to its decision: its step, run time `t` and clock time `now`, every member's state, plan and
+    record (on the command in force), and the controller's step on them (its errors, and the policy's actions
+    and commands)."""
 
     step: int
     t: float
     now: float
+    states: tuple[RobotState, ...]
     plans: tuple[Plan, ...]
     control: ControlStep
+    robots: tuple[RobotSnapshot, ...]
 
 
 def reason_of(exc: BaseException) -> str:
@@ -128,6 +144,10 @@ class Experiment:
         self.result: RunResult | None = None
         self._t0 = self._deadline = 0.0
         self._sensed: Sensed | None = None
+        self.on_sip = config.cycle == "sip"  # `run`'s commands follow each robot's SIP (`turns`)
+        self._arrivals = threading.Event()  # set by the drivers' readers on every SIP
+        for d in drivers:
+            d.arrivals = self._arrivals
 
     # -- the run's own driver -----------------------------------------------------------------------
 
@@ -135,14 +155,15 @@ class Experiment:
         """Run to the configured number of steps or to the first stop; always halts every robot."""
         reason = COMPLETED
         try:
-            self.start()
+            self.start(chained=self.on_sip)
             for _ in range(self.config.steps):
                 self.sense()
-                reason_now = self.act()
+                reason_now = self.turns() if self.on_sip else self.act()
                 if reason_now:
                     reason = reason_now
                     break
-                self.wait()
+                if not self.on_sip:
+                    self.wait()
         except BaseException as exc:  # every way out stops the robots first, then it goes on up
             reason = reason_of(exc)
             raise
@@ -153,8 +174,13 @@ class Experiment:
 
     # -- the steps ------------------------------------------------------------------------------------
 
-    def start(self) -> None:
-        """Every filter starts from a real SIP, not from a guess; every peer has been heard from; t = 0."""
+    def start(self, chained: bool = False) -> None:
+        """Every filter starts from a real SIP, not from a guess; every peer has been heard from; t = 0.
+
+        t = 0, and so every tick's start, is put in the SIP cycle: with one decision a tick (`act`), just after
+        the SIP that ends the last of the local robots' (the one before the longest gap), so every pose is as
+        fresh as one decision allows; `chained` (`turns`), midway in that gap, so no SIP's jitter moves it from
+        one tick to the next."""
         self._mark(FIRST_READ)
         timeout = 2.0
         end = self.clock.now() + timeout
@@ -169,6 +195,10 @@ class Experiment:
         if self.agents is not None:
             self.agents.wait_for_peers(self.robots, self._read_all, self.clock, self.config.dt,
                                        self.config.agents.start_timeout)
+        self.clock.sleep(self._tick_phase(chained) - self.clock.now())
+        self._read_all()
+        for robot in self.robots:  # the first command comes from a SIP of the run
+            robot.skip_sip()
         self._t0 = self._deadline = self.clock.now()
         self.recorder.start()
         self._mark(RUN_START)
@@ -188,7 +218,10 @@ class Experiment:
             r.maybe_identify(k, i)
         plans = tuple(m.plan(now) for m in self.team)
         control = step_planned(self.controller, t, now, plans, [m.ahead for m in self.team])
-        self._sensed = Sensed(k, t, now, plans, control)
+        errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(self.team), 4)))
+        robots = tuple(m.snapshot(float(np.linalg.norm(errors[i])) if errors.size else 0.0, now)
+                       for i, m in enumerate(self.team))
+        self._sensed = Sensed(k, t, now, tuple(m.state for m in self.team), plans, control, robots)
         return self._sensed
 
     def act(self, actions: np.ndarray | None = None, share: Mapping[str, Mapping[str, Any]] | None = None) -> str | None:
@@ -219,10 +252,54 @@ class Experiment:
                     self.agents.publish(m, k, t, m.state, _row(control.errors, i), extra.pop("action", _row(control.actions, i)),
                                         reason, sensed.plans[i], now, **extra)
             self.agents.announced = bool(reason)
-        tick = self._snapshot(sensed, control, reason)
-        for listener in self.listeners:
-            listener.on_tick(tick)
-        self.last_tick = tick
+        self._record(sensed, control, reason)
+        return reason
+
+    def turns(self) -> str | None:
+        """Finish the sensed tick on the robots' own SIPs: until the tick's end each local robot is commanded
+        once, when a SIP no command came from yet has been handled, by the controller's policy on its fresh
+        pose and every other member predicted to that instant, after the supervisor's checks with the
+        commands in force. At the tick's end the checks again (a robot whose SIPs stopped is stale on time),
+        then the tick's row. Returns why the run must stop, or None; a stop halts every robot at once."""
+        sensed = self._sensed
+        assert sensed is not None, "turns() before sense()"
+        self._sensed = None
+        end = self._deadline + self.config.dt
+        waiting = list(self.robots)
+        reason: str | None = None
+        while True:
+            now = self.clock.now()
+            for robot in [r for r in waiting if r.fresh]:
+                waiting.remove(robot)
+                reason = self._turn(robot, sensed.step, now)
+                if reason:
+                    break
+            if reason or now >= end:
+                break
+            self._await_sip(waiting, end)
+            self._read_all()
+        if not reason:
+            now = self.clock.now()
+            if self.agents is not None:
+                self.agents.hear()
+            for member in self.team:
+                member.view(now)
+            reason = self._check(now, {})
+        if reason:
+            self.supervisor.halt(reason, self.clock.now(), close=self.agents is None)
+            if self.agents is not None:
+                for i, m in enumerate(self.team):
+                    if isinstance(m, LocalRobot):
+                        self.agents.publish(m, sensed.step, sensed.t, m.state, _row(sensed.control.errors, i),
+                                            _row(sensed.control.actions, i), reason, sensed.plans[i], self.clock.now())
+                self.agents.announced = True
+        self._record(sensed, sensed.control, reason)
+        self._deadline = end
+        late = self.clock.now() - end
+        if late > self.config.dt / 2:  # the tick's records ran half into the next: count it, keep the SIP phase
+            self.deadline_misses += 1
+            self._event(self._t(), "deadline", f"tick {self.step} ended {late:.4f} s late")
+            self._deadline += math.floor(late / self.config.dt + 0.5) * self.config.dt
         return reason
 
     def wait(self) -> None:
@@ -233,6 +310,10 @@ class Experiment:
             self.deadline_misses += 1
             self._event(self._t(), "deadline", f"tick {self.step} ended {now - self._deadline:.4f} s late")
             self._deadline = now
+        elif self.clock.simulated:  # through every SIP due before it, each stamped as it comes (as a reader thread's)
+            while (now := self.clock.now()) < self._deadline:
+                self._await_sip(self.robots, self._deadline)
+                self._read_all()
         else:
             self.clock.sleep(self._deadline - now)
 
@@ -270,6 +351,64 @@ class Experiment:
 
     # -- inside a tick --------------------------------------------------------------------------------
 
+    def _turn(self, robot: LocalRobot, k: int, now: float) -> str | None:
+        """One robot's command on its fresh SIP (`turns`); why the run must stop instead, or None."""
+        if self.agents is not None:
+            self.agents.hear()
+        for member in self.team:
+            member.view(now)
+        plans = tuple(m.plan(now) for m in self.team)
+        t = now - self._t0
+        control = step_planned(self.controller, t, now, plans, [m.ahead if m is robot else None for m in self.team])
+        i = self.team.index(robot)
+        v, omega = float(np.asarray(control.v)[i]), float(np.asarray(control.omega)[i])
+        reason = self._check(now, {i: (v, omega)})
+        if reason:
+            return reason
+        robot.command(v, omega, now)
+        if self.agents is not None:
+            self.agents.publish(robot, k, t, robot.state, _row(control.errors, i), _row(control.actions, i), None,
+                                plans[i], now)
+        return None
+
+    def _check(self, now: float, new: Mapping[int, tuple[float, float]]) -> str | None:
+        """The supervisor's checks on the team as viewed last, with the commands in force but for the `new`
+        ones (by row); an agent's completed schedule ends the team's run."""
+        commands = [new.get(i) or _in_force(m) for i, m in enumerate(self.team)]
+        reason = self.supervisor.check([m.check(now) for m in self.team], [c[0] for c in commands],
+                                       [c[1] for c in commands])
+        if not reason and self.agents is not None and self.agents.completed():
+            reason = COMPLETED
+        return reason
+
+    def _await_sip(self, waiting: Sequence[LocalRobot], end: float) -> None:
+        """Sleep until a robot's SIP has come or to `end`, whichever is first. Real time: the drivers' readers
+        wake the loop; lock-step: to the next SIP due of a `waiting` robot (its last one plus its SIP cycle)."""
+        now = self.clock.now()
+        if self.clock.simulated:
+            due = [_next_due(r, now) for r in waiting]
+            self.clock.sleep(min([*due, end]) - now)
+        elif all(r.driver.threaded for r in self.robots):
+            self._arrivals.wait(max(end - now, 0.0))
+            self._arrivals.clear()
+        else:  # a polled driver on a real clock: look every millisecond
+            self.clock.sleep(min(0.001, end - now))
+
+    def _tick_phase(self, chained: bool) -> float:
+        """The next clock time a tick starts at (`start`): past the SIP before the longest gap between the local
+        robots' SIPs (in a cycle of `dt`) by its handling, or (`chained`) by half the gap."""
+        now, dt = self.clock.now(), self.config.dt
+        due = sorted((_next_due(r, now) - now) % dt for r in self.robots)
+        gap, after = max(((b - a) % dt or dt, a) for a, b in zip(due, [*due[1:], due[0]], strict=True))
+        handled = 1e-6 if self.clock.simulated else SIP_HANDLING_S
+        return now + (after + (gap / 2 if chained else min(handled, gap / 2))) % dt
+
+    def _record(self, sensed: Sensed, control: ControlStep, reason: str | None) -> None:
+        tick = self._snapshot(sensed, control, reason)
+        for listener in self.listeners:
+            listener.on_tick(tick)
+        self.last_tick = tick
+
     def _read_all(self) -> None:
         for robot in self.robots:
             state = robot.read()
@@ -300,15 +439,13 @@ class Experiment:
 
     def _snapshot(self, sensed: Sensed, control: ControlStep, reason: str | None) -> TickSnapshot:
         pairs = _pairs(control.adjacency)
-        measures = separation_measures([(m.state.x, m.state.y) for m in self.team], self.offsets, pairs)
+        measures = separation_measures([(s.x, s.y) for s in sensed.states], self.offsets, pairs)
         self.min_separation = min(self.min_separation, measures.min_separation)
         truths = [m.truth for m in self.team]
         true = None
         if all(p is not None for p in truths):  # every robot's truth: a local simulator's, a peer's message
             true = separation_measures([p[:2] for p in truths if p is not None], self.offsets, pairs)
-        errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(self.team), 4)))
-        robots = tuple(m.snapshot(float(np.linalg.norm(errors[i])) if errors.size else 0.0, bool(reason), sensed.now)
-                       for i, m in enumerate(self.team))
+        robots = tuple(_commanded(m, r, bool(reason)) for m, r in zip(self.team, sensed.robots, strict=True))
         ref = control.reference
         q0 = (float(ref[0][0]), float(ref[0][1])) if ref is not None else (math.nan, math.nan)
         p0 = np.asarray(ref[1]).reshape(-1)[:2] if ref is not None else None
@@ -330,6 +467,28 @@ class Experiment:
             RobotSnapshot(**{**r.__dict__, "v_cmd": 0.0, "omega_cmd": 0.0, "link": LinkState.CLOSED}) for r in last.robots
         )
         return TickSnapshot(**{**last.__dict__, "robots": robots, "stop_reason": reason})
+
+
+def _commanded(member: Member, sensed: RobotSnapshot, stopped: bool) -> RobotSnapshot:
+    """A member's record of the tick as sensed, with the command the tick gave a local robot (zero if stopped;
+    a peer's is what its agent said)."""
+    if not isinstance(member, LocalRobot):
+        return sensed
+    v, omega = (0.0, 0.0) if stopped else (member.v_cmd, member.omega_cmd)
+    return replace(sensed, v_cmd=v, omega_cmd=omega, pose_age_s=member.pose_age)
+
+
+def _in_force(member: Member) -> tuple[float, float]:
+    """The command a member is on: a local robot's last, a peer's as its agent said."""
+    return (member.v_cmd, member.omega_cmd) if isinstance(member, LocalRobot) else member.message.command
+
+
+def _next_due(robot: LocalRobot, now: float) -> float:
+    """When the robot's next SIP is due after `now`: its last one plus whole SIP cycles (a hair late, so a
+    simulated clock is past the emulator's slot)."""
+    last, cycle = robot.tracker.last, robot.sip_cycle
+    assert last is not None  # every robot has a SIP: the loop's start
+    return last.received_at + max(math.floor((now - last.received_at) / cycle) + 1, 1) * cycle + 1e-9
 
 
 def _row(values: np.ndarray | None, i: int) -> np.ndarray | None:

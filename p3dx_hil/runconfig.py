@@ -26,6 +26,7 @@ BAUDS = tuple(sorted(BAUD_CODES))  # the P3-DX host rates
 SUBCLASSES = ("p3dx", "p3dx-sh")
 EMBEDDED = "embedded"  # a port naming an emulated robot the runner starts itself
 AUTO = "auto"
+CYCLES = ("sip", "timer")  # `cycle`: each robot's command on its own SIP, or all on the loop's timer
 PACKAGED_DEFAULT = "two_robot_embedded.yaml"
 
 _NAME = re.compile(r"[A-Za-z0-9_-]+")
@@ -136,6 +137,9 @@ class RunConfig:
     settle_step: int = SETTLE_STEP  # summary statistics "after step N": the formation has formed by then
     safety_distance: float = 0.6  # m between centres: a pair that would come closer than this, even halted now, stops the run
     stale_after: float = 0.5  # s without a good SIP before a link counts as stale
+    # when `run` computes each robot's command: on that robot's SIP ("sip": from its fresh pose, as ARIA's
+    # chained cycle) or every robot's at the tick's start ("timer": poses up to a SIP cycle old)
+    cycle: str = "sip"
     limits: Limits = Limits()
     filter: FilterConfig = FilterConfig()
     safety: SafetyConfig = SafetyConfig()
@@ -207,6 +211,7 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
     safety_distance = top.number("safety_distance", defaults.safety_distance, lo=0.0, lo_open=True)
     # a 10 Hz SIP stream is never younger than 0.1 s; the firmware watchdog stops the wheels after 2 s
     stale_after = top.number("stale_after", defaults.stale_after, lo=0.1, hi=2.0, lo_open=True)
+    cycle = top.string("cycle", defaults.cycle, choices=CYCLES)
     limits = _limits(top.section("limits", {}))
     filter_ = _filter(top.section("filter", {}))
     safety = _safety(top.section("safety", {}))
@@ -228,6 +233,7 @@ def parse_run_config(data: dict[str, Any], source: str, controllers: Sequence[st
         settle_step=settle_step,
         safety_distance=safety_distance,
         stale_after=stale_after,
+        cycle=cycle,
         limits=limits,
         filter=filter_,
         safety=safety,

@@ -37,6 +37,7 @@ class RobotSnapshot:
     e_norm: float  # |e_i|, the local formation error
     dead_time: float = math.nan  # s from a command to the robot acting on it, as the deployment plans with
     link: LinkState = LinkState.OK
+    pose_age_s: float = math.nan  # s: when its last command was computed, the age of the SIP it came from
     # a simulator's true pose (SIMSTAT, with the latest SIP) and the odometry's distance from it; NaN:
     # no truth (a real robot, a peer's robot)
     true_x: float = math.nan  # m, world frame

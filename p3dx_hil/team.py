@@ -87,6 +87,9 @@ class LocalRobot:
         self.v_cmd = self.omega_cmd = 0.0
         self.clamped = False  # the clamp cut the last command
         self.state = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)  # set by `view`, before any use
+        self.commanded_at = math.nan  # clock time of the last command,
+        self.pose_stamp = math.nan  # the driver's stamp of the SIP it came from
+        self._commanded_seq = -1  # and that SIP's sequence number
 
     @property
     def filter(self) -> OdometryFilter:
@@ -104,6 +107,22 @@ class LocalRobot:
     @property
     def truth(self) -> tuple[float, float, float] | None:
         return true_pose(self.driver.truth)
+
+    @property
+    def fresh(self) -> bool:
+        """A SIP has come that no command was computed from yet."""
+        return self.tracker.last is not None and self.tracker.last.seq != self._commanded_seq
+
+    @property
+    def sip_cycle(self) -> float:
+        """Seconds between its SIPs, as its CONFIG says (100 ms unless set otherwise)."""
+        c = self.driver.config
+        return (c.sip_cycle_ms if c is not None and c.sip_cycle_ms else 100) / 1000.0
+
+    def skip_sip(self) -> None:
+        """Let no command come from the SIP taken last (the run's first command waits for a new one)."""
+        if self.tracker.last is not None:
+            self._commanded_seq = self.tracker.last.seq
 
     def read(self) -> FilteredState | None:
         """Take the driver's latest SIP into the filter; the new state, or None if no new SIP came."""
@@ -141,19 +160,28 @@ class LocalRobot:
         self.clamped = not (abs(v) <= options.v_max and abs(omega) <= options.w_max)
         self.v_cmd, self.omega_cmd = self.driver.set_velocity(v, omega)
         self.commands.add(now, self.v_cmd, self.omega_cmd)
+        last = self.tracker.last
+        if last is not None:
+            self.commanded_at, self.pose_stamp, self._commanded_seq = now, last.received_at, last.seq
 
-    def snapshot(self, e_norm: float, stopped: bool, now: float) -> RobotSnapshot:
+    @property
+    def pose_age(self) -> float:
+        """How old, when its last command was computed, the pose it came from was (s)."""
+        return self.commanded_at - self.pose_stamp
+
+    def snapshot(self, e_norm: float, now: float) -> RobotSnapshot:
+        """As it is viewed now, on the command in force (the loop puts in the tick's, `commanded`)."""
         s, h, truth = self.state, self.driver.health, self.driver.truth
         sample = self.driver.latest
         sip = sample.sip if sample is not None else None
         return RobotSnapshot(
             name=self.name, x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega,
-            v_cmd=0.0 if stopped else self.v_cmd, omega_cmd=0.0 if stopped else self.omega_cmd,
-            battery_v=sip.battery_volts if sip else math.nan, motors_enabled=bool(sip and sip.motors_enabled),
+            v_cmd=self.v_cmd, omega_cmd=self.omega_cmd, battery_v=sip.battery_volts if sip else math.nan,
+            motors_enabled=bool(sip and sip.motors_enabled),
             sip_rate_hz=h.sip_rate_hz, sips_received=h.sips, checksum_errors=h.checksum_errors,
             dropped_bytes=h.dropped_bytes, e_norm=e_norm,
             sip_age_s=h.last_sip_age if h.last_sip_age is not None else math.inf,
-            dead_time=self.dead_time.estimate, link=h.state,
+            dead_time=self.dead_time.estimate, link=h.state, pose_age_s=self.pose_age,
             **({} if truth is None else {"true_x": truth.x, "true_y": truth.y, "true_theta": truth.theta,
                                          "drift": truth.drift}),
         )
@@ -202,7 +230,7 @@ class Peer:
         return Check(self.name, s.x, s.y, self.stale(now), None, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
                      stopped=stopped, stale_why=f"no message from its agent in {self.timeout:g} s")
 
-    def snapshot(self, e_norm: float, stopped: bool, now: float) -> RobotSnapshot:
+    def snapshot(self, e_norm: float, now: float) -> RobotSnapshot:
         """What its agent said, and how fresh that is ("sips" are its messages)."""
         heard, msg, s = self.heard, self.message, self.state
         assert heard is not None

@@ -79,7 +79,7 @@ def test_the_starts_are_the_config_s_plus_a_seeded_spread_placed_by_sim_set_pose
 
 
 def test_the_shipped_actor_through_the_env_reproduces_run_fast(tmp_path):
-    config = replace(default_config(), steps=120)
+    config = replace(default_config(), steps=120, cycle="timer")  # the env decides for all robots at once
     result, _ = run_experiment(config, clock=SimClock(), run_dir=tmp_path / "run")
     env = FormationEnv(config, run_dir=tmp_path / "env")
     obs, _ = env.reset(options=nominal(config))

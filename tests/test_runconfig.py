@@ -140,7 +140,7 @@ def test_missing_robots(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     "where, expected",
     [
-        ((), "FILE: stepz: found 500, allowed known keys only (agents, controller, dead_time, emulator, filter, limits, "
+        ((), "FILE: stepz: found 500, allowed known keys only (agents, controller, cycle, dead_time, emulator, filter, limits, "
              "look_ahead, "
              "rate_hz, record, robots, safety, safety_distance, settle_step, stale_after, steps)"),
         (("limits",), "FILE: limits.stepz: found 500, allowed known keys only (v_max, w_max)"),

@@ -62,8 +62,11 @@ def assert_stopped_within_one_cycle(fleet, t_stop):
         rvel0 = [t for t, c in fw.commands(Command.RVEL, since=t_stop - 1e-9) if c.arg == 0]
         assert vel0 and rvel0 and enable0, name
         assert vel0[0] <= enable0[0] <= t_close and rvel0[0] <= enable0[0]
-        # latched: nothing but zero motion after the stop
-        moving = [c for t, c in fw.commands(since=t_stop - 1e-9) if c.command in (Command.VEL, Command.RVEL) and c.arg]
+        # latched: nothing but zero motion after the stop (in the order the robot got them: at the stop's instant
+        # another robot's command, checked before the cause showed, may still have gone out just before it)
+        after = fw.commands(since=t_stop - 1e-9)
+        first_stop = next(i for i, (_, c) in enumerate(after) if c.command in (Command.VEL, Command.STOP) and not c.arg)
+        moving = [c for _, c in after[first_stop:] if c.command in (Command.VEL, Command.RVEL) and c.arg]
         assert not moving, f"{name} was sent motion after the stop: {moving}"
 
 

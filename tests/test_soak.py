@@ -39,6 +39,7 @@ class Held(Listener):
                 for robot in fleet.robots.values():
                     robot.firmware.log.clear()
                     robot.firmware.sip_lateness.clear()
+                    robot.firmware.sip_sent.clear()
             gc.collect()
             self.snapshots.append(tracemalloc.take_snapshot().filter_traces(OURS))
             if tick.step == LAST:

@@ -1,0 +1,90 @@
+"""Each robot's command on its own SIP (`cycle: sip`) against every command on the loop's timer (`cycle: timer`),
+in lock-step on embedded robots whose SIPs are half a cycle apart."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from drivers.clock import SimClock
+from drivers.robot import P3dx
+from drivers.sip import Command
+from p3dx_hil.runconfig import default_config
+from p3dx_hil.runner import run_experiment
+
+STEPS = 60
+DELAY = 0.05  # s r1 opens its session after r0
+
+
+@pytest.fixture
+def staggered(monkeypatch):
+    """r1 opens its session DELAY s after r0, so its SIP slots fall in between r0's (`phase`)."""
+    connect = P3dx.connect
+
+    def later(self):
+        if self.name == "r1":
+            self._clock.sleep(DELAY)
+        return connect(self)
+
+    monkeypatch.setattr(P3dx, "connect", later)
+
+
+def run(tmp_path, cycle):
+    config = replace(default_config(), steps=STEPS, cycle=cycle)
+    result, fleet = run_experiment(config, clock=SimClock(), run_dir=tmp_path / cycle)
+    with open(tmp_path / cycle / "ticks.csv") as f:
+        rows = list(csv.DictReader(f))
+    return result, fleet, rows
+
+
+def phase(fleet) -> float:
+    """s from each of r0's SIPs to r1's next."""
+    r0, r1 = (np.array(fleet.robots[n].firmware.sip_sent)[-10:] for n in ("r0", "r1"))
+    return float(np.median((r1 - r0) % 0.1))
+
+
+def ages(rows, robot):
+    return np.array([float(r[f"{robot}.pose_age_s"]) for r in rows[1:]])  # the first tick may precede a command
+
+
+def test_on_sip_every_command_comes_from_a_pose_of_that_instant(tmp_path, staggered):
+    result, fleet, rows = run(tmp_path, "sip")
+    assert result.completed and len(rows) == STEPS  # one row a tick, as on the timer
+    assert [float(r["t"]) for r in rows] == pytest.approx(np.arange(STEPS) * 0.1)
+    for robot in ("r0", "r1"):
+        assert np.all(np.abs(ages(rows, robot)) < 1e-6), robot
+    # each VEL left at the instant of one of that robot's SIPs, one a tick: the robots' commands as far apart
+    between = phase(fleet)
+    assert 0.01 < between < 0.09  # the robots' SIPs are apart: the test is not trivially met
+    sent = {}
+    for name, robot in fleet.robots.items():
+        sips = np.array(robot.firmware.sip_sent)
+        vel = np.array([t for t, c in robot.firmware.commands(Command.VEL) if c.arg])
+        nearest = np.abs(vel[:, None] - sips[None, :]).min(axis=1)
+        assert len(vel) >= STEPS - 2 and np.all(nearest < 1e-6), name
+        sent[name] = vel
+    assert np.median((sent["r1"][:40] - sent["r0"][:40]) % 0.1) == pytest.approx(between, abs=1e-6)
+
+
+def test_on_the_timer_one_robots_pose_is_half_a_cycle_old(tmp_path, staggered):
+    """What `cycle: sip` removes: with one decision a tick, right after one robot's SIP, the other's pose is
+    as old as its SIP came earlier in the cycle."""
+    result, fleet, rows = run(tmp_path, "timer")
+    assert result.completed
+    between = phase(fleet)
+    old = sorted(float(np.median(ages(rows, robot))) for robot in ("r0", "r1"))
+    assert old[0] < 1e-6
+    assert min(abs(old[1] - between), abs(old[1] - (0.1 - between))) < 1e-6 and old[1] > 0.01
+
+
+def test_both_cycles_keep_the_formation_alike(tmp_path, staggered):
+    _, _, on_sip = run(tmp_path, "sip")
+    _, _, on_timer = run(tmp_path, "timer")
+    for rows in (on_sip, on_timer):
+        assert float(rows[-1]["r0.x"]) > 0.5  # the robots drove
+    a = np.array([float(r["separation"]) for r in on_sip])
+    b = np.array([float(r["separation"]) for r in on_timer])
+    assert np.max(np.abs(a - b)) < 0.05  # the same run, not another: the spacing within 5 cm tick by tick
