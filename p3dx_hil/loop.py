@@ -43,12 +43,12 @@ from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.signals import Terminated, uninterrupted
 from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
 from p3dx_hil.supervisor import Supervisor
-from p3dx_hil.team import COMPLETED, LocalRobot, Member, RobotState, dead_time_estimator
+from p3dx_hil.team import COMPLETED, LocalRobot, Member, dead_time_estimator
 from p3dx_hil.transport import Transport
 
-# s from a SIP's slot to the loop holding it: the link and the reader (~1 ms measured on loopback, bench_pose_age);
-# a tick of one decision starts this long after the SIP it waits for
-SIP_HANDLING_S = 0.003
+# s a tick of one decision for all robots (`act`) waits past its start for a SIP that is late; then it goes on
+# with the pose it has (a lost SIP must not cost the tick)
+SIP_GRACE_S = 0.03
 
 
 @dataclass
@@ -66,14 +66,13 @@ class RunResult:
 
 @dataclass(frozen=True)
 class Sensed:
-    """A tick up to its decision: its step, run time `t` and clock time `now`, every member's state, plan and
-    record (on the command in force), and the controller's step on them (its errors, and the policy's actions
-    and commands)."""
+    """A tick up to its decision: its step, run time `t` and clock time `now`, every member's plan and record
+    (its state, on the command in force), and the controller's step on them (its errors, and the policy's
+    actions and commands)."""
 
     step: int
     t: float
     now: float
-    states: tuple[RobotState, ...]
     plans: tuple[Plan, ...]
     control: ControlStep
     robots: tuple[RobotSnapshot, ...]
@@ -177,10 +176,10 @@ class Experiment:
     def start(self, chained: bool = False) -> None:
         """Every filter starts from a real SIP, not from a guess; every peer has been heard from; t = 0.
 
-        t = 0, and so every tick's start, is put in the SIP cycle: with one decision a tick (`act`), just after
-        the SIP that ends the last of the local robots' (the one before the longest gap), so every pose is as
-        fresh as one decision allows; `chained` (`turns`), midway in that gap, so no SIP's jitter moves it from
-        one tick to the next."""
+        t = 0, and so every tick's start, is put in the SIP cycle: with one decision a tick (`act`), when the
+        SIP before the longest gap between the local robots' SIPs is due (each tick then waits for it, at most
+        SIP_GRACE_S), so every pose is as fresh as one decision allows; `chained` (`turns`), midway in that gap,
+        so no SIP's jitter moves it from one tick to the next."""
         self._mark(FIRST_READ)
         timeout = 2.0
         end = self.clock.now() + timeout
@@ -197,8 +196,9 @@ class Experiment:
                                        self.config.agents.start_timeout)
         self.clock.sleep(self._tick_phase(chained) - self.clock.now())
         self._read_all()
-        for robot in self.robots:  # the first command comes from a SIP of the run
-            robot.skip_sip()
+        if chained:  # every robot's first turn waits for a SIP of the run
+            for robot in self.robots:
+                robot.skip_sip()
         self._t0 = self._deadline = self.clock.now()
         self.recorder.start()
         self._mark(RUN_START)
@@ -221,7 +221,7 @@ class Experiment:
         errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(self.team), 4)))
         robots = tuple(m.snapshot(float(np.linalg.norm(errors[i])) if errors.size else 0.0, now)
                        for i, m in enumerate(self.team))
-        self._sensed = Sensed(k, t, now, tuple(m.state for m in self.team), plans, control, robots)
+        self._sensed = Sensed(k, t, now, plans, control, robots)
         return self._sensed
 
     def act(self, actions: np.ndarray | None = None, share: Mapping[str, Mapping[str, Any]] | None = None) -> str | None:
@@ -232,13 +232,12 @@ class Experiment:
         sensed = self._sensed
         assert sensed is not None, "act() before sense()"
         self._sensed = None
-        k, t, now, control = sensed.step, sensed.t, sensed.now, sensed.control
+        now, control = sensed.now, sensed.control
         if actions is not None:  # each robot's row of the step it was sensed in, with the given u_i
             control = cast(FormationController, self.controller).command(control, actions)
         v, omega = np.asarray(control.v, float), np.asarray(control.omega, float)
-        reason = self.supervisor.check([m.check(now) for m in self.team], v.tolist(), omega.tolist())
-        if not reason and self.agents is not None and self.agents.completed():
-            reason = COMPLETED  # the first agent through the schedule ends the team's run for all
+        reason = self._check(now, {i: (float(v[i]), float(omega[i])) for i, m in enumerate(self.team)
+                                   if isinstance(m, LocalRobot)})
         if reason:  # stop our robots now; close their ports only after the other agents are told
             self.supervisor.halt(reason, now, close=self.agents is None)
         else:
@@ -246,12 +245,7 @@ class Experiment:
                 if isinstance(m, LocalRobot):
                     m.command(float(vi), float(wi), now)
         if self.agents is not None:
-            for i, m in enumerate(self.team):
-                if isinstance(m, LocalRobot):
-                    extra = dict((share or {}).get(m.name, {}))
-                    self.agents.publish(m, k, t, m.state, _row(control.errors, i), extra.pop("action", _row(control.actions, i)),
-                                        reason, sensed.plans[i], now, **extra)
-            self.agents.announced = bool(reason)
+            self._tell(sensed, control, reason, now, share)
         self._record(sensed, control, reason)
         return reason
 
@@ -288,11 +282,7 @@ class Experiment:
         if reason:
             self.supervisor.halt(reason, self.clock.now(), close=self.agents is None)
             if self.agents is not None:
-                for i, m in enumerate(self.team):
-                    if isinstance(m, LocalRobot):
-                        self.agents.publish(m, sensed.step, sensed.t, m.state, _row(sensed.control.errors, i),
-                                            _row(sensed.control.actions, i), reason, sensed.plans[i], self.clock.now())
-                self.agents.announced = True
+                self._tell(sensed, sensed.control, reason, self.clock.now())
         self._record(sensed, sensed.control, reason)
         self._deadline = end
         late = self.clock.now() - end
@@ -311,11 +301,12 @@ class Experiment:
             self._event(self._t(), "deadline", f"tick {self.step} ended {now - self._deadline:.4f} s late")
             self._deadline = now
         elif self.clock.simulated:  # through every SIP due before it, each stamped as it comes (as a reader thread's)
-            while (now := self.clock.now()) < self._deadline:
+            while self.clock.now() < self._deadline:
                 self._await_sip(self.robots, self._deadline)
                 self._read_all()
         else:
             self.clock.sleep(self._deadline - now)
+        self._await_fresh()
 
     def close(self, reason: str, release: bool = True) -> RunResult:
         """Every robot stopped (the first cause wins over how the loop ended), the other agents told, the ports
@@ -373,13 +364,24 @@ class Experiment:
 
     def _check(self, now: float, new: Mapping[int, tuple[float, float]]) -> str | None:
         """The supervisor's checks on the team as viewed last, with the commands in force but for the `new`
-        ones (by row); an agent's completed schedule ends the team's run."""
+        ones (by row); the first agent through the schedule ends the team's run for all."""
         commands = [new.get(i) or _in_force(m) for i, m in enumerate(self.team)]
         reason = self.supervisor.check([m.check(now) for m in self.team], [c[0] for c in commands],
                                        [c[1] for c in commands])
         if not reason and self.agents is not None and self.agents.completed():
             reason = COMPLETED
         return reason
+
+    def _tell(self, sensed: Sensed, control: ControlStep, reason: str | None, now: float,
+              share: Mapping[str, Mapping[str, Any]] | None = None) -> None:
+        """Every local robot's message of the tick to the other agents (a stop's, if `reason`)."""
+        assert self.agents is not None
+        for i, m in enumerate(self.team):
+            if isinstance(m, LocalRobot):
+                extra = dict((share or {}).get(m.name, {}))
+                self.agents.publish(m, sensed.step, sensed.t, m.state, _row(control.errors, i),
+                                    extra.pop("action", _row(control.actions, i)), reason, sensed.plans[i], now, **extra)
+        self.agents.announced = bool(reason)
 
     def _await_sip(self, waiting: Sequence[LocalRobot], end: float) -> None:
         """Sleep until a robot's SIP has come or to `end`, whichever is first. Real time: the drivers' readers
@@ -395,13 +397,20 @@ class Experiment:
             self.clock.sleep(min(0.001, end - now))
 
     def _tick_phase(self, chained: bool) -> float:
-        """The next clock time a tick starts at (`start`): past the SIP before the longest gap between the local
-        robots' SIPs (in a cycle of `dt`) by its handling, or (`chained`) by half the gap."""
+        """The next clock time a tick starts at (`start`): when the SIP before the longest gap between the local
+        robots' SIPs (in a cycle of `dt`) is due, or (`chained`) midway in that gap."""
         now, dt = self.clock.now(), self.config.dt
         due = sorted((_next_due(r, now) - now) % dt for r in self.robots)
         gap, after = max(((b - a) % dt or dt, a) for a, b in zip(due, [*due[1:], due[0]], strict=True))
-        handled = 1e-6 if self.clock.simulated else SIP_HANDLING_S
-        return now + (after + (gap / 2 if chained else min(handled, gap / 2))) % dt
+        return now + (after + (gap / 2 if chained else 0.0)) % dt
+
+    def _await_fresh(self) -> None:
+        """A decision for every robot at once waits for each one's SIP of the tick, at most SIP_GRACE_S: the tick
+        starts on the SIP's arrival, however late the link brings it (a USB adapter's latency timer: 1-16 ms)."""
+        until = self.clock.now() + SIP_GRACE_S
+        while (waiting := [r for r in self.robots if not r.fresh]) and self.clock.now() < until:
+            self._await_sip(waiting, until)
+            self._read_all()
 
     def _record(self, sensed: Sensed, control: ControlStep, reason: str | None) -> None:
         tick = self._snapshot(sensed, control, reason)
@@ -439,7 +448,7 @@ class Experiment:
 
     def _snapshot(self, sensed: Sensed, control: ControlStep, reason: str | None) -> TickSnapshot:
         pairs = _pairs(control.adjacency)
-        measures = separation_measures([(s.x, s.y) for s in sensed.states], self.offsets, pairs)
+        measures = separation_measures([(r.x, r.y) for r in sensed.robots], self.offsets, pairs)
         self.min_separation = min(self.min_separation, measures.min_separation)
         truths = [m.truth for m in self.team]
         true = None
