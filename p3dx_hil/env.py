@@ -49,11 +49,13 @@ except ImportError as exc:  # the core package does not need them
 
     raise MissingExtra("FormationEnv and learn need pettingzoo and gymnasium: pip install -e '.[rl]'") from exc
 
+from controllers.homing import GAINS, HomingGains
 from controllers.learning import PAPER_COST, CostWeights, GraphCache, stage_cost
 from drivers.clock import Clock, SimClock, WallClock
 from drivers.errors import LinkFault
 from drivers.health import LinkState
 from drivers.robot import P3dx
+from p3dx_hil.homing import drive_to_starts
 from p3dx_hil.listener import Listener
 from p3dx_hil.loop import Experiment, RunResult, Sensed, reason_of
 from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
@@ -67,7 +69,7 @@ if TYPE_CHECKING:
 Pose = tuple[float, float, float]
 
 
-PLACEMENTS = ("auto", "manual")  # how a persistent session's robots reach an episode's starts
+PLACEMENTS = ("auto", "manual", "drive")  # how a persistent session's robots reach an episode's starts
 
 
 class EpisodeOver(RuntimeError):
@@ -107,14 +109,17 @@ class FormationEnv(ParallelEnv):
         persistent: bool | None = None,
         placement: str = "auto",
         ask: Callable[[str], object] = input,
+        homing: HomingGains = GAINS,
     ) -> None:
         """`spread`: the starts' seeded spread about the config's start poses, (m, rad), uniform in +/-;
         `arena` (x_min, y_min, x_max, y_max, m): a robot's filtered position outside it ends the episode;
         `clock`: None runs embedded robots lock-step on a `SimClock` (a new one each episode) and any other on
-        the wall clock. `persistent` (None: unless every robot is embedded) keeps the robots connected from
-        episode to episode (a simulator that takes one client per run, a real robot): an episode's end leaves
-        them standing, enabled, and the next one's starts are reached by `placement`: "auto", SIM_SET_POSE on
-        a simulator, or "manual", the operator puts each robot there (`ask` says where and waits for Enter).
+        the wall clock. `persistent` (None: unless every robot is embedded and none is told `simulator: false`)
+        keeps the robots connected from episode to episode (a simulator that takes one client per run, a real
+        robot): an episode's end leaves them standing, enabled, and the next one's starts are reached by
+        `placement`: "auto", SIM_SET_POSE on a simulator, or "manual", the operator puts each robot there
+        (`ask` says where and waits for Enter), or "drive", each robot driven there by `homing`
+        (`p3dx_hil.homing`; for the first episode from where it stands at connect, the config's start pose).
         With `peers` (a transport to the other laptops' agents) this is one laptop's part of
         the team: its agents are the robots in `local`, the others' states and errors come in their agents'
         messages (`info["neighbours"]` has each one's last messages of this episode, oldest first: the `tick`
@@ -123,7 +128,9 @@ class FormationEnv(ParallelEnv):
             config = default_config() if config is None else load_run_config(str(config))
         self.config = replace(config, steps=steps) if steps is not None else config
         lockstep = all(r.embedded for r in self.config.robots) and peers is None
-        self.persistent = not all(r.embedded for r in self.config.robots) if persistent is None else persistent
+        # an embedded robot told `simulator: false` stands for a real one: it is not started afresh each episode
+        started_afresh = all(r.embedded and r.simulator is not False for r in self.config.robots)
+        self.persistent = not started_afresh if persistent is None else persistent
         # each episode at t = 0 (the same episode for the same seed), unless the session's robots hold the clock
         self._fresh_clock = clock is None and lockstep and not self.persistent
         self.clock = clock if clock is not None else (SimClock() if lockstep else WallClock())
@@ -145,7 +152,9 @@ class FormationEnv(ParallelEnv):
         self._stack = ExitStack()  # the episode's run
         if placement not in PLACEMENTS:
             raise ValueError(f"placement {placement!r}: one of {', '.join(PLACEMENTS)}")
-        self.placement, self._ask = placement, ask
+        if placement == "drive" and peers is not None:
+            raise ValueError("placement 'drive' drives every robot from this process: not with peers (use 'manual')")
+        self.placement, self._ask, self.homing = placement, ask, homing
         self._session = ExitStack()  # a persistent session's robots
         self.robots: Robots | None = None
         self._sensed: Sensed | None = None
@@ -183,7 +192,7 @@ class FormationEnv(ParallelEnv):
         run_dir = self.run_dir / f"episode-{self.episode:04d}"
         try:
             if self.persistent:
-                self._place(config)
+                self._place(config, run_dir)
             self.experiment, self.fleet = self._stack.enter_context(open_experiment(
                 config, clock=self.clock, run_dir=run_dir, listeners=self.listeners, local=self.local,
                 peers=self.peers, episode=self.episode, robots=self.robots))
@@ -260,13 +269,18 @@ class FormationEnv(ParallelEnv):
             finally:
                 self._stack.close()
 
-    def _place(self, config: RunConfig) -> None:
+    def _place(self, config: RunConfig, run_dir: Path) -> None:
         """A persistent session's robots at the episode's starts: connected there the first time (a simulator
-        is put there on connect), then, standing, moved there (SIM_SET_POSE) or put there by the operator."""
+        is put there on connect), then, standing, moved there (SIM_SET_POSE) or put there by the operator; or,
+        driving, connected where the config says they stand and driven there (the drive recorded in
+        `run_dir/homing`), every episode."""
+        drive = self.placement == "drive"
         if self.robots is None:
-            self.robots = self._session.enter_context(open_robots(config, clock=self.clock, run_dir=self.run_dir,
-                                                                  local=self.local))  # captures: one for the session
-            return
+            at = self.config if drive else config  # captures: one for the session
+            self.robots = self._session.enter_context(open_robots(at, clock=self.clock, run_dir=self.run_dir,
+                                                                  local=self.local))
+            if not drive:
+                return
         halted = [d.name for d in self.robots.drivers if d.health.state is LinkState.CLOSED]
         if halted:
             raise EpisodeOver(f"{', '.join(halted)} stopped for good ({self.stop_reason}): a new session "
@@ -276,8 +290,13 @@ class FormationEnv(ParallelEnv):
         real = [n for n, d in drivers.items() if not d.simulator]
         if self.placement == "auto" and real:
             raise EpisodeOver(f"{', '.join(real)} cannot be moved to the next start by SIM_SET_POSE (not a simulator): "
-                              "place real robots by hand (learn's reset: manual, FormationEnv(placement='manual'))")
+                              "place real robots by hand (learn's reset: manual, FormationEnv(placement='manual')) "
+                              "or drive them there (reset: drive)")
         self._wait_standing(list(drivers.values()))
+        if drive:  # the odometry goes on: where it says the robot stands is where the episode starts
+            drive_to_starts(config, self.robots, clock=self.clock, run_dir=run_dir / "homing", gains=self.homing,
+                            label=f"episode {self.episode}'s starts")
+            return
         if self.placement == "manual":
             where = "; ".join(f"{n} at x {p[0]:.2f} m, y {p[1]:.2f} m, heading {math.degrees(p[2]):.0f} deg"
                               for n, p in starts.items())

@@ -42,6 +42,7 @@ from p3dx_hil.transport import Transport
 
 # how the next episode's starts are reached (FormationEnv's placements): embedded robots start afresh there;
 # a simulator's robots are moved there (SIM_SET_POSE); a real robot is put there by the operator ("manual")
+# or driven there, one robot at a time, through the run loop ("drive", `p3dx_hil.homing`)
 RESETS = PLACEMENTS
 LEARNED = "learned"  # learned.npz, learned.json
 

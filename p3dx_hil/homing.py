@@ -1,0 +1,108 @@
+"""A session's robots driven to an episode's starts (`reset: drive`), one at a time, through the run loop.
+
+The homing is a run of `Experiment` whose controller is `controllers.homing.Homing`: every check of `run`
+holds while a robot drives (the clamp, a non-finite command, stale links and faults, the SIPs, the
+supervisor's separation guard at the config's safety distance), every way out stops every robot, and the
+drive has its own run folder. The order is chosen first so that no robot's straight path passes within
+the safety distance (plus the braking reach the guard allows for) of another robot; if none exists, or a
+robot does not reach its start within its time budget, or the guard or a link stops the run, every robot
+is stopped for good and `HomingFailed` says which robot was where.
+
+What the robots do is read from their odometry: the starts are reached in the odometry's frame, which
+drifts from the floor's episode after episode (an operator checks them every so often; see the README).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import NoReturn
+
+from controllers.homing import Blocked, Homing, HomingGains, homing_order
+from drivers.clock import Clock
+from drivers.errors import P3dxError
+from p3dx_hil.loop import Experiment
+from p3dx_hil.runconfig import RunConfig
+from p3dx_hil.runner import Robots, open_experiment
+
+Pose = tuple[float, float, float]
+HOMED = "homed"  # how a homing run that brought every robot to its start ends
+STANDING = (0.01, 0.02)  # m/s, rad/s: a robot this slow (filtered) stands, and the next may go
+
+
+class HomingFailed(P3dxError):
+    """The robots could not be driven to the next starts; every robot is stopped for good."""
+
+
+@dataclass(frozen=True)
+class Homed:
+    """Where each robot stood at the end of its drive (filtered odometry) and how long the homing took."""
+
+    poses: dict[str, Pose]
+    seconds: float  # clock seconds from the first SIP to the last robot standing at its start
+    run_dir: Path
+
+
+def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir: Path, gains: HomingGains,
+                    label: str) -> Homed:
+    """Drive `robots` (connected, standing) to the start poses of `config`'s robots, one at a time; the run
+    recorded in `run_dir`. `label` names the starts in a failure's line ("episode 3's starts")."""
+    limits = config.limits
+    gains = replace(gains, speed=min(gains.speed, limits.v_max), turn_rate=min(gains.turn_rate, limits.w_max))
+    goals = [rc.start_pose for rc in config.robots]
+    names = [rc.name for rc in config.robots]
+    homing = Homing(goals, gains)
+    with open_experiment(config, clock=clock, run_dir=run_dir, controller=homing, robots=robots) as (experiment, _):
+        experiment.start()
+        began = clock.now()
+        experiment.sense()
+        order = homing_order([m.state.pose for m in experiment.team], goals, _clearance(experiment, gains))
+        if isinstance(order, Blocked):
+            b = order
+            _fail(experiment, f"{label}: no order drives every robot there along a straight path clear of the others "
+                              f"(in the best one, {names[b.robot]}'s passes {b.gap:.2f} m from {names[b.by]} at "
+                              f"({b.at[0]:.2f}, {b.at[1]:.2f}) m): place the robots by hand (reset: manual)")
+        queue = list(order)
+        homing.active, since = queue.pop(0), clock.now()
+        budget = gains.budget(experiment.team[homing.active].state.pose, goals[homing.active])
+        while True:
+            i = homing.active
+            assert i is not None
+            state = experiment.team[i].state
+            if gains.reached(state.pose, goals[i]) and abs(state.v) < STANDING[0] and abs(state.omega) < STANDING[1]:
+                if not queue:
+                    break
+                homing.active, since = queue.pop(0), clock.now()
+                budget = gains.budget(experiment.team[homing.active].state.pose, goals[homing.active])
+            elif clock.now() - since > budget:
+                _fail(experiment, f"{label}: {names[i]} did not reach ({_pose(goals[i])}) within its budget of "
+                                  f"{budget:.0f} s")
+            reason = experiment.act()
+            if reason:
+                _fail(experiment, f"{label}: driving {names[i]} to ({_pose(goals[i])}): {reason}")
+            experiment.wait()
+            experiment.sense()
+        seconds = clock.now() - began
+        poses = {m.name: m.state.pose for m in experiment.team}
+        experiment.close(HOMED, release=False)
+    return Homed(poses, seconds, run_dir)
+
+
+def _clearance(experiment: Experiment, gains: HomingGains) -> float:
+    """m a path must keep from another robot: the guard's safety distance and the reach it allows for, at
+    the homing's speed (one cycle and the braking distance), and the position tolerance."""
+    s = experiment.supervisor
+    return (s.safety_distance + gains.speed * s.cycle + gains.speed**2 / (2 * s.decel)
+            + gains.position_tolerance)
+
+
+def _fail(experiment: Experiment, why: str) -> NoReturn:
+    """Stop every robot for good, close the run's records, and raise the one line that says where each stood."""
+    where = "; ".join(f"{m.name} at ({_pose(m.state.pose)})" for m in experiment.team)
+    result = experiment.close(why)
+    raise HomingFailed(f"{why}; {where}: every robot stopped (the drive's record: {result.run_dir})")
+
+
+def _pose(pose: Pose) -> str:
+    return f"{pose[0]:.2f}, {pose[1]:.2f} m, {math.degrees(pose[2]):.0f} deg"
