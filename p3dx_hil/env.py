@@ -52,7 +52,7 @@ except ImportError as exc:  # the core package does not need them
 from controllers.homing import GAINS, HomingGains
 from controllers.learning import PAPER_COST, CostWeights, GraphCache, stage_cost
 from drivers.clock import Clock, SimClock, WallClock
-from drivers.errors import LinkFault
+from drivers.errors import LinkFault, P3dxError
 from drivers.health import LinkState
 from drivers.robot import P3dx
 from p3dx_hil.homing import drive_to_starts
@@ -74,6 +74,11 @@ PLACEMENTS = ("auto", "manual", "drive")  # how a persistent session's robots re
 
 class EpisodeOver(RuntimeError):
     """`step` after the episode ended (a stop or its last step): call `reset` first."""
+
+
+class CannotPlace(EpisodeOver, P3dxError):
+    """A persistent session's robots cannot be placed at the next starts (stopped for good, or not a
+    simulator for "auto"): a user's error too, so that `learn` says it in one line."""
 
 
 def observations(errors: np.ndarray, adjacency: np.ndarray | None) -> np.ndarray:
@@ -283,19 +288,18 @@ class FormationEnv(ParallelEnv):
                 return
         halted = [d.name for d in self.robots.drivers if d.health.state is LinkState.CLOSED]
         if halted:
-            raise EpisodeOver(f"{', '.join(halted)} stopped for good ({self.stop_reason}): a new session "
+            raise CannotPlace(f"{', '.join(halted)} stopped for good ({self.stop_reason}): a new session "
                               "(a new FormationEnv) connects them again")
         drivers = {d.name: d for d in self.robots.drivers}
         starts = {rc.name: rc.start_pose for rc in config.robots if rc.name in drivers}
         real = [n for n, d in drivers.items() if not d.simulator]
         if self.placement == "auto" and real:
-            raise EpisodeOver(f"{', '.join(real)} cannot be moved to the next start by SIM_SET_POSE (not a simulator): "
+            raise CannotPlace(f"{', '.join(real)} cannot be moved to the next start by SIM_SET_POSE (not a simulator): "
                               "place real robots by hand (learn's reset: manual, FormationEnv(placement='manual')) "
                               "or drive them there (reset: drive)")
         self._wait_standing(list(drivers.values()))
         if drive:  # the odometry goes on: where it says the robot stands is where the episode starts
-            drive_to_starts(config, self.robots, clock=self.clock, run_dir=run_dir / "homing", gains=self.homing,
-                            label=f"episode {self.episode}'s starts")
+            drive_to_starts(config, self.robots, clock=self.clock, run_dir=run_dir / "homing", gains=self.homing)
             return
         if self.placement == "manual":
             where = "; ".join(f"{n} at x {p[0]:.2f} m, y {p[1]:.2f} m, heading {math.degrees(p[2]):.0f} deg"

@@ -44,10 +44,9 @@ class Homed:
     run_dir: Path
 
 
-def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir: Path, gains: HomingGains,
-                    label: str) -> Homed:
+def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir: Path, gains: HomingGains) -> Homed:
     """Drive `robots` (connected, standing) to the start poses of `config`'s robots, one at a time; the run
-    recorded in `run_dir`. `label` names the starts in a failure's line ("episode 3's starts")."""
+    recorded in `run_dir`."""
     limits = config.limits
     gains = replace(gains, speed=min(gains.speed, limits.v_max), turn_rate=min(gains.turn_rate, limits.w_max))
     goals = [rc.start_pose for rc in config.robots]
@@ -60,8 +59,8 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
         order = homing_order([m.state.pose for m in experiment.team], goals, _clearance(experiment, gains))
         if isinstance(order, Blocked):
             b = order
-            _fail(experiment, f"{label}: no order drives every robot there along a straight path clear of the others "
-                              f"(in the best one, {names[b.robot]}'s passes {b.gap:.2f} m from {names[b.by]} at "
+            _fail(experiment, f"homing: no order drives each robot to its start along a straight path clear of the "
+                              f"others (in the best one, {names[b.robot]}'s passes {b.gap:.2f} m from {names[b.by]} at "
                               f"({b.at[0]:.2f}, {b.at[1]:.2f}) m): place the robots by hand (reset: manual)")
         queue = list(order)
         homing.active, since = queue.pop(0), clock.now()
@@ -76,11 +75,11 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
                 homing.active, since = queue.pop(0), clock.now()
                 budget = gains.budget(experiment.team[homing.active].state.pose, goals[homing.active])
             elif clock.now() - since > budget:
-                _fail(experiment, f"{label}: {names[i]} did not reach ({_pose(goals[i])}) within its budget of "
-                                  f"{budget:.0f} s")
+                _fail(experiment, f"homing: {names[i]} did not reach its start ({_pose(goals[i])}) within its "
+                                  f"budget of {budget:.0f} s")
             reason = experiment.act()
             if reason:
-                _fail(experiment, f"{label}: driving {names[i]} to ({_pose(goals[i])}): {reason}")
+                _fail(experiment, f"homing {names[i]} to its start ({_pose(goals[i])}): {reason}")
             experiment.wait()
             experiment.sense()
         seconds = clock.now() - began

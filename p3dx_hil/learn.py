@@ -72,6 +72,10 @@ def load_learn_config(path: str | Path, controllers: list[str] | None = None) ->
     reset = block.string("reset", "auto", choices=RESETS)
     values = {k: v for k, v in block.data.items() if k not in ("arena", "reset")}
     run = parse_run_config(data, source, controllers)
+    real = [rc.name for rc in run.robots if rc.simulator is False]
+    if reset == "auto" and real:
+        raise block.error("reset", reset, f"manual or drive: {', '.join(real)} told simulator: false cannot be moved "
+                                          "by SIM_SET_POSE")
     try:
         training = TrainingConfig.from_dict(values)
         training.validate()
