@@ -99,17 +99,18 @@ class Homing:
         return ControlStep(v=v, omega=omega)
 
 
-def clearance(a: Sequence[float], b: Sequence[float], p: Sequence[float]) -> float:
-    """m from the point `p` to the segment from `a` to `b`."""
+def approach(a: Sequence[float], b: Sequence[float], p: Sequence[float]) -> float:
+    """m the segment from `a` to `b` comes to the point `p`; infinite if its nearest point is `a` (a robot
+    driving it only moves away from `p`, which the supervisor's guard lets it do from any distance it allows)."""
     ab, ap = np.subtract(b[:2], a[:2]), np.subtract(p[:2], a[:2])
     length2 = float(ab @ ab)
     s = 0.0 if length2 == 0 else float(np.clip((ap @ ab) / length2, 0.0, 1.0))
-    return float(np.linalg.norm(ap - s * ab))
+    return float(np.linalg.norm(ap - s * ab)) if s > 0 else math.inf
 
 
 @dataclass(frozen=True)
 class Blocked:
-    """Why no order works: in the best order tried, robot `robot`'s path passes `gap` m from robot `by` at `at`."""
+    """Why no order works: in the best order tried, robot `robot`'s path comes `gap` m from robot `by` at `at`."""
 
     robot: int
     by: int
@@ -119,15 +120,15 @@ class Blocked:
 
 def homing_order(poses: Sequence[Sequence[float]], goals: Sequence[Sequence[float]], clear: float) -> list[int] | Blocked:
     """An order in which to drive the robots one at a time, each along the straight line from where it stands
-    to its goal, so that no path passes within `clear` m of another robot (where it stands then: at its goal
-    if driven already, else where it stood), or the `Blocked` of the order that got furthest. Every order is
-    tried (4 robots: 24), the config's first."""
+    to its goal, so that no path comes within `clear` m of another robot (where it stands then: at its goal
+    if driven already, else where it stood; see `approach`), or the `Blocked` of the order that got furthest.
+    Every order is tried (4 robots: 24), the config's first."""
     n = len(poses)
     worst: tuple[int, Blocked] | None = None
     for order in permutations(range(n)):
         at = [tuple(p[:2]) for p in poses]
         for done, i in enumerate(order):
-            gaps = [(clearance(poses[i], goals[i], at[j]), j) for j in range(n) if j != i]
+            gaps = [(approach(poses[i], goals[i], at[j]), j) for j in range(n) if j != i]
             gap, j = min(gaps, default=(math.inf, i))
             if gap < clear:
                 if worst is None or done > worst[0]:

@@ -60,7 +60,7 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
         if isinstance(order, Blocked):
             b = order
             _fail(experiment, f"homing: no order drives each robot to its start along a straight path clear of the "
-                              f"others (in the best one, {names[b.robot]}'s passes {b.gap:.2f} m from {names[b.by]} at "
+                              f"others (in the best one, {names[b.robot]}'s comes {b.gap:.2f} m from {names[b.by]} at "
                               f"({b.at[0]:.2f}, {b.at[1]:.2f}) m): place the robots by hand (reset: manual)")
         queue = list(order)
         homing.active, since = queue.pop(0), clock.now()

@@ -133,6 +133,8 @@ def test_the_order_drives_first_the_robot_standing_in_the_other_s_way():
     # r0's line to its goal runs through where r1 stands; r1's own line is clear of r0
     poses, goals = [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], [(2.0, 0.0, 0.0), (1.0, 2.0, 0.0)]
     assert homing_order(poses, goals, 0.7) == [1, 0]
+    apart = [(-1.0, 0.0, 0.0), (2.0, 0.0, 0.0)]  # standing closer than the clearance, each driving away from the other
+    assert homing_order(poses, apart, 1.5) == [0, 1]
     crossing = [(2.0, 0.0, 0.0), (-1.0, 0.0, 0.0)]  # each goal behind the other robot
     blocked = homing_order(poses, crossing, 0.7)
     assert isinstance(blocked, Blocked) and blocked.gap == pytest.approx(0.0)
@@ -193,3 +195,14 @@ def test_learn_says_a_failed_reset_in_one_line_and_keeps_the_episodes_done(tmp_p
 def test_drive_is_one_process_s_placement_not_a_peer_s():
     with pytest.raises(ValueError, match="not with peers"):
         FormationEnv(load_learn_config(TWO).run, placement="drive", peers=object())  # type: ignore[arg-type]
+
+
+def test_a_session_s_robots_stopped_for_good_end_learning_in_one_line(tmp_path, monkeypatch, capsys):
+    faulty_robots(monkeypatch, r1=Faults(sip_stall=(30.0, 33.0)))  # r1 silent in the first episode (after its drive)
+    path = real_robots_yaml(tmp_path, steps=100)
+    code = main(["learn", str(path), "--fast", "--episodes", "3", "--out", str(tmp_path / "l")])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(lines) == 1, lines
+    assert lines[0].startswith("p3dx-hil learn: learning stopped: episode 2 could not start: r0, r1 stopped for good "
+                               "(stale link on r1"), lines[0]
+    assert json.loads((tmp_path / "l" / "summary.json").read_text())["episodes"] == 1

@@ -1,0 +1,80 @@
+"""What `reset: drive` costs: a learning session whose robots are driven back to each episode's starts; prints figures.
+
+    python benchmarks/bench_homing.py [--episodes 10] [--steps 300]
+
+Learns with configs/learn_two_robot.yaml, its embedded robots told `simulator: false` (the real-robot path:
+no SIM_SET_POSE, each start reached by driving) and `reset: drive`, lock-step (`learn --fast`). Per episode:
+the reset's simulated seconds (the drive's run, `homing/summary.json`; on real robots the same in real
+time) and wall seconds (this process, the machine may be shared), and how far each robot truly stood from
+its start when the episode began (the emulator's truth: the drive's residual plus the odometry's drift).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from tempfile import TemporaryDirectory
+from typing import ClassVar
+
+import yaml
+
+import p3dx_hil.learn as learn_module
+from p3dx_hil.env import FormationEnv
+from p3dx_hil.learn import learn, load_learn_config
+
+CONFIG = Path(__file__).resolve().parent.parent / "configs" / "learn_two_robot.yaml"
+
+
+class Timed(FormationEnv):
+    """Each reset's wall seconds and each robot's true distance (m) and heading error (deg) from its start."""
+
+    resets: ClassVar[list[tuple[float, list[tuple[float, float]]]]] = []
+
+    def reset(self, seed=None, options=None):
+        wall = time.perf_counter()
+        out = super().reset(seed=seed, options=options)
+        wall = time.perf_counter() - wall
+        assert self.experiment is not None and self.fleet is not None
+        off = []
+        for rc in self.experiment.config.robots:
+            x, y, theta = self.fleet.robots[rc.name].true_world_pose()
+            off.append((math.dist((x, y), rc.start_pose[:2]),
+                        math.degrees(abs(math.remainder(theta - rc.start_pose[2], math.tau)))))
+        Timed.resets.append((wall, off))
+        return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--steps", type=int, default=300, help="ticks per episode (the config's: 300)")
+    args = parser.parse_args()
+    data = yaml.safe_load(CONFIG.read_text())
+    for robot in data["robots"]:
+        robot["simulator"] = False
+    data["learning"].update(reset="drive", steps=args.steps)
+    learn_module.FormationEnv = Timed  # type: ignore[misc]
+    with TemporaryDirectory() as tmp:
+        path = Path(tmp) / "learn.yaml"
+        path.write_text(yaml.safe_dump(data))
+        config = load_learn_config(path)
+        result = learn(config, Path(tmp) / "l", episodes=args.episodes)
+        sims = [json.loads((Path(tmp) / "l" / "episodes" / f"episode-{k:04d}" / "homing" / "summary.json")
+                           .read_text())["duration_s"] for k in range(1, len(result.records) + 1)]
+    print(f"{CONFIG.name}, robots told simulator: false, reset: drive, {args.steps} ticks an episode, lock-step")
+    print("episode  reset sim s  reset wall s  an episode's sim s  true distance from start (cm) / heading (deg)")
+    for k, (sim, (wall, off)) in enumerate(zip(sims, Timed.resets, strict=False), 1):
+        far = "  ".join(f"{d * 100:4.1f} / {h:3.1f}" for d, h in off)
+        print(f"{k:7d}  {sim:11.1f}  {wall:12.2f}  {result.records[k - 1].steps * config.run.dt:18.1f}  {far}")
+    later = sims[1:] or sims
+    print(f"mean reset after the first: {sum(later) / len(later):.1f} s simulated, "
+          f"{sum(w for w, _ in Timed.resets[1:]) / max(len(Timed.resets) - 1, 1):.2f} s wall; "
+          f"largest true distance from a start {max(d for _, off in Timed.resets for d, _ in off) * 100:.1f} cm; "
+          f"ended: {result.summary['ended']}, stopped: {result.stopped}")
+
+
+if __name__ == "__main__":
+    main()
