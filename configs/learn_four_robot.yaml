@@ -74,4 +74,4 @@ learning:                       # configs/train_four_robot.yaml's keys and value
   start_heading: 0.7853981633974483  # rad, and the heading +/- this (pi/4)
   arena: [-6.0, -6.0, 8.0, 12.0] # x_min, y_min, x_max, y_max (m): leaving it ends the episode; the starts
                                 # (-3.5..3.5 m) and the square about q0 in 30 s (to x 2.5, y 6.9 m) with room
-  reset: auto                   # the next starts: SIM_SET_POSE (simulators and embedded robots)
+  reset: auto                   # the next starts: SIM_SET_POSE (simulators, embedded robots); real robots: manual or drive

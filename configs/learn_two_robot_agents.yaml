@@ -62,4 +62,4 @@ learning:                       # the training config's keys (`p3dx-hil train`),
   start_spread: 0.5             # m, each episode's starts: nominal +/- this per axis
   start_heading: 0.7853981633974483  # rad, and the heading +/- this (pi/4)
   arena: [-4.0, -5.0, 6.0, 4.0] # x_min, y_min, x_max, y_max (m): leaving it ends the episode
-  reset: auto                   # the next starts: SIM_SET_POSE (simulators and embedded robots)
+  reset: auto                   # the next starts: SIM_SET_POSE (simulators and embedded robots); manual on real ones

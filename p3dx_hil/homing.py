@@ -22,6 +22,7 @@ from typing import NoReturn
 from controllers.homing import Blocked, Homing, HomingGains, homing_order
 from drivers.clock import Clock
 from drivers.errors import P3dxError
+from drivers.robot import P3dx
 from p3dx_hil.loop import Experiment
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.runner import Robots, open_experiment
@@ -51,6 +52,8 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
     gains = replace(gains, speed=min(gains.speed, limits.v_max), turn_rate=min(gains.turn_rate, limits.w_max))
     goals = [rc.start_pose for rc in config.robots]
     names = [rc.name for rc in config.robots]
+    budgets = [gains.budget(_standing(d), goal) for d, goal in zip(robots.drivers, goals, strict=True)]
+    config = replace(config, steps=math.ceil(sum(budgets) / config.dt))  # the records' steps_total: the budgets'
     homing = Homing(goals, gains)
     with open_experiment(config, clock=clock, run_dir=run_dir, controller=homing, robots=robots) as (experiment, _):
         experiment.start()
@@ -64,7 +67,6 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
                               f"({b.at[0]:.2f}, {b.at[1]:.2f}) m): place the robots by hand (reset: manual)")
         queue = list(order)
         homing.active, since = queue.pop(0), clock.now()
-        budget = gains.budget(experiment.team[homing.active].state.pose, goals[homing.active])
         while True:
             i = homing.active
             assert i is not None
@@ -73,10 +75,9 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
                 if not queue:
                     break
                 homing.active, since = queue.pop(0), clock.now()
-                budget = gains.budget(experiment.team[homing.active].state.pose, goals[homing.active])
-            elif clock.now() - since > budget:
+            elif clock.now() - since > budgets[i]:
                 _fail(experiment, f"homing: {names[i]} did not reach its start ({_pose(goals[i])}) within its "
-                                  f"budget of {budget:.0f} s")
+                                  f"budget of {budgets[i]:.0f} s")
             reason = experiment.act()
             if reason:
                 _fail(experiment, f"homing {names[i]} to its start ({_pose(goals[i])}): {reason}")
@@ -86,6 +87,12 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
         poses = {m.name: m.state.pose for m in experiment.team}
         experiment.close(HOMED, release=False)
     return Homed(poses, seconds, run_dir)
+
+
+def _standing(driver: P3dx) -> Pose:
+    """Where a standing robot's latest SIP says it is (world frame)."""
+    assert driver.latest is not None, "a standing robot has reported"
+    return driver.latest.pose
 
 
 def _clearance(experiment: Experiment, gains: HomingGains) -> float:
