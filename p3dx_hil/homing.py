@@ -15,11 +15,11 @@ drifts from the floor's episode after episode (an operator checks them every so 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import NoReturn
 
-from controllers.homing import Blocked, Homing, HomingGains, homing_order
+from controllers.homing import Blocked, Homing, HomingGains, Pose, homing_order
 from drivers.clock import Clock
 from drivers.errors import P3dxError
 from drivers.robot import P3dx
@@ -27,7 +27,6 @@ from p3dx_hil.loop import Experiment
 from p3dx_hil.runconfig import RunConfig
 from p3dx_hil.runner import Robots, open_experiment
 
-Pose = tuple[float, float, float]
 HOMED = "homed"  # how a homing run that brought every robot to its start ends
 STANDING = (0.01, 0.02)  # m/s, rad/s: a robot this slow (filtered) stands, and the next may go
 
@@ -36,18 +35,9 @@ class HomingFailed(P3dxError):
     """The robots could not be driven to the next starts; every robot is stopped for good."""
 
 
-@dataclass(frozen=True)
-class Homed:
-    """Where each robot stood at the end of its drive (filtered odometry) and how long the homing took."""
-
-    poses: dict[str, Pose]
-    seconds: float  # clock seconds from the first SIP to the last robot standing at its start
-    run_dir: Path
-
-
-def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir: Path, gains: HomingGains) -> Homed:
-    """Drive `robots` (connected, standing) to the start poses of `config`'s robots, one at a time; the run
-    recorded in `run_dir`."""
+def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir: Path, gains: HomingGains) -> None:
+    """Drive `robots` (connected, standing) to the start poses of `config`'s robots, one at a time, and leave
+    them standing there, enabled; the run recorded in `run_dir`. Each robot's budget counts from its turn."""
     limits = config.limits
     gains = replace(gains, speed=min(gains.speed, limits.v_max), turn_rate=min(gains.turn_rate, limits.w_max))
     goals = [rc.start_pose for rc in config.robots]
@@ -57,7 +47,6 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
     homing = Homing(goals, gains)
     with open_experiment(config, clock=clock, run_dir=run_dir, controller=homing, robots=robots) as (experiment, _):
         experiment.start()
-        began = clock.now()
         experiment.sense()
         order = homing_order([m.state.pose for m in experiment.team], goals, _clearance(experiment, gains))
         if isinstance(order, Blocked):
@@ -74,7 +63,8 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
             if gains.reached(state.pose, goals[i]) and abs(state.v) < STANDING[0] and abs(state.omega) < STANDING[1]:
                 if not queue:
                     break
-                homing.active, since = queue.pop(0), clock.now()
+                i = homing.active = queue.pop(0)
+                since = clock.now()
             elif clock.now() - since > budgets[i]:
                 _fail(experiment, f"homing: {names[i]} did not reach its start ({_pose(goals[i])}) within its "
                                   f"budget of {budgets[i]:.0f} s")
@@ -83,10 +73,7 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
                 _fail(experiment, f"homing {names[i]} to its start ({_pose(goals[i])}): {reason}")
             experiment.wait()
             experiment.sense()
-        seconds = clock.now() - began
-        poses = {m.name: m.state.pose for m in experiment.team}
         experiment.close(HOMED, release=False)
-    return Homed(poses, seconds, run_dir)
 
 
 def _standing(driver: P3dx) -> Pose:
