@@ -1,12 +1,13 @@
 """What `reset: drive` costs: a learning session whose robots are driven back to each episode's starts; prints figures.
 
-    python benchmarks/bench_homing.py [--episodes 10] [--steps 300]
+    python benchmarks/bench_homing.py [--episodes 10] [--steps 300] [--robots 2|4]
 
-Learns with configs/learn_two_robot.yaml, its embedded robots told `simulator: false` (the real-robot path:
-no SIM_SET_POSE, each start reached by driving) and `reset: drive`, lock-step (`learn --fast`). Per episode:
-the reset's simulated seconds (the drive's run, `homing/summary.json`; on real robots the same in real
-time) and wall seconds (this process, the machine may be shared), and how far each robot truly stood from
-its start when the episode began (the emulator's truth: the drive's residual plus the odometry's drift).
+Learns with configs/learn_two_robot.yaml or configs/learn_four_robot.yaml, its embedded robots told
+`simulator: false` (the real-robot path: no SIM_SET_POSE, each start reached by driving) and `reset: drive`,
+lock-step (`learn --fast`). Per episode: the reset's simulated seconds (the drive's run,
+`homing/summary.json`; on real robots the same in real time) and wall seconds (this process, the machine
+may be shared), and how far each robot truly stood from its start when the episode began (the emulator's
+truth: the drive's residual plus the odometry's drift).
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ import p3dx_hil.learn as learn_module
 from p3dx_hil.env import FormationEnv
 from p3dx_hil.learn import learn, load_learn_config
 
-CONFIG = Path(__file__).resolve().parent.parent / "configs" / "learn_two_robot.yaml"
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+LEARN_CONFIGS = {2: CONFIGS / "learn_two_robot.yaml", 4: CONFIGS / "learn_four_robot.yaml"}
 
 
 class Timed(FormationEnv):
@@ -50,9 +52,11 @@ class Timed(FormationEnv):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=10)
-    parser.add_argument("--steps", type=int, default=300, help="ticks per episode (the config's: 300)")
+    parser.add_argument("--steps", type=int, default=300, help="ticks per episode (the configs': 300)")
+    parser.add_argument("--robots", type=int, choices=sorted(LEARN_CONFIGS), default=2)
     args = parser.parse_args()
-    data = yaml.safe_load(CONFIG.read_text())
+    source = LEARN_CONFIGS[args.robots]
+    data = yaml.safe_load(source.read_text())
     for robot in data["robots"]:
         robot["simulator"] = False
     data["learning"].update(reset="drive", steps=args.steps)
@@ -64,7 +68,7 @@ def main() -> None:
         result = learn(config, Path(tmp) / "l", episodes=args.episodes)
         sims = [json.loads((Path(tmp) / "l" / "episodes" / f"episode-{k:04d}" / "homing" / "summary.json")
                            .read_text())["duration_s"] for k in range(1, len(result.records) + 1)]
-    print(f"{CONFIG.name}, robots told simulator: false, reset: drive, {args.steps} ticks an episode, lock-step")
+    print(f"{source.name}, robots told simulator: false, reset: drive, {args.steps} ticks an episode, lock-step")
     print("episode  reset sim s  reset wall s  an episode's sim s  true distance from start (cm) / heading (deg)")
     for k, (sim, (wall, off)) in enumerate(zip(sims, Timed.resets, strict=False), 1):
         far = "  ".join(f"{d * 100:4.1f} / {h:3.1f}" for d, h in off)
