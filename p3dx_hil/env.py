@@ -281,9 +281,9 @@ class FormationEnv(ParallelEnv):
         `run_dir/homing`), every episode."""
         drive = self.placement == "drive"
         if self.robots is None:
-            at = self.config if drive else config  # captures: one for the session
+            at = self.config if drive else config  # driving: from where the config says they stand
             self.robots = self._session.enter_context(open_robots(at, clock=self.clock, run_dir=self.run_dir,
-                                                                  local=self.local))
+                                                                  local=self.local))  # captures: one for the session
             if not drive:
                 return
         halted = [d.name for d in self.robots.drivers if d.health.state is LinkState.CLOSED]

@@ -206,3 +206,10 @@ def test_a_session_s_robots_stopped_for_good_end_learning_in_one_line(tmp_path, 
     assert lines[0].startswith("p3dx-hil learn: learning stopped: episode 2 could not start: r0, r1 stopped for good "
                                "(stale link on r1"), lines[0]
     assert json.loads((tmp_path / "l" / "summary.json").read_text())["episodes"] == 1
+
+
+def test_learn_with_robot_refuses_drive_in_one_line(tmp_path, capsys):
+    code = main(["learn", str(real_robots_yaml(tmp_path)), "--robot", "r0", "--out", str(tmp_path / "l")])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "learning.reset: found 'drive', allowed auto or manual with --robot" in lines[0]
+    assert not (tmp_path / "l").exists()

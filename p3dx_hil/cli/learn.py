@@ -72,6 +72,9 @@ def _check(config: LearnConfig, args: argparse.Namespace) -> None:
                           "only embedded robots with --fast (real robots and simulators run in real time)")
     if args.fast and args.robot is not None:
         raise ConfigError("--fast", "", "--robot", "real time for one agent per laptop (the agents share the wall clock)")
+    if args.robot is not None and config.reset == "drive":
+        raise ConfigError(config.source, "learning.reset", "drive", "auto or manual with --robot (drive: one process "
+                                                                    "drives every robot)")
     if args.resume is not None and args.out is not None:
         raise ConfigError("--resume", "", str(args.resume), "either --resume DIR or --out DIR, not both")
 
