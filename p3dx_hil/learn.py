@@ -42,6 +42,7 @@ from p3dx_hil.transport import Transport
 
 # how the next episode's starts are reached (FormationEnv's placements): embedded robots start afresh there;
 # a simulator's robots are moved there (SIM_SET_POSE); a real robot is put there by the operator ("manual")
+# or driven there, one robot at a time, through the run loop ("drive", `p3dx_hil.homing`)
 RESETS = PLACEMENTS
 LEARNED = "learned"  # learned.npz, learned.json
 
@@ -71,6 +72,10 @@ def load_learn_config(path: str | Path, controllers: list[str] | None = None) ->
     reset = block.string("reset", "auto", choices=RESETS)
     values = {k: v for k, v in block.data.items() if k not in ("arena", "reset")}
     run = parse_run_config(data, source, controllers)
+    real = [rc.name for rc in run.robots if rc.simulator is False]
+    if reset == "auto" and real:
+        raise block.error("reset", reset, f"manual or drive: {', '.join(real)} told simulator: false cannot be moved "
+                                          "by SIM_SET_POSE")
     try:
         training = TrainingConfig.from_dict(values)
         training.validate()
