@@ -52,6 +52,7 @@ def synthetic_tick(
             name=name, x=px, y=py, theta=0.0, v=0.1, omega=0.0, v_cmd=0.1, omega_cmd=0.0, battery_v=12.6,
             motors_enabled=True, sip_rate_hz=10.0, sips_received=step, checksum_errors=i, dropped_bytes=2 * i,
             sip_age_s=sip_age_s if i == 1 else 0.05, e_norm=abs(error), link=link if i == 1 else "ok",
+            pose_age_s=math.nan if step == 1 else 0.001 * (step % 7),  # no command before the first tick's
         )
         for i, (name, (px, py)) in enumerate(zip(NAMES, positions, strict=True))
     )
@@ -178,7 +179,8 @@ def test_summary_statistics_on_known_data(tmp_path: Path) -> None:
     assert summary["stop_reason"] == "ended"
     r1 = summary["links"]["r1"]
     assert r1 == {"sips_received": 500, "mean_sip_rate_hz": pytest.approx(10.0), "checksum_errors": 1,
-                  "dropped_bytes": 2, "max_sip_age_s": 0.3, "unhealthy_ticks": 2, "final_link": "ok",
+                  "dropped_bytes": 2, "max_sip_age_s": 0.3, "max_pose_age_s": pytest.approx(0.006),
+                  "unhealthy_ticks": 2, "final_link": "ok",
                   "dead_time_s": None}
 
 

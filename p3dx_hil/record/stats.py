@@ -40,6 +40,7 @@ class LinkStats:
     checksum_errors: int = 0
     dropped_bytes: int = 0
     max_sip_age_s: float = 0.0
+    max_pose_age_s: float = 0.0  # the oldest pose a command came from (NaN until the first command: skipped)
     ticks: int = 0
     unhealthy_ticks: int = 0
     link: LinkState = LinkState.OK
@@ -52,6 +53,7 @@ class LinkStats:
         self.dropped_bytes, self.link = robot.dropped_bytes, robot.link
         self.sip_rate_sum += robot.sip_rate_hz
         self.max_sip_age_s = max(self.max_sip_age_s, robot.sip_age_s)
+        self.max_pose_age_s = max(self.max_pose_age_s, robot.pose_age_s)  # NaN compares False: kept out
         self.unhealthy_ticks += robot.link != LinkState.OK
 
     def as_dict(self) -> dict[str, Any]:
@@ -61,6 +63,7 @@ class LinkStats:
             "checksum_errors": self.checksum_errors,
             "dropped_bytes": self.dropped_bytes,
             "max_sip_age_s": self.max_sip_age_s,
+            "max_pose_age_s": self.max_pose_age_s,
             "unhealthy_ticks": self.unhealthy_ticks,
             "final_link": self.link,
             "dead_time_s": None if math.isnan(self.dead_time) else self.dead_time,
