@@ -275,16 +275,18 @@ class FormationEnv(ParallelEnv):
                 self._stack.close()
 
     def _place(self, config: RunConfig, run_dir: Path) -> None:
-        """A persistent session's robots at the episode's starts: connected there the first time (a simulator
-        is put there on connect), then, standing, moved there (SIM_SET_POSE) or put there by the operator; or,
-        driving, connected where the config says they stand and driven there (the drive recorded in
-        `run_dir/homing`), every episode."""
+        """A persistent session's robots at the episode's starts: on a simulator put there on connect the first
+        time and moved there (SIM_SET_POSE), standing, after; a real robot connected where the config says it
+        stands, then, every episode, put there by the operator or driven there (the drive recorded in
+        `run_dir/homing`)."""
         drive = self.placement == "drive"
         if self.robots is None:
-            at = self.config if drive else config  # driving: from where the config says they stand
+            # a simulator puts them at the starts on connect; a real robot stands where the config says it does
+            # until the operator moves it, or the drive does
+            at = config if self.placement == "auto" else self.config
             self.robots = self._session.enter_context(open_robots(at, clock=self.clock, run_dir=self.run_dir,
                                                                   local=self.local))  # captures: one for the session
-            if not drive:
+            if self.placement == "auto":
                 return
         halted = [d.name for d in self.robots.drivers if d.health.state is LinkState.CLOSED]
         if halted:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -220,11 +221,18 @@ def test_manual_placement_says_where_each_robot_goes_and_waits(tmp_path):
     asked = []
     env = FormationEnv(steps=5, run_dir=tmp_path, persistent=True, placement="manual", ask=asked.append)
     env.reset(seed=0)
+    env.step({})
+    first = env.experiment.last_tick if env.experiment is not None else None  # the episode's first tick
     while env.agents:
         env.step({})
     env.reset(seed=1)
-    assert len(asked) == 1 and "episode 2: put r0 at x" in asked[0] and "r1 at x" in asked[0]
     env.close()
+    # the first episode too: the robots connect where the config says they stand, then go where they are told
+    assert len(asked) == 2 and "episode 1: put r0 at x" in asked[0] and "episode 2: put r0 at x" in asked[1]
+    told = re.search(r"r0 at x (-?[\d.]+) m, y (-?[\d.]+) m", asked[0])
+    assert told and first is not None
+    assert (first.robots[0].x, first.robots[0].y) == pytest.approx((float(told[1]), float(told[2])), abs=0.006)
+    assert (float(told[1]), float(told[2])) != pytest.approx(env.config.robots[0].start_pose[:2], abs=0.01)
 
 
 def test_a_safety_stop_ends_a_persistent_session(tmp_path):
