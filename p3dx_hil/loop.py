@@ -20,6 +20,7 @@ chain runs in lock-step.
 
 from __future__ import annotations
 
+import gc
 import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -194,6 +195,9 @@ class Experiment:
         if self.agents is not None:
             self.agents.wait_for_peers(self.robots, self._read_all, self.clock, self.config.dt,
                                        self.config.agents.start_timeout)
+        if not self.clock.simulated:  # what lives now lives on: the collector's passes skip it (shorter pauses)
+            gc.collect()
+            gc.freeze()
         self.clock.sleep(self._tick_phase(chained) - self.clock.now())
         self._read_all()
         if chained:  # every robot's first turn waits for a SIP of the run
