@@ -34,14 +34,15 @@ class Basis(Protocol):
 
     def policy(self, e: Array, weights: Array) -> Array: ...  # (N, 2): -1/2 grad_phi_p(e)' W_a (R_ii = 1)
 
-    def regressor(self, e: Array, p_rate: Array) -> Array: ...
-    # (N, 2F): [phi | sigma], the features and grad_phi(e) edot with edot = [e_p; p_rate]
+    def regressor(self, e: Array, p_rate: Array, u: Array) -> Array: ...
+    # (N, 2F + 2): [phi | sigma | |e|^2 | |u|^2], sigma = grad_phi(e) edot with edot = [e_p; p_rate]
 
     def outer_terms(self, e: Array, regressor: Array) -> Array: ...
-    # (N, T): per agent, the entries of D = grad_phi_p grad_phi_p' (to be mixed over agents by the coupling)
+    # (N, T): per agent, the entries of D = grad_phi_p grad_phi_p' and, last, |u|^2 (both mixed over agents)
 
-    def step_terms(self, regressor: Array, mixed: Array, weights: Array, cost: Array, units: Array) -> Array: ...
-    # (N, 2F + 3): [w_ii sigma | D_mix W_a | r + sigma'W_c | sigma'W_c | 1 + |sigma|^2], `units` = [1, w_ii] per agent
+    def step_terms(self, regressor: Array, mixed: Array, weights: Array, units: Array) -> Array: ...
+    # (N, 2F + 3): [w_ii sigma | D_mix W_a | r + sigma'W_c | sigma'W_c | 1 + |sigma|^2], from `mixed` =
+    # [coupling . outer | effort . outer] (the cost r = q |e|^2 + (effort . |u|^2)) and `units` = [1, w_ii, q]
 
     def lift(self, weights3: Array) -> Array: ...  # 3-term weights -> (F,) weights of the same value
 
@@ -57,22 +58,23 @@ def _products_matrix(rows: int, outputs: list[list[tuple[int, float]]]) -> Array
 
 # Constant matrices of the isotropic basis: each step multiplies chosen column pairs of one stacked array
 # (`take` twice, one product) and sums the products into the wanted terms with one matmul (`.dot`, which
-# costs half of `@` on these tiny arrays). The regressor's stack is (e_q, e_p, p_rate): products qq, qp,
-# pp, q.r, p.r give [|e_q|^2, e_q.e_p, |e_p|^2 | 2 e_q.e_p, |e_p|^2 + e_q.p_rate, 2 e_p.p_rate].
-_LEFT = np.array([0, 1, 0, 1, 2, 3, 0, 1, 2, 3])
-_RIGHT = np.array([0, 1, 2, 3, 2, 3, 4, 5, 4, 5])
-_PRODUCTS_TO_TERMS = _products_matrix(10, [
+# costs half of `@` on these tiny arrays). The regressor's stack is (e_q, e_p, p_rate, u): products qq, qp,
+# pp, q.r, p.r, uu give [|e_q|^2, e_q.e_p, |e_p|^2 | 2 e_q.e_p, |e_p|^2 + e_q.p_rate, 2 e_p.p_rate | |e|^2 | |u|^2].
+_LEFT = np.array([0, 1, 0, 1, 2, 3, 0, 1, 2, 3, 6, 7])
+_RIGHT = np.array([0, 1, 2, 3, 2, 3, 4, 5, 4, 5, 6, 7])
+_PRODUCTS_TO_TERMS = _products_matrix(12, [
     [(0, 1), (1, 1)], [(2, 1), (3, 1)], [(4, 1), (5, 1)], [(2, 2), (3, 2)], [(4, 1), (5, 1), (6, 1), (7, 1)],
-    [(8, 2), (9, 2)],
+    [(8, 2), (9, 2)], [(0, 1), (1, 1), (4, 1), (5, 1)], [(10, 1), (11, 1)],
 ])
-# The step's stack: regressor [phi 0-2 | sigma 3-5], mixed terms h (6-8 used), weights [W_c 12-14 | W_a 15-17],
-# cost 18, one 19, w_ii 20. D(h) W_a = [0, h0 W_a1 + 2 h1 W_a2, 2 h1 W_a1 + 4 h2 W_a2] (D held as the features).
-_STEP_LEFT = np.array([3, 4, 5, 6, 7, 7, 8, 18, 3, 4, 5, 19, 3, 4, 5])
-_STEP_RIGHT = np.array([20, 20, 20, 16, 17, 16, 17, 19, 12, 13, 14, 19, 3, 4, 5])
-_STEP_TERMS = _products_matrix(15, [
+# The step's stack: regressor [phi 0-2 | sigma 3-5 | |e|^2 6], coupled terms h 8-10, effort . |u|^2 23, weights
+# [W_c 24-26 | W_a 27-29], one 30, w_ii 31, q 32. D(h) W_a = [0, h0 W_a1 + 2 h1 W_a2, 2 h1 W_a1 + 4 h2 W_a2]
+# (D held as the features).
+_STEP_LEFT = np.array([3, 4, 5, 8, 9, 9, 10, 6, 23, 3, 4, 5, 30, 3, 4, 5])
+_STEP_RIGHT = np.array([31, 31, 31, 28, 29, 28, 29, 32, 30, 24, 25, 26, 30, 3, 4, 5])
+_STEP_TERMS = _products_matrix(16, [
     [(0, 1)], [(1, 1)], [(2, 1)],  # w_ii sigma
     [], [(3, 1), (4, 2)], [(5, 2), (6, 4)],  # D_mix W_a
-    [(7, 1), (8, 1), (9, 1), (10, 1)], [(8, 1), (9, 1), (10, 1)], [(11, 1), (12, 1), (13, 1), (14, 1)],
+    [(7, 1), (8, 1), (9, 1), (10, 1), (11, 1)], [(9, 1), (10, 1), (11, 1)], [(12, 1), (13, 1), (14, 1), (15, 1)],
 ])
 _POLICY_PICK = np.array([[0, 0, 0, 0]] * 4 + [[0.5, 0.5, 0, 0], [0, 0, 1, 1]])  # rows -> [W_a1/2, W_a1/2, W_a2, W_a2]
 _POLICY_SUM = -np.vstack([np.eye(2), np.eye(2)])
@@ -88,20 +90,21 @@ class IsotropicBasis:
     size = 3
 
     def features(self, e: Array) -> Array:
-        return self.regressor(e, np.zeros((e.shape[0], 2)))[:, :3]
+        zero = np.zeros((e.shape[0], 2))
+        return self.regressor(e, zero, zero)[:, :3]
 
     def policy(self, e: Array, weights: Array) -> Array:
         return (e * weights.dot(_POLICY_PICK)).dot(_POLICY_SUM)
 
-    def regressor(self, e: Array, p_rate: Array) -> Array:
-        stack = np.concatenate((e, p_rate), 1)
+    def regressor(self, e: Array, p_rate: Array, u: Array) -> Array:
+        stack = np.concatenate((e, p_rate, u), 1)
         return (stack.take(_LEFT, 1) * stack.take(_RIGHT, 1)).dot(_PRODUCTS_TO_TERMS)
 
     def outer_terms(self, e: Array, regressor: Array) -> Array:
-        return regressor  # its first three columns are D's entries; the step reads only those
+        return regressor  # its first three columns are D's entries, its last |u|^2; the step reads only those
 
-    def step_terms(self, regressor: Array, mixed: Array, weights: Array, cost: Array, units: Array) -> Array:
-        stack = np.concatenate((regressor, mixed, weights, cost[:, None], units), 1)
+    def step_terms(self, regressor: Array, mixed: Array, weights: Array, units: Array) -> Array:
+        stack = np.concatenate((regressor, mixed, weights, units), 1)
         return (stack.take(_STEP_LEFT, 1) * stack.take(_STEP_RIGHT, 1)).dot(_STEP_TERMS)
 
     def lift(self, weights3: Array) -> Array:
@@ -127,19 +130,22 @@ class MonomialBasis:
     def policy(self, e: Array, weights: Array) -> Array:
         return -0.5 * np.einsum("nfk,nf->nk", self.jacobian(e)[:, :, 2:], weights[:, self.size :])
 
-    def regressor(self, e: Array, p_rate: Array) -> Array:
+    def regressor(self, e: Array, p_rate: Array, u: Array) -> Array:
         edot = np.concatenate([e[:, 2:], p_rate], axis=1)
-        return np.concatenate([self.features(e), np.einsum("nfk,nk->nf", self.jacobian(e), edot)], axis=1)
+        sigma = np.einsum("nfk,nk->nf", self.jacobian(e), edot)
+        return np.column_stack([self.features(e), sigma, np.einsum("nk,nk->n", e, e), np.einsum("nk,nk->n", u, u)])
 
     def outer_terms(self, e: Array, regressor: Array) -> Array:
         jp = self.jacobian(e)[:, :, 2:]
-        return np.einsum("nfk,ngk->nfg", jp, jp).reshape(e.shape[0], -1)
+        return np.column_stack([np.einsum("nfk,ngk->nfg", jp, jp).reshape(e.shape[0], -1), regressor[:, -1]])
 
-    def step_terms(self, regressor: Array, mixed: Array, weights: Array, cost: Array, units: Array) -> Array:
-        sigma, critic, actor = regressor[:, self.size :], weights[:, : self.size], weights[:, self.size :]
+    def step_terms(self, regressor: Array, mixed: Array, weights: Array, units: Array) -> Array:
+        f = self.size
+        sigma, critic, actor = regressor[:, f : 2 * f], weights[:, :f], weights[:, f:]
         sigma_w = np.einsum("nf,nf->n", sigma, critic)
-        push = np.einsum("nfg,ng->nf", mixed.reshape(-1, self.size, self.size), actor)
-        return np.column_stack([units[:, 1:] * sigma, push, cost + sigma_w, sigma_w, 1.0 + np.einsum("nf,nf->n", sigma, sigma)])
+        push = np.einsum("nfg,ng->nf", mixed[:, : f * f].reshape(-1, f, f), actor)
+        cost = units[:, 2] * regressor[:, 2 * f] + mixed[:, -1]
+        return np.column_stack([units[:, 1:2] * sigma, push, cost + sigma_w, sigma_w, 1.0 + np.einsum("nf,nf->n", sigma, sigma)])
 
     def lift(self, weights3: Array) -> Array:
         wq, wqp, wp = np.asarray(weights3, dtype=float)

@@ -6,8 +6,7 @@ Rows are agents; `weights` rows are `[W_c,i | W_a,i]` (critic, then actor, `basi
     terms = GraphTerms.of(adjacency, pinning)            # again whenever the graph changes
     gains = StepGains.at_episode(k, dt)                  # once per episode k
     u = policy_actions(basis, weights, e)                # each actor on its own error, no excitation
-    r = stage_cost(e, u, terms)                          # eq. 5
-    weights = gossip(local_update(basis, weights, e, p_rate, r, terms, gains), terms.consensus)
+    weights = gossip(local_update(basis, weights, e, u, p_rate, terms, gains), terms.consensus)
 
 with `e` the (N, 4) local errors (eq. 3) and `p_rate` the (N, 2) rate of their velocity part. The
 recipe (erratum 3) builds `p_rate` from the policy actions, not from the applied (excited) ones nor from
@@ -66,7 +65,8 @@ class GraphTerms:
     coupling: Array  # (N, N) w_ii / R_ii on the diagonal, w_ij a_ij R_ij / R_jj^2 off it: mixes the D_j
     error_weights: Array  # (4,) q: the cost of |e_i|^2 in r_i
     effort_weights: Array  # (N, N) R_ii I + R_ij A: the cost of everyone's |u_j|^2 in r_i
-    units: Array = field(repr=False)  # (N, 2) [1, w_ii]: constants of the batched step
+    mixing: Array = field(repr=False)  # (2N, N) rows coupling_i, effort_i interleaved: both mixes in one product
+    units: Array = field(repr=False)  # (N, 3) [1, w_ii, q]: constants of the batched step
 
     @classmethod
     def of(
@@ -83,11 +83,12 @@ class GraphTerms:
         self_weight = np.diag(consensus).copy()
         coupling = consensus * adjacency * (cost.r_neighbour / cost.r_self**2)
         coupling[np.diag_indices_from(coupling)] = self_weight / cost.r_self
+        effort = cost.r_self * np.eye(len(adjacency)) + cost.r_neighbour * adjacency
         return cls(
             adjacency, pinning, pinned_laplacian(adjacency, pinning), consensus, coupling,
-            error_weights=np.full(4, cost.q_weight),
-            effort_weights=cost.r_self * np.eye(len(adjacency)) + cost.r_neighbour * adjacency,
-            units=np.stack([np.ones_like(self_weight), self_weight], axis=1),
+            error_weights=np.full(4, cost.q_weight), effort_weights=effort,
+            mixing=np.stack([coupling, effort], axis=1).reshape(-1, len(adjacency)),
+            units=np.stack([np.ones_like(self_weight), self_weight, np.full_like(self_weight, cost.q_weight)], axis=1),
         )
 
 
@@ -152,20 +153,22 @@ def stage_cost(e: Array, u: Array, terms: GraphTerms) -> Array:
 
 
 def local_update(
-    basis: Basis, weights: Array, e: Array, p_rate: Array, cost: Array, terms: GraphTerms, gains: StepGains
+    basis: Basis, weights: Array, e: Array, u: Array, p_rate: Array, terms: GraphTerms, gains: StepGains
 ) -> Array:
     """One critic and one actor step of every agent (Theorem 1), before gossip: the new (N, 2F) weights.
 
     Critic, normalised LMS (eq. 16): `W_c,i -= g_c w_ii sigma_i delta_i / n_i`, with `sigma_i = grad_phi(e_i)
-    [e_p,i; p_rate_i]`, `delta_i = r_i + W_c,i' sigma_i`, `n_i = 1 + |sigma_i|^2`. Actor (Vamvoudakis-Lewis):
-    `W_a,i -= g_a [F2 (W_a,i - W_c,i) - 1/4 (sum_j coupling_ij D_j) W_a,i (sigma_i' W_c,i) / n_i^2]`,
-    `D_j = grad_phi_j B R_jj^-1 B' grad_phi_j'`. `cost` is `stage_cost` of the same tick; `terms` the graph's
-    and `gains` the episode's; every argument is a measured or a fixed quantity, nothing of a model.
+    [e_p,i; p_rate_i]`, `delta_i = r_i + W_c,i' sigma_i`, `n_i = 1 + |sigma_i|^2` and `r_i` the `stage_cost`
+    of `e` and the policy actions `u`. Actor (Vamvoudakis-Lewis): `W_a,i -= g_a [F2 (W_a,i - W_c,i) - 1/4
+    (sum_j coupling_ij D_j) W_a,i (sigma_i' W_c,i) / n_i^2]`, `D_j = grad_phi_j B R_jj^-1 B' grad_phi_j'`.
+    `terms` is the graph's and `gains` the episode's; every argument is a measured or a fixed quantity, nothing
+    of a model. A handful of batched products, the cost and both mixes over agents fused into them: a step
+    on tiny arrays costs numpy calls, not arithmetic.
     """
     pull, spread = gains.matrices(basis.size)
-    regressor = basis.regressor(e, p_rate)
-    mixed = terms.coupling.dot(basis.outer_terms(e, regressor))
-    step = basis.step_terms(regressor, mixed, weights, cost, terms.units)
+    regressor = basis.regressor(e, p_rate, u)
+    mixed = terms.mixing.dot(basis.outer_terms(e, regressor)).reshape(len(e), -1)  # [coupled | effort] per agent
+    step = basis.step_terms(regressor, mixed, weights, terms.units)
     width = 2 * basis.size
     scales = step[:, width : width + 2] * step[:, width + 2 :] ** _INVERSE_POWERS  # [delta/n, sigma'W_c/n^2]
     return weights.dot(pull) + step[:, :width] * scales.dot(spread)

@@ -16,7 +16,7 @@ from controllers.actor_critic import BASES, INITIAL_WEIGHTS, equivalent_gains, g
 from controllers.errors import TrainingConfigError
 from controllers.evaluation import scenario_comparison, stabilises
 from controllers.graph import WEIGHTINGS, Array, disagreement
-from controllers.learning import PAPER_COST, CostWeights, GraphTerms, StepGains, gossip, local_update, policy_actions, stage_cost
+from controllers.learning import PAPER_COST, CostWeights, GraphTerms, StepGains, gossip, local_update, policy_actions
 from controllers.scenarios import SCENARIOS, get_scenario, sample_initial_states
 
 
@@ -226,7 +226,7 @@ def _model_graph(near: Array, pairs: Array, pinning0: Array, config: TrainingCon
 def train(config: TrainingConfig, progress: ProgressCallback | None = None, track_cost: bool = True) -> TrainingResult:
     """Run the consensus actor-critic training on `config.scenario`; `progress(episode, summary)` after each episode.
 
-    Per step: graph, local errors, policy actions, their error rates and cost, one `local_update` and one
+    Per step: graph, local errors, policy actions and their error rates, one `local_update` and one
     `gossip` (the functions a learner on robots uses), then the robots move under the excited actions.
     """
     config.validate()
@@ -283,8 +283,7 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
             e = lap.dot(y)
             u = policy_actions(basis, weights, e, config.r_self)
             p_rate = lap.dot(u) - graph.pinned_acceleration[k]
-            cost = stage_cost(e, u, terms)
-            weights = gossip(local_update(basis, weights, e, p_rate, cost, terms, gains), terms.consensus)
+            weights = gossip(local_update(basis, weights, e, u, p_rate, terms, gains), terms.consensus)
             y = y.dot(phi_t) + u.dot(gamma_t) + forcing[k]
         critic, actor = weights[:, :f], weights[:, f:]
         ratio = comparison.ratio(gain_matrix(basis, actor.mean(0), config.r_self)) if comparison else float("nan")

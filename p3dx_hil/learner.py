@@ -21,7 +21,7 @@ import numpy as np
 from controllers.actor_critic import equivalent_gains, gain_matrix, make_basis
 from controllers.evaluation import scenario_comparison, stabilises
 from controllers.graph import Array
-from controllers.learning import GraphCache, StepGains, gossip, local_update, policy_actions, stage_cost
+from controllers.learning import GraphCache, StepGains, gossip, local_update, policy_actions
 from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig
 
@@ -146,8 +146,7 @@ class ConsensusLearner:
         terms = self._graph(adjacency, pinning)
         p_rate = terms.laplacian.dot(u) - terms.pinning[:, None] * a0
         with np.errstate(over="ignore", invalid="ignore"):  # weights blowing up are checked for just below
-            new = gossip(local_update(self.basis, self.weights, errors, p_rate, stage_cost(errors, u, terms), terms,
-                                      self._gains), terms.consensus)
+            new = gossip(local_update(self.basis, self.weights, errors, u, p_rate, terms, self._gains), terms.consensus)
         if not np.all(np.isfinite(new)):
             self.weights = self.good.copy()
             raise LearningStopped("the weights went non-finite; the last good weights stand")

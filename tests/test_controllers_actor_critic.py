@@ -19,8 +19,8 @@ def _jacobian3(e: np.ndarray) -> np.ndarray:
 
 def test_isotropic_basis_matches_its_jacobian_and_the_monomials() -> None:
     iso, mono = IsotropicBasis(), MonomialBasis()
-    e, rate, actor = RNG.normal(size=(5, 4)), RNG.normal(size=(5, 2)), RNG.normal(size=(5, 3))
-    phi, sigma = np.split(iso.regressor(e, rate), 2, axis=1)
+    e, rate, u, actor = RNG.normal(size=(5, 4)), RNG.normal(size=(5, 2)), RNG.normal(size=(5, 2)), RNG.normal(size=(5, 3))
+    phi, sigma = np.split(iso.regressor(e, rate, u)[:, :6], 2, axis=1)
     b = np.vstack([np.zeros((2, 2)), np.eye(2)])
     for i in range(5):
         jac = _jacobian3(e[i])
@@ -29,7 +29,7 @@ def test_isotropic_basis_matches_its_jacobian_and_the_monomials() -> None:
     assert np.allclose(phi, iso.features(e))
     lifted = np.array([mono.lift(w) for w in actor])
     assert np.allclose(mono.policy(e, np.hstack([lifted, lifted])), iso.policy(e, np.hstack([actor, actor])))
-    mono_phi, mono_sigma = np.split(mono.regressor(e, rate), 2, axis=1)
+    mono_phi, mono_sigma = np.split(mono.regressor(e, rate, u)[:, :20], 2, axis=1)
     assert np.allclose(mono_phi @ mono.lift(actor[0]), phi @ actor[0])  # the same value function ...
     assert np.allclose(mono_sigma @ mono.lift(actor[0]), sigma @ actor[0])  # ... and the same rate of it
     assert np.allclose(gain_matrix(mono, lifted[0]), gain_matrix(iso, actor[0]))
@@ -48,7 +48,7 @@ def test_local_update_is_the_recipe_per_agent(basis) -> None:
     e, rate = RNG.normal(size=(n, 4)), RNG.normal(size=(n, 2))
     u = policy_actions(basis, weights, e, cost_weights.r_self)
     cost = stage_cost(e, u, terms)
-    got = local_update(basis, weights, e, rate, cost, terms, gains)
+    got = local_update(basis, weights, e, u, rate, terms, gains)
     b = np.vstack([np.zeros((2, 2)), np.eye(2)])
     jac = [_jacobian(basis, e[i]) for i in range(n)]
     w = terms.consensus

@@ -38,8 +38,7 @@ def _one_episode_by_hand(config: TrainingConfig) -> tuple[np.ndarray, int]:
         e = local_errors(q, p, formation.offset_array, adjacency, terms.pinning, q0, p0)
         u = policy_actions(basis, weights, e, config.r_self)
         p_rate = terms.laplacian @ u - np.outer(terms.pinning, a0)
-        cost = stage_cost(e, u, terms)
-        weights = gossip(local_update(basis, weights, e, p_rate, cost, terms, gains), terms.consensus)
+        weights = gossip(local_update(basis, weights, e, u, p_rate, terms, gains), terms.consensus)
         a = u + config.excitation_amplitude * np.sin(t * freqs + phases).sum(-1)
         q, p = q + p * dt + 0.5 * a * dt * dt, p + a * dt
     return weights, len(graphs)
