@@ -37,7 +37,7 @@ __all__ = [
 ]
 
 _ONES2 = np.ones(2)
-_INVERSE_POWERS = np.array([-1.0, -2.0])  # norm -> [1/norm, 1/norm^2]
+_POWERS = np.array([1.0, 2.0])  # norm -> [norm, norm^2]
 
 
 @dataclass(frozen=True)
@@ -170,5 +170,5 @@ def local_update(
     mixed = terms.mixing.dot(basis.outer_terms(e, regressor)).reshape(len(e), -1)  # [coupled | effort] per agent
     step = basis.step_terms(regressor, mixed, weights, terms.units)
     width = 2 * basis.size
-    scales = step[:, width : width + 2] * step[:, width + 2 :] ** _INVERSE_POWERS  # [delta/n, sigma'W_c/n^2]
+    scales = step[:, width : width + 2] / step[:, width + 2 :] ** _POWERS  # [delta/n, sigma'W_c/n^2]
     return weights.dot(pull) + step[:, :width] * scales.dot(spread)

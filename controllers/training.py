@@ -209,18 +209,21 @@ class EpisodeSummary:
 class _ModelGraph:
     """The graph of one step on the model: its learning terms and what the model adds (recomputed when it changes)."""
 
-    key: bytes  # the pairwise (in range, colliding) flags it was built from
+    key: bytes  # the pairwise distance bands it was built from
     collision: bool
     terms: GraphTerms
     pinned_acceleration: Array  # (Z, N, 2): b_i a0(t_k), the reference's push on each local error rate
 
 
-def _model_graph(near: Array, pairs: Array, pinning0: Array, config: TrainingConfig, ref_a: Array) -> _ModelGraph:
+def _model_graph(bands: Array, limits: tuple[int, int], pairs: Array, pinning0: Array, config: TrainingConfig,
+                 ref_a: Array) -> _ModelGraph:
+    """The graph of the pairs' distance `bands`; a pair is in range (colliding) if its band is at most `limits[0]` (`[1]`)."""
     adjacency = np.zeros((pinning0.size, pinning0.size))
-    linked = pairs[near[0]]
+    linked = pairs[bands <= limits[0]]
     adjacency[linked[:, 0], linked[:, 1]] = adjacency[linked[:, 1], linked[:, 0]] = 1.0
     terms = GraphTerms.of(adjacency, pinning0, config.weighting, config.cost)
-    return _ModelGraph(near.tobytes(), bool(near[1].any()), terms, terms.pinning[None, :, None] * ref_a[:, None, :])
+    return _ModelGraph(bands.tobytes(), bool((bands <= limits[1]).any()), terms,
+                       terms.pinning[None, :, None] * ref_a[:, None, :])
 
 
 def train(config: TrainingConfig, progress: ProgressCallback | None = None, track_cost: bool = True) -> TrainingResult:
@@ -233,15 +236,17 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
     scenario = get_scenario(config.scenario)
     basis = make_basis(config.basis)
     rng = np.random.default_rng(config.seed)
-    n, dt, z, f = scenario.size, config.dt, config.episode_steps, basis.size
+    n, dt, z, f, r_self = scenario.size, config.dt, config.episode_steps, basis.size, config.r_self
     offsets, pinning0 = scenario.formation.offset_array, scenario.formation.pinning_array
     range2, collision2 = scenario.formation.comm_range**2, config.collision_distance**2
     pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=int).reshape(-1, 2)
     pair_diff = np.zeros((len(pairs), n))  # (P, N): row = y_i - y_j of one pair
     pair_diff[np.arange(len(pairs)), pairs[:, 0]], pair_diff[np.arange(len(pairs)), pairs[:, 1]] = 1.0, -1.0
     offset_diff = np.pad(pair_diff @ offsets, ((0, 0), (0, 2)))  # (P, 4): the velocity columns are not read
-    # One comparison per step gives both the graph and the collisions: its bytes change only if either does.
-    thresholds = np.array([[range2], [collision2]])
+    # One sorted search per step gives both the graph and the collisions: each pair's band (below both squared
+    # distances, between them, beyond both); the bands' bytes change only if the graph or a collision does.
+    bounds = np.sort([range2, collision2])
+    limits = (int(range2 > collision2), int(collision2 > range2))  # the last band in range, the last colliding
     weights = np.tile(basis.lift(np.array(config.initial_weights)), (n, 2))  # [critic | actor] per agent
     comparison = (scenario_comparison(scenario, "formation", **config.benchmark_weights)  # type: ignore[arg-type]  # CostWeights' keys
                   if track_cost else None)
@@ -271,19 +276,18 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
         for k in range(z + 1):
             trace.append(y)
             gaps = pair_diff.dot(y) + offset_diff
-            near = (gaps * gaps).dot(_POSITION) < thresholds
-            if graph is None or near.tobytes() != graph.key:
-                graph = _model_graph(near, pairs, pinning0, config, ref_a)
-                terms, lap = graph.terms, graph.terms.laplacian
+            bands = bounds.searchsorted((gaps * gaps).dot(_POSITION), "right")
+            if graph is None or bands.tobytes() != graph.key:
+                graph = _model_graph(bands, limits, pairs, pinning0, config, ref_a)
+                terms, lap, pinned = graph.terms, graph.terms.laplacian, graph.pinned_acceleration
             if graph.collision and k:
                 collided, steps_run = True, k
                 break
             if k == z:
                 break
             e = lap.dot(y)
-            u = policy_actions(basis, weights, e, config.r_self)
-            p_rate = lap.dot(u) - graph.pinned_acceleration[k]
-            weights = gossip(local_update(basis, weights, e, u, p_rate, terms, gains), terms.consensus)
+            u = policy_actions(basis, weights, e, r_self)
+            weights = gossip(local_update(basis, weights, e, u, lap.dot(u) - pinned[k], terms, gains), terms.consensus)
             y = y.dot(phi_t) + u.dot(gamma_t) + forcing[k]
         critic, actor = weights[:, :f], weights[:, f:]
         ratio = comparison.ratio(gain_matrix(basis, actor.mean(0), config.r_self)) if comparison else float("nan")

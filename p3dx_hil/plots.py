@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import LogFormatter
 
 from drivers.errors import InputError
 from p3dx_hil.record import TICKS_CSV, cause
@@ -100,7 +101,10 @@ def _mark_phases(ax, t: np.ndarray, phases: tuple[str, ...]) -> None:
 
 def plot_training(result: TrainingResult, path: str | Path) -> None:
     """A training's figure (the paper's Fig. 2): last episode's paths, weight sums, weight disagreement, cost."""
-    # Fixed margins, not a layout engine: measuring the text to place the panels doubles the drawing time.
+    # Drawn once per `train`, so what matplotlib does the first time counts: fixed margins, not a layout engine
+    # (measuring the text to place the panels doubles the drawing time), titles at a fixed height (not placed
+    # clear of the tick labels, which measures them all), and the log axis labelled in plain text (its default
+    # labels are mathtext, whose parser takes a tenth of a second to build).
     figure = Figure(figsize=(11, 8), dpi=DPI)
     figure.subplots_adjust(left=0.06, right=0.98, bottom=0.07, top=0.92, wspace=0.18, hspace=0.3)
     axes = figure.subplots(2, 2)
@@ -109,18 +113,20 @@ def plot_training(result: TrainingResult, path: str | Path) -> None:
     for i in range(result.positions.shape[1]):
         ax.plot(result.positions[:, i, 0], result.positions[:, i, 1], label=f"robot {i + 1}")
     ax.plot(result.reference[:, 0], result.reference[:, 1], "k--", label="reference")
-    ax.set(title="last episode", xlabel="x [m]", ylabel="y [m]", aspect="equal")
+    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal")
     ax.legend(fontsize=8)
-    ax = axes[0, 1]
-    ax.plot(history.actor_sum)
-    ax.set(title="sum of actor weights per agent", xlabel="episode")
+    axes[0, 1].plot(history.actor_sum)
     ax = axes[1, 0]
     ax.semilogy(np.maximum(history.actor_disagreement, 1e-17), label="actor")
     ax.semilogy(np.maximum(history.critic_disagreement, 1e-17), label="critic")
-    ax.set(title="inter-agent weight difference max |W_i - W_j|", xlabel="episode")
+    ax.yaxis.set_major_formatter(LogFormatter())
     ax.legend(fontsize=8)
-    ax = axes[1, 1]
-    ax.plot(history.cost_ratio)
-    ax.set(title="cost ratio to centralised LQR", xlabel="episode")
+    axes[1, 1].plot(history.cost_ratio)
+    titles = ("last episode", "sum of actor weights per agent", "inter-agent weight difference max |W_i - W_j|",
+              "cost ratio to centralised LQR")
+    for ax, title in zip(axes.flat, titles, strict=True):
+        ax.set_title(title, y=1.0, pad=6)
+    for ax in axes.flat[1:]:
+        ax.set_xlabel("episode")
     figure.suptitle(f"{result.config.scenario}: k_q={result.gains[0]:.3f}, k_p={result.gains[1]:.3f}")
     figure.savefig(path)
