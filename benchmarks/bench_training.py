@@ -45,7 +45,7 @@ def whole_process() -> None:
         train_cmd = [sys.executable, "-c", CLI, "train", str(CONFIG), "--out", out]
         drawn, bare = best_wall(train_cmd), best_wall([*train_cmd, "--no-plot"])
     python = best_wall([sys.executable, "-c", "pass"])
-    imports = best_wall([sys.executable, "-c", "import p3dx_hil.train_cmd"]) - python
+    imports = best_wall([sys.executable, "-c", "import p3dx_hil.cli.train"]) - python
     print(f"p3dx-hil train {CONFIG.name}: best of 3 {drawn:.2f} s with the figure, {bare:.2f} s with --no-plot "
           f"(python itself {python:.2f} s, imports {imports:.2f} s)")
     config = load_pretrained("two_robot_1m").config
@@ -110,7 +110,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from p3dx_hil.train_cmd import single_threaded_blas
+    from p3dx_hil.cli.train import single_threaded_blas
 
     with single_threaded_blas():  # as `p3dx-hil train` runs
         main()
