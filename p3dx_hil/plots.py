@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from matplotlib.figure import Figure
-from matplotlib.ticker import LogFormatter
+from matplotlib.ticker import LogFormatter, MaxNLocator, NullLocator
 
 from drivers.errors import InputError
 from p3dx_hil.record import TICKS_CSV, cause
@@ -104,7 +104,8 @@ def plot_training(result: TrainingResult, path: str | Path) -> None:
     # Drawn once per `train`, so what matplotlib does the first time counts: fixed margins, not a layout engine
     # (measuring the text to place the panels doubles the drawing time), titles at a fixed height (not placed
     # clear of the tick labels, which measures them all), and the log axis labelled in plain text (its default
-    # labels are mathtext, whose parser takes a tenth of a second to build).
+    # labels are mathtext, whose parser takes a tenth of a second to build); five ticks an axis and no minor ones
+    # (each tick is a few artists to make and draw), and the PNG written with fast compression.
     figure = Figure(figsize=(11, 8), dpi=DPI)
     figure.subplots_adjust(left=0.06, right=0.98, bottom=0.07, top=0.92, wspace=0.18, hspace=0.3)
     axes = figure.subplots(2, 2)
@@ -120,13 +121,17 @@ def plot_training(result: TrainingResult, path: str | Path) -> None:
     ax.semilogy(np.maximum(history.actor_disagreement, 1e-17), label="actor")
     ax.semilogy(np.maximum(history.critic_disagreement, 1e-17), label="critic")
     ax.yaxis.set_major_formatter(LogFormatter())
+    ax.yaxis.set_minor_locator(NullLocator())
     ax.legend(fontsize=8)
     axes[1, 1].plot(history.cost_ratio)
     titles = ("last episode", "sum of actor weights per agent", "inter-agent weight difference max |W_i - W_j|",
               "cost ratio to centralised LQR")
     for ax, title in zip(axes.flat, titles, strict=True):
         ax.set_title(title, y=1.0, pad=6)
+        ax.xaxis.set_major_locator(MaxNLocator(5))
+        if ax is not axes[1, 0]:
+            ax.yaxis.set_major_locator(MaxNLocator(5))
     for ax in axes.flat[1:]:
         ax.set_xlabel("episode")
     figure.suptitle(f"{result.config.scenario}: k_q={result.gains[0]:.3f}, k_p={result.gains[1]:.3f}")
-    figure.savefig(path)
+    figure.savefig(path, pil_kwargs={"compress_level": 1})
