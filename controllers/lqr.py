@@ -5,6 +5,11 @@ The stacked local errors obey `edot = A_g e + B_g u` with `A_g = I_N (x) [[0, I2
 cost comparison). The cost integrand summed over agents is `e'e + u' R_g u`, `R_g = diag(R_ii + R_ij d_j) (x) I2`.
 A shared local gain `K` (2x4) applies `u_i = -K e_i` on every robot. Costs from an initial error `e0` are
 `e0' P e0`; the sampled (10 Hz) version holds `u` over each step and charges `dt (e'Qe + u'Ru)` per step.
+
+numpy only (scipy.linalg is a third of `train`'s import time): the error systems are 4N-dimensional for a
+handful of robots, so a Lyapunov equation is one linear solve of its Kronecker form, the Riccati equation
+a few Newton steps of those (Kleinman's, Hewer's for the sampled cost), and the zero-order hold exact in
+closed form (`A` is nilpotent).
 """
 
 from __future__ import annotations
@@ -13,7 +18,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
 
 from controllers.graph import Array, pinned_laplacian
 
@@ -54,26 +58,36 @@ class ErrorSystem:
         return self.A.shape[0] // 4
 
     def discretised(self, dt: float) -> tuple[Array, Array]:
-        """Zero-order-hold `(A_d, B_d)` at step `dt`, computed once per `dt` (a gain search asks for it at every cost)."""
+        """Zero-order-hold `(A_d, B_d)` at step `dt`, computed once per `dt` (a gain search asks for it at every cost):
+        `A` of double integrators squares to zero, so `A_d = I + A dt` and `B_d = (I dt + A dt^2 / 2) B` exactly."""
         if dt not in self._held:
-            n, m = self.B.shape
-            block = np.zeros((n + m, n + m))
-            block[:n, :n], block[:n, n:] = self.A * dt, self.B * dt
-            exp = sla.expm(block)
-            self._held[dt] = exp[:n, :n], exp[:n, n:]
+            self._held[dt] = np.eye(len(self.A)) + self.A * dt, (dt * self.B + 0.5 * dt * dt * self.A @ self.B)
         return self._held[dt]
 
     def global_gain(self, local_gain: Array) -> Array:
         return np.kron(np.eye(self.agents), local_gain)
 
     def lqr(self, dt: float | None = None) -> tuple[Array, Array]:
-        """The centralised optimum `(K, P)`: continuous if `dt` is None, else sampled at `dt`."""
+        """The centralised optimum `(K, P)`: continuous if `dt` is None, else sampled at `dt`.
+
+        Newton's method on the Riccati equation: the cost `P` of the current gain, then the gain optimal for that
+        cost, from a stabilising start (it converges quadratically and stays stabilising). The start cancels the
+        graph: `B = M (x) [0; I2]`, so `K = M^-1 (x) [k_q I, k_p I]` gives every robot the same closed loop, stable
+        for any `k_q, k_p > 0` in continuous time and dead-beat (`k_q = 1/dt^2, k_p = 1.5/dt`) when sampled."""
+        laplacian = self.B[2::4, ::2]  # M from its Kronecker product with [0; I2]
         if dt is None:
-            p = sla.solve_continuous_are(self.A, self.B, self.Q, self.R)
-            return np.linalg.solve(self.R, self.B.T @ p), p
-        ad, bd = self.discretised(dt)
-        p = sla.solve_discrete_are(ad, bd, self.Q * dt, self.R * dt)
-        return np.linalg.solve(self.R * dt + bd.T @ p @ bd, bd.T @ p @ ad), p
+            a, b, q, r, k = self.A, self.B, self.Q, self.R, np.kron(np.linalg.inv(laplacian), shared_gain(1.0, 1.0))
+        else:
+            (a, b), q, r = self.discretised(dt), self.Q * dt, self.R * dt
+            k = np.kron(np.linalg.inv(laplacian), shared_gain(1.0 / dt**2, 1.5 / dt))
+        p = np.zeros_like(a)
+        for _ in range(_NEWTON_STEPS):
+            cost = _lyapunov(a - b @ k, q + k.T @ r @ k, dt is not None)
+            k = np.linalg.solve(r, b.T @ cost) if dt is None else np.linalg.solve(r + b.T @ cost @ b, b.T @ cost @ a)
+            if np.abs(cost - p).max() <= 1e-13 * np.abs(cost).max():
+                break
+            p = cost
+        return k, cost
 
     def closed_loop(self, local_gain: Array, dt: float | None = None) -> Array:
         return self._closed(self.global_gain(local_gain), dt)
@@ -94,9 +108,39 @@ class ErrorSystem:
         if not _stable(acl, dt):
             return np.full(self.A.shape, np.inf)
         stage = self.Q + k.T @ self.R @ k
-        if dt is None:
-            return sla.solve_continuous_lyapunov(acl.T, -stage)
-        return sla.solve_discrete_lyapunov(acl.T, stage * dt)
+        return _shared_lyapunov(acl, stage if dt is None else stage * dt, dt is not None, self.B[2::4, ::2])
+
+
+_NEWTON_STEPS = 50  # Newton on the Riccati equation takes about ten from the dead-beat start
+
+
+def _shared_lyapunov(closed_loop: Array, stage: Array, sampled: bool, laplacian: Array) -> Array:
+    """`_lyapunov` of a shared gain's closed loop `I (x) A_l - M (x) B_l K`, in the eigenbasis `U (x) I4` of the
+    symmetric `M` where it is block diagonal: one 16 x 16 solve per pair of blocks (`F_i' P_ij + P_ij F_j = -S_ij`,
+    or `F_i' P_ij F_j - P_ij = -S_ij`), all in one batched call, instead of one (4N)^2 x (4N)^2 solve."""
+    n = len(laplacian)
+    basis = np.kron(np.linalg.eigh(laplacian)[1], np.eye(4))
+    blocks = (basis.T @ closed_loop @ basis).reshape(n, 4, n, 4).diagonal(axis1=0, axis2=2).transpose(2, 0, 1)  # F_i
+    eye = np.eye(4)
+    if sampled:  # kron(F_j', F_i') - I
+        operator = np.einsum("jca,idb->ijabcd", blocks, blocks).reshape(n, n, 16, 16) - np.eye(16)
+    else:  # kron(I, F_i') + kron(F_j', I)
+        operator = (np.einsum("ac,idb->iabcd", eye, blocks)[:, None] + np.einsum("jca,bd->jabcd", blocks, eye)[None]
+                    ).reshape(n, n, 16, 16)
+    rhs = -(basis.T @ stage @ basis).reshape(n, 4, n, 4).transpose(0, 2, 3, 1).reshape(n, n, 16, 1)  # column-major vec
+    solved = np.linalg.solve(operator, rhs).reshape(n, n, 4, 4).transpose(0, 3, 1, 2).reshape(4 * n, 4 * n)
+    p = basis @ solved @ basis.T
+    return 0.5 * (p + p.T)
+
+
+def _lyapunov(closed_loop: Array, stage: Array, sampled: bool) -> Array:
+    """The cost matrix `P` of `closed_loop` with stage cost `stage`: `A'P + PA = -S`, or `A'PA - P = -S` sampled;
+    one solve of the Kronecker form (column-major `vec(A'PB) = (B' (x) A') vec(P)`), made exactly symmetric."""
+    n = len(closed_loop)
+    at, eye = closed_loop.T, np.eye(n)
+    operator = np.kron(at, at) - np.eye(n * n) if sampled else np.kron(eye, at) + np.kron(at, eye)
+    p = np.linalg.solve(operator, -stage.reshape(-1, order="F")).reshape(n, n, order="F")
+    return 0.5 * (p + p.T)
 
 
 def _stable(closed_loop: Array, dt: float | None) -> bool:

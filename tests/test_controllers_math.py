@@ -7,7 +7,7 @@ import pytest
 import scipy.linalg as sla
 
 from controllers.errors import ControllersError, UnknownNameError
-from controllers.evaluation import scenario_comparison
+from controllers.evaluation import error_system, scenario_comparison
 from controllers.formation import local_errors
 from controllers.graph import (
     MaxDegreeWeights,
@@ -117,6 +117,27 @@ def test_lqr_satisfies_riccati_and_beats_every_shared_gain(dt) -> None:
     assert 1.0 <= best < comparison.ratio(shared_gain(0.5, 1.0))
     assert comparison.ratio(shared_gain(k_q * 1.1, k_p)) >= best
     assert system.shared_cost(shared_gain(-1.0, 1.0), dt)[0, 0] == np.inf
+
+
+@pytest.mark.parametrize("name", ["two_robot_1m", "four_robot_sim"])
+def test_numpy_riccati_and_lyapunov_solutions_are_scipys(name) -> None:
+    """lqr.py solves its equations in numpy (scipy.linalg is a third of `train`'s imports); scipy's solvers,
+    imported here only, are the reference."""
+    for graph in ("start", "formation"):
+        system = error_system(get_scenario(name), graph)
+        gain = shared_gain(0.83, 1.15)
+        k_global = system.global_gain(gain)
+        stage = system.Q + k_global.T @ system.R @ k_global
+        for dt in (None, 0.1):
+            if dt is None:
+                lqr = sla.solve_continuous_are(system.A, system.B, system.Q, system.R)
+                shared = sla.solve_continuous_lyapunov(system.closed_loop(gain).T, -stage)
+            else:
+                ad, bd = system.discretised(dt)
+                lqr = sla.solve_discrete_are(ad, bd, system.Q * dt, system.R * dt)
+                shared = sla.solve_discrete_lyapunov(system.closed_loop(gain, dt).T, stage * dt)
+            assert np.abs(system.lqr(dt)[1] - lqr).max() < 1e-11 * np.abs(lqr).max()
+            assert np.abs(system.shared_cost(gain, dt) - shared).max() < 1e-11 * np.abs(shared).max()
 
 
 def test_initial_policy_cost_ratios_match_the_recipe() -> None:
