@@ -17,7 +17,6 @@ finite differences of `e`, which diverge at larger excitation: `p_rate = terms.l
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
@@ -116,6 +115,7 @@ class StepGains:
     critic: float
     actor: float
     pull: float = 1.0
+    _held: dict[int, tuple[Array, Array]] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     def at_episode(
@@ -128,11 +128,14 @@ class StepGains:
 
     def matrices(self, size: int) -> tuple[Array, Array]:
         """`(pull, spread)` for `size` features: the step's linear part `W_a -= g_a F2 (W_a - W_c)` on rows
-        `[W_c | W_a]`, and the (2, 2F) map of `[delta/n, sigma'W_c/n^2]` onto the critic and actor steps."""
-        return _step_matrices(self.critic, self.actor, self.pull, size)
+        `[W_c | W_a]`, and the (2, 2F) map of `[delta/n, sigma'W_c/n^2]` onto the critic and actor steps; made once
+        per episode and size (asked for every tick: a dict lookup, not a cache keyed on four arguments)."""
+        held = self._held.get(size)
+        if held is None:
+            held = self._held[size] = _step_matrices(self.critic, self.actor, self.pull, size)
+        return held
 
 
-@lru_cache(maxsize=64)
 def _step_matrices(critic: float, actor: float, pull: float, size: int) -> tuple[Array, Array]:
     eye, zero, g = np.eye(size), np.zeros((size, size)), actor * pull
     spread = np.zeros((2, 2 * size))
