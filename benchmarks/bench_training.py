@@ -65,6 +65,21 @@ def whole_process() -> None:
     print(f"  of it: loop {untracked:.2f} s ({1e6 * untracked / result.history.steps.sum():.1f} us/step), "
           f"per-episode cost {with_cost - untracked:.2f} s, metadata (cost report) {metadata:.2f} s, "
           f"figure {figure:.2f} s (matplotlib's import included)")
+    call_floor()
+
+
+def call_floor(calls: int = 40, steps: int = 100_000) -> None:
+    """What `calls` plain numpy calls on arrays of a 2-robot step's shapes cost a step (half products over agents
+    and by constant tables, half elementwise): the floor of a step that makes that many, whatever they compute."""
+    rows, table, mix = np.random.default_rng(0).random((2, 8)), np.eye(8), np.eye(2)
+    start = time.process_time()
+    for _ in range(steps):
+        x = rows
+        for _ in range(calls // 4):
+            x = mix.dot(x) * rows
+            x = x.dot(table) + rows
+    print(f"  {calls} plain numpy calls on 2x8 arrays: {1e6 * (time.process_time() - start) / steps:.1f} us CPU a step "
+          "(the floor of the loop's 40 a step)")
 
 
 def timed(config: TrainingConfig) -> tuple[float, training.TrainingResult]:
