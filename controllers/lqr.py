@@ -6,10 +6,11 @@ cost comparison). The cost integrand summed over agents is `e'e + u' R_g u`, `R_
 A shared local gain `K` (2x4) applies `u_i = -K e_i` on every robot. Costs from an initial error `e0` are
 `e0' P e0`; the sampled (10 Hz) version holds `u` over each step and charges `dt (e'Qe + u'Ru)` per step.
 
-numpy only (scipy.linalg is a third of `train`'s import time): the error systems are 4N-dimensional for a
-handful of robots, so a Lyapunov equation is one linear solve of its Kronecker form, the Riccati equation
-a few Newton steps of those (Kleinman's, Hewer's for the sampled cost), and the zero-order hold exact in
-closed form (`A` is nilpotent).
+numpy only (scipy.linalg is a third of `train`'s import time): a shared gain's Lyapunov equation is solved
+in the eigenbasis of the symmetric `M`, where its closed loop is block diagonal; the Riccati equation by a
+few Newton steps (Kleinman's, Hewer's for the sampled cost), each a Lyapunov equation in its Kronecker form,
+one linear solve of (4N)^2 unknowns (the error systems are of a handful of robots); the zero-order hold is
+exact in closed form (`A` is nilpotent).
 """
 
 from __future__ import annotations
@@ -57,6 +58,11 @@ class ErrorSystem:
     def agents(self) -> int:
         return self.A.shape[0] // 4
 
+    @property
+    def laplacian(self) -> Array:
+        """`M`, read back from `B = M (x) [0; I2]` (every fourth row's every second entry)."""
+        return self.B[2::4, ::2]
+
     def discretised(self, dt: float) -> tuple[Array, Array]:
         """Zero-order-hold `(A_d, B_d)` at step `dt`, computed once per `dt` (a gain search asks for it at every cost):
         `A` of double integrators squares to zero, so `A_d = I + A dt` and `B_d = (I dt + A dt^2 / 2) B` exactly."""
@@ -74,12 +80,12 @@ class ErrorSystem:
         cost, from a stabilising start (it converges quadratically and stays stabilising). The start cancels the
         graph: `B = M (x) [0; I2]`, so `K = M^-1 (x) [k_q I, k_p I]` gives every robot the same closed loop, stable
         for any `k_q, k_p > 0` in continuous time and dead-beat (`k_q = 1/dt^2, k_p = 1.5/dt`) when sampled."""
-        laplacian = self.B[2::4, ::2]  # M from its Kronecker product with [0; I2]
+        spread = np.linalg.inv(self.laplacian)
         if dt is None:
-            a, b, q, r, k = self.A, self.B, self.Q, self.R, np.kron(np.linalg.inv(laplacian), shared_gain(1.0, 1.0))
+            a, b, q, r, k = self.A, self.B, self.Q, self.R, np.kron(spread, shared_gain(1.0, 1.0))
         else:
             (a, b), q, r = self.discretised(dt), self.Q * dt, self.R * dt
-            k = np.kron(np.linalg.inv(laplacian), shared_gain(1.0 / dt**2, 1.5 / dt))
+            k = np.kron(spread, shared_gain(1.0 / dt**2, 1.5 / dt))
         p = np.zeros_like(a)
         for _ in range(_NEWTON_STEPS):
             cost = _lyapunov(a - b @ k, q + k.T @ r @ k, dt is not None)
@@ -108,7 +114,7 @@ class ErrorSystem:
         if not _stable(acl, dt):
             return np.full(self.A.shape, np.inf)
         stage = self.Q + k.T @ self.R @ k
-        return _shared_lyapunov(acl, stage if dt is None else stage * dt, dt is not None, self.B[2::4, ::2])
+        return _shared_lyapunov(acl, stage if dt is None else stage * dt, dt is not None, self.laplacian)
 
 
 _NEWTON_STEPS = 50  # Newton on the Riccati equation takes about ten from the dead-beat start
