@@ -105,7 +105,8 @@ def plot_training(result: TrainingResult, path: str | Path) -> None:
     # (measuring the text to place the panels doubles the drawing time), titles at a fixed height (not placed
     # clear of the tick labels, which measures them all), and the log axis labelled in plain text (its default
     # labels are mathtext, whose parser takes a tenth of a second to build); five ticks an axis and no minor ones
-    # (each tick is a few artists to make and draw), and the PNG written with fast compression.
+    # (each tick is a few artists to make and draw), legends where they go (`best` tries every place against
+    # every point), and the PNG written with fast compression.
     figure = Figure(figsize=(11, 8), dpi=DPI)
     figure.subplots_adjust(left=0.06, right=0.98, bottom=0.07, top=0.92, wspace=0.18, hspace=0.3)
     axes = figure.subplots(2, 2)
@@ -115,14 +116,14 @@ def plot_training(result: TrainingResult, path: str | Path) -> None:
         ax.plot(result.positions[:, i, 0], result.positions[:, i, 1], label=f"robot {i + 1}")
     ax.plot(result.reference[:, 0], result.reference[:, 1], "k--", label="reference")
     ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower right")
     axes[0, 1].plot(history.actor_sum)
     ax = axes[1, 0]
     ax.semilogy(np.maximum(history.actor_disagreement, 1e-17), label="actor")
     ax.semilogy(np.maximum(history.critic_disagreement, 1e-17), label="critic")
     ax.yaxis.set_major_formatter(LogFormatter())
     ax.yaxis.set_minor_locator(NullLocator())
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper right")
     axes[1, 1].plot(history.cost_ratio)
     titles = ("last episode", "sum of actor weights per agent", "inter-agent weight difference max |W_i - W_j|",
               "cost ratio to centralised LQR")
