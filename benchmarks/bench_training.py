@@ -45,7 +45,7 @@ def whole_process() -> None:
         train_cmd = [sys.executable, "-c", CLI, "train", str(CONFIG), "--out", out]
         drawn, bare = best_wall(train_cmd), best_wall([*train_cmd, "--no-plot"])
     python = best_wall([sys.executable, "-c", "pass"])
-    imports = best_wall([sys.executable, "-c", "import p3dx_hil.train_cmd"]) - python
+    imports = best_wall([sys.executable, "-c", "import p3dx_hil.cli.train"]) - python
     print(f"p3dx-hil train {CONFIG.name}: best of 3 {drawn:.2f} s with the figure, {bare:.2f} s with --no-plot "
           f"(python itself {python:.2f} s, imports {imports:.2f} s)")
     config = load_pretrained("two_robot_1m").config
@@ -65,6 +65,21 @@ def whole_process() -> None:
     print(f"  of it: loop {untracked:.2f} s ({1e6 * untracked / result.history.steps.sum():.1f} us/step), "
           f"per-episode cost {with_cost - untracked:.2f} s, metadata (cost report) {metadata:.2f} s, "
           f"figure {figure:.2f} s (matplotlib's import included)")
+    call_floor()
+
+
+def call_floor(calls: int = 40, steps: int = 100_000) -> None:
+    """What `calls` plain numpy calls on arrays of a 2-robot step's shapes cost a step (half products over agents
+    and by constant tables, half elementwise): the floor of a step that makes that many, whatever they compute."""
+    rows, table, mix = np.random.default_rng(0).random((2, 8)), np.eye(8), np.eye(2)
+    start = time.process_time()
+    for _ in range(steps):
+        x = rows
+        for _ in range(calls // 4):
+            x = mix.dot(x) * rows
+            x = x.dot(table) + rows
+    print(f"  {calls} plain numpy calls on 2x8 arrays: {1e6 * (time.process_time() - start) / steps:.1f} us CPU a step "
+          "(the floor of the loop's 40 a step)")
 
 
 def timed(config: TrainingConfig) -> tuple[float, training.TrainingResult]:
@@ -110,7 +125,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from p3dx_hil.train_cmd import single_threaded_blas
+    from p3dx_hil.cli.train import single_threaded_blas
 
     with single_threaded_blas():  # as `p3dx-hil train` runs
         main()
