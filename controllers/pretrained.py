@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy
 
 from controllers.actor_critic import gain_matrix, make_basis
 from controllers.deployment import DEFAULT_LOOKAHEAD, FormationController, Policy
@@ -83,7 +82,7 @@ def metadata_for(result: TrainingResult, name: str) -> dict[str, Any]:
                                    **config.benchmark_weights),
         "history": result.history.to_dict(),
         "deployment": {"lookahead": DEFAULT_LOOKAHEAD, "feedforward": False},
-        "versions": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__},
+        "versions": {"python": platform.python_version(), "numpy": np.__version__},  # training is numpy only
     }
 
 

@@ -23,9 +23,9 @@ def test_the_driver_imports_no_filter():
     assert _imported_after("\n".join(f"import {m}" for m in DRIVER)) == []
 
 
-# run and agent import the run loop (and with it the filter) when their module loads, train imports
-# the controllers' scipy: their --help is lighter only once the CLI imports those inside `main`
-@pytest.mark.parametrize("command", ["probe", "drive", "ports", "plot", "replay"])
+# run and agent import the run loop (and with it the filter) when their module loads: their --help is
+# lighter only once the CLI imports it inside `main`
+@pytest.mark.parametrize("command", ["probe", "drive", "ports", "plot", "replay", "train"])
 def test_help_of_a_subcommand_imports_no_filter(command):
     code = ("from p3dx_hil.cli import main\n"
             f"try:\n    main([{command!r}, '--help'])\nexcept SystemExit:\n    pass")

@@ -1,0 +1,77 @@
+# The robots learn the controller themselves, on the paper's Section V scenario: four robots in a 2 m
+# square, started some 6 m apart, here four embedded emulated robots that answer with AMRISim's lag.
+# `p3dx-hil learn configs/learn_four_robot.yaml --fast` (lock-step, no hardware); drop --fast for real time.
+# The update's settings are configs/train_four_robot.yaml's: what `p3dx-hil train` runs on the model.
+# Measured (seed 0, 200 episodes, `python benchmarks/bench_learning.py --robots 4`): cost/LQR 1.0113 on the
+# formation graph and 1.0609 on the start graph, where train reaches 1.0028 and 1.0394 on the model (after
+# 40 episodes: 1.0045 and 1.0457); 193 episodes completed, 7 ended on the safety distance while gathering.
+# While the robots gather from ~6 m apart their commands sit at the clamp (r0 on 130 of 300 ticks): those
+# ticks are not learned from (the robots do not move as the update's error model assumes; learning from
+# them left the actor at 1.140). Nothing here is relaxed: the clamp, the safety distance and the starts
+# are the run's and the paper's.
+controller: four_robot_sim      # the deployed controller's scenario (reference, graph range); its policy is
+                                # not used while learning: the agents' own actors act
+steps: 900                      # ticks of a run of the learned actor (`learning.steps` is an episode's)
+settle_step: 400                # a run's statistics "after step 400": the robots gather in 20-40 s (an
+                                # episode's 300 steps end before it: its summary's "after" is empty)
+rate_hz: 10                     # control rate, Hz; 10 matches the robot's 100 ms SIP cycle
+look_ahead: 1.0                 # m, the controlled point ahead of the axle centre (l of eq. 22); at 1.0 the
+                                # point can move sideways at 0.4 m/s, twice the reference's 0.2 m/s
+dead_time: auto                 # s from a command to the robot acting on it: auto identifies each robot's
+safety_distance: 0.6            # m between centres: a pair that would come closer than this, even halted
+                                # now, stops the episode (the paper's collision)
+stale_after: 0.5                # s without a good SIP before a robot's link counts as stale
+limits:                         # the one clamp every command passes through, exploring ones too
+  v_max: 0.4                    # m/s
+  w_max: 0.4                    # rad/s
+robots:                         # one entry per robot (configs/four_robot_sim.yaml's); the first is robot 0
+  - name: r0                    # unique; names CSV columns and MCAP topics
+    port: embedded              # an emulated robot, started afresh each episode
+    start_pose: [-3.0, -3.0, 0.785] # nominal start (x m, y m, heading rad): each episode's is drawn around it
+    offset: [-1.0, -1.0]        # rear right corner of the 2 m square (delta_i), m
+    pinned: true                # b_i = 1: the only robot given the reference trajectory
+  - name: r1                    # second robot
+    port: embedded              # emulated
+    start_pose: [3.0, -1.0, 0.785] # nominal start
+    offset: [1.0, -1.0]         # front right corner
+    pinned: false               # learns the reference only through its neighbours
+  - name: r2                    # third robot
+    port: embedded              # emulated
+    start_pose: [0.0, 0.0, 0.785] # nominal start
+    offset: [1.0, 1.0]          # front left corner
+    pinned: false               # through its neighbours
+  - name: r3                    # fourth robot
+    port: embedded              # emulated
+    start_pose: [-1.0, 3.0, 0.785] # nominal start
+    offset: [-1.0, 1.0]         # rear left corner
+    pinned: false               # through its neighbours
+emulator:                       # the embedded robots' imperfections
+  encoder_noise_std: 0.0        # relative std dev per wheel encoder increment (four_robot_sim.yaml's)
+  seed: 1                       # each episode's emulators are seeded from the learning seed and the episode
+  response: ideal               # ~0.2 s lag and AMRISim's ramps
+record:                         # each episode's run folder, under the learning folder's episodes/
+  out_dir: runs                 # runs/<YYYYmmdd-HHMMSS>-learn/ unless --out
+  mcap: false                   # no run.mcap per episode (ticks.csv, events.log and summary.json are written)
+learning:                       # configs/train_four_robot.yaml's keys and values, on the robots
+  scenario: four_robot_sim      # the error system the actor is judged on (cost over the centralised LQR)
+  seed: 0                       # episode starts, excitation phases: the same seed, the same session
+  episodes: 200                 # the paper's budget
+  steps: 300                    # ticks per episode (30 s): the recipe's Z
+  basis: isotropic3             # [|e_q|^2, e_q.e_p, |e_p|^2]
+  weighting: max_degree         # gossip weights
+  initial_weights: [1.5, 1.0, 1.0] # the admissible initial policy u = -0.5 e_q - 1.0 e_p
+  critic_rate: 2.0              # alpha1
+  actor_rate: 0.5               # alpha2
+  actor_pull: 1.0               # F2
+  rate_decay: 0.05              # s_k = 1 / (1 + rate_decay k)
+  excitation_amplitude: 0.05    # m/s^2 per sinusoid and axis, added to every actor's action (inside the clamp)
+  excitation_frequencies: [0.3, 0.7, 1.3, 2.9]  # rad/s; phases redrawn every episode
+  q_weight: 1.0                 # the cost learned on: the paper's
+  r_self: 1.0                   # R_ii
+  r_neighbour: 0.3              # R_ij
+  benchmark: {q_weight: 1.0, r_self: 1.0, r_neighbour: 0.3}  # the paper's cost, for the ratio to LQR
+  start_spread: 0.5             # m, each episode's starts: nominal +/- this per axis
+  start_heading: 0.7853981633974483  # rad, and the heading +/- this (pi/4)
+  arena: [-6.0, -6.0, 8.0, 12.0] # x_min, y_min, x_max, y_max (m): leaving it ends the episode; the starts
+                                # (-3.5..3.5 m) and the square about q0 in 30 s (to x 2.5, y 6.9 m) with room
+  reset: auto                   # the next starts: SIM_SET_POSE (simulators, embedded robots); real robots: manual or drive
