@@ -37,6 +37,7 @@ from p3dx_hil.configfile import ConfigError, Section, load_yaml
 from p3dx_hil.env import PLACEMENTS, FormationEnv
 from p3dx_hil.learner import ConsensusLearner, EpisodeRecord, Heard, LearningStopped
 from p3dx_hil.listener import Listener
+from p3dx_hil.loop import RunResult
 from p3dx_hil.runconfig import RunConfig, parse_run_config
 from p3dx_hil.transport import Transport
 
@@ -157,7 +158,7 @@ def learn(
                     raise
                 stopped = f"episode {episode + 1} could not start: {exc}"
                 break
-            identities = _identities(env)
+            identities = _identities(env)  # who the robots are (the dead times below, once identified)
             start, cost, steps = learner.weights.copy(), 0.0, 0
             try:
                 while env.agents:
@@ -175,6 +176,7 @@ def learn(
             except LearningStopped as exc:
                 stopped = str(exc)
                 env.close()
+            identities = _identified(identities, env.result)
             ended = env.stop_reason or ""
             if own is not None and any(ended.startswith(f"stale link on {p}") for p in team if p != robot):
                 # the other agent vanished (killed, unplugged) and may not have recorded this episode: it is not
@@ -248,6 +250,13 @@ def _identities(env: FormationEnv) -> dict[str, Any]:
                                                                         f"{identity.subclass})",
                            "url": robot.driver.url, "dead_time_s": robot.dead_time.estimate}
     return out
+
+
+def _identified(identities: dict[str, Any], result: RunResult | None) -> dict[str, Any]:
+    """The robots as the episode began, with the dead times its run identified by its end."""
+    links = result.summary.get("links", {}) if result is not None else {}
+    return {name: {**robot, "dead_time_s": links.get(name, {}).get("dead_time_s", robot["dead_time_s"])}
+            for name, robot in identities.items()}
 
 
 def _set_aside(folder: Path) -> None:

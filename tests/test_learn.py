@@ -31,6 +31,7 @@ from p3dx_hil.env import FormationEnv
 from p3dx_hil.learn import learn, load_learn_config
 from p3dx_hil.runconfig import load_run_config
 from p3dx_hil.runner import run_experiment
+from p3dx_hil.team import DEAD_TIME_PRIOR
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 TWO, FOUR = CONFIGS / "learn_two_robot.yaml", CONFIGS / "learn_four_robot.yaml"
@@ -107,7 +108,10 @@ def test_a_short_session_writes_the_learning_folder_and_its_actor_deploys(tmp_pa
     assert actor.gains != pytest.approx(load_pretrained("two_robot_1m").gains, rel=1e-3)  # it is not the shipped one
     provenance = json.loads((out / "learned.json").read_text())["learned_on"]
     assert provenance["episodes"] == 3 and sorted(provenance["robots"]) == ["r0", "r1"]
-    assert all(r["dead_time_s"] is not None for r in provenance["robots"].values())
+    # the dead times the last episode identified (as its run's summary says), not the prior it started from
+    last = json.loads((out / "episodes" / "episode-0003" / "summary.json").read_text())["links"]
+    assert {n: r["dead_time_s"] for n, r in provenance["robots"].items()} == {n: last[n]["dead_time_s"] for n in last}
+    assert all(r["dead_time_s"] != pytest.approx(DEAD_TIME_PRIOR) for r in provenance["robots"].values())
 
     run = load_run_config(str(deploy_config(tmp_path, out / "learned.npz", "deploy", steps=100)))
     ran, _ = run_experiment(run, clock=SimClock(), run_dir=tmp_path / "run")
