@@ -28,6 +28,7 @@ REFRESH_HZ = 4
 PLAIN_PERIOD_S = 1.0
 # the run config's defaults (one home): a SIP this old shows red, a pair this close, a battery this low yellow
 STALE_AFTER, SAFETY_DISTANCE, BATTERY_WARN = RunConfig.stale_after, RunConfig.safety_distance, SafetyConfig.battery_warn
+POSE_AGE_WARN = 0.02  # s: a command from a pose older than a fifth of the SIP cycle shows yellow
 LINK_STYLES = {
     LinkState.CONNECTING: "bold yellow",
     LinkState.OK: "green",
@@ -115,8 +116,9 @@ def has_truth(tick: TickSnapshot) -> bool:
 def robots_table(tick: TickSnapshot, stale_after: float = STALE_AFTER, battery_warn: float = BATTERY_WARN) -> Table:
     table = Table(box=box.SIMPLE_HEAD, pad_edge=False, expand=False)
     truth = has_truth(tick)
-    for column in ("robot", "x m", "y m", "θ°", "v cmd/meas", "ω cmd/meas", "batt V", "motors",
-                   "SIP Hz", "cksum", "dropped", "SIP age", "link", "|e_i|") + (("true x, y m", "drift cm") if truth else ()):
+    columns = ("robot", "x m", "y m", "θ°", "v cmd/meas", "ω cmd/meas", "batt V", "motors",
+               "SIP Hz", "cksum", "dropped", "SIP age", "pose ms", "link", "|e_i|")
+    for column in columns + (("true x, y m", "drift cm") if truth else ()):
         table.add_column(column, justify="left" if column in ("robot", "motors", "link") else "right")
     for r in tick.robots:
         extra: tuple[str, ...] = ()
@@ -136,6 +138,7 @@ def robots_table(tick: TickSnapshot, stale_after: float = STALE_AFTER, battery_w
             Text(str(r.checksum_errors), style="yellow" if r.checksum_errors else ""),
             str(r.dropped_bytes),
             _sip_age(r, stale_after),
+            _pose_age(r),
             Text(r.link, style=LINK_STYLES.get(r.link, "")),
             f"{r.e_norm:.3f}",
             *extra,
@@ -147,6 +150,15 @@ def _sip_age(robot: RobotSnapshot, stale_after: float) -> Text:
     age = robot.sip_age_s
     style = "bold red" if age >= stale_after else "yellow" if age >= stale_after / 2 else ""
     return Text(f"{age:.2f} s", style=style)
+
+
+def _pose_age(robot: RobotSnapshot) -> Text:
+    """How old the pose of its last command was: a few ms on its own SIP, up to a cycle on a timer ("-": none
+    yet, or another laptop's robot)."""
+    age = robot.pose_age_s
+    if not math.isfinite(age):
+        return Text("-", style="dim")
+    return Text(f"{age * 1000:.0f}", style="yellow" if age >= POSE_AGE_WARN else "")
 
 
 def formation_panel(tick: TickSnapshot, safety_distance: float = SAFETY_DISTANCE) -> Panel:

@@ -106,3 +106,20 @@ def test_the_dashboard_warns_at_the_run_configs_safety_distance_by_default() -> 
     tick = replace(synthetic_tick(120), min_separation_so_far=safety - 0.1)  # closer than it: bold red
     assert re.search(rf"\x1b\[1;31m{safety - 0.1:.3f} m", rendered(tick))
     assert "\x1b[1;31m" not in rendered(replace(tick, min_separation_so_far=safety + 0.1))
+
+
+def test_the_pose_age_of_each_command_shows_in_ms_and_an_old_one_warns() -> None:
+    from dataclasses import replace
+
+    from p3dx_hil.telemetry import robots_table
+
+    def pose_cell(tick, row: int = 0):
+        table = robots_table(tick)
+        column = next(c for c in table.columns if c.header == "pose ms")
+        return column._cells[row]
+
+    fresh = synthetic_tick(120)  # its robots' last commands came from poses 1 ms old
+    assert str(pose_cell(fresh)) == "1" and str(pose_cell(fresh).style) == ""
+    old = replace(fresh, robots=tuple(replace(r, pose_age_s=0.048) for r in fresh.robots))
+    assert str(pose_cell(old)) == "48" and str(pose_cell(old).style) == "yellow"
+    assert str(pose_cell(synthetic_tick(1))) == "-"  # no command yet
