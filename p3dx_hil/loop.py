@@ -177,10 +177,11 @@ class Experiment:
     def start(self, chained: bool = False) -> None:
         """Every filter starts from a real SIP, not from a guess; every peer has been heard from; t = 0.
 
-        t = 0, and so every tick's start, is put in the SIP cycle: with one decision a tick (`act`), when the
-        SIP before the longest gap between the local robots' SIPs is due (each tick then waits for it, at most
-        SIP_GRACE_S), so every pose is as fresh as one decision allows; `chained` (`turns`), midway in that gap,
-        so no SIP's jitter moves it from one tick to the next."""
+        Alone, t = 0, and so every tick's start, is put in the SIP cycle: with one decision a tick (`act`), when
+        the SIP before the longest gap between the local robots' SIPs is due (each tick then waits for it, at
+        most SIP_GRACE_S), so every pose is as fresh as one decision allows; `chained` (`turns`), midway in that
+        gap, so no SIP's jitter moves a command from one tick's row to the next. An agent starts as the others
+        leave the barrier, so that the team's ticks stay in step (a turn follows its SIP all the same)."""
         self._mark(FIRST_READ)
         timeout = 2.0
         end = self.clock.now() + timeout
@@ -192,14 +193,15 @@ class Experiment:
             if self.clock.now() >= end:
                 raise LinkFault(f"no SIP from {', '.join(missing)} within {timeout:g} s of connecting")
             self.clock.sleep(0.01)
-        if self.agents is not None:
-            self.agents.wait_for_peers(self.robots, self._read_all, self.clock, self.config.dt,
-                                       self.config.agents.start_timeout)
         if not self.clock.simulated:  # what lives now lives on: the collector's passes skip it (shorter pauses)
             gc.collect()
             gc.freeze()
-        self.clock.sleep(self._tick_phase(chained) - self.clock.now())
-        self._read_all()
+        if self.agents is not None:
+            self.agents.wait_for_peers(self.robots, self._read_all, self.clock, self.config.dt,
+                                       self.config.agents.start_timeout)
+        if self.agents is None:  # the other agents left the barrier with us: our ticks stay in step with theirs
+            self.clock.sleep(self._tick_phase(chained) - self.clock.now())
+            self._read_all()
         if chained:  # every robot's first turn waits for a SIP of the run
             for robot in self.robots:
                 robot.skip_sip()
@@ -255,26 +257,25 @@ class Experiment:
 
     def turns(self) -> str | None:
         """Finish the sensed tick on the robots' own SIPs: until the tick's end each local robot is commanded
-        once, when a SIP no command came from yet has been handled, by the controller's policy on its fresh
-        pose and every other member predicted to that instant, after the supervisor's checks with the
-        commands in force. At the tick's end the checks again (a robot whose SIPs stopped is stale on time),
-        then the tick's row. Returns why the run must stop, or None; a stop halts every robot at once."""
+        whenever a SIP no command came from yet has been handled (once a tick, as its SIPs come), by the
+        controller's policy on its fresh pose and every other member predicted to that instant, after the
+        supervisor's checks with the commands in force. At the tick's end the checks again (a robot whose SIPs
+        stopped is stale on time), then the tick's row. Returns why the run must stop, or None; a stop halts
+        every robot at once."""
         sensed = self._sensed
         assert sensed is not None, "turns() before sense()"
         self._sensed = None
         end = self._deadline + self.config.dt
-        waiting = list(self.robots)
         reason: str | None = None
         while True:
             now = self.clock.now()
-            for robot in [r for r in waiting if r.fresh]:
-                waiting.remove(robot)
+            for robot in [r for r in self.robots if r.fresh]:
                 reason = self._turn(robot, sensed.step, now)
                 if reason:
                     break
             if reason or now >= end:
                 break
-            self._await_sip(waiting, end)
+            self._await_sip(self.robots, end)
             self._read_all()
         if not reason:
             now = self.clock.now()
