@@ -2,12 +2,12 @@
 # square, started some 6 m apart, here four embedded emulated robots that answer with AMRISim's lag.
 # `p3dx-hil learn configs/learn_four_robot.yaml --fast` (lock-step, no hardware); drop --fast for real time.
 # The update's settings are configs/train_four_robot.yaml's: what `p3dx-hil train` runs on the model.
-# Measured (seed 0, 200 episodes, `python benchmarks/bench_learning.py --robots 4`): cost/LQR 1.0113 on the
-# formation graph and 1.0609 on the start graph, where train reaches 1.0028 and 1.0394 on the model (after
-# 40 episodes: 1.0045 and 1.0457); 193 episodes completed, 7 ended on the safety distance while gathering.
+# Measured (seed 0, 200 episodes, `python benchmarks/bench_learning.py --robots 4`): cost/LQR 1.0116 on the
+# formation graph and 1.0618 on the start graph, where train reaches 1.0028 and 1.0394 on the model (after
+# 40 episodes: 1.0045 and 1.0457); 195 episodes completed, 5 ended on the safety distance while gathering.
 # While the robots gather from ~6 m apart their commands sit at the clamp (r0 on 130 of 300 ticks): those
 # ticks are not learned from (the robots do not move as the update's error model assumes; learning from
-# them left the actor at 1.140). Nothing here is relaxed: the clamp, the safety distance and the starts
+# them left the actor at 1.139, measured again today). Nothing here is relaxed: the clamp, the safety distance and the starts
 # are the run's and the paper's.
 controller: four_robot_sim      # the deployed controller's scenario (reference, graph range); its policy is
                                 # not used while learning: the agents' own actors act
