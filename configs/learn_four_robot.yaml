@@ -7,7 +7,7 @@
 # 40 episodes: 1.0045 and 1.0457); 195 episodes completed, 5 ended on the safety distance while gathering.
 # While the robots gather from ~6 m apart their commands sit at the clamp (r0 on 130 of 300 ticks): those
 # ticks are not learned from (the robots do not move as the update's error model assumes; learning from
-# them left the actor at 1.139, measured again today). Nothing here is relaxed: the clamp, the safety distance and the starts
+# them left the actor at 1.139). Nothing here is relaxed: the clamp, the safety distance and the starts
 # are the run's and the paper's.
 controller: four_robot_sim      # the deployed controller's scenario (reference, graph range); its policy is
                                 # not used while learning: the agents' own actors act
