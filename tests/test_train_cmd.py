@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
 
 import pytest
 
@@ -18,6 +19,13 @@ def test_train_writes_weights_metadata_and_figure(tmp_path, capsys) -> None:
     assert meta["seed"] == 3 and meta["config"]["episodes"] == 2 and len(meta["history"]["cost_ratio"]) == 2
     assert load_pretrained(tmp_path / "two_robot_1m.npz").actor.shape == (2, 3)
     assert "episode 2/2" in capsys.readouterr().out
+
+
+def test_a_figure_that_cannot_be_written_fails_the_command_and_leaves_no_process(tmp_path) -> None:
+    (tmp_path / "two_robot_1m.png").mkdir()  # drawn in a child process: its error must reach the command
+    with pytest.raises(IsADirectoryError):
+        main(["train", "--episodes", "1", "--out", str(tmp_path)])
+    assert (tmp_path / "two_robot_1m.npz").exists() and not multiprocessing.active_children()
 
 
 def test_no_plot_writes_no_figure(tmp_path, capsys) -> None:

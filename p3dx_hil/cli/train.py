@@ -2,7 +2,7 @@
 
 With no CONFIG it trains the default 2-robot scenario (`two_robot_1m`) with its shipped settings.
 Writes `<out>/<name>.npz`, `<name>.json` (loadable by `controllers.pretrained.load_pretrained`) and, unless
-`--no-plot`, the figure `<name>.png`.
+`--no-plot`, the figure `<name>.png`, drawn by a forked child that imports matplotlib while the parent trains.
 """
 
 from __future__ import annotations
@@ -10,8 +10,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import multiprocessing
+import signal
 import sys
 from pathlib import Path
+from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -61,24 +64,80 @@ def main(args: argparse.Namespace) -> int:
         config = checked(dataclasses.replace(config, **overrides), f"{source} (with options)" if overrides else source)
     name = args.name or config.scenario
     print(f"training {config.scenario}: {config.episodes} episodes of {config.episode_steps} steps, seed {config.seed}")
-    with single_threaded_blas():
+    with _FigureProcess(enabled=not args.no_plot) as figure, single_threaded_blas():
         result = _train_with_progress(config)
         metadata = metadata_for(result, name)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    np.savez(out / f"{name}.npz", **weight_arrays(result))
-    (out / f"{name}.json").write_text(json.dumps(metadata, indent=1) + "\n", encoding="utf-8")
-    if not args.no_plot:
-        from p3dx_hil.plots import plot_training  # matplotlib only when drawing
-
-        plot_training(result, out / f"{name}.png")
-    ratios = metadata["cost_ratios"]
-    print(
-        f"k_q={metadata['k_q']:.4f} k_p={metadata['k_p']:.4f}  cost/LQR {ratios['formation_continuous_to_lqr']:.4f} "
-        f"(initial {ratios['formation_continuous_initial_to_lqr']:.4f})  collisions {int(result.history.collisions.sum())}"
-    )
+        out: Path = args.out
+        out.mkdir(parents=True, exist_ok=True)
+        np.savez(out / f"{name}.npz", **weight_arrays(result))
+        (out / f"{name}.json").write_text(json.dumps(metadata, indent=1) + "\n", encoding="utf-8")
+        figure.draw(result, out / f"{name}.png")
+        ratios = metadata["cost_ratios"]
+        print(
+            f"k_q={metadata['k_q']:.4f} k_p={metadata['k_p']:.4f}  cost/LQR {ratios['formation_continuous_to_lqr']:.4f} "
+            f"(initial {ratios['formation_continuous_initial_to_lqr']:.4f})  collisions {int(result.history.collisions.sum())}"
+        )
+        figure.wait()
     print(f"wrote {out / (name + '.npz')}, {name}.json" + ("" if args.no_plot else f", {name}.png"))
     return 0
+
+
+class _FigureProcess:
+    """The training figure, drawn by a child forked before the training: its matplotlib import (0.4 s, a third of
+    the figure's cost) runs beside the training. `draw` sends it the result; `wait` returns when the PNG is written
+    and raises what drawing raised; leaving the context ends the child in every case (a closed pipe is its
+    signal to exit), so none outlives the command. Disabled (`--no-plot`), all three do nothing."""
+
+    def __init__(self, enabled: bool) -> None:
+        self._process: Any = None
+        if enabled:
+            context = multiprocessing.get_context("fork")
+            self._conn, child = context.Pipe()
+            for stream in (sys.stdout, sys.stderr):  # the child flushes its copy of the buffers when it ends
+                stream.flush()
+            self._process = context.Process(target=_draw_when_sent, args=(child, self._conn), daemon=True)
+            self._process.start()
+            child.close()
+
+    def __enter__(self) -> _FigureProcess:
+        return self
+
+    def draw(self, result: TrainingResult, path: Path) -> None:
+        if self._process is not None:
+            self._conn.send((result, path))
+
+    def wait(self) -> None:
+        if self._process is None:
+            return
+        try:
+            error = self._conn.recv()
+        except EOFError:
+            error = RuntimeError(f"the figure's process ended (exit code {self._process.exitcode}) without drawing it")
+        if error is not None:
+            raise error
+
+    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None, tb: TracebackType | None) -> None:
+        if self._process is not None:
+            self._conn.close()
+            self._process.join()
+
+
+def _draw_when_sent(conn: Any, parents_end: Any) -> None:
+    """The figure process: import the plotting, then draw what the parent sends and answer None or the error."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the parent's to handle; it closes the pipe
+    parents_end.close()  # so that the parent's end closing, even by its death, is an end of file here
+    from p3dx_hil.plots import plot_training
+
+    try:
+        result, path = conn.recv()
+    except EOFError:  # the parent ended before the figure (an error, Ctrl-C)
+        return
+    try:
+        plot_training(result, path)
+    except Exception as exc:
+        conn.send(exc)
+    else:
+        conn.send(None)
 
 
 def single_threaded_blas() -> Any:
