@@ -210,8 +210,8 @@ class _ModelGraph:
     """The graph of one step on the model: its learning terms and what the model adds (recomputed when it changes).
 
     The model moves the stacked rows `S = rows y + shift` = [local errors e = M y | pair gaps y_i - y_j + offsets |
-    states y]: one product of `rows` with the actions gives the rates `M u` and everything the move needs, and the
-    errors and gaps are read off `S` instead of being multiplied out of `y` every step.
+    states y] as it moves `y` (one product of `rows` with the applied input), so the errors and the gaps are read
+    off `S`, not multiplied out of `y` every step; the states are stacked again from `y` when the graph changes.
     """
 
     key: bytes  # the pairwise distance bands it was built from
@@ -266,7 +266,8 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
     freqs = np.asarray(config.excitation_frequencies)
     # State rows y = [q - offset - q0, p - p0] (so e = M y), moved by the exact zero-order hold of the
     # double integrator: y+ = y Phi' + u Gamma' + (x0 Phi' - x0+), the last term fixed per episode; the
-    # stacked rows S = rows y + shift move alike (the shift's velocity columns are zero, so Phi' keeps it).
+    # stacked rows S = rows y + shift move alike, S+ = S Phi' + rows (u Gamma' + ...) (Phi' keeps the shift:
+    # its velocity columns are zero).
     phi_t = np.block([[np.eye(2), np.zeros((2, 2))], [dt * np.eye(2), np.eye(2)]])
     gamma_t = np.hstack([0.5 * dt * dt * np.eye(2), dt * np.eye(2)])
     drift = ref_x[:-1] @ phi_t - ref_x[1:]
@@ -283,7 +284,7 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
                                      config.rate_decay)
         y = np.concatenate([q - offsets, p], axis=1) - ref_x[0]
         s = np.vstack([np.zeros((n, 4)), pair_diff.dot(y), y]) + shift  # errors unknown until stacked below
-        stacked = b""  # the graph key `s` and `forced` are stacked with
+        stacked = b""  # the graph key `s` is stacked with
         trace: list[Array] = []
         collided, steps_run = False, z
         for k in range(z + 1):
@@ -293,18 +294,17 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
             if bands.tobytes() != stacked:
                 if graph is None or bands.tobytes() != graph.key:
                     graph = _model_graph(bands, limits, pairs, pair_diff, pinning0, config, ref_a)
-                    terms, rows, pinned = graph.terms, graph.rows, graph.pinned_acceleration
-                s, forced, stacked, collision = rows.dot(s[m:]) + shift, np.matmul(rows, forcing), graph.key, graph.collision
+                    terms, lap, rows, pinned = graph.terms, graph.terms.laplacian, graph.rows, graph.pinned_acceleration
+                s, stacked, collision = rows.dot(s[m:]) + shift, graph.key, graph.collision
             if collision and k:
                 collided, steps_run = True, k
                 break
             if k == z:
                 break
-            u = policy_actions(basis, weights, s[:n], r_self)
-            moved = rows.dot(u)  # [M u | gap rates | u]
-            weights = gossip(local_update(basis, weights, s[:n], u, moved[:n] - pinned[k], terms, gains),
-                             terms.consensus)
-            s = s.dot(phi_t) + moved.dot(gamma_t) + forced[k]
+            e = s[:n]
+            u = policy_actions(basis, weights, e, r_self)
+            weights = gossip(local_update(basis, weights, e, u, lap.dot(u) - pinned[k], terms, gains), terms.consensus)
+            s = s.dot(phi_t) + rows.dot(u.dot(gamma_t) + forcing[k])
         critic, actor = weights[:, :f], weights[:, f:]
         ratio = comparison.ratio(gain_matrix(basis, actor.mean(0), config.r_self)) if comparison else float("nan")
         spread = disagreement(actor)
