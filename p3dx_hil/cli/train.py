@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import multiprocessing
 import signal
 import sys
 from pathlib import Path
@@ -91,6 +90,8 @@ class _FigureProcess:
     def __init__(self, enabled: bool) -> None:
         self._process: Any = None
         if enabled:
+            import multiprocessing  # not for --no-plot
+
             context = multiprocessing.get_context("fork")
             self._conn, child = context.Pipe()
             for stream in (sys.stdout, sys.stderr):  # the child flushes its copy of the buffers when it ends
