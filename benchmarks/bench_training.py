@@ -16,9 +16,11 @@ from unittest import mock
 import numpy as np
 
 import controllers.training as training
+from controllers.actor_critic import make_basis
 from controllers.deployment import FormationController, Policy, simulate_deployment
 from controllers.evaluation import scenario_comparison
 from controllers.latency import Accelerations
+from controllers.learning import GraphTerms, StepGains, gossip, local_update, policy_actions
 from controllers.lqr import shared_gain
 from controllers.pretrained import load_pretrained, metadata_for
 from controllers.scenarios import SCENARIOS, get_scenario, ring_scenario
@@ -66,6 +68,25 @@ def whole_process() -> None:
           f"per-episode cost {with_cost - untracked:.2f} s, metadata (cost report) {metadata:.2f} s, "
           f"figure {figure:.2f} s (matplotlib's import included)")
     call_floor()
+    step_parts(config)
+
+
+def step_parts(config: TrainingConfig, calls: int = 20_000) -> None:
+    """CPU time of one call of each shared function of a 2-robot step, on a trained actor's arrays: what the
+    training loop pays for the update whatever its model does."""
+    import timeit
+
+    basis, actor = make_basis(config.basis), load_pretrained("two_robot_1m")
+    terms = GraphTerms.of(np.ones((2, 2)) - np.eye(2), np.array([1.0, 0.0]), config.weighting, config.cost)
+    weights, e = np.hstack([actor.critic, actor.actor]), np.array([[0.1, -0.2, 0.05, 0.0], [0.3, 0.1, -0.1, 0.2]])
+    u = policy_actions(basis, weights, e)
+    gains, p_rate = StepGains.at_episode(10, config.dt), terms.laplacian.dot(u)
+    parts = {"policy_actions": lambda: policy_actions(basis, weights, e),
+             "local_update": lambda: local_update(basis, weights, e, u, p_rate, terms, gains),
+             "gossip": lambda: gossip(weights, terms.consensus)}
+    print("  a step's shared calls, us CPU each: " + ", ".join(
+        f"{name} {1e6 * min(timeit.repeat(call, timer=time.process_time, number=calls, repeat=3)) / calls:.1f}"
+        for name, call in parts.items()))
 
 
 def call_floor(calls: int = 40, steps: int = 100_000) -> None:
