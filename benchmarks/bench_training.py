@@ -100,7 +100,7 @@ def call_floor(calls: int = 40, steps: int = 100_000) -> None:
             x = mix.dot(x) * rows
             x = x.dot(table) + rows
     print(f"  {calls} plain numpy calls on 2x8 arrays: {1e6 * (time.process_time() - start) / steps:.1f} us CPU a step "
-          "(the loop makes 38 a step: 22 of the update and gossip, 16 of the model)")
+          "(the floor of the loop's 40 a step)")
 
 
 def timed(config: TrainingConfig) -> tuple[float, training.TrainingResult]:

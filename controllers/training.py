@@ -207,30 +207,22 @@ class EpisodeSummary:
 
 @dataclass(frozen=True)
 class _ModelGraph:
-    """The graph of one step on the model: its learning terms and what the model adds (recomputed when it changes).
-
-    The model moves the stacked rows `S = rows y + shift` = [local errors e = M y | pair gaps y_i - y_j + offsets |
-    states y] as it moves `y` (one product of `rows` with the applied input), so the errors and the gaps are read
-    off `S`, not multiplied out of `y` every step; the states are stacked again from `y` when the graph changes.
-    """
+    """The graph of one step on the model: its learning terms and what the model adds (recomputed when it changes)."""
 
     key: bytes  # the pairwise distance bands it was built from
     collision: bool
     terms: GraphTerms
-    rows: Array  # (R, N) [M; pair differences; I]
     pinned_acceleration: Array  # (Z, N, 2): b_i a0(t_k), the reference's push on each local error rate
 
 
-def _model_graph(bands: Array, limits: tuple[int, int], pairs: Array, pair_diff: Array, pinning0: Array,
-                 config: TrainingConfig, ref_a: Array) -> _ModelGraph:
+def _model_graph(bands: Array, limits: tuple[int, int], pairs: Array, pinning0: Array, config: TrainingConfig,
+                 ref_a: Array) -> _ModelGraph:
     """The graph of the pairs' distance `bands`; a pair is in range (colliding) if its band is at most `limits[0]` (`[1]`)."""
-    n = pinning0.size
-    adjacency = np.zeros((n, n))
+    adjacency = np.zeros((pinning0.size, pinning0.size))
     linked = pairs[bands <= limits[0]]
     adjacency[linked[:, 0], linked[:, 1]] = adjacency[linked[:, 1], linked[:, 0]] = 1.0
     terms = GraphTerms.of(adjacency, pinning0, config.weighting, config.cost)
     return _ModelGraph(bands.tobytes(), bool((bands <= limits[1]).any()), terms,
-                       np.vstack([terms.laplacian, pair_diff, np.eye(n)]),
                        terms.pinning[None, :, None] * ref_a[:, None, :])
 
 
@@ -250,9 +242,7 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
     pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=int).reshape(-1, 2)
     pair_diff = np.zeros((len(pairs), n))  # (P, N): row = y_i - y_j of one pair
     pair_diff[np.arange(len(pairs)), pairs[:, 0]], pair_diff[np.arange(len(pairs)), pairs[:, 1]] = 1.0, -1.0
-    m = n + len(pairs)  # the stacked rows: errors :n, gaps n:m, states m:
-    shift = np.zeros((m + n, 4))
-    shift[n:m, :2] = pair_diff @ offsets  # the gaps' offsets (the velocity columns are not read)
+    offset_diff = np.pad(pair_diff @ offsets, ((0, 0), (0, 2)))  # (P, 4): the velocity columns are not read
     # One sorted search per step gives both the graph and the collisions: each pair's band (below both squared
     # distances, between them, beyond both); the bands' bytes change only if the graph or a collision does.
     bounds = np.sort([range2, collision2])
@@ -265,9 +255,7 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
     ref_x = np.concatenate([ref_q, ref_p], axis=1)
     freqs = np.asarray(config.excitation_frequencies)
     # State rows y = [q - offset - q0, p - p0] (so e = M y), moved by the exact zero-order hold of the
-    # double integrator: y+ = y Phi' + u Gamma' + (x0 Phi' - x0+), the last term fixed per episode; the
-    # stacked rows S = rows y + shift move alike, S+ = S Phi' + rows (u Gamma' + ...) (Phi' keeps the shift:
-    # its velocity columns are zero).
+    # double integrator: y+ = y Phi' + u Gamma' + (x0 Phi' - x0+), the last term fixed per episode.
     phi_t = np.block([[np.eye(2), np.zeros((2, 2))], [dt * np.eye(2), np.eye(2)]])
     gamma_t = np.hstack([0.5 * dt * dt * np.eye(2), dt * np.eye(2)])
     drift = ref_x[:-1] @ phi_t - ref_x[1:]
@@ -283,28 +271,24 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
         gains = StepGains.at_episode(episode, dt, config.critic_rate, config.actor_rate, config.actor_pull,
                                      config.rate_decay)
         y = np.concatenate([q - offsets, p], axis=1) - ref_x[0]
-        s = np.vstack([np.zeros((n, 4)), pair_diff.dot(y), y]) + shift  # errors unknown until stacked below
-        stacked = b""  # the graph key `s` is stacked with
         trace: list[Array] = []
         collided, steps_run = False, z
         for k in range(z + 1):
-            trace.append(s)
-            gaps = s[n:m]
+            trace.append(y)
+            gaps = pair_diff.dot(y) + offset_diff
             bands = bounds.searchsorted((gaps * gaps).dot(_POSITION), "right")
-            if bands.tobytes() != stacked:
-                if graph is None or bands.tobytes() != graph.key:
-                    graph = _model_graph(bands, limits, pairs, pair_diff, pinning0, config, ref_a)
-                    terms, lap, rows, pinned = graph.terms, graph.terms.laplacian, graph.rows, graph.pinned_acceleration
-                s, stacked, collision = rows.dot(s[m:]) + shift, graph.key, graph.collision
-            if collision and k:
+            if graph is None or bands.tobytes() != graph.key:
+                graph = _model_graph(bands, limits, pairs, pinning0, config, ref_a)
+                terms, lap, pinned = graph.terms, graph.terms.laplacian, graph.pinned_acceleration
+            if graph.collision and k:
                 collided, steps_run = True, k
                 break
             if k == z:
                 break
-            e = s[:n]
+            e = lap.dot(y)
             u = policy_actions(basis, weights, e, r_self)
             weights = gossip(local_update(basis, weights, e, u, lap.dot(u) - pinned[k], terms, gains), terms.consensus)
-            s = s.dot(phi_t) + rows.dot(u.dot(gamma_t) + forcing[k])
+            y = y.dot(phi_t) + u.dot(gamma_t) + forcing[k]
         critic, actor = weights[:, :f], weights[:, f:]
         ratio = comparison.ratio(gain_matrix(basis, actor.mean(0), config.r_self)) if comparison else float("nan")
         spread = disagreement(actor)
@@ -321,7 +305,7 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
             break
     history = TrainingHistory(**{k: np.asarray(v) for k, v in records.items()})
     states = np.full((z, n, 4), np.nan)  # the last episode's, nan after an early end
-    states[: min(len(trace), z)] = np.asarray(trace[:z])[:, m:]
+    states[: min(len(trace), z)] = trace[:z]
     positions = states[:, :, :2] + offsets + ref_q[:z, None, :]
     return TrainingResult(config, weights[:, :f].copy(), weights[:, f:].copy(), history, positions, ref_q[:z])
 
