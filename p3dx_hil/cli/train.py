@@ -82,7 +82,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 class _FigureProcess:
-    """The training figure, drawn by a child forked before the training: its matplotlib import (0.4 s, a third of
+    """The training figure, drawn by a child forked before the training: its matplotlib import (0.4 s, two thirds of
     the figure's cost) runs beside the training. `draw` sends it the result; `wait` returns when the PNG is written
     and raises what drawing raised; leaving the context ends the child in every case (a closed pipe is its
     signal to exit), so none outlives the command. Disabled (`--no-plot`), all three do nothing."""
