@@ -28,6 +28,12 @@ def test_a_figure_that_cannot_be_written_fails_the_command_and_leaves_no_process
     assert (tmp_path / "two_robot_1m.npz").exists() and not multiprocessing.active_children()
 
 
+def test_where_no_process_can_fork_the_command_draws_the_figure_itself(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(multiprocessing, "get_all_start_methods", lambda: ["spawn"])  # as on Windows
+    assert main(["train", "--episodes", "1", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "two_robot_1m.png").stat().st_size > 10_000 and not multiprocessing.active_children()
+
+
 def test_no_plot_writes_no_figure(tmp_path, capsys) -> None:
     assert main(["train", "--episodes", "1", "--out", str(tmp_path), "--no-plot"]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["two_robot_1m.json", "two_robot_1m.npz"]

@@ -85,13 +85,17 @@ class _FigureProcess:
     """The training figure, drawn by a child forked before the training: its matplotlib import (0.4 s, two thirds of
     the figure's cost) runs beside the training. `draw` sends it the result; `wait` returns when the PNG is written
     and raises what drawing raised; leaving the context ends the child in every case (a closed pipe is its
-    signal to exit), so none outlives the command. Disabled (`--no-plot`), all three do nothing."""
+    signal to exit), so none outlives the command. Disabled (`--no-plot`), all three do nothing; where a process
+    cannot fork (Windows), `draw` draws the figure itself."""
 
     def __init__(self, enabled: bool) -> None:
         self._process: Any = None
+        self.enabled = enabled
         if enabled:
             import multiprocessing  # not for --no-plot
 
+            if "fork" not in multiprocessing.get_all_start_methods():
+                return
             context = multiprocessing.get_context("fork")
             self._conn, child = context.Pipe()
             for stream in (sys.stdout, sys.stderr):  # the child flushes its copy of the buffers when it ends
@@ -106,6 +110,10 @@ class _FigureProcess:
     def draw(self, result: TrainingResult, path: Path) -> None:
         if self._process is not None:
             self._conn.send((result, path))
+        elif self.enabled:
+            from p3dx_hil.plots import plot_training
+
+            plot_training(result, path)
 
     def wait(self) -> None:
         if self._process is None:
