@@ -455,10 +455,10 @@ class Experiment:
         pairs = _pairs(control.adjacency)
         measures = separation_measures([(r.x, r.y) for r in sensed.robots], self.offsets, pairs)
         self.min_separation = min(self.min_separation, measures.min_separation)
-        truths = [m.truth for m in self.team]
+        truths = [(r.true_x, r.true_y) for r in sensed.robots]  # as sensed, with the row's poses
         true = None
-        if all(p is not None for p in truths):  # every robot's truth: a local simulator's, a peer's message
-            true = separation_measures([p[:2] for p in truths if p is not None], self.offsets, pairs)
+        if all(math.isfinite(x) for x, _ in truths):  # every robot's truth: a local simulator's, a peer's message
+            true = separation_measures(truths, self.offsets, pairs)
         robots = tuple(_commanded(m, r, bool(reason)) for m, r in zip(self.team, sensed.robots, strict=True))
         ref = control.reference
         q0 = (float(ref[0][0]), float(ref[0][1])) if ref is not None else (math.nan, math.nan)

@@ -205,10 +205,6 @@ class Peer:
     def state(self) -> RobotState:
         return RobotState.from_wire(self.message.state)
 
-    @property
-    def truth(self) -> tuple[float, float, float] | None:
-        return self.message.truth
-
     def view(self, now: float) -> RobotState:
         return self.state
 

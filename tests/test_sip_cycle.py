@@ -56,6 +56,9 @@ def test_on_sip_every_command_comes_from_a_pose_of_that_instant(tmp_path, stagge
     assert [float(r["t"]) for r in rows] == pytest.approx(np.arange(STEPS) * 0.1)
     for robot in ("r0", "r1"):
         assert np.all(np.abs(ages(rows, robot)) < 1e-6), robot
+    for r in rows:  # a row's true separation is its robots' true poses', all as sensed at the tick's start
+        apart = np.hypot(float(r["r0.true_x"]) - float(r["r1.true_x"]), float(r["r0.true_y"]) - float(r["r1.true_y"]))
+        assert float(r["true_separation"]) == pytest.approx(apart, abs=1e-9)
     # each VEL left at the instant of one of that robot's SIPs, one a tick: the robots' commands as far apart
     between = phase(fleet)
     assert 0.01 < between < 0.09  # the robots' SIPs are apart: the test is not trivially met
