@@ -34,15 +34,14 @@ class Stamps(Listener):
     def __init__(self) -> None:
         self.experiment: Experiment | None = None
         self.commands: list[tuple[str, float, float]] = []
+        self._last: dict[str, float] = {}  # each robot's last command recorded
 
     def on_tick(self, tick: TickSnapshot) -> None:
         assert self.experiment is not None
         for r in self.experiment.robots:
-            if np.isfinite(r.commanded_at) and (not self.commands or self._last(r.name) != r.commanded_at):
+            if np.isfinite(r.commanded_at) and self._last.get(r.name) != r.commanded_at:
+                self._last[r.name] = r.commanded_at
                 self.commands.append((r.name, r.commanded_at, r.pose_stamp))
-
-    def _last(self, name: str) -> float:
-        return next((at for n, at, _ in reversed(self.commands) if n == name), float("nan"))
 
 
 def one_run(config, out: Path) -> tuple[dict[str, list[tuple[float, float]]], dict]:
