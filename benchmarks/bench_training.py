@@ -20,7 +20,7 @@ from controllers.actor_critic import make_basis
 from controllers.deployment import FormationController, Policy, simulate_deployment
 from controllers.evaluation import scenario_comparison
 from controllers.latency import Accelerations
-from controllers.learning import GraphTerms, StepGains, gossip, local_update, policy_actions
+from controllers.learning import ConsensusStep, GraphTerms, StepGains
 from controllers.lqr import shared_gain
 from controllers.pretrained import load_pretrained, metadata_for
 from controllers.scenarios import SCENARIOS, get_scenario, ring_scenario
@@ -67,40 +67,30 @@ def whole_process() -> None:
     print(f"  of it: loop {untracked:.2f} s ({1e6 * untracked / result.history.steps.sum():.1f} us/step), "
           f"per-episode cost {with_cost - untracked:.2f} s, metadata (cost report) {metadata:.2f} s, "
           f"figure {figure:.2f} s (matplotlib's import included)")
-    call_floor()
     step_parts(config)
 
 
 def step_parts(config: TrainingConfig, calls: int = 20_000) -> None:
-    """CPU time of one call of each shared function of a 2-robot step, on a trained actor's arrays: what the
-    training loop pays for the update whatever its model does."""
+    """CPU time of one call of each part of a 2-robot step, on a trained actor's arrays: what the training loop
+    pays for the shared update (`ConsensusStep`, also the robots' learner's) whatever its model does, and the
+    floor of its numpy calls."""
     import timeit
 
     basis, actor = make_basis(config.basis), load_pretrained("two_robot_1m")
     terms = GraphTerms.of(np.ones((2, 2)) - np.eye(2), np.array([1.0, 0.0]), config.weighting, config.cost)
-    weights, e = np.hstack([actor.critic, actor.actor]), np.array([[0.1, -0.2, 0.05, 0.0], [0.3, 0.1, -0.1, 0.2]])
-    u = policy_actions(basis, weights, e)
-    gains, p_rate = StepGains.at_episode(10, config.dt), terms.laplacian.dot(u)
-    parts = {"policy_actions": lambda: policy_actions(basis, weights, e),
-             "local_update": lambda: local_update(basis, weights, e, u, p_rate, terms, gains),
-             "gossip": lambda: gossip(weights, terms.consensus)}
-    print("  a step's shared calls, us CPU each: " + ", ".join(
-        f"{name} {1e6 * min(timeit.repeat(call, timer=time.process_time, number=calls, repeat=3)) / calls:.1f}"
-        for name, call in parts.items()))
-
-
-def call_floor(calls: int = 40, steps: int = 100_000) -> None:
-    """What `calls` plain numpy calls on arrays of a 2-robot step's shapes cost a step (half products over agents
-    and by constant tables, half elementwise): the floor of a step that makes that many, whatever they compute."""
-    rows, table, mix = np.random.default_rng(0).random((2, 8)), np.eye(8), np.eye(2)
-    start = time.process_time()
-    for _ in range(steps):
-        x = rows
-        for _ in range(calls // 4):
-            x = mix.dot(x) * rows
-            x = x.dot(table) + rows
-    print(f"  {calls} plain numpy calls on 2x8 arrays: {1e6 * (time.process_time() - start) / steps:.1f} us CPU a step "
-          "(the floor of the loop's 40 a step)")
+    step = ConsensusStep(basis, 2)
+    step.use(terms)
+    step.at(StepGains.at_episode(10, config.dt))
+    step.weights = np.hstack([actor.critic, actor.actor])
+    step.errors[...] = np.array([[0.1, -0.2, 0.05, 0.0], [0.3, 0.1, -0.1, 0.2]]).T
+    step.act()
+    step.actions.dot(terms.laplacian.T, step.rates)
+    cost = {name: 1e6 * min(timeit.repeat(call, timer=time.process_time, number=calls, repeat=3)) / calls
+            for name, call in (("act", step.act), ("learn", step.learn))}
+    rows, table, out = np.random.default_rng(0).random((8, 2)), np.eye(8), np.zeros((8, 2))
+    floor = 1e6 * min(timeit.repeat(lambda: table.dot(rows, out), timer=time.process_time, number=calls, repeat=3)) / calls
+    print(f"  the shared step, us CPU a call: act {cost['act']:.1f} ({len(step._act)} numpy calls), learn "
+          f"{cost['learn']:.1f} ({len(step._learn)} numpy calls); one numpy product on 8x2 rows: {floor:.2f}")
 
 
 def timed(config: TrainingConfig) -> tuple[float, training.TrainingResult]:

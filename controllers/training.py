@@ -16,7 +16,7 @@ from controllers.actor_critic import BASES, INITIAL_WEIGHTS, equivalent_gains, g
 from controllers.errors import TrainingConfigError
 from controllers.evaluation import scenario_comparison, stabilises
 from controllers.graph import WEIGHTINGS, Array, disagreement
-from controllers.learning import PAPER_COST, CostWeights, GraphTerms, StepGains, gossip, local_update, policy_actions
+from controllers.learning import PAPER_COST, ConsensusStep, CostWeights, GraphTerms, StepGains
 from controllers.scenarios import SCENARIOS, get_scenario, sample_initial_states
 
 
@@ -212,7 +212,7 @@ class _ModelGraph:
     key: bytes  # the pairwise distance bands it was built from
     collision: bool
     terms: GraphTerms
-    pinned_acceleration: Array  # (Z, N, 2): b_i a0(t_k), the reference's push on each local error rate
+    pinned_acceleration: list[Array]  # per step (2, N): b_i a0(t_k), the reference's push on each local error rate
 
 
 def _model_graph(bands: Array, limits: tuple[int, int], pairs: Array, pinning0: Array, config: TrainingConfig,
@@ -223,72 +223,89 @@ def _model_graph(bands: Array, limits: tuple[int, int], pairs: Array, pinning0: 
     adjacency[linked[:, 0], linked[:, 1]] = adjacency[linked[:, 1], linked[:, 0]] = 1.0
     terms = GraphTerms.of(adjacency, pinning0, config.weighting, config.cost)
     return _ModelGraph(bands.tobytes(), bool((bands <= limits[1]).any()), terms,
-                       terms.pinning[None, :, None] * ref_a[:, None, :])
+                       list(terms.pinning[None, None, :] * ref_a[:, :, None]))
 
 
 def train(config: TrainingConfig, progress: ProgressCallback | None = None, track_cost: bool = True) -> TrainingResult:
     """Run the consensus actor-critic training on `config.scenario`; `progress(episode, summary)` after each episode.
 
-    Per step: graph, local errors, policy actions and their error rates, one `local_update` and one
-    `gossip` (the functions a learner on robots uses), then the robots move under the excited actions.
+    Per step: graph, local errors, policy actions and their error rates, one `ConsensusStep` (the step a
+    learner on robots takes), then the robots move under the excited actions.
     """
     config.validate()
     scenario = get_scenario(config.scenario)
     basis = make_basis(config.basis)
     rng = np.random.default_rng(config.seed)
-    n, dt, z, f, r_self = scenario.size, config.dt, config.episode_steps, basis.size, config.r_self
+    n, dt, z, f = scenario.size, config.dt, config.episode_steps, basis.size
     offsets, pinning0 = scenario.formation.offset_array, scenario.formation.pinning_array
     range2, collision2 = scenario.formation.comm_range**2, config.collision_distance**2
     pairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=int).reshape(-1, 2)
-    pair_diff = np.zeros((len(pairs), n))  # (P, N): row = y_i - y_j of one pair
-    pair_diff[np.arange(len(pairs)), pairs[:, 0]], pair_diff[np.arange(len(pairs)), pairs[:, 1]] = 1.0, -1.0
-    offset_diff = np.pad(pair_diff @ offsets, ((0, 0), (0, 2)))  # (P, 4): the velocity columns are not read
+    pair_diff_t = np.zeros((n, len(pairs)))  # (N, P): column = y_i - y_j of one pair
+    pair_diff_t[pairs[:, 0], np.arange(len(pairs))], pair_diff_t[pairs[:, 1], np.arange(len(pairs))] = 1.0, -1.0
     # One sorted search per step gives both the graph and the collisions: each pair's band (below both squared
     # distances, between them, beyond both); the bands' bytes change only if the graph or a collision does.
     bounds = np.sort([range2, collision2])
     limits = (int(range2 > collision2), int(collision2 > range2))  # the last band in range, the last colliding
-    weights = np.tile(basis.lift(np.array(config.initial_weights)), (n, 2))  # [critic | actor] per agent
+    # The step's lead rows are the model's state, agents as columns: y = [q - offset - q0, p - p0] (so
+    # e = y M'), then the positions q - q0 (their differences are the pairs' gaps).
+    step = ConsensusStep(basis, n, config.r_self, lead=6)
+    step.weights = np.tile(basis.lift(np.array(config.initial_weights)), (n, 2))  # [critic | actor] per agent
+    lead, errors, rates, actions, laplacian_t = step.lead, step.errors, step.rates, step.actions, step.laplacian_t
+    y, positions = lead[:4], lead[4:]
+    moving, moved = step.moving, np.zeros_like(lead)
     comparison = (scenario_comparison(scenario, "formation", **config.benchmark_weights)  # type: ignore[arg-type]  # CostWeights' keys
                   if track_cost else None)
     times = dt * np.arange(z + 1)
     ref_q, ref_p, ref_a = scenario.reference().at(times)
     ref_x = np.concatenate([ref_q, ref_p], axis=1)
     freqs = np.asarray(config.excitation_frequencies)
-    # State rows y = [q - offset - q0, p - p0] (so e = M y), moved by the exact zero-order hold of the
-    # double integrator: y+ = y Phi' + u Gamma' + (x0 Phi' - x0+), the last term fixed per episode.
-    phi_t = np.block([[np.eye(2), np.zeros((2, 2))], [dt * np.eye(2), np.eye(2)]])
-    gamma_t = np.hstack([0.5 * dt * dt * np.eye(2), dt * np.eye(2)])
-    drift = ref_x[:-1] @ phi_t - ref_x[1:]
+    # The exact zero-order hold of the double integrator: y+ = Phi y + Gamma u + (Phi x0 - x0+), the last term
+    # fixed per episode; one product over the rows [y | q - q0 | e | rate | u] moves both state blocks.
+    phi = np.block([[np.eye(2), dt * np.eye(2)], [np.zeros((2, 2)), np.eye(2)]])
+    gamma = np.vstack([0.5 * dt * dt * np.eye(2), dt * np.eye(2)])
+    move = np.zeros((6, moving.shape[0]))
+    move[:4, :4], move[:4, -2:] = phi, gamma
+    move[4:] = move[:2]
+    drift = ref_x[:-1] @ phi.T - ref_x[1:]
+    at_offsets = np.zeros((6, n))
+    at_offsets[4:] = offsets.T
 
     records: dict[str, list[Any]] = {fl.name: [] for fl in fields(TrainingHistory)}
-    moving: list[Array] = []
+    means: list[Array] = []
     graph: _ModelGraph | None = None
     for episode in range(config.episodes):
         q, p = sample_initial_states(rng, scenario, config.start_spread, config.start_speed, config.start_heading)
         phases = rng.uniform(0.0, 2 * np.pi, (n, 2, freqs.size))
         noise = config.excitation_amplitude * np.sin(times[:-1, None, None, None] * freqs + phases).sum(-1)
-        forcing = noise @ gamma_t + drift[:, None, :]
-        gains = StepGains.at_episode(episode, dt, config.critic_rate, config.actor_rate, config.actor_pull,
-                                     config.rate_decay)
-        y = np.concatenate([q - offsets, p], axis=1) - ref_x[0]
+        forced = (noise @ gamma.T + drift[:, None, :]).transpose(0, 2, 1)  # (Z, 4, N)
+        forcing = list(np.concatenate([forced, forced[:, :2]], axis=1) + at_offsets)
+        step.at(StepGains.at_episode(episode, dt, config.critic_rate, config.actor_rate, config.actor_pull,
+                                     config.rate_decay))
+        y[...] = (np.concatenate([q - offsets, p], axis=1) - ref_x[0]).T
+        positions[...] = y[:2] + offsets.T
         trace: list[Array] = []
         collided, steps_run = False, z
         for k in range(z + 1):
-            trace.append(y)
-            gaps = pair_diff.dot(y) + offset_diff
-            bands = bounds.searchsorted((gaps * gaps).dot(_POSITION), "right")
+            trace.append(positions.copy())
+            gaps = positions.dot(pair_diff_t)
+            bands = bounds.searchsorted(_ONES2.dot(gaps * gaps), "right")
             if graph is None or bands.tobytes() != graph.key:
                 graph = _model_graph(bands, limits, pairs, pinning0, config, ref_a)
-                terms, lap, pinned = graph.terms, graph.terms.laplacian, graph.pinned_acceleration
+                step.use(graph.terms)
+                pinned = graph.pinned_acceleration
             if graph.collision and k:
                 collided, steps_run = True, k
                 break
             if k == z:
                 break
-            e = lap.dot(y)
-            u = policy_actions(basis, weights, e, r_self)
-            weights = gossip(local_update(basis, weights, e, u, lap.dot(u) - pinned[k], terms, gains), terms.consensus)
-            y = y.dot(phi_t) + u.dot(gamma_t) + forcing[k]
+            y.dot(laplacian_t, errors)
+            step.act()
+            actions.dot(laplacian_t, rates)
+            np.subtract(rates, pinned[k], out=rates)
+            step.learn()
+            move.dot(moving, moved)
+            np.add(moved, forcing[k], out=lead)
+        weights = step.weights
         critic, actor = weights[:, :f], weights[:, f:]
         ratio = comparison.ratio(gain_matrix(basis, actor.mean(0), config.r_self)) if comparison else float("nan")
         spread = disagreement(actor)
@@ -300,19 +317,16 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
             records[key].append(value)
         if progress is not None:
             progress(episode, EpisodeSummary(episode, config.episodes, ratio, spread, collided))
-        moving.append(actor.mean(0))
-        if _settled(moving, config.stop_window, config.stop_tolerance):
+        means.append(actor.mean(0))
+        if _settled(means, config.stop_window, config.stop_tolerance):
             break
     history = TrainingHistory(**{k: np.asarray(v) for k, v in records.items()})
-    states = np.full((z, n, 4), np.nan)  # the last episode's, nan after an early end
-    states[: min(len(trace), z)] = trace[:z]
-    positions = states[:, :, :2] + offsets + ref_q[:z, None, :]
-    return TrainingResult(config, weights[:, :f].copy(), weights[:, f:].copy(), history, positions, ref_q[:z])
+    path = np.full((z, n, 2), np.nan)  # the last episode's, nan after an early end
+    path[: min(len(trace), z)] = np.transpose(trace[:z], (0, 2, 1))
+    return TrainingResult(config, critic.copy(), actor.copy(), history, path + ref_q[:z, None, :], ref_q[:z])
 
 
-_POSITION = np.array([1.0, 1.0, 0.0, 0.0])  # |gap|^2 from its position columns
-
-
+_ONES2 = np.ones(2)
 def _settled(means: list[Array], window: int, tolerance: float) -> bool:
     """The stopping rule: the `window`-episode moving average of the mean actor moved by < tolerance (relative)."""
     if tolerance <= 0 or len(means) < 2 * window:

@@ -21,7 +21,7 @@ import numpy as np
 from controllers.actor_critic import equivalent_gains, gain_matrix, make_basis
 from controllers.evaluation import scenario_comparison, stabilises
 from controllers.graph import Array
-from controllers.learning import GraphCache, StepGains, gossip, local_update, policy_actions
+from controllers.learning import ConsensusStep, GraphCache, StepGains, policy_actions
 from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig
 
@@ -96,7 +96,8 @@ class ConsensusLearner:
         self._comparisons: dict[str, Any] = {}
         self._graph = GraphCache(training.weighting, training.cost)
         self._phases = np.zeros((n, 2, len(training.excitation_frequencies)))
-        self._gains = StepGains.at_episode(0, training.dt)
+        self._step = ConsensusStep(self.basis, n, training.r_self)  # the update `train` runs, on what was measured
+        self._step.at(StepGains.at_episode(0, training.dt))
         self.skewed = 0  # one laptop's agent: updates that took a neighbour's message of a later tick (one missed)
         self._clear_episode()
 
@@ -118,7 +119,7 @@ class ConsensusLearner:
     def begin(self, episode: int, seed: int) -> None:
         """Episode `episode` (from 0): its step sizes, and its excitation phases drawn from `(seed, episode)`."""
         t = self.training
-        self._gains = StepGains.at_episode(episode, t.dt, t.critic_rate, t.actor_rate, t.actor_pull, t.rate_decay)
+        self._step.at(StepGains.at_episode(episode, t.dt, t.critic_rate, t.actor_rate, t.actor_pull, t.rate_decay))
         rng = np.random.default_rng([seed, episode])
         self._phases = rng.uniform(0.0, 2 * np.pi, self._phases.shape)
         self._clear_episode()
@@ -145,8 +146,12 @@ class ConsensusLearner:
         not move as the error model the critic's regressor assumes."""
         terms = self._graph(adjacency, pinning)
         p_rate = terms.laplacian.dot(u) - terms.pinning[:, None] * a0
+        step = self._step
+        step.use(terms)
+        step.weights = self.weights
         with np.errstate(over="ignore", invalid="ignore"):  # weights blowing up are checked for just below
-            new = gossip(local_update(self.basis, self.weights, errors, u, p_rate, terms, self._gains), terms.consensus)
+            step.update(errors, u, p_rate)
+        new = step.weights
         if not np.all(np.isfinite(new)):
             self.weights = self.good.copy()
             raise LearningStopped("the weights went non-finite; the last good weights stand")

@@ -1,12 +1,12 @@
-"""The vectorised bases and the learning step against a per-agent transcription of the update law."""
+"""The bases and the learning step against a per-agent transcription of the update law."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from controllers.actor_critic import IsotropicBasis, MonomialBasis, gain_matrix
-from controllers.learning import CostWeights, GraphTerms, StepGains, local_update, policy_actions, stage_cost
+from controllers.actor_critic import gain_matrix, isotropic_basis, monomial_basis
+from controllers.learning import ConsensusStep, CostWeights, GraphTerms, StepGains, policy_actions, stage_cost
 
 RNG = np.random.default_rng(5)
 
@@ -17,27 +17,37 @@ def _jacobian3(e: np.ndarray) -> np.ndarray:
     return np.array([np.r_[2 * q, 0, 0], np.r_[p, q], np.r_[0, 0, 2 * p]])
 
 
-def test_isotropic_basis_matches_its_jacobian_and_the_monomials() -> None:
-    iso, mono = IsotropicBasis(), MonomialBasis()
-    e, rate, u, actor = RNG.normal(size=(5, 4)), RNG.normal(size=(5, 2)), RNG.normal(size=(5, 2)), RNG.normal(size=(5, 3))
-    phi, sigma = np.split(iso.regressor(e, rate, u)[:, :6], 2, axis=1)
+def _jacobian10(e: np.ndarray) -> np.ndarray:
+    """The 10x4 Jacobian of the monomials e_j e_k, j <= k: row (j, k) is e_k at column j plus e_j at column k."""
+    jac = []
+    for j in range(4):
+        for k in range(j, 4):
+            row = np.zeros(4)
+            row[j] += e[k]
+            row[k] += e[j]
+            jac.append(row)
+    return np.array(jac)
+
+
+def test_the_bases_are_their_features_and_agree_with_each_other() -> None:
+    iso, mono = isotropic_basis(), monomial_basis()
+    e, actor = RNG.normal(size=(5, 4)), RNG.normal(size=(5, 3))
     b = np.vstack([np.zeros((2, 2)), np.eye(2)])
+    q, p = e[:, :2], e[:, 2:]
+    assert np.allclose(iso.features(e), np.column_stack([(q * q).sum(1), (q * p).sum(1), (p * p).sum(1)]))
+    assert np.allclose(mono.features(e), [[e[n, j] * e[n, k] for j in range(4) for k in range(j, 4)] for n in range(5)])
     for i in range(5):
-        jac = _jacobian3(e[i])
-        assert np.allclose(sigma[i], jac @ np.r_[e[i, 2:], rate[i]])
-        assert np.allclose(iso.policy(e, np.hstack([actor, actor]))[i], -0.5 * b.T @ jac.T @ actor[i])
-    assert np.allclose(phi, iso.features(e))
+        assert np.allclose(iso.policy(e, np.hstack([actor, actor]))[i], -0.5 * b.T @ _jacobian3(e[i]).T @ actor[i])
     lifted = np.array([mono.lift(w) for w in actor])
-    assert np.allclose(mono.policy(e, np.hstack([lifted, lifted])), iso.policy(e, np.hstack([actor, actor])))
-    mono_phi, mono_sigma = np.split(mono.regressor(e, rate, u)[:, :20], 2, axis=1)
-    assert np.allclose(mono_phi @ mono.lift(actor[0]), phi @ actor[0])  # the same value function ...
-    assert np.allclose(mono_sigma @ mono.lift(actor[0]), sigma @ actor[0])  # ... and the same rate of it
+    assert np.allclose(mono.features(e) @ lifted[0], iso.features(e) @ actor[0])  # the same value function ...
+    assert np.allclose(mono.policy(e, np.hstack([lifted, lifted])), iso.policy(e, np.hstack([actor, actor])))  # ... and actor
     assert np.allclose(gain_matrix(mono, lifted[0]), gain_matrix(iso, actor[0]))
 
 
-@pytest.mark.parametrize("basis", [IsotropicBasis(), MonomialBasis()], ids=["isotropic3", "monomial10"])
-def test_local_update_is_the_recipe_per_agent(basis) -> None:
-    """local_update and stage_cost against the README's update law, written out agent by agent."""
+@pytest.mark.parametrize("basis", [isotropic_basis(), monomial_basis()], ids=["isotropic3", "monomial10"])
+def test_the_step_is_the_recipe_per_agent(basis) -> None:
+    """ConsensusStep (policy, local step, gossip) and stage_cost against the README's update law, written out
+    agent by agent."""
     n, f = 4, basis.size
     adjacency = np.array([[0, 1, 1, 0], [1, 0, 0, 0], [1, 0, 0, 1], [0, 0, 1, 0]], dtype=float)
     cost_weights = CostWeights(q_weight=1.7, r_self=1.3, r_neighbour=0.4)
@@ -46,9 +56,16 @@ def test_local_update_is_the_recipe_per_agent(basis) -> None:
     weights = np.hstack([np.array([basis.lift(w) for w in RNG.uniform(0.5, 1.5, (n, 3))])] * 2)
     weights += 0.01 * RNG.normal(size=weights.shape)
     e, rate = RNG.normal(size=(n, 4)), RNG.normal(size=(n, 2))
-    u = policy_actions(basis, weights, e, cost_weights.r_self)
+    step = ConsensusStep(basis, n, cost_weights.r_self)
+    step.use(terms)
+    step.at(gains)
+    step.weights = weights
+    u = step.policy(e)
+    assert np.allclose(u, policy_actions(basis, weights, e, cost_weights.r_self), rtol=1e-13, atol=1e-15)
     cost = stage_cost(e, u, terms)
-    got = local_update(basis, weights, e, u, rate, terms, gains)
+    step.update(e, u, rate)
+    got = step.local
+    assert np.allclose(step.weights, terms.consensus @ got, rtol=1e-13, atol=1e-15)  # the gossip (eq. 15)
     b = np.vstack([np.zeros((2, 2)), np.eye(2)])
     jac = [_jacobian(basis, e[i]) for i in range(n)]
     w = terms.consensus
@@ -71,4 +88,4 @@ def test_local_update_is_the_recipe_per_agent(basis) -> None:
 
 
 def _jacobian(basis, e: np.ndarray) -> np.ndarray:
-    return _jacobian3(e) if isinstance(basis, IsotropicBasis) else basis.jacobian(e[None])[0]
+    return _jacobian3(e) if basis.size == 3 else _jacobian10(e)

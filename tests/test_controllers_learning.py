@@ -10,7 +10,7 @@ import pytest
 from controllers.actor_critic import make_basis
 from controllers.formation import local_errors
 from controllers.graph import range_adjacency
-from controllers.learning import GraphTerms, StepGains, gossip, local_update, policy_actions, stage_cost
+from controllers.learning import ConsensusStep, GraphTerms, StepGains, stage_cost
 from controllers.pretrained import load_pretrained
 from controllers.scenarios import get_scenario, sample_initial_states
 from controllers.training import TrainingConfig, train
@@ -26,8 +26,9 @@ def _one_episode_by_hand(config: TrainingConfig) -> tuple[np.ndarray, int]:
     q, p = sample_initial_states(rng, scenario, config.start_spread, config.start_speed, config.start_heading)
     freqs = np.asarray(config.excitation_frequencies)
     phases = rng.uniform(0.0, 2 * np.pi, (scenario.size, 2, freqs.size))
-    gains = StepGains.at_episode(0, dt, config.critic_rate, config.actor_rate, config.actor_pull, config.rate_decay)
-    weights = np.tile(basis.lift(np.array(config.initial_weights)), (scenario.size, 2))
+    step = ConsensusStep(basis, scenario.size, config.r_self)
+    step.at(StepGains.at_episode(0, dt, config.critic_rate, config.actor_rate, config.actor_pull, config.rate_decay))
+    step.weights = np.tile(basis.lift(np.array(config.initial_weights)), (scenario.size, 2))
     graphs = set()
     for k in range(config.episode_steps):
         t = k * dt
@@ -36,12 +37,13 @@ def _one_episode_by_hand(config: TrainingConfig) -> tuple[np.ndarray, int]:
         terms = GraphTerms.of(adjacency, formation.pinning_array, config.weighting, config.cost)
         q0, p0, a0 = reference.at(t)
         e = local_errors(q, p, formation.offset_array, adjacency, terms.pinning, q0, p0)
-        u = policy_actions(basis, weights, e, config.r_self)
+        step.use(terms)
+        u = step.policy(e)
         p_rate = terms.laplacian @ u - np.outer(terms.pinning, a0)
-        weights = gossip(local_update(basis, weights, e, u, p_rate, terms, gains), terms.consensus)
+        step.update(e, u, p_rate)
         a = u + config.excitation_amplitude * np.sin(t * freqs + phases).sum(-1)
         q, p = q + p * dt + 0.5 * a * dt * dt, p + a * dt
-    return weights, len(graphs)
+    return step.weights, len(graphs)
 
 
 @pytest.mark.parametrize("name, steps", [("two_robot_1m", 200), ("four_robot_sim", 300)])

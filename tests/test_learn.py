@@ -144,14 +144,13 @@ class GossipLog:
 
     def __init__(self, monkeypatch) -> None:
         self.calls: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        real = learner_module.gossip
+        real = learner_module.ConsensusStep.update
 
-        def gossip(weights, consensus):
-            after = real(weights, consensus)
-            self.calls.append((weights.copy(), consensus.copy(), after.copy()))
-            return after
+        def update(step, e, u, p_rate):
+            real(step, e, u, p_rate)
+            self.calls.append((step.local, step.terms.consensus.copy(), step.weights))
 
-        monkeypatch.setattr(learner_module, "gossip", gossip)
+        monkeypatch.setattr(learner_module.ConsensusStep, "update", update)
 
 
 def spread(w: np.ndarray) -> float:
