@@ -1,12 +1,14 @@
 """A whole learning session on embedded robots, lock-step, against `train` on the model; prints figures.
 
-    python benchmarks/bench_learning.py [--episodes 200] [--robots 2|4]
+    python benchmarks/bench_learning.py [--episodes 200] [--robots 2|4] [--no-stop]
 
 Learns with configs/learn_two_robot.yaml or configs/learn_four_robot.yaml (`p3dx-hil learn CONFIG --fast`):
 wall and CPU time of this process (the machine may be shared), ticks, the real-time factor (simulated s
 over wall s), the learned actor's cost over the centralised LQR on both frozen graphs, the weight
 disagreement after the last gossip; then the same update on the error model (`train` with the config's
-learning block) for the same episodes, and its cost over LQR measured the same way.
+learning block) for the same episodes, and its cost over LQR measured the same way, and `train` on the whole
+budget (no stop rule), as the shipped actors are trained. `--no-stop`: no stop rule for the robots either
+(the config's `stop_tolerance` set to 0), every episode of the budget runs.
 """
 
 from __future__ import annotations
@@ -32,8 +34,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--robots", type=int, choices=sorted(LEARN_CONFIGS), default=2)
+    parser.add_argument("--no-stop", action="store_true", help="run every episode (stop_tolerance 0)")
     args = parser.parse_args()
     config = load_learn_config(LEARN_CONFIGS[args.robots])
+    if args.no_stop:
+        config = replace(config, training=replace(config.training, stop_tolerance=0.0))
     with TemporaryDirectory() as tmp:
         wall, cpu = time.perf_counter(), time.process_time()
         result = learn(config, tmp, clock=SimClock(), episodes=args.episodes)
@@ -46,15 +51,19 @@ def main() -> None:
           f"(wall), {simulated / cpu:.0f} (CPU); {1e3 * cpu / ticks:.2f} ms CPU/tick")
     print(f"  learned: cost/LQR {s['cost_over_lqr']:.4f} (formation graph), {s['cost_over_lqr_start']:.4f} (start graph); "
           f"k_q={s['k_q']:.4f} k_p={s['k_p']:.4f}; weight disagreement {s['weight_disagreement']:.1e}; "
-          f"episodes ended: {s['ended']}" + (f"; STOPPED: {result.stopped}" if result.stopped else ""))
-    training = replace(config.training, episodes=args.episodes)
-    cpu = time.process_time()
-    trained = train(training, track_cost=False)
-    cpu = time.process_time() - cpu
-    model = ConsensusLearner(training, np.hstack([trained.critic, trained.actor]))
-    k_q, k_p = trained.gains
-    print(f"  train on the model, the same update and episodes: cost/LQR {model.cost_over_lqr():.4f} (formation graph), "
-          f"{model.cost_over_lqr('start'):.4f} (start graph); k_q={k_q:.4f} k_p={k_p:.4f}; {cpu:.1f} s CPU")
+          f"episodes ended: {s['ended']}" + ("; settled (the stop rule)" if s["settled"] else "")
+          + (f"; STOPPED: {result.stopped}" if result.stopped else ""))
+    for label, training in (("the same update and episodes", replace(config.training, episodes=args.episodes)),
+                            ("the whole budget, no stop rule", replace(config.training, episodes=args.episodes,
+                                                                      stop_tolerance=0.0))):
+        cpu = time.process_time()
+        trained = train(training, track_cost=False)
+        cpu = time.process_time() - cpu
+        model = ConsensusLearner(training, np.hstack([trained.critic, trained.actor]))
+        k_q, k_p = trained.gains
+        print(f"  train on the model, {label}: {len(trained.history.steps)} episodes, cost/LQR "
+              f"{model.cost_over_lqr():.4f} (formation graph), {model.cost_over_lqr('start'):.4f} (start graph); "
+              f"k_q={k_q:.4f} k_p={k_p:.4f}; {cpu:.1f} s CPU")
 
 
 if __name__ == "__main__":

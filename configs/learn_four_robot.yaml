@@ -1,14 +1,15 @@
 # The robots learn the controller themselves, on the paper's Section V scenario: four robots in a 2 m
 # square, started some 6 m apart, here four embedded emulated robots that answer with AMRISim's lag.
 # `p3dx-hil learn configs/learn_four_robot.yaml --fast` (lock-step, no hardware); drop --fast for real time.
-# The update's settings are configs/train_four_robot.yaml's: what `p3dx-hil train` runs on the model.
-# Measured (seed 0, 200 episodes, `python benchmarks/bench_learning.py --robots 4`): cost/LQR 1.0116 on the
-# formation graph and 1.0618 on the start graph, where train reaches 1.0028 and 1.0394 on the model (after
-# 40 episodes: 1.0045 and 1.0457); 195 episodes completed, 5 ended on the safety distance while gathering.
-# While the robots gather from ~6 m apart their commands sit at the clamp (r0 on 130 of 300 ticks): those
-# ticks are not learned from (the robots do not move as the update's error model assumes; learning from
-# them left the actor at 1.139). Nothing here is relaxed: the clamp, the safety distance and the starts
-# are the run's and the paper's.
+# The update's settings are configs/train_four_robot.yaml's (what `p3dx-hil train` runs on the model), with
+# the recipe's stop rule on: robot time is what an episode costs here.
+# Measured (seed 0, `python benchmarks/bench_learning.py --robots 4`): settled after 28 episodes at cost/LQR
+# 1.0046 on the formation graph and 1.0455 on the start graph, where train reaches 1.0028 and 1.0394 in its
+# 200 episodes. Run all 200 (`--no-stop`) and the robots drift on to 1.0116 and 1.0618 (k_p 0.76 against
+# train's 0.80). While the robots gather from ~6 m apart their commands sit at the clamp (r0 on 130 of 300
+# ticks): those ticks are not learned from (the robots do not move as the update's error model assumes;
+# learning from them left the actor at 1.139; learning from those of the agents not cut themselves, 1.074
+# and 1.041). Nothing here is relaxed: the clamp, the safety distance and the starts are the run's and the paper's.
 controller: four_robot_sim      # the deployed controller's scenario (reference, graph range); its policy is
                                 # not used while learning: the agents' own actors act
 steps: 900                      # ticks of a run of the learned actor (`learning.steps` is an episode's)
@@ -56,6 +57,8 @@ learning:                       # configs/train_four_robot.yaml's keys and value
   scenario: four_robot_sim      # the error system the actor is judged on (cost over the centralised LQR)
   seed: 0                       # episode starts, excitation phases: the same seed, the same session
   episodes: 200                 # the paper's budget
+  stop_tolerance: 0.02          # the recipe's stop: end early once the mean actor's moving average moves
+  stop_window: 10               # by < 2 % over this many episodes (0: always all); each costs robot time
   steps: 300                    # ticks per episode (30 s): the recipe's Z
   basis: isotropic3             # [|e_q|^2, e_q.e_p, |e_p|^2]
   weighting: max_degree         # gossip weights

@@ -35,6 +35,8 @@ learning:                       # the training config's keys (`p3dx-hil train`),
   scenario: two_robot_1m        # the error system the actor is judged on (cost over the centralised LQR)
   seed: 0                       # episode starts, excitation phases: the same seed, the same session
   episodes: 200                 # the paper's budget
+  stop_tolerance: 0.02          # the recipe's stop: end early once the mean actor's moving average moves
+  stop_window: 10               # by < 2 % over this many episodes (0: always all); each costs robot time
   steps: 300                    # ticks per episode (30 s): the formation forms within ~20 s
   basis: isotropic3             # [|e_q|^2, e_q.e_p, |e_p|^2]
   weighting: max_degree         # gossip weights

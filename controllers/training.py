@@ -318,7 +318,7 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
         if progress is not None:
             progress(episode, EpisodeSummary(episode, config.episodes, ratio, spread, collided))
         means.append(actor.mean(0))
-        if _settled(means, config.stop_window, config.stop_tolerance):
+        if settled(means, config.stop_window, config.stop_tolerance):
             break
     history = TrainingHistory(**{k: np.asarray(v) for k, v in records.items()})
     path = np.full((z, n, 2), np.nan)  # the last episode's, nan after an early end
@@ -327,8 +327,9 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
 
 
 _ONES2 = np.ones(2)
-def _settled(means: list[Array], window: int, tolerance: float) -> bool:
-    """The stopping rule: the `window`-episode moving average of the mean actor moved by < tolerance (relative)."""
+def settled(means: list[Array], window: int, tolerance: float) -> bool:
+    """The recipe's stopping rule on the mean actor's weights after each episode so far (`means`): its
+    `window`-episode moving average moved by less than `tolerance` (relative); never if `tolerance` is 0."""
     if tolerance <= 0 or len(means) < 2 * window:
         return False
     now, before = np.mean(means[-window:], axis=0), np.mean(means[-2 * window : -window], axis=0)

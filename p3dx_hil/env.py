@@ -407,7 +407,7 @@ class FormationEnv(ParallelEnv):
 def _said(message: AgentMessage) -> dict[str, Any]:
     """What a learner needs of a peer's message of one tick."""
     return {"tick": message.seq, "error": np.array(message.error), "action": np.array(message.action),
-            "weights": message.weights, "clamped": message.clamped}
+            "weights": message.weights, "updated": message.updated, "clamped": message.clamped}
 
 
 def _new_run_dir(config: RunConfig) -> Path:

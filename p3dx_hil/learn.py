@@ -30,7 +30,7 @@ import numpy as np
 from controllers.errors import TrainingConfigError
 from controllers.pretrained import load_pretrained, metadata_for, weight_arrays
 from controllers.scenarios import get_scenario
-from controllers.training import TrainingConfig, TrainingHistory, TrainingResult
+from controllers.training import TrainingConfig, TrainingHistory, TrainingResult, settled
 from drivers.clock import Clock, SimClock
 from drivers.errors import P3dxError
 from p3dx_hil.configfile import ConfigError, Section, load_yaml
@@ -148,7 +148,7 @@ def learn(
     stopped: str | None = None
     identities: dict[str, Any] = {}
     try:
-        for episode in range(len(records), total):
+        for episode in range(len(records), 0 if records and _settled(records, training) else total):
             learner.begin(episode, training.seed)
             _set_aside(out / "episodes" / f"episode-{episode + 1:04d}")  # a stopped session's unkept episode
             try:
@@ -189,7 +189,7 @@ def learn(
             _write_episode(out, record, learner, config, records, identities)
             if progress is not None:
                 progress(record, total)
-            if stopped:
+            if stopped or _settled(records, training):
                 break
     finally:
         env.close()
@@ -221,10 +221,10 @@ def _act(env: FormationEnv, learner: ConsensusLearner, errors: np.ndarray, adjac
         u, u_pi = learner.act(errors, t)
         return {a: u[team.index(a)] for a in agents}, u_pi
     heard = {team.index(n): [Heard(h["error"], h["action"], None if h["weights"] is None else np.array(h["weights"]),
-                                   h["tick"], h["clamped"]) for h in said]
+                                   h["tick"], h["clamped"], h["updated"]) for h in said]
              for n, said in infos[agents[0]].get("neighbours", {}).items()}
     u_own, u_pi = learner.step_agent(own, errors, adjacency, pinning, a0, t, heard, tick)
-    env.share(agents[0], weights=tuple(learner.weights[own]), action=tuple(u_pi))
+    env.share(agents[0], weights=tuple(learner.weights[own]), updated=learner.updated_through, action=tuple(u_pi))
     return {agents[0]: u_own}, u_pi
 
 
@@ -327,6 +327,7 @@ def _summary(out: Path, config: LearnConfig, learner: ConsensusLearner, records:
     last = records[-1] if records else None
     summary = {
         "episodes": len(records),
+        "settled": bool(records) and not stopped and _settled(records, config.training),  # the stop rule ended it
         "stopped": stopped,
         "cost_over_lqr": float(learner.cost_over_lqr()),  # on the formation's graph, as `train` reports it
         "cost_over_lqr_start": float(learner.cost_over_lqr("start")),  # on the starts' graph (a star on 4 robots)
@@ -339,6 +340,14 @@ def _summary(out: Path, config: LearnConfig, learner: ConsensusLearner, records:
     }
     _atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def _settled(records: list[EpisodeRecord], training: TrainingConfig) -> bool:
+    """`train`'s stop rule (the recipe's: the mean actor's moving average settled) on the episodes so far. Every
+    agent holds the team's weights (one laptop's too: it forms the team's update), so all stop at one episode."""
+    f = len(records[0].weights[0]) // 2
+    means = [np.asarray(r.weights)[:, f:].mean(0) for r in records]
+    return settled(means, training.stop_window, training.stop_tolerance)
 
 
 def _ended(records: list[EpisodeRecord]) -> dict[str, int]:

@@ -67,6 +67,7 @@ class Heard:
     weights: Array | None
     tick: int
     clamped: bool = False  # the clamp cut its command of that tick
+    updated: int = 0  # its weights are after the team's update of this tick (0: of none yet)
 
 
 @dataclass(frozen=True)
@@ -111,6 +112,11 @@ class ConsensusLearner:
         self._clamped: dict[int, bool] = {}  # our ticks whose command is out: whether the clamp cut it
         self._done = 0  # the last tick the team's update has been formed of
         self.updates = 0  # ticks learned from, this episode
+
+    @property
+    def updated_through(self) -> int:
+        """One laptop's agent: the last tick the team's update has been formed of (its weights are after it)."""
+        return self._done
 
     @property
     def size(self) -> int:
@@ -182,9 +188,9 @@ class ConsensusLearner:
         action = self.policy(errors)[own]
         self._said[tick] = _Said(tick, errors[own].copy(), action, a0.copy(), np.array(adjacency, dtype=float))
         for j, said in heard.items():
-            for h in said:  # its weights after a tick's update, against ours after the same
-                if h.weights is not None and h.tick - 1 in self._after:
-                    self._agreement[j] = float(np.linalg.norm(self._after[h.tick - 1] - h.weights))
+            for h in said:  # its weights after a tick's update, against ours after the same (the agents need not
+                if h.weights is not None and h.updated in self._after:  # be as far: either may wait for a message)
+                    self._agreement[j] = float(np.linalg.norm(self._after[h.updated] - h.weights))
         return action + self.excitation(t)[own], action
 
     def _of_tick(self, j: int, tick: int) -> Heard | None:

@@ -46,7 +46,8 @@ class AgentMessage:
     planned: tuple[float, float, float] | None = None  # predicted x, y, theta (None: an older agent's, use state)
     truth: tuple[float, float, float] | None = None  # a simulator's true pose of the robot (x, y, theta)
     episode: int = 0  # a learning session's episode (0: a run); an agent hears only its own episode's messages
-    weights: tuple[float, ...] | None = None  # a learning agent's [critic | actor] after this tick's gossip
+    weights: tuple[float, ...] | None = None  # a learning agent's [critic | actor] after the team's update of ...
+    updated: int = 0  # ... this tick (of its seq; 0: none yet), the last one every agent had said when it sent
     clamped: bool = False  # the clamp cut this tick's command (the robot does not move as the policy asked)
 
     def encode(self) -> bytes:
@@ -74,6 +75,7 @@ class AgentMessage:
                 planned=None if raw.get("planned") is None else _floats(raw["planned"], 3),
                 truth=None if raw.get("truth") is None else _floats(raw["truth"], 3),
                 episode=int(raw.get("episode", 0)), clamped=bool(raw.get("clamped", False)),
+                updated=int(raw.get("updated", 0)),
                 weights=None if raw.get("weights") is None else _floats(raw["weights"], len(raw["weights"])),
             )
         except (TypeError, ValueError) as exc:

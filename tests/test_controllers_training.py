@@ -78,7 +78,6 @@ def test_retraining_from_the_shipped_json_gives_the_same_weights() -> None:
     assert np.abs(result.critic - actor.critic).max() < 1e-9
 
 
-@pytest.mark.slow
 def test_retraining_the_four_robot_actor() -> None:
     actor = load_pretrained("four_robot_sim")
     assert np.abs(train(actor.config, track_cost=False).actor - actor.actor).max() < 1e-9

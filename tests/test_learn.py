@@ -1,7 +1,8 @@
 """Learning by experience (`p3dx-hil learn`): episodes of the paper's local step and gossip on embedded
 robots, lock-step; the learning folder, determinism, the gossip, safety as run, the CLI's bad input.
 
-The slow-marked acceptance tests (`pytest -m slow tests/test_learn.py`) learn on the config's whole budget.
+The acceptance tests learn on the configs' budgets (200 episodes or the stop rule: some 30); the slow-marked
+one fine-tunes on AMRISim's lag (`pytest -m slow tests/test_learn.py`).
 """
 
 from __future__ import annotations
@@ -57,11 +58,11 @@ def cli(capsys, *argv) -> tuple[int, str, str]:
     return code, out, err
 
 
-def deploy_config(tmp_path: Path, actor: Path | str, name: str, steps: int) -> Path:
+def deploy_config(tmp_path: Path, actor: Path | str, name: str, steps: int | None, base: Path = TWO) -> Path:
     """The learn config's run config (its robots, emulator, clamp) deploying `actor`: `controller: ACTOR`."""
-    data = yaml.safe_load(TWO.read_text())
+    data = yaml.safe_load(base.read_text())
     del data["learning"]
-    data.update(controller=str(actor), steps=steps)
+    data.update(controller=str(actor), **({} if steps is None else {"steps": steps}))
     path = tmp_path / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
@@ -137,6 +138,24 @@ def test_a_session_is_deterministic_for_its_seed_and_resume_goes_on_as_if_never_
     other = learn_yaml(tmp_path, name="other.yaml", seed=1)
     assert cli(capsys, other, *common, "--episodes", 2, "--out", tmp_path / "c")[0] == 0
     assert np.abs(np.array(straight[1]) - learned_weights(tmp_path / "c")).max() > 1e-6  # another seed, other weights
+
+
+def test_the_stop_rule_ends_a_session_once_the_actor_settles_and_resume_has_nothing_left(tmp_path, capsys):
+    """`train`'s rule on the episodes' mean actors: with a window of 2 it can end the session after episode 4
+    at the earliest, and does so at a tolerance the actor's moves are within, never at one they are not."""
+    common = ("--fast", "--steps", 30)
+    loose = learn_yaml(tmp_path, name="loose.yaml", stop_window=2, stop_tolerance=0.5)
+    code, out, _ = cli(capsys, loose, *common, "--episodes", 8, "--out", tmp_path / "a")
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert code == 0 and summary["settled"] and summary["episodes"] == 4 and "(settled)" in out
+    means = [np.array(r["weights"])[:, 3:].mean(0) for r in json.loads((tmp_path / "a" / "state.json").read_text())["records"]]
+    moved = np.linalg.norm(np.mean(means[2:], 0) - np.mean(means[:2], 0)) / np.linalg.norm(np.mean(means[:2], 0))
+    assert 0 < moved < 0.5  # what the rule measured
+    code, out, _ = cli(capsys, loose, *common, "--episodes", 8, "--resume", tmp_path / "a")
+    assert code == 0 and "episode 5/8" not in out and len(list((tmp_path / "a" / "episodes").iterdir())) == 4
+    tight = learn_yaml(tmp_path, name="tight.yaml", stop_window=2, stop_tolerance=float(moved / 2))
+    assert cli(capsys, tight, *common, "--episodes", 4, "--out", tmp_path / "b")[0] == 0
+    assert not json.loads((tmp_path / "b" / "summary.json").read_text())["settled"]
 
 
 class GossipLog:
@@ -242,33 +261,52 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, case, learning, top,
     assert "Traceback" not in err and not (tmp_path / "l").exists()
 
 
-# -- acceptance, on the configs' whole budgets (slow) -------------------------------------------------------
+# -- acceptance, on the configs' budgets ----------------------------------------------------------------------
 
 
-def trained_cost_over_lqr(tmp_path: Path, config: str) -> float:
-    """What `p3dx-hil train` reaches on the model for the same scenario and update."""
-    assert main(["train", str(CONFIGS / config), "--out", str(tmp_path / "trained"), "--name", "t"]) == 0
-    return json.loads((tmp_path / "trained" / "t.json").read_text())["cost_ratios"]["formation_continuous_to_lqr"]
+def trained_cost_over_lqr(tmp_path: Path, config: str, graph: str = "formation") -> float:
+    """What `p3dx-hil train` reaches on the model for the same scenario and update (its whole budget)."""
+    if not (tmp_path / "trained" / "t.json").exists():
+        assert main(["train", str(CONFIGS / config), "--out", str(tmp_path / "trained"), "--name", "t", "--no-plot"]) == 0
+    return json.loads((tmp_path / "trained" / "t.json").read_text())["cost_ratios"][f"{graph}_continuous_to_lqr"]
 
 
-def deployed_spacing(tmp_path: Path, actor: Path | str, name: str, steps: int = 500) -> dict:
+def deployed_spacing(tmp_path: Path, actor: Path | str, name: str, steps: int | None = 500, base: Path = TWO) -> dict:
     """`p3dx-hil run --fast` of the learn config's robots with `actor`: the spacing after the settle step."""
-    path = deploy_config(tmp_path, actor, name, steps)
+    path = deploy_config(tmp_path, actor, name, steps, base)
     assert main(["run", str(path), "--fast", "--no-plot", "--out", str(tmp_path / name)]) == 0
     summary = json.loads((tmp_path / name / "summary.json").read_text())
     return summary["separation_error"][f"after_step_{load_run_config(str(path)).settle_step}"]
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(3600)
+@pytest.mark.timeout(900)
 def test_two_robots_learn_to_train_s_cost_and_the_learned_actor_keeps_the_spacing(tmp_path, capsys):
+    """The config's budget: 200 episodes or the recipe's stop rule, which ends it some 35 episodes in."""
     code, _out, err = cli(capsys, TWO, "--fast", "--out", tmp_path / "l")
     assert code == 0, err
     summary = json.loads((tmp_path / "l" / "summary.json").read_text())
+    assert summary["settled"] and 20 <= summary["episodes"] < 200
     trained = trained_cost_over_lqr(tmp_path, "train_two_robot_1m.yaml")
     print(f"learned cost/LQR {summary['cost_over_lqr']:.4f}, train's {trained:.4f}")
     assert abs(summary["cost_over_lqr"] - trained) <= 0.02
     spacing = deployed_spacing(tmp_path, tmp_path / "l" / "learned.npz", "deployed")
+    print(f"deployed: after the settle step max {spacing['max_m'] * 100:.2f} cm, RMS {spacing['rms_m'] * 100:.2f} cm")
+    assert spacing["max_m"] <= 0.03 and spacing["rms_m"] <= 0.015
+
+
+@pytest.mark.timeout(900)
+def test_four_robots_learn_to_train_s_cost_on_both_graphs_and_the_learned_actor_keeps_the_square(tmp_path, capsys):
+    """Section V on embedded robots: the cost over LQR on the formation's complete graph and on the starts'
+    star graph within 0.02 of train's, and the learned actor deployed keeps every spacing of the square."""
+    code, _out, err = cli(capsys, FOUR, "--fast", "--out", tmp_path / "l")
+    assert code == 0, err
+    summary = json.loads((tmp_path / "l" / "summary.json").read_text())
+    assert summary["settled"] and 20 <= summary["episodes"] < 200
+    for graph, key in (("formation", "cost_over_lqr"), ("start", "cost_over_lqr_start")):
+        trained = trained_cost_over_lqr(tmp_path, "train_four_robot.yaml", graph)
+        print(f"{graph} graph: learned cost/LQR {summary[key]:.4f}, train's {trained:.4f}")
+        assert abs(summary[key] - trained) <= 0.02
+    spacing = deployed_spacing(tmp_path, tmp_path / "l" / "learned.npz", "deployed", None, FOUR)
     print(f"deployed: after the settle step max {spacing['max_m'] * 100:.2f} cm, RMS {spacing['rms_m'] * 100:.2f} cm")
     assert spacing["max_m"] <= 0.03 and spacing["rms_m"] <= 0.015
 
@@ -300,6 +338,35 @@ def test_fine_tuning_the_shipped_actor_on_amrisim_s_lag_keeps_the_spacing_and_is
           f"shipped max {shipped['max_m'] * 100:.2f} cm RMS {shipped['rms_m'] * 100:.2f} cm")
     assert tuned["max_m"] <= 0.03 and tuned["rms_m"] <= 0.015
     assert tuned["rms_m"] <= shipped["rms_m"] + 1e-3 and tuned["max_m"] <= shipped["max_m"] + 1e-3  # within 1 mm
+
+
+def test_one_laptop_agents_a_tick_apart_hold_the_same_weights_and_measure_no_disagreement():
+    """Two agents of one team, one hearing the other a tick late: each forms the team's update of a tick once
+    both have said it, so they hold the same weights; each message says which tick's update its weights are
+    after, and the agreement is measured after the same update (not assumed the tick before the message's)."""
+    training = load_learn_config(TWO).training
+    learners = [learner_module.ConsensusLearner(training) for _ in range(2)]
+    for learner in learners:
+        learner.begin(0, training.seed)
+    rng = np.random.default_rng(3)
+    said: dict[int, list] = {0: [], 1: []}
+    adjacency, pinning = np.array([[0.0, 1.0], [1.0, 0.0]]), np.array([1.0, 0.0])
+    for tick in range(1, 31):
+        errors, a0 = 0.5 * rng.normal(size=(2, 4)), 0.01 * rng.normal(size=(2, 2))
+        for own, learner in enumerate(learners):
+            other = 1 - own
+            heard = said[other][: tick - 1] if own == 0 else said[other][: max(tick - 2, 0)]  # agent 1 a tick late
+            _, u_pi = learner.step_agent(own, errors, adjacency, pinning, a0, 0.1 * tick, {other: heard}, tick)
+            said[own].append(learner_module.Heard(errors[own], u_pi, learner.weights[own].copy(), tick,
+                                                  updated=learner.updated_through))
+            learner.commanded(tick, False)
+    assert learners[0].updated_through == 29 and learners[1].updated_through == 28  # one a tick behind
+    assert learners[0].disagreement() == learners[1].disagreement() == 0.0
+    for own, learner in enumerate(learners):  # both hear everything said
+        learner.step_agent(own, errors, adjacency, pinning, a0, 3.1, {1 - own: said[1 - own]}, 31)
+    assert learners[0].updated_through == learners[1].updated_through == 30
+    assert np.array_equal(learners[0].weights, learners[1].weights)
+    assert np.abs(learners[0].weights - learners[0].good).max() > 1e-4  # they learned
 
 
 def test_a_tick_whose_commands_the_clamp_cut_is_not_learned_from(tmp_path):

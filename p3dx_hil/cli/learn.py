@@ -46,7 +46,9 @@ def main(args: argparse.Namespace) -> int:
         listen, connect = endpoints(config.run, args.robot)
         transport = ZenohTransport(args.robot, clock, prefix=config.run.agents.key_prefix, listen=listen, connect=connect)
     who = args.robot or ", ".join(r.name for r in config.run.robots)
-    print(f"learning on {who}: {total} episodes, into {out}", flush=True)
+    rule, window = config.training.stop_tolerance, config.training.stop_window
+    until = f" (or until settled: the mean actor's {window}-episode average moves < {rule:.0%})" if rule else ""
+    print(f"learning on {who}: {total} episodes{until}, into {out}", flush=True)
     try:
         result = learn(config, out, clock=clock, episodes=total, initial=args.initial, resume=args.resume is not None,
                        progress=_progress_line, robot=args.robot, peers=transport)
@@ -55,7 +57,7 @@ def main(args: argparse.Namespace) -> int:
             transport.close()
     s = result.summary
     print(f"k_q={s['k_q']:.4f} k_p={s['k_p']:.4f}  cost/LQR {s['cost_over_lqr']:.4f}  "
-          f"weight disagreement {s['weight_disagreement']:.2e}  episodes {s['episodes']}")
+          f"weight disagreement {s['weight_disagreement']:.2e}  episodes {s['episodes']}{' (settled)' if s['settled'] else ''}")
     print(f"learned actor: {s['learned']} (deploy it with `controller: {s['learned']}`)")
     if result.stopped:
         print(f"p3dx-hil learn: learning stopped: {result.stopped}", file=sys.stderr)
