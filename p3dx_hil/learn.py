@@ -147,8 +147,9 @@ def learn(
     own = None if robot is None else team.index(robot)
     stopped: str | None = None
     identities: dict[str, Any] = {}
+    last = len(records) if records and _settled(records, training) else total  # a resumed session may have settled
     try:
-        for episode in range(len(records), 0 if records and _settled(records, training) else total):
+        for episode in range(len(records), last):
             learner.begin(episode, training.seed)
             _set_aside(out / "episodes" / f"episode-{episode + 1:04d}")  # a stopped session's unkept episode
             try:
