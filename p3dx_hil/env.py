@@ -247,6 +247,18 @@ class FormationEnv(ParallelEnv):
         """What `agent`'s next message to the other laptops adds (a learner's `weights`, its policy's `action`)."""
         self._share[agent] = fields
 
+    def last_said(self, timeout: float) -> dict[str, list[dict[str, Any]]]:
+        """One laptop's agent after its episode: each other robot's messages of it (as `info["neighbours"]`),
+        once its last one (its stop) has come or `timeout` s have passed."""
+        assert self.peers is not None, "an agent with peers"
+        local = set(self.local or ())
+        end = self.clock.now() + timeout
+        while True:
+            said = {n: [m for m in self.peers.recent(n) if m.episode == self.episode] for n in self.team if n not in local}
+            if all(s and s[-1].stop is not None for s in said.values()) or self.clock.now() >= end:
+                return {n: [_said(m) for m in s] for n, s in said.items()}
+            self.clock.sleep(0.01)
+
     def render(self) -> str | None:
         tick = self.experiment.last_tick if self.experiment is not None else None
         if self.render_mode != "ansi" or tick is None:

@@ -20,7 +20,7 @@ import json
 import math
 import os
 import platform
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -173,6 +173,8 @@ def learn(
                     elif not clamped:
                         learner.update(errors, adjacency, pinning, a0, u_pi)
                     cost -= sum(rewards.values()) * dt
+                if own is not None:  # the last ticks' updates, once the others' last messages are in
+                    learner.finish_episode(own, _heard(team, env.last_said(config.run.stale_after)), pinning)
                 learner.end_episode()
             except LearningStopped as exc:
                 stopped = str(exc)
@@ -221,12 +223,17 @@ def _act(env: FormationEnv, learner: ConsensusLearner, errors: np.ndarray, adjac
     if own is None:
         u, u_pi = learner.act(errors, t)
         return {a: u[team.index(a)] for a in agents}, u_pi
-    heard = {team.index(n): [Heard(h["error"], h["action"], None if h["weights"] is None else np.array(h["weights"]),
-                                   h["tick"], h["clamped"], h["updated"]) for h in said]
-             for n, said in infos[agents[0]].get("neighbours", {}).items()}
+    heard = _heard(team, infos[agents[0]].get("neighbours", {}))
     u_own, u_pi = learner.step_agent(own, errors, adjacency, pinning, a0, t, heard, tick)
     env.share(agents[0], weights=tuple(learner.weights[own]), updated=learner.updated_through, action=tuple(u_pi))
     return {agents[0]: u_own}, u_pi
+
+
+def _heard(team: Sequence[str], neighbours: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[int, list[Heard]]:
+    """The neighbours' messages (`FormationEnv`'s `info["neighbours"]`) as the learner takes them, by row."""
+    return {team.index(n): [Heard(h["error"], h["action"], None if h["weights"] is None else np.array(h["weights"]),
+                                  h["tick"], h["clamped"], h["updated"]) for h in said]
+            for n, said in neighbours.items()}
 
 
 def _weights_of(actor: str | Path, training: TrainingConfig) -> np.ndarray:

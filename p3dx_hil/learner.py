@@ -172,6 +172,23 @@ class ConsensusLearner:
         update from the same data and they hold the same weights; then our actor acts on our error now.
         Returns the action to apply (the actor's plus the excitation) and the actor's alone (what our
         message says, with our error and our weights)."""
+        self._form(own, heard, pinning)
+        action = self.policy(errors)[own]
+        self._said[tick] = _Said(tick, errors[own].copy(), action, a0.copy(), np.array(adjacency, dtype=float))
+        for j, said in heard.items():
+            for h in said:  # its weights after a tick's update, against ours after the same (the agents need not
+                if h.weights is not None and h.updated in self._after:  # be as far: either may wait for a message)
+                    self._agreement[j] = float(np.linalg.norm(self._after[h.updated] - h.weights))
+        return action + self.excitation(t)[own], action
+
+    def finish_episode(self, own: int, heard: Mapping[int, Sequence[Heard]], pinning: Array) -> None:
+        """One laptop's agent at its episode's end: the team's updates of the last ticks every agent said, from
+        the neighbours' last messages (up to their episodes' ends), as each of them forms them. Whichever agent
+        ended first, all then hold the same weights."""
+        self._form(own, heard, pinning)
+
+    def _form(self, own: int, heard: Mapping[int, Sequence[Heard]], pinning: Array) -> None:
+        """The team's update of each of our ticks, in order, whose every agent's message has come."""
         for j, said in heard.items():
             kept = self._heard.setdefault(j, {})
             kept.update({h.tick: h for h in said if h.tick > self._done})
@@ -185,13 +202,6 @@ class ConsensusLearner:
             for kept in self._heard.values():  # what came before the tick done is not needed again
                 for old in [k for k in kept if k <= first]:
                     del kept[old]
-        action = self.policy(errors)[own]
-        self._said[tick] = _Said(tick, errors[own].copy(), action, a0.copy(), np.array(adjacency, dtype=float))
-        for j, said in heard.items():
-            for h in said:  # its weights after a tick's update, against ours after the same (the agents need not
-                if h.weights is not None and h.updated in self._after:  # be as far: either may wait for a message)
-                    self._agreement[j] = float(np.linalg.norm(self._after[h.updated] - h.weights))
-        return action + self.excitation(t)[own], action
 
     def _of_tick(self, j: int, tick: int) -> Heard | None:
         """Neighbour j's message of `tick`; one of a later tick if that one was missed (superseded in transit)."""

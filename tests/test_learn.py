@@ -342,8 +342,9 @@ def test_fine_tuning_the_shipped_actor_on_amrisim_s_lag_keeps_the_spacing_and_is
 
 def test_one_laptop_agents_a_tick_apart_hold_the_same_weights_and_measure_no_disagreement():
     """Two agents of one team, one hearing the other a tick late: each forms the team's update of a tick once
-    both have said it, so they hold the same weights; each message says which tick's update its weights are
-    after, and the agreement is measured after the same update (not assumed the tick before the message's)."""
+    both have said it, and the episode's last ones from the other's last messages, so they end with the same
+    weights; each message says which tick's update its weights are after, and the agreement is measured after
+    the same update (not assumed the tick before the message's)."""
     training = load_learn_config(TWO).training
     learners = [learner_module.ConsensusLearner(training) for _ in range(2)]
     for learner in learners:
@@ -362,8 +363,8 @@ def test_one_laptop_agents_a_tick_apart_hold_the_same_weights_and_measure_no_dis
             learner.commanded(tick, False)
     assert learners[0].updated_through == 29 and learners[1].updated_through == 28  # one a tick behind
     assert learners[0].disagreement() == learners[1].disagreement() == 0.0
-    for own, learner in enumerate(learners):  # both hear everything said
-        learner.step_agent(own, errors, adjacency, pinning, a0, 3.1, {1 - own: said[1 - own]}, 31)
+    for own, learner in enumerate(learners):  # the episode's end: each has the other's last messages
+        learner.finish_episode(own, {1 - own: said[1 - own]}, pinning)
     assert learners[0].updated_through == learners[1].updated_through == 30
     assert np.array_equal(learners[0].weights, learners[1].weights)
     assert np.abs(learners[0].weights - learners[0].good).max() > 1e-4  # they learned
