@@ -65,6 +65,8 @@ def test_a_long_run_holds_nothing_per_tick(tmp_path, monkeypatch):
     top = "\n".join(f"{d.size_diff:+} B {d.count_diff:+} blocks at {d.traceback}" for d in diff[:5])
     ticks = LAST - FIRST
     # Something kept every tick is a block a tick at one line (800 here); the interpreter's and numpy's own
-    # caches leave at most ~100 blocks a line, and ~40 kB in all, however long the run (measured to 2400 ticks).
-    assert max(d.count_diff for d in diff) < ticks / 4, top
+    # caches (the float free list among them: a float freed to it stays counted at the line that made it)
+    # leave 40-120 blocks a line, once 207 (a CI run), and ~40 kB in all, however long the run (measured to
+    # 2400 ticks).
+    assert max(d.count_diff for d in diff) < ticks / 2, top
     assert sum(d.size_diff for d in diff) < 100 * ticks, top
