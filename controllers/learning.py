@@ -201,7 +201,7 @@ class ConsensusStep:
         def rows(first: str, last: str | None = None) -> Array:
             return ws[layout.span(first, last or first)]
 
-        self.agents, self.lead, self.moving = agents, rows("lead"), rows("lead", "u")
+        self.lead, self.moving = rows("lead"), rows("lead", "u")
         self.errors, self.rates, self.actions = rows("e"), rows("rate"), rows("u")
         self._weights, self._w_ii, self._q = rows("critic", "actor"), rows("w_ii"), rows("q")
         rows("one")[...] = 1.0

@@ -216,10 +216,7 @@ class Experiment:
         self._read_all()
         now = self.clock.now()
         t = (k - 1) * self.config.dt if self.clock.simulated else now - self._t0
-        if self.agents is not None:
-            self.agents.hear()
-        for member in self.team:
-            member.view(now)
+        self._view(now)
         for i, r in enumerate(self.robots):
             r.maybe_identify(k, i)
         plans = tuple(m.plan(now) for m in self.team)
@@ -279,10 +276,7 @@ class Experiment:
             self._read_all()
         if not reason:
             now = self.clock.now()
-            if self.agents is not None:
-                self.agents.hear()
-            for member in self.team:
-                member.view(now)
+            self._view(now)
             reason = self._check(now, {})
         if reason:
             self.supervisor.halt(reason, self.clock.now(), close=self.agents is None)
@@ -349,10 +343,7 @@ class Experiment:
 
     def _turn(self, robot: LocalRobot, k: int, now: float) -> str | None:
         """One robot's command on its fresh SIP (`turns`); why the run must stop instead, or None."""
-        if self.agents is not None:
-            self.agents.hear()
-        for member in self.team:
-            member.view(now)
+        self._view(now)
         plans = tuple(m.plan(now) for m in self.team)
         t = now - self._t0
         control = step_planned(self.controller, t, now, plans, [m.ahead if m is robot else None for m in self.team])
@@ -366,6 +357,13 @@ class Experiment:
             self.agents.publish(robot, k, t, robot.state, _row(control.errors, i), _row(control.actions, i), None,
                                 plans[i], now)
         return None
+
+    def _view(self, now: float) -> None:
+        """The team as of `now`: the other agents' latest messages heard, every member's state predicted to it."""
+        if self.agents is not None:
+            self.agents.hear()
+        for member in self.team:
+            member.view(now)
 
     def _check(self, now: float, new: Mapping[int, tuple[float, float]]) -> str | None:
         """The supervisor's checks on the team as viewed last, with the commands in force but for the `new`
