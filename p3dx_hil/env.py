@@ -32,7 +32,9 @@ actions. Each episode is recorded in its own run folder, `RUN_DIR/episode-NNNN/`
 from __future__ import annotations
 
 import functools
+import logging
 import math
+import weakref
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from dataclasses import replace
@@ -57,9 +59,10 @@ from drivers.health import LinkState
 from drivers.robot import P3dx
 from p3dx_hil.homing import drive_to_starts
 from p3dx_hil.listener import Listener
-from p3dx_hil.loop import Experiment, RunResult, Sensed, reason_of
+from p3dx_hil.loop import Experiment, RunResult, Sensed
 from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
 from p3dx_hil.runner import Robots, open_experiment, open_robots
+from p3dx_hil.signals import Terminated, reason_of, terminating
 from p3dx_hil.team import COMPLETED, LocalRobot, Peer
 from p3dx_hil.transport import AgentMessage, Transport
 
@@ -67,6 +70,7 @@ if TYPE_CHECKING:
     from p3dx_hil.embedded import EmbeddedFleet
 
 Pose = tuple[float, float, float]
+log = logging.getLogger(__name__)
 
 
 PLACEMENTS = ("auto", "manual", "drive")  # how a persistent session's robots reach an episode's starts
@@ -167,6 +171,9 @@ class FormationEnv(ParallelEnv):
         self.stop_reason: str | None = None
         self.result: RunResult | None = None  # the last episode's, once it has ended
         self._graph = GraphCache(cost=cost)  # the terms of the graph a reward was last computed on
+        self._signals, self._signals_held = ExitStack(), False  # the handlers `_guard` set
+        # an env its owner never closed is closed at the interpreter's exit, its summary saying so
+        weakref.finalize(self, _close_at_exit, self._stack, self._session)
 
     @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo asks
     def observation_space(self, agent: str) -> spaces.Box:
@@ -201,10 +208,11 @@ class FormationEnv(ParallelEnv):
             self.experiment, self.fleet = self._stack.enter_context(open_experiment(
                 config, clock=self.clock, run_dir=run_dir, listeners=self.listeners, local=self.local,
                 peers=self.peers, episode=self.episode, robots=self.robots))
+            self._guard()
             self.experiment.start()
             self._sensed = self.experiment.sense()
-        except BaseException:
-            self._end_episode("reset failed")
+        except BaseException as exc:
+            self._end_episode(reason_of(exc) if isinstance(exc, (KeyboardInterrupt, Terminated)) else "reset failed")
             raise
         self.agents = list(self.possible_agents)
         self.stop_reason = None
@@ -217,19 +225,19 @@ class FormationEnv(ParallelEnv):
             raise EpisodeOver(f"FormationEnv.step after the episode ended ({self.stop_reason or 'not started'}); call reset()")
         u = np.array([np.asarray(actions.get(a, (0.0, 0.0)), dtype=float).reshape(2) for a in self.team])
         share, self._share = self._share, {}
-        try:
+        names = self.possible_agents
+        try:  # the whole step: a signal or a fault anywhere in it stops the robots before it goes on up
             reason = experiment.act(u, share) or self._outside_arena()
             truncated = not reason and experiment.step >= self.config.steps
             if not reason and not truncated:
                 experiment.wait()
                 self._sensed = experiment.sense()
-        except BaseException as exc:  # Ctrl-C, a fault: the robots are stopped before it goes on up
+            rewards = -self._stage_costs(sensed, u)[self._rows]
+            observations_ = self._observe() if not (reason or truncated) else self._last_observation(sensed)
+            infos = self._infos()
+        except BaseException as exc:
             self._end_episode(reason_of(exc))
             raise
-        rewards = -self._stage_costs(sensed, u)[self._rows]
-        names = self.possible_agents
-        observations_ = self._observe() if not (reason or truncated) else self._last_observation(sensed)
-        infos = self._infos()
         if reason or truncated:  # a safety stop halts the robots for good; its last step or the arena does not
             self._end_episode(reason or COMPLETED, release=experiment.supervisor.halted or not self.persistent)
         self.agents = [] if (reason or truncated) else list(names)
@@ -266,14 +274,25 @@ class FormationEnv(ParallelEnv):
         return (f"episode {self.episode} step {tick.step}: separation {tick.separation:.3f} m "
                 f"(error {tick.separation_error * 100:.1f} cm)")
 
-    def close(self) -> None:
-        """Every robot stopped (VEL 0, RVEL 0, ENABLE 0, CLOSE) and the episode's folder closed."""
+    def close(self, reason: str = "closed") -> None:
+        """Every robot stopped (VEL 0, RVEL 0, ENABLE 0, CLOSE) and the episode's folder closed, its summary
+        saying `reason`; the signal handlers of `reset` given back."""
         try:
-            self._end_episode("closed")
+            self._end_episode(reason)
         finally:
             self._session.close()
             self.robots = None
+            self._signals.close()
+            self._signals_held = False
         self.agents = []
+
+    def _guard(self) -> None:
+        """While the env holds robots, SIGTERM and SIGHUP raise `Terminated` in the owner's main thread, as
+        Ctrl-C raises KeyboardInterrupt: a step's guard stops the robots, and a script that does not catch it
+        exits with 143 / 129 and no traceback. A handler the owner set is left alone (`p3dx-hil learn`'s)."""
+        if not self._signals_held:
+            self._signals_held = True
+            self._signals.enter_context(terminating(unless_handled=True))
 
     # -- inside ----------------------------------------------------------------------------------------
 
@@ -285,6 +304,9 @@ class FormationEnv(ParallelEnv):
                 self.stop_reason = self.result.stop_reason
             finally:
                 self._stack.close()
+            if reason.startswith(("interrupted", "terminated")):
+                log.warning("FormationEnv: %s: robots stopped; episode %d recorded in %s", reason, self.episode,
+                            self.result.run_dir)
 
     def _place(self, config: RunConfig, run_dir: Path) -> None:
         """A persistent session's robots at the episode's starts: on a simulator put there on connect the first
@@ -414,6 +436,14 @@ class FormationEnv(ParallelEnv):
                     info["true_pose"] = (r.true_x, r.true_y, r.true_theta)
             infos[name] = info
         return infos
+
+
+def _close_at_exit(episode: ExitStack, session: ExitStack) -> None:
+    """The episode's run closed (each robot stopped), then the session's robots, with nothing left to say it."""
+    try:
+        episode.close()
+    finally:
+        session.close()
 
 
 def _said(message: AgentMessage) -> dict[str, Any]:

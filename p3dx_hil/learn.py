@@ -39,6 +39,7 @@ from p3dx_hil.learner import ConsensusLearner, EpisodeRecord, Heard, LearningSto
 from p3dx_hil.listener import Listener
 from p3dx_hil.loop import RunResult
 from p3dx_hil.runconfig import RunConfig, parse_run_config
+from p3dx_hil.signals import reason_of, uninterrupted
 from p3dx_hil.transport import Transport
 
 # how the next episode's starts are reached (FormationEnv's placements): embedded robots start afresh there;
@@ -194,11 +195,15 @@ def learn(
                 progress(record, total)
             if stopped or _settled(records, training):
                 break
+    except BaseException as exc:  # a signal, a fault: the robots stop and the session's records say why
+        stopped = reason_of(exc)
+        raise
     finally:
-        env.close()
-        if records:  # also on the way out of a Ctrl-C: the weights so far are deployable
-            _write_actor(out, learner, config, records, identities)
-    summary = _summary(out, config, learner, records, stopped, identities)
+        with uninterrupted():  # a second signal must not cut the stop or the records short
+            env.close(stopped or "closed")
+            if records:  # also on the way out of a signal: the weights so far are deployable
+                _write_actor(out, learner, config, records, identities)
+            summary = _summary(out, config, learner, records, stopped, identities)
     _figure(out, training, records)
     return LearnResult(out, records, stopped, summary)
 

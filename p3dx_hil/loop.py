@@ -41,7 +41,7 @@ from p3dx_hil.estimation import filter_noise
 from p3dx_hil.listener import Listener
 from p3dx_hil.record.folder import RunRecorder
 from p3dx_hil.runconfig import RunConfig
-from p3dx_hil.signals import Terminated, uninterrupted
+from p3dx_hil.signals import reason_of, uninterrupted
 from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
 from p3dx_hil.supervisor import Supervisor
 from p3dx_hil.team import COMPLETED, LocalRobot, Member, dead_time_estimator
@@ -77,15 +77,6 @@ class Sensed:
     plans: tuple[Plan, ...]
     control: ControlStep
     robots: tuple[RobotSnapshot, ...]
-
-
-def reason_of(exc: BaseException) -> str:
-    """How a run that ended by `exc` is said to have ended."""
-    if isinstance(exc, KeyboardInterrupt):
-        return "interrupted (Ctrl-C)"
-    if isinstance(exc, Terminated):
-        return "terminated (SIGTERM)"
-    return f"exception: {type(exc).__name__}: {exc}"
 
 
 class Experiment:

@@ -19,10 +19,10 @@ from drivers.link import is_url, open_link
 from drivers.robot import Opener, P3dx
 from p3dx_hil.estimation import filter_noise
 from p3dx_hil.listener import Listener
-from p3dx_hil.loop import Experiment, RunResult, reason_of
+from p3dx_hil.loop import Experiment, RunResult
 from p3dx_hil.record.folder import RunRecorder
 from p3dx_hil.runconfig import RunConfig
-from p3dx_hil.signals import Terminated, uninterrupted
+from p3dx_hil.signals import Terminated, reason_of, uninterrupted
 from p3dx_hil.supervisor import Supervisor
 from p3dx_hil.transport import Transport
 

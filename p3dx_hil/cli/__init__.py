@@ -58,15 +58,18 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Exit codes: 0 done, 1 stopped early, 2 a user's error, 130 / 143 / 129 SIGINT / SIGTERM / SIGHUP (every
+    robot stopped on the way out, one line said)."""
     import signal
 
-    from p3dx_hil.signals import raising
+    from p3dx_hil.signals import Terminated, raising, terminating
 
     as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     prog = f"p3dx-hil {next((a for a in argv if not a.startswith('-')), '')}".rstrip()
-    # once the answer is in, a late Ctrl-C must not turn a program's exit code into death by SIGINT
-    with raising(signal.SIGINT, KeyboardInterrupt, after=signal.SIG_IGN if as_program else None) as heard:
+    # once the answer is in, a late signal must not turn a program's exit code into death by that signal
+    after = signal.SIG_IGN if as_program else None
+    with raising(signal.SIGINT, KeyboardInterrupt, after=after) as heard, terminating(after=after):
         try:  # everything, imports included, so an early Ctrl-C is one line too
             import logging
 
@@ -79,6 +82,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return int(args._module.main(args) or 0)
         except KeyboardInterrupt:
             return _interrupted(prog)
+        except Terminated as exc:
+            return _interrupted(prog, exc)
         except user_errors() as exc:
             print(f"{prog}: error: {exc}", file=sys.stderr)
             return 2
@@ -88,10 +93,29 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
 
 
-def _interrupted(prog: str) -> int:
-    from p3dx_hil.signals import uninterrupted
+def _interrupted(prog: str, signalled: BaseException | None = None) -> int:
+    """One line for a command a signal ended where no robot had moved yet (the run's own say more)."""
+    from p3dx_hil.signals import exit_code, reason_of, uninterrupted
 
-    with uninterrupted():  # a second Ctrl-C must not cut this line short
-        print(f"{prog}: interrupted", file=sys.stderr)
-    return 130
+    with uninterrupted():  # a second signal must not cut this line short
+        say(f"{prog}: {'interrupted' if signalled is None else reason_of(signalled)}")
+    return exit_code(signalled or KeyboardInterrupt())
+
+
+def signalled(command: str, exc: BaseException, what: str) -> int:
+    """The one line of a command a signal ended once robots had moved (`what`: that they stopped, where the
+    records are), and the shell's code for the signal."""
+    from p3dx_hil.signals import exit_code, reason_of, uninterrupted
+
+    with uninterrupted():
+        say(f"p3dx-hil {command}: {'interrupted' if isinstance(exc, KeyboardInterrupt) else reason_of(exc)}; {what}")
+    return exit_code(exc)
+
+
+def say(line: str) -> None:
+    """A line on stderr that a closed terminal (SIGHUP) cannot turn into a traceback."""
+    try:
+        print(line, file=sys.stderr, flush=True)
+    except OSError:
+        pass
 

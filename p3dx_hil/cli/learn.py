@@ -12,12 +12,14 @@ import sys
 from pathlib import Path
 
 from drivers.clock import Clock, SimClock, WallClock
+from p3dx_hil.cli import signalled
 from p3dx_hil.cli.agent import endpoints
 from p3dx_hil.cli.options import available_controllers
 from p3dx_hil.configfile import ConfigError
 from p3dx_hil.learn import LearnConfig, learn, load_learn_config, with_overrides
 from p3dx_hil.learner import EpisodeRecord
 from p3dx_hil.record.folder import new_run_dir
+from p3dx_hil.signals import Terminated
 from p3dx_hil.transport import ZenohTransport
 
 
@@ -52,6 +54,8 @@ def main(args: argparse.Namespace) -> int:
     try:
         result = learn(config, out, clock=clock, episodes=total, initial=args.initial, resume=args.resume is not None,
                        progress=_progress_line, robot=args.robot, peers=transport)
+    except (KeyboardInterrupt, Terminated) as exc:  # the robots are stopped and the session's records written
+        return signalled("learn", exc, f"robots stopped; learning folder {out} (go on with --resume)")
     finally:
         if transport is not None:
             transport.close()

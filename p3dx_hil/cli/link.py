@@ -2,7 +2,7 @@
 
 probe: connect, print identity, CONFIG summary, pose, battery and the measured SIP rate, close.
 drive: hold (v, omega) for some seconds through THE clamp, print the pose every 0.5 s, always stop
-and close (Ctrl-C and SIGTERM included). ports: the serial ports, stable /dev/serial/by-id names
+and close (Ctrl-C, SIGTERM and SIGHUP included). ports: the serial ports, stable /dev/serial/by-id names
 first, with a note when the user may not open them.
 """
 
@@ -12,7 +12,6 @@ import argparse
 import grp
 import math
 import os
-import signal
 from pathlib import Path
 
 from serial.tools import list_ports
@@ -22,7 +21,8 @@ from drivers.errors import InputError, LinkFault
 from drivers.health import RATE_WINDOW_S
 from drivers.robot import AUTO_BAUD, V_LIMIT, W_LIMIT, P3dx, Sample, clamp_velocity
 from drivers.sip import BAUD_CODES
-from p3dx_hil.signals import raising
+from p3dx_hil.cli import signalled
+from p3dx_hil.signals import Terminated
 
 BY_ID_DIR = Path("/dev/serial/by-id")
 PRINT_EVERY_S = 0.5
@@ -107,24 +107,27 @@ def drive(args: argparse.Namespace) -> int:
     if (v, omega) != (args.v, args.omega):
         print(f"clamped   (v, omega) = ({args.v}, {args.omega}) to ({v}, {omega})")
     clock = WallClock()
-    with raising(signal.SIGTERM, KeyboardInterrupt), P3dx(  # SIGTERM stops the robot as Ctrl-C does
-            args.url, baud=args.baud, clock=clock, hostbaud=args.hostbaud, place=False) as robot:
-        robot.wait_sample()
-        start = clock.now()
-        next_print = start
-        while (now := clock.now()) - start < args.seconds:
-            sent = robot.set_velocity(v, omega)
-            if robot.stale:
-                raise LinkFault(f"{args.url}: no SIP for {robot.stale_after:g} s while driving; stopped")
-            if now >= next_print:
-                sample = robot.latest
-                assert sample is not None
-                print(f"t {now - start:5.1f} s  {_pose(sample)}  (sent {sent[0]:+.3f} m/s, {sent[1]:+.3f} rad/s)")
-                next_print += PRINT_EVERY_S
-            clock.sleep(COMMAND_EVERY_S)
-        robot.stop()
-        clock.sleep(3 * COMMAND_EVERY_S)  # a few SIP cycles: the pose after the stop
-        print(f"stopped   {_pose(robot.wait_sample())}")
+    try:
+        # a signal (the CLI's guard makes it an exception) leaves through the driver's close: VEL 0 ... CLOSE
+        with P3dx(args.url, baud=args.baud, clock=clock, hostbaud=args.hostbaud, place=False) as robot:
+            robot.wait_sample()
+            start = clock.now()
+            next_print = start
+            while (now := clock.now()) - start < args.seconds:
+                sent = robot.set_velocity(v, omega)
+                if robot.stale:
+                    raise LinkFault(f"{args.url}: no SIP for {robot.stale_after:g} s while driving; stopped")
+                if now >= next_print:
+                    sample = robot.latest
+                    assert sample is not None
+                    print(f"t {now - start:5.1f} s  {_pose(sample)}  (sent {sent[0]:+.3f} m/s, {sent[1]:+.3f} rad/s)")
+                    next_print += PRINT_EVERY_S
+                clock.sleep(COMMAND_EVERY_S)
+            robot.stop()
+            clock.sleep(3 * COMMAND_EVERY_S)  # a few SIP cycles: the pose after the stop
+            print(f"stopped   {_pose(robot.wait_sample())}")
+    except (KeyboardInterrupt, Terminated) as exc:  # the driver's close (VEL 0 ... CLOSE) went out on the way
+        return signalled("drive", exc, f"robot stopped on {args.url}")
     return 0
 
 

@@ -3,19 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
 from typing import Any
 
 from drivers.clock import Clock, SimClock, WallClock
 from drivers.errors import InputError
+from p3dx_hil.cli import signalled
 from p3dx_hil.cli.options import add_run_options, available_controllers, with_options
 from p3dx_hil.configfile import ConfigError
 from p3dx_hil.record.folder import RecordFault, new_run_dir
 from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
 from p3dx_hil.runner import run_experiment
-from p3dx_hil.signals import Terminated, raising
+from p3dx_hil.signals import Terminated
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
@@ -39,24 +39,19 @@ def main(args: argparse.Namespace) -> int:
 
 def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, clock: Clock, *, plot: bool,
                    **run: Any) -> int:
-    """Run with live telemetry, SIGTERM made an exception; draw the figure; say how it ended.
+    """Run with live telemetry; draw the figure; say how it ended.
 
-    Exit codes: 0 completed, 1 stopped early (a full disk too), 130 Ctrl-C, 143 SIGTERM (the robots stopped in
-    every case).
+    Exit codes: 0 completed, 1 stopped early (a full disk too), 130 / 143 / 129 SIGINT / SIGTERM / SIGHUP (the
+    `p3dx_hil.cli` guard makes each signal an exception; the robots stopped in every case).
     """
     from p3dx_hil.telemetry import Telemetry
 
     display = Telemetry(stale_after=config.stale_after, safety_distance=config.safety_distance,
                         battery_warn=config.safety.battery_warn)
     try:
-        with raising(signal.SIGTERM, Terminated):  # SIGTERM too stops the robots on the way out
-            result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, listeners=[display], **run)
-    except Terminated:
-        print(f"p3dx-hil {command}: terminated; {robots} stopped; records in {run_dir}", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:
-        print(f"p3dx-hil {command}: interrupted; {robots} stopped; records in {run_dir}", file=sys.stderr)
-        return 130
+        result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, listeners=[display], **run)
+    except (KeyboardInterrupt, Terminated) as exc:
+        return signalled(command, exc, f"{robots} stopped; records in {run_dir}")
     except RecordFault as exc:  # a full disk: what was written is readable up to the fault
         print(f"p3dx-hil {command}: error: {exc}; {robots} stopped", file=sys.stderr)
         return 1
@@ -73,3 +68,4 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
         return 0
     print(f"p3dx-hil {command}: error: run stopped early: {result.stop_reason}", file=sys.stderr)
     return 1
+

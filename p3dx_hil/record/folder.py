@@ -28,6 +28,7 @@ from p3dx_hil.record.appendfile import AppendFile
 from p3dx_hil.record.mcap_log import McapLog
 from p3dx_hil.record.stats import RunStats
 from p3dx_hil.record.ticks import csv_header, csv_row
+from p3dx_hil.signals import Terminated, reason_of
 from p3dx_hil.snapshot import TickSnapshot
 
 
@@ -209,10 +210,10 @@ class RunRecorder(Listener):
         return self
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
-        if kind is not None and issubclass(kind, KeyboardInterrupt):
-            self.finish("interrupted (Ctrl-C)")
+        if exc is not None and isinstance(exc, (KeyboardInterrupt, Terminated)):
+            self.finish(reason_of(exc))
         else:
-            self.finish(f"error: {kind.__name__}: {exc}" if kind is not None else None)
+            self.finish(f"error: {type(exc).__name__}: {exc}" if exc is not None else None)
 
 
 
