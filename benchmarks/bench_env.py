@@ -18,10 +18,10 @@ from tempfile import TemporaryDirectory
 
 from controllers.pretrained import load_pretrained
 from drivers.clock import SimClock
-from p3dx_hil.env import FormationEnv
-from p3dx_hil.loop import Experiment
-from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
-from p3dx_hil.runner import run_experiment
+from p3dx_hil.compose.runner import run_experiment
+from p3dx_hil.config.run import RunConfig, default_config, load_run_config
+from p3dx_hil.core.loop import Experiment
+from p3dx_hil.learning.env import FormationEnv
 
 FOUR = Path(__file__).resolve().parent.parent / "configs" / "four_robot_sim.yaml"
 

@@ -22,9 +22,9 @@ from typing import ClassVar
 
 import yaml
 
-import p3dx_hil.learn as learn_module
-from p3dx_hil.env import FormationEnv
-from p3dx_hil.learn import learn, load_learn_config
+import p3dx_hil.learning.session as learn_module
+from p3dx_hil.learning.env import FormationEnv
+from p3dx_hil.learning.session import learn, load_learn_config
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 LEARN_CONFIGS = {2: CONFIGS / "learn_two_robot.yaml", 4: CONFIGS / "learn_four_robot.yaml"}

@@ -26,8 +26,8 @@ from controllers.formation import Formation
 from controllers.latency import Accelerations
 from controllers.pretrained import load_pretrained
 from drivers.clock import SimClock
-from p3dx_hil.runconfig import load_run_config
-from p3dx_hil.runner import build_controller, run_experiment
+from p3dx_hil.compose.runner import build_controller, run_experiment
+from p3dx_hil.config.run import load_run_config
 
 CONFIGS = {"two": "configs/two_robot_embedded.yaml", "four": "configs/four_robot_sim.yaml"}
 

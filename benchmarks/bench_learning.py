@@ -22,10 +22,10 @@ from tempfile import TemporaryDirectory
 
 import numpy as np
 
+from controllers.experience import ConsensusLearner
 from controllers.training import train
 from drivers.clock import SimClock
-from p3dx_hil.learn import LearnConfig, learn, load_learn_config
-from p3dx_hil.learner import ConsensusLearner
+from p3dx_hil.learning.session import LearnConfig, learn, load_learn_config
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 LEARN_CONFIGS = {2: CONFIGS / "learn_two_robot.yaml", 4: CONFIGS / "learn_four_robot.yaml"}

@@ -21,11 +21,11 @@ from tempfile import TemporaryDirectory
 import numpy as np
 
 from drivers.clock import WallClock
-from p3dx_hil.listener import Listener
-from p3dx_hil.loop import Experiment
-from p3dx_hil.runconfig import load_run_config
-from p3dx_hil.runner import run_experiment
-from p3dx_hil.snapshot import TickSnapshot
+from p3dx_hil.compose.runner import run_experiment
+from p3dx_hil.config.run import load_run_config
+from p3dx_hil.core.listener import Listener
+from p3dx_hil.core.loop import Experiment
+from p3dx_hil.core.snapshot import TickSnapshot
 
 
 class Stamps(Listener):

@@ -19,8 +19,8 @@ from tempfile import TemporaryDirectory
 import numpy as np
 
 from drivers.clock import SimClock
-from p3dx_hil.runconfig import RobotEntry, default_config
-from p3dx_hil.runner import Experiment
+from p3dx_hil.compose.runner import Experiment
+from p3dx_hil.config.run import RobotEntry, default_config
 
 
 def ring_config(n: int, ticks: int):

@@ -24,10 +24,10 @@ from typing import Any
 
 from drivers.clock import SimClock
 from p3dx_hil import embedded
-from p3dx_hil.listener import Listener
-from p3dx_hil.runconfig import default_config
-from p3dx_hil.runner import run_experiment
-from p3dx_hil.snapshot import TickSnapshot
+from p3dx_hil.compose.runner import run_experiment
+from p3dx_hil.config.run import default_config
+from p3dx_hil.core.listener import Listener
+from p3dx_hil.core.snapshot import TickSnapshot
 
 TICKS_A_MINUTE = 600  # at the run's 10 Hz
 HOST = (tracemalloc.Filter(False, "*/mock_robot/*", all_frames=True),)

@@ -58,7 +58,7 @@ def whole_process() -> None:
     start = time.perf_counter()
     metadata_for(tracked, "bench")
     metadata = time.perf_counter() - start
-    from p3dx_hil.plots import plot_training
+    from p3dx_hil.output.plots import plot_training
 
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()

@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from drivers.clock import WallClock
-from p3dx_hil.transport import AgentMessage, ZenohTransport
+from p3dx_hil.agents.transport import AgentMessage, ZenohTransport
 
 
 def free_port() -> int:

@@ -22,33 +22,33 @@ if TYPE_CHECKING:
     from mock_robot.inprocess import unregister as stop_in_process
     from mock_robot.settings import RobotSettings
     from mock_robot.tcp import TcpRobotServer
-    from p3dx_hil.env import FormationEnv
-    from p3dx_hil.learn import load_learn_config
-    from p3dx_hil.listener import Listener
-    from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
-    from p3dx_hil.runner import Experiment, RunResult, open_experiment, run_experiment
-    from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot
+    from p3dx_hil.compose.runner import Experiment, RunResult, open_experiment, run_experiment
+    from p3dx_hil.config.run import RunConfig, default_config, load_run_config
+    from p3dx_hil.core.listener import Listener
+    from p3dx_hil.core.snapshot import RobotSnapshot, TickSnapshot
+    from p3dx_hil.learning.env import FormationEnv
+    from p3dx_hil.learning.session import learn, load_learn_config
 
 # name -> (module, its name there)
 _EXPORTS: dict[str, tuple[str, str]] = {
     "P3dx": ("drivers.robot", "P3dx"),  # the robot (a URL: serial port, socket://, p3dxsim://)
     "WallClock": ("drivers.clock", "WallClock"),
     "SimClock": ("drivers.clock", "SimClock"),  # lock-step: sleeping on it steps the embedded emulators
-    "RunConfig": ("p3dx_hil.runconfig", "RunConfig"),
-    "load_run_config": ("p3dx_hil.runconfig", "load_run_config"),
-    "default_config": ("p3dx_hil.runconfig", "default_config"),
-    "Experiment": ("p3dx_hil.runner", "Experiment"),
-    "RunResult": ("p3dx_hil.runner", "RunResult"),
-    "run_experiment": ("p3dx_hil.runner", "run_experiment"),
-    "open_experiment": ("p3dx_hil.runner", "open_experiment"),  # the loop connected, to drive step by step
+    "RunConfig": ("p3dx_hil.config.run", "RunConfig"),
+    "load_run_config": ("p3dx_hil.config.run", "load_run_config"),
+    "default_config": ("p3dx_hil.config.run", "default_config"),
+    "Experiment": ("p3dx_hil.compose.runner", "Experiment"),
+    "RunResult": ("p3dx_hil.compose.runner", "RunResult"),
+    "run_experiment": ("p3dx_hil.compose.runner", "run_experiment"),
+    "open_experiment": ("p3dx_hil.compose.runner", "open_experiment"),  # the loop connected, to drive step by step
     "ControlStep": ("controllers.deployment", "ControlStep"),  # what a controller's step returns
-    "FormationEnv": ("p3dx_hil.env", "FormationEnv"),  # the robots as a PettingZoo ParallelEnv (the rl extra)
-    # learning by experience on the robots: `p3dx_hil.learn.learn(load_learn_config(path), out_dir)` (the
-    # function is not a name here: `p3dx_hil.learn` is its module, which an import puts on the package)
-    "load_learn_config": ("p3dx_hil.learn", "load_learn_config"),
-    "Listener": ("p3dx_hil.listener", "Listener"),  # a sink of the run: on_tick, on_event, close
-    "TickSnapshot": ("p3dx_hil.snapshot", "TickSnapshot"),
-    "RobotSnapshot": ("p3dx_hil.snapshot", "RobotSnapshot"),
+    "FormationEnv": ("p3dx_hil.learning.env", "FormationEnv"),  # the robots as a PettingZoo ParallelEnv (the rl extra)
+    # learning by experience on the robots: `learn(load_learn_config(path), out_dir)`
+    "learn": ("p3dx_hil.learning.session", "learn"),
+    "load_learn_config": ("p3dx_hil.learning.session", "load_learn_config"),
+    "Listener": ("p3dx_hil.core.listener", "Listener"),  # a sink of the run: on_tick, on_event, close
+    "TickSnapshot": ("p3dx_hil.core.snapshot", "TickSnapshot"),
+    "RobotSnapshot": ("p3dx_hil.core.snapshot", "RobotSnapshot"),
     "Firmware": ("mock_robot.firmware", "Firmware"),  # the emulated robot
     "RobotSettings": ("mock_robot.settings", "RobotSettings"),
     "Faults": ("mock_robot.faults", "Faults"),
@@ -60,7 +60,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
 __all__ = [
     "ControlStep", "Experiment", "Faults", "Firmware", "FormationEnv", "Listener", "P3dx", "RobotSettings",
     "RobotSnapshot", "RunConfig", "RunResult", "SimClock", "TcpRobotServer", "TickSnapshot", "WallClock",
-    "default_config", "load_learn_config", "load_run_config", "open_experiment", "run_experiment",
+    "default_config", "learn", "load_learn_config", "load_run_config", "open_experiment", "run_experiment",
     "serve_in_process", "stop_in_process",
 ]
 

@@ -19,9 +19,9 @@ import yaml
 from drivers.clock import WallClock
 from drivers.sip import Command
 from mock_robot.faults import Faults
-from p3dx_hil.runconfig import AgentsConfig, default_config, load_run_config
-from p3dx_hil.runner import build_controller, run_experiment
-from p3dx_hil.transport import AgentMessage, InProcessBus, TransportError
+from p3dx_hil.agents.transport import AgentMessage, InProcessBus, TransportError
+from p3dx_hil.compose.runner import build_controller, run_experiment
+from p3dx_hil.config.run import AgentsConfig, default_config, load_run_config
 
 ROOT = Path(__file__).resolve().parents[1]
 STATE = (1.0, 2.0, 0.5, 0.1, 0.0)
@@ -275,7 +275,7 @@ def test_ctrl_c_on_one_agent_stops_the_other_at_once(tmp_path):
 
 def test_an_agent_checks_only_its_own_robots_port(tmp_path):
     from drivers.errors import LinkError
-    from p3dx_hil.runner import preflight
+    from p3dx_hil.compose.runner import preflight
 
     config = agent_config(tmp_path)
     other = replace(config.robots[1], port="/dev/serial/by-id/on-the-other-laptop")

@@ -92,7 +92,7 @@ def test_a_bad_cli_rate_is_refused(baud, capsys):
 
 
 def test_a_run_config_may_leave_the_rate_to_auto():
-    from p3dx_hil.runconfig import parse_run_config
+    from p3dx_hil.config.run import parse_run_config
 
     robot = {"name": "a", "port": "/dev/ttyUSB0", "baud": "auto", "start_pose": [0, 0, 0], "offset": [0, 0],
              "pinned": True}

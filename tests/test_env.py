@@ -17,9 +17,9 @@ from pettingzoo.test import parallel_api_test
 from controllers.pretrained import load_pretrained
 from drivers.clock import SimClock
 from drivers.sip import Command
-from p3dx_hil.env import EpisodeOver, FormationEnv, observations
-from p3dx_hil.runconfig import default_config, load_run_config
-from p3dx_hil.runner import run_experiment
+from p3dx_hil.compose.runner import run_experiment
+from p3dx_hil.config.run import default_config, load_run_config
+from p3dx_hil.learning.env import EpisodeOver, FormationEnv, observations
 
 FOUR = "configs/four_robot_sim.yaml"
 

@@ -11,7 +11,7 @@ from drivers.geometry import wrap_angle
 from drivers.odometry import OdometryTracker
 from drivers.params import P3DX_SH
 from helpers import firmware_sip
-from p3dx_hil.estimation import FilterNoise, OdometryFilter
+from p3dx_hil.core.estimation import FilterNoise, OdometryFilter
 
 
 def test_filter_tracks_a_noisy_straight_line_and_estimates_speed():

@@ -22,7 +22,7 @@ def test_every_exported_name_is_the_object_of_its_home():
 
 def test_importing_the_package_imports_none_of_its_parts():
     """`p3dx-hil --help` and the CLI's early Ctrl-C rest on this: the names come when first used."""
-    heavy = ("numpy", "serial", "drivers.robot", "mock_robot", "p3dx_hil.runner", "p3dx_hil.record.folder")
+    heavy = ("numpy", "serial", "drivers.robot", "mock_robot", "p3dx_hil.compose.runner", "p3dx_hil.record.folder")
     code = f"import sys, p3dx_hil; print([m for m in {heavy!r} if m in sys.modules])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]"

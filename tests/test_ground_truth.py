@@ -12,13 +12,13 @@ import pytest
 from test_recording import synthetic_tick
 from test_telemetry import ANSI, rendered
 
-import p3dx_hil.embedded as embedded
+import p3dx_hil.compose.embedded as embedded
 from drivers.clock import SimClock
 from drivers.sip import Command
+from p3dx_hil.compose.runner import run_experiment
+from p3dx_hil.config.run import default_config
+from p3dx_hil.output.telemetry import plain_line
 from p3dx_hil.record.mcap_log import iter_mcap_messages
-from p3dx_hil.runconfig import default_config
-from p3dx_hil.runner import run_experiment
-from p3dx_hil.telemetry import plain_line
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -103,7 +103,7 @@ def test_four_robot_scenario_on_four_simulator_robots_over_tcp(tmp_path):
     from mock_robot.firmware import Firmware
     from mock_robot.settings import RobotSettings
     from mock_robot.tcp import Fleet
-    from p3dx_hil.runconfig import load_run_config
+    from p3dx_hil.config.run import load_run_config
 
     config = load_run_config(Path(__file__).resolve().parents[1] / "configs" / "four_robot_mobilesim.yaml", None)
     assert all(r.port.startswith("socket://127.0.0.1:810") for r in config.robots)

@@ -15,18 +15,18 @@ import yaml
 
 pytest.importorskip("pettingzoo")
 
-import p3dx_hil.env as env_module
-import p3dx_hil.learn as learn_module
+import p3dx_hil.learning.env as env_module
+import p3dx_hil.learning.session as learn_module
 from controllers.homing import GAINS, Blocked, homing_order
 from drivers.health import LinkState
 from drivers.sip import Command
 from mock_robot.faults import Faults
 from p3dx_hil.cli import main
-from p3dx_hil.configfile import ConfigError
-from p3dx_hil.env import FormationEnv
-from p3dx_hil.homing import HomingFailed
-from p3dx_hil.learn import learn, load_learn_config
-from p3dx_hil.runner import open_robots
+from p3dx_hil.compose.runner import open_robots
+from p3dx_hil.config.file import ConfigError
+from p3dx_hil.learning.env import FormationEnv
+from p3dx_hil.learning.placement import HomingFailed
+from p3dx_hil.learning.session import learn, load_learn_config
 
 TWO = Path(__file__).resolve().parent.parent / "configs" / "learn_two_robot.yaml"
 V_CAP_MM_S, W_CAP_DEG_S = 400, math.floor(math.degrees(0.4))  # the clamp on the wire: VEL mm/s, RVEL whole deg/s

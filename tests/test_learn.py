@@ -20,19 +20,19 @@ pytest.importorskip("pettingzoo")
 
 from mcap.reader import make_reader
 
-import p3dx_hil.learn as learn_module
-import p3dx_hil.learner as learner_module
+import controllers.experience as learner_module
+import p3dx_hil.learning.session as learn_module
 from controllers.actor_critic import make_basis
 from controllers.pretrained import load_pretrained
 from controllers.scenarios import get_scenario
 from drivers.clock import SimClock
 from drivers.sip import Command
 from p3dx_hil.cli import main
-from p3dx_hil.env import FormationEnv
-from p3dx_hil.learn import learn, load_learn_config
-from p3dx_hil.runconfig import load_run_config
-from p3dx_hil.runner import run_experiment
-from p3dx_hil.team import DEAD_TIME_PRIOR
+from p3dx_hil.compose.runner import run_experiment
+from p3dx_hil.config.run import load_run_config
+from p3dx_hil.core.team import DEAD_TIME_PRIOR
+from p3dx_hil.learning.env import FormationEnv
+from p3dx_hil.learning.session import learn, load_learn_config
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 TWO, FOUR = CONFIGS / "learn_two_robot.yaml", CONFIGS / "learn_four_robot.yaml"

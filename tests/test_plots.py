@@ -10,7 +10,7 @@ from test_recording import record_run
 
 from drivers.errors import InputError
 from p3dx_hil import cli
-from p3dx_hil.plots import FIGURE_PNG, plot_run, read_ticks
+from p3dx_hil.output.plots import FIGURE_PNG, plot_run, read_ticks
 from p3dx_hil.record import TICKS_CSV
 
 

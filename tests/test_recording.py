@@ -17,10 +17,10 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
+from p3dx_hil.core.snapshot import RobotSnapshot, TickSnapshot, separation_measures
 from p3dx_hil.record import CONFIG_YAML, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, TICKS_CSV
 from p3dx_hil.record.folder import RunRecorder, new_run_dir
 from p3dx_hil.record.mcap_log import iter_mcap_messages
-from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
 
 NAMES = ("r0", "r1")
 CIRCLE_FROM = 351  # the test reference: straight at 0.1 m/s for steps 1..350, then a 1 m circle

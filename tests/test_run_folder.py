@@ -23,11 +23,11 @@ from drivers.clock import SimClock
 from drivers.health import LinkState
 from p3dx_hil import runner
 from p3dx_hil.cli import main
+from p3dx_hil.config.run import default_config
 from p3dx_hil.record import appendfile
 from p3dx_hil.record.folder import RecordFault
 from p3dx_hil.record.mcap_log import iter_mcap_messages
 from p3dx_hil.record.ticks import read_ticks
-from p3dx_hil.runconfig import default_config
 
 ROOT = Path(__file__).resolve().parents[1]
 DISK_FULL = re.compile(r"^p3dx-hil run: error: run folder (.+): disk full after step (\d+); robots stopped$")

@@ -9,9 +9,9 @@ import yaml
 
 from drivers.clock import SimClock
 from mock_robot.response import RESPONSE_PROFILES
-from p3dx_hil.configfile import ConfigError
-from p3dx_hil.embedded import start_embedded
-from p3dx_hil.runconfig import (
+from p3dx_hil.compose.embedded import start_embedded
+from p3dx_hil.config.file import ConfigError
+from p3dx_hil.config.run import (
     PACKAGED_DEFAULT,
     RunConfig,
     default_config,
@@ -350,7 +350,7 @@ def test_an_echoed_value_is_bounded(tmp_path):
 
 
 def test_each_filter_key_feeds_its_own_noise(tmp_path):
-    from p3dx_hil.estimation import FilterNoise, filter_noise
+    from p3dx_hil.core.estimation import FilterNoise, filter_noise
 
     stds = {"position_std": 0.03, "heading_std": 0.04, "velocity_std": 0.05, "turn_rate_std": 0.06, "gate": 4.0}
     noise = filter_noise(parse_run_config({**minimal(), "filter": stds}, "x.yaml"))

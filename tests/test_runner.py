@@ -20,10 +20,10 @@ from drivers.sip import Command
 from mock_robot.faults import Faults
 from mock_robot.firmware import State
 from mock_robot.response import RESPONSE_PROFILES
-from p3dx_hil.listener import Listener
+from p3dx_hil.compose.runner import run_experiment
+from p3dx_hil.config.run import RobotEntry, default_config, load_run_config
+from p3dx_hil.core.listener import Listener
 from p3dx_hil.record.mcap_log import iter_mcap_messages
-from p3dx_hil.runconfig import RobotEntry, default_config, load_run_config
-from p3dx_hil.runner import run_experiment
 
 CYCLE = 0.1
 
@@ -296,7 +296,7 @@ def test_a_robot_reporting_a_stall_or_a_flat_battery_stops_the_run(tmp_path, fau
 
 
 def test_a_stall_is_driven_through_when_the_config_says_so(tmp_path):
-    from p3dx_hil.runconfig import SafetyConfig
+    from p3dx_hil.config.run import SafetyConfig
 
     config = two_robots(steps=60, safety=SafetyConfig(stop_on_stall=False))
     result, _ = run_experiment(config, clock=SimClock(), run_dir=tmp_path,

@@ -136,7 +136,7 @@ def test_a_script_that_owns_the_environment(tmp_path, robots, sig, code, reason)
     script = tmp_path / "owner.py"
     script.write_text(textwrap.dedent(f"""
         from drivers.clock import WallClock
-        from p3dx_hil.env import FormationEnv
+        from p3dx_hil.learning.env import FormationEnv
 
         env = FormationEnv({str(config)!r}, steps=100000, clock=WallClock(), run_dir={str(out)!r})
         env.reset(seed=1)

@@ -12,8 +12,8 @@ import pytest
 from drivers.clock import SimClock
 from drivers.robot import P3dx
 from drivers.sip import Command
-from p3dx_hil.runconfig import default_config
-from p3dx_hil.runner import run_experiment
+from p3dx_hil.compose.runner import run_experiment
+from p3dx_hil.config.run import default_config
 
 STEPS = 60
 DELAY = 0.05  # s r1 opens its session after r0

@@ -15,10 +15,10 @@ from rich.console import Console
 
 from drivers.clock import SimClock
 from p3dx_hil import embedded
-from p3dx_hil.listener import Listener
-from p3dx_hil.runconfig import default_config
-from p3dx_hil.runner import run_experiment
-from p3dx_hil.telemetry import Telemetry
+from p3dx_hil.compose.runner import run_experiment
+from p3dx_hil.config.run import default_config
+from p3dx_hil.core.listener import Listener
+from p3dx_hil.output.telemetry import Telemetry
 
 WARM_UP, FIRST, LAST = 200, 600, 1400  # steps: tracing starts, then the two snapshots
 OURS = (tracemalloc.Filter(False, tracemalloc.__file__),)

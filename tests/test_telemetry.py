@@ -10,7 +10,7 @@ import time
 from rich.console import Console
 from test_recording import synthetic_tick
 
-from p3dx_hil.telemetry import Telemetry, dashboard
+from p3dx_hil.output.telemetry import Telemetry, dashboard
 
 ANSI = re.compile(r"\x1b\[[0-9;]*m")
 
@@ -86,7 +86,7 @@ def test_plain_mode_prints_one_line_per_second_and_the_final_one() -> None:
 
 
 def test_the_battery_warns_below_the_configured_level() -> None:
-    from p3dx_hil.telemetry import robots_table
+    from p3dx_hil.output.telemetry import robots_table
 
     tick = synthetic_tick(120)  # batteries read 12.6 V
 
@@ -100,7 +100,7 @@ def test_the_battery_warns_below_the_configured_level() -> None:
 def test_the_dashboard_warns_at_the_run_configs_safety_distance_by_default() -> None:
     from dataclasses import replace
 
-    from p3dx_hil.runconfig import default_config
+    from p3dx_hil.config.run import default_config
 
     safety = default_config().safety_distance  # 0.6 m
     tick = replace(synthetic_tick(120), min_separation_so_far=safety - 0.1)  # closer than it: bold red
@@ -111,7 +111,7 @@ def test_the_dashboard_warns_at_the_run_configs_safety_distance_by_default() -> 
 def test_the_pose_age_of_each_command_shows_in_ms_and_an_old_one_warns() -> None:
     from dataclasses import replace
 
-    from p3dx_hil.telemetry import robots_table
+    from p3dx_hil.output.telemetry import robots_table
 
     def pose_cell(tick, row: int = 0):
         table = robots_table(tick)

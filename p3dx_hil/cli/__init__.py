@@ -33,7 +33,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
     """The errors shown as one line (imported late: a Ctrl-C during imports is still caught)."""
     from controllers.errors import ControllersError
     from drivers.errors import P3dxError
-    from p3dx_hil.configfile import ConfigError, MissingExtra
+    from p3dx_hil.config.file import ConfigError, MissingExtra
 
     return (ConfigError, P3dxError, ControllersError, MissingExtra)
 
@@ -62,7 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     robot stopped on the way out, one line said)."""
     import signal
 
-    from p3dx_hil.signals import Terminated, raising, terminating
+    from p3dx_hil.core.signals import Terminated, raising, terminating
 
     as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -95,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _interrupted(prog: str, signalled: BaseException | None = None) -> int:
     """One line for a command a signal ended where no robot had moved yet (the run's own say more)."""
-    from p3dx_hil.signals import exit_code, reason_of, uninterrupted
+    from p3dx_hil.core.signals import exit_code, reason_of, uninterrupted
 
     with uninterrupted():  # a second signal must not cut this line short
         say(f"{prog}: {'interrupted' if signalled is None else reason_of(signalled)}")
@@ -105,7 +105,7 @@ def _interrupted(prog: str, signalled: BaseException | None = None) -> int:
 def signalled(command: str, exc: BaseException, what: str) -> int:
     """The one line of a command a signal ended once robots had moved (`what`: that they stopped, where the
     records are), and the shell's code for the signal."""
-    from p3dx_hil.signals import exit_code, reason_of, uninterrupted
+    from p3dx_hil.core.signals import exit_code, reason_of, uninterrupted
 
     with uninterrupted():
         say(f"p3dx-hil {command}: {'interrupted' if isinstance(exc, KeyboardInterrupt) else reason_of(exc)}; {what}")

@@ -13,12 +13,12 @@ from __future__ import annotations
 import argparse
 
 from drivers.clock import WallClock
+from p3dx_hil.agents.transport import ZenohTransport
 from p3dx_hil.cli.options import add_run_options, available_controllers, with_options
 from p3dx_hil.cli.run import run_and_report
-from p3dx_hil.configfile import ConfigError
+from p3dx_hil.config.file import ConfigError
+from p3dx_hil.config.run import RunConfig, load_run_config
 from p3dx_hil.record.folder import new_run_dir
-from p3dx_hil.runconfig import RunConfig, load_run_config
-from p3dx_hil.transport import ZenohTransport
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:

@@ -2,7 +2,7 @@
 
 Episodes of the consensus actor-critic on the config's robots through the PettingZoo environment: each tick
 every agent's actor acts on its measured local error (plus the bounded excitation), its critic and actor
-take one step, and the agents gossip their weights. Writes the learning folder (`p3dx_hil.learn`).
+take one step, and the agents gossip their weights. Writes the learning folder (`p3dx_hil.learning.session`).
 """
 
 from __future__ import annotations
@@ -11,16 +11,16 @@ import argparse
 import sys
 from pathlib import Path
 
+from controllers.experience import EpisodeRecord
 from drivers.clock import Clock, SimClock, WallClock
+from p3dx_hil.agents.transport import ZenohTransport
 from p3dx_hil.cli import signalled
 from p3dx_hil.cli.agent import endpoints
 from p3dx_hil.cli.options import available_controllers
-from p3dx_hil.configfile import ConfigError
-from p3dx_hil.learn import LearnConfig, learn, load_learn_config, with_overrides
-from p3dx_hil.learner import EpisodeRecord
+from p3dx_hil.config.file import ConfigError
+from p3dx_hil.core.signals import Terminated
+from p3dx_hil.learning.session import LearnConfig, learn, load_learn_config, with_overrides
 from p3dx_hil.record.folder import new_run_dir
-from p3dx_hil.signals import Terminated
-from p3dx_hil.transport import ZenohTransport
 
 
 def configure(parser: argparse.ArgumentParser, name: str = "learn") -> None:

@@ -22,7 +22,7 @@ from drivers.health import RATE_WINDOW_S
 from drivers.robot import AUTO_BAUD, V_LIMIT, W_LIMIT, P3dx, Sample, clamp_velocity
 from drivers.sip import BAUD_CODES
 from p3dx_hil.cli import signalled
-from p3dx_hil.signals import Terminated
+from p3dx_hil.core.signals import Terminated
 
 BY_ID_DIR = Path("/dev/serial/by-id")
 PRINT_EVERY_S = 0.5

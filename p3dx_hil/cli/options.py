@@ -6,8 +6,8 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
-from p3dx_hil.configfile import ConfigError
-from p3dx_hil.runconfig import RunConfig
+from p3dx_hil.config.file import ConfigError
+from p3dx_hil.config.run import RunConfig
 
 
 def add_run_options(parser: argparse.ArgumentParser, out_default: str) -> None:

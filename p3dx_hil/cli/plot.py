@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from p3dx_hil.plots import FIGURE_PNG, plot_run
+from p3dx_hil.output.plots import FIGURE_PNG, plot_run
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:

@@ -20,10 +20,10 @@ from typing import Any
 from drivers.capture import FIRST_READ, RUN_START, read_capture
 from drivers.errors import InputError
 from drivers.replay import Replay, replay_sips
-from p3dx_hil.configfile import load_yaml
+from p3dx_hil.config.file import load_yaml
+from p3dx_hil.config.run import RunConfig, parse_run_config
 from p3dx_hil.record import CONFIG_YAML, TICKS_CSV
 from p3dx_hil.record.ticks import read_ticks
-from p3dx_hil.runconfig import RunConfig, parse_run_config
 
 COLUMNS = ("t", "seq", "x", "y", "theta", "v", "omega", "f_x", "f_y", "f_theta", "f_v", "f_omega",
            "true_x", "true_y", "true_theta")
@@ -78,8 +78,8 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
     if not args.sips and RUN_START in capture.marks and ticks_csv.is_file():
         ticks = [capture.marks[RUN_START] + t for t in read_ticks(ticks_csv, _note)["t"].tolist()]
         kind = "ticks"
-    from p3dx_hil.estimation import filter_noise  # the filter (filterpy) only when replaying: `--help` stays light
-    from p3dx_hil.tracking import TICK_SLACK_S, replay_filter
+    from p3dx_hil.core.estimation import filter_noise  # the filter (filterpy) only when replaying: `--help` stays light
+    from p3dx_hil.core.tracking import TICK_SLACK_S, replay_filter
 
     noise = filter_noise(config) if config is not None else filter_noise(RunConfig("", "", ()))
     states = replay_filter(replay.sips, noise, ticks, capture.marks.get(FIRST_READ))

@@ -11,11 +11,11 @@ from drivers.clock import Clock, SimClock, WallClock
 from drivers.errors import InputError
 from p3dx_hil.cli import signalled
 from p3dx_hil.cli.options import add_run_options, available_controllers, with_options
-from p3dx_hil.configfile import ConfigError
+from p3dx_hil.compose.runner import run_experiment
+from p3dx_hil.config.file import ConfigError
+from p3dx_hil.config.run import RunConfig, default_config, load_run_config
+from p3dx_hil.core.signals import Terminated
 from p3dx_hil.record.folder import RecordFault, new_run_dir
-from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
-from p3dx_hil.runner import run_experiment
-from p3dx_hil.signals import Terminated
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
@@ -44,7 +44,7 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
     Exit codes: 0 completed, 1 stopped early (a full disk too), 130 / 143 / 129 SIGINT / SIGTERM / SIGHUP (the
     `p3dx_hil.cli` guard makes each signal an exception; the robots stopped in every case).
     """
-    from p3dx_hil.telemetry import Telemetry
+    from p3dx_hil.output.telemetry import Telemetry
 
     display = Telemetry(stale_after=config.stale_after, safety_distance=config.safety_distance,
                         battery_warn=config.safety.battery_warn)
@@ -56,7 +56,7 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
         print(f"p3dx-hil {command}: error: {exc}; {robots} stopped", file=sys.stderr)
         return 1
     if plot:
-        from p3dx_hil.plots import plot_run
+        from p3dx_hil.output.plots import plot_run
 
         try:
             plot_run(result.run_dir)

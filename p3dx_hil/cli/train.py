@@ -21,7 +21,7 @@ import numpy as np
 from controllers.errors import TrainingConfigError
 from controllers.pretrained import metadata_for, weight_arrays
 from controllers.training import EpisodeSummary, TrainingConfig, TrainingResult, train
-from p3dx_hil.configfile import ConfigError, load_yaml
+from p3dx_hil.config.file import ConfigError, load_yaml
 
 DEFAULT_SOURCE = "(built-in defaults)"
 
@@ -111,7 +111,7 @@ class _FigureProcess:
         if self._process is not None:
             self._conn.send((result, path))
         elif self.enabled:
-            from p3dx_hil.plots import plot_training
+            from p3dx_hil.output.plots import plot_training
 
             plot_training(result, path)
 
@@ -135,7 +135,7 @@ def _draw_when_sent(conn: Any, parents_end: Any) -> None:
     """The figure process: import the plotting, then draw what the parent sends and answer None or the error."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the parent's to handle; it closes the pipe
     parents_end.close()  # so that the parent's end closing, even by its death, is an end of file here
-    from p3dx_hil.plots import plot_training
+    from p3dx_hil.output.plots import plot_training
 
     try:
         result, path = conn.recv()

@@ -22,14 +22,14 @@ import yaml
 from controllers.deployment import SETTLE_STEP
 from drivers.capture import utc_text
 from drivers.errors import InputError
-from p3dx_hil.listener import Listener
+from p3dx_hil.core.listener import Listener
+from p3dx_hil.core.signals import Terminated, reason_of
+from p3dx_hil.core.snapshot import TickSnapshot
 from p3dx_hil.record import CONFIG_YAML, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, TICKS_CSV, cause
 from p3dx_hil.record.appendfile import AppendFile
 from p3dx_hil.record.mcap_log import McapLog
 from p3dx_hil.record.stats import RunStats
 from p3dx_hil.record.ticks import csv_header, csv_row
-from p3dx_hil.signals import Terminated, reason_of
-from p3dx_hil.snapshot import TickSnapshot
 
 
 class RunFolderError(InputError):

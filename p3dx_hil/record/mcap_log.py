@@ -27,10 +27,10 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from drivers.health import LinkState
+from p3dx_hil.core.snapshot import ROBOT_FIELDS, RobotSnapshot, TickSnapshot
 from p3dx_hil.record.appendfile import AppendFile
 from p3dx_hil.record.stats import finite
 from p3dx_hil.record.ticks import TICK_COLUMNS, tick_fields
-from p3dx_hil.snapshot import ROBOT_FIELDS, RobotSnapshot, TickSnapshot
 
 WORLD_FRAME = "world"
 

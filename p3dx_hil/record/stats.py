@@ -12,7 +12,7 @@ from typing import Any
 from controllers.deployment import LAST_STEPS, SETTLE_STEP
 from drivers.geometry import wrap_angle
 from drivers.health import LinkState
-from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot
+from p3dx_hil.core.snapshot import RobotSnapshot, TickSnapshot
 
 
 @dataclass

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 
 from drivers.errors import InputError
+from p3dx_hil.core.snapshot import ROBOT_FIELDS, TickSnapshot
 from p3dx_hil.record import TICKS_CSV
-from p3dx_hil.snapshot import ROBOT_FIELDS, TickSnapshot
 
 TICK_COLUMNS: tuple[str, ...] = (
     "step", "steps_total", "t", "ref_x", "ref_y", "phase", "separation", "min_separation",

@@ -1,5 +1,5 @@
 """One whole run: the controller of the config, its robots connected (embedded ones started), the loop
-(`p3dx_hil.loop`) run, and everything taken down on every path.
+(`p3dx_hil.core.loop`) run, and everything taken down on every path.
 """
 
 from __future__ import annotations
@@ -17,17 +17,17 @@ from drivers.clock import Clock
 from drivers.errors import LinkError, P3dxError
 from drivers.link import is_url, open_link
 from drivers.robot import Opener, P3dx
-from p3dx_hil.estimation import filter_noise
-from p3dx_hil.listener import Listener
-from p3dx_hil.loop import Experiment, RunResult
+from p3dx_hil.agents.transport import Transport
+from p3dx_hil.config.run import RunConfig
+from p3dx_hil.core.estimation import filter_noise
+from p3dx_hil.core.listener import Listener
+from p3dx_hil.core.loop import Experiment, RunResult
+from p3dx_hil.core.signals import Terminated, reason_of, uninterrupted
+from p3dx_hil.core.supervisor import Supervisor
 from p3dx_hil.record.folder import RunRecorder
-from p3dx_hil.runconfig import RunConfig
-from p3dx_hil.signals import Terminated, reason_of, uninterrupted
-from p3dx_hil.supervisor import Supervisor
-from p3dx_hil.transport import Transport
 
 if TYPE_CHECKING:
-    from p3dx_hil.embedded import EmbeddedFleet
+    from p3dx_hil.compose.embedded import EmbeddedFleet
 
 __all__ = [
     "Experiment",
@@ -136,7 +136,7 @@ def open_robots(config: RunConfig, *, clock: Clock, run_dir: str | Path, faults:
     """The config's robots (those in `local`) connected, the embedded ones started first; on the way out every
     robot halted (VEL 0, RVEL 0, ENABLE 0, CLOSE: a no-op for those a run halted already), the emulators
     taken down and the captures closed."""
-    from p3dx_hil.embedded import start_embedded
+    from p3dx_hil.compose.embedded import start_embedded
 
     fleet = start_embedded(config, clock, faults, only=local)
     robots = Robots([], fleet)

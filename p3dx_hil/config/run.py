@@ -20,7 +20,7 @@ from controllers.deployment import SETTLE_STEP
 from drivers.robot import V_LIMIT, W_LIMIT
 from drivers.sip import BAUD_CODES
 from mock_robot.response import RESPONSE_PROFILES
-from p3dx_hil.configfile import ConfigError, Section, choices_text, load_yaml
+from p3dx_hil.config.file import ConfigError, Section, choices_text, load_yaml
 
 BAUDS = tuple(sorted(BAUD_CODES))  # the P3-DX host rates
 SUBCLASSES = ("p3dx", "p3dx-sh")
@@ -48,7 +48,7 @@ class Limits:
 @dataclass(frozen=True)
 class FilterConfig:
     """Noise model of the odometry Kalman filter (measurement std devs) and its innovation gate: the
-    defaults of the filter too (`p3dx_hil.estimation.FilterNoise`)."""
+    defaults of the filter too (`p3dx_hil.core.estimation.FilterNoise`)."""
 
     position_std: float = 0.01  # m
     heading_std: float = 0.02  # rad

@@ -24,7 +24,7 @@ from mock_robot.firmware import Firmware
 from mock_robot.response import RESPONSE_PROFILES
 from mock_robot.settings import RobotSettings
 from mock_robot.tcp import TcpRobotServer
-from p3dx_hil.runconfig import RobotEntry, RunConfig
+from p3dx_hil.config.run import RobotEntry, RunConfig
 
 _run_ids = itertools.count(1)
 # Commands (and SIP timings) each embedded robot keeps for tests and tools to read: 2.5 minutes of a run

@@ -1,6 +1,6 @@
 """The formation as a PettingZoo `ParallelEnv`: the robots of a run config, driven by any learner's actions.
 
-It is the run loop (`p3dx_hil.loop.Experiment`), not a copy: the same robots, filter, reference, dead-time
+It is the run loop (`p3dx_hil.core.loop.Experiment`), not a copy: the same robots, filter, reference, dead-time
 prediction, controlled points, eq. 22, clamp, safety supervisor and run folder as `p3dx-hil run`; an
 episode is one run of it, and `step` is one tick with the agents' actions in place of the policy's.
 
@@ -47,7 +47,7 @@ try:
     from gymnasium import spaces
     from pettingzoo import ParallelEnv
 except ImportError as exc:  # the core package does not need them
-    from p3dx_hil.configfile import MissingExtra
+    from p3dx_hil.config.file import MissingExtra
 
     raise MissingExtra("FormationEnv and learn need pettingzoo and gymnasium: pip install -e '.[rl]'") from exc
 
@@ -57,17 +57,17 @@ from drivers.clock import Clock, SimClock, WallClock
 from drivers.errors import LinkFault, P3dxError
 from drivers.health import LinkState
 from drivers.robot import P3dx
-from p3dx_hil.homing import drive_to_starts
-from p3dx_hil.listener import Listener
-from p3dx_hil.loop import Experiment, RunResult, Sensed
-from p3dx_hil.runconfig import RunConfig, default_config, load_run_config
-from p3dx_hil.runner import Robots, open_experiment, open_robots
-from p3dx_hil.signals import Terminated, reason_of, terminating
-from p3dx_hil.team import COMPLETED, LocalRobot, Peer
-from p3dx_hil.transport import AgentMessage, Transport
+from p3dx_hil.agents.transport import AgentMessage, Transport
+from p3dx_hil.compose.runner import Robots, open_experiment, open_robots
+from p3dx_hil.config.run import RunConfig, default_config, load_run_config
+from p3dx_hil.core.listener import Listener
+from p3dx_hil.core.loop import Experiment, RunResult, Sensed
+from p3dx_hil.core.signals import Terminated, reason_of, terminating
+from p3dx_hil.core.team import COMPLETED, LocalRobot, Peer
+from p3dx_hil.learning.placement import drive_to_starts
 
 if TYPE_CHECKING:
-    from p3dx_hil.embedded import EmbeddedFleet
+    from p3dx_hil.compose.embedded import EmbeddedFleet
 
 Pose = tuple[float, float, float]
 log = logging.getLogger(__name__)
@@ -128,7 +128,7 @@ class FormationEnv(ParallelEnv):
         robot): an episode's end leaves them standing, enabled, and the next one's starts are reached by
         `placement`: "auto", SIM_SET_POSE on a simulator, or "manual", the operator puts each robot there
         (`ask` says where and waits for Enter), or "drive", each robot driven there by `homing`
-        (`p3dx_hil.homing`; for the first episode from where it stands at connect, the config's start pose).
+        (`p3dx_hil.learning.placement`; for the first episode from where it stands at connect, the config's start pose).
         With `peers` (a transport to the other laptops' agents) this is one laptop's part of
         the team: its agents are the robots in `local`, the others' states and errors come in their agents'
         messages (`info["neighbours"]` has each one's last messages of this episode, oldest first: the `tick`

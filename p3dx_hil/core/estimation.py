@@ -16,7 +16,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from drivers.geometry import wrap_angle
 from drivers.odometry import Odometry
-from p3dx_hil.runconfig import FilterConfig, RunConfig
+from p3dx_hil.config.run import FilterConfig, RunConfig
 
 _DEFAULT = FilterConfig()  # the measurement noise a run uses unless its config says otherwise
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from p3dx_hil.snapshot import TickSnapshot
+from p3dx_hil.core.snapshot import TickSnapshot
 
 
 class Listener(Protocol):

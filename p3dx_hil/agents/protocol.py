@@ -1,6 +1,6 @@
 """The agent protocol: what one laptop's loop says to the other laptops' agents, and when.
 
-Over a `Transport` (`p3dx_hil.transport`): at the start, each agent says where its robots are until every
+Over a `Transport` (`p3dx_hil.agents.transport`): at the start, each agent says where its robots are until every
 other robot's agent has said so too; each tick it publishes its robots' states, `e_i`, `u_i` and plans and
 hears the others' (`Peer.heard`); once, when it stops, it says why (the others stop theirs). The first
 agent through its steps says COMPLETED, which ends the run for all.
@@ -14,8 +14,8 @@ from typing import Any
 from controllers.deployment import Plan
 from drivers.clock import Clock
 from drivers.errors import LinkFault
-from p3dx_hil.team import COMPLETED, LocalRobot, Peer, RobotState
-from p3dx_hil.transport import AgentMessage, Transport
+from p3dx_hil.agents.transport import AgentMessage, Transport
+from p3dx_hil.core.team import COMPLETED, LocalRobot, Peer, RobotState
 
 
 def _row_or_zeros(values: Any, n: int) -> tuple[float, ...]:

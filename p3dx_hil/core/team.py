@@ -16,12 +16,12 @@ from controllers.deployment import Plan, plan
 from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator
 from drivers.health import LinkState
 from drivers.robot import P3dx, Truth
-from p3dx_hil.estimation import FilteredState, FilterNoise, OdometryFilter
-from p3dx_hil.runconfig import RunConfig
-from p3dx_hil.snapshot import RobotSnapshot
-from p3dx_hil.supervisor import Check
-from p3dx_hil.tracking import RobotTracker
-from p3dx_hil.transport import AgentMessage, Received
+from p3dx_hil.agents.transport import AgentMessage, Received
+from p3dx_hil.config.run import RunConfig
+from p3dx_hil.core.estimation import FilteredState, FilterNoise, OdometryFilter
+from p3dx_hil.core.snapshot import RobotSnapshot
+from p3dx_hil.core.supervisor import Check
+from p3dx_hil.core.tracking import RobotTracker
 
 COMPLETED = "completed"  # how a run that did all its steps ends; an agent's peers end theirs with it
 # ticks between re-identifications of a robot's dead time (a few ms each): often until it has held for

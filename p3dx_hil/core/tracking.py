@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from controllers.latency import DeadTimeEstimator
 from drivers.robot import Sample
-from p3dx_hil.estimation import FilteredState, FilterNoise, OdometryFilter
+from p3dx_hil.core.estimation import FilteredState, FilterNoise, OdometryFilter
 
 TICK_SLACK_S = 1e-9  # a SIP read at a tick's own time belongs to that tick (float sums of dt differ by ~1e-15)
 

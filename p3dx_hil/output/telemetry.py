@@ -1,6 +1,6 @@
 """Live telemetry of a run: a rich dashboard on a terminal, plain periodic lines anywhere else.
 
-A listener of the run loop (`p3dx_hil.listener`). Pull model: `on_tick` only stores the latest
+A listener of the run loop (`p3dx_hil.core.listener`). Pull model: `on_tick` only stores the latest
 TickSnapshot (one assignment, never blocks the 10 Hz loop); rich's `Live` refresh thread renders it at
 ~4 Hz. Without a terminal (CI, a pipe) one plain line is printed per second of run time, plus the final
 one at `close`.
@@ -20,9 +20,9 @@ from rich.table import Table
 from rich.text import Text
 
 from drivers.health import LinkState
-from p3dx_hil.listener import Listener
-from p3dx_hil.runconfig import RunConfig, SafetyConfig
-from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot
+from p3dx_hil.config.run import RunConfig, SafetyConfig
+from p3dx_hil.core.listener import Listener
+from p3dx_hil.core.snapshot import RobotSnapshot, TickSnapshot
 
 REFRESH_HZ = 4
 PLAIN_PERIOD_S = 1.0

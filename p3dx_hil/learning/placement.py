@@ -23,9 +23,9 @@ from controllers.homing import Blocked, Homing, HomingGains, Pose, homing_order
 from drivers.clock import Clock
 from drivers.errors import P3dxError
 from drivers.robot import P3dx
-from p3dx_hil.loop import Experiment
-from p3dx_hil.runconfig import RunConfig
-from p3dx_hil.runner import Robots, open_experiment
+from p3dx_hil.compose.runner import Robots, open_experiment
+from p3dx_hil.config.run import RunConfig
+from p3dx_hil.core.loop import Experiment
 
 HOMED = "homed"  # how a homing run that brought every robot to its start ends
 STANDING = (0.01, 0.02)  # m/s, rad/s: a robot this slow (filtered) stands, and the next may go

@@ -4,7 +4,7 @@ between ticks, `close` on every way out.
 Each tick: latest SIP of every robot -> odometry filter -> where each robot will be when the tick's
 command acts (`sense`: the team, their plans, the controller's errors and policy) -> the given actions or
 the policy's through eq. 22 -> the supervisor's checks -> the driver's clamp -> VEL/RVEL out (`act`); then
-one frozen snapshot goes to every listener (`p3dx_hil.listener`: the recorder first, then the telemetry
+one frozen snapshot goes to every listener (`p3dx_hil.core.listener`: the recorder first, then the telemetry
 and any sink of the caller's). The RL environment and the learner drive it so, one decision a tick.
 
 `run` drives it with the controller's own policy, and by default (`cycle: sip`) each robot's command
@@ -36,16 +36,16 @@ from drivers.clock import Clock
 from drivers.errors import LinkFault
 from drivers.health import LinkState
 from drivers.robot import P3dx
-from p3dx_hil.agents import AgentProtocol
-from p3dx_hil.estimation import filter_noise
-from p3dx_hil.listener import Listener
+from p3dx_hil.agents.protocol import AgentProtocol
+from p3dx_hil.agents.transport import Transport
+from p3dx_hil.config.run import RunConfig
+from p3dx_hil.core.estimation import filter_noise
+from p3dx_hil.core.listener import Listener
+from p3dx_hil.core.signals import reason_of, uninterrupted
+from p3dx_hil.core.snapshot import RobotSnapshot, TickSnapshot, separation_measures
+from p3dx_hil.core.supervisor import Supervisor
+from p3dx_hil.core.team import COMPLETED, LocalRobot, Member, dead_time_estimator
 from p3dx_hil.record.folder import RunRecorder
-from p3dx_hil.runconfig import RunConfig
-from p3dx_hil.signals import reason_of, uninterrupted
-from p3dx_hil.snapshot import RobotSnapshot, TickSnapshot, separation_measures
-from p3dx_hil.supervisor import Supervisor
-from p3dx_hil.team import COMPLETED, LocalRobot, Member, dead_time_estimator
-from p3dx_hil.transport import Transport
 
 # s a tick of one decision for all robots (`act`) waits past its start for a SIP that is late; then it goes on
 # with the pose it has (a lost SIP must not cost the tick)

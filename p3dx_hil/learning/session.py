@@ -28,23 +28,23 @@ from typing import Any
 import numpy as np
 
 from controllers.errors import TrainingConfigError
+from controllers.experience import ConsensusLearner, EpisodeRecord, Heard, LearningStopped
 from controllers.pretrained import load_pretrained, metadata_for, weight_arrays
 from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig, TrainingHistory, TrainingResult, settled
 from drivers.clock import Clock, SimClock
 from drivers.errors import P3dxError
-from p3dx_hil.configfile import ConfigError, Section, load_yaml
-from p3dx_hil.env import PLACEMENTS, FormationEnv
-from p3dx_hil.learner import ConsensusLearner, EpisodeRecord, Heard, LearningStopped
-from p3dx_hil.listener import Listener
-from p3dx_hil.loop import RunResult
-from p3dx_hil.runconfig import RunConfig, parse_run_config
-from p3dx_hil.signals import reason_of, uninterrupted
-from p3dx_hil.transport import Transport
+from p3dx_hil.agents.transport import Transport
+from p3dx_hil.config.file import ConfigError, Section, load_yaml
+from p3dx_hil.config.run import RunConfig, parse_run_config
+from p3dx_hil.core.listener import Listener
+from p3dx_hil.core.loop import RunResult
+from p3dx_hil.core.signals import reason_of, uninterrupted
+from p3dx_hil.learning.env import PLACEMENTS, FormationEnv
 
 # how the next episode's starts are reached (FormationEnv's placements): embedded robots start afresh there;
 # a simulator's robots are moved there (SIM_SET_POSE); a real robot is put there by the operator ("manual")
-# or driven there, one robot at a time, through the run loop ("drive", `p3dx_hil.homing`)
+# or driven there, one robot at a time, through the run loop ("drive", `p3dx_hil.learning.placement`)
 RESETS = PLACEMENTS
 LEARNED = "learned"  # learned.npz, learned.json
 
