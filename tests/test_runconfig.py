@@ -353,9 +353,9 @@ def test_each_filter_key_feeds_its_own_noise(tmp_path):
     from p3dx_hil.core.estimation import FilterNoise, filter_noise
 
     stds = {"position_std": 0.03, "heading_std": 0.04, "velocity_std": 0.05, "turn_rate_std": 0.06, "gate": 4.0}
-    noise = filter_noise(parse_run_config({**minimal(), "filter": stds}, "x.yaml"))
+    noise = filter_noise(parse_run_config({**minimal(), "filter": stds}, "x.yaml").filter)
     assert (noise.position, noise.heading, noise.velocity, noise.turn_rate, noise.gate) == (0.03, 0.04, 0.05, 0.06, 4.0)
-    assert filter_noise(default_config(None)) == FilterNoise()  # one set of defaults: the run's are the filter's
+    assert filter_noise(default_config(None).filter) == FilterNoise()  # one set of defaults: the run's are the filter's
     assert refused({**minimal(), "filter": {"turn_rate_std": 0}}, tmp_path) == (
         "FILE: filter.turn_rate_std: found 0, allowed a number > 0")
 

@@ -8,8 +8,10 @@ agent through its steps says COMPLETED, which ends the run for all.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
+
+import numpy as np
 
 from controllers.deployment import Plan
 from drivers.clock import Clock
@@ -25,6 +27,8 @@ def _row_or_zeros(values: Any, n: int) -> tuple[float, ...]:
 
 class AgentProtocol:
     """One agent's side of the team's conversation: its peers, its messages, its stop announcement."""
+
+    alone = False  # other agents hear this one: its robots' ports close only once they are told of a stop
 
     def __init__(self, transport: Transport, peers: Sequence[str], policy: str, timeout: float, episode: int = 0) -> None:
         """`episode`: of a learning session (0: a run); the messages of another episode are not heard."""
@@ -76,6 +80,16 @@ class AgentProtocol:
             truth=robot.truth, episode=self.episode, clamped=robot.clamped, **shared,
         ))
 
+    def tell(self, robots: Sequence[tuple[int, LocalRobot]], step: int, t: float, plans: Sequence[Plan], errors: Any,
+             actions: Any, reason: str | None, now: float, share: Mapping[str, Mapping[str, Any]] | None = None) -> None:
+        """Every local robot's message of the tick (by its row of the team) to the other agents (a stop's, if
+        `reason`); `share`: what a robot's message adds, by name (a learner's weights, its policy's action)."""
+        for i, robot in robots:
+            extra = dict((share or {}).get(robot.name, {}))
+            self.publish(robot, step, t, robot.state, _row(errors, i), extra.pop("action", _row(actions, i)), reason,
+                         plans[i], now, **extra)
+        self.announced = bool(reason)
+
     def announce_stop(self, robots: Sequence[LocalRobot], seq: int, t: float, now: float, why: str) -> None:
         """Tell the other agents, once, that this one has stopped its robots (they stop theirs)."""
         if self.announced:
@@ -87,3 +101,50 @@ class AgentProtocol:
                     self.publish(robot, seq, t, robot.view(now), stop=why)
                 except Exception:  # the robots are stopped already; a dead transport must not mask why
                     pass
+
+
+class Alone(AgentProtocol):
+    """The protocol of a process that drives every robot itself: no one to hear or to tell."""
+
+    alone = True
+
+    def __init__(self) -> None:
+        super().__init__(_NoTransport(), (), "", 0.0)
+
+    def hear(self) -> None:
+        pass
+
+    def completed(self) -> bool:
+        return False
+
+    def wait_for_peers(self, robots: Sequence[LocalRobot], read: Callable[[], None], clock: Clock, period: float,
+                       timeout: float) -> None:
+        pass
+
+    def publish(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+    def tell(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+    def announce_stop(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+
+class _NoTransport:
+    def publish(self, message: AgentMessage) -> None:
+        pass
+
+    def latest(self) -> dict[str, Any]:
+        return {}
+
+    def recent(self, robot: str) -> list[AgentMessage]:
+        return []
+
+    def close(self) -> None:
+        pass
+
+
+def _row(values: Any, i: int) -> Any:
+    """Robot i's row of a per-robot array of the control step (None: the controller has none)."""
+    return None if values is None else np.asarray(values)[i]

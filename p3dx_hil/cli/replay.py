@@ -81,7 +81,7 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
     from p3dx_hil.core.estimation import filter_noise  # the filter (filterpy) only when replaying: `--help` stays light
     from p3dx_hil.core.tracking import TICK_SLACK_S, replay_filter
 
-    noise = filter_noise(config) if config is not None else filter_noise(RunConfig("", "", ()))
+    noise = filter_noise((config or RunConfig("", "", ())).filter)
     states = replay_filter(replay.sips, noise, ticks, capture.marks.get(FIRST_READ))
     times, out = [s.received_at for s in replay.sips], []
     for n, (t, state) in enumerate(states):  # a tick shows the latest SIP read by then; else one row a SIP

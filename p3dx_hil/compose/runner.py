@@ -17,13 +17,16 @@ from drivers.clock import Clock
 from drivers.errors import LinkError, P3dxError
 from drivers.link import is_url, open_link
 from drivers.robot import Opener, P3dx
+from p3dx_hil.agents.protocol import AgentProtocol, Alone
 from p3dx_hil.agents.transport import Transport
 from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.estimation import filter_noise
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import Experiment, RunResult
+from p3dx_hil.core.schedule import Schedule, schedule_for
 from p3dx_hil.core.signals import Terminated, reason_of, uninterrupted
 from p3dx_hil.core.supervisor import Supervisor
+from p3dx_hil.core.team import LocalRobot, Member, dead_time_estimator
 from p3dx_hil.record.folder import RunRecorder
 
 if TYPE_CHECKING:
@@ -115,6 +118,41 @@ def connect_robots(
     return drivers
 
 
+def compose(config: RunConfig, drivers: Sequence[P3dx], controller: Control, clock: Clock, recorder: RunRecorder,
+            listeners: Sequence[Listener] = (), phase_of: Callable[[float], str] = lambda t: "", *,
+            peers: Transport | None = None, local: Sequence[str] | None = None, captures: Sequence[WireCapture] = (),
+            episode: int = 0, schedule: Schedule | None = None) -> Experiment:
+    """The loop of a run from the config's sections and the connected `drivers` (of the robots in `local`, in
+    that order; all of them without `peers`): each robot's filter and dead time, the agent protocol (of
+    `episode`, in a learning session), the team in the config's order, the safety supervisor, the schedule
+    (`schedule`, or the config's `cycle`)."""
+    names = [rc.name for rc in config.robots]
+    local_names = list(local) if local is not None else names
+    noise = filter_noise(config.filter)
+    robots = [LocalRobot(name, d, noise, dead_time_estimator(d, config.dead_time, config.look_ahead),
+                         config.dead_time is None)
+              for name, d in zip(local_names, drivers, strict=True)]
+    agents = Alone() if peers is None else AgentProtocol(
+        peers, [n for n in names if n not in local_names], policy_fingerprint(controller), config.agents.peer_timeout,
+        episode)
+    members: dict[str, Member] = {r.name: r for r in robots}
+    members.update({p.name: p for p in agents.peers})
+    decels = [d.config.trans_decel / 1000.0 for d in drivers if d.config is not None and d.config.trans_decel]
+    safety = config.safety
+    experiment: Experiment | None = None
+
+    def event(kind: str, message: str) -> None:  # a robot's stop report, at the run's time
+        recorder.event(experiment._t() if experiment is not None else 0.0, kind, message)
+
+    supervisor = Supervisor(drivers, config.safety_distance, min(decels, default=0.3), config.dt,
+                            stop_on_stall=safety.stop_on_stall, battery_floor=safety.battery_floor,
+                            v_max=config.limits.v_max, max_jump=safety.max_jump, on_event=event)
+    experiment = Experiment(config, [members[n] for n in names], robots, agents, supervisor,
+                            schedule or schedule_for(config.cycle), controller, clock, recorder, listeners, phase_of,
+                            captures)
+    return experiment
+
+
 def _no_phase(t: float) -> str:
     return ""
 
@@ -171,6 +209,7 @@ def open_experiment(
     peers: Transport | None = None,
     episode: int = 0,
     robots: Robots | None = None,
+    schedule: Schedule | None = None,
 ) -> Iterator[tuple[Experiment, EmbeddedFleet]]:
     """The run's loop, its robots connected (the embedded ones started), not yet started; on the way out,
     on every path, every robot stopped (`Experiment.close`, if the caller did not), the embedded robots
@@ -179,7 +218,8 @@ def open_experiment(
     With `peers` this is one agent: only the robots in `local` are started, connected and driven; the
     others' states come through the transport (of `episode`, in a learning session). `listeners` hear the
     run after its recorder (the telemetry, a sink of the caller's). `robots`: a session's robots, already
-    connected (`open_robots`), which outlive this run unless it halts them.
+    connected (`open_robots`), which outlive this run unless it halts them. `schedule`: one decision a tick
+    for a driver that gives the actions (the environment, the drive to the starts); default the config's.
     """
     preflight(config, only=local)
     run_dir = Path(run_dir)
@@ -194,9 +234,9 @@ def open_experiment(
         with given as team:
             for line in team.connected:
                 recorder.event(0.0, "connect", line)
-            experiment = Experiment(config, team.drivers, controller, clock, recorder, listeners, phase_of,
-                                    peers=peers, local=local, policy=policy_fingerprint(controller),
-                                    captures=list(team.captures.values()), episode=episode)
+            experiment = compose(config, team.drivers, controller, clock, recorder, listeners, phase_of,
+                                 peers=peers, local=local, captures=list(team.captures.values()), episode=episode,
+                                 schedule=schedule)
             try:
                 yield experiment, team.fleet
             except BaseException as exc:

@@ -16,7 +16,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from drivers.geometry import wrap_angle
 from drivers.odometry import Odometry
-from p3dx_hil.config.run import FilterConfig, RunConfig
+from p3dx_hil.config.run import FilterConfig
 
 _DEFAULT = FilterConfig()  # the measurement noise a run uses unless its config says otherwise
 
@@ -163,8 +163,7 @@ class OdometryFilter:
         )
 
 
-def filter_noise(config: RunConfig) -> FilterNoise:
+def filter_noise(f: FilterConfig) -> FilterNoise:
     """The filter's noise from the run config's `filter` block: each key to its own noise."""
-    f = config.filter
     return FilterNoise(position=f.position_std, heading=f.heading_std, velocity=f.velocity_std,
                        turn_rate=f.turn_rate_std, gate=f.gate)

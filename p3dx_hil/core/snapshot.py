@@ -8,9 +8,12 @@ writing can never race with the loop.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, fields
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, fields, replace
 from itertools import combinations
+from typing import Any
+
+import numpy as np
 
 from drivers.health import LinkState
 
@@ -94,3 +97,52 @@ def separation_measures(
     minimum = min(distance.values(), default=math.inf)
     separation = distance[(0, 1)] if len(positions) == 2 else minimum
     return SeparationMeasures(separation, minimum, error)
+
+
+class Snapshots:
+    """Where a tick's snapshot is assembled from the tick as sensed, the commands it gave and why it stopped;
+    it keeps what outlives a tick (the closest any two robots came)."""
+
+    def __init__(self, offsets: Sequence[tuple[float, float]], steps_total: int, phase_of: Callable[[float], str]) -> None:
+        self.offsets, self.steps_total, self.phase_of = list(offsets), steps_total, phase_of
+        self.min_separation = math.inf
+
+    def of(self, step: int, t: float, sensed: Sequence[RobotSnapshot], commanded: Sequence[RobotSnapshot],
+           control: Any, reason: str | None, deadline_misses: int) -> TickSnapshot:
+        """The tick's snapshot: its separations from the poses as sensed (true ones too, where every robot's
+        truth is known), each robot's record with the tick's command (`commanded`), the reference."""
+        pairs = _pairs(control.adjacency)
+        measures = separation_measures([(r.x, r.y) for r in sensed], self.offsets, pairs)
+        self.min_separation = min(self.min_separation, measures.min_separation)
+        truths = [(r.true_x, r.true_y) for r in sensed]  # as sensed, with the row's poses
+        true = None
+        if all(math.isfinite(x) for x, _ in truths):  # every robot's truth: a local simulator's, a peer's message
+            true = separation_measures(truths, self.offsets, pairs)
+        ref = control.reference
+        q0 = (float(ref[0][0]), float(ref[0][1])) if ref is not None else (math.nan, math.nan)
+        p0 = np.asarray(ref[1]).reshape(-1)[:2] if ref is not None else None
+        path_heading = math.atan2(p0[1], p0[0]) if p0 is not None and np.hypot(*p0) > 1e-6 else math.nan
+        return TickSnapshot(
+            step=step, steps_total=self.steps_total, t=t, robots=tuple(commanded), reference=q0,
+            phase=self.phase_of(t), separation=measures.separation, min_separation=measures.min_separation,
+            separation_error=measures.separation_error, min_separation_so_far=self.min_separation,
+            deadline_misses=deadline_misses, stop_reason=reason, path_heading=path_heading,
+            true_separation=true.separation if true else math.nan,
+            true_separation_error=true.separation_error if true else math.nan,
+        )
+
+    @staticmethod
+    def final(last: TickSnapshot | None, reason: str) -> TickSnapshot | None:
+        """The run's last tick as it ended: every robot stopped and let go, the stop's reason."""
+        if last is None:
+            return None
+        robots = tuple(replace(r, v_cmd=0.0, omega_cmd=0.0, link=LinkState.CLOSED) for r in last.robots)
+        return replace(last, robots=robots, stop_reason=reason)
+
+
+def _pairs(adjacency: Any) -> list[tuple[int, int]] | None:
+    if adjacency is None:
+        return None
+    a = np.asarray(adjacency)
+    pairs = [(i, j) for i in range(len(a)) for j in range(i + 1, len(a)) if a[i, j]]
+    return pairs or None

@@ -3,21 +3,21 @@
 A `LocalRobot` is driven by this process (its driver, its tracker, its commands and dead time); a `Peer`
 is another laptop's robot, heard through its agent's messages. The loop asks each member the same
 things: where it is (`view`), where it will be when this tick's command acts (`plan`), what the safety
-checks need (`check`) and what the records show (`snapshot`); only a local robot is commanded.
+checks need (`check`), the command it is on (`in_force`, `clamped`) and what the records show (`snapshot`,
+`commanded`); only a local robot is commanded, and the loop holds those apart (`Experiment.robots`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from controllers.deployment import Plan, plan
 from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator
 from drivers.health import LinkState
 from drivers.robot import P3dx, Truth
 from p3dx_hil.agents.transport import AgentMessage, Received
-from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.estimation import FilteredState, FilterNoise, OdometryFilter
 from p3dx_hil.core.snapshot import RobotSnapshot
 from p3dx_hil.core.supervisor import Check
@@ -66,14 +66,15 @@ def true_pose(truth: Truth | None) -> tuple[float, float, float] | None:
     return None if truth is None else (truth.x, truth.y, truth.theta)
 
 
-def dead_time_estimator(config: RunConfig, driver: P3dx) -> DeadTimeEstimator:
-    """The robot's dead time: the config's, or identified online with its own CONFIG accelerations."""
+def dead_time_estimator(driver: P3dx, dead_time: float | None, look_ahead: float) -> DeadTimeEstimator:
+    """The robot's dead time: the config's `dead_time` (s), or (None) identified online with its own CONFIG
+    accelerations, for a controlled point `look_ahead` m ahead of the axle."""
     c = driver.config
     acc = Accelerations() if c is None or not c.trans_accel else Accelerations(
         c.trans_accel / 1000.0, (c.trans_decel or c.trans_accel) / 1000.0,
         math.radians(c.rot_accel or 100), math.radians(c.rot_decel or c.rot_accel or 100))
-    prior = DEAD_TIME_PRIOR if config.dead_time is None else config.dead_time
-    return DeadTimeEstimator(prior, acc, lever=config.look_ahead)
+    prior = DEAD_TIME_PRIOR if dead_time is None else dead_time
+    return DeadTimeEstimator(prior, acc, lever=look_ahead)
 
 
 class LocalRobot:
@@ -165,6 +166,16 @@ class LocalRobot:
             self.commanded_at, self.pose_stamp, self._commanded_seq = now, last.received_at, last.seq
 
     @property
+    def in_force(self) -> tuple[float, float]:
+        """The command it is on: the last one sent."""
+        return (self.v_cmd, self.omega_cmd)
+
+    def commanded(self, sensed: RobotSnapshot, stopped: bool) -> RobotSnapshot:
+        """Its record of the tick as sensed, with the command the tick gave it (zero if the tick stopped it)."""
+        v, omega = (0.0, 0.0) if stopped else (self.v_cmd, self.omega_cmd)
+        return replace(sensed, v_cmd=v, omega_cmd=omega, pose_age_s=self.pose_age)
+
+    @property
     def pose_age(self) -> float:
         """How old, when its last command was computed, the pose it came from was (s)."""
         return self.commanded_at - self.pose_stamp
@@ -214,6 +225,20 @@ class Peer:
         if msg.planned is None:  # an older agent: its filtered state, as it was
             return Plan(at, self.state.pose, self.state.velocity)
         return Plan(at + msg.ahead, msg.planned, msg.command)
+
+    @property
+    def in_force(self) -> tuple[float, float]:
+        """The command it is on, as its agent said."""
+        return self.message.command
+
+    @property
+    def clamped(self) -> bool:
+        """Whether the clamp cut its last command, as its agent said."""
+        return self.message.clamped
+
+    def commanded(self, sensed: RobotSnapshot, stopped: bool) -> RobotSnapshot:
+        """Its record of the tick: what its agent said (the tick commanded it not)."""
+        return sensed
 
     def stale(self, now: float) -> bool:
         return self.heard is not None and now - self.heard.at > self.timeout

@@ -62,8 +62,9 @@ from p3dx_hil.compose.runner import Robots, open_experiment, open_robots
 from p3dx_hil.config.run import RunConfig, default_config, load_run_config
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import Experiment, RunResult, Sensed
+from p3dx_hil.core.schedule import OneDecision
 from p3dx_hil.core.signals import Terminated, reason_of, terminating
-from p3dx_hil.core.team import COMPLETED, LocalRobot, Peer
+from p3dx_hil.core.team import COMPLETED, Peer
 from p3dx_hil.learning.placement import drive_to_starts
 
 if TYPE_CHECKING:
@@ -207,7 +208,7 @@ class FormationEnv(ParallelEnv):
                 self._place(config, run_dir)
             self.experiment, self.fleet = self._stack.enter_context(open_experiment(
                 config, clock=self.clock, run_dir=run_dir, listeners=self.listeners, local=self.local,
-                peers=self.peers, episode=self.episode, robots=self.robots))
+                peers=self.peers, episode=self.episode, robots=self.robots, schedule=OneDecision()))
             self._guard()
             self.experiment.start()
             self._sensed = self.experiment.sense()
@@ -227,11 +228,10 @@ class FormationEnv(ParallelEnv):
         share, self._share = self._share, {}
         names = self.possible_agents
         try:  # the whole step: a signal or a fault anywhere in it stops the robots before it goes on up
-            reason = experiment.act(u, share) or self._outside_arena()
-            truncated = not reason and experiment.step >= self.config.steps
+            reason = experiment.advance(u, share, stop_if=self._outside_arena)
+            truncated = not reason and experiment.done
             if not reason and not truncated:
-                experiment.wait()
-                self._sensed = experiment.sense()
+                self._sensed = experiment.sensed
             rewards = -self._stage_costs(sensed, u)[self._rows]
             observations_ = self._observe() if not (reason or truncated) else self._last_observation(sensed)
             infos = self._infos()
@@ -401,8 +401,10 @@ class FormationEnv(ParallelEnv):
         return {a: rows[i] for a, i in zip(self.possible_agents, self._rows, strict=True)}
 
     def _peers(self) -> list[tuple[int, Peer]]:
-        team = self.experiment.team if self.experiment is not None else []
-        return [(j, m) for j, m in enumerate(team) if isinstance(m, Peer) and m.heard is not None]
+        experiment = self.experiment
+        if experiment is None:
+            return []
+        return [(experiment.team.index(p), p) for p in experiment.agents.peers if p.heard is not None]
 
     def _team_errors(self, sensed: Sensed) -> np.ndarray:
         """(N, 4): our robots' local errors as the controller formed them, a peer's as its agent said."""
@@ -421,9 +423,8 @@ class FormationEnv(ParallelEnv):
                       for _, p in self._peers()} if self.peers is not None else {}
         for name, i in zip(self.possible_agents, self._rows, strict=True):
             info: dict[str, Any] = {"episode": self.episode}
-            member = experiment.team[i] if experiment is not None else None
-            if isinstance(member, LocalRobot):
-                info["clamped"] = member.clamped  # the clamp cut its last command
+            if experiment is not None:
+                info["clamped"] = experiment.team[i].clamped  # the clamp cut its last command
             if neighbours:
                 info["neighbours"] = neighbours
             if control is not None and control.pinning is not None and control.accelerations is not None:

@@ -26,6 +26,7 @@ from drivers.robot import P3dx
 from p3dx_hil.compose.runner import Robots, open_experiment
 from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.loop import Experiment
+from p3dx_hil.core.schedule import OneDecision
 
 HOMED = "homed"  # how a homing run that brought every robot to its start ends
 STANDING = (0.01, 0.02)  # m/s, rad/s: a robot this slow (filtered) stands, and the next may go
@@ -45,7 +46,8 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
     budgets = [gains.budget(_standing(d), goal) for d, goal in zip(robots.drivers, goals, strict=True)]
     config = replace(config, steps=math.ceil(sum(budgets) / config.dt))  # the records' steps_total: the budgets'
     homing = Homing(goals, gains)
-    with open_experiment(config, clock=clock, run_dir=run_dir, controller=homing, robots=robots) as (experiment, _):
+    with open_experiment(config, clock=clock, run_dir=run_dir, controller=homing, robots=robots,
+                         schedule=OneDecision()) as (experiment, _):
         experiment.start()
         experiment.sense()
         order = homing_order([m.state.pose for m in experiment.team], goals, _clearance(experiment, gains))
@@ -68,11 +70,12 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
             elif clock.now() - since > budgets[i]:
                 _fail(experiment, f"homing: {names[i]} did not reach its start ({_pose(goals[i])}) within its "
                                   f"budget of {budgets[i]:.0f} s")
-            reason = experiment.act()
+            reason = experiment.advance()
             if reason:
                 _fail(experiment, f"homing {names[i]} to its start ({_pose(goals[i])}): {reason}")
-            experiment.wait()
-            experiment.sense()
+            if experiment.done:
+                _fail(experiment, f"homing: {names[i]} did not reach its start ({_pose(goals[i])}) within the "
+                                  f"budgets' {config.steps} ticks")
         experiment.close(HOMED, release=False)
 
 
