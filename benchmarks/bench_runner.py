@@ -55,7 +55,7 @@ class TimedExperiment(Experiment):
 
 
 def measure(n: int, ticks: int) -> dict[str, float]:
-    from p3dx_hil import runner
+    from p3dx_hil.compose import runner
 
     config = ring_config(n, ticks)
     clock = SimClock()

@@ -17,7 +17,8 @@ from controllers.deployment import Plan
 from drivers.clock import Clock
 from drivers.errors import LinkFault
 from p3dx_hil.agents.transport import AgentMessage, Transport
-from p3dx_hil.core.team import COMPLETED, LocalRobot, Peer, RobotState
+from p3dx_hil.core.stops import COMPLETED
+from p3dx_hil.core.team import LocalRobot, Peer, RobotState
 
 
 def _row_or_zeros(values: Any, n: int) -> tuple[float, ...]:

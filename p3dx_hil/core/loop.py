@@ -35,8 +35,9 @@ from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.schedule import Schedule, tick_phase
 from p3dx_hil.core.signals import reason_of, uninterrupted
 from p3dx_hil.core.snapshot import RobotSnapshot, Snapshots, TickSnapshot
+from p3dx_hil.core.stops import COMPLETED
 from p3dx_hil.core.supervisor import Supervisor
-from p3dx_hil.core.team import COMPLETED, LocalRobot, Member
+from p3dx_hil.core.team import LocalRobot, Member
 from p3dx_hil.record.folder import RunRecorder
 
 
@@ -118,7 +119,7 @@ class Experiment:
 
     def run(self) -> RunResult:
         """Run to the configured number of steps or to the first stop; always halts every robot."""
-        reason = COMPLETED
+        reason: str = COMPLETED
         try:
             self.start()
             self.sense()

@@ -1,4 +1,4 @@
-"""The safety supervisor: decides when a run must stop, and stops every robot, once, for good.
+"""The safety supervisor: decides when a run must stop (a typed `Stop`), and stops every robot, once, for good.
 
 Every way out of a run goes through `Supervisor.halt`: it closes each robot's driver (VEL 0, RVEL 0,
 ENABLE 0, CLOSE) at once, so the stop lands within the cycle that detected the cause. The stop is
@@ -12,6 +12,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from itertools import combinations
 from typing import Protocol
+
+from p3dx_hil.core.stops import Stop, StopKind
 
 
 class Stoppable(Protocol):
@@ -77,28 +79,31 @@ class Supervisor:
     def halted(self) -> bool:
         return self.reason is not None
 
-    def check(self, views: Sequence[Check], v: Sequence[float], omega: Sequence[float]) -> str | None:
+    def check(self, views: Sequence[Check], v: Sequence[float], omega: Sequence[float]) -> Stop | None:
         """The reason this tick must stop the run, or None: a link fault or stale link, what a robot's
         SIPs report (a stall, a low battery, an impossible jump), two robots
         that would end up closer than the safety distance even if halted now (their closing speed
         times one cycle plus its braking distance), or a controller output that is not finite."""
         for view in views:
             if view.stopped:
-                return f"{view.name}'s agent stopped: {view.stopped}"
+                return Stop(f"{view.name}'s agent stopped: {view.stopped}", StopKind.PEER_STOPPED, [view.name])
             if view.fault:
-                return f"link fault on {view.name}: {view.fault}"
+                return Stop(f"link fault on {view.name}: {view.fault}", StopKind.LINK_FAULT, [view.name])
             if view.stale:
-                return f"stale link on {view.name}: {view.stale_why}"
+                return Stop(f"stale link on {view.name}: {view.stale_why}", StopKind.STALE_LINK, [view.name])
             if self.stop_on_stall and view.stall_bits:
                 bits = view.stall_bits
-                return f"stall on {view.name}: {_wheels(bits)} stalled (SIP stall bits 0x{bits:04X})"
+                return Stop(f"stall on {view.name}: {_wheels(bits)} stalled (SIP stall bits 0x{bits:04X})", StopKind.STALL,
+                            [view.name])
             if view.battery_v < self.battery_floor:  # NaN (no SIP battery) compares False
                 floor = self.battery_floor
-                return f"battery low on {view.name}: {view.battery_v:.1f} V, below the floor of {floor:g} V"
+                return Stop(f"battery low on {view.name}: {view.battery_v:.1f} V, below the floor of {floor:g} V",
+                            StopKind.BATTERY, [view.name])
             excess = view.moved - self.v_max * view.moved_dt
             if excess > self.max_jump:
-                return (f"impossible motion on {view.name}: its odometry moved {view.moved:.2f} m in "
-                        f"{view.moved_dt:.2f} s, {excess:.2f} m more than the clamp allows (a link fault, not a pose)")
+                return Stop(f"impossible motion on {view.name}: its odometry moved {view.moved:.2f} m in "
+                            f"{view.moved_dt:.2f} s, {excess:.2f} m more than the clamp allows (a link fault, not a pose)",
+                            StopKind.IMPOSSIBLE_MOTION, [view.name])
         for a, b in combinations(views, 2):
             distance = math.hypot(a.x - b.x, a.y - b.y)
             closing = 0.0
@@ -106,13 +111,14 @@ class Supervisor:
                 closing = -((a.x - b.x) * (a.vx - b.vx) + (a.y - b.y) * (a.vy - b.vy)) / distance
             reach = max(closing, 0.0) * self.cycle + max(closing, 0.0) ** 2 / (2 * self.decel)
             if distance - reach < self.safety_distance:
-                return (
+                return Stop(
                     f"{a.name} and {b.name} {distance:.3f} m apart closing at {max(closing, 0.0):.2f} m/s: "
-                    f"would come closer than the safety distance {self.safety_distance:g} m"
-                )
+                    f"would come closer than the safety distance {self.safety_distance:g} m",
+                    StopKind.SAFETY_DISTANCE, [a.name, b.name])
         for view, vi, wi in zip(views, v, omega, strict=True):
             if not (math.isfinite(vi) and math.isfinite(wi)):
-                return f"controller gave a non-finite command for {view.name} (v={vi}, omega={wi})"
+                return Stop(f"controller gave a non-finite command for {view.name} (v={vi}, omega={wi})",
+                            StopKind.NON_FINITE, [view.name])
         return None
 
     def halt(self, reason: str, now: float | None = None, close: bool = True) -> None:

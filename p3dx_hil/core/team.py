@@ -20,10 +20,10 @@ from drivers.robot import P3dx, Truth
 from p3dx_hil.agents.transport import AgentMessage, Received
 from p3dx_hil.core.estimation import FilteredState, FilterNoise, OdometryFilter
 from p3dx_hil.core.snapshot import RobotSnapshot
+from p3dx_hil.core.stops import COMPLETED
 from p3dx_hil.core.supervisor import Check
 from p3dx_hil.core.tracking import RobotTracker
 
-COMPLETED = "completed"  # how a run that did all its steps ends; an agent's peers end theirs with it
 # ticks between re-identifications of a robot's dead time (a few ms each): often until it has held for
 # a few windows, then rarely (a robot's lag does not change; a reconnect or another robot could)
 IDENTIFY_EVERY, IDENTIFY_SETTLED = 10, 50

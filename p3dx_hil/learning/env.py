@@ -64,7 +64,8 @@ from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import Experiment, RunResult, Sensed
 from p3dx_hil.core.schedule import OneDecision
 from p3dx_hil.core.signals import Terminated, reason_of, terminating
-from p3dx_hil.core.team import COMPLETED, Peer
+from p3dx_hil.core.stops import COMPLETED, Stop, StopKind
+from p3dx_hil.core.team import Peer
 from p3dx_hil.learning.placement import drive_to_starts
 
 if TYPE_CHECKING:
@@ -366,7 +367,7 @@ class FormationEnv(ParallelEnv):
         x0, y0, x1, y1 = self.arena
         for r in tick.robots:
             if not (x0 <= r.x <= x1 and y0 <= r.y <= y1):
-                return f"{r.name} left the arena at ({r.x:.2f}, {r.y:.2f}) m"
+                return Stop(f"{r.name} left the arena at ({r.x:.2f}, {r.y:.2f}) m", StopKind.ARENA, [r.name])
         return None
 
     def _stage_costs(self, sensed: Sensed, u: np.ndarray) -> np.ndarray:

@@ -40,6 +40,7 @@ from p3dx_hil.config.run import RunConfig, parse_run_config
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import RunResult
 from p3dx_hil.core.signals import reason_of, uninterrupted
+from p3dx_hil.core.stops import StopKind, kind_of
 from p3dx_hil.learning.env import PLACEMENTS, FormationEnv
 
 # how the next episode's starts are reached (FormationEnv's placements): embedded robots start afresh there;
@@ -182,7 +183,7 @@ def learn(
                 env.close()
             identities = _identified(identities, env.result)
             ended = env.stop_reason or ""
-            if own is not None and any(ended.startswith(f"stale link on {p}") for p in team if p != robot):
+            if own is not None and kind_of(ended) is StopKind.STALE_LINK and set(getattr(ended, "robots", ())) - {robot}:
                 # the other agent vanished (killed, unplugged) and may not have recorded this episode: it is not
                 # kept, so that both resume from the same one
                 learner.weights = start

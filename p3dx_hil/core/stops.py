@@ -1,0 +1,50 @@
+"""Why a run stopped, as a typed value: what kind of stop, which robots, and the words the records show.
+
+A `Stop` is the sentence the records and the user read (it is a `str`), with its `kind` and `robots` for the
+code that must act on it: the supervisor makes them, the loop, the environment and the learner read them, and
+nobody parses the words.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from enum import Enum
+
+
+class StopKind(str, Enum):
+    COMPLETED = "completed"  # every step done (an agent's peers end theirs with it)
+    SAFETY_DISTANCE = "safety distance"  # two robots would come closer than the safety distance
+    STALE_LINK = "stale link"  # no good SIP (a peer: no message) in time
+    LINK_FAULT = "link fault"
+    STALL = "stall"
+    BATTERY = "battery low"
+    IMPOSSIBLE_MOTION = "impossible motion"  # odometry that jumped farther than the clamp allows
+    NON_FINITE = "non-finite command"
+    PEER_STOPPED = "agent stopped"  # another laptop's agent stopped its robot
+    ARENA = "arena"  # a robot left the learning arena
+    OTHER = "other"  # a signal, an exception, a close: how the loop was left
+
+
+class Stop(str):
+    """A stop reason: the words (the `str` itself), its `kind` and the `robots` it names."""
+
+    kind: StopKind
+    robots: tuple[str, ...]
+
+    def __new__(cls, text: str, kind: StopKind = StopKind.OTHER, robots: Sequence[str] = ()) -> Stop:
+        stop = super().__new__(cls, text)
+        stop.kind, stop.robots = kind, tuple(robots)
+        return stop
+
+    def __reduce__(self) -> tuple[type[Stop], tuple[str, StopKind, tuple[str, ...]]]:
+        return (Stop, (str(self), self.kind, self.robots))
+
+
+def kind_of(reason: str | None) -> StopKind | None:
+    """The kind of a reason (a plain string, one that did not come from the run core, is OTHER)."""
+    if reason is None:
+        return None
+    return reason.kind if isinstance(reason, Stop) else StopKind.OTHER
+
+
+COMPLETED = Stop("completed", StopKind.COMPLETED)
