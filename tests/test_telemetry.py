@@ -8,9 +8,10 @@ import threading
 import time
 
 from rich.console import Console
+from rich.text import Text
 from test_recording import synthetic_tick
 
-from p3dx_hil.output.telemetry import Telemetry, dashboard
+from p3dx_hil.output.telemetry import Telemetry, dashboard, robot_rows
 
 ANSI = re.compile(r"\x1b\[[0-9;]*m")
 
@@ -38,8 +39,8 @@ def test_dashboard_shows_robots_step_and_formation() -> None:
 
 def test_stale_link_and_old_sip_are_highlighted() -> None:
     out = rendered(synthetic_tick(120, link="stale", sip_age_s=0.7))
-    assert re.search(r"\x1b\[1;33mstale", out)  # bold yellow link state
-    assert re.search(r"\x1b\[1;31m 0\.70 s", out)  # SIP older than stale_after in bold red
+    assert re.search(r"\x1b\[1;33m *stale\x1b", out)  # bold yellow link state
+    assert re.search(r"\x1b\[1;31m *0\.70\x1b", out)  # SIP older than stale_after in bold red
     healthy = rendered(synthetic_tick(120))
     assert "stale" not in healthy and "\x1b[1;31m" not in healthy
 
@@ -85,14 +86,16 @@ def test_plain_mode_prints_one_line_per_second_and_the_final_one() -> None:
     assert "r1 (+0.35,-1.02)" in lines[-1] and "sep 1.020m" in lines[-1]
 
 
-def test_the_battery_warns_below_the_configured_level() -> None:
-    from p3dx_hil.output.telemetry import robots_table
+def cell(tick, label: str, robot: int = 0, **limits) -> Text:
+    """The dashboard's cell of one quantity (a row) for one robot (a column)."""
+    return next(row for row in robot_rows(tick, **limits) if row.label == label).cells[robot]
 
+
+def test_the_battery_warns_below_the_configured_level() -> None:
     tick = synthetic_tick(120)  # batteries read 12.6 V
 
     def battery_style(warn: float) -> str:
-        table = robots_table(tick, battery_warn=warn)
-        return str(table.columns[6]._cells[0].style)
+        return str(cell(tick, "battery V", battery_warn=warn).style)
 
     assert battery_style(12.0) == "" and battery_style(13.0) == "bold yellow"
 
@@ -111,15 +114,108 @@ def test_the_dashboard_warns_at_the_run_configs_safety_distance_by_default() -> 
 def test_the_pose_age_of_each_command_shows_in_ms_and_an_old_one_warns() -> None:
     from dataclasses import replace
 
-    from p3dx_hil.output.telemetry import robots_table
-
-    def pose_cell(tick, row: int = 0):
-        table = robots_table(tick)
-        column = next(c for c in table.columns if c.header == "pose ms")
-        return column._cells[row]
-
     fresh = synthetic_tick(120)  # its robots' last commands came from poses 1 ms old
-    assert str(pose_cell(fresh)) == "1" and str(pose_cell(fresh).style) == ""
+    assert str(cell(fresh, "pose age ms")) == "1" and str(cell(fresh, "pose age ms").style) == ""
     old = replace(fresh, robots=tuple(replace(r, pose_age_s=0.048) for r in fresh.robots))
-    assert str(pose_cell(old)) == "48" and str(pose_cell(old).style) == "yellow"
-    assert str(pose_cell(synthetic_tick(1))) == "-"  # no command yet
+    assert str(cell(old, "pose age ms")) == "48" and str(cell(old, "pose age ms").style) == "yellow"
+    assert str(cell(synthetic_tick(1), "pose age ms")) == "-"  # no command yet
+
+
+def team_tick(robots: int, *, link: str = "ok", stop_reason: str | None = None):
+    """A tick of `robots` robots spread over the field, with negative poses and speeds; all but the last are
+    simulators (a true pose, a drift), the last a peer's real robot (no truth, no pose age of ours)."""
+    import math
+    from dataclasses import replace
+
+    from p3dx_hil.core.snapshot import RobotSnapshot
+
+    def robot(i: int) -> RobotSnapshot:
+        simulator = i < robots - 1
+        return RobotSnapshot(
+            name=f"r{i}", x=-3.27 + 1.5 * i, y=1.04 - 0.9 * i, theta=math.radians(-170 + 50 * i),
+            v=0.31 - 0.05 * i, omega=-0.42 + 0.1 * i, v_cmd=0.3 - 0.05 * i, omega_cmd=-0.4 + 0.1 * i,
+            battery_v=12.3 - 0.2 * i, motors_enabled=i != 1, sip_rate_hz=10.0 - 0.1 * i, sips_received=1200,
+            checksum_errors=i, dropped_bytes=17 * i, sip_age_s=0.04 + 0.01 * i, e_norm=0.012 * (i + 1),
+            dead_time=0.1, link=link if i == 1 else "ok", pose_age_s=0.002 * (i + 1) if simulator else math.nan,
+            true_x=-3.257 + 1.5 * i if simulator else math.nan, true_y=1.019 - 0.9 * i if simulator else math.nan,
+            true_theta=math.radians(-171 + 50 * i) if simulator else math.nan,
+            drift=0.025 if simulator else math.nan,
+        )
+
+    return replace(synthetic_tick(120, error=0.05, stop_reason=stop_reason), robots=tuple(robot(i) for i in range(robots)),
+                   true_separation=1.031, true_separation_error=0.031)
+
+
+def laid_out(tick, width: int, height: int | None = None) -> list[str]:
+    """The dashboard as a `width`-column terminal shows it (as tall as `height` would be the live display)."""
+    console = Console(width=width, height=height or 25, record=True, file=io.StringIO())
+    console.print(dashboard(tick, fit_height=height is not None))
+    return console.export_text().splitlines()
+
+
+def assert_whole(lines: list[str], tick, width: int, hidden: tuple[str, ...] = ()) -> None:
+    """No cell truncated or wrapped: every line fits; each quantity's line(s) hold every robot's value whole
+    and in robot order (several lines when the robots come in blocks)."""
+    from rich.cells import cell_len
+
+    text = "\n".join(lines)
+    assert "…" not in text
+    assert all(cell_len(line) <= width for line in lines), max(lines, key=cell_len)
+    for label, cells in [("", [r.name for r in tick.robots])] + [
+        (row.label, [c.plain for c in row.cells]) for row in robot_rows(tick) if row.label not in hidden
+    ]:
+        own = " ".join(line for line in lines if re.match(rf"│ {re.escape(label)} +[^ ]", line))
+        assert own, f"no line for {label!r}"
+        at = 0
+        for value in cells:
+            found = own.find(f" {value} ", at)
+            assert found >= 0, f"{label!r}: {value!r} not whole after column {at} of {own!r}"
+            at = found + len(value) + 1
+    for row in robot_rows(tick):
+        assert (row.label in hidden) == (not any(line.startswith(f"│ {row.label} ") for line in lines)), row.label
+
+
+def test_every_cell_is_whole_at_80_100_and_120_columns_for_2_and_4_robots() -> None:
+    for robots in (2, 4):
+        tick = team_tick(robots, link="reconnecting", stop_reason="robots closer than 0.40 m")
+        for width in (80, 100, 120):
+            lines = laid_out(tick, width)
+            assert_whole(lines, tick, width)
+            text = "\n".join(lines)
+            # the values put in, written out here: poses, commanded/measured speeds, the truth, a peer's "-"
+            x_line = next(line for line in lines if line.startswith("│ x m "))
+            assert x_line.split()[3:5] == ["-3.27", "-1.77"]
+            v_line = next(line for line in lines if line.startswith("│ v cmd/meas "))
+            assert "+0.30/+0.31" in v_line and "+0.25/+0.26" in v_line
+            true_x = next(line for line in lines if line.startswith("│ true x m "))
+            assert true_x.split()[4] == "-3.26" and true_x.split()[-2] == "-"  # the peer's robot: no truth
+            assert "reconnecting" in text and "step 120/500" in text and "phase straight" in text
+            assert "1.050 m" in text and "5.0 cm" in text and "3.1 cm" in text and "deadline misses" in text
+            assert "stopped robots closer than 0.40 m" in text
+
+
+def test_eight_robots_fit_one_block_at_120_columns_and_two_at_80() -> None:
+    tick = team_tick(8)
+    wide = laid_out(tick, 120)
+    assert_whole(wide, tick, 120)  # and no row dropped: every quantity's line is there
+    assert robot_headers(wide) == [[f"r{i}" for i in range(8)]]  # all eight side by side
+    narrow = laid_out(tick, 80)
+    assert_whole(narrow, tick, 80)
+    assert robot_headers(narrow) == [["r0", "r1", "r2", "r3"], ["r4", "r5", "r6", "r7"]]
+
+
+def robot_headers(lines: list[str]) -> list[list[str]]:
+    """The robots' names above each block of columns."""
+    return [line.split()[1:-1] for line in lines if re.match(r"│ +r\d", line)]
+
+
+def test_a_short_live_terminal_hides_the_least_wanted_rows_never_a_warning() -> None:
+    tick = team_tick(4)  # r1..r3 have checksum errors: that row warns and stays
+    lines = laid_out(tick, 100, height=24)
+    assert len(lines) <= 24
+    hidden = ("true θ °", "true x m", "true y m", "drift cm", "dead time ms")
+    assert_whole(lines, tick, 100, hidden=hidden)
+    assert "5 rows hidden: terminal too short" in lines[-1]
+    tall = laid_out(tick, 100, height=60)
+    assert_whole(tall, tick, 100) and "hidden" not in "\n".join(tall)
+    assert_whole(laid_out(tick, 100), tick, 100)  # not the live display: everything, however tall

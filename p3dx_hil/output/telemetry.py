@@ -9,13 +9,17 @@ one at `close`.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from types import TracebackType
 
 from rich import box
-from rich.console import Console, Group, RenderableType
+from rich.cells import cell_len
+from rich.console import Console, ConsoleOptions, Group, RenderableType, RenderResult
 from rich.live import Live
 from rich.panel import Panel
 from rich.progress_bar import ProgressBar
+from rich.segment import Segment
 from rich.table import Table
 from rich.text import Text
 
@@ -80,7 +84,7 @@ class Telemetry(Listener):
     def _renderable(self) -> RenderableType:
         if self.latest is None:
             return Text("waiting for the first tick...", style="dim")
-        return dashboard(self.latest, self.stale_after, self.safety_distance, self.battery_warn)
+        return dashboard(self.latest, self.stale_after, self.safety_distance, self.battery_warn, fit_height=True)
 
     def __enter__(self) -> Telemetry:
         return self
@@ -90,66 +94,161 @@ class Telemetry(Listener):
 
 
 def dashboard(tick: TickSnapshot, stale_after: float = STALE_AFTER, safety_distance: float = SAFETY_DISTANCE,
-              battery_warn: float = BATTERY_WARN) -> RenderableType:
-    """The whole screen: a header with progress, one row per robot, the formation panel."""
-    robots = Panel(robots_table(tick, stale_after, battery_warn), title="robots", title_align="left", expand=False)
-    return Group(_header(tick), robots, formation_panel(tick, safety_distance))
+              battery_warn: float = BATTERY_WARN, *, fit_height: bool = False) -> Dashboard:
+    """The whole screen for one tick, laid out for the width it is rendered at (see `Dashboard`)."""
+    return Dashboard(tick, stale_after, safety_distance, battery_warn, fit_height=fit_height)
 
 
-def _header(tick: TickSnapshot) -> RenderableType:
-    grid = Table.grid(padding=(0, 1))
-    grid.add_row(
-        Text("p3dx-hil", style="bold"),
-        Text(f"step {tick.step}/{tick.steps_total}"),
-        ProgressBar(total=max(tick.steps_total, 1), completed=tick.step, width=30),
-        Text(f"t {tick.t:6.1f} s"),
-        Text(f"phase {tick.phase}", style="cyan"),
-    )
+class Dashboard:
+    """A run panel (progress, formation, why it stopped) above a robots panel: robots as columns, quantities
+    as rows, so a robot costs one narrow column (about 13 characters) and 80 to 120 columns hold 2 to 8.
+
+    Laid out at each render for the width rich gives it, never truncating a cell:
+    - robots that do not fit side by side are split into blocks of columns stacked one under the other
+      (e.g. 8 robots at 80 columns: two blocks of 4); every robot and every quantity stays on screen;
+    - with `fit_height` (the live display) rows a terminal too short cannot hold are hidden, the least
+      wanted first (`Row.priority`: dead time, checksum/dropped bytes, true heading, true pose, drift, SIP rate,
+      pose age, ...), never the link state nor a row that shows a warning; the panel's subtitle counts them.
+    Below about 30 columns not even one robot fits and rich squeezes the cells.
+    The screen only shows: every field of every tick is in the run folder whatever is hidden here.
+    """
+
+    def __init__(self, tick: TickSnapshot, stale_after: float = STALE_AFTER,
+                 safety_distance: float = SAFETY_DISTANCE, battery_warn: float = BATTERY_WARN,
+                 *, fit_height: bool = False):
+        self.tick, self.stale_after, self.safety_distance = tick, stale_after, safety_distance
+        self.battery_warn, self.fit_height = battery_warn, fit_height
+
+    def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
+        width = options.max_width
+        lines = console.render_lines(run_panel(self.tick, self.safety_distance, width), options, pad=False)
+        for line in lines:  # rendered once: yielded as is, and its height known for the budget
+            yield from line
+            yield Segment.line()
+        budget = (options.height or options.size.height) - len(lines) if self.fit_height else None
+        yield robots_panel(self.tick, width, robot_rows(self.tick, self.stale_after, self.battery_warn), budget)
+
+
+def run_panel(tick: TickSnapshot, safety_distance: float = SAFETY_DISTANCE, width: int = 80) -> Panel:
+    """Progress, the formation's spacing (four label/value pairs a line where the width holds them, else
+    two or one), deadline misses and why the run stopped."""
+    inner = width - 4  # the panel's border and padding
+    texts = [Text(f"step {tick.step}/{tick.steps_total}"), Text(f"t {tick.t:.1f} s"),
+             Text(f"phase {tick.phase}", style="cyan")]
+    bar_width = min(30, inner - sum(t.cell_len for t in texts) - len(texts))  # a space between cells
+    progress = Table.grid(padding=(0, 1))
+    cells: list[RenderableType] = [texts[0]]
+    if bar_width >= 5:
+        cells.append(ProgressBar(total=max(tick.steps_total, 1), completed=tick.step, width=bar_width))
+    progress.add_row(*cells, *texts[1:])
+
+    too_close = "bold red" if tick.min_separation_so_far < safety_distance else ""
+    pairs: list[tuple[Text, Text]] = [
+        (Text("separation"), Text(f"{tick.separation:.3f} m")),
+        (Text("error"), Text(f"{tick.separation_error * 100:.1f} cm")),
+        (Text("min separation"), Text(f"{tick.min_separation:.3f} m")),
+        (Text("min so far"), Text(f"{tick.min_separation_so_far:.3f} m", style=too_close)),
+    ]
+    if math.isfinite(tick.true_separation_error):  # from the simulators' true poses: what really happened
+        pairs += [(Text("true separation", style="cyan"), Text(f"{tick.true_separation:.3f} m")),
+                  (Text("true error", style="cyan"), Text(f"{tick.true_separation_error * 100:.1f} cm"))]
+    pairs += [
+        (Text("reference"), Text(f"({tick.reference[0]:+.2f}, {tick.reference[1]:+.2f})")),
+        (Text("deadline misses"), Text(str(tick.deadline_misses), style="yellow" if tick.deadline_misses else "")),
+    ]
+    per_line = next((n for n in (4, 2) if _pairs_width(pairs, n) <= inner), 1)
+    parts: list[RenderableType] = [progress, _pairs_grid(pairs, per_line)]
+    if tick.stop_reason is not None:
+        parts.append(Text.assemble(("stopped ", "bold red"), (tick.stop_reason, "bold")))
+    return Panel(Group(*parts), title="p3dx-hil", title_align="left", expand=False)
+
+
+def _pairs_width(pairs: Sequence[tuple[Text, Text]], per_line: int) -> int:
+    """The width of `_pairs_grid`: its columns, two spaces between each."""
+    lines = [[cell for pair in pairs[start:start + per_line] for cell in pair] for start in range(0, len(pairs), per_line)]
+    columns = [max(line[c].cell_len for line in lines if c < len(line)) for c in range(2 * min(per_line, len(pairs)))]
+    return sum(columns) + 2 * (len(columns) - 1)
+
+
+def _pairs_grid(pairs: Sequence[tuple[Text, Text]], per_line: int) -> Table:
+    grid = Table.grid(padding=(0, 2))
+    for start in range(0, len(pairs), per_line):
+        line = [cell for pair in pairs[start:start + per_line] for cell in pair]
+        grid.add_row(*line, *[""] * (2 * per_line - len(line)))
     return grid
 
 
+WARNING_STYLES = frozenset({"yellow", "bold yellow", "bold red"})
+
+
+@dataclass(frozen=True)
+class Row:
+    """One quantity across the team: its label, one cell per robot, and how much a short screen wants it
+    (0 first: hidden last; the link state's 0 is never hidden)."""
+
+    label: str
+    priority: int
+    cells: tuple[Text, ...]
+
+    @property
+    def warns(self) -> bool:
+        return any(str(cell.style) in WARNING_STYLES for cell in self.cells)
+
+
 def has_truth(tick: TickSnapshot) -> bool:
-    """Whether any robot of the tick reports a true pose (a simulator's); a real robot's columns stay away."""
+    """Whether any robot of the tick reports a true pose (a simulator's); a real robot's rows stay away."""
     return any(math.isfinite(r.true_x) for r in tick.robots)
 
 
-def robots_table(tick: TickSnapshot, stale_after: float = STALE_AFTER, battery_warn: float = BATTERY_WARN) -> Table:
-    table = Table(box=box.SIMPLE_HEAD, pad_edge=False, expand=False)
-    truth = has_truth(tick)
-    columns = ("robot", "x m", "y m", "θ°", "v cmd/meas", "ω cmd/meas", "batt V", "motors",
-               "SIP Hz", "cksum", "dropped", "SIP age", "pose ms", "link", "|e_i|")
-    for column in columns + (("true x, y m", "drift cm") if truth else ()):
-        table.add_column(column, justify="left" if column in ("robot", "motors", "link") else "right")
-    for r in tick.robots:
-        extra: tuple[str, ...] = ()
-        if truth:
-            known = math.isfinite(r.true_x)
-            extra = (f"{r.true_x:+.2f}, {r.true_y:+.2f}" if known else "-", f"{r.drift * 100:.1f}" if known else "-")
-        table.add_row(
-            Text(r.name, style="bold"),
-            f"{r.x:+.2f}",
-            f"{r.y:+.2f}",
-            f"{math.degrees(r.theta):+.0f}",
-            f"{r.v_cmd:+.2f}/{r.v:+.2f}",
-            f"{r.omega_cmd:+.2f}/{r.omega:+.2f}",
-            Text(f"{r.battery_v:.1f}", style="bold yellow" if r.battery_v < battery_warn else ""),
-            Text("on" if r.motors_enabled else "off", style="green" if r.motors_enabled else "dim"),
-            f"{r.sip_rate_hz:.1f}",
-            Text(str(r.checksum_errors), style="yellow" if r.checksum_errors else ""),
-            str(r.dropped_bytes),
-            _sip_age(r, stale_after),
-            _pose_age(r),
-            Text(r.link, style=LINK_STYLES.get(r.link, "")),
-            f"{r.e_norm:.3f}",
-            *extra,
-        )
-    return table
+def robot_rows(tick: TickSnapshot, stale_after: float = STALE_AFTER, battery_warn: float = BATTERY_WARN) -> list[Row]:
+    """The robots panel's rows in screen order; "-" where a robot has no such value (no truth, no command yet)."""
+
+    def row(label: str, priority: int, cell: Callable[[RobotSnapshot], Text | str]) -> Row:
+        cells = (cell(r) for r in tick.robots)
+        return Row(label, priority, tuple(c if isinstance(c, Text) else Text(c) for c in cells))
+
+    rows = [
+        row("x m", 1, lambda r: _signed(r.x)),
+        row("y m", 1, lambda r: _signed(r.y)),
+        row("θ °", 5, lambda r: _signed(math.degrees(r.theta), 0)),
+        row("v cmd/meas", 2, lambda r: f"{_signed(r.v_cmd)}/{_signed(r.v)}"),  # m/s
+        row("ω cmd/meas", 2, lambda r: f"{_signed(r.omega_cmd)}/{_signed(r.omega)}"),  # rad/s
+    ]
+    if has_truth(tick):
+        rows += [
+            row("true x m", 9, lambda r: _finite(r.true_x, _signed(r.true_x))),
+            row("true y m", 9, lambda r: _finite(r.true_y, _signed(r.true_y))),
+            row("true θ °", 10, lambda r: _finite(r.true_theta, _signed(math.degrees(r.true_theta), 0))),
+            row("drift cm", 8, lambda r: _finite(r.drift, f"{r.drift * 100:.1f}")),
+        ]
+    rows += [
+        row("|e_i| m", 3, lambda r: f"{r.e_norm:.3f}"),
+        row("link", 0, lambda r: Text(str(r.link), style=LINK_STYLES.get(r.link, ""))),
+        row("SIP Hz", 7, lambda r: f"{r.sip_rate_hz:.1f}"),
+        row("SIP age s", 4, lambda r: _sip_age(r, stale_after)),
+        row("pose age ms", 6, _pose_age),
+        row("dead time ms", 12, lambda r: _finite(r.dead_time, f"{r.dead_time * 1000:.0f}")),
+        row("battery V", 4, lambda r: Text(f"{r.battery_v:.1f}", style="bold yellow" if r.battery_v < battery_warn else "")),
+        row("motors", 5, lambda r: Text("on" if r.motors_enabled else "off", style="green" if r.motors_enabled else "dim")),
+        row("cksum/drop", 11, lambda r: Text(f"{r.checksum_errors}/{r.dropped_bytes}",
+                                             style="yellow" if r.checksum_errors else "")),  # errors / bytes
+    ]
+    return rows
+
+
+def _signed(value: float, digits: int = 2) -> str:
+    """With its sign; a value that rounds to zero is "+0.00", never "-0.00"."""
+    return f"{round(value, digits) + 0.0:+.{digits}f}"
+
+
+def _finite(value: float, text: str) -> Text:
+    return Text(text) if math.isfinite(value) else Text("-", style="dim")
 
 
 def _sip_age(robot: RobotSnapshot, stale_after: float) -> Text:
     age = robot.sip_age_s
     style = "bold red" if age >= stale_after else "yellow" if age >= stale_after / 2 else ""
-    return Text(f"{age:.2f} s", style=style)
+    return Text(f"{age:.2f}", style=style)
 
 
 def _pose_age(robot: RobotSnapshot) -> Text:
@@ -161,20 +260,49 @@ def _pose_age(robot: RobotSnapshot) -> Text:
     return Text(f"{age * 1000:.0f}", style="yellow" if age >= POSE_AGE_WARN else "")
 
 
-def formation_panel(tick: TickSnapshot, safety_distance: float = SAFETY_DISTANCE) -> Panel:
-    grid = Table.grid(padding=(0, 2))
-    too_close = "bold red" if tick.min_separation_so_far < safety_distance else ""
-    grid.add_row("separation", f"{tick.separation:.3f} m", "error", f"{tick.separation_error * 100:.1f} cm")
-    if math.isfinite(tick.true_separation_error):  # from the simulators' true poses: what really happened
-        grid.add_row(Text("true separation", style="cyan"), f"{tick.true_separation:.3f} m",
-                     Text("true error", style="cyan"), f"{tick.true_separation_error * 100:.1f} cm")
-    grid.add_row("min separation", f"{tick.min_separation:.3f} m",
-                 "min so far", Text(f"{tick.min_separation_so_far:.3f} m", style=too_close))
-    grid.add_row("reference", f"({tick.reference[0]:+.2f}, {tick.reference[1]:+.2f})",
-                 "deadline misses", Text(str(tick.deadline_misses), style="yellow" if tick.deadline_misses else ""))
-    if tick.stop_reason is not None:
-        grid.add_row(Text("stopped", style="bold red"), Text(tick.stop_reason, style="bold"), "", "")
-    return Panel(grid, title="formation", title_align="left", expand=False)
+def robots_panel(tick: TickSnapshot, width: int, rows: Sequence[Row], height: int | None = None) -> Panel:
+    """The rows in blocks of robots that fit `width`; at most `height` lines tall if it is given and hiding
+    the wanted-least rows (see `Dashboard`) can make it so."""
+    names = [r.name for r in tick.robots]
+    shown = list(rows)
+    blocks = robot_blocks(names, shown, width)
+    hideable = sorted((r for r in rows if r.priority > 0 and not r.warns), key=lambda r: -r.priority)
+    for row in hideable:
+        if height is None or _panel_height(blocks, shown) <= height:
+            break
+        shown.remove(row)
+        blocks = robot_blocks(names, shown, width)  # a narrower row out: the robots may fit in fewer blocks
+    tables: list[RenderableType] = []
+    for block in blocks:
+        table = Table(box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1), pad_edge=False, show_edge=False, expand=False)
+        table.add_column("", no_wrap=True)
+        for i in block:
+            table.add_column(Text(names[i], style="bold"), justify="right", no_wrap=True)
+        for row in shown:
+            table.add_row(row.label, *(row.cells[i] for i in block))
+        tables += [Text(""), table] if tables else [table]
+    hidden = len(rows) - len(shown)
+    subtitle = f"{hidden} rows hidden: terminal too short" if hidden else None
+    return Panel(Group(*tables), title="robots", title_align="left", subtitle=subtitle, subtitle_align="left",
+                 expand=False)
+
+
+def robot_blocks(names: Sequence[str], rows: Sequence[Row], width: int) -> list[range]:
+    """The robots split into the fewest blocks of (nearly) equal size whose tables fit `width`."""
+    label = max((cell_len(r.label) for r in rows), default=0)
+    columns = [max([cell_len(name)] + [r.cells[i].cell_len for r in rows]) for i, name in enumerate(names)]
+    for count in range(1, len(names) + 1):
+        size = -(-len(names) // count)
+        blocks = [range(start, min(start + size, len(names))) for start in range(0, len(names), size)]
+        # between two columns the box's divider and a space of padding; the panel's border and padding: 4
+        if all(4 + label + sum(columns[i] + 2 for i in block) <= width for block in blocks):
+            return blocks
+    return [range(i, i + 1) for i in range(len(names))]
+
+
+def _panel_height(blocks: Sequence[range], rows: Sequence[Row]) -> int:
+    """Two border lines; per block its header, the rule under it and the rows; a blank line between blocks."""
+    return 2 + len(blocks) * (2 + len(rows)) + len(blocks) - 1
 
 
 def plain_line(tick: TickSnapshot) -> str:
