@@ -15,7 +15,7 @@ import yaml
 
 pytest.importorskip("pettingzoo")
 
-import p3dx_hil.learning.env as env_module
+import p3dx_hil.learning.placement as placement
 import p3dx_hil.learning.session as learn_module
 from controllers.homing import GAINS, Blocked, homing_order
 from drivers.health import LinkState
@@ -71,7 +71,7 @@ def faulty_robots(monkeypatch, **faults: Faults) -> list:
             opened.append(robots)
             yield robots
 
-    monkeypatch.setattr(env_module, "open_robots", contextlib.contextmanager(opening))
+    monkeypatch.setattr(placement, "open_robots", contextlib.contextmanager(opening))
     return opened
 
 
@@ -149,10 +149,10 @@ def test_starts_no_straight_path_reaches_fail_at_once_in_one_line_with_the_robot
     line = str(failure.value)
     assert "\n" not in line and "no order drives each robot to its start" in line and "reset: manual" in line
     assert "r0 at (0.00, 0.00 m, 0 deg)" in line and "r1 at (-1.00, -1.50 m, 0 deg)" in line
-    assert env.robots is not None
-    for driver in env.robots.drivers:
+    assert env.session.robots is not None
+    for driver in env.session.robots.drivers:
         assert driver.health.state is LinkState.CLOSED
-        firmware = env.robots.fleet.robots[driver.name].firmware
+        firmware = env.session.robots.fleet.robots[driver.name].firmware
         assert not [c for _, c in firmware.commands(Command.VEL) if c.int_arg()]  # nothing moved
         assert_stopped_for_good(firmware, driver.name)
     assert json.loads((tmp_path / "env" / "episode-0001" / "homing" / "summary.json").read_text())["finished"]

@@ -9,6 +9,7 @@ agent through its steps says COMPLETED, which ends the run for all.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -19,6 +20,16 @@ from drivers.errors import LinkFault
 from p3dx_hil.agents.transport import AgentMessage, Transport
 from p3dx_hil.core.stops import COMPLETED
 from p3dx_hil.core.team import LocalRobot, Peer, RobotState
+
+
+@dataclass(frozen=True)
+class LearnerSays:
+    """What a learning agent adds to its robot's message of a tick: its row of the team's weights, the tick whose
+    team update they include, and its actor's own action (the message's `action`, in place of the policy's)."""
+
+    weights: tuple[float, ...]
+    updated: int
+    action: tuple[float, float]
 
 
 def _row_or_zeros(values: Any, n: int) -> tuple[float, ...]:
@@ -82,13 +93,16 @@ class AgentProtocol:
         ))
 
     def tell(self, robots: Sequence[tuple[int, LocalRobot]], step: int, t: float, plans: Sequence[Plan], errors: Any,
-             actions: Any, reason: str | None, now: float, share: Mapping[str, Mapping[str, Any]] | None = None) -> None:
+             actions: Any, reason: str | None, now: float, share: Mapping[str, LearnerSays] | None = None) -> None:
         """Every local robot's message of the tick (by its row of the team) to the other agents (a stop's, if
-        `reason`); `share`: what a robot's message adds, by name (a learner's weights, its policy's action)."""
+        `reason`); `share`: what a learning agent adds to its robot's message, by name."""
         for i, robot in robots:
-            extra = dict((share or {}).get(robot.name, {}))
-            self.publish(robot, step, t, robot.state, _row(errors, i), extra.pop("action", _row(actions, i)), reason,
-                         plans[i], now, **extra)
+            said = (share or {}).get(robot.name)
+            if said is None:
+                self.publish(robot, step, t, robot.state, _row(errors, i), _row(actions, i), reason, plans[i], now)
+            else:
+                self.publish(robot, step, t, robot.state, _row(errors, i), said.action, reason, plans[i], now,
+                             weights=said.weights, updated=said.updated)
         self.announced = bool(reason)
 
     def announce_stop(self, robots: Sequence[LocalRobot], seq: int, t: float, now: float, why: str) -> None:

@@ -29,7 +29,7 @@ from controllers.deployment import Control, ControlStep, Plan, step_planned
 from drivers.capture import FIRST_READ, RUN_START, WireCapture
 from drivers.clock import Clock
 from drivers.errors import LinkFault
-from p3dx_hil.agents.protocol import AgentProtocol
+from p3dx_hil.agents.protocol import AgentProtocol, LearnerSays
 from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.schedule import Schedule, tick_phase
@@ -134,7 +134,7 @@ class Experiment:
         assert self.result is not None
         return self.result
 
-    def advance(self, actions: np.ndarray | None = None, share: Mapping[str, Mapping[str, Any]] | None = None,
+    def advance(self, actions: np.ndarray | None = None, share: Mapping[str, LearnerSays] | None = None,
                 stop_if: Callable[[], str | None] | None = None) -> str | None:
         """The step every driver of the loop takes (`run`, the RL environment, the drive to the starts): finish
         the sensed tick (`actions` in place of the policy's, `share` for the other agents), and unless it
@@ -200,7 +200,7 @@ class Experiment:
         self._sensed = Sensed(k, t, now, plans, control, robots)
         return self._sensed
 
-    def act(self, actions: np.ndarray | None = None, share: Mapping[str, Mapping[str, Any]] | None = None) -> str | None:
+    def act(self, actions: np.ndarray | None = None, share: Mapping[str, LearnerSays] | None = None) -> str | None:
         """Finish the sensed tick by the schedule: each robot's command from `actions` (N, 2), the u_i of eq. 22
         (the controller must be a `FormationController`; one decision a tick), or from the controller's policy
         when None; the checks; the commands out (or every robot stopped); the other agents told (`share`: what

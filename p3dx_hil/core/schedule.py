@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from controllers.deployment import step_planned
+from p3dx_hil.agents.protocol import LearnerSays
 from p3dx_hil.core.team import LocalRobot
 
 if TYPE_CHECKING:
@@ -37,7 +38,7 @@ class Schedule(Protocol):
     deadline: float  # clock time the current tick ends at
 
     def finish(self, loop: Experiment, sensed: Sensed, actions: np.ndarray | None,
-               share: Mapping[str, Mapping[str, Any]] | None) -> str | None: ...
+               share: Mapping[str, LearnerSays] | None) -> str | None: ...
 
     def between(self, loop: Experiment) -> None: ...
 
@@ -51,7 +52,7 @@ class OneDecision:
         self.deadline = 0.0
 
     def finish(self, loop: Experiment, sensed: Sensed, actions: np.ndarray | None,
-               share: Mapping[str, Mapping[str, Any]] | None) -> str | None:
+               share: Mapping[str, LearnerSays] | None) -> str | None:
         """Each robot's command from `actions` (N, 2), the u_i of eq. 22, or the controller's policy when None;
         the checks; the commands out (or every robot stopped); the other agents told; the tick's row."""
         control = sensed.control if actions is None else loop.controller.command(sensed.control, actions)  # type: ignore[attr-defined]
@@ -98,7 +99,7 @@ class OnEachSip:
         self.deadline = 0.0
 
     def finish(self, loop: Experiment, sensed: Sensed, actions: np.ndarray | None,
-               share: Mapping[str, Mapping[str, Any]] | None) -> str | None:
+               share: Mapping[str, LearnerSays] | None) -> str | None:
         """Until the tick's end each local robot is commanded whenever a SIP no command came from yet has been
         handled (once a tick, as its SIPs come), after the supervisor's checks with the commands in force. At
         the tick's end the checks again, then the tick's row. Returns why the run must stop, or None; a stop

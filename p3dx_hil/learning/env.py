@@ -37,7 +37,7 @@ import math
 import weakref
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
@@ -51,14 +51,13 @@ except ImportError as exc:  # the core package does not need them
 
     raise MissingExtra("FormationEnv and learn need pettingzoo and gymnasium: pip install -e '.[rl]'") from exc
 
+from controllers.experience import Heard
 from controllers.homing import GAINS, HomingGains
 from controllers.learning import PAPER_COST, CostWeights, GraphCache, stage_cost
 from drivers.clock import Clock, SimClock, WallClock
-from drivers.errors import LinkFault, P3dxError
-from drivers.health import LinkState
-from drivers.robot import P3dx
+from p3dx_hil.agents.protocol import LearnerSays
 from p3dx_hil.agents.transport import AgentMessage, Transport
-from p3dx_hil.compose.runner import Robots, open_experiment, open_robots
+from p3dx_hil.compose.runner import open_experiment
 from p3dx_hil.config.run import RunConfig, default_config, load_run_config
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import Experiment, RunResult, Sensed
@@ -66,7 +65,8 @@ from p3dx_hil.core.schedule import OneDecision
 from p3dx_hil.core.signals import Terminated, reason_of, terminating
 from p3dx_hil.core.stops import COMPLETED, Stop, StopKind
 from p3dx_hil.core.team import Peer
-from p3dx_hil.learning.placement import drive_to_starts
+from p3dx_hil.learning.errors import EpisodeOver
+from p3dx_hil.learning.placement import SessionRobots, draw_starts
 
 if TYPE_CHECKING:
     from p3dx_hil.compose.embedded import EmbeddedFleet
@@ -75,16 +75,6 @@ Pose = tuple[float, float, float]
 log = logging.getLogger(__name__)
 
 
-PLACEMENTS = ("auto", "manual", "drive")  # how a persistent session's robots reach an episode's starts
-
-
-class EpisodeOver(RuntimeError):
-    """`step` after the episode ended (a stop or its last step): call `reset` first."""
-
-
-class CannotPlace(EpisodeOver, P3dxError):
-    """A persistent session's robots cannot be placed at the next starts (stopped for good, or not a
-    simulator for "auto"): a user's error too, so that `learn` says it in one line."""
 
 
 def observations(errors: np.ndarray, adjacency: np.ndarray | None) -> np.ndarray:
@@ -121,6 +111,7 @@ class FormationEnv(ParallelEnv):
         placement: str = "auto",
         ask: Callable[[str], object] = input,
         homing: HomingGains = GAINS,
+        episode: int = 0,
     ) -> None:
         """`spread`: the starts' seeded spread about the config's start poses, (m, rad), uniform in +/-;
         `arena` (x_min, y_min, x_max, y_max, m): a robot's filtered position outside it ends the episode;
@@ -133,8 +124,9 @@ class FormationEnv(ParallelEnv):
         (`p3dx_hil.learning.placement`; for the first episode from where it stands at connect, the config's start pose).
         With `peers` (a transport to the other laptops' agents) this is one laptop's part of
         the team: its agents are the robots in `local`, the others' states and errors come in their agents'
-        messages (`info["neighbours"]` has each one's last messages of this episode, oldest first: the `tick`
-        each is of, its `error`, `action`, `weights` and `clamped`), in real time."""
+        messages (`info["neighbours"]` has each one's last messages of this episode, oldest first, as
+        `controllers.experience.Heard`: the tick each is of, its error, action, weights and whether the clamp cut
+        it), in real time. `episode`: how many episodes a resumed session has run (the next is `episode + 1`)."""
         if config is None or isinstance(config, (str, Path)):
             config = default_config() if config is None else load_run_config(str(config))
         self.config = replace(config, steps=steps) if steps is not None else config
@@ -153,21 +145,17 @@ class FormationEnv(ParallelEnv):
         self.possible_agents = list(self.local) if self.local is not None else list(self.team)
         self._rows = [self.team.index(a) for a in self.possible_agents]
         self.agents: list[str] = []
-        self._share: dict[str, dict[str, Any]] = {}
+        self._share: dict[str, LearnerSays] = {}
         n, limits = len(self.team), self.config.limits
         self.action_bound = 2 * math.hypot(limits.v_max, limits.w_max * self.config.look_ahead) / self.config.dt
         self._obs_size = 4 + 5 * (n - 1)
-        self.episode = 0
+        self.episode = episode  # episodes run before (a resumed session's): the next reset runs episode + 1
         self.experiment: Experiment | None = None
         self.fleet: EmbeddedFleet | None = None  # the episode's embedded robots (their firmware logs)
         self._stack = ExitStack()  # the episode's run
-        if placement not in PLACEMENTS:
-            raise ValueError(f"placement {placement!r}: one of {', '.join(PLACEMENTS)}")
-        if placement == "drive" and peers is not None:
-            raise ValueError("placement 'drive' drives every robot from this process: not with peers (use 'manual')")
-        self.placement, self._ask, self.homing = placement, ask, homing
-        self._session = ExitStack()  # a persistent session's robots
-        self.robots: Robots | None = None
+        # a persistent session's robots and how they reach each episode's starts
+        self.session = SessionRobots(self.config, self.clock, self.run_dir, self.local, placement, ask, homing,
+                                     drives_all=peers is None)
         self._sensed: Sensed | None = None
         self._rng = np.random.default_rng()
         self.stop_reason: str | None = None
@@ -175,7 +163,7 @@ class FormationEnv(ParallelEnv):
         self._graph = GraphCache(cost=cost)  # the terms of the graph a reward was last computed on
         self._signals, self._signals_held = ExitStack(), False  # the handlers `_guard` set
         # an env its owner never closed is closed at the interpreter's exit, its summary saying so
-        weakref.finalize(self, _close_at_exit, self._stack, self._session)
+        weakref.finalize(self, _close_at_exit, self._stack, self.session)
 
     @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo asks
     def observation_space(self, agent: str) -> spaces.Box:
@@ -194,7 +182,9 @@ class FormationEnv(ParallelEnv):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         options = options or {}
-        starts = [tuple(map(float, s)) for s in options["starts"]] if "starts" in options else self._draw_starts()
+        starts = ([tuple(map(float, s)) for s in options["starts"]] if "starts" in options else
+                  draw_starts([rc.start_pose for rc in self.config.robots], self.spread, self.config.safety_distance,
+                              self._rng))
         if len(starts) != len(self.team):
             raise ValueError(f"options['starts']: {len(starts)} poses for {len(self.team)} robots")
         emulator_seed = int(options.get("emulator_seed", self._rng.integers(2**31)))
@@ -206,10 +196,10 @@ class FormationEnv(ParallelEnv):
         run_dir = self.run_dir / f"episode-{self.episode:04d}"
         try:
             if self.persistent:
-                self._place(config, run_dir)
+                self.session.place(config, run_dir, self.episode, self.stop_reason)
             self.experiment, self.fleet = self._stack.enter_context(open_experiment(
                 config, clock=self.clock, run_dir=run_dir, listeners=self.listeners, local=self.local,
-                peers=self.peers, episode=self.episode, robots=self.robots, schedule=OneDecision()))
+                peers=self.peers, episode=self.episode, robots=self.session.robots, schedule=OneDecision()))
             self._guard()
             self.experiment.start()
             self._sensed = self.experiment.sense()
@@ -252,11 +242,24 @@ class FormationEnv(ParallelEnv):
             return np.zeros(4 * len(self.team))
         return self._team_errors(self._sensed).ravel()
 
-    def share(self, agent: str, **fields: Any) -> None:
-        """What `agent`'s next message to the other laptops adds (a learner's `weights`, its policy's `action`)."""
-        self._share[agent] = fields
+    def share(self, agent: str, said: LearnerSays) -> None:
+        """What `agent`'s next message to the other laptops adds: a learner's weights and its actor's action."""
+        self._share[agent] = said
 
-    def last_said(self, timeout: float) -> dict[str, list[dict[str, Any]]]:
+    def identities(self) -> dict[str, RobotIdentity]:
+        """Who this episode's robots said they are, where they are reached, and the dead time each runs on now."""
+        experiment = self.experiment
+        if experiment is None:
+            return {}
+        out = {}
+        for robot in experiment.robots:
+            identity = robot.driver.identity
+            out[robot.name] = RobotIdentity(
+                None if identity is None else f"{identity.name} ({identity.robot_class} {identity.subclass})",
+                robot.driver.url, robot.dead_time.estimate)
+        return out
+
+    def last_said(self, timeout: float) -> dict[str, list[Heard]]:
         """One laptop's agent after its episode: each other robot's messages of it (as `info["neighbours"]`),
         once its last one (its stop) has come or `timeout` s have passed."""
         assert self.peers is not None, "an agent with peers"
@@ -281,8 +284,7 @@ class FormationEnv(ParallelEnv):
         try:
             self._end_episode(reason)
         finally:
-            self._session.close()
-            self.robots = None
+            self.session.close()
             self._signals.close()
             self._signals_held = False
         self.agents = []
@@ -309,57 +311,6 @@ class FormationEnv(ParallelEnv):
                 log.warning("FormationEnv: %s: robots stopped; episode %d recorded in %s", reason, self.episode,
                             self.result.run_dir)
 
-    def _place(self, config: RunConfig, run_dir: Path) -> None:
-        """A persistent session's robots at the episode's starts: on a simulator put there on connect the first
-        time and moved there (SIM_SET_POSE), standing, after; a real robot connected where the config says it
-        stands, then, every episode, put there by the operator or driven there (the drive recorded in
-        `run_dir/homing`)."""
-        drive = self.placement == "drive"
-        if self.robots is None:
-            # a simulator puts them at the starts on connect; a real robot stands where the config says it does
-            # until the operator moves it, or the drive does
-            at = config if self.placement == "auto" else self.config
-            self.robots = self._session.enter_context(open_robots(at, clock=self.clock, run_dir=self.run_dir,
-                                                                  local=self.local))  # captures: one for the session
-            if self.placement == "auto":
-                return
-        halted = [d.name for d in self.robots.drivers if d.health.state is LinkState.CLOSED]
-        if halted:
-            raise CannotPlace(f"{', '.join(halted)} stopped for good ({self.stop_reason}): a new session "
-                              "(a new FormationEnv) connects them again")
-        drivers = {d.name: d for d in self.robots.drivers}
-        starts = {rc.name: rc.start_pose for rc in config.robots if rc.name in drivers}
-        real = [n for n, d in drivers.items() if not d.simulator]
-        if self.placement == "auto" and real:
-            raise CannotPlace(f"{', '.join(real)} cannot be moved to the next start by SIM_SET_POSE (not a simulator): "
-                              "place real robots by hand (learn's reset: manual, FormationEnv(placement='manual')) "
-                              "or drive them there (reset: drive)")
-        self._wait_standing(list(drivers.values()))
-        if drive:  # the odometry goes on: where it says the robot stands is where the episode starts
-            drive_to_starts(config, self.robots, clock=self.clock, run_dir=run_dir / "homing", gains=self.homing)
-            return
-        if self.placement == "manual":
-            where = "; ".join(f"{n} at x {p[0]:.2f} m, y {p[1]:.2f} m, heading {math.degrees(p[2]):.0f} deg"
-                              for n, p in starts.items())
-            self._ask(f"episode {self.episode}: put {where}, then press Enter ")
-        for name, pose in starts.items():
-            drivers[name].relocate(pose)
-
-    def _wait_standing(self, drivers: Sequence[P3dx], timeout: float = 5.0) -> None:
-        """Until every robot's SIPs show it standing (its zero command has taken), at most `timeout` s."""
-        end = self.clock.now() + timeout
-        while True:
-            for d in drivers:
-                if not d.threaded:
-                    d.poll()
-            moving = [d.name for d in drivers
-                      if d.latest is None or abs(d.latest.odometry.v) > 0.005 or abs(d.latest.odometry.omega) > 0.01]
-            if not moving:
-                return
-            if self.clock.now() >= end:
-                raise LinkFault(f"{', '.join(moving)} still moving {timeout:g} s after the episode's end")
-            self.clock.sleep(0.05)
-
     def _outside_arena(self) -> str | None:
         tick = self.experiment.last_tick if self.experiment is not None else None
         if self.arena is None or tick is None:
@@ -380,18 +331,6 @@ class FormationEnv(ParallelEnv):
         for j, peer in self._peers():  # a peer's u_j as its agent said
             actions[j] = peer.message.action
         return stage_cost(self._team_errors(sensed), actions, terms)
-
-    def _draw_starts(self) -> list[Pose]:
-        """The config's start poses plus the seeded spread, drawn again while two would start too close."""
-        nominal = np.array([rc.start_pose for rc in self.config.robots], float)
-        position, heading = self.spread
-        for _ in range(100):
-            offsets = self._rng.uniform(-1.0, 1.0, nominal.shape) * [position, position, heading]
-            starts = nominal + offsets
-            gaps = [math.dist(a[:2], b[:2]) for i, a in enumerate(starts) for b in starts[i + 1:]]
-            if min(gaps, default=math.inf) > 1.5 * self.config.safety_distance:
-                return [cast(Pose, tuple(map(float, s))) for s in starts]
-        raise ValueError(f"cannot draw starts {1.5 * self.config.safety_distance:g} m apart with a spread of {position:g} m")
 
     def _observe(self) -> dict[str, np.ndarray]:
         assert self._sensed is not None
@@ -440,7 +379,7 @@ class FormationEnv(ParallelEnv):
         return infos
 
 
-def _close_at_exit(episode: ExitStack, session: ExitStack) -> None:
+def _close_at_exit(episode: ExitStack, session: SessionRobots) -> None:
     """The episode's run closed (each robot stopped), then the session's robots, with nothing left to say it."""
     try:
         episode.close()
@@ -448,10 +387,20 @@ def _close_at_exit(episode: ExitStack, session: ExitStack) -> None:
         session.close()
 
 
-def _said(message: AgentMessage) -> dict[str, Any]:
+def _said(message: AgentMessage) -> Heard:
     """What a learner needs of a peer's message of one tick."""
-    return {"tick": message.seq, "error": np.array(message.error), "action": np.array(message.action),
-            "weights": message.weights, "updated": message.updated, "clamped": message.clamped}
+    return Heard(np.array(message.error), np.array(message.action),
+                 None if message.weights is None else np.array(message.weights), message.seq, message.clamped,
+                 message.updated)
+
+
+@dataclass(frozen=True)
+class RobotIdentity:
+    """A robot of an episode as it said it is: its identity line, its URL, its dead time (s) at the time."""
+
+    identity: str | None
+    url: str
+    dead_time_s: float
 
 
 def _new_run_dir(config: RunConfig) -> Path:

@@ -1,4 +1,8 @@
-"""A session's robots driven to an episode's starts (`reset: drive`), one at a time, through the run loop.
+"""A persistent learning session's robots and how they reach each episode's starts (`SessionRobots`): moved
+there on a simulator (SIM_SET_POSE), put there by the operator, or driven there (`drive_to_starts`); and the
+starts an episode is drawn at (`draw_starts`).
+
+The drive to the starts (`reset: drive`) takes one robot at a time through the run loop.
 
 The homing is a run of `Experiment` whose controller is `controllers.homing.Homing`: every check of `run`
 holds while a robot drives (the clamp, a non-finite command, stale links and faults, the SIPs, the
@@ -15,21 +19,121 @@ drifts from the floor's episode after episode (an operator checks them every so 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
 from typing import NoReturn
 
+import numpy as np
+
 from controllers.homing import Blocked, Homing, HomingGains, Pose, homing_order
 from drivers.clock import Clock
-from drivers.errors import P3dxError
+from drivers.errors import LinkFault, P3dxError
+from drivers.health import LinkState
 from drivers.robot import P3dx
-from p3dx_hil.compose.runner import Robots, open_experiment
+from p3dx_hil.compose.runner import Robots, open_experiment, open_robots
 from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.loop import Experiment
 from p3dx_hil.core.schedule import OneDecision
+from p3dx_hil.learning.errors import CannotPlace
 
 HOMED = "homed"  # how a homing run that brought every robot to its start ends
 STANDING = (0.01, 0.02)  # m/s, rad/s: a robot this slow (filtered) stands, and the next may go
+
+
+PLACEMENTS = ("auto", "manual", "drive")  # how a persistent session's robots reach an episode's starts
+
+
+class SessionRobots:
+    """The robots of a session that outlives its episodes (a simulator that takes one client per run, a real
+    robot), connected at the first episode, and how each episode's starts are reached: "auto" (SIM_SET_POSE on
+    a simulator), "manual" (the operator puts each robot there: `ask` says where and waits for Enter) or
+    "drive" (each robot driven there by `homing`; for the first episode from where it stands at connect, the
+    config's start pose)."""
+
+    def __init__(self, config: RunConfig, clock: Clock, run_dir: Path, local: Sequence[str] | None, how: str,
+                 ask: Callable[[str], object], homing: HomingGains, *, drives_all: bool = True) -> None:
+        if how not in PLACEMENTS:
+            raise ValueError(f"placement {how!r}: one of {', '.join(PLACEMENTS)}")
+        if how == "drive" and not drives_all:
+            raise ValueError("placement 'drive' drives every robot from this process: not with peers (use 'manual')")
+        self.config, self.clock, self.run_dir, self.local = config, clock, run_dir, local
+        self.how, self.ask, self.homing = how, ask, homing
+        self.robots: Robots | None = None  # once connected
+        self._stack = ExitStack()
+
+    def place(self, config: RunConfig, run_dir: Path, episode: int, last_stop: str | None) -> None:
+        """The robots at `config`'s starts for `episode`: on a simulator put there on connect the first time and
+        moved there (SIM_SET_POSE), standing, after; a real robot connected where the session's config says it
+        stands, then, every episode, put there by the operator or driven there (the drive recorded in
+        `run_dir/homing`)."""
+        if self.robots is None:
+            # a simulator puts them at the starts on connect; a real robot stands where the config says it does
+            # until the operator moves it, or the drive does
+            at = config if self.how == "auto" else self.config
+            self.robots = self._stack.enter_context(open_robots(at, clock=self.clock, run_dir=self.run_dir,
+                                                                local=self.local))  # captures: one for the session
+            if self.how == "auto":
+                return
+        halted = [d.name for d in self.robots.drivers if d.health.state is LinkState.CLOSED]
+        if halted:
+            raise CannotPlace(f"{', '.join(halted)} stopped for good ({last_stop}): a new session "
+                              "(a new FormationEnv) connects them again")
+        drivers = {d.name: d for d in self.robots.drivers}
+        starts = {rc.name: rc.start_pose for rc in config.robots if rc.name in drivers}
+        real = [n for n, d in drivers.items() if not d.simulator]
+        if self.how == "auto" and real:
+            raise CannotPlace(f"{', '.join(real)} cannot be moved to the next start by SIM_SET_POSE (not a simulator): "
+                              "place real robots by hand (learn's reset: manual, FormationEnv(placement='manual')) "
+                              "or drive them there (reset: drive)")
+        wait_standing(list(drivers.values()), self.clock)
+        if self.how == "drive":  # the odometry goes on: where it says the robot stands is where the episode starts
+            drive_to_starts(config, self.robots, clock=self.clock, run_dir=run_dir / "homing", gains=self.homing)
+            return
+        if self.how == "manual":
+            where = "; ".join(f"{n} at x {p[0]:.2f} m, y {p[1]:.2f} m, heading {math.degrees(p[2]):.0f} deg"
+                              for n, p in starts.items())
+            self.ask(f"episode {episode}: put {where}, then press Enter ")
+        for name, pose in starts.items():
+            drivers[name].relocate(pose)
+
+    def close(self) -> None:
+        """Every robot halted (VEL 0, RVEL 0, ENABLE 0, CLOSE) and let go; the next `place` connects again."""
+        try:
+            self._stack.close()
+        finally:
+            self.robots = None
+
+
+def wait_standing(drivers: Sequence[P3dx], clock: Clock, timeout: float = 5.0) -> None:
+    """Until every robot's SIPs show it standing (its zero command has taken), at most `timeout` s."""
+    end = clock.now() + timeout
+    while True:
+        for d in drivers:
+            if not d.threaded:
+                d.poll()
+        moving = [d.name for d in drivers
+                  if d.latest is None or abs(d.latest.odometry.v) > 0.005 or abs(d.latest.odometry.omega) > 0.01]
+        if not moving:
+            return
+        if clock.now() >= end:
+            raise LinkFault(f"{', '.join(moving)} still moving {timeout:g} s after the episode's end")
+        clock.sleep(0.05)
+
+
+def draw_starts(nominal: Sequence[Pose], spread: tuple[float, float], safety_distance: float,
+                rng: np.random.Generator) -> list[Pose]:
+    """The nominal start poses plus a uniform spread of +/- (m, rad), drawn again while two would start closer
+    than 1.5 safety distances."""
+    poses = np.array(nominal, float)
+    position, heading = spread
+    for _ in range(100):
+        starts = poses + rng.uniform(-1.0, 1.0, poses.shape) * [position, position, heading]
+        gaps = [math.dist(a[:2], b[:2]) for i, a in enumerate(starts) for b in starts[i + 1:]]
+        if min(gaps, default=math.inf) > 1.5 * safety_distance:
+            return [(float(s[0]), float(s[1]), float(s[2])) for s in starts]
+    raise ValueError(f"cannot draw starts {1.5 * safety_distance:g} m apart with a spread of {position:g} m")
 
 
 class HomingFailed(P3dxError):

@@ -34,6 +34,7 @@ from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig, TrainingHistory, TrainingResult, settled
 from drivers.clock import Clock, SimClock
 from drivers.errors import P3dxError
+from p3dx_hil.agents.protocol import LearnerSays
 from p3dx_hil.agents.transport import Transport
 from p3dx_hil.config.file import ConfigError, Section, load_yaml
 from p3dx_hil.config.run import RunConfig, parse_run_config
@@ -41,7 +42,8 @@ from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import RunResult
 from p3dx_hil.core.signals import reason_of, uninterrupted
 from p3dx_hil.core.stops import StopKind, kind_of
-from p3dx_hil.learning.env import PLACEMENTS, FormationEnv
+from p3dx_hil.learning.env import FormationEnv
+from p3dx_hil.learning.placement import PLACEMENTS
 
 # how the next episode's starts are reached (FormationEnv's placements): embedded robots start afresh there;
 # a simulator's robots are moved there (SIM_SET_POSE); a real robot is put there by the operator ("manual")
@@ -142,8 +144,8 @@ def learn(
     env = FormationEnv(config.run, steps=training.steps, clock=None if isinstance(clock, SimClock) else clock,
                        run_dir=out / "episodes", spread=(training.start_spread, training.start_heading),
                        arena=config.arena, cost=training.cost, listeners=listeners,
-                       local=None if robot is None else [robot], peers=peers, placement=config.reset)
-    env.episode = len(records)
+                       local=None if robot is None else [robot], peers=peers, placement=config.reset,
+                       episode=len(records))
     dt, team = config.run.dt, env.team
     pinning = np.array([1.0 if rc.pinned else 0.0 for rc in config.run.robots])
     own = None if robot is None else team.index(robot)
@@ -231,15 +233,14 @@ def _act(env: FormationEnv, learner: ConsensusLearner, errors: np.ndarray, adjac
         return {a: u[team.index(a)] for a in agents}, u_pi
     heard = _heard(team, infos[agents[0]].get("neighbours", {}))
     u_own, u_pi = learner.step_agent(own, errors, adjacency, pinning, a0, t, heard, tick)
-    env.share(agents[0], weights=tuple(learner.weights[own]), updated=learner.updated_through, action=tuple(u_pi))
+    env.share(agents[0], LearnerSays(tuple(map(float, learner.weights[own])), learner.updated_through,
+                                     (float(u_pi[0]), float(u_pi[1]))))
     return {agents[0]: u_own}, u_pi
 
 
-def _heard(team: Sequence[str], neighbours: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[int, list[Heard]]:
-    """The neighbours' messages (`FormationEnv`'s `info["neighbours"]`) as the learner takes them, by row."""
-    return {team.index(n): [Heard(h["error"], h["action"], None if h["weights"] is None else np.array(h["weights"]),
-                                  h["tick"], h["clamped"], h["updated"]) for h in said]
-            for n, said in neighbours.items()}
+def _heard(team: Sequence[str], neighbours: Mapping[str, list[Heard]]) -> dict[int, list[Heard]]:
+    """The neighbours' messages (`FormationEnv`'s `info["neighbours"]`) by the learner's rows."""
+    return {team.index(n): said for n, said in neighbours.items()}
 
 
 def _weights_of(actor: str | Path, training: TrainingConfig) -> np.ndarray:
@@ -254,16 +255,7 @@ def _weights_of(actor: str | Path, training: TrainingConfig) -> np.ndarray:
 
 def _identities(env: FormationEnv) -> dict[str, Any]:
     """Who the robots said they were, and the dead times the episode identified."""
-    out: dict[str, Any] = {}
-    experiment = env.experiment
-    if experiment is None:
-        return out
-    for robot in experiment.robots:
-        identity = robot.driver.identity
-        out[robot.name] = {"identity": None if identity is None else f"{identity.name} ({identity.robot_class} "
-                                                                        f"{identity.subclass})",
-                           "url": robot.driver.url, "dead_time_s": robot.dead_time.estimate}
-    return out
+    return {name: asdict(robot) for name, robot in env.identities().items()}
 
 
 def _identified(identities: dict[str, Any], result: RunResult | None) -> dict[str, Any]:
