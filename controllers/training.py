@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -327,6 +327,51 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
 
 
 _ONES2 = np.ones(2)
+
+
+RATES = ("critic_rate", "actor_rate", "actor_pull")  # the update's step sizes, the recipe's by default
+MODEL_EPISODES = 3  # episodes `check_rates` trains on the model
+
+
+def diverges_on_model(config: TrainingConfig, episodes: int = MODEL_EPISODES) -> str | None:
+    """Why the update would throw its weights away within the config's first `episodes` on its scenario's error
+    model (the update, rates, excitation and cost the robots learn with), or None. The first episodes take the
+    largest steps (s_k decays): on both shipped scenarios every rate that diverged within 200 episodes did so in
+    the first (the actor's at `actor_rate actor_pull dt` > 2, the pull's overshoot; the critic's LMS from some 50)."""
+    trial = replace(config, episodes=min(episodes, config.episodes), stop_tolerance=0.0)
+    with np.errstate(all="ignore"):  # weights blowing up are what is looked for
+        result = train(trial, track_cost=False)
+    history = result.history
+    finite = np.isfinite(history.actor_sum).all(1) & np.isfinite(history.critic_sum).all(1)
+    if not finite.all():
+        return f"the weights went non-finite in episode {int(np.argmin(finite)) + 1}"
+    if not stabilises(get_scenario(config.scenario), result.gain, config.dt):
+        k_q, k_p = result.gains
+        return (f"after {len(history.steps)} episodes the actor no longer stabilises the error system "
+                f"(k_q={k_q:.3g}, k_p={k_p:.3g})")
+    return None
+
+
+def check_rates(config: TrainingConfig) -> None:
+    """Refuse, in one line naming the rate to blame, rates the update diverges with on the model: it would on the
+    robots too, after their time was spent. The rate blamed is the one that, the other rates the recipe's,
+    diverges alone (the first changed one if only together)."""
+    why = diverges_on_model(config)
+    if why is None:
+        return
+    recipe = TrainingConfig()
+    changed = [k for k in RATES if getattr(config, k) != getattr(recipe, k)] or list(RATES)
+
+    def alone(key: str) -> bool:
+        others = {k: getattr(recipe, k) for k in RATES if k != key}
+        return diverges_on_model(replace(config, **others)) is not None
+
+    key = next((k for k in changed if alone(k)), changed[0])
+    rates = ", ".join(f"{k} {getattr(config, k):g}" for k in RATES)
+    raise TrainingConfigError(key, getattr(config, key), f"rates the update does not diverge with on {config.scenario}'s "
+                                                         f"error model (trained there at {rates}, {why})")
+
+
 def settled(means: list[Array], window: int, tolerance: float) -> bool:
     """The recipe's stopping rule on the mean actor's weights after each episode so far (`means`): its
     `window`-episode moving average moved by less than `tolerance` (relative); never if `tolerance` is 0."""

@@ -10,6 +10,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import subprocess
+import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -214,10 +217,14 @@ def test_every_command_of_learning_stays_inside_the_clamp(tmp_path, monkeypatch)
             return out
 
     monkeypatch.setattr(learn_module, "FormationEnv", Watched)
-    # excitation strong enough that the actors' commands plus it would often pass the clamp
-    config = load_learn_config(learn_yaml(tmp_path, steps=100, excitation_amplitude=1.0))
+    # excitation strong enough that the actors' commands plus it always pass the clamp: the config check refuses it
+    # (above 0.12 here), so it is set past the check; the clamp must hold whatever reaches it
+    config = load_learn_config(learn_yaml(tmp_path, steps=100))
+    config = replace(config, training=replace(config.training, excitation_amplitude=1.0))
     result = learn(config, tmp_path / "l", episodes=2)
-    assert len(fleets) == 2 and result.stopped is None
+    assert len(fleets) == 2 and [r.learned for r in result.records] == [0, 0]
+    assert result.stopped == ("episodes 1-2 learned from no tick: the clamp (v_max 0.4 m/s, w_max 0.4 rad/s) cut a "
+                              "command of every one; nothing would be learned")
     vel = [abs(c.int_arg()) for fleet in fleets for robot in fleet.robots.values()
            for _, c in robot.firmware.commands(Command.VEL)]
     rvel = [abs(c.int_arg()) for fleet in fleets for robot in fleet.robots.values()
@@ -227,7 +234,10 @@ def test_every_command_of_learning_stays_inside_the_clamp(tmp_path, monkeypatch)
     assert max(rvel) == W_CAP_DEG_S  # the clamp did bite
 
 
-def test_weights_that_blow_up_stop_learning_keep_the_last_good_ones_and_exit_1(tmp_path, capsys):
+def test_weights_that_blow_up_stop_learning_keep_the_last_good_ones_and_exit_1(tmp_path, capsys, monkeypatch):
+    """The robots are not the model: rates the model check passed may still blow the weights up on them. Here the
+    check is taken out (it refuses these rates, test_bad_input_is_one_line_and_exit_2) to reach the net behind it."""
+    monkeypatch.setattr(learn_module, "check_rates", lambda training: None)
     path = learn_yaml(tmp_path, actor_rate=1e6, critic_rate=1e6)
     code, _out, err = cli(capsys, path, "--fast", "--episodes", 3, "--steps", 60, "--out", tmp_path / "l")
     assert code == 1
@@ -243,22 +253,181 @@ def test_weights_that_blow_up_stop_learning_keep_the_last_good_ones_and_exit_1(t
     assert np.isfinite(summary["cost_over_lqr"])
 
 
-@pytest.mark.parametrize("case, learning, top, named", [
-    ("a wrong key", {"actor_rat": 0.5}, None, "learning.actor_rat"),
-    ("arena min > max", {"arena": [6.0, -5.0, -4.0, 4.0]}, None, "learning.arena"),
-    ("a scenario of the wrong size", {"scenario": "four_robot_sim"}, None, "learning.scenario"),
+KEYS = ("actor_pull, actor_rate, basis, benchmark, collision_distance, critic_rate, dt, episodes, excitation_amplitude, "
+        "excitation_frequencies, initial_weights, q_weight, r_neighbour, r_self, rate_decay, scenario, seed, "
+        "start_heading, start_speed, start_spread, steps, stop_tolerance, stop_window, weighting")
+
+
+@pytest.mark.parametrize("case, learning, top, message", [
+    ("a wrong key", {"actor_rat": 0.5}, None, f"learning.actor_rat: found 0.5, allowed known keys only: {KEYS}"),
+    ("arena min > max", {"arena": [6.0, -5.0, -4.0, 4.0]}, None,
+     "learning.arena: found [6.0, -5.0, -4.0, 4.0], allowed [x_min, y_min, x_max, y_max] with x_min < x_max, "
+     "y_min < y_max"),
+    ("a scenario of the wrong size", {"scenario": "four_robot_sim"}, None,
+     "learning.scenario: found 'four_robot_sim', allowed a scenario of 2 robots, as the config's robots (this one has 4)"),
     ("a real port with --fast", {}, {"robots": [{"name": "r0", "port": "tcp://127.0.0.1:9", "offset": [0, 0],
-                                                 "pinned": True},
-                                                {"name": "r1", "port": "embedded", "offset": [0, -1]}]}, "robots"),
+                                                 "start_pose": [0, 0, 0], "pinned": True},
+                                                {"name": "r1", "port": "embedded", "offset": [0, -1],
+                                                 "start_pose": [-1, -1.5, 0]}]},
+     "robots: found 'r0 on tcp://127.0.0.1:9', allowed only embedded robots with --fast (real robots and simulators "
+     "run in real time)"),
+    ("an excitation the clamp would cut most ticks", {"excitation_amplitude": 1e9}, None,
+     "learning.excitation_amplitude: found 1000000000.0, allowed at most 0.1197 m/s^2 per sinusoid: more moves a "
+     "controlled point, through the initial policy, faster (RMS) than the clamp's 0.12 m/s (w_max x look_ahead, "
+     "sideways), so the clamp would cut most ticks and a cut tick is not learned from"),
+    ("rates that diverge on the model", {"actor_rate": 1e6, "critic_rate": 1e6}, None,
+     "learning.critic_rate: found 1000000.0, allowed rates the update does not diverge with on two_robot_1m's error "
+     "model (trained there at critic_rate 1e+06, actor_rate 1e+06, actor_pull 1, the weights went non-finite in "
+     "episode 1)"),
+    ("an actor rate past the pull's overshoot", {"actor_rate": 21.0}, None,
+     "learning.actor_rate: found 21.0, allowed rates the update does not diverge with on two_robot_1m's error model "
+     "(trained there at critic_rate 2, actor_rate 21, actor_pull 1, the weights went non-finite in episode 1)"),
 ])
-def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, case, learning, top, named):
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, case, learning, top, message):
     path = learn_yaml(tmp_path, top=top, **learning)
     code, _out, err = cli(capsys, path, "--fast", "--episodes", 1, "--steps", 10, "--out", tmp_path / "l")
     assert code == 2, case
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("p3dx-hil learn: error: ") and str(path) in lines[0], lines
-    assert named in lines[0], case
-    assert "Traceback" not in err and not (tmp_path / "l").exists()
+    assert err.splitlines() == [f"p3dx-hil learn: error: {path}: {message}"], case
+    assert not (tmp_path / "l").exists()
+
+
+def test_the_excitation_limit_admits_the_shipped_configs_and_scales_with_the_clamp(tmp_path):
+    """0.1197 m/s^2 on learn_two_robot (w_max 0.4 rad/s x look_ahead 0.3 m = 0.12 m/s sideways): its 0.1 passes;
+    learn_four_robot's look_ahead of 1 m makes the clamp's sideways speed 0.4 m/s, as v_max, so its limit is 0.4/0.12
+    times as high."""
+    two, four = load_learn_config(TWO), load_learn_config(FOUR)
+    limit_two, speed_two, _ = learn_module.excitation_limit(two.training, two.run)
+    limit_four, speed_four, _ = learn_module.excitation_limit(four.training, four.run)
+    assert (speed_two, speed_four) == (pytest.approx(0.12), pytest.approx(0.4))
+    assert two.training.excitation_amplitude < limit_two == pytest.approx(0.1197, abs=1e-4)
+    assert four.training.excitation_amplitude < limit_four == pytest.approx(limit_two * 0.4 / 0.12)
+    assert load_learn_config(learn_yaml(tmp_path, excitation_amplitude=0.119)).training.excitation_amplitude == 0.119
+
+
+def session(tmp_path: Path, name: str, *argv) -> Path:
+    """A learning folder of a short session (lock-step), to start another one on."""
+    out = tmp_path / name
+    assert main(["learn", str(TWO), "--fast", "--episodes", "1", "--steps", "10", "--out", str(out), *map(str, argv)]) == 0
+    return out
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("case", ["--from another team's actor", "--out a file", "--out another session",
+                                  "--out a stopped session's folder", "--out a folder of other files",
+                                  "--resume another team's session"])
+def test_a_bad_folder_or_actor_is_one_line_and_exit_2_and_no_session_is_touched(tmp_path, capsys, case):
+    """A session is never written over nor mixed with another (episodes.csv reading 1, 2, 1, 2, the old episode
+    folders set aside as if interrupted); an actor or a folder of another team is refused before anything is."""
+    args: tuple = ()
+    if case == "--from another team's actor":
+        out, args = tmp_path / "l", ("--from", "four_robot_sim", "--out", tmp_path / "l")
+        message = (f"--from: found 'four_robot_sim', allowed an actor for the 2 robots of {TWO} "
+                   "(its scenario four_robot_sim has 4)")
+    elif case == "--out a file":
+        out = tmp_path / "file"
+        out.write_text("mine\n")
+        args, message = ("--out", out), f"--out: found '{out}', allowed a folder for the learning session, not a file"
+    elif case == "--out another session":
+        out = session(tmp_path, "old")
+        args = ("--out", out)
+        message = (f"--out: found '{out}', allowed a new or empty folder: it holds a learning session (go on with "
+                   f"--resume {out}, or choose another --out)")
+    elif case == "--out a stopped session's folder":  # stopped before its first episode was kept: no state.json
+        out = session(tmp_path, "old")
+        for name in ("state.json", "episodes.csv", "learning.mcap", "learned.npz", "learned.json", "learning.png"):
+            (out / name).unlink()
+        args, message = ("--out", out), (f"--out: found '{out}', allowed a new or empty folder: it holds a stopped "
+                                         "session's config.json, summary.json, episodes")
+    elif case == "--out a folder of other files":
+        out = tmp_path / "mine"
+        out.mkdir()
+        for name in ("a.txt", "b.txt", "c.txt", "d.txt"):
+            (out / name).write_text(name)
+        args = ("--out", out)
+        message = f"--out: found '{out}', allowed a new or empty folder: it holds other files (a.txt, b.txt, c.txt, ...)"
+    else:
+        out = tmp_path / "four"
+        out.mkdir()
+        (out / "state.json").write_text(json.dumps({"weights": np.zeros((4, 6)).tolist(), "records": []}))
+        args = ("--resume", out)
+        message = (f"--resume: found '{out}', allowed a learning folder of the 2 robots of {TWO} "
+                   "(its state.json holds 4 agents' weights)")
+    before = snapshot(out) if out.is_dir() else None
+    code, _out, err = cli(capsys, TWO, "--fast", "--episodes", 2, "--steps", 10, *args)
+    assert code == 2 and err.splitlines() == [f"p3dx-hil learn: error: {message}"], case
+    if before is None:
+        assert not out.exists() or out.read_text() == "mine\n"
+    else:
+        assert snapshot(out) == before  # not a byte of it changed
+
+
+def test_episodes_that_learn_from_no_tick_end_the_session_with_the_reason_and_exit_1(tmp_path, capsys):
+    """A clamp of 1 cm/s cuts every command: three such episodes in a row end the session (one may be bad luck),
+    as a failed check does: one line, exit 1, the records of the episodes run kept."""
+    path = learn_yaml(tmp_path, excitation_amplitude=0.0, top={"limits": {"v_max": 0.01, "w_max": 0.4}})
+    code, out, err = cli(capsys, path, "--fast", "--episodes", 5, "--steps", 20, "--out", tmp_path / "l")
+    reason = ("episodes 1-3 learned from no tick: the clamp (v_max 0.01 m/s, w_max 0.4 rad/s) cut a command of every "
+              "one; nothing would be learned")
+    assert code == 1 and err.splitlines() == [f"p3dx-hil learn: learning stopped: {reason}"]
+    assert "episode 3/5" in out and "episode 4/5" not in out
+    summary = json.loads((tmp_path / "l" / "summary.json").read_text())
+    assert summary["stopped"] == reason and summary["episodes"] == 3
+    assert [int(r["learned"]) for r in csv.DictReader((tmp_path / "l" / "episodes.csv").open())] == [0, 0, 0]
+
+
+KILL = """
+import os, sys
+from pathlib import Path
+replace, committed = os.replace, [0]
+def dying(src, dst):  # the process dies (as by SIGKILL: no finally, no handler) at one instant of writing records
+    name = Path(dst).name
+    if name == {target!r} and committed[0] == 2:
+        os._exit(137)
+    replace(src, dst)
+    if name == "state.json":
+        committed[0] += 1
+        if {after!r} and committed[0] == 3:
+            os._exit(137)
+os.replace = dying
+from p3dx_hil.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def episodes_of(folder: Path) -> dict[str, list[int]]:
+    """The episode numbers each record of a learning folder holds."""
+    with (folder / "learning.mcap").open("rb") as f:
+        mcap = [json.loads(m.data)["episode"] for _, _, m in make_reader(f).iter_messages(topics=["/learning/episode"])]
+    return {"episodes.csv": [int(r["episode"]) for r in csv.DictReader((folder / "episodes.csv").open())],
+            "learning.mcap": mcap,
+            "state.json": [r["episode"] for r in json.loads((folder / "state.json").read_text())["records"]]}
+
+
+@pytest.mark.parametrize("instant", ["before episodes.csv", "before learning.mcap", "before state.json",
+                                     "after state.json"])
+def test_a_kill_while_the_records_are_written_leaves_them_agreeing_once_resumed(tmp_path, capsys, instant):
+    """state.json is the commit point: a kill between writing episode 3's records leaves it at episode 2 (or 3 once
+    in), the others whole and at most one ahead; --resume rewrites them from it and goes on, so every record holds
+    episodes 1..5 once each, as a session never killed writes them."""
+    where, target = instant.split()
+    common = ("--fast", "--steps", 30)
+    code = KILL.format(target=target if where == "before" else "", after=where == "after")
+    killed = tmp_path / "killed"
+    proc = subprocess.run([sys.executable, "-c", code, "learn", str(TWO), *map(str, common), "--episodes", "5",
+                           "--out", str(killed)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 137, proc.stderr
+    kept = 3 if where == "after" else 2
+    assert episodes_of(killed)["state.json"] == list(range(1, kept + 1))
+    assert cli(capsys, TWO, *common, "--episodes", 5, "--resume", killed)[0] == 0
+    assert episodes_of(killed) == {key: [1, 2, 3, 4, 5] for key in ("episodes.csv", "learning.mcap", "state.json")}
+    assert json.loads((killed / "summary.json").read_text())["episodes"] == 5
+    straight = tmp_path / "straight"
+    assert cli(capsys, TWO, *common, "--episodes", 5, "--out", straight)[0] == 0
+    assert (killed / "episodes.csv").read_text() == (straight / "episodes.csv").read_text()
+    assert np.array_equal(learned_weights(killed), learned_weights(straight))
 
 
 # -- acceptance, on the configs' budgets ----------------------------------------------------------------------
@@ -374,7 +543,8 @@ def test_a_tick_whose_commands_the_clamp_cut_is_not_learned_from(tmp_path):
     """The critic's regressor assumes the robots move as the error model does: not while the clamp holds a
     command back. With a clamp of 1 cm/s every tick's command is cut: nothing is learned, nothing moves the
     weights; with the usual clamp, most ticks are learned from once the formation has formed."""
-    tight = load_learn_config(learn_yaml(tmp_path, name="tight.yaml", steps=60, top={"limits": {"v_max": 0.01, "w_max": 0.4}}))
+    tight = load_learn_config(learn_yaml(tmp_path, name="tight.yaml", steps=60, excitation_amplitude=0.0,
+                                         top={"limits": {"v_max": 0.01, "w_max": 0.4}}))
     held = learn(tight, tmp_path / "tight", episodes=1)
     initial = np.tile(make_basis("isotropic3").lift(np.array(tight.training.initial_weights)), (2, 2))
     assert held.records[0].learned == 0 and np.array_equal(np.array(held.records[0].weights), initial)

@@ -27,11 +27,12 @@ from typing import Any
 
 import numpy as np
 
+from controllers.actor_critic import equivalent_gains, gain_matrix, make_basis
 from controllers.errors import TrainingConfigError
 from controllers.experience import ConsensusLearner, EpisodeRecord, Heard, LearningStopped
 from controllers.pretrained import load_pretrained, metadata_for, weight_arrays
 from controllers.scenarios import get_scenario
-from controllers.training import TrainingConfig, TrainingHistory, TrainingResult, settled
+from controllers.training import TrainingConfig, TrainingHistory, TrainingResult, check_rates, settled
 from drivers.clock import Clock, SimClock
 from drivers.errors import P3dxError
 from p3dx_hil.agents.transport import Transport
@@ -81,13 +82,42 @@ def load_learn_config(path: str | Path, controllers: list[str] | None = None) ->
     try:
         training = TrainingConfig.from_dict(values)
         training.validate()
+        size = get_scenario(training.scenario).size
+        if size != len(run.robots):
+            raise TrainingConfigError("scenario", training.scenario, f"a scenario of {len(run.robots)} robots, as the "
+                                                                     f"config's robots (this one has {size})")
+        _check_excitation(training, run)
+        check_rates(training)  # last: it trains on the model (some 50 ms)
     except TrainingConfigError as exc:
         raise ConfigError(source, f"learning.{exc.key}", exc.found, exc.allowed) from None
-    size = get_scenario(training.scenario).size
-    if size != len(run.robots):
-        raise ConfigError(source, "learning.scenario", training.scenario,
-                          f"a scenario of {len(run.robots)} robots, as the config's robots (this one has {size})")
     return LearnConfig(run, training, None if arena is None else (arena[0], arena[1], arena[2], arena[3]), reset)
+
+
+def excitation_limit(training: TrainingConfig, run: RunConfig) -> tuple[float, float, str]:
+    """The largest `excitation_amplitude` the clamp does not cut most of the time, the clamp's speed it is held to
+    and which limit that is. The excitation is an acceleration; eq. 22 turns it into the controlled point's
+    velocity, which the clamp bounds to v_max ahead and w_max * look_ahead sideways. Through the initial
+    policy's closed loop (`u = -k_q e_q - k_p e_p` on one robot: e_p/a = s / (s^2 + k_p s + k_q)) the sinusoids
+    move the point at `amplitude * sqrt(sum_k |H(j w_k)|^2 / 2)` RMS per axis; beyond the clamp's narrower speed
+    the excitation alone pushes the commands past it most ticks, and a tick the clamp cut is not learned from.
+    Measured (learn_two_robot, 2 x 200 ticks): 0.05 -> 77 % of ticks learned, 0.1 -> 53 %, 0.2 -> 22 %,
+    0.3 -> 6 %, 1.0 -> none; this limit there is 0.12."""
+    basis = make_basis(training.basis)
+    k_q, k_p = equivalent_gains(gain_matrix(basis, basis.lift(np.array(training.initial_weights)), training.r_self))
+    w = np.asarray(training.excitation_frequencies)
+    gain = w / np.abs(k_q - w * w + 1j * k_p * w)
+    sideways = run.limits.w_max * run.look_ahead
+    speed, which = (sideways, "w_max x look_ahead, sideways") if sideways <= run.limits.v_max else (run.limits.v_max, "v_max")
+    return speed / math.sqrt(float(gain @ gain) / 2), speed, which
+
+
+def _check_excitation(training: TrainingConfig, run: RunConfig) -> None:
+    limit, speed, which = excitation_limit(training, run)
+    if training.excitation_amplitude > limit:
+        raise TrainingConfigError("excitation_amplitude", training.excitation_amplitude,
+                                  f"at most {limit:.4g} m/s^2 per sinusoid: more moves a controlled point, through the "
+                                  f"initial policy, faster (RMS) than the clamp's {speed:g} m/s ({which}), so the clamp "
+                                  "would cut most ticks and a cut tick is not learned from")
 
 
 @dataclass
@@ -127,11 +157,14 @@ def learn(
     total = episodes if episodes is not None else training.episodes
     state = _read_state(out) if resume else None
     if state is not None:
-        learner = ConsensusLearner(training, np.array(state["weights"]))
+        learner = ConsensusLearner(training, _resumed_weights(out, state, config))
         records = [EpisodeRecord(**r) for r in state["records"]]
+        _write_records(out, records)  # state.json is the commit point: a kill may have left the others ahead of it
     else:
+        weights = None if initial is None else _weights_of(initial, config)
+        _new_folder(out)
         out.mkdir(parents=True, exist_ok=True)
-        learner = ConsensusLearner(training, None if initial is None else _weights_of(initial, training))
+        learner = ConsensusLearner(training, weights)
         records = []
         (out / "config.json").write_text(json.dumps({"run": config.run.to_dict(), "learning": training.to_dict(),
                                                      "arena": config.arena, "reset": config.reset,
@@ -190,9 +223,10 @@ def learn(
                 break
             record = learner.record(episode + 1, steps, ended, cost)
             records.append(record)
-            _write_episode(out, record, learner, config, records, identities)
+            _write_episode(out, learner, records)
             if progress is not None:
                 progress(record, total)
+            stopped = stopped or _idle(records, total, config.run)
             if stopped or _settled(records, training):
                 break
     except BaseException as exc:  # a signal, a fault: the robots stop and the session's records say why
@@ -241,14 +275,64 @@ def _heard(team: Sequence[str], neighbours: Mapping[str, Sequence[Mapping[str, A
             for n, said in neighbours.items()}
 
 
-def _weights_of(actor: str | Path, training: TrainingConfig) -> np.ndarray:
-    """Every agent's [critic | actor] rows from a shipped or learned actor (its mean actor and critic)."""
+def _weights_of(actor: str | Path, config: LearnConfig) -> np.ndarray:
+    """Every agent's [critic | actor] rows from a shipped or learned actor (its mean actor and critic), for as many
+    robots as the config drives (`run` refuses the same mismatch of its `controller`)."""
     pretrained = load_pretrained(actor)
-    n = len(pretrained.actor)
+    training, robots = config.training, len(config.run.robots)
     row = np.concatenate([pretrained.critic.mean(0), pretrained.actor.mean(0)])
     if pretrained.config.basis != training.basis:
         raise ConfigError(str(actor), "basis", pretrained.config.basis, f"the learn config's basis {training.basis}")
-    return np.tile(row, (n, 1))
+    scenario = pretrained.scenario
+    if scenario.size != robots:
+        raise ConfigError("--from", "", str(actor), f"an actor for the {robots} robots of {config.source} "
+                                                    f"(its scenario {scenario.name} has {scenario.size})")
+    return np.tile(row, (robots, 1))
+
+
+# what a learning folder holds: a folder holding any of these is a session's (or what is left of one)
+SESSION_FILES = ("state.json", "config.json", "episodes.csv", "learning.mcap", "summary.json", "episodes")
+
+
+def _new_folder(out: Path) -> None:
+    """A new session goes into a new or empty folder: never over another session's records (nor mixed with them)."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", "", str(out), "a folder for the learning session, not a file")
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    if (out / "state.json").is_file():
+        raise ConfigError("--out", "", str(out), f"a new or empty folder: it holds a learning session (go on with "
+                                                 f"--resume {out}, or choose another --out)")
+    held = sorted(p.name for p in out.iterdir())
+    session = [name for name in SESSION_FILES if name in held]
+    listed = ", ".join(held[:3]) + (", ..." if len(held) > 3 else "")
+    what = f"a stopped session's {', '.join(session)}" if session else f"other files ({listed})"
+    raise ConfigError("--out", "", str(out), f"a new or empty folder: it holds {what}")
+
+
+def _resumed_weights(out: Path, state: dict[str, Any], config: LearnConfig) -> np.ndarray:
+    weights = np.array(state["weights"], dtype=float)
+    robots = len(config.run.robots)
+    if weights.ndim != 2 or len(weights) != robots:
+        raise ConfigError("--resume", "", str(out), f"a learning folder of the {robots} robots of {config.source} "
+                                                    f"(its state.json holds {len(weights)} agents' weights)")
+    return weights
+
+
+IDLE_EPISODES = 3  # episodes in a row that learned from no tick end a session: the setup cannot learn
+
+
+def _idle(records: list[EpisodeRecord], total: int, run: RunConfig) -> str | None:
+    """Why the session stops if its last episodes learned from no tick (the clamp cut a command of every one):
+    IDLE_EPISODES in a row, or every episode of a shorter session. One such episode alone may be bad luck (a start
+    far off its place, a short episode); several are the clamp, the excitation or the robots."""
+    idle = next((k for k, r in enumerate(reversed(records)) if r.learned), len(records))
+    if idle < min(IDLE_EPISODES, total):
+        return None
+    first, last = records[-idle].episode, records[-1].episode
+    which = f"episode {last}" if idle == 1 else f"episodes {first}-{last}"
+    return (f"{which} learned from no tick: the clamp (v_max {run.limits.v_max:g} m/s, w_max {run.limits.w_max:g} "
+            "rad/s) cut a command of every one; nothing would be learned")
 
 
 def _identities(env: FormationEnv) -> dict[str, Any]:
@@ -285,26 +369,33 @@ def _read_state(out: Path) -> dict[str, Any]:
     path = out / "state.json"
     try:
         return json.loads(path.read_text())
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):
         raise ConfigError(str(out), "--resume", str(out), "a learning folder with a state.json (from p3dx-hil learn)") from None
     except ValueError as exc:
         raise ConfigError(str(path), "", "not JSON", f"the state learn writes ({exc})") from None
 
 
-def _write_episode(out: Path, record: EpisodeRecord, learner: ConsensusLearner, config: LearnConfig,
-                   records: list[EpisodeRecord], identities: dict[str, Any]) -> None:
-    """The episode's row and message, and the weights and records to resume from; each file whole."""
-    row = record.row()
-    path = out / "episodes.csv"
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
-    _append_mcap(out / "learning.mcap", records)
+def _write_episode(out: Path, learner: ConsensusLearner, records: list[EpisodeRecord]) -> None:
+    """The episodes so far (episodes.csv, learning.mcap), then the weights and records to resume from: state.json,
+    written last, is the commit point (an episode is kept once it is in), and each file is replaced whole, so a kill
+    at any instant leaves every file whole and the others at most one episode ahead of it (`--resume` rewrites them
+    from it)."""
+    _write_records(out, records)
     _atomic(out / "state.json", json.dumps({"weights": learner.weights.tolist(),
                                             "records": [asdict(r) for r in records]}))
+
+
+def _write_records(out: Path, records: list[EpisodeRecord]) -> None:
+    """episodes.csv and learning.mcap of `records`, each rewritten whole (a few hundred small rows)."""
+    rows = [r.row() for r in records]
+    tmp = out / ".episodes.csv.tmp"
+    with tmp.open("w", newline="") as f:
+        if rows:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    os.replace(tmp, out / "episodes.csv")
+    _append_mcap(out / "learning.mcap", records)
 
 
 def _history(records: list[EpisodeRecord]) -> TrainingHistory:
