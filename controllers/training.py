@@ -337,7 +337,8 @@ def diverges_on_model(config: TrainingConfig, episodes: int = MODEL_EPISODES) ->
     """Why the update would throw its weights away within the config's first `episodes` on its scenario's error
     model (the update, rates, excitation and cost the robots learn with), or None. The first episodes take the
     largest steps (s_k decays): on both shipped scenarios every rate that diverged within 200 episodes did so in
-    the first (the actor's at `actor_rate actor_pull dt` > 2, the pull's overshoot; the critic's LMS from some 50)."""
+    the first (the actor's at `actor_rate actor_pull dt` > 2, the pull's overshoot; the critic's LMS from 30-50 on
+    four robots, 50-100 on two)."""
     trial = replace(config, episodes=min(episodes, config.episodes), stop_tolerance=0.0)
     with np.errstate(all="ignore"):  # weights blowing up are what is looked for
         result = train(trial, track_cost=False)

@@ -10,7 +10,9 @@ writes it), `episodes.csv` and `learning.mcap` (one record per episode: how it e
 agent's weights, their disagreement after the gossip, the actor's gains and cost over LQR),
 `learned.npz` + `learned.json` (the agents' last good actor, written at the end and on every way out,
 deployable as `controller: DIR/learned.npz`, with its provenance), `summary.json`, `learning.png`
-(like the paper's Fig. 2g/2h) and `state.json` (where `--resume DIR` goes on from).
+(like the paper's Fig. 2g/2h) and `state.json` (where `--resume DIR` goes on from: the commit point, written
+after an episode's other records, which `--resume` rewrites from it). A new session goes into a new or empty
+folder only.
 """
 
 from __future__ import annotations
