@@ -23,7 +23,7 @@ from tempfile import TemporaryDirectory
 from typing import Any
 
 from drivers.clock import SimClock
-from p3dx_hil import embedded
+from p3dx_hil.compose import embedded
 from p3dx_hil.compose.runner import run_experiment
 from p3dx_hil.config.run import default_config
 from p3dx_hil.core.listener import Listener

@@ -21,8 +21,8 @@ from mcap.stream_reader import StreamReader
 
 from drivers.clock import SimClock
 from drivers.health import LinkState
-from p3dx_hil import runner
 from p3dx_hil.cli import main
+from p3dx_hil.compose import runner
 from p3dx_hil.config.run import default_config
 from p3dx_hil.record import appendfile
 from p3dx_hil.record.folder import RecordFault

@@ -14,7 +14,7 @@ from typing import Any
 from rich.console import Console
 
 from drivers.clock import SimClock
-from p3dx_hil import embedded
+from p3dx_hil.compose import embedded
 from p3dx_hil.compose.runner import run_experiment
 from p3dx_hil.config.run import default_config
 from p3dx_hil.core.listener import Listener
