@@ -23,7 +23,7 @@ from p3dx_hil.config.run import RunConfig, default_config, load_run_config
 from p3dx_hil.core.loop import Experiment
 from p3dx_hil.learning.env import FormationEnv
 
-FOUR = Path(__file__).resolve().parent.parent / "configs" / "four_robot_sim.yaml"
+FOUR = Path(__file__).resolve().parent.parent / "configs" / "run" / "four_robot_sim.yaml"
 
 
 def run_fast(config: RunConfig) -> float:

@@ -2,7 +2,7 @@
 
     python benchmarks/bench_homing.py [--episodes 10] [--steps 300] [--robots 2|4]
 
-Learns with configs/learn_two_robot.yaml or configs/learn_four_robot.yaml, its embedded robots told
+Learns with configs/learn/two_robot.yaml or configs/learn/four_robot.yaml, its embedded robots told
 `simulator: false` (the real-robot path: no SIM_SET_POSE, each start reached by driving) and `reset: drive`,
 lock-step (`learn --fast`). Per episode: the reset's simulated seconds (the drive's run,
 `homing/summary.json`; on real robots the same in real time) and wall seconds (this process, the machine
@@ -27,7 +27,7 @@ from p3dx_hil.learning.env import FormationEnv
 from p3dx_hil.learning.session import learn, load_learn_config
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
-LEARN_CONFIGS = {2: CONFIGS / "learn_two_robot.yaml", 4: CONFIGS / "learn_four_robot.yaml"}
+LEARN_CONFIGS = {2: CONFIGS / "learn" / "two_robot.yaml", 4: CONFIGS / "learn" / "four_robot.yaml"}
 
 
 class Timed(FormationEnv):

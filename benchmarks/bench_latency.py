@@ -29,7 +29,7 @@ from drivers.clock import SimClock
 from p3dx_hil.compose.runner import build_controller, run_experiment
 from p3dx_hil.config.run import load_run_config
 
-CONFIGS = {"two": "configs/two_robot_embedded.yaml", "four": "configs/four_robot_sim.yaml"}
+CONFIGS = {"two": "p3dx_hil/configs/two_robot_embedded.yaml", "four": "configs/run/four_robot_sim.yaml"}
 
 
 def lqr_controller(config):

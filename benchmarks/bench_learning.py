@@ -2,7 +2,7 @@
 
     python benchmarks/bench_learning.py [--episodes 200] [--robots 2|4] [--no-stop] [--seeds K]
 
-Learns with configs/learn_two_robot.yaml or configs/learn_four_robot.yaml (`p3dx-hil learn CONFIG --fast`):
+Learns with configs/learn/two_robot.yaml or configs/learn/four_robot.yaml (`p3dx-hil learn CONFIG --fast`):
 wall and CPU time of this process (the machine may be shared), ticks, the real-time factor (simulated s
 over wall s), the learned actor's cost over the centralised LQR on both frozen graphs, the weight
 disagreement after the last gossip; then the same update on the error model (`train` with the config's
@@ -28,7 +28,7 @@ from drivers.clock import SimClock
 from p3dx_hil.learning.session import LearnConfig, learn, load_learn_config
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
-LEARN_CONFIGS = {2: CONFIGS / "learn_two_robot.yaml", 4: CONFIGS / "learn_four_robot.yaml"}
+LEARN_CONFIGS = {2: CONFIGS / "learn" / "two_robot.yaml", 4: CONFIGS / "learn" / "four_robot.yaml"}
 
 
 def main() -> None:
@@ -45,7 +45,7 @@ def main() -> None:
     for seed in range(config.training.seed, config.training.seed + args.seeds):
         seeded = replace(config, training=replace(config.training, seed=seed))
         print(f"seed {seed}:")
-        gaps.append(session(seeded, LEARN_CONFIGS[args.robots].name, args.episodes))
+        gaps.append(session(seeded, LEARN_CONFIGS[args.robots].relative_to(CONFIGS.parent).as_posix(), args.episodes))
     if args.seeds > 1:
         worst = np.abs(gaps).max(axis=0)
         print(f"{args.seeds} seeds: learned minus train's whole budget, formation graph {_spread(gaps, 0)}, start graph "

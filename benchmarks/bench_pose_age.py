@@ -1,7 +1,7 @@
 """How old the pose each command came from is, with each robot's command on its own SIP (`cycle: sip`) and
 with every command on the loop's timer (`cycle: timer`); and the spacing each keeps.
 
-    python benchmarks/bench_pose_age.py [--runs 2] [--steps 500] [--config configs/two_robot_embedded.yaml]
+    python benchmarks/bench_pose_age.py [--runs 2] [--steps 500] [--config p3dx_hil/configs/two_robot_embedded.yaml]
 
 Real time: the config's embedded robots (AMRISim's response in the shipped config) are TCP emulators on
 loopback, each SIP stamped by the emulator as it left (`Firmware.sip_sent`). For every command: its age from
@@ -60,7 +60,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=2)
     parser.add_argument("--steps", type=int, default=500)
-    parser.add_argument("--config", default="configs/two_robot_embedded.yaml")
+    parser.add_argument("--config", default="p3dx_hil/configs/two_robot_embedded.yaml")
     args = parser.parse_args()
     base = load_run_config(args.config)
     for cycle in ("timer", "sip"):

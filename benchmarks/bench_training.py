@@ -27,7 +27,7 @@ from controllers.scenarios import SCENARIOS, get_scenario, ring_scenario
 from controllers.training import TrainingConfig, train
 
 STARTS = np.array([[0.0, 0.0, 0.0], [-1.0, -1.5, 0.0]])
-CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train_two_robot_1m.yaml"
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train" / "two_robot_1m.yaml"
 CLI = "from p3dx_hil.cli import main; raise SystemExit(main())"
 
 
@@ -42,7 +42,7 @@ def best_wall(command: list[str], runs: int = 3) -> float:
 
 
 def whole_process() -> None:
-    """`p3dx-hil train configs/train_two_robot_1m.yaml` as a user runs it, and where its time goes."""
+    """`p3dx-hil train configs/train/two_robot_1m.yaml` as a user runs it, and where its time goes."""
     with tempfile.TemporaryDirectory() as out:
         train_cmd = [sys.executable, "-c", CLI, "train", str(CONFIG), "--out", out]
         drawn, bare = best_wall(train_cmd), best_wall([*train_cmd, "--no-plot"])

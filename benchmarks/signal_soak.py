@@ -42,7 +42,7 @@ HOG = "while True: pass"
 def one_run(folder: Path, sig: signal.Signals) -> dict[str, int]:
     servers = [TcpRobotServer(Firmware(RobotSettings(name=f"tcp{i}"), WallClock())).start() for i in range(2)]
     try:
-        config = yaml.safe_load((ROOT / "configs" / "two_robot_embedded.yaml").read_text())
+        config = yaml.safe_load((ROOT / "p3dx_hil" / "configs" / "two_robot_embedded.yaml").read_text())
         for robot, server in zip(config["robots"], servers, strict=True):
             robot["port"] = server.url
         (folder / "run.yaml").write_text(yaml.safe_dump(config))

@@ -173,7 +173,7 @@ def free_port() -> int:
 
 def test_two_agent_processes_over_zenoh(tmp_path):
     pytest.importorskip("zenoh")
-    data = yaml.safe_load((ROOT / "configs" / "two_robot_agents.yaml").read_text())
+    data = yaml.safe_load((ROOT / "configs" / "run" / "two_robot_agents.yaml").read_text())
     data["agents"]["endpoints"] = {name: f"tcp/127.0.0.1:{free_port()}" for name in ("r0", "r1")}
     data["agents"]["key_prefix"] = f"p3dx/test{free_port()}"  # no crosstalk with any other run
     path = tmp_path / "agents.yaml"
@@ -211,7 +211,7 @@ def test_two_agent_processes_over_zenoh(tmp_path):
 def test_bad_agent_configs_are_one_line_exit_2(tmp_path, capsys, change, robot, expected):
     from p3dx_hil.cli import main
 
-    data = yaml.safe_load((ROOT / "configs" / "two_robot_agents.yaml").read_text())
+    data = yaml.safe_load((ROOT / "configs" / "run" / "two_robot_agents.yaml").read_text())
     change(data["agents"])
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump(data))
@@ -228,7 +228,7 @@ def test_an_endpoint_already_taken_is_one_line_exit_2(tmp_path, capsys):
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen(1)
-        data = yaml.safe_load((ROOT / "configs" / "two_robot_agents.yaml").read_text())
+        data = yaml.safe_load((ROOT / "configs" / "run" / "two_robot_agents.yaml").read_text())
         data["agents"]["endpoints"]["r0"] = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
         path = tmp_path / "taken.yaml"
         path.write_text(yaml.safe_dump(data))

@@ -29,7 +29,7 @@ def closed_port() -> str:
 def test_a_refused_port_names_file_and_key_and_stops_all_before_closing(tmp_path, capsys):
     servers = [TcpRobotServer(Firmware(RobotSettings(name=f"up{i}"), WallClock())).start() for i in range(2)]
     try:
-        config = yaml.safe_load((ROOT / "configs" / "four_robot_sim.yaml").read_text())
+        config = yaml.safe_load((ROOT / "configs" / "run" / "four_robot_sim.yaml").read_text())
         ports = [servers[0].url, servers[1].url, closed_port(), closed_port()]
         for robot, port in zip(config["robots"], ports, strict=True):
             robot["port"] = port

@@ -21,7 +21,7 @@ from p3dx_hil.compose.runner import run_experiment
 from p3dx_hil.config.run import default_config, load_run_config
 from p3dx_hil.learning.env import EpisodeOver, FormationEnv, observations
 
-FOUR = "configs/four_robot_sim.yaml"
+FOUR = "configs/run/four_robot_sim.yaml"
 
 
 def shipped_actions(obs, config):

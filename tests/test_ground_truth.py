@@ -97,7 +97,7 @@ def test_dashboard_shows_the_truth_only_when_there_is_one():
 
 
 def test_four_robot_scenario_on_four_simulator_robots_over_tcp(tmp_path):
-    """configs/four_robot_mobilesim.yaml, its ports pointed at four emulators that identify as simulators."""
+    """configs/run/four_robot_mobilesim.yaml, its ports pointed at four emulators that identify as simulators."""
     from drivers.clock import WallClock
     from drivers.sip import decode_sim_set_pose
     from mock_robot.firmware import Firmware
@@ -105,7 +105,7 @@ def test_four_robot_scenario_on_four_simulator_robots_over_tcp(tmp_path):
     from mock_robot.tcp import Fleet
     from p3dx_hil.config.run import load_run_config
 
-    config = load_run_config(Path(__file__).resolve().parents[1] / "configs" / "four_robot_mobilesim.yaml", None)
+    config = load_run_config(Path(__file__).resolve().parents[1] / "configs" / "run" / "four_robot_mobilesim.yaml", None)
     assert all(r.port.startswith("socket://127.0.0.1:810") for r in config.robots)
     firmwares = [Firmware(RobotSettings(name="AMRISim", serial="SIM", seed=i)) for i in range(4)]
     with Fleet(firmwares) as fleet:

@@ -28,7 +28,7 @@ from p3dx_hil.learning.env import FormationEnv
 from p3dx_hil.learning.placement import HomingFailed
 from p3dx_hil.learning.session import learn, load_learn_config
 
-TWO = Path(__file__).resolve().parent.parent / "configs" / "learn_two_robot.yaml"
+TWO = Path(__file__).resolve().parent.parent / "configs" / "learn" / "two_robot.yaml"
 V_CAP_MM_S, W_CAP_DEG_S = 400, math.floor(math.degrees(0.4))  # the clamp on the wire: VEL mm/s, RVEL whole deg/s
 
 

@@ -35,7 +35,7 @@ from p3dx_hil.learning.env import FormationEnv
 from p3dx_hil.learning.session import learn, load_learn_config
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
-TWO, FOUR = CONFIGS / "learn_two_robot.yaml", CONFIGS / "learn_four_robot.yaml"
+TWO, FOUR = CONFIGS / "learn" / "two_robot.yaml", CONFIGS / "learn" / "four_robot.yaml"
 FOLDER = ("config.json", "episodes.csv", "learning.mcap", "learned.npz", "learned.json", "summary.json",
           "learning.png", "state.json")
 EPISODE_FOLDER = ("config.yaml", "events.log", "summary.json", "ticks.csv")
@@ -74,7 +74,7 @@ def learned_weights(folder: Path) -> np.ndarray:
         return np.hstack([f["critic"], f["actor"]])
 
 
-@pytest.mark.parametrize("path", sorted(CONFIGS.glob("learn_*.yaml")), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", sorted((CONFIGS / "learn").glob("*.yaml")), ids=lambda p: p.name)
 def test_every_shipped_learn_config_loads_and_every_line_is_commented(path):
     config = load_learn_config(path)
     assert len(config.run.robots) == get_scenario(config.training.scenario).size
@@ -286,7 +286,7 @@ def test_two_robots_learn_to_train_s_cost_and_the_learned_actor_keeps_the_spacin
     assert code == 0, err
     summary = json.loads((tmp_path / "l" / "summary.json").read_text())
     assert summary["settled"] and 20 <= summary["episodes"] < 200
-    trained = trained_cost_over_lqr(tmp_path, "train_two_robot_1m.yaml")
+    trained = trained_cost_over_lqr(tmp_path, "train/two_robot_1m.yaml")
     print(f"learned cost/LQR {summary['cost_over_lqr']:.4f}, train's {trained:.4f}")
     assert abs(summary["cost_over_lqr"] - trained) <= 0.02
     spacing = deployed_spacing(tmp_path, tmp_path / "l" / "learned.npz", "deployed")
@@ -303,7 +303,7 @@ def test_four_robots_learn_to_train_s_cost_on_both_graphs_and_the_learned_actor_
     summary = json.loads((tmp_path / "l" / "summary.json").read_text())
     assert summary["settled"] and 20 <= summary["episodes"] < 200
     for graph, key in (("formation", "cost_over_lqr"), ("start", "cost_over_lqr_start")):
-        trained = trained_cost_over_lqr(tmp_path, "train_four_robot.yaml", graph)
+        trained = trained_cost_over_lqr(tmp_path, "train/four_robot.yaml", graph)
         print(f"{graph} graph: learned cost/LQR {summary[key]:.4f}, train's {trained:.4f}")
         assert abs(summary[key] - trained) <= 0.02
     spacing = deployed_spacing(tmp_path, tmp_path / "l" / "learned.npz", "deployed", None, FOUR)

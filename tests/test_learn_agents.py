@@ -31,7 +31,7 @@ def free_port() -> int:
 
 
 def agents_config(tmp_path: Path, start_timeout: float = 20.0) -> Path:
-    data = yaml.safe_load((ROOT / "configs" / "learn_two_robot_agents.yaml").read_text())
+    data = yaml.safe_load((ROOT / "configs" / "learn" / "two_robot_agents.yaml").read_text())
     data["agents"]["endpoints"] = {name: f"tcp/127.0.0.1:{free_port()}" for name in ("r0", "r1")}
     data["agents"]["key_prefix"] = f"p3dx/learntest{free_port()}"  # no crosstalk with any other run
     data["agents"]["start_timeout"] = start_timeout
@@ -109,7 +109,7 @@ def test_killing_one_learner_stops_the_others_robot_and_resume_goes_on(tmp_path)
 
 
 def test_learning_on_simulator_robots_that_take_one_client(tmp_path):
-    """configs/learn_two_robot_mobilesim.yaml against two AMRISim stand-ins over TCP that, as AMRISim, never take
+    """configs/learn/two_robot_mobilesim.yaml against two AMRISim stand-ins over TCP that, as AMRISim, never take
     a second client: one session for every episode, the starts reached by SIM_SET_POSE, real time."""
     from drivers.clock import WallClock
     from mock_robot.faults import Faults
@@ -121,7 +121,7 @@ def test_learning_on_simulator_robots_that_take_one_client(tmp_path):
     clock = WallClock()
     firmwares = {n: Firmware(RobotSettings(name="AMRISim", serial="SIM"), clock, faults=Faults(one_client=True))
                  for n in ("r0", "r1")}
-    data = yaml.safe_load((ROOT / "configs" / "learn_two_robot_mobilesim.yaml").read_text())
+    data = yaml.safe_load((ROOT / "configs" / "learn" / "two_robot_mobilesim.yaml").read_text())
     with TcpRobotServer(firmwares["r0"]) as s0, TcpRobotServer(firmwares["r1"]) as s1:
         data["robots"][0]["port"], data["robots"][1]["port"] = s0.url, s1.url
         path = tmp_path / "learn_sim.yaml"

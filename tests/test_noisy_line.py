@@ -63,7 +63,7 @@ def test_a_run_whose_robot_stays_disabled_stops_and_says_which(tmp_path, capsys)
     firmwares = [Firmware(RobotSettings(name=f"pty{i}")) for i in range(2)]
     with PtyRobot(firmwares[0]) as end0, PtyRobot(firmwares[1]) as end1, \
             NoiseRelay(end0.path) as line0, NoiseRelay(end1.path, lose={ENABLE: 1000}) as line1:
-        config = yaml.safe_load((ROOT / "configs" / "two_robot_embedded.yaml").read_text())
+        config = yaml.safe_load((ROOT / "p3dx_hil" / "configs" / "two_robot_embedded.yaml").read_text())
         for robot, line in zip(config["robots"], (line0, line1), strict=True):
             robot["port"] = line.path
         (tmp_path / "run.yaml").write_text(yaml.safe_dump(config))

@@ -11,7 +11,7 @@ import yaml
 from p3dx_hil.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT = yaml.safe_load((ROOT / "configs" / "two_robot_embedded.yaml").read_text())
+DEFAULT = yaml.safe_load((ROOT / "p3dx_hil" / "configs" / "two_robot_embedded.yaml").read_text())
 
 
 def test_fast_default_run_writes_the_whole_run_folder(tmp_path, capsys):
@@ -54,7 +54,7 @@ def test_bad_config_is_one_line_exit_2_and_touches_nothing(tmp_path, capsys, cha
 
 def test_fast_refuses_real_robots(tmp_path, capsys):
     path = tmp_path / "real.yaml"
-    path.write_text((ROOT / "configs" / "two_robot_mobilesim.yaml").read_text())
+    path.write_text((ROOT / "configs" / "run" / "two_robot_mobilesim.yaml").read_text())
     assert main(["run", str(path), "--fast", "--out", str(tmp_path / "run")]) == 2
     assert "only embedded robots with --fast" in capsys.readouterr().err
 

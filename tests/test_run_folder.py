@@ -73,7 +73,7 @@ def test_an_out_below_a_file_names_the_file(tmp_path, capsys, connects):
 def test_a_record_out_dir_naming_a_file_names_the_key(tmp_path, capsys, connects):
     file = tmp_path / "runs"
     file.write_text("")
-    data = yaml.safe_load((ROOT / "configs" / "two_robot_embedded.yaml").read_text())
+    data = yaml.safe_load((ROOT / "p3dx_hil" / "configs" / "two_robot_embedded.yaml").read_text())
     data["record"] = {**data.get("record", {}), "out_dir": str(file)}
     config = tmp_path / "c.yaml"
     config.write_text(yaml.safe_dump(data))

@@ -36,7 +36,7 @@ def two_tcp_robots():
 
 
 def write_config(path: Path, servers) -> Path:
-    config = yaml.safe_load((ROOT / "configs" / "two_robot_embedded.yaml").read_text())
+    config = yaml.safe_load((ROOT / "p3dx_hil" / "configs" / "two_robot_embedded.yaml").read_text())
     for robot, server in zip(config["robots"], servers, strict=True):
         robot["port"] = server.url
     path.write_text(yaml.safe_dump(config))

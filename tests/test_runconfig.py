@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -21,7 +22,8 @@ from p3dx_hil.config.run import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = sorted(p for p in (ROOT / "configs").glob("*.yaml") if not p.name.startswith(("train_", "learn_")))  # run configs
+DEFAULT = ROOT / "p3dx_hil" / "configs" / PACKAGED_DEFAULT  # the one home of `p3dx-hil run`'s default (package data)
+SHIPPED = [DEFAULT, *sorted((ROOT / "configs" / "run").glob("*.yaml"))]  # every shipped run config
 CONTROLLERS = ["two_robot_1m", "four_robot_sim"]
 
 
@@ -59,9 +61,9 @@ def test_every_line_of_the_user_configs_is_commented() -> None:
             assert not line.strip() or "#" in line, f"{path.name}:{n} has no comment"
 
 
-def test_packaged_default_is_the_user_facing_embedded_config() -> None:
-    packaged = ROOT / "p3dx_hil" / "configs" / PACKAGED_DEFAULT
-    assert packaged.read_bytes() == (ROOT / "configs" / PACKAGED_DEFAULT).read_bytes()
+def test_the_documented_default_path_is_what_run_loads_with_no_config() -> None:
+    assert len(SHIPPED) > 1  # the run folder is found
+    assert load_run_config(DEFAULT, CONTROLLERS) == replace(default_config(CONTROLLERS), source=str(DEFAULT))
 
 
 def test_default_config_is_the_two_robot_embedded_experiment() -> None:
@@ -75,7 +77,7 @@ def test_default_config_is_the_two_robot_embedded_experiment() -> None:
 
 
 def test_four_robot_scenario_matches_the_paper() -> None:
-    config = load_run_config(ROOT / "configs" / "four_robot_sim.yaml", CONTROLLERS)
+    config = load_run_config(ROOT / "configs" / "run" / "four_robot_sim.yaml", CONTROLLERS)
     assert config.controller == "four_robot_sim" and config.steps == 900
     assert [r.start_pose[:2] for r in config.robots] == [(-3, -3), (3, -1), (0, 0), (-1, 3)]
     assert [r.offset for r in config.robots] == [(-1, -1), (1, -1), (1, 1), (-1, 1)]
@@ -93,8 +95,8 @@ def test_defaults_fill_what_is_left_out() -> None:
 
 
 def test_shipped_emulated_runs_answer_like_amrisim() -> None:
-    for name in ("two_robot_embedded.yaml", "four_robot_sim.yaml"):
-        assert load_run_config(ROOT / "configs" / name, CONTROLLERS).emulator.response == "amrisim"
+    for path in (DEFAULT, ROOT / "configs" / "run" / "four_robot_sim.yaml"):
+        assert load_run_config(path, CONTROLLERS).emulator.response == "amrisim"
     assert default_config(CONTROLLERS).emulator.response == "amrisim"
 
 
@@ -375,7 +377,7 @@ def test_safety_keys_are_checked(tmp_path):
 def test_an_actor_for_another_team_is_refused_naming_both_counts(tmp_path, capsys):
     from p3dx_hil.cli import main
 
-    data = yaml.safe_load((ROOT / "configs" / "two_robot_embedded.yaml").read_text())
+    data = yaml.safe_load((ROOT / "p3dx_hil" / "configs" / "two_robot_embedded.yaml").read_text())
     data["controller"] = "four_robot_sim"  # the shipped 4-robot actor in a 2-robot config
     path = tmp_path / "c.yaml"
     path.write_text(yaml.safe_dump(data))

@@ -113,7 +113,7 @@ def test_default_experiment_keeps_one_metre(tmp_path, response, dead_time_ms):
 def test_four_robots_hold_the_square_on_robots_that_answer_late(tmp_path, dead_time_ms):
     """The Section V scenario as shipped, on AMRISim-like robots with no dead time and with 300 ms: the
     converged square (after step 400) within 3 cm (1.5 cm RMS), headings within 10 deg of the path."""
-    config = load_run_config(Path(__file__).resolve().parents[1] / "configs" / "four_robot_sim.yaml")
+    config = load_run_config(Path(__file__).resolve().parents[1] / "configs" / "run" / "four_robot_sim.yaml")
     config = replace(config, emulator=replace(config.emulator, dead_time_ms=dead_time_ms))
     result, _ = run_experiment(config, clock=SimClock(), run_dir=tmp_path)
     assert result.completed and config.settle_step == 400

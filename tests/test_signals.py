@@ -43,8 +43,8 @@ def robots():
         s.stop()
 
 
-def config_on(path: Path, servers, base: str = "two_robot_embedded.yaml", **top) -> Path:
-    data = yaml.safe_load((ROOT / "configs" / base).read_text())
+def config_on(path: Path, servers, base: str = "p3dx_hil/configs/two_robot_embedded.yaml", **top) -> Path:
+    data = yaml.safe_load((ROOT / base).read_text())
     for robot, server in zip(data["robots"], servers, strict=True):
         robot["port"] = server.url
     data.update(top)
@@ -112,7 +112,7 @@ def test_drive(tmp_path, robots, sig, code, reason):
 
 @pytest.mark.parametrize("sig,code,reason", SIGNALS, ids=IDS)
 def test_learn(tmp_path, robots, sig, code, reason):
-    config = config_on(tmp_path / "learn.yaml", robots, base="learn_two_robot.yaml")
+    config = config_on(tmp_path / "learn.yaml", robots, base="configs/learn/two_robot.yaml")
     out = tmp_path / "learning"
     proc = start("-m", "p3dx_hil.cli", "learn", str(config), "--episodes", "5", "--steps", "30", "--out", str(out),
                  cwd=tmp_path)
@@ -164,7 +164,7 @@ def free_port() -> int:
 @pytest.mark.parametrize("sig,code,reason", SIGNALS, ids=IDS)
 def test_agent(tmp_path, robots, sig, code, reason):
     pytest.importorskip("zenoh")
-    data = yaml.safe_load((ROOT / "configs" / "two_robot_agents.yaml").read_text())
+    data = yaml.safe_load((ROOT / "configs" / "run" / "two_robot_agents.yaml").read_text())
     for robot, server in zip(data["robots"], robots, strict=True):
         robot["port"] = server.url
     data["agents"]["endpoints"] = {name: f"tcp/127.0.0.1:{free_port()}" for name in ("r0", "r1")}

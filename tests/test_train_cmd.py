@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+from pathlib import Path
 
 import pytest
 
@@ -73,6 +74,8 @@ def test_bad_configs_are_one_line_and_exit_2(tmp_path, capsys, text, key) -> Non
 def test_shipped_configs_match_the_shipped_actors() -> None:
     from p3dx_hil.cli.train import read_config
 
-    shipped = (("configs/train_two_robot_1m.yaml", "two_robot_1m"), ("configs/train_four_robot.yaml", "four_robot_sim"))
-    for config, name in shipped:
-        assert read_config(config) == load_pretrained(name).config
+    folder = Path(__file__).resolve().parents[1] / "configs" / "train"
+    shipped = {"two_robot_1m.yaml": "two_robot_1m", "four_robot.yaml": "four_robot_sim"}
+    assert sorted(p.name for p in folder.glob("*.yaml")) == sorted(shipped)  # every training config is a shipped actor's
+    for config, name in shipped.items():
+        assert read_config(folder / config) == load_pretrained(name).config

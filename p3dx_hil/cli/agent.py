@@ -22,7 +22,8 @@ from p3dx_hil.record.folder import new_run_dir
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
-    parser.add_argument("config", help="run config YAML with an agents section naming every robot's endpoint")
+    parser.add_argument("config", help="run config YAML with an agents section naming every robot's endpoint "
+                        "(configs/run/two_robot_agents.yaml)")
     parser.add_argument("--robot", required=True, help="the robot of this laptop (a name under robots)")
     add_run_options(parser, "runs/<timestamp>-<robot>/")
 

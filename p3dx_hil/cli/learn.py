@@ -24,7 +24,7 @@ from p3dx_hil.record.folder import new_run_dir
 
 
 def configure(parser: argparse.ArgumentParser, name: str = "learn") -> None:
-    parser.add_argument("config", help="learn config YAML: a run config with a learning block")
+    parser.add_argument("config", help="learn config YAML (configs/learn/*.yaml): a run config with a learning block")
     parser.add_argument("--fast", action="store_true", help="lock-step simulated time (embedded robots only)")
     parser.add_argument("--episodes", type=int, help="override learning.episodes")
     parser.add_argument("--steps", type=int, help="override the ticks of each episode")

@@ -19,7 +19,8 @@ from p3dx_hil.record.folder import RecordFault, new_run_dir
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
-    parser.add_argument("config", nargs="?", help="run config YAML (default: two embedded emulated robots)")
+    parser.add_argument("config", nargs="?", help="run config YAML, e.g. configs/run/*.yaml (default: two embedded "
+                        "emulated robots, p3dx_hil/configs/two_robot_embedded.yaml)")
     parser.add_argument("--fast", action="store_true",
                         help="lock-step simulated time (embedded robots only): the same run in seconds")
     add_run_options(parser, "runs/<timestamp>/")

@@ -27,7 +27,8 @@ DEFAULT_SOURCE = "(built-in defaults)"
 
 
 def configure(parser: argparse.ArgumentParser, name: str = "train") -> None:
-    parser.add_argument("config", nargs="?", metavar="CONFIG", help="training YAML (default: the 2-robot scenario)")
+    parser.add_argument("config", nargs="?", metavar="CONFIG", help="training YAML, e.g. configs/train/*.yaml "
+                        "(default: the 2-robot scenario)")
     parser.add_argument("--out", type=Path, default=Path("trained"), help="directory for the weights (default: ./trained)")
     parser.add_argument("--name", help="file name stem (default: the scenario's name)")
     parser.add_argument("--seed", type=int, help="override the config's seed")

@@ -1,6 +1,6 @@
 # The paper's Section VI experiment (two robots keeping 1 m apart) on two embedded emulated robots.
 # This is what `p3dx-hil run` does with no argument; it needs no hardware and no network.
-# The packaged copy p3dx_hil/configs/two_robot_embedded.yaml must stay byte-identical (a test checks it).
+# Its one home is here, as package data; copy it to start a config of your own (the others: configs/run/).
 controller: two_robot_1m        # pretrained actor (see `p3dx-hil train`); its scenario sets the reference
 steps: 500                      # ticks to run: 500 at 10 Hz = 50 s, as in the paper's Fig. 3
 rate_hz: 10                     # control rate, Hz; 10 matches the robot's 100 ms SIP cycle

@@ -1,4 +1,4 @@
-# Training of the shipped 4-robot actor (controllers/pretrained/four_robot_sim.*): `p3dx-hil train configs/train_four_robot.yaml`
+# Training of the shipped 4-robot actor (controllers/pretrained/four_robot_sim.*): `p3dx-hil train configs/train/four_robot.yaml`
 scenario: four_robot_sim        # Section V simulation: 4 robots, offsets (+-1, +-1), b = (1,0,0,0), C_s = 5 m
                                 # reference: paper_sinusoid, q0 = (0.05 t, 20 sin(0.01 t))
 seed: 0                         # numpy default_rng seed: same seed + config -> same weights, bit for bit

@@ -1,6 +1,9 @@
-# The robots learn the controller themselves: the paper's local learning and gossip (Sections IV-V) on the
-# Section VI experiment's two robots, here two embedded emulated robots that answer with AMRISim's lag.
-# `p3dx-hil learn configs/learn_two_robot.yaml --fast` (lock-step, no hardware); drop --fast for real time.
+# One learner per laptop: the two robots of configs/learn/two_robot.yaml, each learning its own row of weights and
+# gossiping them with the other's over Zenoh every tick (the paper's Section IV). As it stands both agents
+# run side by side on this machine, each with its own embedded robot, in real time:
+#   p3dx-hil learn configs/learn/two_robot_agents.yaml --robot r0 &
+#   p3dx-hil learn configs/learn/two_robot_agents.yaml --robot r1
+# On two laptops: the same file on both, each robot's port and each laptop's address under agents.endpoints.
 controller: two_robot_1m        # the deployed controller's scenario (reference, graph range); its policy is
                                 # not used while learning: the agents' own actors act
 steps: 500                      # ticks of a run of the learned actor (`learning.steps` is an episode's)
@@ -15,7 +18,7 @@ limits:                         # the one clamp every command passes through, ex
   w_max: 0.4                    # rad/s
 robots:                         # one entry per robot; the first is robot 0 of the formation
   - name: r0                    # unique; names CSV columns and MCAP topics
-    port: embedded              # an emulated robot, started afresh each episode
+    port: embedded              # an emulated robot of r0's laptop, started afresh each episode
     start_pose: [0.0, 0.0, 0.0] # nominal start (x m, y m, heading rad): each episode's is drawn around it
     offset: [0.0, 0.0]          # where it sits in the formation (delta_i), m
     pinned: true                # b_i = 1: this robot is given the reference trajectory
@@ -31,10 +34,17 @@ emulator:                       # the embedded robots' imperfections
 record:                         # each episode's run folder, under the learning folder's episodes/
   out_dir: runs                 # runs/<YYYYmmdd-HHMMSS>-learn/ unless --out
   mcap: false                   # no run.mcap per episode (ticks.csv, events.log and summary.json are written)
+agents:                         # one learner per robot; every agent reads this same section
+  key_prefix: p3dx/learn1       # Zenoh key of this team: another team uses another
+  peer_timeout: 0.5             # s without a message from the other agent before this one stops its robot
+  start_timeout: 30.0           # s to wait for the other agent at each episode's start
+  endpoints:                    # where each robot's agent listens (Zenoh peer mode, no multicast scouting)
+    r0: tcp/127.0.0.1:7457      # laptop A's address
+    r1: tcp/127.0.0.1:7458      # laptop B's address
 learning:                       # the training config's keys (`p3dx-hil train`), on the robots
   scenario: two_robot_1m        # the error system the actor is judged on (cost over the centralised LQR)
   seed: 0                       # episode starts, excitation phases: the same seed, the same session
-  episodes: 200                 # the paper's budget
+  episodes: 20                  # in real time: 20 episodes of 30 s, 10 minutes (configs/learn/two_robot.yaml: up to 200)
   stop_tolerance: 0.02          # the recipe's stop: end early once the mean actor's moving average moves
   stop_window: 10               # by < 2 % over this many episodes (0: always all); each costs robot time
   steps: 300                    # ticks per episode (30 s): the formation forms within ~20 s
@@ -47,11 +57,11 @@ learning:                       # the training config's keys (`p3dx-hil train`),
   rate_decay: 0.05              # s_k = 1 / (1 + rate_decay k)
   excitation_amplitude: 0.1     # m/s^2 per sinusoid and axis, added to every actor's action (inside the clamp)
   excitation_frequencies: [0.3, 0.7, 1.3, 2.9]  # rad/s; phases redrawn every episode
-  q_weight: 2.0                 # the cost learned on, as the shipped 2-robot actor's (see train_two_robot_1m.yaml)
+  q_weight: 2.0                 # the cost learned on, as the shipped 2-robot actor's (configs/train/two_robot_1m.yaml)
   r_self: 1.0                   # R_ii
   r_neighbour: 0.3              # R_ij
   benchmark: {q_weight: 1.0, r_self: 1.0, r_neighbour: 0.3}  # the paper's cost, for the ratio to LQR
   start_spread: 0.5             # m, each episode's starts: nominal +/- this per axis
   start_heading: 0.7853981633974483  # rad, and the heading +/- this (pi/4)
   arena: [-4.0, -5.0, 6.0, 4.0] # x_min, y_min, x_max, y_max (m): leaving it ends the episode
-  reset: auto                   # the next starts: SIM_SET_POSE (simulators, embedded robots); real robots: manual or drive
+  reset: auto                   # the next starts: SIM_SET_POSE (simulators and embedded robots); manual on real ones

@@ -1,6 +1,6 @@
 # The robots learn the controller themselves on MobileSim/AMRISim (the Stage simulator the paper learned in):
 #   AMRISim --nomap -r p3dx:r0 -r p3dx:r1      # ports 8101 and 8102
-#   p3dx-hil learn configs/learn_two_robot_mobilesim.yaml
+#   p3dx-hil learn configs/learn/two_robot_mobilesim.yaml
 # Real time: an episode of 300 ticks is 30 s. The simulator takes one client per robot per run, so the
 # session keeps both robots connected from episode to episode: an episode's end leaves them standing and
 # the next starts are reached by SIM_SET_POSE. A safety stop (the supervisor) ends the session: restart the
@@ -50,7 +50,7 @@ learning:                       # the training config's keys (`p3dx-hil train`),
   rate_decay: 0.05              # s_k = 1 / (1 + rate_decay k)
   excitation_amplitude: 0.1     # m/s^2 per sinusoid and axis, added to every actor's action (inside the clamp)
   excitation_frequencies: [0.3, 0.7, 1.3, 2.9]  # rad/s; phases redrawn every episode
-  q_weight: 2.0                 # the cost learned on, as the shipped 2-robot actor's (see train_two_robot_1m.yaml)
+  q_weight: 2.0                 # the cost learned on, as the shipped 2-robot actor's (configs/train/two_robot_1m.yaml)
   r_self: 1.0                   # R_ii
   r_neighbour: 0.3              # R_ij
   benchmark: {q_weight: 1.0, r_self: 1.0, r_neighbour: 0.3}  # the paper's cost, for the ratio to LQR

@@ -1,7 +1,7 @@
 # The robots learn the controller themselves, on the paper's Section V scenario: four robots in a 2 m
 # square, started some 6 m apart, here four embedded emulated robots that answer with AMRISim's lag.
-# `p3dx-hil learn configs/learn_four_robot.yaml --fast` (lock-step, no hardware); drop --fast for real time.
-# The update's settings are configs/train_four_robot.yaml's (what `p3dx-hil train` runs on the model), with
+# `p3dx-hil learn configs/learn/four_robot.yaml --fast` (lock-step, no hardware); drop --fast for real time.
+# The update's settings are configs/train/four_robot.yaml's (what `p3dx-hil train` runs on the model), with
 # the recipe's stop rule on: robot time is what an episode costs here.
 # Measured (seed 0, `python benchmarks/bench_learning.py --robots 4`): settled after 28 episodes at cost/LQR
 # 1.0046 on the formation graph and 1.0455 on the start graph, where train reaches 1.0028 and 1.0394 in its
@@ -25,7 +25,7 @@ stale_after: 0.5                # s without a good SIP before a robot's link cou
 limits:                         # the one clamp every command passes through, exploring ones too
   v_max: 0.4                    # m/s
   w_max: 0.4                    # rad/s
-robots:                         # one entry per robot (configs/four_robot_sim.yaml's); the first is robot 0
+robots:                         # one entry per robot (configs/run/four_robot_sim.yaml's); the first is robot 0
   - name: r0                    # unique; names CSV columns and MCAP topics
     port: embedded              # an emulated robot, started afresh each episode
     start_pose: [-3.0, -3.0, 0.785] # nominal start (x m, y m, heading rad): each episode's is drawn around it
@@ -47,13 +47,13 @@ robots:                         # one entry per robot (configs/four_robot_sim.ya
     offset: [-1.0, 1.0]         # rear left corner
     pinned: false               # through its neighbours
 emulator:                       # the embedded robots' imperfections
-  encoder_noise_std: 0.0        # relative std dev per wheel encoder increment (four_robot_sim.yaml's)
+  encoder_noise_std: 0.0        # relative std dev per wheel encoder increment (configs/run/four_robot_sim.yaml's)
   seed: 1                       # each episode's emulators are seeded from the learning seed and the episode
   response: amrisim             # ~0.2 s lag and AMRISim's ramps
 record:                         # each episode's run folder, under the learning folder's episodes/
   out_dir: runs                 # runs/<YYYYmmdd-HHMMSS>-learn/ unless --out
   mcap: false                   # no run.mcap per episode (ticks.csv, events.log and summary.json are written)
-learning:                       # configs/train_four_robot.yaml's keys and values, on the robots
+learning:                       # configs/train/four_robot.yaml's keys and values, on the robots
   scenario: four_robot_sim      # the error system the actor is judged on (cost over the centralised LQR)
   seed: 0                       # episode starts, excitation phases: the same seed, the same session
   episodes: 200                 # the paper's budget

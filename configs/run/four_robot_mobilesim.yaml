@@ -1,5 +1,5 @@
 # The paper's Section V scenario (four P3-DX in Player/Stage) on four robots simulated by AMRISim, the
-# Stage-based successor of MobileSim, over TCP. The same run as four_robot_sim.yaml, on the simulator.
+# Stage-based successor of MobileSim, over TCP. The same run as four_robot_sim.yaml (this folder), on the simulator.
 # Start it first: `AMRISim --nomap -r p3dx:r0 -r p3dx:r1 -r p3dx:r2 -r p3dx:r3` (ports go by robot
 # name in alphabetical order: r0 8101 ... r3 8104; MobileSim: `MobileSim --nomap -r p3dx -r p3dx ...`).
 # Each robot is moved to its start_pose with SIM_SET_POSE on connect (the simulator's own placement,

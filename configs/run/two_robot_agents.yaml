@@ -1,10 +1,10 @@
 # The paper's Section VI experiment with one agent per robot, each on its own laptop, over Zenoh.
 # Copy this file to both laptops, set the endpoints to the laptops' addresses, then run
-#   laptop A: p3dx-hil agent configs/two_robot_agents.yaml --robot r0
-#   laptop B: p3dx-hil agent configs/two_robot_agents.yaml --robot r1
+#   laptop A: p3dx-hil agent configs/run/two_robot_agents.yaml --robot r0
+#   laptop B: p3dx-hil agent configs/run/two_robot_agents.yaml --robot r1
 # (needs `pip install 'p3dx-hil[zenoh]'`). With `port: embedded` each agent starts its own emulated
 # robot, so the two commands also run side by side on one machine with the endpoints left on 127.0.0.1.
-# For real robots, set each robot's port as in two_robot_1m.yaml.
+# For real robots, set each robot's port as in two_robot_1m.yaml (this folder).
 controller: two_robot_1m        # pretrained actor (see `p3dx-hil train`); its scenario sets the reference
 steps: 500                      # ticks to run: 500 at 10 Hz = 50 s, as in the paper's Fig. 3
 rate_hz: 10                     # control rate, Hz; 10 matches the robot's 100 ms SIP cycle

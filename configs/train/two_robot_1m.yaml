@@ -1,4 +1,4 @@
-# Training of the shipped 2-robot actor (controllers/pretrained/two_robot_1m.*): `p3dx-hil train configs/train_two_robot_1m.yaml`
+# Training of the shipped 2-robot actor (controllers/pretrained/two_robot_1m.*): `p3dx-hil train configs/train/two_robot_1m.yaml`
 scenario: two_robot_1m          # Section VI experiment: starts (0,0), (-1,-1.5); offsets (0,0), (0,-1); b = (1,0); C_s = 5 m
                                 # reference: line_then_circle, OUR CHOICE (0.1 m/s straight for 35 s, then a 1 m circle)
 seed: 0                         # numpy default_rng seed: same seed + config -> same weights, bit for bit
