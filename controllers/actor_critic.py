@@ -1,4 +1,4 @@
-"""Local critic and actor of each agent (the paper's Section IV, its errata mended as the README lists), vectorised over agents.
+"""Local critic and actor of each agent (the paper's Section IV, errata mended: docs/controller.md), vectorised over agents.
 
 Each agent `i` holds critic weights `W_c,i` and actor weights `W_a,i` over a quadratic basis `phi(e_i)`.
 The actor is eq. 9: `u_i = -1/2 R_ii^-1 B' grad_phi(e_i)' W_a,i` with `B = [0; I2]`. Rows are agents.

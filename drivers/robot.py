@@ -52,7 +52,7 @@ RECONNECT_MAX_S = 4.0
 POLL_WAIT_S = 0.05  # a back-off wait looks this often whether the robot was closed meanwhile
 
 
-# the stop, in one write: what every way out of a run sends each robot (DESIGN.md)
+# the stop, in one write: what every way out of a run sends each robot (docs/design.md, safety invariant 2)
 STOP_PACKETS = (encode_command(Command.VEL, 0), encode_command(Command.RVEL, 0), encode_command(Command.ENABLE, 0),
                 encode_command(Command.CLOSE, 1))
 STOP_SET = frozenset(STOP_PACKETS)

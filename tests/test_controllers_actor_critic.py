@@ -46,7 +46,7 @@ def test_the_bases_are_their_features_and_agree_with_each_other() -> None:
 
 @pytest.mark.parametrize("basis", [isotropic_basis(), monomial_basis()], ids=["isotropic3", "monomial10"])
 def test_the_step_is_the_recipe_per_agent(basis) -> None:
-    """ConsensusStep (policy, local step, gossip) and stage_cost against the README's update law, written out
+    """ConsensusStep (policy, local step, gossip) and stage_cost against the update law of docs/controller.md, written out
     agent by agent."""
     n, f = 4, basis.size
     adjacency = np.array([[0, 1, 1, 0], [1, 0, 0, 0], [1, 0, 0, 1], [0, 0, 1, 0]], dtype=float)

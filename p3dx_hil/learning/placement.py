@@ -9,7 +9,7 @@ robot does not reach its start within its time budget, or the guard or a link st
 is stopped for good and `HomingFailed` says which robot was where.
 
 What the robots do is read from their odometry: the starts are reached in the odometry's frame, which
-drifts from the floor's episode after episode (an operator checks them every so often; see the README).
+drifts from the floor's episode after episode (an operator checks them every so often; see docs/learning.md).
 """
 
 from __future__ import annotations
