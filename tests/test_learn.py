@@ -314,7 +314,7 @@ def test_four_robots_learn_to_train_s_cost_on_both_graphs_and_the_learned_actor_
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
 def test_fine_tuning_the_shipped_actor_on_amrisim_s_lag_keeps_the_spacing_and_is_no_worse(tmp_path, capsys):
-    """Fine-tuning probes gently: the probing itself moves the robots off their places (at learn_two_robot's
+    """Fine-tuning probes gently: the probing itself moves the robots off their places (at configs/learn/two_robot.yaml's
     0.1 m/s^2 per sinusoid the spacing after step 200 is 5-9 cm RMS; at 0.02 up to 4 cm max; at 0.01 up to
     2.6 cm max, 1.4 cm RMS, measured on 4 episodes), so this one probes at 0.005."""
     path = learn_yaml(tmp_path, excitation_amplitude=0.005)
