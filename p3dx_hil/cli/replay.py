@@ -2,8 +2,12 @@
 
 The capture's robot-to-host bytes go through the driver's codec, odometry and filter (`drivers.replay`).
 A capture in a run folder (`<robot>.wire.jsonl`) takes that robot's start pose and filter noise from
-the folder's config.yaml, and the run's tick times from its marks, so each printed row is a row of the
-run's ticks.csv; any other capture (AMRISim's, a probe's) prints one row per SIP.
+the folder's config.yaml, so each printed row is a row of the run's ticks.csv: its filter redoes the steps
+the row records (`<robot>.filter_steps`: each SIP taken, with the driver's stamp, and each instant the
+filter was predicted to), and the summary gives the largest difference from the recorded poses (none but
+float rounding: the same floats through the same code). A run folder older than those columns is lined
+up by its marks and tick times instead (close, not exact); any other capture (AMRISim's, a probe's) prints
+one row per SIP.
 """
 
 from __future__ import annotations
@@ -14,8 +18,9 @@ import math
 import sys
 from bisect import bisect_right
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from drivers.capture import FIRST_READ, RUN_START, read_capture
 from drivers.errors import InputError
@@ -23,7 +28,10 @@ from drivers.replay import Replay, replay_sips
 from p3dx_hil.config.file import load_yaml
 from p3dx_hil.config.run import RunConfig, parse_run_config
 from p3dx_hil.record import CONFIG_YAML, TICKS_CSV
-from p3dx_hil.record.ticks import read_ticks
+from p3dx_hil.record.ticks import RunTrace, read_ticks, robot_column
+
+if TYPE_CHECKING:  # the filter (filterpy) is imported when replaying: `--help` stays light
+    from p3dx_hil.core.estimation import FilterNoise
 
 COLUMNS = ("t", "seq", "x", "y", "theta", "v", "omega", "f_x", "f_y", "f_theta", "f_v", "f_omega",
            "true_x", "true_y", "true_theta")
@@ -59,8 +67,16 @@ def _run_config(args: argparse.Namespace) -> RunConfig | None:
     return parse_run_config({**data, "controller": "(not needed to replay)"}, str(path))
 
 
-def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
-    """The replayed rows, the replay, and what the rows are ("ticks" or "SIPs")."""
+@dataclass
+class Replayed:
+    rows: list[dict[str, Any]]
+    replay: Replay
+    kind: str  # what a row is: "ticks" or "SIPs"
+    off_by: tuple[float, float, float] | None = None  # max |replayed - recorded| x, y (m), theta (rad): exact ticks only
+
+
+def rows(args: argparse.Namespace) -> Replayed:
+    """The replayed rows, the replay, what the rows are, and (ticks redone exactly) how far from the records."""
     capture = read_capture(args.capture, _note)
     config = _run_config(args)
     robot = args.robot or capture.header.get("robot")
@@ -75,13 +91,17 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
     replay = replay_sips(capture, start, args.subclass or (rc.subclass if rc is not None else None))
     ticks, kind = None, "SIPs"
     ticks_csv = args.capture.parent / TICKS_CSV
-    if not args.sips and RUN_START in capture.marks and ticks_csv.is_file():
-        ticks = [capture.marks[RUN_START] + t for t in read_ticks(ticks_csv, _note)["t"].tolist()]
-        kind = "ticks"
+    run = not args.sips and RUN_START in capture.marks and ticks_csv.is_file()  # a run's capture, beside its ticks
+    trace = read_ticks(ticks_csv, _note) if run else None
     from p3dx_hil.core.estimation import filter_noise  # the filter (filterpy) only when replaying: `--help` stays light
     from p3dx_hil.core.tracking import TICK_SLACK_S, replay_filter
 
     noise = filter_noise(config) if config is not None else filter_noise(RunConfig("", "", ()))
+    if trace is not None and robot_column(str(robot), "filter_steps") in trace.texts:
+        return _ticks_redone(trace, str(robot), replay, noise, ticks_csv)
+    if trace is not None:
+        ticks = [capture.marks[RUN_START] + t for t in trace["t"].tolist()]
+        kind = "ticks"
     states = replay_filter(replay.sips, noise, ticks, capture.marks.get(FIRST_READ))
     times, out = [s.received_at for s in replay.sips], []
     for n, (t, state) in enumerate(states):  # a tick shows the latest SIP read by then; else one row a SIP
@@ -91,7 +111,32 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
         values = (t - capture.marks.get(RUN_START, 0.0), sip.seq, odo.x, odo.y, odo.theta,
                   odo.v, odo.omega, state.x, state.y, state.theta, state.v, state.omega, *true_pose)
         out.append(dict(zip(COLUMNS, values, strict=True)))
-    return out, replay, kind
+    return Replayed(out, replay, kind)
+
+
+def _ticks_redone(trace: RunTrace, robot: str, replay: Replay, noise: FilterNoise, ticks_csv: Path) -> Replayed:
+    """Each row of ticks.csv from its filter steps: the capture's SIPs through the run's filter, predicted to
+    the instants the run predicted it to, in the run's order; compared with the row's filtered pose."""
+    from p3dx_hil.core.tracking import RobotTracker, parse_steps, replay_steps
+
+    column = robot_column(robot, "filter_steps")
+    sips, tracker = {s.seq: s for s in replay.sips}, RobotTracker.of(robot, noise)
+    recorded = [trace.robot(robot, f) for f in ("x", "y", "theta")]
+    out, off = [], [0.0, 0.0, 0.0]
+    for n, text in enumerate(trace.texts[column]):
+        where = f"{ticks_csv}: row {n + 1}, column {column!r}"
+        state = replay_steps(tracker, parse_steps(text, where), sips, where)
+        sip = tracker.last
+        if state is None or sip is None:
+            raise InputError(f"{where}: no SIP taken by this row (expected SEQ@STAMP before the first instant)")
+        diff = (state.x - recorded[0][n], state.y - recorded[1][n], math.remainder(state.theta - recorded[2][n], math.tau))
+        off = [max(o, abs(d)) for o, d in zip(off, diff, strict=True)]
+        odo, truth = sip.odometry, replay.truths.get(sip.seq)
+        true_pose = (truth.x, truth.y, truth.theta) if truth is not None else (math.nan, math.nan, math.nan)
+        values = (float(trace["t"][n]), sip.seq, odo.x, odo.y, odo.theta, odo.v, odo.omega,
+                  state.x, state.y, state.theta, state.v, state.omega, *true_pose)
+        out.append(dict(zip(COLUMNS, values, strict=True)))
+    return Replayed(out, replay, "ticks", (off[0], off[1], off[2]))
 
 
 def _note(text: str) -> None:
@@ -99,7 +144,8 @@ def _note(text: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    table, replay, kind = rows(args)
+    replayed = rows(args)
+    table, replay, kind = replayed.rows, replayed.replay, replayed.kind
     ident = replay.identity
     who = f"{ident.name} ({ident.subclass})" if ident else "no handshake in the capture"
     if not args.quiet:
@@ -118,8 +164,10 @@ def main(args: argparse.Namespace) -> int:
     rate = (len(sips) - 1) / span if span > 0 else 0.0
     last = sips[-1].odometry if sips else None
     end = f"; last odometry ({last.x:+.3f}, {last.y:+.3f}, {last.theta:+.3f})" if last else ""
+    off = replayed.off_by
+    exact = "" if off is None else f"; off the recorded filtered poses by at most {max(off[:2]):.1e} m, {off[2]:.1e} rad"
     print(f"{args.capture}: {who}, {len(sips)} SIPs at {rate:.1f} Hz, {stats.bad_checksum} bad checksums, "
-          f"{len(table)} rows ({kind}){end}", file=sys.stderr if not args.quiet else sys.stdout)
+          f"{len(table)} rows ({kind}){end}{exact}", file=sys.stderr if not args.quiet else sys.stdout)
     return 0
 
 

@@ -97,6 +97,12 @@ class OdometryFilter:
     def started(self) -> bool:
         return self._t is not None
 
+    @property
+    def time(self) -> float | None:
+        """The instant its estimate is at (None before the first measurement); predicting it to this instant
+        or an earlier one changes nothing."""
+        return self._t
+
     def _start(self, z: np.ndarray, t: float) -> None:
         self._ekf.x = z.reshape(5, 1).copy()
         self._ekf.P = self._ekf.R.copy() * 4.0

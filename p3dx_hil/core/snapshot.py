@@ -44,6 +44,12 @@ class RobotSnapshot:
     true_y: float = math.nan
     true_theta: float = math.nan
     drift: float = math.nan  # m, |odometric position - true position| at the same SIP
+    # the SIP the estimate took last (its number; the driver's stamp, clock seconds) and the filter's steps since
+    # the previous tick's record (`p3dx_hil.core.tracking`): with the wire capture, what a replay redoes exactly.
+    # -1, NaN and "": none (a peer's robot)
+    sip_seq: int = -1
+    sip_at: float = math.nan
+    filter_steps: str = ""
 
 
 @dataclass(frozen=True)

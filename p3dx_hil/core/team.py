@@ -137,7 +137,7 @@ class LocalRobot:
             self.dead_time.update(self.commands)
 
     def view(self, now: float) -> RobotState:
-        self.state = RobotState.of(self.tracker.filter.predict(now))  # every filter has a SIP: the loop's start
+        self.state = RobotState.of(self.tracker.predict(now))  # every filter has a SIP: the loop's start
         return self.state
 
     def plan(self, now: float) -> Plan:
@@ -170,9 +170,10 @@ class LocalRobot:
         return self.commanded_at - self.pose_stamp
 
     def snapshot(self, e_norm: float, now: float) -> RobotSnapshot:
-        """As it is viewed now, on the command in force (the loop puts in the tick's, `commanded`)."""
+        """As it is viewed now, on the command in force (the loop puts in the tick's, `commanded`), with the
+        filter's steps since the last snapshot (the loop takes one a tick)."""
         s, h, truth = self.state, self.driver.health, self.driver.truth
-        sample = self.driver.latest
+        sample, taken = self.driver.latest, self.tracker.last
         sip = sample.sip if sample is not None else None
         return RobotSnapshot(
             name=self.name, x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega,
@@ -182,6 +183,8 @@ class LocalRobot:
             dropped_bytes=h.dropped_bytes, e_norm=e_norm,
             sip_age_s=h.last_sip_age if h.last_sip_age is not None else math.inf,
             dead_time=self.dead_time.estimate, link=h.state, pose_age_s=self.pose_age,
+            sip_seq=taken.seq if taken is not None else -1, sip_at=taken.received_at if taken is not None else math.nan,
+            filter_steps=self.tracker.take_steps(),
             **({} if truth is None else {"true_x": truth.x, "true_y": truth.y, "true_theta": truth.theta,
                                          "drift": truth.drift}),
         )
@@ -230,14 +233,14 @@ class Peer:
         """What its agent said, and how fresh that is ("sips" are its messages)."""
         heard, msg, s = self.heard, self.message, self.state
         assert heard is not None
+        truth = msg.truth if msg.truth is not None else (math.nan, math.nan, math.nan)
         link = LinkState.CLOSED if msg.stop else (LinkState.STALE if self.stale(now) else LinkState.OK)
         return RobotSnapshot(
             name=self.name, x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega,
             v_cmd=msg.command[0], omega_cmd=msg.command[1], battery_v=math.nan,
             motors_enabled=msg.enabled, sip_rate_hz=heard.rate_hz, sips_received=heard.count,
             checksum_errors=0, dropped_bytes=0, sip_age_s=now - heard.at, e_norm=e_norm,
-            dead_time=msg.ahead, link=link,
-            **({} if msg.truth is None else dict(zip(("true_x", "true_y", "true_theta"), msg.truth, strict=True))),
+            dead_time=msg.ahead, link=link, true_x=truth[0], true_y=truth[1], true_theta=truth[2],
         )
 
 

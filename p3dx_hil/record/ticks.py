@@ -7,7 +7,7 @@ import csv
 import io
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +54,8 @@ def _cell(value: Any) -> Any:
 TICK_NUMBERS = ("step", "t", "ref_x", "ref_y", "min_separation", "separation_error")
 ROBOT_NUMBERS = ("x", "y", "theta", "v")
 OPTIONAL_TICK_NUMBERS = ("true_separation_error",)  # a simulator's truth: NaN or absent without one
-OPTIONAL_ROBOT_NUMBERS = ("true_x", "true_y", "drift")
+OPTIONAL_ROBOT_NUMBERS = ("true_x", "true_y", "drift", "sip_seq", "sip_at")
+OPTIONAL_ROBOT_TEXTS = ("filter_steps",)  # what a replay redoes; absent in a run folder older than it
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,7 @@ class RunTrace:
     robots: tuple[str, ...]
     phases: tuple[str, ...]
     stop_reason: str
+    texts: dict[str, tuple[str, ...]] = field(default_factory=dict)  # the text columns of OPTIONAL_ROBOT_TEXTS present
 
     def __getitem__(self, column: str) -> np.ndarray:
         return self.columns[column]
@@ -103,8 +105,10 @@ def read_ticks(path: str | Path, warn: Callable[[str], None] | None = None) -> R
             raise InputError(f"{path}: header: missing column {(missing or ['<robot>.x'])[0]!r}")
         optional = [c for c in (*OPTIONAL_TICK_NUMBERS, *(robot_column(r, f) for r in robots for f in OPTIONAL_ROBOT_NUMBERS))
                     if c in header]
-        index = {c: header.index(c) for c in wanted + optional}
+        texts = [robot_column(r, f) for r in robots for f in OPTIONAL_ROBOT_TEXTS if robot_column(r, f) in header]
+        index = {c: header.index(c) for c in wanted + optional + texts}
         values: dict[str, list[float]] = {c: [] for c in wanted + optional if c != "phase"}
+        text_values: dict[str, list[str]] = {c: [] for c in texts}
         phases: list[str] = []
         stop_reason = ""
         for row_number, row in enumerate(reader, 1):
@@ -115,13 +119,15 @@ def read_ticks(path: str | Path, warn: Callable[[str], None] | None = None) -> R
                 text = row[index[column]]
                 column_values.append(math.nan if column in optional and not text else
                                      _number(text, f"{where}, column {column!r}"))
+            for column, strings in text_values.items():
+                strings.append(row[index[column]])
             phases.append(row[index["phase"]])
             if "stop_reason" in header:
                 stop_reason = row[header.index("stop_reason")] or stop_reason
     if not phases:
         raise InputError(f"{path}: no tick rows after the header")
     columns = {c: np.asarray(v, dtype=float) for c, v in values.items()}
-    return RunTrace(columns, robots, tuple(phases), stop_reason)
+    return RunTrace(columns, robots, tuple(phases), stop_reason, {c: tuple(v) for c, v in text_values.items()})
 
 
 def _complete_lines(raw: bytes, path: Path, warn: Callable[[str], None] | None) -> str:
