@@ -71,7 +71,7 @@ def test_a_runs_capture_replays_to_its_own_ticks(tmp_path):
             assert float(got["t"]) == pytest.approx(float(want["t"]), abs=1e-9)
             for ours, theirs in (("f_x", "x"), ("f_y", "y"), ("f_theta", "theta"), ("f_v", "v"), ("f_omega", "omega"),
                                  ("true_x", "true_x"), ("true_y", "true_y")):
-                assert float(got[ours]) == pytest.approx(float(want[f"{robot}.{theirs}"]), abs=1e-6), (robot, ours)
+                assert float(got[ours]) == pytest.approx(float(want[f"{robot}.{theirs}"]), abs=1e-9), (robot, ours)
     assert float(ticks[-1]["r0.x"]) > 0.5  # the robots drove
 
 
