@@ -23,8 +23,9 @@ from typing import ClassVar
 import yaml
 
 import p3dx_hil.learning.session as learn_module
+from p3dx_hil.config.learn import load_learn_config
 from p3dx_hil.learning.env import FormationEnv
-from p3dx_hil.learning.session import learn, load_learn_config
+from p3dx_hil.learning.session import learn
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 LEARN_CONFIGS = {2: CONFIGS / "learn" / "two_robot.yaml", 4: CONFIGS / "learn" / "four_robot.yaml"}

@@ -25,7 +25,8 @@ import numpy as np
 from controllers.experience import ConsensusLearner
 from controllers.training import train
 from drivers.clock import SimClock
-from p3dx_hil.learning.session import LearnConfig, learn, load_learn_config
+from p3dx_hil.config.learn import LearnConfig, load_learn_config
+from p3dx_hil.learning.session import learn
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 LEARN_CONFIGS = {2: CONFIGS / "learn" / "two_robot.yaml", 4: CONFIGS / "learn" / "four_robot.yaml"}

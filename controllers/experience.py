@@ -132,8 +132,7 @@ class ConsensusLearner:
 
     def excitation(self, t: float) -> Array:
         """(N, 2) the bounded probing noise at run time `t`: amplitude times a sum of sines per axis."""
-        freqs = np.asarray(self.training.excitation_frequencies)
-        return self.training.excitation_amplitude * np.sin(t * freqs + self._phases).sum(-1)
+        return self.training.excitation(t, self._phases)
 
     def policy(self, errors: Array) -> Array:
         """(N, 2) each agent's actor on its own error (eq. 9)."""

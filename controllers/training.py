@@ -79,6 +79,13 @@ class TrainingConfig:
         """The benchmark cost as keyword arguments of the evaluation functions."""
         return asdict(self.benchmark)
 
+    def excitation(self, t: Array | float, phases: Array) -> Array:
+        """The bounded probing noise at run times `t` (any shape), per agent and axis: the amplitude times a sum of
+        sines at the excitation frequencies, each agent's and axis' `phases` (N, 2, F) its own; (*t.shape, N, 2).
+        One formula for the model's training and the robots' learning."""
+        freqs = np.asarray(self.excitation_frequencies)
+        return self.excitation_amplitude * np.sin(np.asarray(t)[..., None, None, None] * freqs + phases).sum(-1)
+
     def validate(self) -> None:
         """Refuse, in one line, a config that cannot train; checks the initial policy's stability last."""
         _choice("scenario", self.scenario, SCENARIOS)
@@ -276,7 +283,7 @@ def train(config: TrainingConfig, progress: ProgressCallback | None = None, trac
     for episode in range(config.episodes):
         q, p = sample_initial_states(rng, scenario, config.start_spread, config.start_speed, config.start_heading)
         phases = rng.uniform(0.0, 2 * np.pi, (n, 2, freqs.size))
-        noise = config.excitation_amplitude * np.sin(times[:-1, None, None, None] * freqs + phases).sum(-1)
+        noise = config.excitation(times[:-1], phases)
         forced = (noise @ gamma.T + drift[:, None, :]).transpose(0, 2, 1)  # (Z, 4, N)
         forcing = list(np.concatenate([forced, forced[:, :2]], axis=1) + at_offsets)
         step.at(StepGains.at_episode(episode, dt, config.critic_rate, config.actor_rate, config.actor_pull,

@@ -23,11 +23,12 @@ if TYPE_CHECKING:
     from mock_robot.settings import RobotSettings
     from mock_robot.tcp import TcpRobotServer
     from p3dx_hil.compose.runner import Experiment, RunResult, open_experiment, run_experiment
+    from p3dx_hil.config.learn import load_learn_config
     from p3dx_hil.config.run import RunConfig, default_config, load_run_config
     from p3dx_hil.core.listener import Listener
     from p3dx_hil.core.snapshot import RobotSnapshot, TickSnapshot
     from p3dx_hil.learning.env import FormationEnv
-    from p3dx_hil.learning.session import learn, load_learn_config
+    from p3dx_hil.learning.session import learn
 
 # name -> (module, its name there)
 _EXPORTS: dict[str, tuple[str, str]] = {
@@ -45,7 +46,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "FormationEnv": ("p3dx_hil.learning.env", "FormationEnv"),  # the robots as a PettingZoo ParallelEnv (the rl extra)
     # learning by experience on the robots: `learn(load_learn_config(path), out_dir)`
     "learn": ("p3dx_hil.learning.session", "learn"),
-    "load_learn_config": ("p3dx_hil.learning.session", "load_learn_config"),
+    "load_learn_config": ("p3dx_hil.config.learn", "load_learn_config"),
     "Listener": ("p3dx_hil.core.listener", "Listener"),  # a sink of the run: on_tick, on_event, close
     "TickSnapshot": ("p3dx_hil.core.snapshot", "TickSnapshot"),
     "RobotSnapshot": ("p3dx_hil.core.snapshot", "RobotSnapshot"),

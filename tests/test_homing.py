@@ -24,9 +24,10 @@ from mock_robot.faults import Faults
 from p3dx_hil.cli import main
 from p3dx_hil.compose.runner import open_robots
 from p3dx_hil.config.file import ConfigError
+from p3dx_hil.config.learn import load_learn_config
 from p3dx_hil.learning.env import FormationEnv
 from p3dx_hil.learning.placement import HomingFailed
-from p3dx_hil.learning.session import learn, load_learn_config
+from p3dx_hil.learning.session import learn
 
 TWO = Path(__file__).resolve().parent.parent / "configs" / "learn" / "two_robot.yaml"
 V_CAP_MM_S, W_CAP_DEG_S = 400, math.floor(math.degrees(0.4))  # the clamp on the wire: VEL mm/s, RVEL whole deg/s

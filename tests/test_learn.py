@@ -24,6 +24,7 @@ pytest.importorskip("pettingzoo")
 from mcap.reader import make_reader
 
 import controllers.experience as learner_module
+import p3dx_hil.config.learn as learn_config_module
 import p3dx_hil.learning.session as learn_module
 from controllers.actor_critic import make_basis
 from controllers.pretrained import load_pretrained
@@ -32,10 +33,11 @@ from drivers.clock import SimClock
 from drivers.sip import Command
 from p3dx_hil.cli import main
 from p3dx_hil.compose.runner import run_experiment
+from p3dx_hil.config.learn import excitation_limit, load_learn_config
 from p3dx_hil.config.run import load_run_config
 from p3dx_hil.core.team import DEAD_TIME_PRIOR
 from p3dx_hil.learning.env import FormationEnv
-from p3dx_hil.learning.session import learn, load_learn_config
+from p3dx_hil.learning.session import learn
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 TWO, FOUR = CONFIGS / "learn" / "two_robot.yaml", CONFIGS / "learn" / "four_robot.yaml"
@@ -237,7 +239,7 @@ def test_every_command_of_learning_stays_inside_the_clamp(tmp_path, monkeypatch)
 def test_weights_that_blow_up_stop_learning_keep_the_last_good_ones_and_exit_1(tmp_path, capsys, monkeypatch):
     """The robots are not the model: rates the model check passed may still blow the weights up on them. Here the
     check is taken out (it refuses these rates, test_bad_input_is_one_line_and_exit_2) to reach the net behind it."""
-    monkeypatch.setattr(learn_module, "check_rates", lambda training: None)
+    monkeypatch.setattr(learn_config_module, "check_rates", lambda training: None)
     path = learn_yaml(tmp_path, actor_rate=1e6, critic_rate=1e6)
     code, _out, err = cli(capsys, path, "--fast", "--episodes", 3, "--steps", 60, "--out", tmp_path / "l")
     assert code == 1
@@ -296,8 +298,8 @@ def test_the_excitation_limit_admits_the_shipped_configs_and_scales_with_the_cla
     learn_four_robot's look_ahead of 1 m makes the clamp's sideways speed 0.4 m/s, as v_max, so its limit is 0.4/0.12
     times as high."""
     two, four = load_learn_config(TWO), load_learn_config(FOUR)
-    limit_two, speed_two, _ = learn_module.excitation_limit(two.training, two.run)
-    limit_four, speed_four, _ = learn_module.excitation_limit(four.training, four.run)
+    limit_two, speed_two, _ = excitation_limit(two.training, two.run)
+    limit_four, speed_four, _ = excitation_limit(four.training, four.run)
     assert (speed_two, speed_four) == (pytest.approx(0.12), pytest.approx(0.4))
     assert two.training.excitation_amplitude < limit_two == pytest.approx(0.1197, abs=1e-4)
     assert four.training.excitation_amplitude < limit_four == pytest.approx(limit_two * 0.4 / 0.12)

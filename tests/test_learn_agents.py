@@ -116,7 +116,8 @@ def test_learning_on_simulator_robots_that_take_one_client(tmp_path):
     from mock_robot.firmware import Firmware
     from mock_robot.settings import RobotSettings
     from mock_robot.tcp import TcpRobotServer
-    from p3dx_hil.learning.session import learn, load_learn_config
+    from p3dx_hil.config.learn import load_learn_config
+    from p3dx_hil.learning.session import learn
 
     clock = WallClock()
     firmwares = {n: Firmware(RobotSettings(name="AMRISim", serial="SIM"), clock, faults=Faults(one_client=True))

@@ -18,8 +18,9 @@ from p3dx_hil.cli import signalled
 from p3dx_hil.cli.agent import endpoints
 from p3dx_hil.cli.options import available_controllers
 from p3dx_hil.config.file import ConfigError
+from p3dx_hil.config.learn import LearnConfig, load_learn_config, with_overrides
 from p3dx_hil.core.signals import Terminated
-from p3dx_hil.learning.session import LearnConfig, learn, load_learn_config, with_overrides
+from p3dx_hil.learning.session import learn
 from p3dx_hil.record.folder import new_run_dir
 
 

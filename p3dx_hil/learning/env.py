@@ -56,7 +56,7 @@ from controllers.homing import GAINS, HomingGains
 from controllers.learning import PAPER_COST, CostWeights, GraphCache, stage_cost
 from drivers.clock import Clock, SimClock, WallClock
 from p3dx_hil.agents.protocol import LearnerSays
-from p3dx_hil.agents.transport import AgentMessage, Transport
+from p3dx_hil.agents.transport import Transport
 from p3dx_hil.compose.runner import open_experiment
 from p3dx_hil.config.run import RunConfig, default_config, load_run_config
 from p3dx_hil.core.listener import Listener
@@ -66,6 +66,7 @@ from p3dx_hil.core.signals import Terminated, reason_of, terminating
 from p3dx_hil.core.stops import COMPLETED, Stop, StopKind
 from p3dx_hil.core.team import Peer
 from p3dx_hil.learning.errors import EpisodeOver
+from p3dx_hil.learning.observation import heard_of, observations
 from p3dx_hil.learning.placement import SessionRobots, draw_starts
 
 if TYPE_CHECKING:
@@ -75,17 +76,6 @@ Pose = tuple[float, float, float]
 log = logging.getLogger(__name__)
 
 
-
-
-def observations(errors: np.ndarray, adjacency: np.ndarray | None) -> np.ndarray:
-    """Every agent's observation (N, 4 + 5 (N - 1)) from the local errors (N, 4) and the graph (N, N)."""
-    n = errors.shape[0]
-    linked = np.ones((n, n)) - np.eye(n) if adjacency is None else np.asarray(adjacency, float)
-    rows = []
-    for i in range(n):
-        others = [np.concatenate([[linked[i, j]], errors[j] * linked[i, j]]) for j in range(n) if j != i]
-        rows.append(np.concatenate([errors[i], *others]))
-    return np.asarray(rows, dtype=np.float32)
 
 
 class FormationEnv(ParallelEnv):
@@ -259,7 +249,7 @@ class FormationEnv(ParallelEnv):
                 robot.driver.url, robot.dead_time.estimate)
         return out
 
-    def last_said(self, timeout: float) -> dict[str, list[Heard]]:
+    def lastheard_of(self, timeout: float) -> dict[str, list[Heard]]:
         """One laptop's agent after its episode: each other robot's messages of it (as `info["neighbours"]`),
         once its last one (its stop) has come or `timeout` s have passed."""
         assert self.peers is not None, "an agent with peers"
@@ -268,7 +258,7 @@ class FormationEnv(ParallelEnv):
         while True:
             said = {n: [m for m in self.peers.recent(n) if m.episode == self.episode] for n in self.team if n not in local}
             if all(s and s[-1].stop is not None for s in said.values()) or self.clock.now() >= end:
-                return {n: [_said(m) for m in s] for n, s in said.items()}
+                return {n: [heard_of(m) for m in s] for n, s in said.items()}
             self.clock.sleep(0.01)
 
     def render(self) -> str | None:
@@ -359,7 +349,7 @@ class FormationEnv(ParallelEnv):
         tick = experiment.last_tick if experiment is not None else None
         infos: dict[str, dict[str, Any]] = {}
         control = self._sensed.control if self._sensed is not None else None
-        neighbours = {p.name: [_said(m) for m in self.peers.recent(p.name) if m.episode == self.episode]
+        neighbours = {p.name: [heard_of(m) for m in self.peers.recent(p.name) if m.episode == self.episode]
                       for _, p in self._peers()} if self.peers is not None else {}
         for name, i in zip(self.possible_agents, self._rows, strict=True):
             info: dict[str, Any] = {"episode": self.episode}
@@ -385,13 +375,6 @@ def _close_at_exit(episode: ExitStack, session: SessionRobots) -> None:
         episode.close()
     finally:
         session.close()
-
-
-def _said(message: AgentMessage) -> Heard:
-    """What a learner needs of a peer's message of one tick."""
-    return Heard(np.array(message.error), np.array(message.action),
-                 None if message.weights is None else np.array(message.weights), message.seq, message.clamped,
-                 message.updated)
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,7 @@ from drivers.errors import LinkFault, P3dxError
 from drivers.health import LinkState
 from drivers.robot import P3dx
 from p3dx_hil.compose.runner import Robots, open_experiment, open_robots
+from p3dx_hil.config.learn import RESETS
 from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.loop import Experiment
 from p3dx_hil.core.schedule import OneDecision
@@ -42,7 +43,7 @@ HOMED = "homed"  # how a homing run that brought every robot to its start ends
 STANDING = (0.01, 0.02)  # m/s, rad/s: a robot this slow (filtered) stands, and the next may go
 
 
-PLACEMENTS = ("auto", "manual", "drive")  # how a persistent session's robots reach an episode's starts
+PLACEMENTS = RESETS  # how a persistent session's robots reach an episode's starts
 
 
 class SessionRobots:
