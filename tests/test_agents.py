@@ -19,6 +19,7 @@ import yaml
 from drivers.clock import WallClock
 from drivers.sip import Command
 from mock_robot.faults import Faults
+from p3dx_hil.agents.protocol import Part
 from p3dx_hil.agents.transport import AgentMessage, InProcessBus, TransportError
 from p3dx_hil.compose.runner import build_controller, run_experiment
 from p3dx_hil.config.run import AgentsConfig, default_config, load_run_config
@@ -67,7 +68,7 @@ def run_agents(tmp_path, config, faults=None, controllers=None, transports=None)
         try:
             peers = (transports or {}).get(name) or bus.transport([name])
             results[name], fleets[name] = run_experiment(
-                config, clock=WallClock(), run_dir=tmp_path / name, local=[name], peers=peers,
+                config, clock=WallClock(), run_dir=tmp_path / name, part=Part.agent(name, peers),
                 faults=faults, controller=(controllers or {}).get(name))
         except BaseException as exc:  # reported by the test
             errors.append(exc)
@@ -253,8 +254,8 @@ def test_ctrl_c_on_one_agent_stops_the_other_at_once(tmp_path):
 
     def agent(name, peers):
         try:
-            results[name], _ = run_experiment(config, clock=WallClock(), run_dir=tmp_path / name, local=[name],
-                                              peers=peers)
+            results[name], _ = run_experiment(config, clock=WallClock(), run_dir=tmp_path / name,
+                                              part=Part.agent(name, peers))
         except KeyboardInterrupt:
             results[name] = "interrupted"
         except BaseException as exc:

@@ -21,6 +21,7 @@ from controllers.homing import GAINS, Blocked, homing_order
 from drivers.health import LinkState
 from drivers.sip import Command
 from mock_robot.faults import Faults
+from p3dx_hil.agents.protocol import Part
 from p3dx_hil.cli import main
 from p3dx_hil.compose.runner import open_robots
 from p3dx_hil.config.file import ConfigError
@@ -195,7 +196,7 @@ def test_learn_says_a_failed_reset_in_one_line_and_keeps_the_episodes_done(tmp_p
 
 def test_drive_is_one_process_s_placement_not_a_peer_s():
     with pytest.raises(ValueError, match="not with peers"):
-        FormationEnv(load_learn_config(TWO).run, placement="drive", peers=object())  # type: ignore[arg-type]
+        FormationEnv(load_learn_config(TWO).run, placement="drive", part=Part.agent("r0", object()))  # type: ignore[arg-type]
 
 
 def test_a_session_s_robots_stopped_for_good_end_learning_in_one_line(tmp_path, monkeypatch, capsys):

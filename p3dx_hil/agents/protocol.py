@@ -23,6 +23,28 @@ from p3dx_hil.core.team import LocalRobot, Peer, RobotState
 
 
 @dataclass(frozen=True)
+class Part:
+    """This process's part of the team, what a run, an environment or a learning session is told once: the robots
+    it drives (None: every robot of the config) and the transport to the other robots' agents (None: there are
+    none, it drives them all)."""
+
+    robots: tuple[str, ...] | None = None
+    peers: Transport | None = None
+
+    @classmethod
+    def agent(cls, robot: str, peers: Transport) -> Part:
+        """One laptop's agent: its own robot, the others heard over `peers`."""
+        return cls((robot,), peers)
+
+    def local(self, names: Sequence[str]) -> list[str]:
+        """Of the config's robot `names`, those this process drives, in the config's order."""
+        return [n for n in names if self.robots is None or n in self.robots]
+
+
+WHOLE = Part()  # one process drives every robot
+
+
+@dataclass(frozen=True)
 class LearnerSays:
     """What a learning agent adds to its robot's message of a tick: its row of the team's weights, the tick whose
     team update they include, and its actor's own action (the message's `action`, in place of the policy's)."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 
 from drivers.clock import WallClock
+from p3dx_hil.agents.protocol import Part
 from p3dx_hil.agents.transport import ZenohTransport
 from p3dx_hil.cli.options import add_run_options, available_controllers, with_options
 from p3dx_hil.cli.run import run_and_report
@@ -49,6 +50,6 @@ def main(args: argparse.Namespace) -> int:
     transport = ZenohTransport(args.robot, clock, prefix=config.agents.key_prefix, listen=listen, connect=connect)
     try:
         return run_and_report("agent", args.robot, config, run_dir, clock, plot=not args.no_plot,
-                              local=[args.robot], peers=transport)
+                              part=Part.agent(args.robot, transport))
     finally:
         transport.close()

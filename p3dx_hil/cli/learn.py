@@ -13,6 +13,7 @@ from pathlib import Path
 
 from controllers.experience import EpisodeRecord
 from drivers.clock import Clock, SimClock, WallClock
+from p3dx_hil.agents.protocol import WHOLE, Part
 from p3dx_hil.agents.transport import ZenohTransport
 from p3dx_hil.cli import signalled
 from p3dx_hil.cli.agent import endpoints
@@ -54,7 +55,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"learning on {who}: {total} episodes{until}, into {out}", flush=True)
     try:
         result = learn(config, out, clock=clock, episodes=total, initial=args.initial, resume=args.resume is not None,
-                       progress=_progress_line, robot=args.robot, peers=transport)
+                       progress=_progress_line,
+                       part=WHOLE if transport is None else Part.agent(args.robot, transport))
     except (KeyboardInterrupt, Terminated) as exc:  # the robots are stopped and the session's records written
         return signalled("learn", exc, f"robots stopped; learning folder {out} (go on with --resume)")
     finally:

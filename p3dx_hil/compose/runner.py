@@ -17,8 +17,7 @@ from drivers.clock import Clock
 from drivers.errors import LinkError, P3dxError
 from drivers.link import is_url, open_link
 from drivers.robot import Opener, P3dx
-from p3dx_hil.agents.protocol import AgentProtocol, Alone
-from p3dx_hil.agents.transport import Transport
+from p3dx_hil.agents.protocol import WHOLE, AgentProtocol, Alone, Part
 from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.estimation import filter_noise
 from p3dx_hil.core.listener import Listener
@@ -120,20 +119,20 @@ def connect_robots(
 
 def compose(config: RunConfig, drivers: Sequence[P3dx], controller: Control, clock: Clock, recorder: RunRecorder,
             listeners: Sequence[Listener] = (), phase_of: Callable[[float], str] = lambda t: "", *,
-            peers: Transport | None = None, local: Sequence[str] | None = None, captures: Sequence[WireCapture] = (),
+            part: Part = WHOLE, captures: Sequence[WireCapture] = (),
             episode: int = 0, schedule: Schedule | None = None) -> Experiment:
-    """The loop of a run from the config's sections and the connected `drivers` (of the robots in `local`, in
-    that order; all of them without `peers`): each robot's filter and dead time, the agent protocol (of
+    """The loop of a run from the config's sections and the connected `drivers` (of the robots this process
+    drives, `part`, in the config's order): each robot's filter and dead time, the agent protocol (of
     `episode`, in a learning session), the team in the config's order, the safety supervisor, the schedule
     (`schedule`, or the config's `cycle`)."""
     names = [rc.name for rc in config.robots]
-    local_names = list(local) if local is not None else names
+    local_names = part.local(names)
     noise = filter_noise(config.filter)
     robots = [LocalRobot(name, d, noise, dead_time_estimator(d, config.dead_time, config.look_ahead),
                          config.dead_time is None)
               for name, d in zip(local_names, drivers, strict=True)]
-    agents = Alone() if peers is None else AgentProtocol(
-        peers, [n for n in names if n not in local_names], policy_fingerprint(controller), config.agents.peer_timeout,
+    agents = Alone() if part.peers is None else AgentProtocol(
+        part.peers, [n for n in names if n not in local_names], policy_fingerprint(controller), config.agents.peer_timeout,
         episode)
     members: dict[str, Member] = {r.name: r for r in robots}
     members.update({p.name: p for p in agents.peers})
@@ -170,23 +169,23 @@ class Robots:
 
 @contextmanager
 def open_robots(config: RunConfig, *, clock: Clock, run_dir: str | Path, faults: dict[str, Any] | None = None,
-                local: Sequence[str] | None = None) -> Iterator[Robots]:
-    """The config's robots (those in `local`) connected, the embedded ones started first; on the way out every
+                part: Part = WHOLE) -> Iterator[Robots]:
+    """The config's robots (those this process drives, `part`) connected, the embedded ones started first; on the way out every
     robot halted (VEL 0, RVEL 0, ENABLE 0, CLOSE: a no-op for those a run halted already), the emulators
     taken down and the captures closed."""
     from p3dx_hil.compose.embedded import start_embedded
 
-    fleet = start_embedded(config, clock, faults, only=local)
+    fleet = start_embedded(config, clock, faults, only=part.robots)
     robots = Robots([], fleet)
     try:
         urls = {n: r.url for n, r in fleet.robots.items()}
         for rc in config.robots:
-            if (local is None or rc.name in local) and config.record.captures(rc):
+            if (part.robots is None or rc.name in part.robots) and config.record.captures(rc):
                 Path(run_dir).mkdir(parents=True, exist_ok=True)
                 robots.captures[rc.name] = WireCapture(Path(run_dir) / f"{rc.name}{WIRE_SUFFIX}", clock, robot=rc.name,
                                                        url=urls.get(rc.name, rc.port))
         openers = {name: capturing(open_link, c) for name, c in robots.captures.items()}
-        robots.drivers = connect_robots(config, urls, clock, robots.connected.append, only=local, openers=openers)
+        robots.drivers = connect_robots(config, urls, clock, robots.connected.append, only=part.robots, openers=openers)
         yield robots
     finally:
         with uninterrupted():
@@ -205,8 +204,7 @@ def open_experiment(
     listeners: Sequence[Listener] = (),
     controller: Control | None = None,
     faults: dict[str, Any] | None = None,
-    local: Sequence[str] | None = None,
-    peers: Transport | None = None,
+    part: Part = WHOLE,
     episode: int = 0,
     robots: Robots | None = None,
     schedule: Schedule | None = None,
@@ -215,13 +213,13 @@ def open_experiment(
     on every path, every robot stopped (`Experiment.close`, if the caller did not), the embedded robots
     and the captures taken down and the run folder closed.
 
-    With `peers` this is one agent: only the robots in `local` are started, connected and driven; the
+    With `part` one agent's (other agents' robots beside its own): only its robots are started, connected and driven; the
     others' states come through the transport (of `episode`, in a learning session). `listeners` hear the
     run after its recorder (the telemetry, a sink of the caller's). `robots`: a session's robots, already
     connected (`open_robots`), which outlive this run unless it halts them. `schedule`: one decision a tick
     for a driver that gives the actions (the environment, the drive to the starts); default the config's.
     """
-    preflight(config, only=local)
+    preflight(config, only=part.robots)
     run_dir = Path(run_dir)
     phase_of: Callable[[float], str] = _no_phase
     if controller is None:
@@ -230,12 +228,12 @@ def open_experiment(
     with RunRecorder(run_dir, config.to_dict(), names, source=config.source, mcap=config.record.mcap,
                      settle_step=config.settle_step) as recorder:
         given = nullcontext(robots) if robots is not None else open_robots(config, clock=clock, run_dir=run_dir,
-                                                                           faults=faults, local=local)
+                                                                           faults=faults, part=part)
         with given as team:
             for line in team.connected:
                 recorder.event(0.0, "connect", line)
             experiment = compose(config, team.drivers, controller, clock, recorder, listeners, phase_of,
-                                 peers=peers, local=local, captures=list(team.captures.values()), episode=episode,
+                                 part=part, captures=list(team.captures.values()), episode=episode,
                                  schedule=schedule)
             try:
                 yield experiment, team.fleet
@@ -254,14 +252,13 @@ def run_experiment(
     controller: Control | None = None,
     faults: dict[str, Any] | None = None,
     on_start: Callable[[Experiment], None] | None = None,
-    local: Sequence[str] | None = None,
-    peers: Transport | None = None,
+    part: Part = WHOLE,
 ) -> tuple[RunResult, EmbeddedFleet]:
     """Start the embedded robots, connect all robots, run, and take everything down on every path
     (`open_experiment`). Returns the result and the embedded fleet (already stopped; tests read its
     firmware logs)."""
     with open_experiment(config, clock=clock, run_dir=run_dir, listeners=listeners, controller=controller,
-                         faults=faults, local=local, peers=peers) as (experiment, fleet):
+                         faults=faults, part=part) as (experiment, fleet):
         if on_start is not None:
             on_start(experiment)
         return experiment.run(), fleet

@@ -55,8 +55,7 @@ from controllers.experience import Heard
 from controllers.homing import GAINS, HomingGains
 from controllers.learning import PAPER_COST, CostWeights, GraphCache, stage_cost
 from drivers.clock import Clock, SimClock, WallClock
-from p3dx_hil.agents.protocol import LearnerSays
-from p3dx_hil.agents.transport import Transport
+from p3dx_hil.agents.protocol import WHOLE, LearnerSays, Part
 from p3dx_hil.compose.runner import open_experiment
 from p3dx_hil.config.run import RunConfig, default_config, load_run_config
 from p3dx_hil.core.listener import Listener
@@ -95,8 +94,7 @@ class FormationEnv(ParallelEnv):
         cost: CostWeights = PAPER_COST,
         listeners: Sequence[Listener] = (),
         render_mode: str | None = None,
-        local: Sequence[str] | None = None,
-        peers: Transport | None = None,
+        part: Part = WHOLE,
         persistent: bool | None = None,
         placement: str = "auto",
         ask: Callable[[str], object] = input,
@@ -112,15 +110,15 @@ class FormationEnv(ParallelEnv):
         `placement`: "auto", SIM_SET_POSE on a simulator, or "manual", the operator puts each robot there
         (`ask` says where and waits for Enter), or "drive", each robot driven there by `homing`
         (`p3dx_hil.learning.placement`; for the first episode from where it stands at connect, the config's start pose).
-        With `peers` (a transport to the other laptops' agents) this is one laptop's part of
-        the team: its agents are the robots in `local`, the others' states and errors come in their agents'
+        With `part` one laptop's (`Part.agent(robot, transport)`, a transport to the other laptops' agents),
+        its agents are its robots, the others' states and errors come in their agents'
         messages (`info["neighbours"]` has each one's last messages of this episode, oldest first, as
         `controllers.experience.Heard`: the tick each is of, its error, action, weights and whether the clamp cut
         it), in real time. `episode`: how many episodes a resumed session has run (the next is `episode + 1`)."""
         if config is None or isinstance(config, (str, Path)):
             config = default_config() if config is None else load_run_config(str(config))
         self.config = replace(config, steps=steps) if steps is not None else config
-        lockstep = all(r.embedded for r in self.config.robots) and peers is None
+        lockstep = all(r.embedded for r in self.config.robots) and part.peers is None
         # an embedded robot told `simulator: false` stands for a real one: it is not started afresh each episode
         started_afresh = all(r.embedded and r.simulator is not False for r in self.config.robots)
         self.persistent = not started_afresh if persistent is None else persistent
@@ -131,8 +129,8 @@ class FormationEnv(ParallelEnv):
         self.spread, self.arena, self.cost = spread, arena, cost
         self.listeners, self.render_mode = tuple(listeners), render_mode
         self.team = [r.name for r in self.config.robots]  # every robot of the formation, the controller's rows
-        self.local, self.peers = (list(local) if local is not None else None), peers
-        self.possible_agents = list(self.local) if self.local is not None else list(self.team)
+        self.part, self.peers = part, part.peers
+        self.possible_agents = part.local(self.team)
         self._rows = [self.team.index(a) for a in self.possible_agents]
         self.agents: list[str] = []
         self._share: dict[str, LearnerSays] = {}
@@ -144,8 +142,7 @@ class FormationEnv(ParallelEnv):
         self.fleet: EmbeddedFleet | None = None  # the episode's embedded robots (their firmware logs)
         self._stack = ExitStack()  # the episode's run
         # a persistent session's robots and how they reach each episode's starts
-        self.session = SessionRobots(self.config, self.clock, self.run_dir, self.local, placement, ask, homing,
-                                     drives_all=peers is None)
+        self.session = SessionRobots(self.config, self.clock, self.run_dir, part, placement, ask, homing)
         self._sensed: Sensed | None = None
         self._rng = np.random.default_rng()
         self.stop_reason: str | None = None
@@ -188,8 +185,8 @@ class FormationEnv(ParallelEnv):
             if self.persistent:
                 self.session.place(config, run_dir, self.episode, self.stop_reason)
             self.experiment, self.fleet = self._stack.enter_context(open_experiment(
-                config, clock=self.clock, run_dir=run_dir, listeners=self.listeners, local=self.local,
-                peers=self.peers, episode=self.episode, robots=self.session.robots, schedule=OneDecision()))
+                config, clock=self.clock, run_dir=run_dir, listeners=self.listeners, part=self.part,
+                episode=self.episode, robots=self.session.robots, schedule=OneDecision()))
             self._guard()
             self.experiment.start()
             self._sensed = self.experiment.sense()
@@ -253,7 +250,7 @@ class FormationEnv(ParallelEnv):
         """One laptop's agent after its episode: each other robot's messages of it (as `info["neighbours"]`),
         once its last one (its stop) has come or `timeout` s have passed."""
         assert self.peers is not None, "an agent with peers"
-        local = set(self.local or ())
+        local = set(self.possible_agents)
         end = self.clock.now() + timeout
         while True:
             said = {n: [m for m in self.peers.recent(n) if m.episode == self.episode] for n in self.team if n not in local}

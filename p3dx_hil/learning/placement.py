@@ -32,6 +32,7 @@ from drivers.clock import Clock
 from drivers.errors import LinkFault, P3dxError
 from drivers.health import LinkState
 from drivers.robot import P3dx
+from p3dx_hil.agents.protocol import Part
 from p3dx_hil.compose.runner import Robots, open_experiment, open_robots
 from p3dx_hil.config.learn import RESETS
 from p3dx_hil.config.run import RunConfig
@@ -53,13 +54,13 @@ class SessionRobots:
     "drive" (each robot driven there by `homing`; for the first episode from where it stands at connect, the
     config's start pose)."""
 
-    def __init__(self, config: RunConfig, clock: Clock, run_dir: Path, local: Sequence[str] | None, how: str,
-                 ask: Callable[[str], object], homing: HomingGains, *, drives_all: bool = True) -> None:
+    def __init__(self, config: RunConfig, clock: Clock, run_dir: Path, part: Part, how: str,
+                 ask: Callable[[str], object], homing: HomingGains) -> None:
         if how not in PLACEMENTS:
             raise ValueError(f"placement {how!r}: one of {', '.join(PLACEMENTS)}")
-        if how == "drive" and not drives_all:
+        if how == "drive" and part.peers is not None:
             raise ValueError("placement 'drive' drives every robot from this process: not with peers (use 'manual')")
-        self.config, self.clock, self.run_dir, self.local = config, clock, run_dir, local
+        self.config, self.clock, self.run_dir, self.part = config, clock, run_dir, part
         self.how, self.ask, self.homing = how, ask, homing
         self.robots: Robots | None = None  # once connected
         self._stack = ExitStack()
@@ -74,7 +75,7 @@ class SessionRobots:
             # until the operator moves it, or the drive does
             at = config if self.how == "auto" else self.config
             self.robots = self._stack.enter_context(open_robots(at, clock=self.clock, run_dir=self.run_dir,
-                                                                local=self.local))  # captures: one for the session
+                                                                part=self.part))  # captures: one for the session
             if self.how == "auto":
                 return
         halted = [d.name for d in self.robots.drivers if d.health.state is LinkState.CLOSED]

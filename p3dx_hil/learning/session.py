@@ -16,8 +16,7 @@ from controllers.experience import ConsensusLearner, EpisodeRecord, Heard, Learn
 from controllers.pretrained import load_pretrained
 from drivers.clock import Clock, SimClock
 from drivers.errors import P3dxError
-from p3dx_hil.agents.protocol import LearnerSays
-from p3dx_hil.agents.transport import Transport
+from p3dx_hil.agents.protocol import WHOLE, LearnerSays, Part
 from p3dx_hil.config.file import ConfigError
 from p3dx_hil.config.learn import LearnConfig
 from p3dx_hil.config.run import RunConfig
@@ -63,15 +62,15 @@ def learn(
     resume: bool = False,
     listeners: tuple[Listener, ...] = (),
     progress: Progress | None = None,
-    robot: str | None = None,
-    peers: Transport | None = None,
+    part: Part = WHOLE,
 ) -> LearnResult:
     """Run the episodes (to `episodes`, default the config's) and write the learning folder as it goes.
 
     `initial`: a shipped or learned actor to fine-tune (its weights on every agent); None: the training
-    config's initial (admissible) policy. `resume`: go on from `out_dir`'s `state.json`. With `robot` and
-    `peers` this is one laptop's learner: it drives its robot and learns its own row, the others' states,
-    errors, policy actions and weights coming over the transport every tick (gossip with what it heard)."""
+    config's initial (admissible) policy. `resume`: go on from `out_dir`'s `state.json`. With `part` an agent's
+    (`Part.agent(robot, transport)`) this is one laptop's learner: it drives its robot and learns its own row,
+    the others' states, errors, policy actions and weights coming over the transport every tick (gossip with
+    what it heard)."""
     out = Path(out_dir)
     training = config.training
     total = episodes if episodes is not None else training.episodes
@@ -94,10 +93,11 @@ def learn(
     env = FormationEnv(config.run, steps=training.steps, clock=None if isinstance(clock, SimClock) else clock,
                        run_dir=out / "episodes", spread=(training.start_spread, training.start_heading),
                        arena=config.arena, cost=training.cost, listeners=listeners,
-                       local=None if robot is None else [robot], peers=peers, placement=config.reset,
+                       part=part, placement=config.reset,
                        episode=len(records))
     dt, team = config.run.dt, env.team
     pinning = np.array([1.0 if rc.pinned else 0.0 for rc in config.run.robots])
+    robot = part.robots[0] if part.robots is not None else None
     own = None if robot is None else team.index(robot)
     stopped: str | None = None
     identities: dict[str, Any] = {}
