@@ -35,7 +35,7 @@ from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.schedule import Schedule, tick_phase
 from p3dx_hil.core.signals import reason_of, uninterrupted
 from p3dx_hil.core.snapshot import RobotSnapshot, Snapshots, TickSnapshot
-from p3dx_hil.core.stops import COMPLETED
+from p3dx_hil.core.stops import COMPLETED, StopKind, kind_of
 from p3dx_hil.core.supervisor import Supervisor
 from p3dx_hil.core.team import LocalRobot, Member
 from p3dx_hil.record.folder import RunRecorder
@@ -265,7 +265,13 @@ class Experiment:
         return reason
 
     def halt(self, reason: str, now: float) -> None:
-        """Stop our robots now; close their ports only after the other agents are told (`close`)."""
+        """Stop our robots now; close their ports only after the other agents are told (`close`). Another
+        agent's completion is no stop of ours: the robots only stand (VEL 0, RVEL 0), latched by nothing, so
+        that a session's next episode goes on with them (`close(release=False)`); a run closes them anyway."""
+        if kind_of(reason) is StopKind.COMPLETED:
+            for robot in self.robots:
+                robot.stand()
+            return
         self.supervisor.halt(reason, now, close=self.agents.alone)
 
     def record(self, sensed: Sensed, control: ControlStep, reason: str | None) -> None:

@@ -58,7 +58,7 @@ class OneDecision:
         control = sensed.control if actions is None else loop.controller.command(sensed.control, actions)  # type: ignore[attr-defined]
         v, omega = np.asarray(control.v, float), np.asarray(control.omega, float)
         reason = loop.check(sensed.now, {i: (float(v[i]), float(omega[i])) for i, _ in loop.rows})
-        if reason:  # stop our robots now; close their ports only after the other agents are told
+        if reason:  # stop our robots now (for good, but on the team's completion); the others are told below
             loop.halt(reason, sensed.now)
         else:
             for i, robot in loop.rows:

@@ -165,6 +165,11 @@ class LocalRobot:
         if last is not None:
             self.commanded_at, self.pose_stamp, self._commanded_seq = now, last.received_at, last.seq
 
+    def stand(self) -> None:
+        """Command it to stand (VEL 0, RVEL 0), on the same link, enabled: not a stop for good."""
+        self.driver.stop()
+        self.v_cmd = self.omega_cmd = 0.0
+
     @property
     def in_force(self) -> tuple[float, float]:
         """The command it is on: the last one sent."""

@@ -141,7 +141,8 @@ def learn(
                 learner.weights = start
                 stopped = f"episode {episode + 1}: {ended}"
                 break
-            record = learner.record(episode + 1, steps, ended, cost)
+            # one laptop's agent: the team's cost, the same on every agent (its own reward is its robot's share)
+            record = learner.record(episode + 1, steps, ended, cost if own is None else learner.team_cost)
             records.append(record)
             write_episode(out, learner, records)
             if progress is not None:
