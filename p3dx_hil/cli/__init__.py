@@ -84,6 +84,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _interrupted(prog)
         except Terminated as exc:
             return _interrupted(prog, exc)
+        except SystemExit:  # argparse's --help and usage errors: not worth importing the user errors' modules
+            raise
         except user_errors() as exc:
             print(f"{prog}: error: {exc}", file=sys.stderr)
             return 2

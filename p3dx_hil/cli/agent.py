@@ -11,14 +11,14 @@ records its own run folder, with the whole team in it.
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
-from drivers.clock import WallClock
-from p3dx_hil.agents.transport import ZenohTransport
-from p3dx_hil.cli.options import add_run_options, available_controllers, with_options
-from p3dx_hil.cli.run import run_and_report
-from p3dx_hil.config.file import ConfigError
-from p3dx_hil.config.run import RunConfig, load_run_config
-from p3dx_hil.record.folder import new_run_dir
+from p3dx_hil.cli.options import add_run_options
+
+if TYPE_CHECKING:
+    from p3dx_hil.config.run import RunConfig
+
+# The run's modules are imported by `main` (as `run`'s): `agent --help` builds its parser from argparse alone.
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
@@ -29,6 +29,8 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
 
 def endpoints(config: RunConfig, robot: str) -> tuple[list[str], list[str]]:
     """(listen, connect): this robot's endpoint, and every other robot's. Refuses a config without them."""
+    from p3dx_hil.config.file import ConfigError
+
     names = [r.name for r in config.robots]
     if robot not in names:
         raise ConfigError(config.source, "robots", f"no robot named {robot!r}", "--robot one of " + ", ".join(names))
@@ -41,6 +43,13 @@ def endpoints(config: RunConfig, robot: str) -> tuple[list[str], list[str]]:
 
 
 def main(args: argparse.Namespace) -> int:
+    from drivers.clock import WallClock
+    from p3dx_hil.agents.transport import ZenohTransport
+    from p3dx_hil.cli.options import available_controllers, with_options
+    from p3dx_hil.cli.run import run_and_report
+    from p3dx_hil.config.run import load_run_config
+    from p3dx_hil.record.folder import new_run_dir
+
     config = with_options(load_run_config(args.config, available_controllers()), args)
     listen, connect = endpoints(config, args.robot)
     run_dir = args.out or new_run_dir(config.record.out_dir, f"-{args.robot}", f"{config.source}: record.out_dir")

@@ -10,17 +10,15 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from controllers.experience import EpisodeRecord
-from drivers.clock import Clock, SimClock, WallClock
-from p3dx_hil.agents.transport import ZenohTransport
-from p3dx_hil.cli import signalled
-from p3dx_hil.cli.agent import endpoints
-from p3dx_hil.cli.options import available_controllers
-from p3dx_hil.config.file import ConfigError
-from p3dx_hil.core.signals import Terminated
-from p3dx_hil.learning.session import LearnConfig, learn, load_learn_config, with_overrides
-from p3dx_hil.record.folder import new_run_dir
+if TYPE_CHECKING:
+    from controllers.experience import EpisodeRecord
+    from drivers.clock import Clock
+    from p3dx_hil.learning.session import LearnConfig
+
+# The session's modules (the environment, the run loop, the filter: filterpy and scipy) are imported by `main`:
+# `learn --help` builds its parser from argparse alone.
 
 
 def configure(parser: argparse.ArgumentParser, name: str = "learn") -> None:
@@ -37,6 +35,15 @@ def configure(parser: argparse.ArgumentParser, name: str = "learn") -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from drivers.clock import SimClock, WallClock
+    from p3dx_hil.agents.transport import ZenohTransport
+    from p3dx_hil.cli import signalled
+    from p3dx_hil.cli.agent import endpoints
+    from p3dx_hil.cli.options import available_controllers
+    from p3dx_hil.core.signals import Terminated
+    from p3dx_hil.learning.session import learn, load_learn_config, with_overrides
+    from p3dx_hil.record.folder import new_run_dir
+
     config = with_overrides(load_learn_config(args.config, available_controllers()), args.steps)
     _check(config, args)
     suffix = "-learn" if args.robot is None else f"-learn-{args.robot}"
@@ -70,6 +77,8 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _check(config: LearnConfig, args: argparse.Namespace) -> None:
+    from p3dx_hil.config.file import ConfigError
+
     if args.episodes is not None and args.episodes < 1:
         raise ConfigError("--episodes", "", args.episodes, "an integer >= 1")
     if args.fast and not all(r.embedded for r in config.run.robots):

@@ -1,13 +1,16 @@
-"""The options `run` and `agent` share, and how each changes the run config."""
+"""The options `run` and `agent` share, and how each changes the run config.
+
+Light to import (argparse only): `--help` builds its parser from here; the config modules come with `main`.
+"""
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from p3dx_hil.config.file import ConfigError
-from p3dx_hil.config.run import RunConfig
+if TYPE_CHECKING:
+    from p3dx_hil.config.run import RunConfig
 
 
 def add_run_options(parser: argparse.ArgumentParser, out_default: str) -> None:
@@ -21,6 +24,10 @@ def add_run_options(parser: argparse.ArgumentParser, out_default: str) -> None:
 
 def with_options(config: RunConfig, args: argparse.Namespace) -> RunConfig:
     """The config with `--steps` and `--capture`/`--no-capture` applied, where given."""
+    from dataclasses import replace
+
+    from p3dx_hil.config.file import ConfigError
+
     if args.steps is not None:
         if args.steps < 1:
             raise ConfigError("--steps", "", args.steps, "an integer >= 1")

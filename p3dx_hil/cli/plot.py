@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from p3dx_hil.output.plots import FIGURE_PNG, plot_run
+from p3dx_hil.record import FIGURE_PNG  # the drawing (matplotlib, ~0.5 s) only in `main`
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
@@ -16,5 +16,7 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from p3dx_hil.output.plots import plot_run
+
     print(plot_run(args.run_dir, args.out, warn=lambda note: print(f"p3dx-hil plot: {note}", file=sys.stderr)))
     return 0

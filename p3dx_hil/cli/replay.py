@@ -15,15 +15,16 @@ import sys
 from bisect import bisect_right
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from drivers.capture import FIRST_READ, RUN_START, read_capture
-from drivers.errors import InputError
-from drivers.replay import Replay, replay_sips
-from p3dx_hil.config.file import load_yaml
-from p3dx_hil.config.run import RunConfig, parse_run_config
 from p3dx_hil.record import CONFIG_YAML, TICKS_CSV
-from p3dx_hil.record.ticks import read_ticks
+
+if TYPE_CHECKING:
+    from drivers.replay import Replay
+    from p3dx_hil.config.run import RunConfig
+
+# The codec, the config (numpy) and the filter (filterpy, scipy) are imported by the functions that replay:
+# `replay --help` builds its parser from argparse alone.
 
 COLUMNS = ("t", "seq", "x", "y", "theta", "v", "omega", "f_x", "f_y", "f_theta", "f_v", "f_omega",
            "true_x", "true_y", "true_theta")
@@ -52,6 +53,9 @@ def _pose(text: str) -> tuple[float, float, float]:
 def _run_config(args: argparse.Namespace) -> RunConfig | None:
     """The run's config, checked as any config, but for its controller: a replay needs none (a trained
     .npz may not be where the run folder's relative path points)."""
+    from p3dx_hil.config.file import load_yaml
+    from p3dx_hil.config.run import parse_run_config
+
     path = args.config or args.capture.parent / CONFIG_YAML
     if args.config is None and not path.is_file():
         return None
@@ -61,6 +65,14 @@ def _run_config(args: argparse.Namespace) -> RunConfig | None:
 
 def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
     """The replayed rows, the replay, and what the rows are ("ticks" or "SIPs")."""
+    from drivers.capture import FIRST_READ, RUN_START, read_capture
+    from drivers.errors import InputError
+    from drivers.replay import replay_sips
+    from p3dx_hil.config.run import RunConfig
+    from p3dx_hil.core.estimation import filter_noise
+    from p3dx_hil.core.tracking import TICK_SLACK_S, replay_filter
+    from p3dx_hil.record.ticks import read_ticks
+
     capture = read_capture(args.capture, _note)
     config = _run_config(args)
     robot = args.robot or capture.header.get("robot")
@@ -78,9 +90,6 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
     if not args.sips and RUN_START in capture.marks and ticks_csv.is_file():
         ticks = [capture.marks[RUN_START] + t for t in read_ticks(ticks_csv, _note)["t"].tolist()]
         kind = "ticks"
-    from p3dx_hil.core.estimation import filter_noise  # the filter (filterpy) only when replaying: `--help` stays light
-    from p3dx_hil.core.tracking import TICK_SLACK_S, replay_filter
-
     noise = filter_noise(config) if config is not None else filter_noise(RunConfig("", "", ()))
     states = replay_filter(replay.sips, noise, ticks, capture.marks.get(FIRST_READ))
     times, out = [s.received_at for s in replay.sips], []

@@ -5,17 +5,16 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from drivers.clock import Clock, SimClock, WallClock
-from drivers.errors import InputError
-from p3dx_hil.cli import signalled
-from p3dx_hil.cli.options import add_run_options, available_controllers, with_options
-from p3dx_hil.compose.runner import run_experiment
-from p3dx_hil.config.file import ConfigError
-from p3dx_hil.config.run import RunConfig, default_config, load_run_config
-from p3dx_hil.core.signals import Terminated
-from p3dx_hil.record.folder import RecordFault, new_run_dir
+from p3dx_hil.cli.options import add_run_options
+
+if TYPE_CHECKING:
+    from drivers.clock import Clock
+    from p3dx_hil.config.run import RunConfig
+
+# The run's modules (the runner, and through it the filter: filterpy and scipy, ~0.9 s) are imported by `main`
+# and `run_and_report`, not here: `run --help` builds its parser from argparse alone.
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
@@ -26,6 +25,12 @@ def configure(parser: argparse.ArgumentParser, name: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from drivers.clock import SimClock, WallClock
+    from p3dx_hil.cli.options import available_controllers, with_options
+    from p3dx_hil.config.file import ConfigError
+    from p3dx_hil.config.run import default_config, load_run_config
+    from p3dx_hil.record.folder import new_run_dir
+
     names = available_controllers()
     config = with_options(load_run_config(args.config, names) if args.config else default_config(names), args)
     if args.fast and not all(r.embedded for r in config.robots):
@@ -44,7 +49,12 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
     Exit codes: 0 completed, 1 stopped early (a full disk too), 130 / 143 / 129 SIGINT / SIGTERM / SIGHUP (the
     `p3dx_hil.cli` guard makes each signal an exception; the robots stopped in every case).
     """
+    from drivers.errors import InputError
+    from p3dx_hil.cli import signalled
+    from p3dx_hil.compose.runner import run_experiment
+    from p3dx_hil.core.signals import Terminated
     from p3dx_hil.output.telemetry import Telemetry
+    from p3dx_hil.record.folder import RecordFault
 
     display = Telemetry(stale_after=config.stale_after, safety_distance=config.safety_distance,
                         battery_warn=config.safety.battery_warn)

@@ -14,14 +14,13 @@ import signal
 import sys
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:
+    from controllers.training import EpisodeSummary, TrainingConfig, TrainingResult
 
-from controllers.errors import TrainingConfigError
-from controllers.pretrained import metadata_for, weight_arrays
-from controllers.training import EpisodeSummary, TrainingConfig, TrainingResult, train
-from p3dx_hil.config.file import ConfigError, load_yaml
+# The training's modules (numpy, the controllers) are imported by the functions that use them: `train --help`
+# builds its parser from argparse alone.
 
 DEFAULT_SOURCE = "(built-in defaults)"
 
@@ -38,6 +37,10 @@ def configure(parser: argparse.ArgumentParser, name: str = "train") -> None:
 def read_config(path: str | Path) -> TrainingConfig:
     """A validated TrainingConfig from YAML (its keys and their rules are TrainingConfig's); every problem is one
     `ConfigError` naming the file and key."""
+    from controllers.errors import TrainingConfigError
+    from controllers.training import TrainingConfig
+    from p3dx_hil.config.file import ConfigError, load_yaml
+
     source = str(path)
     try:
         config = TrainingConfig.from_dict(load_yaml(path))
@@ -48,6 +51,9 @@ def read_config(path: str | Path) -> TrainingConfig:
 
 def checked(config: TrainingConfig, source: str) -> TrainingConfig:
     """Validate before any work; a bad value becomes the CLI's one-line ConfigError."""
+    from controllers.errors import TrainingConfigError
+    from p3dx_hil.config.file import ConfigError
+
     try:
         config.validate()
     except TrainingConfigError as exc:
@@ -56,6 +62,11 @@ def checked(config: TrainingConfig, source: str) -> TrainingConfig:
 
 
 def main(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from controllers.pretrained import metadata_for, weight_arrays
+    from controllers.training import TrainingConfig
+
     source = args.config or DEFAULT_SOURCE
     config = read_config(args.config) if args.config else TrainingConfig()
     overrides = {k: getattr(args, k) for k in ("seed", "episodes") if getattr(args, k) is not None}
@@ -158,6 +169,8 @@ def single_threaded_blas() -> Any:
 
 
 def _train_with_progress(config: TrainingConfig) -> TrainingResult:
+    from controllers.training import train
+
     if not sys.stdout.isatty():
         def line(episode: int, s: EpisodeSummary) -> None:
             print(f"episode {episode + 1}/{s.episodes} cost/LQR {s.cost_ratio:.4f} disagreement {s.disagreement:.2e}"

@@ -18,13 +18,12 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import LogFormatter, MaxNLocator, NullLocator
 
 from drivers.errors import InputError
-from p3dx_hil.record import TICKS_CSV, cause
+from p3dx_hil.record import FIGURE_PNG, TICKS_CSV, cause
 from p3dx_hil.record.ticks import RunTrace, read_ticks, robot_column
 
 if TYPE_CHECKING:  # the run figure must not import the training (and scipy with it)
     from controllers.training import TrainingResult
 
-FIGURE_PNG = "formation.png"
 FIGSIZE_IN, DPI = (15.0, 8.4), 100  # 1500 x 840 px
 def plot_run(run_dir: str | Path, out_png: str | Path | None = None,
              warn: Callable[[str], None] | None = None) -> Path:

@@ -7,6 +7,7 @@
       run.mcap       Foxglove-viewable poses, true poses, telemetry, formation and events, flushed every tick
       summary.json   statistics, replaced atomically every `summary_every` ticks and at the end
       <robot>.wire.jsonl  the raw bytes of each captured link (`drivers.capture`), flushed every chunk
+      formation.png  the figure (`p3dx_hil.output.plots`), drawn at the end unless --no-plot
 
 Modules: `folder` (making the folder; `RunRecorder`, the run loop's listener that writes it), `ticks`
 (ticks.csv's writer and its reader, for `plot` and `replay`), `mcap_log` (run.mcap, written and read),
@@ -19,8 +20,8 @@ from __future__ import annotations
 import errno
 from pathlib import Path
 
-TICKS_CSV, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, CONFIG_YAML = (
-    "ticks.csv", "events.log", "run.mcap", "summary.json", "config.yaml",
+TICKS_CSV, EVENTS_LOG, RUN_MCAP, SUMMARY_JSON, CONFIG_YAML, FIGURE_PNG = (
+    "ticks.csv", "events.log", "run.mcap", "summary.json", "config.yaml", "formation.png",
 )
 
 
