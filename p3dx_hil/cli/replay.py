@@ -69,8 +69,6 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
     from drivers.errors import InputError
     from drivers.replay import replay_sips
     from p3dx_hil.config.run import RunConfig
-    from p3dx_hil.core.estimation import filter_noise
-    from p3dx_hil.core.tracking import TICK_SLACK_S, replay_filter
     from p3dx_hil.record.ticks import read_ticks
 
     capture = read_capture(args.capture, _note)
@@ -90,6 +88,9 @@ def rows(args: argparse.Namespace) -> tuple[list[dict[str, Any]], Replay, str]:
     if not args.sips and RUN_START in capture.marks and ticks_csv.is_file():
         ticks = [capture.marks[RUN_START] + t for t in read_ticks(ticks_csv, _note)["t"].tolist()]
         kind = "ticks"
+    from p3dx_hil.core.estimation import filter_noise  # the filter (filterpy) only when replaying: `--help` stays light
+    from p3dx_hil.core.tracking import TICK_SLACK_S, replay_filter
+
     noise = filter_noise(config) if config is not None else filter_noise(RunConfig("", "", ()))
     states = replay_filter(replay.sips, noise, ticks, capture.marks.get(FIRST_READ))
     times, out = [s.received_at for s in replay.sips], []
