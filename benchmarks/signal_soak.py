@@ -33,9 +33,11 @@ from drivers.sip import Command
 from mock_robot.firmware import Firmware
 from mock_robot.settings import RobotSettings
 from mock_robot.tcp import TcpRobotServer
-from mock_robot.testing import STOP, from_the_stop, motion_after_the_stop
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))  # the stop's judges are the tests' (tests/wire.py), shared with test_signals
+from wire import STOP, from_the_stop, motion_after_the_stop  # noqa: E402
+
 HOG = "while True: pass"
 
 

@@ -450,10 +450,6 @@ class P3dx:
                 return False
         return True
 
-    @property
-    def estopped(self) -> bool:
-        return self._estopped
-
     # --- reading -------------------------------------------------------------------------------
 
     def poll(self) -> Sample | None:

@@ -134,14 +134,6 @@ def encode_command(command: int, arg: int | bytes | str | None = None, *, nul: b
     return frame(command, bytes((ARG_INT if value >= 0 else ARG_NINT,)) + struct.pack("<H", abs(value)))
 
 
-def vel2_argument(left_mm_s: float, right_mm_s: float, divisor: int = 20) -> int:
-    """VEL2's packed int: left wheel in the high byte, right in the low, signed bytes of `divisor` mm/s."""
-    left = max(-128, min(127, int(round(left_mm_s / divisor))))
-    right = max(-128, min(127, int(round(right_mm_s / divisor))))
-    word = ((left & 0xFF) << 8) | (right & 0xFF)
-    return word - 0x10000 if word & 0x8000 else word  # ARIA sends it as a signed short
-
-
 def split_vel2(arg: int, divisor: int = 20) -> tuple[int, int]:
     """Robot side of VEL2: (left, right) in mm/s from the (sign-magnitude decoded) argument."""
     word = arg & 0xFFFF
@@ -624,11 +616,6 @@ class EncoderCounts:
 
 def encode_encoder(counts: EncoderCounts) -> bytes:
     return frame(PacketType.ENCODER, struct.pack("<ii", counts.left, counts.right))
-
-
-def decode_encoder(packet: Packet) -> EncoderCounts:
-    cur = _Cursor(packet.data)
-    return EncoderCounts(cur.read("i32"), cur.read("i32"))
 
 
 # --- simulator extensions (MobileSim, AMRISim) ---------------------------------------------------------------

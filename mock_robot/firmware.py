@@ -46,7 +46,6 @@ from drivers.sip import (
     CommandPacket,
     EncoderCounts,
     PacketReader,
-    ReaderStats,
     SimPose,
     SimStat,
     StandardSip,
@@ -222,14 +221,6 @@ class Firmware:
         with self._lock:
             self._advance(self.clock.now())
             return self.drive.v, self.drive.w
-
-    @property
-    def reader_stats(self) -> ReaderStats:
-        return self.reader.stats
-
-    @property
-    def bad_packets(self) -> int:
-        return self.reader.stats.dropped
 
     @property
     def battery_v(self) -> float:

@@ -225,8 +225,3 @@ class PtyRobot:
                     return
             last = clock.now()
             self._deliver(last)
-
-    def line_free_at(self) -> tuple[float, float]:
-        """When each direction's last byte queued will have crossed (robot->host, host->robot)."""
-        with self._cond:
-            return self._tx.free_at, self._rx.free_at

@@ -22,7 +22,7 @@ from drivers.robot import wire_velocity
 from drivers.sip import Command, PacketType, decode_sip
 from mock_robot import RobotSettings
 from mock_robot.response import RESPONSE_PROFILES, Response
-from mock_robot.testing import sim_robot
+from wire import sim_robot
 
 RECORDING = Path(__file__).parent / "data" / "amrisim" / "step_profile.csv"
 V_TOL = 0.005  # m/s

@@ -17,8 +17,8 @@ from mock_robot import Firmware, RobotSettings
 from mock_robot.cli import build_parser, robots_from
 from mock_robot.firmware import State
 from mock_robot.pty import PtyRobot
-from mock_robot.testing import ARIA_OPEN, ARIA_SYNC
 from p3dx_hil.cli import main
+from wire import ARIA_OPEN, ARIA_SYNC, line_free_at
 
 
 def heard(port: serial.Serial, seconds: float) -> tuple[int, int]:
@@ -136,13 +136,13 @@ def test_host_bytes_reach_the_firmware_after_their_wire_time():
     firmware = Firmware(RobotSettings(), clock)
     with PtyRobot(firmware) as robot, serial.Serial(robot.path, 9600, timeout=0) as port:
         port.write(encode_command(0))  # SYNC0: 6 bytes, 6.25 ms at 9600
-        wait_until(lambda: robot.line_free_at()[1] > 0)  # the read loop has put them on the wire at t = 0
-        assert robot.line_free_at()[1] == pytest.approx(6 * 10 / 9600)
+        wait_until(lambda: line_free_at(robot)[1] > 0)  # the read loop has put them on the wire at t = 0
+        assert line_free_at(robot)[1] == pytest.approx(6 * 10 / 9600)
         clock.advance(0.006)
         assert firmware.state is State.NOSYNC
         clock.advance(0.0005)
         assert firmware.state is State.SYNC0  # echoed, the echo itself now on the line back
-        assert robot.line_free_at()[0] == pytest.approx(0.0065 + 6 * 10 / 9600)
+        assert line_free_at(robot)[0] == pytest.approx(0.0065 + 6 * 10 / 9600)
 
 
 @pytest.mark.parametrize("sonar", [False, True])

@@ -14,7 +14,7 @@ from drivers.sip import Command, PacketReader, PacketType, decode_sip, encode_co
 from mock_robot import Faults, Firmware, RobotSettings, State
 from mock_robot.pty import PtyRobot
 from mock_robot.tcp import TcpRobotServer
-from mock_robot.testing import ARIA_SYNC, Recorder, sim_robot
+from wire import ARIA_SYNC, Recorder, sim_robot
 
 
 def streaming(faults: Faults, settings: RobotSettings | None = None):
@@ -45,7 +45,7 @@ def test_inbound_corruption_is_counted_by_the_firmware():
     r = streaming(Faults(rx_corrupt_rate=0.05, seed=2))
     for _ in range(100):
         r.command(Command.VEL, 100)
-    assert r.firmware.bad_packets > 0 and r.firmware.counters.commands[Command.VEL] < 100
+    assert r.firmware.reader.stats.dropped > 0 and r.firmware.counters.commands[Command.VEL] < 100
 
 
 def test_link_faults_act_on_the_link_and_never_in_the_firmware():
@@ -54,7 +54,7 @@ def test_link_faults_act_on_the_link_and_never_in_the_firmware():
     heard = Recorder()
     bare.attach(heard)
     bare.receive(encode_command(0))
-    assert heard.ids() == [0] and bare.bad_packets == 0
+    assert heard.ids() == [0] and bare.reader.stats.dropped == 0
     r = sim_robot(faults=Faults(drop_rate=1.0))  # behind its link every byte out is lost
     r.send(encode_command(0))
     assert len(r.firmware.commands()) == 1 and r.sent.raw == b""

@@ -15,7 +15,7 @@ from drivers.sip import (
 )
 from helpers import protocol_vectors
 from mock_robot import RobotSettings, SipTypePolicy, State
-from mock_robot.testing import ARIA_CONNECT_SERIAL_PREFIX, ARIA_DISCONNECT, ARIA_DRIVE, ARIA_OPEN, ARIA_SYNC, sim_robot
+from wire import ARIA_CONNECT_SERIAL_PREFIX, ARIA_DISCONNECT, ARIA_DRIVE, ARIA_OPEN, ARIA_SYNC, sim_robot
 
 VECTORS = {
     v["name"]: bytes.fromhex(v["bytes_hex"])
@@ -79,8 +79,8 @@ def test_aria_connect_sequence_with_serial_garbage():
     assert r.firmware.state is State.NOSYNC
     r.run(1.0)
     assert r.sent.take() == []
-    assert r.firmware.reader_stats.garbage_bytes == len(ARIA_CONNECT_SERIAL_PREFIX)
-    assert r.firmware.bad_packets == 0 and r.firmware.counters.unknown == 0
+    assert r.firmware.reader.stats.garbage_bytes == len(ARIA_CONNECT_SERIAL_PREFIX)
+    assert r.firmware.reader.stats.dropped == 0 and r.firmware.counters.unknown == 0
     # the command log holds every command with its receive time, in order
     names = [c.command for _, c in r.firmware.commands()]
     assert names[-2:] == [Command.ENABLE, Command.CLOSE]
@@ -165,7 +165,7 @@ def test_malformed_and_unknown_packets_are_skipped_and_counted():
     r.send(good[:4])
     r.send(good[4:])  # split across reads
     c = r.firmware.counters
-    assert c.unknown == 2 and r.firmware.reader_stats.bad_checksum == 1 and r.firmware.bad_packets >= 2
+    assert c.unknown == 2 and r.firmware.reader.stats.bad_checksum == 1 and r.firmware.reader.stats.dropped >= 2
     assert c.commands[Command.VEL] == 1
     r.run(1.0, pulse=True)
     assert r.firmware.velocity[0] == pytest.approx(100)

@@ -7,9 +7,9 @@ from itertools import pairwise
 
 import pytest
 
-from drivers.sip import Command, decode_sip, position_delta, vel2_argument
+from drivers.sip import Command, decode_sip, position_delta
 from mock_robot import RobotSettings
-from mock_robot.testing import sim_robot
+from wire import sim_robot, vel2_argument
 
 
 def connected(**settings):

@@ -11,7 +11,7 @@ from drivers.sip import Command, PacketReader, decode_sip, encode_command
 from mock_robot import Firmware, RobotSettings
 from mock_robot.response import RESPONSE_PROFILES, Response, with_dead_time
 from mock_robot.tcp import TcpRobotServer
-from mock_robot.testing import ARIA_DRIVE, ARIA_OPEN, ARIA_SYNC, sim_robot
+from wire import ARIA_DRIVE, ARIA_OPEN, ARIA_SYNC, sim_robot
 
 AMRISIM = RESPONSE_PROFILES["amrisim"]
 

@@ -18,7 +18,7 @@ from helpers import wait_until
 from mock_robot import Firmware, RobotSettings, State, inprocess
 from mock_robot.pty import PtyRobot
 from mock_robot.tcp import Fleet, TcpRobotServer
-from mock_robot.testing import ARIA_CONNECT_SERIAL_PREFIX, ARIA_DISCONNECT, ARIA_DRIVE, ARIA_OPEN, ARIA_SYNC
+from wire import ARIA_CONNECT_SERIAL_PREFIX, ARIA_DISCONNECT, ARIA_DRIVE, ARIA_OPEN, ARIA_SYNC
 
 
 class Host:

@@ -24,7 +24,7 @@ from mock_robot.firmware import State
 from mock_robot.pty import PtyRobot
 from mock_robot.response import Response
 from mock_robot.tcp import TcpRobotServer
-from mock_robot.testing import ARIA_DRIVE, ARIA_OPEN, ARIA_SYNC
+from wire import ARIA_DRIVE, ARIA_OPEN, ARIA_SYNC
 
 # --- helpers -----------------------------------------------------------------------------------
 
@@ -115,7 +115,7 @@ def test_connect_over_pty_sends_wms2_and_reads_sips():
     firmware = Firmware(RobotSettings(name="pty"))
     with PtyRobot(firmware) as server, P3dx(server.path) as robot:
         robot.wait_sample()
-        assert firmware.reader_stats.garbage_bytes >= len(b"WMS2\r")  # the robot skipped ARIA's wake-up
+        assert firmware.reader.stats.garbage_bytes >= len(b"WMS2\r")  # the robot skipped ARIA's wake-up
         assert robot.health.state == "ok"
 
 
@@ -444,7 +444,7 @@ def test_e_stop_is_latched(lockstep):
                                                                Command.ENABLE]
     assert robot.set_velocity(0.3, 0.3) == (0.0, 0.0)
     run_for(robot, clock, 1.0)
-    assert all(c.arg == 0 for c in sent(firmware, Command.VEL)[-3:]) and robot.estopped
+    assert all(c.arg == 0 for c in sent(firmware, Command.VEL)[-3:])
     robot.close()
 
 

@@ -22,7 +22,7 @@ from drivers.sip import Command
 from mock_robot.firmware import Firmware
 from mock_robot.settings import RobotSettings
 from mock_robot.tcp import TcpRobotServer
-from mock_robot.testing import STOP, from_the_stop, motion_after_the_stop
+from wire import STOP, from_the_stop, motion_after_the_stop
 
 ROOT = Path(__file__).resolve().parents[1]
 

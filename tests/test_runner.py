@@ -24,6 +24,7 @@ from p3dx_hil.compose.runner import run_experiment
 from p3dx_hil.config.run import RobotEntry, default_config, load_run_config
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.record.mcap_log import iter_mcap_messages
+from wire import odometry_world_pose
 
 CYCLE = 0.1
 
@@ -98,7 +99,7 @@ def test_default_experiment_keeps_one_metre(tmp_path, response, dead_time_ms):
     for link in result.summary["links"].values():  # identified: the lag, plus up to a SIP cycle of latching and phase
         assert lag - 0.03 <= link["dead_time_s"] <= lag + 0.15
     # the estimate follows the robots' own odometry closely, and the truth within the noise's drift
-    odometry = [np.array(r.odometry_world_pose()[:2]) for r in fleet.robots.values()]
+    odometry = [np.array(odometry_world_pose(r)[:2]) for r in fleet.robots.values()]
     truth = [np.array(r.true_world_pose()[:2]) for r in fleet.robots.values()]
     est = [np.array([r.x, r.y]) for r in result.last_tick.robots]
     for o, t, e in zip(odometry, truth, est, strict=True):

@@ -34,7 +34,7 @@ from mock_robot.firmware import Firmware
 from mock_robot.pty import PtyRobot
 from mock_robot.settings import RobotSettings
 from mock_robot.tcp import TcpRobotServer
-from mock_robot.testing import sim_robot
+from wire import sim_robot
 
 
 def _vector(vectors: dict, name: str) -> bytes:

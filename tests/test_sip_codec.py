@@ -15,7 +15,6 @@ from drivers.sip import (
     StandardSip,
     decode_command,
     decode_config,
-    decode_encoder,
     decode_identity,
     decode_sip,
     encode_command,
@@ -25,6 +24,7 @@ from drivers.sip import (
     encode_sip,
 )
 from helpers import protocol_vectors
+from wire import decode_encoder, vel2_argument
 
 VECTORS = protocol_vectors()
 BY_NAME = {v["name"]: bytes.fromhex(v["bytes_hex"]) for v in VECTORS["vectors"]}
@@ -41,8 +41,8 @@ COMMAND_VECTORS = [
     ("PULSE", Command.PULSE, None, False),
     ("VEL 200", Command.VEL, 200, False),
     ("RVEL -10", Command.RVEL, -10, False),
-    ("VEL2 left=+200 right=+100 mm/s", Command.VEL2, sip.vel2_argument(200, 100), False),
-    ("VEL2 left=-200 right=+200 mm/s", Command.VEL2, sip.vel2_argument(-200, 200), False),
+    ("VEL2 left=+200 right=+100 mm/s", Command.VEL2, vel2_argument(200, 100), False),
+    ("VEL2 left=-200 right=+200 mm/s", Command.VEL2, vel2_argument(-200, 200), False),
     ("CLOSE (no arg, manual/p2os form)", Command.CLOSE, None, False),
     ("CLOSE (ARIA form)", Command.CLOSE, 1, False),
     ("CONFIG 1", Command.CONFIG, 1, False),
@@ -275,7 +275,7 @@ def test_header_shaped_garbage_does_not_swallow_good_packets(pkts, prefix):
 def test_vel2_packing_round_trip(left, right):
     l_units = max(-128, min(127, round(left / 20)))
     r_units = max(-128, min(127, round(right / 20)))
-    assert sip.split_vel2(sip.vel2_argument(left, right)) == (l_units * 20, r_units * 20)
+    assert sip.split_vel2(vel2_argument(left, right)) == (l_units * 20, r_units * 20)
 
 
 # --- noise bursts that look like a header (issue 11) -------------------------------------------

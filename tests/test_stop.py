@@ -15,7 +15,7 @@ from drivers.robot import P3dx
 from drivers.sip import Command, PacketReader, decode_command
 from mock_robot import Firmware, RobotSettings
 from mock_robot.pty import PtyRobot
-from mock_robot.testing import STOP, from_the_stop, motion_after_the_stop
+from wire import STOP, from_the_stop, motion_after_the_stop
 
 
 class HeldWrites:

@@ -46,11 +46,6 @@ class EmbeddedRobot:
             return self.firmware.true_pose
         return self._to_world(*self.firmware.true_pose)
 
-    def odometry_world_pose(self) -> tuple[float, float, float]:
-        """Where the firmware's (noisy) odometry says it is, in the run's world frame."""
-        x_mm, y_mm, th = self.firmware.odometry
-        return self._to_world(x_mm / 1000.0, y_mm / 1000.0, th)
-
     def _to_world(self, x: float, y: float, th: float) -> tuple[float, float, float]:
         sx, sy, sth = self.config.start_pose
         c, s = math.cos(sth), math.sin(sth)

@@ -1,20 +1,29 @@
-"""Helpers for tests that talk to an emulated robot as a host would, with raw bytes.
+"""Helpers for tests that talk to an emulated robot as a host would, with raw bytes (imported as `wire`: pytest
+puts this folder on the path; benchmarks/signal_soak.py puts it there itself).
 
-`ARIA_CONNECT` is ARIA's connect sequence as captured on the wire (recorded from an unmodified ARIA client); `Recorder` collects
-what a firmware sends, decoded by the shared codec; `sim_robot` puts one behind its link on a `SimClock`.
+`ARIA_SYNC`, `ARIA_OPEN`, ... are ARIA's connect sequence as captured on the wire (recorded from an unmodified
+ARIA client); `Recorder` collects what a firmware sends, decoded by the shared codec; `sim_robot` puts one behind
+its link on a `SimClock`; `from_the_stop` and `motion_after_the_stop` judge a command log against the host's stop.
+The rest is what only tests need of the codec and the emulator: VEL2's host side (the driver never sends it),
+the encoder packet decoded by hand (the driver never reads it), a pty line's queue, an embedded robot's odometry
+in the run's frame.
 """
 
 from __future__ import annotations
 
+import math
+import struct
 import threading
 from dataclasses import dataclass
 
 from drivers.clock import SimClock
-from drivers.sip import Command, Packet, PacketReader, encode_command
+from drivers.sip import Command, EncoderCounts, Packet, PacketReader, encode_command
 from mock_robot.faults import Faults
 from mock_robot.firmware import Firmware
 from mock_robot.link import FaultyLink
+from mock_robot.pty import PtyRobot
 from mock_robot.settings import RobotSettings
+from p3dx_hil.compose.embedded import EmbeddedRobot
 
 ARIA_CONNECT_SERIAL_PREFIX = b"WMS2\r"  # ARIA's radio-modem string, serial links only
 
@@ -125,3 +134,31 @@ def from_the_stop(firmware: Firmware) -> list[tuple[int, int | None]]:
 def motion_after_the_stop(firmware: Firmware) -> list[tuple[int, int | None]]:
     """Non-zero VEL or RVEL the robot received after the stop began: a safety defect if not empty."""
     return [(c, a) for c, a in from_the_stop(firmware) if c in (Command.VEL, Command.RVEL) and a]
+
+
+def vel2_argument(left_mm_s: float, right_mm_s: float, divisor: int = 20) -> int:
+    """VEL2's packed int as ARIA sends it: left wheel in the high byte, right in the low, signed bytes of
+    `divisor` mm/s, the word a signed short."""
+    left = max(-128, min(127, int(round(left_mm_s / divisor))))
+    right = max(-128, min(127, int(round(right_mm_s / divisor))))
+    word = ((left & 0xFF) << 8) | (right & 0xFF)
+    return word - 0x10000 if word & 0x8000 else word
+
+
+def decode_encoder(packet: Packet) -> EncoderCounts:
+    """The encoder packet (0x90): two little-endian int32, left then right."""
+    return EncoderCounts(*struct.unpack("<ii", packet.data))
+
+
+def line_free_at(robot: PtyRobot) -> tuple[float, float]:
+    """When each direction's last byte queued on the emulated line will have crossed (robot->host, host->robot)."""
+    with robot._cond:
+        return robot._tx.free_at, robot._rx.free_at
+
+
+def odometry_world_pose(robot: EmbeddedRobot) -> tuple[float, float, float]:
+    """Where an embedded robot's firmware odometry says it is, in the run's world frame (its start pose's)."""
+    x_mm, y_mm, th = robot.firmware.odometry
+    sx, sy, sth = robot.config.start_pose
+    x, y, c, s = x_mm / 1000.0, y_mm / 1000.0, math.cos(sth), math.sin(sth)
+    return sx + c * x - s * y, sy + s * x + c * y, sth + th
