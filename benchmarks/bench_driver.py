@@ -1,6 +1,6 @@
 """Driver figures: SIP stream throughput, and time from `set_velocity` to bytes handed to the link.
 
-    python benchmarks/bench_driver.py
+    python benchmarks/bench_driver.py [--sips 20000] [--commands 5000] [--rounds 5] [--quick]
 
 1. A recorded-style stream of standard SIPs (MobileSim-like: 16 sonar readings and the optional
    tail) with a CONFIG packet and some line noise, fed in serial-sized and TCP-sized chunks through
@@ -9,10 +9,13 @@
    precompiled `struct` per packet layout (for comparison only: the codec stays declarative).
 2. `P3dx.set_velocity` against the emulator, in-process (`p3dxsim://`) and over TCP with the reader
    thread running: nanoseconds from the call to the moment `write()` is entered, p50 and p99.
+
+`--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: 2000 SIPs, 500 commands, one round.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import statistics
 import struct
@@ -27,11 +30,10 @@ from drivers.sip import ConfigPacket, PacketReader, StandardSip, decode_sip, enc
 from mock_robot import Firmware, RobotSettings, inprocess
 from mock_robot.tcp import TcpRobotServer
 
-N_SIPS = 20_000
-N_COMMANDS = 5_000
+QUICK = {"sips": 2000, "commands": 500, "rounds": 1}  # --quick
 
 
-def recorded_stream(n: int = N_SIPS, junk: bytes = b"\x00") -> bytes:
+def recorded_stream(n: int, junk: bytes = b"\x00") -> bytes:
     """n SIPs of a robot driving a circle, a CONFIG packet up front, `junk` every 50 SIPs."""
     out = bytearray(encode_config(ConfigPacket(serial="SIM", name="bench")))
     for i in range(n):
@@ -139,10 +141,10 @@ def timed_writes(robot: P3dx) -> list[int]:
     return stamps
 
 
-def command_latency(robot: P3dx, poll: Callable[[], None]) -> tuple[float, float]:
+def command_latency(robot: P3dx, poll: Callable[[], None], n: int) -> tuple[float, float]:
     stamps = timed_writes(robot)
     lat: list[int] = []
-    for i in range(N_COMMANDS):
+    for i in range(n):
         before = len(stamps)
         t0 = time.perf_counter_ns()
         robot.set_velocity(0.3 * math.sin(i / 50), 0.3 * math.cos(i / 50))
@@ -154,21 +156,30 @@ def command_latency(robot: P3dx, poll: Callable[[], None]) -> tuple[float, float
 
 
 def main() -> None:
-    stream = recorded_stream()
-    print(f"SIP stream: {N_SIPS} SIPs, {len(stream)} bytes ({len(stream) / N_SIPS:.0f} bytes/SIP with 16 sonar readings)")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sips", type=int, default=20_000, help="SIPs in the stream")
+    parser.add_argument("--commands", type=int, default=5_000, help="set_velocity calls per link")
+    parser.add_argument("--rounds", type=int, default=5, help="each stream figure the best of this many")
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
+    args = parser.parse_args()
+    if args.quick:  # its sizes, but for any given
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
+    stream = recorded_stream(args.sips)
+    print(f"SIP stream: {args.sips} SIPs, {len(stream)} bytes ({len(stream) / args.sips:.0f} bytes/SIP with 16 sonar readings)")
     for size, what in ((64, "64-byte chunks (serial)"), (4096, "4096-byte chunks (TCP)")):
         framed, decoded, full, plain = best(
             lambda size=size: (bench_stream(stream, size, decode=False, odometry=False),
                                bench_stream(stream, size, decode=True, odometry=False),
                                bench_stream(stream, size, decode=True, odometry=True),
-                               bench_plain(stream, size)))
+                               bench_plain(stream, size)), args.rounds)
         print(f"  {what:26s} PacketReader {framed:9.0f} pkt/s | + decode_sip {decoded:8.0f} pkt/s"
               f" | + odometry {full:8.0f} pkt/s")
         print(f"  {'':26s} plain struct decoder {plain:9.0f} pkt/s: framing {framed / plain:.2f} of it,"
               f" framing + decode {decoded / plain:.2f}")
-    noisy = recorded_stream(junk=b"\xfa\xfb\xf9")  # a header-shaped burst (count 249) every 50 SIPs
+    noisy = recorded_stream(args.sips, junk=b"\xfa\xfb\xf9")  # a header-shaped burst (count 249) every 50 SIPs
     for size, what in ((64, "64-byte chunks (serial)"), (4096, "4096-byte chunks (TCP)")):
-        (framed,) = best(lambda size=size: (bench_stream(noisy, size, decode=False, odometry=False),))
+        (framed,) = best(lambda size=size: (bench_stream(noisy, size, decode=False, odometry=False),), args.rounds)
         print(f"  {what:26s} PacketReader {framed:9.0f} pkt/s with FA FB F9 every 50 SIPs")
 
     clock = SimClock()
@@ -181,15 +192,15 @@ def main() -> None:
         clock.sleep(0.1)
         robot.poll()
 
-    p50, p99 = command_latency(robot, step)
+    p50, p99 = command_latency(robot, step, args.commands)
     robot.close()
     inprocess.unregister("bench")
-    print(f"set_velocity -> write(), in-process lock-step: p50 {p50:6.1f} us  p99 {p99:6.1f} us  ({N_COMMANDS} calls)")
+    print(f"set_velocity -> write(), in-process lock-step: p50 {p50:6.1f} us  p99 {p99:6.1f} us  ({args.commands} calls)")
 
     with TcpRobotServer(Firmware(RobotSettings(name="bench-tcp"))) as server, P3dx(server.url) as robot:
         robot.wait_sample()
-        p50, p99 = command_latency(robot, lambda: None)
-    print(f"set_velocity -> write(), TCP + reader thread:  p50 {p50:6.1f} us  p99 {p99:6.1f} us  ({N_COMMANDS} calls)")
+        p50, p99 = command_latency(robot, lambda: None, args.commands)
+    print(f"set_velocity -> write(), TCP + reader thread:  p50 {p50:6.1f} us  p99 {p99:6.1f} us  ({args.commands} calls)")
 
 
 if __name__ == "__main__":

@@ -5,7 +5,9 @@ thread for the SIP timers, one reader thread per socket); a separate client proc
 of them with ARIA's handshake, drains every socket and sends VEL and PULSE every 500 ms as ARIA does.
 SIP lateness = when the SIP was written minus its 100 ms slot, measured inside the firmware.
 
-    python benchmarks/bench_emulator.py [--sizes 10,25,50,100,150,200,300] [--seconds 5]
+    python benchmarks/bench_emulator.py [--sizes 10,25,50,100,150,200,300] [--seconds 5] [--quick]
+
+`--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: 5 robots for 1 s; the same lines printed.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ from drivers.clock import WallClock
 from drivers.sip import Command, encode_command
 from mock_robot import Firmware, RobotSettings
 from mock_robot.tcp import Fleet
+
+QUICK = {"sizes": "5", "seconds": 1.0}  # --quick
 
 ON_TIME_S = 0.010  # a SIP more than 10 ms after its slot counts as late (ARIA waits up to 2 cycles)
 
@@ -93,7 +97,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="10,25,50,100,150,200,300")
     parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
     args = parser.parse_args()
+    if args.quick:  # its sizes, but for any given
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     print(f"emulator process {os.getpid()}, {os.cpu_count()} cores, {args.seconds:.0f} s per size, "
           f"on time = within {ON_TIME_S * 1e3:.0f} ms of the slot")
     print(f"{'robots':>6} {'SIPs':>7} {'rate':>6} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} {'on time':>8} {'CPU':>5}")

@@ -1,11 +1,13 @@
 """FormationEnv steps per second against `run --fast` ticks per second, on the same embedded robots, lock-step.
 
-    python benchmarks/bench_env.py [--steps 500] [--repeat 3]
+    python benchmarks/bench_env.py [--steps 500] [--repeat 3] [--quick]
 
 Both drive the same loop; the environment adds the observation, the reward, the info and eq. 22 again for
 the given actions. Each figure is the best of `--repeat` runs (whole episodes, setup included), in CPU time
 of this process; the environment's own work per step (outside the loop's sense, act and wait) is measured
 inside the same episodes, so it does not depend on two runs taken apart on a shared machine.
+
+`--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: 50 steps, once; the same lines printed.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from p3dx_hil.compose.runner import run_experiment
 from p3dx_hil.config.run import RunConfig, default_config, load_run_config
 from p3dx_hil.core.loop import Experiment
 from p3dx_hil.learning.env import FormationEnv
+
+QUICK = {"steps": 50, "repeat": 1}  # --quick
 
 FOUR = Path(__file__).resolve().parent.parent / "configs" / "four_robot_sim.yaml"
 
@@ -72,7 +76,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=500)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
     args = parser.parse_args()
+    if args.quick:  # its sizes, but for any given
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     for label, config in (("2 robots", default_config()), ("4 robots", load_run_config(str(FOUR)))):
         config = replace(config, steps=args.steps, record=replace(config.record, mcap=True))
         fast = max(run_fast(config) for _ in range(args.repeat))

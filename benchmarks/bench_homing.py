@@ -1,6 +1,6 @@
 """What `reset: drive` costs: a learning session whose robots are driven back to each episode's starts; prints figures.
 
-    python benchmarks/bench_homing.py [--episodes 10] [--steps 300] [--robots 2|4]
+    python benchmarks/bench_homing.py [--episodes 10] [--steps 300] [--robots 2|4] [--quick]
 
 Learns with configs/learn_two_robot.yaml or configs/learn_four_robot.yaml, its embedded robots told
 `simulator: false` (the real-robot path: no SIM_SET_POSE, each start reached by driving) and `reset: drive`,
@@ -8,6 +8,8 @@ lock-step (`learn --fast`). Per episode: the reset's simulated seconds (the driv
 `homing/summary.json`; on real robots the same in real time) and wall seconds (this process, the machine
 may be shared), and how far each robot truly stood from its start when the episode began (the emulator's
 truth: the drive's residual plus the odometry's drift).
+
+`--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: one episode of 30 ticks; the same lines printed.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ import yaml
 import p3dx_hil.learning.session as learn_module
 from p3dx_hil.learning.env import FormationEnv
 from p3dx_hil.learning.session import learn, load_learn_config
+
+QUICK = {"episodes": 1, "steps": 30}  # --quick
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 LEARN_CONFIGS = {2: CONFIGS / "learn_two_robot.yaml", 4: CONFIGS / "learn_four_robot.yaml"}
@@ -54,7 +58,11 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--steps", type=int, default=300, help="ticks per episode (the configs': 300)")
     parser.add_argument("--robots", type=int, choices=sorted(LEARN_CONFIGS), default=2)
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
     args = parser.parse_args()
+    if args.quick:  # its sizes, but for any given
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     source = LEARN_CONFIGS[args.robots]
     data = yaml.safe_load(source.read_text())
     for robot in data["robots"]:

@@ -1,6 +1,6 @@
 """The formation on robots that answer late: a sweep of the emulator's dead time, learned vs LQR.
 
-    python benchmarks/bench_latency.py [--scenario two|four|both] [--dead-times 0,100,200,300]
+    python benchmarks/bench_latency.py [--scenario two|four|both] [--dead-times 0,100,200,300] [--steps N] [--quick]
 
 Each case is a whole `p3dx-hil run --fast`: the shipped config's embedded emulators in lock-step, their
 response profile `ideal` with the dead time swept (and once the fitted `amrisim` profile), the learned
@@ -9,6 +9,9 @@ Prints, after the config's settle step: the separation error RMS and max (cm, th
 neighbour pair per tick), the heading from the path (max, deg), and the dead time each run identified.
 First, in a second, the same sweep on the unicycle model (`simulate_deployment`, CONFIG ramps): the
 loop closed on the measured velocity, as the project deployed it before, beside the planned one.
+
+`--steps N`: each run N ticks instead of the config's. `--quick`: the suite's short mode (tests/test_benchmarks.py),
+a few seconds: two robots, 100 ms, 250 steps; the same lines printed.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from controllers.pretrained import load_pretrained
 from drivers.clock import SimClock
 from p3dx_hil.compose.runner import build_controller, run_experiment
 from p3dx_hil.config.run import load_run_config
+
+QUICK = {"scenario": "two", "dead_times": "100", "steps": 250}  # --quick
 
 CONFIGS = {"two": "configs/two_robot_embedded.yaml", "four": "configs/four_robot_sim.yaml"}
 
@@ -72,11 +77,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", choices=["two", "four", "both"], default="both")
     parser.add_argument("--dead-times", default="0,100,200,300", help="ms, comma-separated")
+    parser.add_argument("--steps", type=int, help="ticks of each run (default: the config's)")
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
     args = parser.parse_args()
+    if args.quick:  # its sizes, but for any given
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     model_sweep([int(ms) / 1000.0 for ms in args.dead_times.split(",")])
     root = Path(__file__).resolve().parent.parent
     for name in (["two", "four"] if args.scenario == "both" else [args.scenario]):
         base = load_run_config(root / CONFIGS[name])
+        base = replace(base, steps=args.steps or base.steps)
         settle = base.settle_step
         print(f"{name} robots ({CONFIGS[name]}, {base.steps} steps, look-ahead {base.look_ahead} m), after step {settle}:")
         print(f"  {'emulator':16s} {'policy':8s} {'RMS cm':>7s} {'max cm':>7s} {'heading':>8s}  dead time identified")

@@ -1,6 +1,6 @@
 """A whole learning session on embedded robots, lock-step, against `train` on the model; prints figures.
 
-    python benchmarks/bench_learning.py [--episodes 200] [--robots 2|4] [--no-stop] [--seeds K]
+    python benchmarks/bench_learning.py [--episodes 200] [--robots 2|4] [--no-stop] [--seeds K] [--quick]
 
 Learns with configs/learn_two_robot.yaml or configs/learn_four_robot.yaml (`p3dx-hil learn CONFIG --fast`):
 wall and CPU time of this process (the machine may be shared), ticks, the real-time factor (simulated s
@@ -10,6 +10,8 @@ learning block) for the same episodes, and its cost over LQR measured the same w
 budget (no stop rule), as the shipped actors are trained. `--no-stop`: no stop rule for the robots either
 (the config's `stop_tolerance` set to 0), every episode of the budget runs. `--seeds K`: K sessions, the
 config's seed and the next ones, and the spread of learned minus train's figures over them.
+
+`--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: one episode; the same lines printed.
 """
 
 from __future__ import annotations
@@ -27,6 +29,8 @@ from controllers.training import train
 from drivers.clock import SimClock
 from p3dx_hil.learning.session import LearnConfig, learn, load_learn_config
 
+QUICK = {"episodes": 1}  # --quick
+
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 LEARN_CONFIGS = {2: CONFIGS / "learn_two_robot.yaml", 4: CONFIGS / "learn_four_robot.yaml"}
 
@@ -37,7 +41,11 @@ def main() -> None:
     parser.add_argument("--robots", type=int, choices=sorted(LEARN_CONFIGS), default=2)
     parser.add_argument("--no-stop", action="store_true", help="run every episode (stop_tolerance 0)")
     parser.add_argument("--seeds", type=int, default=1, help="sessions with the config's seed, +1, ...: the spread")
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
     args = parser.parse_args()
+    if args.quick:  # its sizes, but for any given
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     config = load_learn_config(LEARN_CONFIGS[args.robots])
     if args.no_stop:
         config = replace(config, training=replace(config.training, stop_tolerance=0.0))

@@ -1,13 +1,15 @@
 """How old the pose each command came from is, with each robot's command on its own SIP (`cycle: sip`) and
 with every command on the loop's timer (`cycle: timer`); and the spacing each keeps.
 
-    python benchmarks/bench_pose_age.py [--runs 2] [--steps 500] [--config configs/two_robot_embedded.yaml]
+    python benchmarks/bench_pose_age.py [--runs 2] [--steps 500] [--config configs/two_robot_embedded.yaml] [--quick]
 
 Real time: the config's embedded robots (AMRISim's response in the shipped config) are TCP emulators on
 loopback, each SIP stamped by the emulator as it left (`Firmware.sip_sent`). For every command: its age from
 the driver's stamp of the SIP it came from (the `<robot>.pose_age_s` of ticks.csv) and from the emulator's
 (that plus the socket and the reader thread). Prints, per cycle and robot, the median, p99 and max over all
 runs, then the separation error after the settle step (RMS and max, cm; filtered and true) of each run.
+
+`--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: one run of 10 steps a cycle; the same lines printed.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from p3dx_hil.config.run import load_run_config
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import Experiment
 from p3dx_hil.core.snapshot import TickSnapshot
+
+QUICK = {"runs": 1, "steps": 10}  # --quick
 
 
 class Stamps(Listener):
@@ -61,7 +65,11 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=2)
     parser.add_argument("--steps", type=int, default=500)
     parser.add_argument("--config", default="configs/two_robot_embedded.yaml")
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
     args = parser.parse_args()
+    if args.quick:  # its sizes, but for any given
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     base = load_run_config(args.config)
     for cycle in ("timer", "sip"):
         config = replace(base, steps=args.steps, cycle=cycle, record=replace(base.record, mcap=False))

@@ -1,10 +1,12 @@
 """Per-tick compute of the run loop: read, filter, policy, clamp, encode, for 2 and 16 robots.
 
-    python benchmarks/bench_runner.py [--ticks 300]
+    python benchmarks/bench_runner.py [--ticks 300] [--quick]
 
 Robots are in-process emulators on a SimClock: SIPs are produced while the loop sleeps, outside the
 timed tick; the tick's time includes the emulator decoding the commands it is sent (an in-process
 write). Prints p50 and p99 per tick and per robot, for the command path and for the whole tick.
+
+`--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: 30 ticks; the same lines printed.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import numpy as np
 from drivers.clock import SimClock
 from p3dx_hil.compose.runner import Experiment
 from p3dx_hil.config.run import RobotEntry, default_config
+
+QUICK = {"ticks": 30}  # --quick
 
 
 def ring_config(n: int, ticks: int):
@@ -55,7 +59,7 @@ class TimedExperiment(Experiment):
 
 
 def measure(n: int, ticks: int) -> dict[str, float]:
-    from p3dx_hil import runner
+    from p3dx_hil.compose import runner
 
     config = ring_config(n, ticks)
     clock = SimClock()
@@ -77,7 +81,11 @@ def measure(n: int, ticks: int) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=300)
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
     args = parser.parse_args()
+    if args.quick:  # its sizes, but for any given
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     print("per-tick host compute, lock-step; command path = read+filter+policy+clamp+encode, "
           "whole tick = that + recording (CSV, summary.json) + display")
     for n in (2, 16):

@@ -1,6 +1,6 @@
 """Memory over a long run: the two-robot experiment for N simulated minutes, lock-step on a SimClock.
 
-    python benchmarks/bench_soak.py [--minutes 60] [--trace] [--emulator-log N]
+    python benchmarks/bench_soak.py [--minutes 60] [--trace] [--emulator-log N] [--quick]
 
 Prints, at every simulated minute, the process's RSS and the commands the embedded emulators keep in
 their logs (`Firmware.log`, 100 000 commands a robot as shipped; `--emulator-log N` bounds it, and the
@@ -8,6 +8,8 @@ SIP lateness log, at N instead: what is left is the host's). With `--trace`, als
 sees allocated outside `mock_robot/` and still held (the run loop, the recorder, the statistics, the
 telemetry, the drivers; the clock's time stamps the emulators' logs hold count here too). Ends with the
 growth from minute 1 to the last.
+
+`--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: one simulated minute; the same lines printed.
 """
 
 from __future__ import annotations
@@ -23,11 +25,13 @@ from tempfile import TemporaryDirectory
 from typing import Any
 
 from drivers.clock import SimClock
-from p3dx_hil import embedded
+from p3dx_hil.compose import embedded
 from p3dx_hil.compose.runner import run_experiment
 from p3dx_hil.config.run import default_config
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.snapshot import TickSnapshot
+
+QUICK = {"minutes": 1}  # --quick
 
 TICKS_A_MINUTE = 600  # at the run's 10 Hz
 HOST = (tracemalloc.Filter(False, "*/mock_robot/*", all_frames=True),)
@@ -68,7 +72,11 @@ def main() -> None:
     parser.add_argument("--minutes", type=int, default=60, help="simulated minutes to run (default 60)")
     parser.add_argument("--trace", action="store_true", help="also trace allocations (slower)")
     parser.add_argument("--emulator-log", type=int, metavar="N", help="keep N entries in each emulator's logs")
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
     args = parser.parse_args()
+    if args.quick:  # its sizes, but for any given
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     fleets: list[Any] = []
     start_embedded = embedded.start_embedded
 

@@ -1,11 +1,17 @@
 """Training time (the whole `p3dx-hil train` process and its parts), N-scaling, cost ratios to LQR and
 deployment spacing errors; prints figures.
 
-Run: `python benchmarks/bench_training.py` (about two minutes on 2 cores).
+    python benchmarks/bench_training.py [--quick]
+
+About two minutes on 2 cores. `--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: every
+training 2 episodes, one run of each process, the 2- and 4-robot rings of 50 steps, one cost comparison and one
+deployment; the same lines printed, their figures of those sizes.
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import subprocess
 import sys
 import tempfile
@@ -29,6 +35,8 @@ from controllers.training import TrainingConfig, train
 STARTS = np.array([[0.0, 0.0, 0.0], [-1.0, -1.5, 0.0]])
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "train_two_robot_1m.yaml"
 CLI = "from p3dx_hil.cli import main; raise SystemExit(main())"
+# what `train`'s main imports (the module itself imports only what its parser needs)
+TRAIN_IMPORTS = "import numpy, controllers.training, controllers.pretrained, p3dx_hil.cli.train"
 
 
 def best_wall(command: list[str], runs: int = 3) -> float:
@@ -41,16 +49,19 @@ def best_wall(command: list[str], runs: int = 3) -> float:
     return min(times)
 
 
-def whole_process() -> None:
+def whole_process(quick: bool) -> None:
     """`p3dx-hil train configs/train_two_robot_1m.yaml` as a user runs it, and where its time goes."""
+    runs = 1 if quick else 3
     with tempfile.TemporaryDirectory() as out:
-        train_cmd = [sys.executable, "-c", CLI, "train", str(CONFIG), "--out", out]
-        drawn, bare = best_wall(train_cmd), best_wall([*train_cmd, "--no-plot"])
-    python = best_wall([sys.executable, "-c", "pass"])
-    imports = best_wall([sys.executable, "-c", "import p3dx_hil.cli.train"]) - python
-    print(f"p3dx-hil train {CONFIG.name}: best of 3 {drawn:.2f} s with the figure, {bare:.2f} s with --no-plot "
-          f"(python itself {python:.2f} s, imports {imports:.2f} s)")
+        train_cmd = [sys.executable, "-c", CLI, "train", str(CONFIG), "--out", out, *(["--episodes", "2"] if quick else [])]
+        drawn, bare = best_wall(train_cmd, runs), best_wall([*train_cmd, "--no-plot"], runs)
+    python = best_wall([sys.executable, "-c", "pass"], runs)
+    imports = best_wall([sys.executable, "-c", TRAIN_IMPORTS], runs) - python
+    print(f"p3dx-hil train {CONFIG.name}{' --episodes 2' if quick else ''}: best of {runs} {drawn:.2f} s with the figure, "
+          f"{bare:.2f} s with --no-plot (python itself {python:.2f} s, the training's imports {imports:.2f} s)")
     config = load_pretrained("two_robot_1m").config
+    if quick:
+        config = dataclasses.replace(config, episodes=2)
     untracked, result = timed(config)
     start = time.perf_counter()
     tracked = train(config)
@@ -67,10 +78,10 @@ def whole_process() -> None:
     print(f"  of it: loop {untracked:.2f} s ({1e6 * untracked / result.history.steps.sum():.1f} us/step), "
           f"per-episode cost {with_cost - untracked:.2f} s, metadata (cost report) {metadata:.2f} s, "
           f"figure {figure:.2f} s (matplotlib's import included)")
-    step_parts(config)
+    step_parts(config, 500 if quick else 20_000)
 
 
-def step_parts(config: TrainingConfig, calls: int = 20_000) -> None:
+def step_parts(config: TrainingConfig, calls: int) -> None:
     """CPU time of one call of each part of a 2-robot step, on a trained actor's arrays: what the training loop
     pays for the shared update (`ConsensusStep`, also the robots' learner's) whatever its model does, and the
     floor of its numpy calls."""
@@ -100,34 +111,41 @@ def timed(config: TrainingConfig) -> tuple[float, training.TrainingResult]:
 
 
 def main() -> None:
-    whole_process()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: small sizes, a few seconds")
+    quick = parser.parse_args().quick
+    whole_process(quick)
     two = load_pretrained("two_robot_1m")
-    runs = [timed(two.config) for _ in range(3)]
+    config = dataclasses.replace(two.config, episodes=2) if quick else two.config
+    runs = [timed(config) for _ in range(1 if quick else 3)]
     seconds, result = min(runs, key=lambda run: run[0])
-    print(f"2-robot, {two.config.episodes} episodes x {two.config.episode_steps} steps: best of 3 {seconds:.2f} s "
+    print(f"2-robot, {config.episodes} episodes x {config.episode_steps} steps: best of {len(runs)} {seconds:.2f} s "
           f"(runs {', '.join(f'{s:.2f}' for s, _ in runs)} s) "
           f"({1e6 * seconds / result.history.steps.sum():.1f} us/step), collisions {int(result.history.collisions.sum())}, "
           f"final disagreement {result.history.actor_disagreement[-1]:.1e}")
-    for name in ("two_robot_1m", "four_robot_sim"):
+    for name in ("two_robot_1m",) if quick else ("two_robot_1m", "four_robot_sim"):
         actor = load_pretrained(name)
         gain = shared_gain(*actor.gains)
-        for graph in ("start", "formation"):
-            for dt in (None, 0.1):
+        for graph in ("formation",) if quick else ("start", "formation"):
+            for dt in (None,) if quick else (None, 0.1):
                 c = scenario_comparison(actor.scenario, graph, dt)
                 print(f"{name:15s} {graph:9s} {'10 Hz' if dt else 'cont.':5s} cost/LQR learned {c.ratio(gain):.4f} "
                       f"(ratio of means {c.ratio_of_means(gain):.4f})  initial {c.ratio(shared_gain(0.5, 1.0)):.4f}  "
                       f"best shared {c.best_shared_gain()[2]:.4f}")
-    print("training time vs N (robots on a ring, 20 episodes x 300 steps):")
-    for n in (2, 4, 8, 16, 32, 64):
+    episodes, steps = (2, 50) if quick else (20, 300)
+    print(f"training time vs N (robots on a ring, {episodes} episodes x {steps} steps):")
+    for n in (2, 4) if quick else (2, 4, 8, 16, 32, 64):
         scenario = ring_scenario(n)
         with mock.patch.dict(SCENARIOS, {scenario.name: scenario}):
-            seconds, result = timed(TrainingConfig(scenario=scenario.name, episodes=20, steps=300))
+            seconds, result = timed(TrainingConfig(scenario=scenario.name, episodes=episodes, steps=steps))
         print(f"  N={n:3d}: {seconds:6.2f} s, {1e6 * seconds / result.history.steps.sum():7.1f} us/step, "
               f"collisions {int(result.history.collisions.sum())}, disagreement {result.history.actor_disagreement[-1]:.1e}")
     sc = get_scenario("two_robot_1m")
-    for label, gains in (("learned", two.gains), ("best shared", scenario_comparison(sc).best_shared_gain()[:2])):
-        for lookahead in (0.15, 0.3):
-            for noise in (False, True):
+    cases = [("learned", two.gains)] if quick else [("learned", two.gains),
+                                                    ("best shared", scenario_comparison(sc).best_shared_gain()[:2])]
+    for label, gains in cases:
+        for lookahead in (0.15,) if quick else (0.15, 0.3):
+            for noise in (True,) if quick else (False, True):
                 controller = FormationController(sc.formation, sc.reference(), Policy(*gains), lookahead)
                 kw = {"velocity_noise": (0.005, 0.01), "pose_noise": (0.005, 0.005)} if noise else {}
                 phases = simulate_deployment(controller, STARTS, accelerations=Accelerations(), planned=0.0, **kw).phases

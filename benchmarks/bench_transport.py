@@ -1,10 +1,12 @@
 """Agent message latency over Zenoh on loopback: publish on one agent's session, see it on the other's.
 
-    python benchmarks/bench_transport.py [--messages 2000] [--rate 100]
+    python benchmarks/bench_transport.py [--messages 2000] [--rate 100] [--quick]
 
 Both sessions live in this process (peer mode, explicit tcp endpoints on 127.0.0.1, no scouting), so
 one monotonic clock times each message from `publish` to its arrival in the other agent's inbox.
 Prints p50, p99 and max latency, and messages lost. Needs `pip install -e '.[zenoh]'`.
+
+`--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: 50 messages; the same lines printed.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ import numpy as np
 from drivers.clock import WallClock
 from p3dx_hil.agents.transport import AgentMessage, ZenohTransport
 
+QUICK = {"messages": 50}  # --quick
+
 
 def free_port() -> int:
     with socket.socket() as s:
@@ -29,7 +33,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--messages", type=int, default=2000)
     parser.add_argument("--rate", type=float, default=100.0, help="messages per second")
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
     args = parser.parse_args()
+    if args.quick:  # its sizes, but for any given
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     clock = WallClock()
     a_end, b_end = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
     prefix = f"p3dx/bench{free_port()}"

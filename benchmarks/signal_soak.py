@@ -1,6 +1,6 @@
 """Ctrl-C / SIGTERM to a real `p3dx-hil run` many times with both cores busy: does motion follow the stop?
 
-    python benchmarks/signal_soak.py [--runs 50] [--hogs 2]
+    python benchmarks/signal_soak.py [--runs 50] [--hogs 2] [--quick]
 
 Each run: two emulated robots in this process behind real TCP sockets, a `p3dx-hil run` process
 driving them, a signal once 15 ticks are recorded (SIGINT and SIGTERM in turn), while `--hogs`
@@ -12,6 +12,8 @@ busy-loop processes keep the cores loaded. For each robot, from its command log:
   a safety defect;
 - "no stop": the robot never received the stop.
 Prints one line a run with an event, the totals, and how long from the signal to the last CLOSE.
+
+`--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: one run (SIGINT), no hogs; the same lines printed.
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ from mock_robot.tcp import TcpRobotServer
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # the stop's judges are the tests' (tests/wire.py), shared with test_signals
 from wire import STOP, from_the_stop, motion_after_the_stop  # noqa: E402
+
+QUICK = {"runs": 1, "hogs": 0}  # --quick
 
 HOG = "while True: pass"
 
@@ -80,7 +84,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=50)
     parser.add_argument("--hogs", type=int, default=2, help="busy-loop processes beside the runs")
+    parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
     args = parser.parse_args()
+    if args.quick:  # its sizes, but for any given
+        parser.set_defaults(**QUICK)
+        args = parser.parse_args()
     hogs = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(args.hogs)]
     totals = {"after the signal": 0, "after the stop": 0, "no stop": 0}
     close_ms: list[int] = []
