@@ -48,8 +48,8 @@ class TimedExperiment(Experiment):
         self._start = time.perf_counter()
         return super().sense()
 
-    def act(self, actions=None):
-        reason = super().act(actions)
+    def act(self, *args, **kwargs):  # whatever the loop's act takes (actions, a learner's share)
+        reason = super().act(*args, **kwargs)
         self.tick_times.append(time.perf_counter() - self._start)
         return reason
 
