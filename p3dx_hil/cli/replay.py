@@ -22,16 +22,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from drivers.capture import FIRST_READ, RUN_START, read_capture
-from drivers.errors import InputError
-from drivers.replay import Replay, replay_sips
-from p3dx_hil.config.file import load_yaml
-from p3dx_hil.config.run import RunConfig, parse_run_config
 from p3dx_hil.record import CONFIG_YAML, TICKS_CSV
-from p3dx_hil.record.ticks import RunTrace, read_ticks, robot_column
 
-if TYPE_CHECKING:  # the filter (filterpy) is imported when replaying: `--help` stays light
+if TYPE_CHECKING:
+    from drivers.replay import Replay
+    from p3dx_hil.config.run import RunConfig
     from p3dx_hil.core.estimation import FilterNoise
+    from p3dx_hil.record.ticks import RunTrace
+
+# The codec, the config (numpy) and the filter (filterpy, scipy) are imported by the functions that replay:
+# `replay --help` builds its parser from argparse alone.
 
 COLUMNS = ("t", "seq", "x", "y", "theta", "v", "omega", "f_x", "f_y", "f_theta", "f_v", "f_omega",
            "true_x", "true_y", "true_theta")
@@ -63,6 +63,9 @@ def _run_config(args: argparse.Namespace) -> RunConfig | None:
     path = args.config or args.capture.parent / CONFIG_YAML
     if args.config is None and not path.is_file():
         return None
+    from p3dx_hil.config.file import load_yaml
+    from p3dx_hil.config.run import parse_run_config
+
     data = load_yaml(path)  # a mapping, or one ConfigError line
     return parse_run_config({**data, "controller": "(not needed to replay)"}, str(path))
 
@@ -77,6 +80,12 @@ class Replayed:
 
 def rows(args: argparse.Namespace) -> Replayed:
     """The replayed rows, the replay, what the rows are, and (ticks redone exactly) how far from the records."""
+    from drivers.capture import FIRST_READ, RUN_START, read_capture
+    from drivers.errors import InputError
+    from drivers.replay import replay_sips
+    from p3dx_hil.config.run import RunConfig
+    from p3dx_hil.record.ticks import read_ticks, robot_column
+
     capture = read_capture(args.capture, _note)
     config = _run_config(args)
     robot = args.robot or capture.header.get("robot")
@@ -117,7 +126,9 @@ def rows(args: argparse.Namespace) -> Replayed:
 def _ticks_redone(trace: RunTrace, robot: str, replay: Replay, noise: FilterNoise, ticks_csv: Path) -> Replayed:
     """Each row of ticks.csv from its filter steps: the capture's SIPs through the run's filter, predicted to
     the instants the run predicted it to, in the run's order; compared with the row's filtered pose."""
+    from drivers.errors import InputError
     from p3dx_hil.core.tracking import RobotTracker, parse_steps, replay_steps
+    from p3dx_hil.record.ticks import robot_column
 
     column = robot_column(robot, "filter_steps")
     sips, tracker = {s.seq: s for s in replay.sips}, RobotTracker.of(robot, noise)
