@@ -21,7 +21,7 @@ import numpy as np
 from controllers.actor_critic import equivalent_gains, gain_matrix, make_basis
 from controllers.evaluation import scenario_comparison, stabilises
 from controllers.graph import Array
-from controllers.learning import ConsensusStep, GraphCache, StepGains, policy_actions, stage_cost
+from controllers.learning import ConsensusStep, GraphCache, StepGains, policy_actions
 from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig
 
@@ -112,9 +112,6 @@ class ConsensusLearner:
         self._clamped: dict[int, bool] = {}  # our ticks whose command is out: whether the clamp cut it
         self._done = 0  # the last tick the team's update has been formed of
         self.updates = 0  # ticks learned from, this episode
-        # one laptop's agent: the team's cost (eq. 5, every agent's r_i on the actors' actions, times dt) over the
-        # ticks every agent said, formed with the team's updates: every agent reports the same episode cost
-        self.team_cost = 0.0
 
     @property
     def updated_through(self) -> int:
@@ -216,17 +213,20 @@ class ConsensusLearner:
         self.skewed += 1
         return said[min(later)]
 
+    def discard(self, tick: int) -> None:
+        """Our `tick` sent no command (a stop): no agent forms its update, ours neither."""
+        self._said.pop(tick, None)
+
     def commanded(self, tick: int, clamped: bool) -> None:
         """Our command of `tick` is out; whether the clamp cut it (then no agent learns from that tick)."""
         self._clamped[tick] = clamped
 
     def _update(self, own: int, mine: _Said, clamped: bool, theirs: Mapping[int, Heard], pinning: Array) -> None:
-        e, u = np.zeros((len(self.weights), 4)), np.zeros((len(self.weights), 2))
-        e[own], u[own] = mine.error, mine.action
-        for j, h in theirs.items():
-            e[j], u[j] = h.error, h.action
-        self.team_cost += float(stage_cost(e, u, self._graph(mine.adjacency, pinning)).sum()) * self.training.dt
         if not (clamped or any(h.clamped for h in theirs.values())):
+            e, u = np.zeros((len(self.weights), 4)), np.zeros((len(self.weights), 2))
+            e[own], u[own] = mine.error, mine.action
+            for j, h in theirs.items():
+                e[j], u[j] = h.error, h.action
             self.update(e, mine.adjacency, pinning, mine.a0, u)
         self._after = {k: w for k, w in self._after.items() if k > mine.tick - 5}
         self._after[mine.tick] = self.weights[own].copy()

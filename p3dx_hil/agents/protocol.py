@@ -69,6 +69,7 @@ class AgentProtocol:
         self.transport, self.policy, self.episode = transport, policy, episode
         self.peers = [Peer(name, policy, timeout) for name in peers]
         self.announced = False
+        self.cost: float | None = None  # a learning agent's episode cost, said with its stop
 
     def hear(self) -> None:
         """Every peer's latest message of this episode, as of now."""
@@ -125,7 +126,6 @@ class AgentProtocol:
             else:
                 self.publish(robot, step, t, robot.state, _row(errors, i), said.action, reason, plans[i], now,
                              weights=said.weights, updated=said.updated)
-        self.announced = bool(reason)
 
     def announce_stop(self, robots: Sequence[LocalRobot], seq: int, t: float, now: float, why: str) -> None:
         """Tell the other agents, once, that this one has stopped its robots (they stop theirs)."""
@@ -135,7 +135,7 @@ class AgentProtocol:
         for robot in robots:
             if robot.started:
                 try:
-                    self.publish(robot, seq, t, robot.view(now), stop=why)
+                    self.publish(robot, seq, t, robot.view(now), stop=why, cost=self.cost)
                 except Exception:  # the robots are stopped already; a dead transport must not mask why
                     pass
 

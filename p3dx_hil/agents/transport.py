@@ -49,6 +49,7 @@ class AgentMessage:
     weights: tuple[float, ...] | None = None  # a learning agent's [critic | actor] after the team's update of ...
     updated: int = 0  # ... this tick (of its seq; 0: none yet), the last one every agent had said when it sent
     clamped: bool = False  # the clamp cut this tick's command (the robot does not move as the policy asked)
+    cost: float | None = None  # a learning agent's stop message: its robot's cost over the episode (sum r_i dt)
 
     def encode(self) -> bytes:
         return json.dumps(asdict(self), separators=(",", ":")).encode()
@@ -75,7 +76,7 @@ class AgentMessage:
                 planned=None if raw.get("planned") is None else _floats(raw["planned"], 3),
                 truth=None if raw.get("truth") is None else _floats(raw["truth"], 3),
                 episode=int(raw.get("episode", 0)), clamped=bool(raw.get("clamped", False)),
-                updated=int(raw.get("updated", 0)),
+                updated=int(raw.get("updated", 0)), cost=None if raw.get("cost") is None else float(raw["cost"]),
                 weights=None if raw.get("weights") is None else _floats(raw["weights"], len(raw["weights"])),
             )
         except (TypeError, ValueError) as exc:

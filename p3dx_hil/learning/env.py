@@ -138,6 +138,7 @@ class FormationEnv(ParallelEnv):
         self.action_bound = 2 * math.hypot(limits.v_max, limits.w_max * self.config.look_ahead) / self.config.dt
         self._obs_size = 4 + 5 * (n - 1)
         self.episode = episode  # episodes run before (a resumed session's): the next reset runs episode + 1
+        self.episode_cost = 0.0  # this episode's cost of the env's agents so far: sum over ticks of their r_i dt
         self.experiment: Experiment | None = None
         self.fleet: EmbeddedFleet | None = None  # the episode's embedded robots (their firmware logs)
         self._stack = ExitStack()  # the episode's run
@@ -195,6 +196,7 @@ class FormationEnv(ParallelEnv):
             raise
         self.agents = list(self.possible_agents)
         self.stop_reason = None
+        self.episode_cost = 0.0
         return self._observe(), self._infos()
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
@@ -216,7 +218,9 @@ class FormationEnv(ParallelEnv):
         except BaseException as exc:
             self._end_episode(reason_of(exc))
             raise
+        self.episode_cost += float(-sum(rewards)) * self.config.dt
         if reason or truncated:  # a safety stop halts the robots for good; its last step or the arena does not
+            experiment.agents.cost = self.episode_cost  # said to the other agents with the stop
             self._end_episode(reason or COMPLETED, release=experiment.supervisor.halted or not self.persistent)
         self.agents = [] if (reason or truncated) else list(names)
         return (observations_, {a: float(r) for a, r in zip(names, rewards, strict=True)},
@@ -246,7 +250,7 @@ class FormationEnv(ParallelEnv):
                 robot.driver.url, robot.dead_time.estimate)
         return out
 
-    def lastheard_of(self, timeout: float) -> dict[str, list[Heard]]:
+    def last_said(self, timeout: float) -> dict[str, list[Heard]]:
         """One laptop's agent after its episode: each other robot's messages of it (as `info["neighbours"]`),
         once its last one (its stop) has come or `timeout` s have passed."""
         assert self.peers is not None, "an agent with peers"
@@ -254,9 +258,27 @@ class FormationEnv(ParallelEnv):
         end = self.clock.now() + timeout
         while True:
             said = {n: [m for m in self.peers.recent(n) if m.episode == self.episode] for n in self.team if n not in local}
-            if all(s and s[-1].stop is not None for s in said.values()) or self.clock.now() >= end:
-                return {n: [heard_of(m) for m in s] for n, s in said.items()}
+            # each one's last: its stop, said with its cost when the run's close announces it
+            if all(s and s[-1].stop is not None and s[-1].cost is not None for s in said.values()) or self.clock.now() >= end:
+                return {n: [heard_of(m) for m in s if m.stop is None] for n, s in said.items()}  # a stop says no tick
             self.clock.sleep(0.01)
+
+    def team_cost(self) -> float | None:
+        """One laptop's agent after `last_said`: the team's cost of the episode, its agents' (`episode_cost`, the sum of
+        their r_i dt) and each other agent's as its stop message said, summed in the team's order, so that every
+        agent reports the same number; None if an agent's was not heard."""
+        assert self.peers is not None, "an agent with peers"
+        costs: list[float] = []
+        for name in self.team:
+            if name in self.possible_agents:
+                if name == self.possible_agents[0]:  # this process's agents, together
+                    costs.append(self.episode_cost)
+                continue
+            last = [m for m in self.peers.recent(name) if m.episode == self.episode and m.stop is not None]
+            if not last or last[-1].cost is None:
+                return None
+            costs.append(last[-1].cost)
+        return float(sum(costs))
 
     def render(self) -> str | None:
         tick = self.experiment.last_tick if self.experiment is not None else None
@@ -346,7 +368,7 @@ class FormationEnv(ParallelEnv):
         tick = experiment.last_tick if experiment is not None else None
         infos: dict[str, dict[str, Any]] = {}
         control = self._sensed.control if self._sensed is not None else None
-        neighbours = {p.name: [heard_of(m) for m in self.peers.recent(p.name) if m.episode == self.episode]
+        neighbours = {p.name: [heard_of(m) for m in self.peers.recent(p.name) if m.episode == self.episode and m.stop is None]
                       for _, p in self._peers()} if self.peers is not None else {}
         for name, i in zip(self.possible_agents, self._rows, strict=True):
             info: dict[str, Any] = {"episode": self.episode}

@@ -119,10 +119,14 @@ def learn(
                 while env.agents:
                     errors, adjacency, a0 = _view(env, infos)
                     actions, u_pi = _act(env, learner, errors, adjacency, pinning, a0, infos, own, steps + 1, dt)
-                    _obs, rewards, _, _, infos = env.step(actions)
+                    _obs, rewards, stopped_by, _, infos = env.step(actions)
                     steps += 1
                     clamped = any(infos[a]["clamped"] for a in env.possible_agents)
-                    if own is not None:
+                    if own is not None and any(stopped_by.values()):
+                        # a stop (the team's completion too) sent no command of this tick, and its message was a
+                        # stop's, which no agent learns from: none forms this tick's update
+                        learner.discard(steps)
+                    elif own is not None:
                         learner.commanded(steps, clamped)  # the team learns from the tick once every agent said it
                     elif not clamped:
                         learner.update(errors, adjacency, pinning, a0, u_pi)
@@ -141,8 +145,9 @@ def learn(
                 learner.weights = start
                 stopped = f"episode {episode + 1}: {ended}"
                 break
-            # one laptop's agent: the team's cost, the same on every agent (its own reward is its robot's share)
-            record = learner.record(episode + 1, steps, ended, cost if own is None else learner.team_cost)
+            if own is not None:  # one laptop's agent: the team's cost, the same on every agent (its own is a share)
+                cost = env.team_cost() or cost
+            record = learner.record(episode + 1, steps, ended, cost)
             records.append(record)
             write_episode(out, learner, records)
             if progress is not None:
