@@ -51,7 +51,8 @@ class WireCapture:
         self._clock = clock
         self._lock = threading.Lock()
         self.failed: str | None = None  # why the capture stopped early (a full disk), if it did
-        self._file = open(self.path, "w", encoding="utf-8")  # noqa: SIM115 - open for the capture's life, closed by close()
+        # "x": a capture is never written over (a resumed session's goes into a file of its own)
+        self._file = open(self.path, "x", encoding="utf-8")  # noqa: SIM115 - open for the capture's life, closed by close()
         self.t0 = clock.now()
         self.utc0 = time.time()  # --fast: the run's start; t then counts simulated seconds
         self._line({"capture": FORMAT, "version": VERSION, "robot": robot, "url": url, "utc": utc_text(self.utc0)})

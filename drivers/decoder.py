@@ -78,6 +78,9 @@ class SipDecoder:
         self.rate = RateMeter()
         self._odometry: OdometryTracker | None = None
         self._pending_truth: Pose | None = None
+        # after SIM_SET_POSE: the pose placed, until a SIMSTAT confirms the simulator has moved the robot there (one
+        # sent before it took the move still shows the old pose, metres away): no truth from SIMSTATs until then
+        self.placed: Pose | None = None
 
     @property
     def started(self) -> bool:
@@ -112,7 +115,21 @@ class SipDecoder:
             self.config = decode_config(packet)
         elif packet.id == PacketType.SIMSTAT:
             try:
-                self._pending_truth = decode_simstat(packet).pose.to_si()  # the next SIP's instant
+                pose = decode_simstat(packet).pose.to_si()
             except CodecError as exc:
                 log.debug("%s: undecodable SIMSTAT: %s", self.name, exc)
+                return None
+            if self.placed is not None:
+                if not _near(pose, self.placed):
+                    return None  # the pose before the move
+                self.placed = None
+            self._pending_truth = pose  # the next SIP's instant
         return None
+
+
+PLACED_WITHIN = (0.05, math.radians(3))  # m, rad: a SIMSTAT this near the pose placed shows the move done
+
+
+def _near(pose: Pose, placed: Pose) -> bool:
+    heading = math.remainder(pose[2] - placed[2], 2 * math.pi)
+    return math.dist(pose[:2], placed[:2]) <= PLACED_WITHIN[0] and abs(heading) <= PLACED_WITHIN[1]

@@ -198,6 +198,7 @@ class P3dx:
         self._enables = 0  # ENABLE 1 sent this session
         self._motors_off_since: float | None = None  # since when the SIPs report the motors off (None: on)
         self._estopped = False  # latched: every later command is zero
+        self._paused = False  # a learning episode's stop, latched until `resume`: commands zero, motors off
         self.fault: BaseException | None = None  # why the link is (or was, before it closed) down
         self.identity: Identity | None = None
         self.params: RobotParams | None = None
@@ -398,7 +399,7 @@ class P3dx:
         v_c, w_c = clamp_velocity(v, omega, v_max, w_max)
         with self._lock:
             self._check_usable()
-            if self._estopped:
+            if self._estopped or self._paused:
                 v_c, w_c = 0.0, 0.0
             vel, rvel, self._rvel_carry = wire_velocity(v_c, w_c, w_max, self._rvel_carry)
             command = self._command = (vel, rvel)
@@ -426,7 +427,39 @@ class P3dx:
                 placed = sim.to_si()
             self._rx.start(self.params, placed)
             self._rx.latest = self._rx.truth = None  # no SIP yet in the new frame: a run waits for the next
+            self._rx.placed = placed if self.simulator else None  # truth again once a SIMSTAT shows the move
         return placed
+
+    def pause(self) -> bool:
+        """VEL 0, RVEL 0, ENABLE 0 now, on the open link: the stop of a learning session's episode (a run's, for
+        good, is `halt`). Latched until `resume`: every command sends zero and the motors stay off. Never raises;
+        returns whether the packets were written."""
+        with self._lock:
+            self._paused = True
+            self._command = (0, 0)
+            if self._link is None or self._state is LinkState.CLOSED:
+                return False
+            try:
+                self._write(encode_command(Command.VEL, 0), encode_command(Command.RVEL, 0),
+                            encode_command(Command.ENABLE, 0))
+            except Exception as exc:  # a stop reports, it does not raise
+                self._set_fault(exc)
+                return False
+        return True
+
+    @property
+    def paused(self) -> bool:
+        return self._paused
+
+    def resume(self) -> None:
+        """The motors enabled again after `pause`, for the session's next episode (the robot standing and placed):
+        ENABLE 1, and commands go through again."""
+        with self._lock:
+            self._check_usable()
+            if self._paused:
+                self._paused = False
+                self._motors_off_since = None
+                self._enable()
 
     def e_stop(self) -> bool:
         """E_STOP, VEL 0, RVEL 0, ENABLE 0, latched: later commands only send zero.
@@ -548,7 +581,7 @@ class P3dx:
         """ENABLE again while the SIPs report the motors off (as the keep-alive re-sends a command);
         still off `MOTORS_GIVE_UP_S` after the first SIP that said so: a fault, which stops the run.
         Not after an e-stop or the stop, which disable them on purpose."""
-        if sample.sip.motors_enabled or self._estopped or self._state is not LinkState.OK:
+        if sample.sip.motors_enabled or self._estopped or self._paused or self._state is not LinkState.OK:
             self._motors_off_since = None
             return
         if self._motors_off_since is None:

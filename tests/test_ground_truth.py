@@ -122,3 +122,31 @@ def test_four_robot_scenario_on_four_simulator_robots_over_tcp(tmp_path):
     rows = _rows(tmp_path / "ticks.csv")
     assert math.isfinite(float(rows[-1]["true_separation_error"]))
     assert {p.name for p in tmp_path.glob("*.wire.jsonl")} == {f"r{i}.wire.jsonl" for i in range(4)}  # captured by default
+
+
+def test_after_a_move_no_truth_until_a_simstat_shows_the_robot_where_it_was_placed():
+    # AMRISim may send one SIMSTAT from before it took SIM_SET_POSE: the truth of the episode's first tick was then
+    # the pose before the move, metres off (issue 27, item 4)
+    from drivers.decoder import SipDecoder
+    from drivers.params import params_for
+    from drivers.sip import PacketReader, SimStat, StandardSip, encode_simstat, encode_sip
+
+    def packet(data: bytes):
+        return PacketReader().feed(data)[0]
+
+    def simstat(x: float, y: float, th_deg: int):
+        return packet(encode_simstat(SimStat(x_mm=round(x * 1000), y_mm=round(y * 1000), th_deg=th_deg)))
+
+    sip = packet(encode_sip(StandardSip(xpos=0, ypos=0, thpos=0)))
+    rx = SipDecoder("sim")
+    rx.start(params_for("p3dx"), (1.0, 2.0, 0.0))
+    rx.placed = (1.0, 2.0, 0.0)  # as P3dx.relocate leaves it on a simulator
+    rx.feed(simstat(-2.5, 0.4, 90), 0.0)  # the old pose
+    rx.feed(sip, 0.1)
+    assert rx.truth is None
+    rx.feed(simstat(1.001, 2.0, 0), 0.15)  # the move done
+    rx.feed(sip, 0.2)
+    assert rx.truth is not None and math.isclose(rx.truth.x, 1.001) and rx.placed is None
+    rx.feed(simstat(3.0, 2.0, 0), 0.25)  # from then on, wherever it goes
+    rx.feed(sip, 0.3)
+    assert math.isclose(rx.truth.x, 3.0)

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
+import helpers
 from drivers.clock import WallClock
 from drivers.sip import Command
 from mock_robot.faults import Faults
@@ -88,3 +89,100 @@ def test_two_learners_on_one_persistent_session_go_on_whichever_ends_an_episode_
         closes = [t for t, _ in fw.commands(Command.CLOSE) if t > connected]
         assert not opened and len(closes) == 1, (opened, closes)
         assert all(t >= closes[0] - 1.0 for t, c in fw.commands(Command.ENABLE) if not c.int_arg()), "disabled mid-session"
+
+
+def one_process_on(tmp_path: Path, servers, **learning) -> Path:
+    """The two-robot learn config on `servers`, its safety distance so wide that the formation's own 1 m spacing
+    is near it: some episodes end on the safety distance as the robots gather."""
+    data = yaml.safe_load((ROOT / "configs" / "learn" / "two_robot.yaml").read_text())
+    for robot, server in zip(data["robots"], servers, strict=True):
+        robot["port"] = server.url
+    data["safety_distance"] = 1.0  # the formation's own spacing: closing in on it stops
+    data["learning"].update(stop_tolerance=0.0, reset="auto", **learning)
+    path = tmp_path / "learn.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def learn_cli(path: Path, out: Path, episodes: int, steps: int) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "p3dx_hil.cli", "learn", str(path), "--episodes", str(episodes),
+                           "--steps", str(steps), "--out", str(out)], cwd=out.parent, capture_output=True, text=True,
+                          timeout=240)
+
+
+def one_connection(server: TcpRobotServer) -> None:
+    """The robot was connected once and closed once, at the session's end."""
+    fw = server.firmware
+    connected = fw.commands(Command.OPEN)[0][0] + 1.0  # the handshake's own CLOSE/OPEN are over by then
+    assert not [t for t, _ in fw.commands(Command.OPEN) if t > connected]
+    assert len([t for t, _ in fw.commands(Command.CLOSE) if t > connected]) == 1
+
+
+def test_episodes_that_end_on_the_safety_distance_end_the_episode_not_the_session(tmp_path, simulator):
+    out = tmp_path / "learning"
+    done = learn_cli(one_process_on(tmp_path, simulator, safety_stops=100), out, episodes=6, steps=40)
+    assert done.returncode == 0, done.stderr
+    rows = episodes_csv(out)
+    ended = [r["ended"] for r in rows]
+    assert len(rows) == 6 and any("safety distance" in e for e in ended), ended  # some stopped, all six ran
+    for server in simulator:
+        one_connection(server)
+        fw = server.firmware  # every stop disabled the motors, and the next episode enabled them again
+        disables = [t for t, c in fw.commands(Command.ENABLE) if not c.int_arg()]
+        assert len(disables) >= sum("safety distance" in e for e in ended), disables
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["episodes"] == 6 and summary["stopped"] is None and summary["ended"]["safety distance"] >= 1
+
+
+def test_a_session_that_meets_its_safety_stops_in_a_row_ends_with_the_reason(tmp_path, simulator):
+    out = tmp_path / "learning"
+    done = learn_cli(one_process_on(tmp_path, simulator, safety_stops=1), out, episodes=6, steps=40)
+    rows = episodes_csv(out)
+    first = next(i for i, r in enumerate(rows) if "safety distance" in r["ended"])  # the first one ends it
+    assert len(rows) == first + 1 and done.returncode == 1, done.stderr
+    assert "1 in a row (learning.safety_stops): the robots are stopped for good" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+def test_a_killed_session_resumed_on_restarted_robots_keeps_every_capture_byte_and_each_replays(tmp_path):
+    def robots():
+        return [TcpRobotServer(Firmware(RobotSettings(name=f"sim{i}", serial="SIM"), WallClock(),
+                                        Faults(one_client=True))).start() for i in range(2)]
+
+    out, first = tmp_path / "learning", robots()
+    try:
+        path = one_process_on(tmp_path, first, safety_stops=100)
+        proc = subprocess.Popen([sys.executable, "-m", "p3dx_hil.cli", "learn", str(path), "--episodes", "3",
+                                 "--steps", "30", "--out", str(out)], cwd=tmp_path, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        second = out / "episodes" / "episode-0002" / "ticks.csv"
+        try:
+            helpers.wait_until(lambda: second.exists() and len(second.read_text().splitlines()) > 5, 60, "episode 2")
+        finally:
+            proc.kill()  # SIGKILL: no handler, no stop, no record written on the way out
+            proc.communicate()
+    finally:
+        for s in first:
+            s.stop()
+    captures = {p.name: p.read_bytes() for p in (out / "episodes").glob("*.wire.jsonl")}
+    assert set(captures) == {"r0.wire.jsonl", "r1.wire.jsonl"} and all(captures.values())
+    again = robots()  # the simulator restarted: a new session of the robots, the same learning folder
+    try:
+        path = one_process_on(tmp_path, again, safety_stops=100)
+        done = subprocess.run([sys.executable, "-m", "p3dx_hil.cli", "learn", str(path), "--episodes", "3",
+                               "--steps", "30", "--resume", str(out)], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=240)
+    finally:
+        for s in again:
+            s.stop()
+    assert done.returncode == 0, done.stderr
+    assert [int(r["episode"]) for r in episodes_csv(out)] == [1, 2, 3]
+    assert (out / "episodes" / "episode-0002.interrupted-1").is_dir()  # the killed episode, set aside
+    for name, data in captures.items():  # the first segment whole, byte for byte; the second beside it
+        assert (out / "episodes" / name).read_bytes() == data
+        segment = out / "episodes" / name.replace(".wire.jsonl", ".2.wire.jsonl")
+        assert segment.stat().st_size > 0
+        for capture in (out / "episodes" / name, segment):
+            replayed = subprocess.run([sys.executable, "-m", "p3dx_hil.cli", "replay", str(capture)],
+                                      capture_output=True, text=True, timeout=60)
+            assert replayed.returncode == 0 and "Traceback" not in replayed.stderr, replayed.stderr

@@ -24,6 +24,7 @@ from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import Experiment, RunResult
 from p3dx_hil.core.schedule import Schedule, schedule_for
 from p3dx_hil.core.signals import Terminated, reason_of, uninterrupted
+from p3dx_hil.core.stops import StopKind
 from p3dx_hil.core.supervisor import Supervisor
 from p3dx_hil.core.team import LocalRobot, Member, dead_time_estimator
 from p3dx_hil.record.folder import RunRecorder
@@ -117,10 +118,21 @@ def connect_robots(
     return drivers
 
 
+def capture_path(folder: Path, robot: str) -> Path:
+    """Where a robot's new wire capture goes: `<robot>.wire.jsonl`, or for a later segment of the same session
+    folder (a resumed learning session) `<robot>.<k>.wire.jsonl`, k = 2, 3, ...: a capture is never written over."""
+    path, k = folder / f"{robot}{WIRE_SUFFIX}", 1
+    while path.exists():
+        k += 1
+        path = folder / f"{robot}.{k}{WIRE_SUFFIX}"
+    return path
+
+
 def compose(config: RunConfig, drivers: Sequence[P3dx], controller: Control, clock: Clock, recorder: RunRecorder,
             listeners: Sequence[Listener] = (), phase_of: Callable[[float], str] = lambda t: "", *,
             part: Part = WHOLE, captures: Sequence[WireCapture] = (),
-            episode: int = 0, schedule: Schedule | None = None) -> Experiment:
+            episode: int = 0, schedule: Schedule | None = None,
+            episode_stops: frozenset[StopKind] = frozenset()) -> Experiment:
     """The loop of a run from the config's sections and the connected `drivers` (of the robots this process
     drives, `part`, in the config's order): each robot's filter and dead time, the agent protocol (of
     `episode`, in a learning session), the team in the config's order, the safety supervisor, the schedule
@@ -148,7 +160,7 @@ def compose(config: RunConfig, drivers: Sequence[P3dx], controller: Control, clo
                             v_max=config.limits.v_max, max_jump=safety.max_jump, on_event=event)
     experiment = Experiment(config, [members[n] for n in names], robots, agents, supervisor,
                             schedule or schedule_for(config.cycle), controller, clock, recorder, listeners, phase_of,
-                            captures)
+                            captures, episode_stops)
     return experiment
 
 
@@ -182,7 +194,7 @@ def open_robots(config: RunConfig, *, clock: Clock, run_dir: str | Path, faults:
         for rc in config.robots:
             if (part.robots is None or rc.name in part.robots) and config.record.captures(rc):
                 Path(run_dir).mkdir(parents=True, exist_ok=True)
-                robots.captures[rc.name] = WireCapture(Path(run_dir) / f"{rc.name}{WIRE_SUFFIX}", clock, robot=rc.name,
+                robots.captures[rc.name] = WireCapture(capture_path(Path(run_dir), rc.name), clock, robot=rc.name,
                                                        url=urls.get(rc.name, rc.port))
         openers = {name: capturing(open_link, c) for name, c in robots.captures.items()}
         robots.drivers = connect_robots(config, urls, clock, robots.connected.append, only=part.robots, openers=openers)
@@ -208,6 +220,7 @@ def open_experiment(
     episode: int = 0,
     robots: Robots | None = None,
     schedule: Schedule | None = None,
+    episode_stops: frozenset[StopKind] = frozenset(),
 ) -> Iterator[tuple[Experiment, EmbeddedFleet]]:
     """The run's loop, its robots connected (the embedded ones started), not yet started; on the way out,
     on every path, every robot stopped (`Experiment.close`, if the caller did not), the embedded robots
@@ -234,7 +247,7 @@ def open_experiment(
                 recorder.event(0.0, "connect", line)
             experiment = compose(config, team.drivers, controller, clock, recorder, listeners, phase_of,
                                  part=part, captures=list(team.captures.values()), episode=episode,
-                                 schedule=schedule)
+                                 schedule=schedule, episode_stops=episode_stops)
             try:
                 yield experiment, team.fleet
             except BaseException as exc:

@@ -1,7 +1,7 @@
 """The learn config: a run config (the robots, the controlled points, the clamp, the supervisor, the records) with
 a `learning` block: the training config's keys (the update's rates, the excitation, the consensus weighting, the
 cost learned on and the benchmark, the start spread, the episodes and their steps, the seed, the scenario whose
-error system judges the actor), plus `arena` and `reset`. Every value is checked against what can work before
+error system judges the actor), plus `arena`, `reset` and `safety_stops`. Every value is checked against what can work before
 a robot moves (`load_learn_config`): one `ConfigError` naming the file and the key.
 """
 
@@ -34,6 +34,9 @@ class LearnConfig:
     training: TrainingConfig
     arena: tuple[float, float, float, float] | None = None  # x_min, y_min, x_max, y_max (m)
     reset: str = "auto"
+    # episodes in a row that may end on the safety distance before the session ends (their robots stopped for
+    # good): one such episode is an ordinary outcome of learning, several in a row a setup or a policy to look at
+    safety_stops: int = 3
 
     @property
     def source(self) -> str:
@@ -49,7 +52,8 @@ def load_learn_config(path: str | Path, controllers: list[str] | None = None) ->
     if arena is not None and not (arena[0] < arena[2] and arena[1] < arena[3]):
         raise block.error("arena", list(arena), "[x_min, y_min, x_max, y_max] with x_min < x_max, y_min < y_max")
     reset = block.string("reset", "auto", choices=RESETS)
-    values = {k: v for k, v in block.data.items() if k not in ("arena", "reset")}
+    safety_stops = block.integer("safety_stops", LearnConfig.safety_stops, lo=1)
+    values = {k: v for k, v in block.data.items() if k not in ("arena", "reset", "safety_stops")}
     run = parse_run_config(data, source, controllers)
     real = [rc.name for rc in run.robots if rc.simulator is False]
     if reset == "auto" and real:
@@ -66,7 +70,8 @@ def load_learn_config(path: str | Path, controllers: list[str] | None = None) ->
         check_rates(training)  # last: it trains on the model (some 50 ms)
     except TrainingConfigError as exc:
         raise ConfigError(source, f"learning.{exc.key}", exc.found, exc.allowed) from None
-    return LearnConfig(run, training, None if arena is None else (arena[0], arena[1], arena[2], arena[3]), reset)
+    return LearnConfig(run, training, None if arena is None else (arena[0], arena[1], arena[2], arena[3]), reset,
+                       safety_stops)
 
 
 def excitation_limit(training: TrainingConfig, run: RunConfig) -> tuple[float, float, str]:

@@ -76,17 +76,21 @@ class Experiment:
     The recorder is the first listener and the run's own record (`RunResult.summary`, `run_dir`); every
     listener hears each tick, each event and the close, in order. With other agents (`agents` not `Alone`),
     this is one agent of several: it drives only its own robots, hears the others' states, stops when any of
-    them stops or falls silent for the peer timeout, and tells them when it stops.
+    them stops or falls silent for the peer timeout, and tells them when it stops. `episode_stops`: the kinds of
+    stop that end only an episode of a learning session whose robots go on (they are paused, not halted).
     """
 
     def __init__(self, config: RunConfig, team: Sequence[Member], robots: Sequence[LocalRobot], agents: AgentProtocol,
                  supervisor: Supervisor, schedule: Schedule, controller: Control, clock: Clock, recorder: RunRecorder,
                  listeners: Sequence[Listener] = (), phase_of: Callable[[float], str] = lambda t: "",
-                 captures: Sequence[WireCapture] = ()) -> None:
+                 captures: Sequence[WireCapture] = (), episode_stops: frozenset[StopKind] = frozenset()) -> None:
         self.config, self.controller, self.clock = config, controller, clock
         self.team, self.robots = list(team), list(robots)  # the team in the config's order, as the controller's rows
         self.rows = [(self.team.index(r), r) for r in self.robots]  # each local robot with its row
         self.agents, self.supervisor, self.schedule = agents, supervisor, schedule
+        # the stops that end only an episode of a learning session on persistent robots: its robots paused (VEL 0,
+        # RVEL 0, ENABLE 0, the link kept) for the next episode; every other stop halts them for good
+        self.episode_stops = episode_stops
         self.captures = tuple(captures)  # marked where the filters start and at t = 0, for `p3dx-hil replay`
         self.recorder = recorder
         self.listeners: tuple[Listener, ...] = (recorder, *listeners)
@@ -268,11 +272,14 @@ class Experiment:
         """Stop our robots now; close their ports only after the other agents are told (`close`). Another
         agent's completion is no stop of ours: the robots only stand (VEL 0, RVEL 0), latched by nothing, so
         that a session's next episode goes on with them (`close(release=False)`); a run closes them anyway."""
-        if kind_of(reason) is StopKind.COMPLETED:
+        kind = kind_of(reason)
+        if kind is StopKind.COMPLETED:
             for robot in self.robots:
                 robot.stand()
-            return
-        self.supervisor.halt(reason, now, close=self.agents.alone)
+        elif kind in self.episode_stops:  # a learning session's episode ends; the session goes on
+            self.supervisor.pause(reason, now)
+        else:
+            self.supervisor.halt(reason, now, close=self.agents.alone)
 
     def record(self, sensed: Sensed, control: ControlStep, reason: str | None) -> None:
         """The tick's snapshot, with the commands it gave, to every listener."""

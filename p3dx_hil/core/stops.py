@@ -48,3 +48,5 @@ def kind_of(reason: str | None) -> StopKind | None:
 
 
 COMPLETED = Stop("completed", StopKind.COMPLETED)
+# the words of a safety-distance stop, as the records keep them (episodes.csv reads them back as plain text)
+SAFETY_DISTANCE = "would come closer than the safety distance"

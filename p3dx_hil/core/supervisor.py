@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from itertools import combinations
 from typing import Protocol
 
-from p3dx_hil.core.stops import Stop, StopKind
+from p3dx_hil.core.stops import SAFETY_DISTANCE, Stop, StopKind
 
 
 class Stoppable(Protocol):
@@ -22,6 +22,8 @@ class Stoppable(Protocol):
     def halt(self) -> None: ...  # send the stop at once (VEL 0, RVEL 0, ENABLE 0, CLOSE); latched
 
     def close(self) -> None: ...  # then let the robot read it and release the port
+
+    def pause(self) -> bool: ...  # an episode's stop: VEL 0, RVEL 0, ENABLE 0 on the open link, until resumed
 
     @property
     def stop_report(self) -> str | None: ...  # after close: what the robot showed of the stop, one line
@@ -72,12 +74,25 @@ class Supervisor:
         self.v_max, self.max_jump = v_max, max_jump
         self.on_event = on_event
         self.reason: str | None = None
+        self.paused: str | None = None  # why the episode's robots were paused (`pause`), not halted
         self.halted_at: float | None = None
         self._reported: set[int] = set()  # robots whose stop report went to `on_event`
 
     @property
     def halted(self) -> bool:
         return self.reason is not None
+
+    def pause(self, reason: str, now: float | None = None) -> None:
+        """Stop every robot for this episode only (VEL 0, RVEL 0, ENABLE 0, the links kept): a learning session's
+        episode that ended on the safety distance. The robots stay stopped until the session's next episode
+        resumes them, placed; a later `halt` still stops them for good. Never raises."""
+        if self.reason is None and self.paused is None:
+            self.paused, self.halted_at = reason, now
+        for robot in self.robots:
+            try:
+                robot.pause()
+            except Exception:  # one robot's dead link must not keep the others moving
+                pass
 
     def check(self, views: Sequence[Check], v: Sequence[float], omega: Sequence[float]) -> Stop | None:
         """The reason this tick must stop the run, or None: a link fault or stale link, what a robot's
@@ -113,7 +128,7 @@ class Supervisor:
             if distance - reach < self.safety_distance:
                 return Stop(
                     f"{a.name} and {b.name} {distance:.3f} m apart closing at {max(closing, 0.0):.2f} m/s: "
-                    f"would come closer than the safety distance {self.safety_distance:g} m",
+                    f"{SAFETY_DISTANCE} {self.safety_distance:g} m",
                     StopKind.SAFETY_DISTANCE, [a.name, b.name])
         for view, vi, wi in zip(views, v, omega, strict=True):
             if not (math.isfinite(vi) and math.isfinite(wi)):

@@ -73,6 +73,9 @@ if TYPE_CHECKING:
 
 Pose = tuple[float, float, float]
 log = logging.getLogger(__name__)
+# the stops that end only an episode of a persistent session (its robots paused, then placed and enabled again for
+# the next one): near a collision is an ordinary outcome of learning; every other stop ends the session
+EPISODE_STOPS = frozenset({StopKind.SAFETY_DISTANCE})
 
 
 
@@ -187,7 +190,8 @@ class FormationEnv(ParallelEnv):
                 self.session.place(config, run_dir, self.episode, self.stop_reason)
             self.experiment, self.fleet = self._stack.enter_context(open_experiment(
                 config, clock=self.clock, run_dir=run_dir, listeners=self.listeners, part=self.part,
-                episode=self.episode, robots=self.session.robots, schedule=OneDecision()))
+                episode=self.episode, robots=self.session.robots, schedule=OneDecision(),
+                episode_stops=EPISODE_STOPS if self.persistent else frozenset()))
             self._guard()
             self.experiment.start()
             self._sensed = self.experiment.sense()

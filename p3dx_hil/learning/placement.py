@@ -19,7 +19,7 @@ drifts from the floor's episode after episode (an operator checks them every so 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
@@ -38,6 +38,7 @@ from p3dx_hil.config.learn import RESETS
 from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.loop import Experiment
 from p3dx_hil.core.schedule import OneDecision
+from p3dx_hil.core.stops import StopKind, kind_of
 from p3dx_hil.learning.errors import CannotPlace
 
 HOMED = "homed"  # how a homing run that brought every robot to its start ends
@@ -69,7 +70,8 @@ class SessionRobots:
         """The robots at `config`'s starts for `episode`: on a simulator put there on connect the first time and
         moved there (SIM_SET_POSE), standing, after; a real robot connected where the session's config says it
         stands, then, every episode, put there by the operator or driven there (the drive recorded in
-        `run_dir/homing`)."""
+        `run_dir/homing`; after an episode that stopped on the safety distance, once the operator says the floor
+        is clear). Robots the last episode's safety stop paused are enabled again once placed."""
         if self.robots is None:
             # a simulator puts them at the starts on connect; a real robot stands where the config says it does
             # until the operator moves it, or the drive does
@@ -91,14 +93,28 @@ class SessionRobots:
                               "or drive them there (reset: drive)")
         wait_standing(list(drivers.values()), self.clock)
         if self.how == "drive":  # the odometry goes on: where it says the robot stands is where the episode starts
+            if kind_of(last_stop) is StopKind.SAFETY_DISTANCE:  # nothing drives near people without a look first
+                self.ask(f"episode {episode}: the last one stopped on the safety distance ({last_stop}); check that the "
+                         "floor around the robots is clear, then press Enter to drive them to their starts ")
+            self._resume(drivers.values())
             drive_to_starts(config, self.robots, clock=self.clock, run_dir=run_dir / "homing", gains=self.homing)
+            self.robots.connected = [f"{name}: driven to its start {list(pose)} (its odometry's)"
+                                     for name, pose in starts.items()]
             return
         if self.how == "manual":
             where = "; ".join(f"{n} at x {p[0]:.2f} m, y {p[1]:.2f} m, heading {math.degrees(p[2]):.0f} deg"
                               for n, p in starts.items())
             self.ask(f"episode {episode}: put {where}, then press Enter ")
-        for name, pose in starts.items():
-            drivers[name].relocate(pose)
+        how = "SIM_SET_POSE" if self.how == "auto" else "by the operator"
+        self.robots.connected = [f"{name}: placed at {list(drivers[name].relocate(pose))} ({how})"
+                                 for name, pose in starts.items()]  # what this episode's events.log says
+        self._resume(drivers.values())
+
+    @staticmethod
+    def _resume(drivers: Iterable[P3dx]) -> None:
+        """The motors of robots a safety stop paused enabled again, now that they stand where the episode starts."""
+        for driver in drivers:
+            driver.resume()
 
     def close(self) -> None:
         """Every robot halted (VEL 0, RVEL 0, ENABLE 0, CLOSE) and let go; the next `place` connects again."""

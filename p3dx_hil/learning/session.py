@@ -23,7 +23,7 @@ from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import RunResult
 from p3dx_hil.core.signals import reason_of, uninterrupted
-from p3dx_hil.core.stops import StopKind, kind_of
+from p3dx_hil.core.stops import SAFETY_DISTANCE, StopKind, kind_of
 from p3dx_hil.learning.env import FormationEnv
 from p3dx_hil.learning.records import (
     figure,
@@ -152,7 +152,7 @@ def learn(
             write_episode(out, learner, records)
             if progress is not None:
                 progress(record, total)
-            stopped = stopped or _idle(records, total, config.run)
+            stopped = stopped or _idle(records, total, config.run) or _near_misses(records, config.safety_stops)
             if stopped or settled_on(records, training):
                 break
     except BaseException as exc:  # a signal, a fault: the robots stop and the session's records say why
@@ -229,6 +229,15 @@ def _idle(records: list[EpisodeRecord], total: int, run: RunConfig) -> str | Non
     which = f"episode {last}" if idle == 1 else f"episodes {first}-{last}"
     return (f"{which} learned from no tick: the clamp (v_max {run.limits.v_max:g} m/s, w_max {run.limits.w_max:g} "
             "rad/s) cut a command of every one; nothing would be learned")
+
+
+def _near_misses(records: list[EpisodeRecord], limit: int) -> str | None:
+    """Why the session ends if its last `limit` episodes all ended on the safety distance, else None."""
+    last = records[-limit:]
+    if len(last) < limit or not all(SAFETY_DISTANCE in r.ended for r in last):
+        return None
+    return (f"episodes {last[0].episode}-{last[-1].episode} ended on the safety distance, {limit} in a row "
+            f"(learning.safety_stops): the robots are stopped for good; the last: {last[-1].ended}")
 
 
 def _identities(env: FormationEnv) -> dict[str, Any]:
