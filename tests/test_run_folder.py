@@ -198,3 +198,28 @@ def test_replay_of_a_capture_cut_mid_line_replays_its_whole_lines_with_a_note(tm
     out, err = capsys.readouterr()
     assert out == expected and "500 SIPs" not in out  # the same replay as the whole lines alone
     assert err == f"p3dx-hil replay: {cut}:{len(lines)}: skipped, cut short (no line end; the capture stopped mid-write)\n"
+
+
+def test_summary_gives_every_pairs_separation_error_as_ticks_csv_shows_it(tmp_path):
+    # four robots: the worst pair is not the only one to judge a formation by (issue 27, item 4)
+    import csv
+    import itertools
+    import math
+
+    from p3dx_hil.cli import main
+    from p3dx_hil.config.run import load_run_config
+
+    path = ROOT / "configs" / "run" / "four_robot_sim.yaml"
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--fast", "--steps", "80", "--out", str(out), "--no-plot"]) == 0
+    offsets = {r.name: r.offset for r in load_run_config(path).robots}
+    rows = list(csv.DictReader((out / "ticks.csv").open()))
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["separation_error_by_pair"]) == 6
+    for a, b in itertools.combinations(sorted(offsets), 2):
+        wanted = math.dist(offsets[a], offsets[b])
+        for prefix, key in (("", "separation_error_by_pair"), ("true_", "true_separation_error_by_pair")):
+            errors = [abs(math.hypot(float(r[f"{a}.{prefix}x"]) - float(r[f"{b}.{prefix}x"]),
+                                     float(r[f"{a}.{prefix}y"]) - float(r[f"{b}.{prefix}y"])) - wanted) for r in rows]
+            stats = summary[key][f"{a}-{b}"]["all"]
+            assert stats["ticks"] == len(rows) and math.isclose(stats["max_m"], max(errors), rel_tol=1e-9)

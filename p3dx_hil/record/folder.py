@@ -80,7 +80,8 @@ class RunRecorder(Listener):
         self.out_dir = Path(out_dir)
         self.robot_names = tuple(robot_names)
         self.source, self.summary_every = source, summary_every
-        self.stats = RunStats(self.robot_names, settle_step)
+        offsets = [tuple(r["offset"]) for r in config_dump.get("robots", ()) if isinstance(r, Mapping) and "offset" in r]
+        self.stats = RunStats(self.robot_names, settle_step, offsets if len(offsets) == len(self.robot_names) else None)
         self.finished = False
         self.stop_reason: str | None = None
         self.summary: dict[str, Any] = {}

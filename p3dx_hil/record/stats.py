@@ -101,11 +101,22 @@ class ErrorSeries:
         }
 
 
+PAIRS_UP_TO = 8  # robots: summary.json's per-pair errors (28 pairs); a larger team's pairs grow as N^2 a tick
+
+
 class RunStats:
     """What summary.json reports, folded tick by tick (no tick is kept but the last 150 errors)."""
 
-    def __init__(self, robot_names: Sequence[str], settle_step: int = SETTLE_STEP) -> None:
+    def __init__(self, robot_names: Sequence[str], settle_step: int = SETTLE_STEP,
+                 offsets: Sequence[Sequence[float]] | None = None) -> None:
+        """`offsets` (each robot's delta_i): the separation error of every pair too, up to PAIRS_UP_TO robots."""
         self.settle_step = settle_step
+        names = list(robot_names)
+        self.pairs = [] if offsets is None or len(names) > PAIRS_UP_TO else [
+            (i, j, f"{names[i]}-{names[j]}", math.dist(offsets[i], offsets[j]))
+            for i in range(len(names)) for j in range(i + 1, len(names))]
+        self.by_pair = {label: ErrorSeries(settle_step) for _, _, label, _ in self.pairs}
+        self.true_by_pair = {label: ErrorSeries(settle_step) for _, _, label, _ in self.pairs}
         self.odometric = ErrorSeries(settle_step)
         self.true = ErrorSeries(settle_step)  # from the simulators' true poses: what the formation really did
         self.heading = ErrorStats()  # |heading - the path's direction|, deg, every robot, after settle_step
@@ -125,6 +136,12 @@ class RunStats:
                 self.drift[robot.name].add(robot.drift)
         self.odometric.add(tick.step, tick.phase, tick.separation_error)
         self.true.add(tick.step, tick.phase, tick.true_separation_error)
+        robots = tick.robots
+        for i, j, label, wanted in self.pairs:
+            a, b = robots[i], robots[j]
+            self.by_pair[label].add(tick.step, tick.phase, abs(math.hypot(a.x - b.x, a.y - b.y) - wanted))
+            self.true_by_pair[label].add(tick.step, tick.phase,
+                                         abs(math.hypot(a.true_x - b.true_x, a.true_y - b.true_y) - wanted))
 
     def summary(self) -> dict[str, Any]:
         last = self.last
@@ -139,6 +156,10 @@ class RunStats:
             "true_separation_error": self.true.as_dict() if self.true.overall.ticks else None,
             "odometry_drift": drift or None,
             "heading_from_path": {f"after_step_{self.settle_step}": self.heading.as_dict("deg")},
+            # every pair's | |q_i - q_j| - |delta_i - delta_j| |, neighbours or not (teams up to PAIRS_UP_TO robots)
+            "separation_error_by_pair": {k: v.as_dict() for k, v in self.by_pair.items()} or None,
+            "true_separation_error_by_pair": ({k: v.as_dict() for k, v in self.true_by_pair.items()}
+                                              if self.true.overall.ticks and self.pairs else None),
             "min_separation_m": self.min_separation,
             "final_separation_m": last.separation if last else None,
             "deadline_misses": last.deadline_misses if last else 0,
