@@ -12,6 +12,7 @@ weights stand.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -46,11 +47,14 @@ class EpisodeRecord:
     actor_sum: list[float] = field(default_factory=list)  # per agent
     critic_sum: list[float] = field(default_factory=list)
     weights: list[list[float]] = field(default_factory=list)  # per agent [critic | actor]
+    excitation: float = 1.0  # the episode's excitation, a fraction of the config's amplitude (the schedule's)
+    spacing_rms: float = math.nan  # m, RMS separation error over the episode (true where a simulator says it)
 
     def row(self) -> dict[str, Any]:
         """A flat row for the CSV (weights per agent and feature)."""
         out: dict[str, Any] = {k: getattr(self, k) for k in ("episode", "steps", "ended", "cost", "cost_over_lqr",
-                                                           "k_q", "k_p", "disagreement", "learned")}
+                                                           "k_q", "k_p", "disagreement", "learned", "excitation",
+                                                           "spacing_rms")}
         for i, w in enumerate(self.weights):
             half = len(w) // 2
             out.update({f"a{i}.critic{j}": c for j, c in enumerate(w[:half])})
@@ -100,6 +104,7 @@ class ConsensusLearner:
         self._step = ConsensusStep(self.basis, n, training.r_self)  # the update `train` runs, on what was measured
         self._step.at(StepGains.at_episode(0, training.dt))
         self.skewed = 0  # one laptop's agent: updates that took a neighbour's message of a later tick (one missed)
+        self.excitation_scale = 1.0  # this episode's fraction of the config's excitation amplitude
         self._clear_episode()
 
     def _clear_episode(self) -> None:
@@ -122,9 +127,11 @@ class ConsensusLearner:
     def size(self) -> int:
         return self.basis.size
 
-    def begin(self, episode: int, seed: int) -> None:
-        """Episode `episode` (from 0): its step sizes, and its excitation phases drawn from `(seed, episode)`."""
+    def begin(self, episode: int, seed: int, excitation: float = 1.0) -> None:
+        """Episode `episode` (from 0): its step sizes, its excitation phases drawn from `(seed, episode)` and its
+        excitation's fraction of the config's amplitude (a schedule's: `excitation_scale`)."""
         t = self.training
+        self.excitation_scale = excitation
         self._step.at(StepGains.at_episode(episode, t.dt, t.critic_rate, t.actor_rate, t.actor_pull, t.rate_decay))
         rng = np.random.default_rng([seed, episode])
         self._phases = rng.uniform(0.0, 2 * np.pi, self._phases.shape)
@@ -132,7 +139,7 @@ class ConsensusLearner:
 
     def excitation(self, t: float) -> Array:
         """(N, 2) the bounded probing noise at run time `t`: amplitude times a sum of sines per axis."""
-        return self.training.excitation(t, self._phases)
+        return self.excitation_scale * self.training.excitation(t, self._phases)
 
     def policy(self, errors: Array) -> Array:
         """(N, 2) each agent's actor on its own error (eq. 9)."""
@@ -260,9 +267,21 @@ class ConsensusLearner:
         w = self.weights
         return max((float(np.linalg.norm(w[i] - w[j])) for i in range(len(w)) for j in range(i + 1, len(w))), default=0.0)
 
-    def record(self, episode: int, steps: int, ended: str, cost: float) -> EpisodeRecord:
+    def record(self, episode: int, steps: int, ended: str, cost: float, spacing_rms: float = math.nan) -> EpisodeRecord:
         k_q, k_p = equivalent_gains(self.gain)
         f = self.size
         return EpisodeRecord(episode, steps, ended, cost, self.cost_over_lqr(), k_q, k_p, self.disagreement(),
                              learned=self.updates, actor_sum=self.weights[:, f:].sum(1).tolist(),
-                             critic_sum=self.weights[:, :f].sum(1).tolist(), weights=self.weights.tolist())
+                             critic_sum=self.weights[:, :f].sum(1).tolist(), weights=self.weights.tolist(),
+                             excitation=self.excitation_scale, spacing_rms=spacing_rms)
+
+
+def excitation_scale(means: Sequence[Array], settle: float, floor: float) -> float:
+    """The next episode's fraction of the excitation amplitude, shrinking as the weights settle: the mean actor's
+    relative change over the last episode over `settle` (a change of `settle` or more explores in full), held
+    within [floor, 1]. Exploring costs spacing: once the actor has learned, less of it is needed."""
+    if len(means) < 2:
+        return 1.0
+    last, before = np.asarray(means[-1]), np.asarray(means[-2])
+    change = float(np.linalg.norm(last - before) / max(float(np.linalg.norm(before)), 1e-12))
+    return float(min(1.0, max(floor, change / settle)))

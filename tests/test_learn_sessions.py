@@ -186,3 +186,35 @@ def test_a_killed_session_resumed_on_restarted_robots_keeps_every_capture_byte_a
             replayed = subprocess.run([sys.executable, "-m", "p3dx_hil.cli", "replay", str(capture)],
                                       capture_output=True, text=True, timeout=60)
             assert replayed.returncode == 0 and "Traceback" not in replayed.stderr, replayed.stderr
+
+
+def test_the_excitation_shrinks_as_the_mean_actor_settles_within_its_floor():
+    from controllers.experience import excitation_scale
+
+    a = np.array([1.0, 1.0, 1.0])
+    assert excitation_scale([a], 0.05, 0.25) == 1.0  # nothing learned yet: explore in full
+    assert excitation_scale([a, a * 1.10], 0.05, 0.25) == 1.0  # moving by 10 % an episode
+    assert excitation_scale([a, a * 1.02], 0.05, 0.25) == pytest.approx(0.4)  # 2 % of the 5 % that explores in full
+    assert excitation_scale([a, a], 0.05, 0.25) == 0.25  # settled: the floor
+
+
+def test_an_episode_past_the_spacing_bound_ends_there_and_the_session_goes_on(tmp_path):
+    from p3dx_hil.config.learn import load_learn_config
+    from p3dx_hil.learning.session import learn
+
+    data = yaml.safe_load((ROOT / "configs" / "learn" / "two_robot.yaml").read_text())
+    data["learning"].update(stop_tolerance=0.0, spacing_bound={"error": 0.05, "after_step": 60},
+                            excitation_schedule={"settle": 0.05, "floor": 0.25})
+    path = tmp_path / "learn.yaml"
+    path.write_text(yaml.safe_dump(data))
+    config = load_learn_config(path)
+    assert config.spacing_bound == (0.05, 60) and config.excitation_schedule == (0.05, 0.25)
+    from drivers.clock import SimClock
+
+    result = learn(config, tmp_path / "out", clock=SimClock(), episodes=3)
+    assert result.stopped is None and len(result.records) == 3
+    for r in result.records:  # the robots start 0.3-0.5 m off their places: no episode is 5 cm off by step 60
+        assert "past the spacing bound 5 cm" in r.ended and r.steps == 61, r.ended
+    assert result.records[0].excitation == 1.0 and all(0.25 <= r.excitation <= 1.0 for r in result.records)
+    summary = result.summary
+    assert summary["ended"] == {"spacing bound": 3} and summary["spacing_during_learning"]["episodes"] == 3

@@ -37,6 +37,12 @@ class LearnConfig:
     # episodes in a row that may end on the safety distance before the session ends (their robots stopped for
     # good): one such episode is an ordinary outcome of learning, several in a row a setup or a policy to look at
     safety_stops: int = 3
+    # the excitation shrinks as the weights settle (`controllers.experience.excitation_scale`): (settle, floor),
+    # None keeps it whole
+    excitation_schedule: tuple[float, float] | None = None
+    # an episode whose separation error (true where a simulator says it) passes `error` m after `after_step`
+    # ends there (the session goes on): exploring at a spacing the formation can pay near people
+    spacing_bound: tuple[float, int] | None = None
 
     @property
     def source(self) -> str:
@@ -53,7 +59,17 @@ def load_learn_config(path: str | Path, controllers: list[str] | None = None) ->
         raise block.error("arena", list(arena), "[x_min, y_min, x_max, y_max] with x_min < x_max, y_min < y_max")
     reset = block.string("reset", "auto", choices=RESETS)
     safety_stops = block.integer("safety_stops", LearnConfig.safety_stops, lo=1)
-    values = {k: v for k, v in block.data.items() if k not in ("arena", "reset", "safety_stops")}
+    schedule = bound = None
+    if block.has("excitation_schedule"):
+        s = block.section("excitation_schedule")
+        schedule = (s.number("settle", lo=0.0, lo_open=True), s.number("floor", 0.25, lo=0.0, hi=1.0))
+        s.done()
+    if block.has("spacing_bound"):
+        s = block.section("spacing_bound")
+        bound = (s.number("error", lo=0.0, lo_open=True), s.integer("after_step", 0, lo=0))
+        s.done()
+    own = ("arena", "reset", "safety_stops", "excitation_schedule", "spacing_bound")
+    values = {k: v for k, v in block.data.items() if k not in own}
     run = parse_run_config(data, source, controllers)
     real = [rc.name for rc in run.robots if rc.simulator is False]
     if reset == "auto" and real:
@@ -71,7 +87,7 @@ def load_learn_config(path: str | Path, controllers: list[str] | None = None) ->
     except TrainingConfigError as exc:
         raise ConfigError(source, f"learning.{exc.key}", exc.found, exc.allowed) from None
     return LearnConfig(run, training, None if arena is None else (arena[0], arena[1], arena[2], arena[3]), reset,
-                       safety_stops)
+                       safety_stops, schedule, bound)
 
 
 def excitation_limit(training: TrainingConfig, run: RunConfig) -> tuple[float, float, str]:

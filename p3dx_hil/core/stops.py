@@ -22,6 +22,7 @@ class StopKind(str, Enum):
     NON_FINITE = "non-finite command"
     PEER_STOPPED = "agent stopped"  # another laptop's agent stopped its robot
     ARENA = "arena"  # a robot left the learning arena
+    SPACING = "spacing bound"  # a learning episode's separation error passed its bound
     OTHER = "other"  # a signal, an exception, a close: how the loop was left
 
 

@@ -103,6 +103,7 @@ class FormationEnv(ParallelEnv):
         ask: Callable[[str], object] = input,
         homing: HomingGains = GAINS,
         episode: int = 0,
+        spacing_bound: tuple[float, int] | None = None,
     ) -> None:
         """`spread`: the starts' seeded spread about the config's start poses, (m, rad), uniform in +/-;
         `arena` (x_min, y_min, x_max, y_max, m): a robot's filtered position outside it ends the episode;
@@ -129,7 +130,7 @@ class FormationEnv(ParallelEnv):
         self._fresh_clock = clock is None and lockstep and not self.persistent
         self.clock = clock if clock is not None else (SimClock() if lockstep else WallClock())
         self.run_dir = Path(run_dir) if run_dir is not None else _new_run_dir(self.config)
-        self.spread, self.arena, self.cost = spread, arena, cost
+        self.spread, self.arena, self.cost, self.spacing_bound = spread, arena, cost, spacing_bound
         self.listeners, self.render_mode = tuple(listeners), render_mode
         self.team = [r.name for r in self.config.robots]  # every robot of the formation, the controller's rows
         self.part, self.peers = part, part.peers
@@ -212,7 +213,7 @@ class FormationEnv(ParallelEnv):
         share, self._share = self._share, {}
         names = self.possible_agents
         try:  # the whole step: a signal or a fault anywhere in it stops the robots before it goes on up
-            reason = experiment.advance(u, share, stop_if=self._outside_arena)
+            reason = experiment.advance(u, share, stop_if=self._out_of_bounds)
             truncated = not reason and experiment.done
             if not reason and not truncated:
                 self._sensed = experiment.sensed
@@ -324,14 +325,23 @@ class FormationEnv(ParallelEnv):
                 log.warning("FormationEnv: %s: robots stopped; episode %d recorded in %s", reason, self.episode,
                             self.result.run_dir)
 
-    def _outside_arena(self) -> str | None:
+    def _out_of_bounds(self) -> str | None:
+        """Why the tick just recorded ends the episode (the robots stand; the session goes on): a robot out of the
+        arena, or the separation error (the true one where a simulator gives it) past the spacing bound."""
         tick = self.experiment.last_tick if self.experiment is not None else None
-        if self.arena is None or tick is None:
+        if tick is None:
             return None
-        x0, y0, x1, y1 = self.arena
-        for r in tick.robots:
-            if not (x0 <= r.x <= x1 and y0 <= r.y <= y1):
-                return Stop(f"{r.name} left the arena at ({r.x:.2f}, {r.y:.2f}) m", StopKind.ARENA, [r.name])
+        if self.arena is not None:
+            x0, y0, x1, y1 = self.arena
+            for r in tick.robots:
+                if not (x0 <= r.x <= x1 and y0 <= r.y <= y1):
+                    return Stop(f"{r.name} left the arena at ({r.x:.2f}, {r.y:.2f}) m", StopKind.ARENA, [r.name])
+        if self.spacing_bound is not None:
+            bound, after = self.spacing_bound
+            error = tick.true_separation_error if math.isfinite(tick.true_separation_error) else tick.separation_error
+            if tick.step > after and error > bound:
+                return Stop(f"separation error {error * 100:.1f} cm past the spacing bound {bound * 100:g} cm at step "
+                            f"{tick.step}", StopKind.SPACING, [r.name for r in tick.robots])
         return None
 
     def _stage_costs(self, sensed: Sensed, u: np.ndarray) -> np.ndarray:

@@ -132,6 +132,7 @@ def write_summary(out: Path, config: LearnConfig, learner: ConsensusLearner, rec
         "k_q": last.k_q if last else math.nan,
         "k_p": last.k_p if last else math.nan,
         "ended": ended_counts(records),
+        "spacing_during_learning": spacing_stats(records),
         "robots": identities,
         "learned": str(out / f"{LEARNED}.npz"),
     }
@@ -152,7 +153,7 @@ def ended_counts(records: list[EpisodeRecord]) -> dict[str, int]:
     stop reason's first words for any other (the full reasons are in episodes.csv)."""
     def kind(reason: str) -> str:
         for marker, name in (("safety distance", "safety distance"), ("left the arena", "arena"),
-                             ("stale link", "stale link")):
+                             ("stale link", "stale link"), ("past the spacing bound", "spacing bound")):
             if marker in reason:
                 return name
         return reason.split(":", 1)[0]
@@ -216,3 +217,11 @@ def resumed_weights(out: Path, state: dict[str, Any], config: LearnConfig) -> np
         raise ConfigError("--resume", "", str(out), f"a learning folder of the {robots} robots of {config.source} "
                                                     f"(its state.json holds {len(weights)} agents' weights)")
     return weights
+
+
+def spacing_stats(records: list[EpisodeRecord]) -> dict[str, Any] | None:
+    """What exploring cost the formation: the episodes' RMS separation errors, their median and worst (m)."""
+    rms = sorted(r.spacing_rms for r in records if math.isfinite(r.spacing_rms))
+    if not rms:
+        return None
+    return {"median_rms_m": float(np.median(rms)), "max_rms_m": rms[-1], "episodes": len(rms)}

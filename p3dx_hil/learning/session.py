@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -12,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.experience import ConsensusLearner, EpisodeRecord, Heard, LearningStopped
+from controllers.experience import ConsensusLearner, EpisodeRecord, Heard, LearningStopped, excitation_scale
 from controllers.pretrained import load_pretrained
 from drivers.clock import Clock, SimClock
 from drivers.errors import P3dxError
@@ -93,7 +94,7 @@ def learn(
     env = FormationEnv(config.run, steps=training.steps, clock=None if isinstance(clock, SimClock) else clock,
                        run_dir=out / "episodes", spread=(training.start_spread, training.start_heading),
                        arena=config.arena, cost=training.cost, listeners=listeners,
-                       part=part, placement=config.reset,
+                       part=part, placement=config.reset, spacing_bound=config.spacing_bound,
                        episode=len(records))
     dt, team = config.run.dt, env.team
     pinning = np.array([1.0 if rc.pinned else 0.0 for rc in config.run.robots])
@@ -104,7 +105,7 @@ def learn(
     last = len(records) if records and settled_on(records, training) else total  # a resumed session may have settled
     try:
         for episode in range(len(records), last):
-            learner.begin(episode, training.seed)
+            learner.begin(episode, training.seed, _excitation(records, config))
             set_aside(out / "episodes" / f"episode-{episode + 1:04d}")  # a stopped session's unkept episode
             try:
                 _, infos = env.reset(seed=training.seed * 1_000_003 + episode)
@@ -147,7 +148,7 @@ def learn(
                 break
             if own is not None:  # one laptop's agent: the team's cost, the same on every agent (its own is a share)
                 cost = env.team_cost() or cost
-            record = learner.record(episode + 1, steps, ended, cost)
+            record = learner.record(episode + 1, steps, ended, cost, _spacing(env.result))
             records.append(record)
             write_episode(out, learner, records)
             if progress is not None:
@@ -229,6 +230,24 @@ def _idle(records: list[EpisodeRecord], total: int, run: RunConfig) -> str | Non
     which = f"episode {last}" if idle == 1 else f"episodes {first}-{last}"
     return (f"{which} learned from no tick: the clamp (v_max {run.limits.v_max:g} m/s, w_max {run.limits.w_max:g} "
             "rad/s) cut a command of every one; nothing would be learned")
+
+
+def _excitation(records: list[EpisodeRecord], config: LearnConfig) -> float:
+    """The next episode's fraction of the excitation: whole, or shrinking as the mean actor settles (the config's
+    `excitation_schedule`)."""
+    if config.excitation_schedule is None:
+        return 1.0
+    f = len(records[0].weights[0]) // 2 if records else 0
+    means = [np.asarray(r.weights)[:, f:].mean(0) for r in records[-2:]]
+    return excitation_scale(means, *config.excitation_schedule)
+
+
+def _spacing(result: RunResult | None) -> float:
+    """The episode's RMS separation error: the true one where a simulator gave it, else the odometric one."""
+    summary = result.summary if result is not None else {}
+    errors = summary.get("true_separation_error") or summary.get("separation_error") or {}
+    rms = errors.get("all", {}).get("rms_m")
+    return math.nan if rms is None else float(rms)
 
 
 def _near_misses(records: list[EpisodeRecord], limit: int) -> str | None:
