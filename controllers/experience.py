@@ -21,7 +21,7 @@ import numpy as np
 
 from controllers.actor_critic import equivalent_gains, gain_matrix, make_basis
 from controllers.evaluation import scenario_comparison, stabilises
-from controllers.graph import Array
+from controllers.graph import Array, range_adjacency
 from controllers.learning import ConsensusStep, GraphCache, StepGains, policy_actions
 from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig
@@ -72,6 +72,8 @@ class Heard:
     tick: int
     clamped: bool = False  # the clamp cut its command of that tick
     updated: int = 0  # its weights are after the team's update of this tick (0: of none yet)
+    pose: tuple[float, float, float] | None = None  # its robot's (x, y, theta) as it sensed that tick
+    a0: Array | None = None  # the reference acceleration at its robot's time of that tick (its row of the update's)
 
 
 @dataclass(frozen=True)
@@ -83,13 +85,17 @@ class _Said:
     action: Array
     a0: Array
     adjacency: Array
+    pose: tuple[float, float, float] | None = None
 
 
 class ConsensusLearner:
     """The learning agents of a team, one row each: their weights, their excitation, their update."""
 
-    def __init__(self, training: TrainingConfig, weights: Array | None = None) -> None:
-        self.training = training
+    def __init__(self, training: TrainingConfig, weights: Array | None = None, *,
+                 look_ahead: float | None = None) -> None:
+        """`look_ahead` (m, the controlled point's lever): one laptop's agent forms each tick's team update on the
+        range graph of the poses every agent said of it (the same for every agent), not on its own view of it."""
+        self.training, self.look_ahead = training, look_ahead
         self.scenario = get_scenario(training.scenario)
         self.basis = make_basis(training.basis)
         n = self.scenario.size
@@ -171,7 +177,8 @@ class ConsensusLearner:
         self.updates += 1
 
     def step_agent(self, own: int, errors: Array, adjacency: Array, pinning: Array, a0: Array, t: float,
-                   heard: Mapping[int, Sequence[Heard]], tick: int) -> tuple[Array, Array]:
+                   heard: Mapping[int, Sequence[Heard]], tick: int,
+                   pose: tuple[float, float, float] | None = None) -> tuple[Array, Array]:
         """One tick of agent `own` alone (one laptop's learner). The team's update of a tick is formed from what
         every agent said of it (its e_j, u_j: the paper's exchange; `heard[j]` are a neighbour's last messages,
         ours are kept), tick by tick in order as the messages come in, so that every agent forms the same
@@ -180,7 +187,7 @@ class ConsensusLearner:
         message says, with our error and our weights)."""
         self._form(own, heard, pinning)
         action = self.policy(errors)[own]
-        self._said[tick] = _Said(tick, errors[own].copy(), action, a0.copy(), np.array(adjacency, dtype=float))
+        self._said[tick] = _Said(tick, errors[own].copy(), action, a0.copy(), np.array(adjacency, dtype=float), pose)
         for j, said in heard.items():
             for h in said:  # its weights after a tick's update, against ours after the same (the agents need not
                 if h.weights is not None and h.updated in self._after:  # be as far: either may wait for a message)
@@ -234,9 +241,25 @@ class ConsensusLearner:
             e[own], u[own] = mine.error, mine.action
             for j, h in theirs.items():
                 e[j], u[j] = h.error, h.action
-            self.update(e, mine.adjacency, pinning, mine.a0, u)
+            a0 = mine.a0.copy()  # each agent's row as it said it: the same for every agent
+            for j, h in theirs.items():
+                if h.a0 is not None:
+                    a0[j] = h.a0
+            self.update(e, self._agreed_graph(own, mine, theirs), pinning, a0, u)
         self._after = {k: w for k, w in self._after.items() if k > mine.tick - 5}
         self._after[mine.tick] = self.weights[own].copy()
+
+    def _agreed_graph(self, own: int, mine: _Said, theirs: Mapping[int, Heard]) -> Array:
+        """The range graph of a tick every agent forms alike: of the controlled points of the poses each agent said
+        (each agent's own view of the others differs a little, and near the range it can differ by an edge);
+        this agent's own view where a pose is missing (an older agent's messages)."""
+        said = {own: mine.pose, **{j: h.pose for j, h in theirs.items()}}
+        poses = [said.get(i) for i in range(len(self.weights))]
+        if self.look_ahead is None or any(p is None for p in poses):
+            return mine.adjacency
+        lever = self.look_ahead
+        points = np.array([[p[0] + lever * math.cos(p[2]), p[1] + lever * math.sin(p[2])] for p in poses if p])
+        return range_adjacency(points, self.scenario.formation.comm_range)
 
     def end_episode(self) -> None:
         """Check the actor still stabilises the error system; keep the weights as the last good ones if so."""

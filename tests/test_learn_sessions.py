@@ -218,3 +218,38 @@ def test_an_episode_past_the_spacing_bound_ends_there_and_the_session_goes_on(tm
     assert result.records[0].excitation == 1.0 and all(0.25 <= r.excitation <= 1.0 for r in result.records)
     summary = result.summary
     assert summary["ended"] == {"spacing bound": 3} and summary["spacing_during_learning"]["episodes"] == 3
+
+
+@pytest.mark.slow  # four learner processes in real time, about a minute
+def test_four_learners_on_one_persistent_session_end_with_the_same_weights_and_costs(tmp_path):
+    pytest.importorskip("zenoh")
+    servers = [TcpRobotServer(Firmware(RobotSettings(name=f"sim{i}", serial="SIM"), WallClock(),
+                                       Faults(one_client=True))).start() for i in range(4)]
+    try:
+        data = yaml.safe_load((ROOT / "configs" / "learn" / "four_robot_mobilesim.yaml").read_text())
+        names = [r["name"] for r in data["robots"]]
+        for robot, server in zip(data["robots"], servers, strict=True):
+            robot["port"] = server.url
+        data["agents"] = {"key_prefix": f"p3dx/four{free_port()}", "peer_timeout": 0.5, "start_timeout": 30.0,
+                          "endpoints": {n: f"tcp/127.0.0.1:{free_port()}" for n in names}}
+        data["learning"].update(stop_tolerance=0.0)
+        path = tmp_path / "four.yaml"
+        path.write_text(yaml.safe_dump(data))
+        outs = {n: tmp_path / n for n in names}
+        procs = {n: subprocess.Popen([sys.executable, "-m", "p3dx_hil.cli", "learn", str(path), "--robot", n,
+                                      "--episodes", "3", "--steps", str(30 + i), "--out", str(outs[n])],
+                                     cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                 for i, n in enumerate(names)}
+        said = {n: p.communicate(timeout=300) for n, p in procs.items()}
+    finally:
+        for s in servers:
+            s.stop()
+    for n, p in procs.items():
+        assert p.returncode == 0, said[n]
+    weights = [np.array(json.loads((outs[n] / "state.json").read_text())["weights"]) for n in names]
+    for w in weights[1:]:
+        np.testing.assert_array_equal(weights[0], w)
+    costs = [[r["cost"] for r in episodes_csv(outs[n])] for n in names]
+    assert all(c == costs[0] for c in costs) and len(costs[0]) == 3
+    for server in servers:
+        one_connection(server)

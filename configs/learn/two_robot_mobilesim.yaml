@@ -3,8 +3,9 @@
 #   p3dx-hil learn configs/learn/two_robot_mobilesim.yaml
 # Real time: an episode of 300 ticks is 30 s. The simulator takes one client per robot per run, so the
 # session keeps both robots connected from episode to episode: an episode's end leaves them standing and
-# the next starts are reached by SIM_SET_POSE. A safety stop (the supervisor) ends the session: restart the
-# simulator and go on with --resume DIR.
+# the next starts are reached by SIM_SET_POSE. An episode that ends on the safety distance pauses the robots
+# (VEL 0, RVEL 0, ENABLE 0) and the next places and enables them again; safety_stops in a row, a stale link, a
+# stall or a signal end the session (restart the simulator and go on with --resume DIR).
 controller: two_robot_1m        # the deployed controller's scenario (reference, graph range); its policy is
                                 # not used while learning: the agents' own actors act
 steps: 500                      # ticks of a run of the learned actor (`learning.steps` is an episode's)
@@ -58,3 +59,10 @@ learning:                       # the training config's keys (`p3dx-hil train`),
   start_heading: 0.7853981633974483  # rad, and the heading +/- this (pi/4)
   arena: [-4.0, -5.0, 6.0, 4.0] # x_min, y_min, x_max, y_max (m): leaving it ends the episode
   reset: auto                   # the next starts: SIM_SET_POSE (a simulator); manual: the operator places them; drive
+  safety_stops: 3               # episodes in a row that may end on the safety distance; one is an ordinary outcome
+  excitation_schedule:          # explore less as the actor settles (spacing near people), within [floor, 1]
+    settle: 0.05                # a mean-actor change of 5 % an episode or more explores in full
+    floor: 0.25                 # never below a quarter of excitation_amplitude
+  spacing_bound:                # an episode past this separation error ends there (the session goes on)
+    error: 0.3                  # m, true where the simulator gives it
+    after_step: 150             # from the 15th second: the robots gather from their starts first

@@ -52,6 +52,7 @@ class LearnerSays:
     weights: tuple[float, ...]
     updated: int
     action: tuple[float, float]
+    reference_acceleration: tuple[float, float] = (0.0, 0.0)  # a0 at its robot's time: the update's p_rate term
 
 
 def _row_or_zeros(values: Any, n: int) -> tuple[float, ...]:
@@ -125,7 +126,8 @@ class AgentProtocol:
                 self.publish(robot, step, t, robot.state, _row(errors, i), _row(actions, i), reason, plans[i], now)
             else:
                 self.publish(robot, step, t, robot.state, _row(errors, i), said.action, reason, plans[i], now,
-                             weights=said.weights, updated=said.updated)
+                             weights=said.weights, updated=said.updated,
+                             reference_acceleration=said.reference_acceleration)
 
     def announce_stop(self, robots: Sequence[LocalRobot], seq: int, t: float, now: float, why: str) -> None:
         """Tell the other agents, once, that this one has stopped its robots (they stop theirs)."""

@@ -50,6 +50,7 @@ class AgentMessage:
     updated: int = 0  # ... this tick (of its seq; 0: none yet), the last one every agent had said when it sent
     clamped: bool = False  # the clamp cut this tick's command (the robot does not move as the policy asked)
     cost: float | None = None  # a learning agent's stop message: its robot's cost over the episode (sum r_i dt)
+    reference_acceleration: tuple[float, float] | None = None  # a learning agent's a0 at its robot's time of the tick
 
     def encode(self) -> bytes:
         return json.dumps(asdict(self), separators=(",", ":")).encode()
@@ -77,6 +78,8 @@ class AgentMessage:
                 truth=None if raw.get("truth") is None else _floats(raw["truth"], 3),
                 episode=int(raw.get("episode", 0)), clamped=bool(raw.get("clamped", False)),
                 updated=int(raw.get("updated", 0)), cost=None if raw.get("cost") is None else float(raw["cost"]),
+                reference_acceleration=(None if raw.get("reference_acceleration") is None
+                                        else _floats(raw["reference_acceleration"], 2)),
                 weights=None if raw.get("weights") is None else _floats(raw["weights"], len(raw["weights"])),
             )
         except (TypeError, ValueError) as exc:

@@ -388,6 +388,9 @@ class FormationEnv(ParallelEnv):
             info: dict[str, Any] = {"episode": self.episode}
             if experiment is not None:
                 info["clamped"] = experiment.team[i].clamped  # the clamp cut its last command
+            if self._sensed is not None:  # where its robot is, as the tick about to be acted on sensed it
+                r = self._sensed.robots[i]
+                info["pose"] = (r.x, r.y, r.theta)
             if neighbours:
                 info["neighbours"] = neighbours
             if control is not None and control.pinning is not None and control.accelerations is not None:

@@ -24,4 +24,5 @@ def heard_of(message: AgentMessage) -> Heard:
     """What a learner needs of a peer's message of one tick."""
     return Heard(np.array(message.error), np.array(message.action),
                  None if message.weights is None else np.array(message.weights), message.seq, message.clamped,
-                 message.updated)
+                 message.updated, (message.state[0], message.state[1], message.state[2]),
+                 None if message.reference_acceleration is None else np.array(message.reference_acceleration))

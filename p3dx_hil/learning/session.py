@@ -76,15 +76,16 @@ def learn(
     training = config.training
     total = episodes if episodes is not None else training.episodes
     state = read_state(out) if resume else None
+    look_ahead = config.run.look_ahead if part.peers is not None else None  # one laptop's: the agreed graph
     if state is not None:
-        learner = ConsensusLearner(training, resumed_weights(out, state, config))
+        learner = ConsensusLearner(training, resumed_weights(out, state, config), look_ahead=look_ahead)
         records = [EpisodeRecord(**r) for r in state["records"]]
         write_records(out, records)  # state.json is the commit point: a kill may have left the others ahead of it
     else:
         weights = None if initial is None else _weights_of(initial, config)
         new_folder(out)
         out.mkdir(parents=True, exist_ok=True)
-        learner = ConsensusLearner(training, weights)
+        learner = ConsensusLearner(training, weights, look_ahead=look_ahead)
         records = []
         (out / "config.json").write_text(json.dumps({"run": config.run.to_dict(), "learning": training.to_dict(),
                                                      "arena": config.arena, "reset": config.reset,
@@ -190,9 +191,9 @@ def _act(env: FormationEnv, learner: ConsensusLearner, errors: np.ndarray, adjac
         u, u_pi = learner.act(errors, t)
         return {a: u[team.index(a)] for a in agents}, u_pi
     heard = _heard(team, infos[agents[0]].get("neighbours", {}))
-    u_own, u_pi = learner.step_agent(own, errors, adjacency, pinning, a0, t, heard, tick)
+    u_own, u_pi = learner.step_agent(own, errors, adjacency, pinning, a0, t, heard, tick, infos[agents[0]].get("pose"))
     env.share(agents[0], LearnerSays(tuple(map(float, learner.weights[own])), learner.updated_through,
-                                     (float(u_pi[0]), float(u_pi[1]))))
+                                     (float(u_pi[0]), float(u_pi[1])), (float(a0[own][0]), float(a0[own][1]))))
     return {agents[0]: u_own}, u_pi
 
 
