@@ -198,6 +198,7 @@ class P3dx:
         self._enables = 0  # ENABLE 1 sent this session
         self._motors_off_since: float | None = None  # since when the SIPs report the motors off (None: on)
         self._estopped = False  # latched: every later command is zero
+        self._motors_held_off = False  # set_motors(False): the motors stay off, not ENABLEd again
         self.fault: BaseException | None = None  # why the link is (or was, before it closed) down
         self.identity: Identity | None = None
         self.params: RobotParams | None = None
@@ -322,7 +323,7 @@ class P3dx:
                     raise LinkFault(f"{self.url}: closed while connecting")
                 # the wire has 1 mm and 1 degree: anchor the odometry where a simulator really put the robot
                 self._rx.start(session.params, session.placed or start_pose, session.config)
-                self._enables, self._motors_off_since = 0, None
+                self._enables, self._motors_off_since, self._motors_held_off = 0, None, False  # a session ENABLEs
                 self._enable()
                 self._become(LinkState.OK)
         except (serial.SerialException, OSError) as exc:  # the peer hung up mid-sequence: one clear error
@@ -409,6 +410,43 @@ class P3dx:
     def stop(self) -> None:
         """VEL 0, RVEL 0 (what ARIA's `stop()` sends); not latched."""
         self.set_velocity(0.0, 0.0)
+
+    def set_motors(self, on: bool) -> None:
+        """ENABLE 1 or 0 on request (RosAria's enable_motors/disable_motors). Off: the command becomes
+        zero and stays zero once they are on again (nothing resumes motion by itself), and the motors
+        are held off (not ENABLEd again by the watch of the SIPs) until `set_motors(True)`. After an
+        e-stop they stay off."""
+        with self._lock:
+            self._check_usable()
+            self._motors_held_off = not on
+            self._command, self._rvel_carry = (0, 0), 0.0
+            if on and not self._estopped:
+                self._send_command((0, 0))
+                self._motors_off_since = None
+                self._enable()
+            else:
+                self._write(encode_command(Command.VEL, 0), encode_command(Command.RVEL, 0),
+                            encode_command(Command.ENABLE, 0))
+
+    @property
+    def motors_held_off(self) -> bool:
+        """`set_motors(False)` holds them off."""
+        return self._motors_held_off
+
+    def set_sonar(self, on: bool) -> None:
+        """SONAR 1 or 0: the firmware fires the sonar ring (and SIPs carry its readings) or not."""
+        with self._lock:
+            self._check_usable()
+            self._write(encode_command(Command.SONAR, 1 if on else 0))
+
+    def calibrate(self, command: Command, value: int) -> None:
+        """One odometry calibration command (TICKSMM, DRIFTFACTOR, REVCOUNT), as RosAria's parameters of
+        those names send it; anything else is refused (motion goes through `set_velocity` only)."""
+        if command not in (Command.TICKSMM, Command.DRIFTFACTOR, Command.REVCOUNT):
+            raise InputError(f"{command!r} is not a calibration command")
+        with self._lock:
+            self._check_usable()
+            self._write(encode_command(command, int(value)))
 
     def relocate(self, pose: Pose) -> Pose:
         """Make `pose` (world frame) where the robot stands from its next SIP on, for a new episode of a session
@@ -552,7 +590,7 @@ class P3dx:
         """ENABLE again while the SIPs report the motors off (as the keep-alive re-sends a command);
         still off `MOTORS_GIVE_UP_S` after the first SIP that said so: a fault, which stops the run.
         Not after an e-stop or the stop, which disable them on purpose."""
-        if sample.sip.motors_enabled or self._estopped or self._state is not LinkState.OK:
+        if sample.sip.motors_enabled or self._estopped or self._motors_held_off or self._state is not LinkState.OK:
             self._motors_off_since = None
             return
         if self._motors_off_since is None:

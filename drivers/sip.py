@@ -61,6 +61,9 @@ class Command(IntEnum):
     HOSTBAUD = 50
     E_STOP = 55
     BATTERYINFO = 62
+    REVCOUNT = 88  # calibration (ARIA's comInt(88), RosAria's ~RevCount): encoder ticks per revolution
+    DRIFTFACTOR = 89  # calibration (~DriftFactor): the odometry's drift correction
+    TICKSMM = 93  # calibration (~TicksMM): encoder ticks per mm
     SIM_SET_POSE = 224  # MobileSim/AMRISim only: move the true pose (odometry unchanged)
     SIM_RESET = 225  # MobileSim/AMRISim only: true pose to the start pose, odometry to 0
     SIM_STAT = 237  # MobileSim/AMRISim only: 0 stop, 1 one SIMSTAT, 2 one before every SIP
