@@ -403,3 +403,36 @@ def test_embedded_emulator_needs_no_robot(master, nodes):
     assert pose.rate() >= 9.5 and pose.decoded(Odometry)[-1].header.frame_id == "odom"
     pose.close()
 
+
+
+def test_roslaunch_starts_the_shipped_launch_file(master, tmp_path):
+    """`ros/p3dx_hil_ros`: roslaunch finds the node type, passes the params and the URL; its Ctrl-C stops both."""
+    import os
+    import sys
+
+    from ros_harness import REPO, end_group
+
+    forget_params("/r1")
+    forget_params("/r2")
+    env = {**master.env, "ROS_PACKAGE_PATH": os.pathsep.join([str(REPO / "ros"), master.env.get("ROS_PACKAGE_PATH", "")]),
+           "P3DX_HIL": str(Path(sys.executable).parent / "p3dx-hil")}
+    log = open(tmp_path / "roslaunch.log", "wb")  # noqa: SIM115
+    launch = subprocess.Popen(["roslaunch", "--wait", "p3dx_hil_ros", "two_emulated.launch"], env=env, stdout=log,
+                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        wait_until(lambda: {"/r1/RosAria/pose", "/r2/RosAria/pose"} <= dict(rospy.get_published_topics()).keys(), 30.0,
+                   "both launched nodes publishing")
+        assert rospy.get_param("/r2/RosAria/cmd_vel_timeout") == 1.0
+        pose = Tap("/r2/RosAria/pose")
+        time.sleep(1.0)
+        assert pose.rate() >= 9.5
+        from nav_msgs.msg import Odometry
+
+        assert pose.decoded(Odometry)[-1].header.frame_id == "r2/odom"
+        pose.close()
+    finally:
+        code = end_group(launch, signal.SIGINT, 20.0)
+        log.close()
+    text = (tmp_path / "roslaunch.log").read_text()
+    assert code == 0 and text.count("robot stopped") == 2, text
+    assert not group_alive(launch.pid)

@@ -14,10 +14,11 @@ import sys
 from typing import Any
 
 NODE_NAME = "RosAria"  # RosAria's default: its users' launch files and remappings name it
+SWITCH_INTERVAL_S = 0.0005
 EMBEDDED_SONAR_MM = 2500  # what each disc of an embedded robot reads (a room's walls, 2.5 m away)
 INSTALL = ("p3dx-hil ros needs ROS 1's rospy (Debian: apt-get install ros-base python3-rospy python3-nav-msgs "
            "python3-sensor-msgs python3-std-srvs python3-tf2-msgs python3-genpy), from /usr/bin/python3 or a venv "
-           "made from it with --system-site-packages; see README 'ROS'")
+           "made from it with --system-site-packages; see README 'ROS 1')")
 
 
 def configure(parser: argparse.ArgumentParser, name: str) -> None:
@@ -54,6 +55,9 @@ def main(args: argparse.Namespace) -> int:
     if not rosgraph.is_master_online(master):
         raise LinkError(f"no ROS master at {master}: start roscore, or set ROS_MASTER_URI")
     rospy.init_node(NODE_NAME, argv=sys.argv, disable_signals=True)  # our signals: every way out stops the robot
+    # rospy hands each message to a writer thread: with the default 5 ms GIL switch interval that thread can wait
+    # behind the publishing loop for a whole interval (a 6 ms p99 from SIP to subscriber); 0.5 ms keeps it ~1 ms
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     reason: list[str] = []
     rospy.core.add_preshutdown_hook(reason.append)
     try:

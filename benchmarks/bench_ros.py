@@ -1,0 +1,110 @@
+"""`p3dx-hil ros` latency, end to end through real ROS: SIP arrival -> pose received, cmd_vel -> VEL on the wire.
+
+    .venv-ros/bin/python benchmarks/bench_ros.py [--sips 1000] [--cmd-hz 20]
+
+Starts a roscore on a free port, an emulated P3-DX on a free TCP port (in this process, so its command log is the
+wire), and the node as its own process (`python -m p3dx_hil.cli ros socket://...`); this process is a rospy node
+that subscribes to the pose (tcp_nodelay) and publishes cmd_vel. Two figures, p50/p99/max over `--sips` SIPs:
+
+- pose: the subscriber's receipt (wall clock) minus the pose's stamp, which is the SIP's arrival at the node on the
+  same host clock: the node's filter and publishing, TCPROS and the subscriber's decoding; goal p99 <= 2 ms.
+- cmd_vel: the robot's receipt of the VEL (its command log, monotonic clock) minus the moment just before this
+  process published that cmd_vel (each message a distinct speed, matched on the wire): rospy's publishing, TCPROS,
+  the node's callback, the clamp and the write, the emulator's read; goal p99 <= 5 ms.
+
+Both are upper bounds on the node's own part. Needs ROS 1 (a venv from /usr/bin/python3 --system-site-packages).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+from drivers.sip import Command
+from mock_robot import Firmware, RobotSettings
+from mock_robot.tcp import TcpRobotServer
+from ros_harness import Master, NodeProcess
+
+
+def figures(name: str, seconds: list[float], goal_ms: float) -> None:
+    ms = np.array(seconds) * 1000.0
+    p50, p99 = np.percentile(ms, [50, 99])
+    verdict = "meets" if p99 <= goal_ms else "MISSES"
+    print(f"{name:<28} n={len(ms):5d}  p50 {p50:6.3f} ms  p99 {p99:6.3f} ms  max {ms.max():7.3f} ms  "
+          f"({verdict} the goal p99 <= {goal_ms:g} ms)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    ap.add_argument("--sips", type=int, default=1000, help="poses (and about as many cmd_vels) to measure")
+    ap.add_argument("--cmd-hz", type=float, default=10.0, help="cmd_vel rate")
+    args = ap.parse_args()
+
+    import rospy
+    from geometry_msgs.msg import Twist
+    from nav_msgs.msg import Odometry
+
+    with tempfile.TemporaryDirectory() as tmp:
+        master = Master(Path(tmp) / "roshome")
+        server = TcpRobotServer(Firmware(RobotSettings(name="bench"), log_limit=200_000)).start()
+        node = NodeProcess(master, [server.url], Path(tmp) / "node")
+        try:
+            os.environ.update(ROS_MASTER_URI=master.uri, ROS_HOME=master.env["ROS_HOME"], ROS_IP="127.0.0.1")
+            rospy.init_node("bench_ros", argv=["bench"], anonymous=True, disable_signals=True)
+            sys.setswitchinterval(0.0005)  # as the node does: this process's rospy threads hand over the GIL quickly
+            node.wait_ready(master)
+            pose_lat: list[float] = []
+            lock = threading.Lock()
+
+            def on_pose(msg: Odometry) -> None:
+                got = time.time()
+                with lock:
+                    pose_lat.append(got - msg.header.stamp.to_sec())
+
+            rospy.Subscriber("/RosAria/pose", Odometry, on_pose, tcp_nodelay=True, queue_size=100)
+            pub = rospy.Publisher("/RosAria/cmd_vel", Twist, queue_size=10, tcp_nodelay=True)
+            while pub.get_num_connections() == 0:
+                time.sleep(0.05)
+            time.sleep(1.0)
+            with lock:
+                pose_lat.clear()  # from here on
+            sent: list[tuple[float, int]] = []
+            period, k, start = 1.0 / args.cmd_hz, 0, time.monotonic()
+            while len(pose_lat) < args.sips:
+                k = k % 399 + 1  # 1..399 mm/s: each cmd_vel a distinct VEL for a while (inside the clamp)
+                msg = Twist()
+                msg.linear.x = k / 1000.0
+                t = time.monotonic()
+                pub.publish(msg)
+                sent.append((t, k))
+                time.sleep(max(0.0, start + len(sent) * period - time.monotonic()))
+            wire = [(t, c.int_arg()) for t, c in server.firmware.commands(Command.VEL)]
+            cmd_lat, i = [], 0
+            for t_pub, mm in sent:  # the first VEL of that speed after it was published
+                while i < len(wire) and not (wire[i][0] >= t_pub and wire[i][1] == mm):
+                    i += 1
+                if i < len(wire):
+                    cmd_lat.append(wire[i][0] - t_pub)
+            span = time.monotonic() - start
+            print(f"{len(pose_lat)} poses in {span:.1f} s ({len(pose_lat) / span:.2f} Hz); {len(sent)} cmd_vels at "
+                  f"{args.cmd_hz:g} Hz, {len(cmd_lat)} found on the wire; load average {os.getloadavg()[0]:.1f}")
+            figures("SIP arrival -> pose received", pose_lat[: args.sips], 2.0)
+            figures("cmd_vel -> VEL on the wire", cmd_lat, 5.0)
+        finally:
+            rospy.signal_shutdown("bench done")
+            node.interrupt()
+            server.stop()
+            master.stop()
+
+
+if __name__ == "__main__":
+    main()
