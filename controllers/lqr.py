@@ -6,21 +6,41 @@ cost comparison). The cost integrand summed over agents is `e'e + u' R_g u`, `R_
 A shared local gain `K` (2x4) applies `u_i = -K e_i` on every robot. Costs from an initial error `e0` are
 `e0' P e0`; the sampled (10 Hz) version holds `u` over each step and charges `dt (e'Qe + u'Ru)` per step.
 
-numpy only (scipy.linalg is a third of `train`'s import time): a shared gain's Lyapunov equation is solved
-in the eigenbasis of the symmetric `M`, where its closed loop is block diagonal; the Riccati equation by a
-few Newton steps (Kleinman's, Hewer's for the sampled cost), each a Lyapunov equation in its Kronecker form,
-one linear solve of (4N)^2 unknowns (the error systems are of a handful of robots); the zero-order hold is
-exact in closed form (`A` is nilpotent).
+Every equation is solved by scipy.linalg's O(n^3) solvers for it, on the structure that makes n small:
+- the x and y axes obey the same equations (`A_g`, `B_g`, `Q_g`, `R_g` are all `(x) I2` in the error's
+  `(e_qx, e_qy, e_px, e_py)` order), so the Riccati equation (`solve_continuous_are`, `solve_discrete_are`)
+  is solved on one axis's 2N states and lifted back: 8 times less work than on the 4N;
+- a shared gain's closed loop `I (x) A_l - M (x) B_l K` is block diagonal in the eigenbasis `U (x) I4` of the
+  symmetric `M` (mode k: `F_k = A_l - lambda_k B_l K`), so its Schur form, the first step of Bartels-Stewart, is
+  one 4x4 per mode, and the rest is one call of LAPACK's triangular Sylvester solver (`trsyl`, as
+  `solve_continuous_lyapunov` calls it); the sampled (Stein) equation is first turned into a continuous one
+  by the Cayley transform, as `solve_discrete_lyapunov`'s 'bilinear' method does, one mode at a time.
+`R_g` need not commute with `M` (degrees differ), so a shared gain's `P` couples every pair of modes.
+The zero-order hold is exact in closed form (`A` is nilpotent). scipy.linalg is imported at the first solve:
+its import is about 0.2 s, which a `--help` that imports this module does not pay.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import cached_property
+from types import ModuleType
 
 import numpy as np
 
 from controllers.graph import Array, pinned_laplacian
+
+A_LOCAL = np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 4))]])  # one robot: e_q' = e_p, e_p' = u
+B_LOCAL = np.vstack([np.zeros((2, 2)), np.eye(2)])
+A_AXIS = np.array([[0.0, 1.0], [0.0, 0.0]])  # one robot, one axis: (e_q, e_p); A_LOCAL = A_AXIS (x) I2
+B_AXIS = np.array([[0.0], [1.0]])  # B_LOCAL = B_AXIS (x) I2
+
+
+def _linalg() -> ModuleType:
+    import scipy.linalg  # see the module doc: not at import
+
+    return scipy.linalg
 
 
 def shared_gain(k_q: float, k_p: float) -> Array:
@@ -30,41 +50,43 @@ def shared_gain(k_q: float, k_p: float) -> Array:
 
 @dataclass(frozen=True)
 class ErrorSystem:
-    """The global error system of one graph, with its quadratic cost weights."""
+    """The global error system of one graph, with its quadratic cost weights: `M = L + B` (symmetric), each
+    robot's input weight `R_ii + R_ij d_i` and the state weight (`Q_g = q I`). The 4N-state matrices `A`, `B`,
+    `Q`, `R` are built when asked for; the solvers work on the structure instead."""
 
-    A: Array
-    B: Array
-    Q: Array
-    R: Array
+    laplacian: Array
+    input_weights: Array
+    q_weight: float = 1.0
     _held: dict[float, tuple[Array, Array]] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     def from_graph(
         cls, adjacency: Array, pinning: Array, r_self: float = 1.0, r_neighbour: float = 0.3, q_weight: float = 1.0
     ) -> ErrorSystem:
-        n = adjacency.shape[0]
-        m = pinned_laplacian(adjacency, pinning)
-        a_local = np.block([[np.zeros((2, 2)), np.eye(2)], [np.zeros((2, 4))]])
-        b_local = np.vstack([np.zeros((2, 2)), np.eye(2)])
-        r_diag = r_self + r_neighbour * adjacency.sum(axis=0)
-        return cls(
-            A=np.kron(np.eye(n), a_local),
-            B=np.kron(m, b_local),
-            Q=q_weight * np.eye(4 * n),
-            R=np.kron(np.diag(r_diag), np.eye(2)),
-        )
+        return cls(pinned_laplacian(adjacency, pinning), r_self + r_neighbour * adjacency.sum(axis=0), q_weight)
 
     @property
     def agents(self) -> int:
-        return self.A.shape[0] // 4
+        return len(self.laplacian)
 
-    @property
-    def laplacian(self) -> Array:
-        """`M`, read back from `B = M (x) [0; I2]` (every fourth row's every second entry)."""
-        return self.B[2::4, ::2]
+    @cached_property
+    def A(self) -> Array:  # the names the literature gives them
+        return np.kron(np.eye(self.agents), A_LOCAL)
+
+    @cached_property
+    def B(self) -> Array:
+        return np.kron(self.laplacian, B_LOCAL)
+
+    @cached_property
+    def Q(self) -> Array:
+        return self.q_weight * np.eye(4 * self.agents)
+
+    @cached_property
+    def R(self) -> Array:
+        return np.kron(np.diag(self.input_weights), np.eye(2))
 
     def discretised(self, dt: float) -> tuple[Array, Array]:
-        """Zero-order-hold `(A_d, B_d)` at step `dt`, computed once per `dt` (a gain search asks for it at every cost):
+        """Zero-order-hold `(A_d, B_d)` at step `dt`, computed once per `dt`:
         `A` of double integrators squares to zero, so `A_d = I + A dt` and `B_d = (I dt + A dt^2 / 2) B` exactly."""
         if dt not in self._held:
             self._held[dt] = np.eye(len(self.A)) + self.A * dt, (dt * self.B + 0.5 * dt * dt * self.A @ self.B)
@@ -73,84 +95,88 @@ class ErrorSystem:
     def global_gain(self, local_gain: Array) -> Array:
         return np.kron(np.eye(self.agents), local_gain)
 
-    def lqr(self, dt: float | None = None) -> tuple[Array, Array]:
-        """The centralised optimum `(K, P)`: continuous if `dt` is None, else sampled at `dt`.
-
-        Newton's method on the Riccati equation: the cost `P` of the current gain, then the gain optimal for that
-        cost, from a stabilising start (it converges quadratically and stays stabilising). The start cancels the
-        graph: `B = M (x) [0; I2]`, so `K = M^-1 (x) [k_q I, k_p I]` gives every robot the same closed loop, stable
-        for any `k_q, k_p > 0` in continuous time and dead-beat (`k_q = 1/dt^2, k_p = 1.5/dt`) when sampled."""
-        spread = np.linalg.inv(self.laplacian)
+    def _axis(self, dt: float | None) -> tuple[Array, Array, Array, Array]:
+        """`(A, B, Q, R)` of one axis (2N states, N inputs; held and weighted by `dt` if sampled): the whole
+        system's are these `(x) I2`."""
+        a, b = np.kron(np.eye(self.agents), A_AXIS), np.kron(self.laplacian, B_AXIS)
+        q, r = self.q_weight * np.eye(len(a)), np.diag(self.input_weights)
         if dt is None:
-            a, b, q, r, k = self.A, self.B, self.Q, self.R, np.kron(spread, shared_gain(1.0, 1.0))
+            return a, b, q, r
+        return np.eye(len(a)) + a * dt, dt * b + 0.5 * dt * dt * a @ b, q * dt, r * dt
+
+    def lqr(self, dt: float | None = None) -> tuple[Array, Array]:
+        """The centralised optimum `(K, P)`: continuous if `dt` is None, else sampled at `dt`; one axis's
+        Riccati equation, the gain and cost lifted to both axes."""
+        linalg = _linalg()
+        a, b, q, r = self._axis(dt)
+        if dt is None:
+            p = linalg.solve_continuous_are(a, b, q, r)
+            k = np.linalg.solve(r, b.T @ p)
         else:
-            (a, b), q, r = self.discretised(dt), self.Q * dt, self.R * dt
-            k = np.kron(spread, shared_gain(1.0 / dt**2, 1.5 / dt))
-        p = np.zeros_like(a)
-        for _ in range(_NEWTON_STEPS):
-            cost = _lyapunov(a - b @ k, q + k.T @ r @ k, dt is not None)
-            k = np.linalg.solve(r, b.T @ cost) if dt is None else np.linalg.solve(r + b.T @ cost @ b, b.T @ cost @ a)
-            if np.abs(cost - p).max() <= 1e-13 * np.abs(cost).max():
-                break
-            p = cost
-        return k, cost
+            p = linalg.solve_discrete_are(a, b, q, r)
+            k = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+        p = np.kron(p, np.eye(2))
+        return np.kron(k, np.eye(2)), 0.5 * (p + p.T)
 
     def closed_loop(self, local_gain: Array, dt: float | None = None) -> Array:
-        return self._closed(self.global_gain(local_gain), dt)
-
-    def _closed(self, k: Array, dt: float | None) -> Array:
+        """The whole 4N-state closed loop of a shared gain (the solvers use its modes, `_modes`)."""
+        k = self.global_gain(local_gain)
         if dt is None:
             return self.A - self.B @ k
         ad, bd = self.discretised(dt)
         return ad - bd @ k
 
+    @cached_property
+    def _eigen(self) -> tuple[Array, Array]:
+        """`(lambda, U)` of the symmetric `M`."""
+        return np.linalg.eigh(self.laplacian)
+
+    def _modes(self, local_gain: Array, dt: float | None) -> Array:
+        """The closed loop's diagonal blocks in the eigenbasis `U (x) I4`, (N, 4, 4): `A_l - lambda_k B_l K`,
+        or held at `dt`: `I + A_l dt - lambda_k (I dt + A_l dt^2 / 2) B_l K`."""
+        lam = self._eigen[0][:, None, None]
+        if dt is None:
+            return A_LOCAL - lam * (B_LOCAL @ local_gain)
+        hold = dt * np.eye(4) + 0.5 * dt * dt * A_LOCAL
+        return np.eye(4) + dt * A_LOCAL - lam * (hold @ B_LOCAL @ local_gain)
+
     def is_stable(self, local_gain: Array, dt: float | None = None) -> bool:
-        return _stable(self.closed_loop(local_gain, dt), dt)
+        return _stable(self._modes(local_gain, dt), dt)
 
     def shared_cost(self, local_gain: Array, dt: float | None = None) -> Array:
         """Cost matrix `P` of the shared gain (all `inf` if the closed loop is unstable)."""
-        k = self.global_gain(local_gain)
-        acl = self._closed(k, dt)
-        if not _stable(acl, dt):
-            return np.full(self.A.shape, np.inf)
-        stage = self.Q + k.T @ self.R @ k
-        return _shared_lyapunov(acl, stage if dt is None else stage * dt, dt is not None, self.laplacian)
+        modes = self._modes(local_gain, dt)
+        if not _stable(modes, dt):
+            return np.full((4 * self.agents,) * 2, np.inf)
+        n, u = self.agents, self._eigen[1]
+        # the stage cost `Q_g + K_g' R_g K_g = q I + diag(r) (x) K'K`, in the eigenbasis, as (N, 4, N, 4) blocks
+        spread = u.T @ (self.input_weights[:, None] * u)
+        stage = spread[:, None, :, None] * (local_gain.T @ local_gain)[None, :, None, :]
+        stage += self.q_weight * np.eye(n)[:, None, :, None] * np.eye(4)[None, :, None, :]
+        modal = _modal_lyapunov(modes, stage if dt is None else stage * dt, dt is not None)
+        p = np.tensordot(np.tensordot(u, modal, axes=(1, 0)), u, axes=(2, 1)).transpose(0, 1, 3, 2)  # U P U'
+        p = p.reshape(4 * n, 4 * n)
+        return 0.5 * (p + p.T)
 
 
-_NEWTON_STEPS = 50  # Newton on the Riccati equation takes about ten from the dead-beat start
+def _modal_lyapunov(modes: Array, stage: Array, sampled: bool) -> Array:
+    """`P` of `F'P + PF = -S` (or `F'PF - P = -S` sampled) for the block-diagonal `F = diag(modes)` and the
+    (N, 4, N, 4) blocks of `S`, as (N, 4, N, 4) blocks: Bartels-Stewart, the Schur form one block at a time."""
+    linalg, n, eye = _linalg(), len(modes), np.eye(4)
+    if sampled:  # Cayley: G = (F - I)(F + I)^-1 and W = (F + I)^-1 turn it into G'P + PG = -2 W'SW
+        w = np.linalg.inv(modes + eye)
+        modes, stage = (modes - eye) @ w, 2.0 * np.einsum("kab,kalc,lcd->kbld", w, stage, w)
+    schur = [linalg.schur(f, output="real") for f in modes]
+    t, z = linalg.block_diag(*(s[0] for s in schur)), np.stack([s[1] for s in schur])
+    c = np.einsum("kab,kalc,lcd->kbld", z, stage, z).reshape(4 * n, 4 * n)  # Z'SZ
+    y, scale, info = linalg.lapack.dtrsyl(t, t, -c, trana="T")  # T'Y + YT = -Z'SZ, Y = Z'PZ
+    if info < 0:
+        raise ValueError(f"trsyl: argument {-info} is invalid")
+    return np.einsum("kab,kblc,ldc->kald", z, (y / scale).reshape(n, 4, n, 4), z)  # Z Y Z'
 
 
-def _shared_lyapunov(closed_loop: Array, stage: Array, sampled: bool, laplacian: Array) -> Array:
-    """`_lyapunov` of a shared gain's closed loop `I (x) A_l - M (x) B_l K`, in the eigenbasis `U (x) I4` of the
-    symmetric `M` where it is block diagonal: one 16 x 16 solve per pair of blocks (`F_i' P_ij + P_ij F_j = -S_ij`,
-    or `F_i' P_ij F_j - P_ij = -S_ij`), all in one batched call, instead of one (4N)^2 x (4N)^2 solve."""
-    n = len(laplacian)
-    basis = np.kron(np.linalg.eigh(laplacian)[1], np.eye(4))
-    blocks = (basis.T @ closed_loop @ basis).reshape(n, 4, n, 4).diagonal(axis1=0, axis2=2).transpose(2, 0, 1)  # F_i
-    eye = np.eye(4)
-    if sampled:  # kron(F_j', F_i') - I
-        operator = np.einsum("jca,idb->ijabcd", blocks, blocks).reshape(n, n, 16, 16) - np.eye(16)
-    else:  # kron(I, F_i') + kron(F_j', I)
-        operator = (np.einsum("ac,idb->iabcd", eye, blocks)[:, None] + np.einsum("jca,bd->jabcd", blocks, eye)[None]
-                    ).reshape(n, n, 16, 16)
-    rhs = -(basis.T @ stage @ basis).reshape(n, 4, n, 4).transpose(0, 2, 3, 1).reshape(n, n, 16, 1)  # column-major vec
-    solved = np.linalg.solve(operator, rhs).reshape(n, n, 4, 4).transpose(0, 3, 1, 2).reshape(4 * n, 4 * n)
-    p = basis @ solved @ basis.T
-    return 0.5 * (p + p.T)
-
-
-def _lyapunov(closed_loop: Array, stage: Array, sampled: bool) -> Array:
-    """The cost matrix `P` of `closed_loop` with stage cost `stage`: `A'P + PA = -S`, or `A'PA - P = -S` sampled;
-    one solve of the Kronecker form (column-major `vec(A'PB) = (B' (x) A') vec(P)`), made exactly symmetric."""
-    n = len(closed_loop)
-    at, eye = closed_loop.T, np.eye(n)
-    operator = np.kron(at, at) - np.eye(n * n) if sampled else np.kron(eye, at) + np.kron(at, eye)
-    p = np.linalg.solve(operator, -stage.reshape(-1, order="F")).reshape(n, n, order="F")
-    return 0.5 * (p + p.T)
-
-
-def _stable(closed_loop: Array, dt: float | None) -> bool:
-    eig = np.linalg.eigvals(closed_loop)
+def _stable(modes: Array, dt: float | None) -> bool:
+    eig = np.linalg.eigvals(modes)
     return bool(np.all(eig.real < 0) if dt is None else np.all(np.abs(eig) < 1))
 
 

@@ -7,7 +7,7 @@ import pytest
 import scipy.linalg as sla
 
 from controllers.errors import ControllersError, UnknownNameError
-from controllers.evaluation import error_system, scenario_comparison
+from controllers.evaluation import cost_report, error_system, scenario_comparison
 from controllers.formation import local_errors
 from controllers.graph import (
     MaxDegreeWeights,
@@ -19,6 +19,7 @@ from controllers.graph import (
     range_adjacency,
 )
 from controllers.lqr import ErrorSystem, shared_gain
+from controllers.pretrained import load_pretrained
 from controllers.reference import LineThenCircle, PaperSinusoid, make_reference
 from controllers.scenarios import get_scenario, ring_scenario
 
@@ -119,25 +120,97 @@ def test_lqr_satisfies_riccati_and_beats_every_shared_gain(dt) -> None:
     assert system.shared_cost(shared_gain(-1.0, 1.0), dt)[0, 0] == np.inf
 
 
-@pytest.mark.parametrize("name", ["two_robot_1m", "four_robot_sim"])
-def test_numpy_riccati_and_lyapunov_solutions_are_scipys(name) -> None:
-    """lqr.py solves its equations in numpy (scipy.linalg is a third of `train`'s imports); scipy's solvers,
-    imported here only, are the reference."""
-    for graph in ("start", "formation"):
-        system = error_system(get_scenario(name), graph)
-        gain = shared_gain(0.83, 1.15)
-        k_global = system.global_gain(gain)
-        stage = system.Q + k_global.T @ system.R @ k_global
-        for dt in (None, 0.1):
+def _path(n: int) -> np.ndarray:
+    return np.diag(np.ones(n - 1), 1) + np.diag(np.ones(n - 1), -1)
+
+
+SYSTEMS = {  # uniform input weights (a pair, a complete graph, a ring) and not (a star, a path: degrees differ)
+    "two_robot_1m": lambda: error_system(get_scenario("two_robot_1m"), "formation"),
+    "four_robot_sim start (star)": lambda: error_system(get_scenario("four_robot_sim"), "start"),
+    "four_robot_sim formation (complete)": lambda: error_system(get_scenario("four_robot_sim"), "formation"),
+    "ring of 12": lambda: error_system(ring_scenario(12), "formation"),
+    "path of 9, two pinned, other weights": lambda: ErrorSystem.from_graph(
+        _path(9), np.eye(9)[0] + np.eye(9)[5], r_self=0.7, r_neighbour=0.45, q_weight=1.6),
+}
+# a gain that couples the axes (the 10-monomial basis's kind): the modes' stage is then not `(x) I2`
+COUPLED = shared_gain(0.83, 1.15) + np.array([[0.0, 0.12, 0.05, -0.2], [-0.07, 0.0, 0.15, 0.1]])
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_structured_solutions_are_scipys_on_the_whole_system(name) -> None:
+    """lqr.py solves one axis's Riccati equation and a shared gain's Lyapunov equation mode by mode of `M`;
+    scipy's solvers on the whole 4N-state matrices are the reference."""
+    system = SYSTEMS[name]()
+    for dt in (None, 0.1):
+        a, b = (system.A, system.B) if dt is None else system.discretised(dt)
+        q, r = (system.Q, system.R) if dt is None else (system.Q * dt, system.R * dt)
+        if dt is None:
+            p = sla.solve_continuous_are(a, b, q, r)
+            k = np.linalg.solve(r, b.T @ p)
+        else:
+            p = sla.solve_discrete_are(a, b, q, r)
+            k = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+        k_lqr, p_lqr = system.lqr(dt)
+        assert np.abs(p_lqr - p).max() < 1e-11 * np.abs(p).max()
+        assert np.abs(k_lqr - k).max() < 1e-11 * np.abs(k).max()
+        for gain in (shared_gain(0.83, 1.15), COUPLED):
+            assert system.is_stable(gain, dt)
+            k_global = system.global_gain(gain)
+            stage = q + k_global.T @ r @ k_global
+            closed = system.closed_loop(gain, dt)
             if dt is None:
-                lqr = sla.solve_continuous_are(system.A, system.B, system.Q, system.R)
-                shared = sla.solve_continuous_lyapunov(system.closed_loop(gain).T, -stage)
+                shared = sla.solve_continuous_lyapunov(closed.T, -stage)
             else:
-                ad, bd = system.discretised(dt)
-                lqr = sla.solve_discrete_are(ad, bd, system.Q * dt, system.R * dt)
-                shared = sla.solve_discrete_lyapunov(system.closed_loop(gain, dt).T, stage * dt)
-            assert np.abs(system.lqr(dt)[1] - lqr).max() < 1e-11 * np.abs(lqr).max()
+                shared = sla.solve_discrete_lyapunov(closed.T, stage)
             assert np.abs(system.shared_cost(gain, dt) - shared).max() < 1e-11 * np.abs(shared).max()
+
+
+def test_stability_is_the_whole_closed_loop_s() -> None:
+    """Read from `M`'s modes, stable exactly when every eigenvalue of the whole closed loop is stable."""
+    system = SYSTEMS["path of 9, two pinned, other weights"]()
+    rng = np.random.default_rng(3)
+    seen = set()
+    for _ in range(60):
+        gain = shared_gain(*rng.uniform(-0.5, 8.0, 2)) + rng.normal(0, 0.5, (2, 4))
+        for dt in (None, 0.1):
+            eig = np.linalg.eigvals(system.closed_loop(gain, dt))
+            whole = bool(np.all(eig.real < 0) if dt is None else np.all(np.abs(eig) < 1))
+            assert system.is_stable(gain, dt) == whole
+            assert np.isinf(system.shared_cost(gain, dt)).all() == (not whole)
+            seen.add(whole)
+    assert seen == {True, False}
+
+
+def test_lqr_and_shared_costs_of_32_robots_solve_their_equations() -> None:
+    """Out of reach of a (4N)^2 Kronecker operator (16384^2 at 32 robots); residuals on the whole system."""
+    system = error_system(ring_scenario(32), "formation")
+    k, p = system.lqr()
+    residual = system.A.T @ p + p @ system.A - p @ system.B @ k + system.Q
+    assert np.abs(residual).max() < 1e-9 * np.abs(p).max()
+    assert np.allclose(k, np.linalg.solve(system.R, system.B.T @ p))
+    closed = system.closed_loop(COUPLED, 0.1)
+    k_global = system.global_gain(COUPLED)
+    shared = system.shared_cost(COUPLED, 0.1)
+    stein = closed.T @ shared @ closed - shared + 0.1 * (system.Q + k_global.T @ system.R @ k_global)
+    assert np.abs(stein).max() < 1e-12 * np.abs(shared).max()
+    assert np.linalg.eigvalsh(shared).min() > 0  # a cost: positive definite
+    above = np.linalg.eigvalsh(system.shared_cost(COUPLED) - p)  # the optimum: no gain costs less from any e0
+    assert above.min() > -1e-9 * np.abs(p).max() and above.max() > 0
+
+
+def test_the_shipped_actors_cost_figures_are_reproduced() -> None:
+    """The cost ratios stored with the shipped actors (computed by the numpy Newton/Kronecker solvers this
+    module had before scipy's) to 1e-9: the 2- and 4-robot figures did not move."""
+    for name in ("two_robot_1m", "four_robot_sim"):
+        actor, scenario = load_pretrained(name), get_scenario(name)
+        stored = actor.metadata["cost_ratios"]
+        report = cost_report(scenario, shared_gain(*actor.gains), shared_gain(0.5, 1.0), actor.config.dt)
+        for key, value in report.items():
+            assert value == pytest.approx(stored[key], abs=1e-9), (name, key)
+        for graph in ("start", "formation"):
+            for label, dt in (("continuous", None), ("sampled", actor.config.dt)):
+                best = scenario_comparison(scenario, graph, dt).best_shared_gain()[2]
+                assert best == pytest.approx(stored[f"{graph}_{label}_best_shared_to_lqr"], abs=1e-9), (name, graph)
 
 
 def test_initial_policy_cost_ratios_match_the_recipe() -> None:
