@@ -9,10 +9,10 @@ bounds every command anyway.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from itertools import permutations
 
 import numpy as np
 
@@ -110,32 +110,71 @@ def approach(a: Sequence[float], b: Sequence[float], p: Sequence[float]) -> floa
 
 @dataclass(frozen=True)
 class Blocked:
-    """Why no order works: in the best order tried, robot `robot`'s path comes `gap` m from robot `by` at `at`."""
+    """Why no order works: each robot of `cycle` must be driven before the next, and the last before the first.
+    Of the cycle's conflicts the tightest: robot `robot`'s path comes `gap` m from robot `by` at `at` (where `by`
+    stands, or its goal once driven)."""
 
     robot: int
     by: int
     at: tuple[float, float]
     gap: float
+    cycle: tuple[int, ...] = ()
 
 
 def homing_order(poses: Sequence[Sequence[float]], goals: Sequence[Sequence[float]], clear: float) -> list[int] | Blocked:
     """An order in which to drive the robots one at a time, each along the straight line from where it stands
     to its goal, so that no path comes within `clear` m of another robot (where it stands then: at its goal
-    if driven already, else where it stood; see `approach`), or the `Blocked` of the order that got furthest.
-    Every order is tried (4 robots: 24), the config's first."""
+    if driven already, else where it stood; see `approach`), or the `Blocked` naming a cycle of robots that
+    no order can break.
+
+    Whether robot i may go depends on each other robot j alone (j still standing, or at its goal), so the
+    conflicts are precedences: i's path near where j stands puts j before i, near j's goal puts i before j
+    (both: a cycle of two). An order exists iff these precedences have no cycle; the one returned is the
+    lexicographically first, the first an exhaustive search through the permutations would find (the config's
+    order when it works). O(N^2) checks."""
     n = len(poses)
-    worst: tuple[int, Blocked] | None = None
-    for order in permutations(range(n)):
-        at = [tuple(p[:2]) for p in poses]
-        for done, i in enumerate(order):
-            gaps = [(approach(poses[i], goals[i], at[j]), j) for j in range(n) if j != i]
-            gap, j = min(gaps, default=(math.inf, i))
-            if gap < clear:
-                if worst is None or done > worst[0]:
-                    worst = (done, Blocked(i, j, (float(at[j][0]), float(at[j][1])), gap))
-                break
-            at[i] = tuple(goals[i][:2])
-        else:
-            return list(order)
-    assert worst is not None
-    return worst[1]
+    stands = [(float(p[0]), float(p[1])) for p in poses]
+    ends = [(float(g[0]), float(g[1])) for g in goals]
+    after: list[dict[int, Blocked]] = [{} for _ in range(n)]  # after[u][v]: u must go before v, and why
+    for i in range(n):
+        for j in range(n):
+            if i == j:
+                continue
+            for at, first, then in ((stands[j], j, i), (ends[j], i, j)):
+                gap = approach(poses[i], goals[i], at)
+                why = after[first].get(then)
+                if gap < clear and (why is None or gap < why.gap):
+                    after[first][then] = Blocked(i, j, at, gap)
+    waiting = [0] * n
+    for successors in after:
+        for v in successors:
+            waiting[v] += 1
+    ready = [i for i in range(n) if not waiting[i]]
+    heapq.heapify(ready)
+    order: list[int] = []
+    while ready:  # Kahn's topological sort, the lowest ready robot first
+        u = heapq.heappop(ready)
+        order.append(u)
+        for v in after[u]:
+            waiting[v] -= 1
+            if not waiting[v]:
+                heapq.heappush(ready, v)
+    if len(order) == n:
+        return order
+    return _cycle(after, set(range(n)) - set(order))
+
+
+def _cycle(after: list[dict[int, Blocked]], stuck: set[int]) -> Blocked:
+    """A cycle among the robots the sort could not place (each waits on another of them): walked back from the
+    lowest, each step to the lowest robot that must go before; its tightest conflict, the cycle in driving order."""
+    before = {v: sorted(u for u in stuck if v in after[u]) for v in stuck}
+    walk, v = [], min(stuck)
+    while v not in walk:
+        walk.append(v)
+        v = before[v][0]
+    loop = walk[walk.index(v):][::-1]  # each before the next
+    start = loop.index(min(loop))
+    loop = loop[start:] + loop[:start]
+    tightest = min((after[u][w] for u, w in zip(loop, loop[1:] + loop[:1], strict=True)),
+                   key=lambda b: (b.gap, b.robot, b.by))
+    return Blocked(tightest.robot, tightest.by, tightest.at, tightest.gap, tuple(loop))

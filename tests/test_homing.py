@@ -6,10 +6,12 @@ from __future__ import annotations
 import contextlib
 import csv
 import functools
+import itertools
 import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -17,7 +19,8 @@ pytest.importorskip("pettingzoo")
 
 import p3dx_hil.learning.env as env_module
 import p3dx_hil.learning.session as learn_module
-from controllers.homing import GAINS, Blocked, homing_order
+from controllers.homing import GAINS, Blocked, approach, homing_order
+from controllers.scenarios import ring_scenario
 from drivers.health import LinkState
 from drivers.sip import Command
 from mock_robot.faults import Faults
@@ -140,6 +143,64 @@ def test_the_order_drives_first_the_robot_standing_in_the_other_s_way():
     assert isinstance(blocked, Blocked) and blocked.gap == pytest.approx(0.0)
 
 
+def first_permutation(poses, goals, clear: float) -> list[int] | None:
+    """The exhaustive search `homing_order` replaced (every order, the config's first; None if none works), its
+    `approach` calls memoised: each is one robot's path against one other robot standing or at its goal."""
+    n = len(poses)
+    gap = {(i, j, at_goal): approach(poses[i], goals[i], (goals if at_goal else poses)[j])
+           for i in range(n) for j in range(n) if i != j for at_goal in (False, True)}
+    for order in itertools.permutations(range(n)):
+        driven: set[int] = set()
+        for i in order:
+            if any(gap[i, j, j in driven] < clear for j in range(n) if j != i):
+                break
+            driven.add(i)
+        else:
+            return list(order)
+    return None
+
+
+def must_go_before(poses, goals, clear: float, u: int, w: int) -> bool:
+    """u must be driven before w: w's path passes where u stands, or u's path passes w's goal."""
+    return approach(poses[w], goals[w], poses[u]) < clear or approach(poses[u], goals[u], goals[w]) < clear
+
+
+def test_the_order_is_the_exhaustive_search_s_first_and_blocked_is_a_true_cycle():
+    rng = np.random.default_rng(0)
+    blocked = ordered = 0
+    for _ in range(300):
+        n = int(rng.integers(2, 7))
+        poses, goals = rng.uniform(0, 4, (n, 2)).tolist(), rng.uniform(0, 4, (n, 2)).tolist()
+        found, expected = homing_order(poses, goals, 0.7), first_permutation(poses, goals, 0.7)
+        if expected is not None:
+            assert found == expected
+            ordered += 1
+            continue
+        assert isinstance(found, Blocked) and len(found.cycle) >= 2 and len(set(found.cycle)) == len(found.cycle)
+        cycle = found.cycle
+        assert all(must_go_before(poses, goals, 0.7, u, w) for u, w in zip(cycle, cycle[1:] + cycle[:1], strict=True))
+        assert found.robot in cycle and found.by in cycle and found.gap < 0.7
+        assert found.gap == approach(poses[found.robot], goals[found.robot], found.at)
+        assert list(found.at) in (poses[found.by], goals[found.by])
+        blocked += 1
+    assert blocked > 30 and ordered > 30  # both kinds met
+
+
+def test_sixteen_robots_on_a_ring_each_taking_its_neighbour_s_place():
+    """Robot i drives to where robot i + 1 stands, so i + 1 goes first: the one order is from the last robot
+    back (the exhaustive search's last of 16! = 2e13); with no robot leaving the ring, a cycle of all 16."""
+    ring = ring_scenario(16).starts
+    poses = [(x, y, 0.0) for x, y in ring]
+    goals = [poses[i + 1] for i in range(15)]
+    x, y = ring[15]
+    out = 1.0 + 1.5 / math.hypot(x, y)
+    leaving = [*goals, (out * x, out * y, 0.0)]  # robot 15 out of the ring, 1.5 m radially
+    assert homing_order(poses, leaving, 0.74) == list(range(15, -1, -1))
+    around = homing_order(poses, [*goals, poses[0]], 0.74)  # robot 15 to robot 0's place
+    assert isinstance(around, Blocked) and around.cycle == (0, *range(15, 0, -1))
+    assert around.gap == pytest.approx(0.0) and around.at == tuple(poses[around.by][:2])
+
+
 def test_starts_no_straight_path_reaches_fail_at_once_in_one_line_with_the_robots_stopped(tmp_path):
     config = load_learn_config(real_robots_yaml(tmp_path)).run
     env = FormationEnv(config, steps=20, run_dir=tmp_path / "env", placement="drive")
@@ -148,6 +209,7 @@ def test_starts_no_straight_path_reaches_fail_at_once_in_one_line_with_the_robot
         env.reset(seed=0, options={"starts": [[-2.0, -3.0, 0.0], [1.0, 1.5, 0.0]]})
     line = str(failure.value)
     assert "\n" not in line and "no order drives each robot to its start" in line and "reset: manual" in line
+    assert "(r0 -> r1 -> r0: each must go before the next; r0's path comes 0.00 m from r1 at (-1.00, -1.50) m)" in line
     assert "r0 at (0.00, 0.00 m, 0 deg)" in line and "r1 at (-1.00, -1.50 m, 0 deg)" in line
     assert env.robots is not None
     for driver in env.robots.drivers:

@@ -53,9 +53,11 @@ def drive_to_starts(config: RunConfig, robots: Robots, *, clock: Clock, run_dir:
         order = homing_order([m.state.pose for m in experiment.team], goals, _clearance(experiment, gains))
         if isinstance(order, Blocked):
             b = order
+            cycle = " -> ".join(names[i] for i in (*b.cycle, b.cycle[0]))
             _fail(experiment, f"homing: no order drives each robot to its start along a straight path clear of the "
-                              f"others (in the best one, {names[b.robot]}'s comes {b.gap:.2f} m from {names[b.by]} at "
-                              f"({b.at[0]:.2f}, {b.at[1]:.2f}) m): place the robots by hand (reset: manual)")
+                              f"others ({cycle}: each must go before the next; {names[b.robot]}'s path comes "
+                              f"{b.gap:.2f} m from {names[b.by]} at ({b.at[0]:.2f}, {b.at[1]:.2f}) m): place the robots "
+                              f"by hand (reset: manual)")
         queue = list(order)
         homing.active, since = queue.pop(0), clock.now()
         while True:
