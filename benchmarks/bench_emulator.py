@@ -1,7 +1,7 @@
 """How many emulated robots one process serves at 10 Hz with SIPs on time (wall clock, real TCP).
 
-For each fleet size N: N robots on free loopback ports, served by one emulator process (one ticker
-thread for the SIP timers, one reader thread per socket); a separate client process connects to all
+For each fleet size N: N robots on free loopback ports, served by one emulator process (one thread: the
+wall ticker, the SIP timers' and the sockets' event loop); a separate client process connects to all
 of them with ARIA's handshake, drains every socket and sends VEL and PULSE every 500 ms as ARIA does.
 SIP lateness = when the SIP was written minus its 100 ms slot, measured inside the firmware.
 
