@@ -24,6 +24,7 @@ class StopKind(str, Enum):
     ARENA = "arena"  # a robot left the learning arena
     SPACING = "spacing bound"  # a learning episode's separation error passed its bound
     OTHER = "other"  # a signal, an exception, a close: how the loop was left
+    RESET = "reset"  # an episode of the environment ended by the next reset
 
 
 class Stop(str):
@@ -49,5 +50,6 @@ def kind_of(reason: str | None) -> StopKind | None:
 
 
 COMPLETED = Stop("completed", StopKind.COMPLETED)
+RESET = Stop("reset", StopKind.RESET)
 # the words of a safety-distance stop, as the records keep them (episodes.csv reads them back as plain text)
 SAFETY_DISTANCE = "would come closer than the safety distance"

@@ -62,7 +62,7 @@ from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import Experiment, RunResult, Sensed
 from p3dx_hil.core.schedule import OneDecision
 from p3dx_hil.core.signals import Terminated, reason_of, terminating
-from p3dx_hil.core.stops import COMPLETED, Stop, StopKind
+from p3dx_hil.core.stops import COMPLETED, RESET, Stop, StopKind
 from p3dx_hil.core.team import Peer
 from p3dx_hil.learning.errors import EpisodeOver
 from p3dx_hil.learning.observation import heard_of, observations
@@ -170,7 +170,7 @@ class FormationEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         """A new episode: the last one closed (its robots stopped, its folder written), the robots placed
         at new starts, the loop started and sensed once."""
-        self._end_episode("reset", release=not self.persistent)
+        self._end_episode(RESET, release=not self.persistent)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         options = options or {}

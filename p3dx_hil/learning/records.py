@@ -25,6 +25,7 @@ from controllers.pretrained import metadata_for, weight_arrays
 from controllers.training import TrainingConfig, TrainingHistory, TrainingResult, settled
 from p3dx_hil.config.file import ConfigError
 from p3dx_hil.config.learn import LearnConfig
+from p3dx_hil.core.stops import SAFETY_DISTANCE
 
 LEARNED = "learned"  # learned.npz, learned.json
 
@@ -96,7 +97,7 @@ def history(records: list[EpisodeRecord]) -> TrainingHistory:
         actor_sum=np.array([r.actor_sum for r in records]), critic_sum=np.array([r.critic_sum for r in records]),
         actor_disagreement=np.array([r.disagreement for r in records]),
         critic_disagreement=np.array([r.disagreement for r in records]),
-        collisions=np.array([r.ended not in ("completed", "reset") for r in records]),
+        collisions=np.array([SAFETY_DISTANCE in r.ended for r in records]),  # the paper's collisions
         steps=np.array([r.steps for r in records]), cost_ratio=np.array([r.cost_over_lqr for r in records]),
     )
 
