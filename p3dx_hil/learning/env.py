@@ -193,6 +193,8 @@ class FormationEnv(ParallelEnv):
                 config, clock=self.clock, run_dir=run_dir, listeners=self.listeners, part=self.part,
                 episode=self.episode, robots=self.session.robots, schedule=OneDecision(),
                 episode_stops=EPISODE_STOPS if self.persistent else frozenset()))
+            experiment = self.experiment  # closed first, with the reason, if the owner never closes the env
+            self._stack.callback(lambda: experiment.close(AT_EXIT))
             self._guard()
             self.experiment.start()
             self._sensed = self.experiment.sense()
@@ -405,8 +407,12 @@ class FormationEnv(ParallelEnv):
         return infos
 
 
+AT_EXIT = "closed at the interpreter's exit (the env was not closed)"
+
+
 def _close_at_exit(episode: ExitStack, session: SessionRobots) -> None:
-    """The episode's run closed (each robot stopped), then the session's robots, with nothing left to say it."""
+    """The episode's run closed (each robot stopped, the record saying why: `AT_EXIT`; a no-op after the env's
+    own close), then the session's robots."""
     try:
         episode.close()
     finally:
