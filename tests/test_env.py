@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
 import re
+import textwrap
 from dataclasses import replace
 from pathlib import Path
 
@@ -19,6 +21,7 @@ from drivers.clock import SimClock
 from drivers.sip import Command
 from p3dx_hil.compose.runner import run_experiment
 from p3dx_hil.config.run import default_config, load_run_config
+from p3dx_hil.learning.actions import BadAction
 from p3dx_hil.learning.env import EpisodeOver, FormationEnv, observations
 
 FOUR = "configs/run/four_robot_sim.yaml"
@@ -257,3 +260,216 @@ def test_the_readme_example_evaluates_a_policy_through_the_env(tmp_path, monkeyp
     assert all(r < 0 for r in namespace["returns"].values())  # minus a cost
     assert (tmp_path / "runs" / "env-example" / "episode-0001" / "ticks.csv").is_file()
     assert capsys.readouterr().out.startswith("completed {")
+
+
+# -- the RL community's pipelines (issue 28) -------------------------------------------------------------------
+
+
+def test_copies_pickle_and_step_through_supersuit_s_vector_envs(tmp_path):
+    ss = pytest.importorskip("supersuit", reason="supersuit not installed (the test extra has it)")
+    import pickle
+
+    env = FormationEnv(steps=40, run_dir=tmp_path, seed=3)
+    copy = pickle.loads(pickle.dumps(env))
+    assert copy.possible_agents == env.possible_agents and copy.run_dir == tmp_path / "copy-1"
+    copy.close()
+    venv = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 2, num_cpus=0, base_class="gymnasium")
+    obs, _ = venv.reset(seed=0)
+    assert obs.shape == (4, 9)
+    rng = np.random.default_rng(0)
+    ends = 0
+    for _ in range(300):
+        obs, rewards, terminated, truncated, _ = venv.step(rng.uniform(-0.8, 0.8, (4, 2)).astype(np.float32))
+        assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rewards))
+        ends += int(np.sum(terminated | truncated))
+    venv.close()
+    assert ends >= 2 * 7  # every copy's agents through 7 episodes of 40 steps
+    # each copy recorded its own episodes: none written over another's
+    episodes = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.glob("copy-*/episode-0001"))
+    assert episodes == ["copy-2/episode-0001", "copy-3/episode-0001"]
+    assert (tmp_path / "copy-2" / "episode-0001" / "ticks.csv").read_text() != \
+        (tmp_path / "copy-3" / "episode-0001" / "ticks.csv").read_text()
+
+
+def test_the_last_step_observes_the_tick_its_actions_led_to(tmp_path):
+    actions = {"r0": np.array([0.3, 0.1]), "r1": np.array([0.2, -0.1])}
+    short, longer = FormationEnv(steps=12, record=False), FormationEnv(steps=13, record=False)
+    short.reset(seed=5)
+    longer.reset(seed=5)
+    for _ in range(11):
+        before, *_ = short.step(actions)
+        longer.step(actions)
+    last, _, _, truncated, infos = short.step(actions)
+    following, *_ = longer.step(actions)
+    assert all(truncated.values()) and infos["r0"]["TimeLimit.truncated"]
+    for a in actions:
+        assert not np.allclose(last[a], before[a])  # not the tick acted on again
+        assert np.array_equal(last[a], following[a])  # the next tick, as a longer episode senses it
+    assert np.array_equal(short.state(), longer.state())
+    short.close()
+    longer.close()
+
+
+def episode_return(env, policy, seed=None, options=None):
+    obs, _ = env.reset(seed=seed, options=options)
+    total = 0.0
+    while env.agents:
+        obs, rewards, _, _, infos = env.step(policy(obs))
+        assert all(math.isfinite(r) for r in rewards.values())
+        total += sum(rewards.values())
+    return total, obs, infos
+
+
+def test_a_crash_costs_more_than_doing_nothing(tmp_path):
+    env = FormationEnv(steps=200, record=False)
+    zero, _, zero_infos = episode_return(env, lambda obs: {}, options=nominal(env.config))
+    obs, _ = env.reset(options=nominal(env.config))
+    toward = {"r0": np.array([-2.0, -3.0]), "r1": np.array([2.0, 3.0])}  # r0 starts up and right of r1
+    crash, steps = 0.0, 0
+    while env.agents:
+        before = obs
+        obs, rewards, _, _, infos = env.step(toward)
+        crash, steps = crash + sum(rewards.values()), steps + 1
+    env.close()
+    assert zero_infos["r0"]["TimeLimit.truncated"] and "stop" not in zero_infos["r0"]
+    assert infos["r0"]["stop_kind"] == "safety distance" and not infos["r0"]["TimeLimit.truncated"]
+    assert steps < 100 and infos["r0"]["stop_cost"] == pytest.approx(env.stop_cost * (200 - steps))
+    assert crash < zero  # the stop's charge: driving into the supervisor never pays
+    assert not np.allclose(obs["r0"], before["r0"])  # standing where stopped, a tick on
+
+
+def test_a_stop_charges_what_the_constructor_says(tmp_path):
+    env = FormationEnv(steps=50, record=False, stop_cost=0.0)
+    env.reset(seed=0)
+    _, rewards, terminated, _, infos = env.step({"r0": [math.nan, 0.0]})
+    assert all(terminated.values()) and infos["r0"]["stop_kind"] == "non-finite command"
+    assert all(math.isfinite(r) and r <= 0 for r in rewards.values()) and infos["r0"]["stop_cost"] == 0.0
+    env.close()
+
+
+def test_state_space_holds_the_state_from_reset_to_after_the_end():
+    env = FormationEnv(steps=5, record=False)
+    with pytest.raises(EpisodeOver, match="before the first reset"):
+        env.state()
+    env.reset(seed=0)
+    assert env.state_space.contains(env.state()) and np.any(env.state() != 0)
+    while env.agents:
+        env.step({})
+        assert env.state_space.contains(env.state())
+    assert env.state_space.shape == (8,)
+    env.close()
+
+
+def test_rgb_array_frames_show_the_robots_moving_and_unknown_modes_are_refused():
+    with pytest.raises(ValueError, match=r"render_mode='human'.*ansi, rgb_array"):
+        FormationEnv(render_mode="human")
+    env = FormationEnv(steps=30, record=False, render_mode="rgb_array")
+    assert env.render() is None  # nothing sensed yet
+    env.reset(seed=0)
+    first = env.render()
+    assert isinstance(first, np.ndarray) and first.shape == (400, 400, 3) and first.dtype == np.uint8
+    assert len(np.unique(first.reshape(-1, 3), axis=0)) >= 5  # floor, grid, two robots, the reference
+    for _ in range(20):
+        env.step({"r0": [0.8, 0.0], "r1": [0.8, 0.0]})
+    later = env.render()
+    env.close()
+    moved = np.any(first != later, axis=2).mean()
+    assert 0.002 < moved < 0.5
+    text = FormationEnv(steps=3, record=False, render_mode="ansi")
+    text.reset(seed=0)
+    assert text.render().startswith("episode 1 step 0: r0 (")
+    text.close()
+
+
+def test_bad_actions_are_refused_naming_the_agent_before_any_robot_moves(tmp_path):
+    env = FormationEnv(steps=20, run_dir=tmp_path)
+    env.reset(seed=0)
+    env.step({"r0": [0.1, 0.0], "r1": [0.1, 0.0]})
+    sent = {n: len(r.firmware.commands()) for n, r in env.fleet.robots.items()}
+    bad = [([0.1, 0.2], r"actions must be a dict"), ({"r0": [0.1, 0.2, 0.3]}, r"actions\['r0'\]: shape \(3,\), expected \(2,\)"),
+           ({"r1": [[0.1, 0.2]]}, r"actions\['r1'\]: shape \(1, 2\), expected \(2,\)"),
+           ({"r0": [0.1, 0.2], "r2": [0.0, 0.0]}, r"actions\['r2'\]: no such agent \(agents: r0, r1\)"),
+           ({"r0": ["a", 0.0]}, r"actions\['r0'\]: .* is not numbers")]
+    for actions, message in bad:
+        with pytest.raises(BadAction, match=message):
+            env.step(actions)
+    assert {n: len(r.firmware.commands()) for n, r in env.fleet.robots.items()} == sent  # nothing went out
+    assert env.agents == ["r0", "r1"]
+    env.step({"r0": [0.1, 0.0], "r1": [0.1, 0.0]})  # the episode goes on
+    env.close()
+    with pytest.raises(KeyError, match="'nope': no such agent"):
+        env.observation_space("nope")
+
+
+def test_random_actions_in_the_box_are_mostly_not_clamped():
+    env = FormationEnv(steps=100, record=False)
+    env.reset(seed=0)
+    space, clamped, ticks = env.action_space("r0"), 0, 0
+    space.seed(0)
+    while env.agents:
+        *_, infos = env.step({a: space.sample() for a in env.agents})
+        clamped += sum(infos[a]["clamped"] for a in infos)
+        ticks += len(infos)
+    env.close()
+    assert clamped / ticks < 0.5
+
+
+def test_constructor_arguments_an_rl_user_sets_in_code(tmp_path, monkeypatch):
+    for steps in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match=r"steps=.*an integer >= 1"):
+            FormationEnv(steps=steps)
+    three = FormationEnv(robots=3, steps=4, record=False)
+    obs, infos = three.reset(seed=1)
+    assert three.possible_agents == ["r0", "r1", "r2"] and obs["r2"].shape == (14,)
+    assert "episode" not in infos["r0"] and infos["r0"]["episode_index"] == 1  # "episode" is Monitor's
+    three.close()
+    first, again = FormationEnv(steps=5, record=False, seed=9), FormationEnv(steps=5, record=False, seed=9)
+    assert np.array_equal(first.reset()[0]["r1"], again.reset()[0]["r1"])
+    first.close()
+    again.close()
+    learn = FormationEnv("configs/learn/two_robot.yaml", record=False)
+    assert learn.config.steps == 300 and learn.arena == (-4.0, -5.0, 6.0, 4.0) and learn.cost.q_weight == 2.0
+    monkeypatch.chdir(tmp_path)
+    unrecorded = FormationEnv(steps=5, record=False)
+    unrecorded.reset(seed=0)
+    while unrecorded.agents:
+        unrecorded.step({})
+    unrecorded.close()
+    assert unrecorded.result.summary["finished"] and not any(tmp_path.iterdir())  # no folder at all
+
+
+def test_a_closed_env_is_garbage_collected():
+    import gc
+    import weakref
+
+    env = FormationEnv(steps=5, record=False)
+    env.reset(seed=0)
+    env.step({})
+    env.observation_space("r0"), env.action_space("r1")
+    env.close()
+    ref = weakref.ref(env)
+    del env
+    gc.collect()
+    assert ref() is None
+
+
+def test_an_env_left_open_at_exit_closes_its_episode_with_the_reason(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    script = tmp_path / "left_open.py"
+    script.write_text(textwrap.dedent(f"""
+        from p3dx_hil.learning.env import FormationEnv
+
+        env = FormationEnv(steps=100, run_dir={str(tmp_path / 'env')!r})
+        env.reset(seed=1)
+        for _ in range(5):
+            env.step({{a: (0.1, 0.0) for a in env.agents}})
+    """))
+    root = str(Path(__file__).resolve().parents[1])  # this checkout's package, whatever is installed
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60, cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])})
+    assert done.returncode == 0 and "Exception ignored" not in done.stderr, done.stderr
+    summary = json.loads((tmp_path / "env" / "episode-0001" / "summary.json").read_text())
+    assert summary["finished"] and summary["stop_reason"] == "closed at exit (the env was never closed)"

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -27,6 +27,7 @@ from p3dx_hil.core.signals import Terminated, reason_of, uninterrupted
 from p3dx_hil.core.supervisor import Supervisor
 from p3dx_hil.core.team import LocalRobot, Member, dead_time_estimator
 from p3dx_hil.record.folder import RunRecorder
+from p3dx_hil.record.unrecorded import UnrecordedRun
 
 if TYPE_CHECKING:
     from p3dx_hil.compose.embedded import EmbeddedFleet
@@ -117,7 +118,7 @@ def connect_robots(
     return drivers
 
 
-def compose(config: RunConfig, drivers: Sequence[P3dx], controller: Control, clock: Clock, recorder: RunRecorder,
+def compose(config: RunConfig, drivers: Sequence[P3dx], controller: Control, clock: Clock, recorder: RunRecorder | UnrecordedRun,
             listeners: Sequence[Listener] = (), phase_of: Callable[[float], str] = lambda t: "", *,
             part: Part = WHOLE, captures: Sequence[WireCapture] = (),
             episode: int = 0, schedule: Schedule | None = None) -> Experiment:
@@ -208,6 +209,7 @@ def open_experiment(
     episode: int = 0,
     robots: Robots | None = None,
     schedule: Schedule | None = None,
+    record: bool = True,
 ) -> Iterator[tuple[Experiment, EmbeddedFleet]]:
     """The run's loop, its robots connected (the embedded ones started), not yet started; on the way out,
     on every path, every robot stopped (`Experiment.close`, if the caller did not), the embedded robots
@@ -218,6 +220,7 @@ def open_experiment(
     run after its recorder (the telemetry, a sink of the caller's). `robots`: a session's robots, already
     connected (`open_robots`), which outlive this run unless it halts them. `schedule`: one decision a tick
     for a driver that gives the actions (the environment, the drive to the starts); default the config's.
+    `record=False`: no run folder (`UnrecordedRun`: the same summary in memory, no file, no wire capture).
     """
     preflight(config, only=part.robots)
     run_dir = Path(run_dir)
@@ -225,8 +228,12 @@ def open_experiment(
     if controller is None:
         controller, phase_of = build_controller(config)
     names = [r.name for r in config.robots]
-    with RunRecorder(run_dir, config.to_dict(), names, source=config.source, mcap=config.record.mcap,
-                     settle_step=config.settle_step) as recorder:
+    if not record:
+        config = replace(config, record=replace(config.record, capture=False))
+    folder = RunRecorder(run_dir, config.to_dict(), names, source=config.source, mcap=config.record.mcap,
+                         settle_step=config.settle_step) if record else \
+        UnrecordedRun(names, source=config.source, out_dir=run_dir, settle_step=config.settle_step)
+    with folder as recorder:
         given = nullcontext(robots) if robots is not None else open_robots(config, clock=clock, run_dir=run_dir,
                                                                            faults=faults, part=part)
         with given as team:

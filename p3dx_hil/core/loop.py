@@ -39,6 +39,7 @@ from p3dx_hil.core.stops import COMPLETED
 from p3dx_hil.core.supervisor import Supervisor
 from p3dx_hil.core.team import LocalRobot, Member
 from p3dx_hil.record.folder import RunRecorder
+from p3dx_hil.record.unrecorded import UnrecordedRun
 
 
 @dataclass
@@ -80,8 +81,9 @@ class Experiment:
     """
 
     def __init__(self, config: RunConfig, team: Sequence[Member], robots: Sequence[LocalRobot], agents: AgentProtocol,
-                 supervisor: Supervisor, schedule: Schedule, controller: Control, clock: Clock, recorder: RunRecorder,
-                 listeners: Sequence[Listener] = (), phase_of: Callable[[float], str] = lambda t: "",
+                 supervisor: Supervisor, schedule: Schedule, controller: Control, clock: Clock,
+                 recorder: RunRecorder | UnrecordedRun, listeners: Sequence[Listener] = (),
+                 phase_of: Callable[[float], str] = lambda t: "",
                  captures: Sequence[WireCapture] = ()) -> None:
         self.config, self.controller, self.clock = config, controller, clock
         self.team, self.robots = list(team), list(robots)  # the team in the config's order, as the controller's rows
@@ -214,6 +216,27 @@ class Experiment:
     def wait(self) -> None:
         """To the next tick's start, by the schedule."""
         self.schedule.between(self)
+
+    def sense_after(self, stopped: bool) -> Sensed:
+        """The tick after the last one acted on, sensed but never acted on nor recorded (the step count stays):
+        where the last commands led, a learner's terminal observation. Robots still under command are waited
+        for and read as at any tick; after a stop (their ports may be closed already) each is taken standing
+        where it was viewed at the stop (the stop in force), at the next tick's start."""
+        k = self.step
+        try:
+            if not stopped:
+                self.wait()
+                return self.sense()
+            now = self.schedule.deadline + self.config.dt
+            t = k * self.config.dt if self.clock.simulated else now - self.t0
+            self.agents.hear()
+            plans = tuple(Plan(now, m.state.pose, (0.0, 0.0)) if isinstance(m, LocalRobot) else m.plan(now)
+                          for m in self.team)
+            control = step_planned(self.controller, t, now, plans, [m.ahead for m in self.team])
+            robots = self.last_tick.robots if self.last_tick is not None else ()
+            return Sensed(k + 1, t, now, plans, control, robots)
+        finally:
+            self.step, self._sensed = k, None
 
     def close(self, reason: str, release: bool = True) -> RunResult:
         """Every robot stopped (the first cause wins over how the loop ended), the other agents told, the ports

@@ -6,34 +6,48 @@ episode is one run of it, and `step` is one tick with the agents' actions in pla
 
 - Agents: the config's robot names.
 - Observation of agent i, a Box of `4 + 5 (N - 1)` floats, what the paper lets robot i see: its own local
-  error `(e_qx, e_qy, e_px, e_py)` (eq. 3, of the controlled points, as the deployed controller forms it),
+  error `(e_qx, e_qy, e_px, e_py)` (eq. 3, of the controlled points, as the deployed controller forms it: m,
+  m, m/s, m/s, in the world frame),
   then for every other robot j in the config's order `(a_ij, e_j)`: 1 and j's local error if j is its
   neighbour on the range graph now, else five zeros.
-- Action of agent i: `u_i`, the acceleration of robot i's controlled point (eq. 22 turns `p_i + u_i dt`
-  into `(v, omega)`), in a Box of +/- `2 hypot(v_max, w_max l) / dt` per axis: the largest change of the
-  point's velocity between two commands the clamp lets through in one tick. The clamp still bounds every
-  command, inside the box or not; a non-finite action stops the robots, as a non-finite controller output.
-- Reward of agent i: `-r_i`, eq. 5: `r_i = q |e_i|^2 + R_ii |u_i|^2 + R_ij sum_j a_ij |u_j|^2` (`cost`).
+- Action of agent i: `u_i`, the acceleration (m/s^2, world frame) of robot i's controlled point (eq. 22 turns
+  `p_i + u_i dt` into `(v, omega)`), in a Box of +/- `min(v_max, w_max l) / (dt sqrt 2)` per axis
+  (`p3dx_hil.learning.actions.action_bound`: what takes a standing point to the clamp's narrower speed in a
+  tick). The clamp still bounds every command, inside the box or not; a non-finite action stops the robots,
+  as a non-finite controller output. A bad action (not a dict, an unknown agent, a shape other than (2,)) is
+  a `BadAction` naming the agent, before any robot moves; the episode goes on.
+- Reward of agent i: `-r_i`, eq. 5: `r_i = q |e_i|^2 + R_ii |u_i|^2 + R_ij sum_j a_ij |u_j|^2` (`cost`, the
+  paper's q = 1, R_ii = 1, R_ij = 0.3 by default), on the tick acted on; a non-finite u_i counts as 0 (the
+  robots did not take it). A stop ends the episode with a charge (`p3dx_hil.learning.stopcost`): each agent
+  pays `stop_cost` for every step the episode had left, by default the worst tick of standing still, so
+  crashing never pays and no early end beats holding the formation.
 - Termination: a safety stop (the supervisor's: collision distance, a stale link, a fault, what the SIPs
-  report) or a robot leaving the `arena`; truncation: the episode's `steps`. `info` per agent: the
+  report) or a robot leaving the `arena`; truncation: the episode's `steps`. The observation a step that
+  ends returns is of the tick after it (where its actions led: the robots read once more, or, after a stop,
+  standing where they were stopped), not of the tick acted on. `info` per agent: the
   separation error, its link state and dead time, whether the clamp cut its last command (`clamped`), on a
-  simulator its true pose, and what a learner's
-  model needs: `pinning` (b_i: 1 if the robot sees the reference), `reference_acceleration` (a0 at the
-  robot's time, m/s^2) and `graph` (the range graph a_ij as this process forms it from every robot's state,
-  for the consensus weights). `state()`: every robot's local error, stacked.
+  simulator its true pose, on the step that ends by a stop `stop` (why), `stop_kind` and `stop_cost`, and what
+  a learner's model needs: `pinning` (b_i: 1 if the robot sees the reference), `reference_acceleration` (a0 at
+  the robot's time, m/s^2) and `graph` (the range graph a_ij as this process forms it from every robot's
+  state, for the consensus weights). `state()`: every robot's local error, stacked (`state_space`).
 
 `reset(seed, options)` starts a new episode. Embedded robots are started afresh each episode, at starts
 drawn from the config (its start poses plus a seeded spread; `options={"starts": [[x, y, theta], ...]}`
 gives them exactly, `options={"emulator_seed": n}` the emulators' noise seed), placed there by
 SIM_SET_POSE as every simulated run is; so `reset(seed=s)` twice gives the same episode under the same
-actions. Each episode is recorded in its own run folder, `RUN_DIR/episode-NNNN/`.
+actions. Each episode is recorded in its own run folder, `RUN_DIR/episode-NNNN/` (`record=False`: none).
+
+A copy (`copy.deepcopy`, pickle, cloudpickle: SuperSuit's `concat_vec_envs_v1` makes them) is a new env built
+as this one was, not yet reset: it holds no robot of this one's, records under `RUN_DIR/copy-N/` and draws from
+its own seed (`seed + 1000003 N`), so copies never write over each other's episodes nor run the same ones.
 """
 
 from __future__ import annotations
 
-import functools
+import itertools
 import logging
 import math
+import numbers
 import weakref
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
@@ -57,21 +71,28 @@ from controllers.learning import PAPER_COST, CostWeights, GraphCache, stage_cost
 from drivers.clock import Clock, SimClock, WallClock
 from p3dx_hil.agents.protocol import WHOLE, LearnerSays, Part
 from p3dx_hil.compose.runner import open_experiment
+from p3dx_hil.config.file import load_yaml
+from p3dx_hil.config.learn import LearnConfig, load_learn_config
 from p3dx_hil.config.run import RunConfig, default_config, load_run_config
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import Experiment, RunResult, Sensed
 from p3dx_hil.core.schedule import OneDecision
 from p3dx_hil.core.signals import Terminated, reason_of, terminating
-from p3dx_hil.core.stops import COMPLETED, Stop, StopKind
+from p3dx_hil.core.stops import COMPLETED, Stop, StopKind, kind_of
 from p3dx_hil.core.team import Peer
+from p3dx_hil.learning.actions import action_bound, check_actions
 from p3dx_hil.learning.errors import EpisodeOver
+from p3dx_hil.learning.formations import line_formation
+from p3dx_hil.learning.frame import draw
 from p3dx_hil.learning.observation import heard_of, observations
 from p3dx_hil.learning.placement import SessionRobots, draw_starts
+from p3dx_hil.learning.stopcost import standing_charge
 
 if TYPE_CHECKING:
     from p3dx_hil.compose.embedded import EmbeddedFleet
 
 Pose = tuple[float, float, float]
+RENDER_MODES = ("ansi", "rgb_array")  # "human" would need a window: make a video of rgb_array's frames
 log = logging.getLogger(__name__)
 
 
@@ -80,20 +101,25 @@ log = logging.getLogger(__name__)
 class FormationEnv(ParallelEnv):
     """The robots of a run config as a multi-agent RL environment (see the module's docstring)."""
 
-    metadata = {"name": "p3dx_formation_v0", "render_modes": ["ansi"], "is_parallelizable": True}  # noqa: RUF012 - ParallelEnv's attribute
+    metadata = {"name": "p3dx_formation_v0", "render_modes": list(RENDER_MODES), "render_fps": 10,  # noqa: RUF012 - ParallelEnv's attribute
+                "is_parallelizable": True}
 
     def __init__(
         self,
-        config: RunConfig | str | Path | None = None,
+        config: RunConfig | LearnConfig | str | Path | None = None,
         *,
+        robots: int | None = None,
         steps: int | None = None,
-        clock: Clock | None = None,
+        seed: int | None = None,
+        record: bool = True,
         run_dir: str | Path | None = None,
-        spread: tuple[float, float] = (0.3, math.pi / 8),
-        arena: tuple[float, float, float, float] | None = None,
-        cost: CostWeights = PAPER_COST,
-        listeners: Sequence[Listener] = (),
         render_mode: str | None = None,
+        stop_cost: float | None = None,
+        clock: Clock | None = None,
+        spread: tuple[float, float] | None = None,
+        arena: tuple[float, float, float, float] | None = None,
+        cost: CostWeights | None = None,
+        listeners: Sequence[Listener] = (),
         part: Part = WHOLE,
         persistent: bool | None = None,
         placement: str = "auto",
@@ -101,8 +127,17 @@ class FormationEnv(ParallelEnv):
         homing: HomingGains = GAINS,
         episode: int = 0,
     ) -> None:
-        """`spread`: the starts' seeded spread about the config's start poses, (m, rad), uniform in +/-;
-        `arena` (x_min, y_min, x_max, y_max, m): a robot's filtered position outside it ends the episode;
+        """`config`: a run config or a learn config (a path or the loaded value; a learn config also gives
+        `steps`, `spread`, `arena` and `cost` unless they are given here), None: the packaged two embedded robots;
+        `robots=N`: N embedded robots in a line 1 m apart (`p3dx_hil.learning.formations`, on `config`'s settings).
+        `steps`: ticks per episode (an integer >= 1; default the config's); `seed`: the first reset's starts and
+        noise unless `reset(seed=...)` says otherwise; `record`: write each episode's run folder under `run_dir`
+        (default a new `runs/<stamp>-env/`), or (False) keep only its summary in memory; `render_mode`: None,
+        "ansi" (one line) or "rgb_array" (a top-down picture, `p3dx_hil.learning.frame`); `stop_cost`: what a stop
+        charges each agent per step left (None: the worst tick of standing still, `p3dx_hil.learning.stopcost`;
+        0: nothing). `spread` (default (0.3 m, pi/8)): the starts' seeded spread about the config's start poses,
+        (m, rad), uniform in +/-; `arena` (x_min, y_min, x_max, y_max, m): a robot's filtered position outside it
+        ends the episode; `cost`: eq. 5's weights (default the paper's);
         `clock`: None runs embedded robots lock-step on a `SimClock` (a new one each episode) and any other on
         the wall clock. `persistent` (None: unless every robot is embedded and none is told `simulator: false`)
         keeps the robots connected from episode to episode (a simulator that takes one client per run, a real
@@ -115,9 +150,24 @@ class FormationEnv(ParallelEnv):
         messages (`info["neighbours"]` has each one's last messages of this episode, oldest first, as
         `controllers.experience.Heard`: the tick each is of, its error, action, weights and whether the clamp cut
         it), in real time. `episode`: how many episodes a resumed session has run (the next is `episode + 1`)."""
-        if config is None or isinstance(config, (str, Path)):
-            config = default_config() if config is None else load_run_config(str(config))
-        self.config = replace(config, steps=steps) if steps is not None else config
+        self._recipe = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
+        run, learn = _run_config(config, robots)
+        if steps is not None and (isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 1):
+            raise ValueError(f"FormationEnv(steps={steps!r}): ticks per episode, an integer >= 1")
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"FormationEnv(render_mode={render_mode!r}): one of {', '.join(RENDER_MODES)}, or None")
+        if stop_cost is not None and not (math.isfinite(stop_cost) and stop_cost >= 0):
+            raise ValueError(f"FormationEnv(stop_cost={stop_cost!r}): a cost per step left, a finite number >= 0")
+        if learn is not None:
+            steps = learn.training.steps if steps is None else steps
+            spread = (learn.training.start_spread, learn.training.start_heading) if spread is None else spread
+            arena = learn.arena if arena is None else arena
+            cost = learn.training.cost if cost is None else cost
+        if not record:  # no wire capture either
+            run = replace(run, record=replace(run.record, capture=False))
+        config = run
+        self.config = replace(config, steps=int(steps)) if steps is not None else config
+        self.record = record
         lockstep = all(r.embedded for r in self.config.robots) and part.peers is None
         # an embedded robot told `simulator: false` stands for a real one: it is not started afresh each episode
         started_afresh = all(r.embedded and r.simulator is not False for r in self.config.robots)
@@ -125,8 +175,10 @@ class FormationEnv(ParallelEnv):
         # each episode at t = 0 (the same episode for the same seed), unless the session's robots hold the clock
         self._fresh_clock = clock is None and lockstep and not self.persistent
         self.clock = clock if clock is not None else (SimClock() if lockstep else WallClock())
-        self.run_dir = Path(run_dir) if run_dir is not None else _new_run_dir(self.config)
-        self.spread, self.arena, self.cost = spread, arena, cost
+        self.run_dir = Path(run_dir) if run_dir is not None else (
+            _new_run_dir(self.config) if record else Path(self.config.record.out_dir) / "unrecorded")
+        self.spread = (0.3, math.pi / 8) if spread is None else spread
+        self.arena, self.cost = arena, PAPER_COST if cost is None else cost
         self.listeners, self.render_mode = tuple(listeners), render_mode
         self.team = [r.name for r in self.config.robots]  # every robot of the formation, the controller's rows
         self.part, self.peers = part, part.peers
@@ -134,9 +186,14 @@ class FormationEnv(ParallelEnv):
         self._rows = [self.team.index(a) for a in self.possible_agents]
         self.agents: list[str] = []
         self._share: dict[str, LearnerSays] = {}
-        n, limits = len(self.team), self.config.limits
-        self.action_bound = 2 * math.hypot(limits.v_max, limits.w_max * self.config.look_ahead) / self.config.dt
+        n = len(self.team)
+        self.action_bound = action_bound(self.config)
         self._obs_size = 4 + 5 * (n - 1)
+        self._observation_spaces = {a: spaces.Box(-np.inf, np.inf, (self._obs_size,), np.float32) for a in self.possible_agents}
+        self._action_spaces = {a: spaces.Box(-self.action_bound, self.action_bound, (2,), np.float32)
+                               for a in self.possible_agents}
+        self.state_space = spaces.Box(-np.inf, np.inf, (4 * n,), np.float64)
+        self._stop_cost = stop_cost  # None: computed at the first stop
         self.episode = episode  # episodes run before (a resumed session's): the next reset runs episode + 1
         self.experiment: Experiment | None = None
         self.fleet: EmbeddedFleet | None = None  # the episode's embedded robots (their firmware logs)
@@ -144,21 +201,48 @@ class FormationEnv(ParallelEnv):
         # a persistent session's robots and how they reach each episode's starts
         self.session = SessionRobots(self.config, self.clock, self.run_dir, part, placement, ask, homing)
         self._sensed: Sensed | None = None
-        self._rng = np.random.default_rng()
+        self._seen: Sensed | None = None  # the last tick sensed, kept after the episode's end (state, render)
+        self._rng = np.random.default_rng(seed)
         self.stop_reason: str | None = None
         self.result: RunResult | None = None  # the last episode's, once it has ended
-        self._graph = GraphCache(cost=cost)  # the terms of the graph a reward was last computed on
+        self._graph = GraphCache(cost=self.cost)  # the terms of the graph a reward was last computed on
         self._signals, self._signals_held = ExitStack(), False  # the handlers `_guard` set
         # an env its owner never closed is closed at the interpreter's exit, its summary saying so
-        weakref.finalize(self, _close_at_exit, self._stack, self.session)
+        self._live: list[Experiment | None] = [None]  # the episode's loop, for the close at exit to say why
+        weakref.finalize(self, _close_at_exit, self._live, self._stack, self.session)
 
-    @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo asks
     def observation_space(self, agent: str) -> spaces.Box:
-        return spaces.Box(-np.inf, np.inf, (self._obs_size,), np.float32)
+        return self._observation_spaces[self._agent(agent)]
 
-    @functools.cache  # noqa: B019 - one space object per agent, as PettingZoo asks
     def action_space(self, agent: str) -> spaces.Box:
-        return spaces.Box(-self.action_bound, self.action_bound, (2,), np.float32)
+        return self._action_spaces[self._agent(agent)]
+
+    @property
+    def stop_cost(self) -> float:
+        """What a stop charges each agent per step left (the default computed once, at the first ask)."""
+        if self._stop_cost is None:
+            self._stop_cost = standing_charge(self.config, self.cost, self.config.steps)
+        return self._stop_cost
+
+    def _agent(self, agent: str) -> str:
+        if agent not in self._observation_spaces:
+            raise UnknownAgent(f"{agent!r}: no such agent of this FormationEnv (agents: {', '.join(self.possible_agents)})")
+        return agent
+
+    # -- copies ------------------------------------------------------------------------------------------
+
+    def __getstate__(self) -> dict[str, Any]:
+        """A copy is this env's recipe: a new env, built as this one was, not yet reset (see the module)."""
+        return {**self._recipe, "run_dir": self.run_dir}
+
+    def __setstate__(self, recipe: dict[str, Any]) -> None:
+        recipe = dict(recipe)
+        n = next(_COPIES)
+        if recipe["record"]:
+            recipe["run_dir"], n = _claim_copy_dir(Path(recipe["run_dir"]))
+        if recipe["seed"] is not None:
+            recipe["seed"] = int(recipe["seed"]) + 1_000_003 * n
+        self.__init__(**recipe)  # type: ignore[misc]
 
     # -- episodes --------------------------------------------------------------------------------------
 
@@ -186,10 +270,11 @@ class FormationEnv(ParallelEnv):
                 self.session.place(config, run_dir, self.episode, self.stop_reason)
             self.experiment, self.fleet = self._stack.enter_context(open_experiment(
                 config, clock=self.clock, run_dir=run_dir, listeners=self.listeners, part=self.part,
-                episode=self.episode, robots=self.session.robots, schedule=OneDecision()))
+                episode=self.episode, robots=self.session.robots, schedule=OneDecision(), record=self.record))
+            self._live[0] = self.experiment
             self._guard()
             self.experiment.start()
-            self._sensed = self.experiment.sense()
+            self._sensed = self._seen = self.experiment.sense()
         except BaseException as exc:
             self._end_episode(reason_of(exc) if isinstance(exc, (KeyboardInterrupt, Terminated)) else "reset failed")
             raise
@@ -198,21 +283,33 @@ class FormationEnv(ParallelEnv):
         return self._observe(), self._infos()
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
-        """One tick with the agents' actions (a missing agent's: zero), then the next tick sensed."""
+        """One tick with the agents' actions (a missing agent's: zero), then the next tick sensed; a bad action
+        is a `BadAction` before anything moves (the episode goes on)."""
         experiment, sensed = self.experiment, self._sensed
         if experiment is None or sensed is None:
             raise EpisodeOver(f"FormationEnv.step after the episode ended ({self.stop_reason or 'not started'}); call reset()")
-        u = np.array([np.asarray(actions.get(a, (0.0, 0.0)), dtype=float).reshape(2) for a in self.team])
+        u = check_actions(actions, self.possible_agents, self.team)
         share, self._share = self._share, {}
         names = self.possible_agents
         try:  # the whole step: a signal or a fault anywhere in it stops the robots before it goes on up
             reason = experiment.advance(u, share, stop_if=self._outside_arena)
             truncated = not reason and experiment.done
-            if not reason and not truncated:
-                self._sensed = experiment.sensed
-            rewards = -self._stage_costs(sensed, u)[self._rows]
-            observations_ = self._observe() if not (reason or truncated) else self._last_observation(sensed)
+            costs = self._stage_costs(sensed, np.where(np.isfinite(u), u, 0.0))  # a non-finite u_i was not taken
+            charged = bool(reason) and kind_of(reason) is not StopKind.COMPLETED
+            if charged:  # each step the episode had left, at the worst of standing still (`stopcost`)
+                costs = costs + self.stop_cost * (self.config.steps - sensed.step)
+            # the tick the actions led to: the next one sensed, or once more after the end (its observation)
+            self._sensed = experiment.sensed if not (reason or truncated) else None
+            self._seen = self._sensed or experiment.sense_after(stopped=bool(reason))
+            rewards = -costs[self._rows]
+            observations_ = self._observe()
             infos = self._infos()
+            for info in infos.values() if reason or truncated else ():
+                # SB3 bootstraps from SuperSuit's terminal_observation only where this says the time ran out
+                info["TimeLimit.truncated"] = truncated
+                if charged:
+                    info.update(stop=str(reason), stop_kind=kind_of(reason).value,  # type: ignore[union-attr]
+                                stop_cost=self.stop_cost * (self.config.steps - sensed.step))
         except BaseException as exc:
             self._end_episode(reason_of(exc))
             raise
@@ -224,10 +321,10 @@ class FormationEnv(ParallelEnv):
 
     def state(self) -> np.ndarray:
         """The global view for centralised critics: every robot's local error, stacked (4 N,), in float64 (as
-        the agents' messages carry them)."""
-        if self._sensed is None:
-            return np.zeros(4 * len(self.team))
-        return self._team_errors(self._sensed).ravel()
+        the agents' messages carry them); after an episode's end, of the tick its last step led to."""
+        if self._seen is None:
+            raise EpisodeOver("FormationEnv.state before the first reset()")
+        return self._team_errors(self._seen).ravel()
 
     def share(self, agent: str, said: LearnerSays) -> None:
         """What `agent`'s next message to the other laptops adds: a learner's weights and its actor's action."""
@@ -258,12 +355,21 @@ class FormationEnv(ParallelEnv):
                 return {n: [heard_of(m) for m in s] for n, s in said.items()}
             self.clock.sleep(0.01)
 
-    def render(self) -> str | None:
-        tick = self.experiment.last_tick if self.experiment is not None else None
-        if self.render_mode != "ansi" or tick is None:
+    def render(self) -> str | np.ndarray | None:
+        """"ansi": one line of the last tick sensed; "rgb_array": a top-down picture of it (`frame.draw`); None
+        before the first reset or without a render mode."""
+        seen = self._seen
+        if self.render_mode is None or seen is None:
             return None
-        return (f"episode {self.episode} step {tick.step}: separation {tick.separation:.3f} m "
-                f"(error {tick.separation_error * 100:.1f} cm)")
+        poses = [(r.x, r.y, r.theta) for r in seen.robots]
+        reference = None if seen.control.reference is None else np.asarray(seen.control.reference[0], float)
+        if self.render_mode == "ansi":
+            error = float(np.linalg.norm(self._team_errors(seen), axis=1).max()) if poses else 0.0
+            at = ", ".join(f"{r.name} ({r.x:.2f}, {r.y:.2f})" for r in seen.robots)
+            return f"episode {self.episode} step {seen.step - 1}: {at} m; largest |e_i| {error:.3f}"
+        offsets = np.array([rc.offset for rc in self.config.robots], float)
+        slots = offsets + (reference if reference is not None else np.full(2, np.nan))
+        return draw(poses, self.config.look_ahead, reference, slots, self.arena)
 
     def close(self, reason: str = "closed") -> None:
         """Every robot stopped (VEL 0, RVEL 0, ENABLE 0, CLOSE) and the episode's folder closed, its summary
@@ -320,10 +426,8 @@ class FormationEnv(ParallelEnv):
         return stage_cost(self._team_errors(sensed), actions, terms)
 
     def _observe(self) -> dict[str, np.ndarray]:
-        assert self._sensed is not None
-        return self._last_observation(self._sensed)
-
-    def _last_observation(self, sensed: Sensed) -> dict[str, np.ndarray]:
+        sensed = self._seen
+        assert sensed is not None
         rows = observations(self._team_errors(sensed), sensed.control.adjacency)
         return {a: rows[i] for a, i in zip(self.possible_agents, self._rows, strict=True)}
 
@@ -345,11 +449,11 @@ class FormationEnv(ParallelEnv):
         experiment = self.experiment
         tick = experiment.last_tick if experiment is not None else None
         infos: dict[str, dict[str, Any]] = {}
-        control = self._sensed.control if self._sensed is not None else None
+        control = self._seen.control if self._seen is not None else None
         neighbours = {p.name: [heard_of(m) for m in self.peers.recent(p.name) if m.episode == self.episode]
                       for _, p in self._peers()} if self.peers is not None else {}
         for name, i in zip(self.possible_agents, self._rows, strict=True):
-            info: dict[str, Any] = {"episode": self.episode}
+            info: dict[str, Any] = {"episode_index": self.episode}  # not "episode": Monitor's statistics' key
             if experiment is not None:
                 info["clamped"] = experiment.team[i].clamped  # the clamp cut its last command
             if neighbours:
@@ -366,10 +470,18 @@ class FormationEnv(ParallelEnv):
         return infos
 
 
-def _close_at_exit(episode: ExitStack, session: SessionRobots) -> None:
-    """The episode's run closed (each robot stopped), then the session's robots, with nothing left to say it."""
+AT_EXIT = "closed at exit (the env was never closed)"
+
+
+def _close_at_exit(live: list[Experiment | None], episode: ExitStack, session: SessionRobots) -> None:
+    """The episode's run closed (each robot stopped, its summary saying why: a no-op if it had ended), then the
+    session's robots."""
     try:
-        episode.close()
+        try:
+            if live[0] is not None:
+                live[0].close(AT_EXIT)
+        finally:
+            episode.close()
     finally:
         session.close()
 
@@ -381,6 +493,45 @@ class RobotIdentity:
     identity: str | None
     url: str
     dead_time_s: float
+
+
+class UnknownAgent(KeyError):
+    """A name that is not one of the env's agents."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+_COPIES = itertools.count(1)  # copies made in this process (an unrecorded copy's seed)
+
+
+def _run_config(config: RunConfig | LearnConfig | str | Path | None, robots: int | None) -> tuple[RunConfig, LearnConfig | None]:
+    """The run config of `config` (a run or learn config, as a path or loaded), and the learn config if it is one;
+    with `robots`, N embedded robots in a line on its settings."""
+    learn = None
+    if isinstance(config, (str, Path)):
+        if "learning" in load_yaml(config):
+            learn = load_learn_config(config)
+        else:
+            config = load_run_config(str(config))
+    if isinstance(config, LearnConfig):
+        learn = config
+    run = learn.run if learn is not None else (default_config() if config is None else config)
+    if not isinstance(run, RunConfig):
+        raise TypeError(f"FormationEnv(config=...): a RunConfig, a LearnConfig or a config's path, got {type(run).__name__}")
+    return (run if robots is None else line_formation(robots, run)), learn
+
+
+def _claim_copy_dir(base: Path) -> tuple[Path, int]:
+    """`base/copy-N/` for the first N no other copy has: made here, so that two copies never share one."""
+    for n in itertools.count(1):
+        path = base / f"copy-{n}"
+        try:
+            path.mkdir(parents=True)
+            return path, n
+        except FileExistsError:
+            continue
+    raise AssertionError("unreachable")
 
 
 def _new_run_dir(config: RunConfig) -> Path:
