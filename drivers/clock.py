@@ -51,6 +51,14 @@ class SimClock:
         self._listeners: list[Callable[[float], None]] = []
         self._lock = threading.RLock()
 
+    def __getstate__(self) -> dict[str, object]:
+        """A copy (pickle, deepcopy) is at the same time with the same listeners, and a lock of its own."""
+        return {k: v for k, v in self.__dict__.items() if k != "_lock"}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.RLock()
+
     def now(self) -> float:
         return self._now
 

@@ -473,3 +473,31 @@ def test_an_env_left_open_at_exit_closes_its_episode_with_the_reason(tmp_path):
     assert done.returncode == 0 and "Exception ignored" not in done.stderr, done.stderr
     summary = json.loads((tmp_path / "env" / "episode-0001" / "summary.json").read_text())
     assert summary["finished"] and summary["stop_reason"] == "closed at exit (the env was never closed)"
+
+
+@pytest.mark.slow
+def test_ppo_through_supersuit_learns_not_to_crash():
+    """The standard recipe, unchanged (benchmarks/bench_rl.py at 150k samples: -18.6 per agent, 10 of 10 completed):
+    trained 60k samples (20k are not enough: one of 5 episodes still crashes), no episode of its policy ends on a
+    safety stop."""
+    ss = pytest.importorskip("supersuit")
+    sb3 = pytest.importorskip("stable_baselines3", reason="the rl-baselines extra: pip install -e '.[rl-baselines]'")
+    from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    set_random_seed(0)
+    env = FormationEnv(steps=200, record=False, seed=0)
+    venv = VecNormalize(VecMonitor(ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 2, num_cpus=0,
+                                                         base_class="stable_baselines3")))
+    model = sb3.PPO("MlpPolicy", venv, n_steps=512, batch_size=256, verbose=1)
+    model.learn(60_000)
+    venv.training = False
+    evaluation = FormationEnv(steps=200, record=False)
+    for seed in range(1000, 1005):
+        obs, _ = evaluation.reset(seed=seed)
+        while evaluation.agents:
+            names = list(obs)
+            actions, _ = model.predict(venv.normalize_obs(np.stack([obs[a] for a in names])), deterministic=True)
+            obs, _, _, _, infos = evaluation.step(dict(zip(names, actions, strict=True)))
+        assert infos["r0"].get("stop_kind") != "safety distance", (seed, evaluation.stop_reason)
+    evaluation.close()

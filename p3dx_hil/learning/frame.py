@@ -1,5 +1,5 @@
 """`render_mode="rgb_array"`: a top-down picture of the robots, the reference and the formation, what RL users make
-videos of. Numpy only (no figure, no font): a frame costs well under a step.
+videos of. Numpy only (no figure, no font): some 5-10 ms a frame, so render only the episodes you film.
 
 Drawn on a light floor with a 1 m grid, in a view that holds every robot and every formation slot (and the
 arena, if one is set), at least 4 m across: the arena's edge in grey, the reference (where robot 0's controlled

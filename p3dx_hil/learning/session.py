@@ -93,7 +93,7 @@ def learn(
     env = FormationEnv(config.run, steps=training.steps, clock=None if isinstance(clock, SimClock) else clock,
                        run_dir=out / "episodes", spread=(training.start_spread, training.start_heading),
                        arena=config.arena, cost=training.cost, listeners=listeners,
-                       part=part, placement=config.reset,
+                       part=part, placement=config.reset, stop_cost=0.0,  # the records: the episodes' own cost
                        episode=len(records))
     dt, team = config.run.dt, env.team
     pinning = np.array([1.0 if rc.pinned else 0.0 for rc in config.run.robots])
