@@ -1,11 +1,12 @@
 """FormationEnv steps per second against `run --fast` ticks per second, on the same embedded robots, lock-step.
 
-    python benchmarks/bench_env.py [--steps 500] [--repeat 3]
+    python benchmarks/bench_env.py [--steps 500] [--repeat 3] [--record-off-only]
 
 Both drive the same loop; the environment adds the observation, the reward, the info and eq. 22 again for
 the given actions. Each figure is the best of `--repeat` runs (whole episodes, setup included), in CPU time
 of this process; the environment's own work per step (outside the loop's sense, act and wait) is measured
-inside the same episodes, so it does not depend on two runs taken apart on a shared machine.
+inside the same episodes, so it does not depend on two runs taken apart on a shared machine. Then the env as an
+RL user trains on it: `FormationEnv(record=False)` (no run folder), against the same with `record.mcap` off and on.
 """
 
 from __future__ import annotations
@@ -31,6 +32,21 @@ def run_fast(config: RunConfig) -> float:
         start = time.process_time()
         run_experiment(config, clock=SimClock(), run_dir=tmp)
         return config.steps / (time.process_time() - start)
+
+
+def env_only(config: RunConfig, record: bool) -> float:
+    """Steps per CPU second of whole episodes (reset included) of the env alone, the shipped actor's actions."""
+    policy = load_pretrained(config.controller).policy()
+    with TemporaryDirectory() as tmp:
+        env = FormationEnv(config, run_dir=tmp, record=record)
+        start, steps = time.process_time(), 0
+        obs, _ = env.reset(options={"starts": [r.start_pose for r in config.robots], "emulator_seed": config.emulator.seed})
+        while env.agents:
+            obs, *_ = env.step({a: -policy.k_q * o[:2] - policy.k_p * o[2:4] for a, o in obs.items()})
+            steps += 1
+        rate = steps / (time.process_time() - start)
+        env.close()
+        return rate
 
 
 def env_steps(config: RunConfig) -> tuple[float, float]:
@@ -72,7 +88,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=500)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--record-off-only", action="store_true", help="only the env's steps/s, recording on and off")
     args = parser.parse_args()
+    for label, config in (("2 robots", default_config()), ("4 robots", load_run_config(str(FOUR)))):
+        config = replace(config, steps=args.steps)
+        on, off = (replace(config, record=replace(config.record, mcap=m)) for m in (True, False))
+        rates = [max(env_only(c, r) for _ in range(args.repeat)) for c, r in ((on, True), (off, True), (off, False))]
+        print(f"{label}: FormationEnv {rates[0]:5.0f} steps/s recording with run.mcap, {rates[1]:5.0f} without, "
+              f"{rates[2]:5.0f} with record=False ({1e3 / rates[2]:.2f} ms a step)")
+    if args.record_off_only:
+        return
     for label, config in (("2 robots", default_config()), ("4 robots", load_run_config(str(FOUR)))):
         config = replace(config, steps=args.steps, record=replace(config.record, mcap=True))
         fast = max(run_fast(config) for _ in range(args.repeat))

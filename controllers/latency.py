@@ -155,8 +155,14 @@ class DeadTimeEstimator:
             return self.estimate
         model = np.empty((len(self.candidates), len(grid), 2))
         current = model[:, 0] = np.tile(measured[0], (len(self.candidates), 1))
+        # `self.acc.ramp` step by step, its limits formed once (a grid of 500 steps: numpy's cost is per call)
+        accel = np.array([self.acc.trans_accel, self.acc.rot_accel]) * STEP
+        decel = np.array([self.acc.trans_decel, self.acc.rot_decel]) * STEP
         for g in range(len(grid) - 1):
-            current = model[:, g + 1] = self.acc.ramp(current, targets[:, g], STEP)
+            target = targets[:, g]
+            speeding_up = ((current * target > 0) & (np.abs(target) > np.abs(current))) | (current == 0.0)
+            step = np.where(speeding_up, accel, decel)
+            current = model[:, g + 1] = current + np.minimum(np.maximum(target - current, -step), step)
         miss = model[:, np.round((t - t[0]) / STEP).astype(int)] - measured[None]
         cost = np.sum(miss[..., 0] ** 2 + (self.lever * miss[..., 1]) ** 2, axis=1)
         # SIPs and commands both come once a tick, so dead times within one tick of each other often fit

@@ -63,6 +63,7 @@ class Pose:
 
 
 MOVE_DONE_MM = 1.0  # a MOVE within this of its goal stops there
+NORMALS_AHEAD = 512  # standard normals a drive draws at a time for its noise
 
 
 def _toward(current: float, target: float, step: float) -> float:
@@ -115,6 +116,15 @@ class Drive:
         self.true_pose = Pose()  # metres, radians, in the start frame
         self.odometry = Pose()  # millimetres, radians, as the firmware integrates it
         self.wheel_travel = [0.0, 0.0]  # left, right measured travel in mm (encoder packets)
+        self._normals: list[float] = []  # standard normals drawn ahead from `rng`, taken from the end
+
+    def _normal(self, scale: float) -> float:
+        """One draw of `rng.normal(0, scale)`: the same stream, the same values (numpy's `normal` is
+        `loc + scale * standard_normal`, one after the other), drawn a block at a time (a numpy call a
+        substep was a third of an emulated tick)."""
+        if not self._normals:
+            self._normals = self.rng.standard_normal(NORMALS_AHEAD).tolist()[::-1]
+        return 0.0 + scale * self._normals.pop()
 
     @property
     def moving(self) -> bool:
@@ -173,10 +183,10 @@ class Drive:
         dl, dr = left * h, right * h
         ml, mr, gl, gr = dl, dr, dl, dr
         if self.encoder_noise:
-            nl, nr = self.rng.normal(0.0, self.encoder_noise, 2)
+            nl, nr = self._normal(self.encoder_noise), self._normal(self.encoder_noise)
             ml, mr = dl * (1.0 + nl), dr * (1.0 + nr)
         if self.slip:
-            sl, sr = self.rng.normal(0.0, self.slip, 2)
+            sl, sr = self._normal(self.slip), self._normal(self.slip)
             gl, gr = dl * (1.0 + sl), dr * (1.0 + sr)
         half = self.params.diff_conv / 2.0  # rad per mm of wheel difference
         self.odometry.step((ml + mr) / 2.0, (mr - ml) * half)

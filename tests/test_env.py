@@ -476,6 +476,7 @@ def test_an_env_left_open_at_exit_closes_its_episode_with_the_reason(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)  # training: some 3 minutes on 2 cores
 def test_ppo_through_supersuit_learns_not_to_crash():
     """The standard recipe, unchanged (benchmarks/bench_rl.py at 150k samples: -18.6 per agent, 10 of 10 completed):
     trained 60k samples (20k are not enough: one of 5 episodes still crashes), no episode of its policy ends on a
