@@ -44,7 +44,6 @@ its own seed (`seed + 1000003 N`), so copies never write over each other's episo
 
 from __future__ import annotations
 
-import itertools
 import logging
 import math
 import numbers
@@ -71,9 +70,8 @@ from controllers.learning import PAPER_COST, CostWeights, GraphCache, stage_cost
 from drivers.clock import Clock, SimClock, WallClock
 from p3dx_hil.agents.protocol import WHOLE, LearnerSays, Part
 from p3dx_hil.compose.runner import open_experiment
-from p3dx_hil.config.file import load_yaml
-from p3dx_hil.config.learn import LearnConfig, load_learn_config
-from p3dx_hil.config.run import RunConfig, default_config, load_run_config
+from p3dx_hil.config.learn import LearnConfig
+from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import Experiment, RunResult, Sensed
 from p3dx_hil.core.schedule import OneDecision
@@ -81,8 +79,8 @@ from p3dx_hil.core.signals import Terminated, reason_of, terminating
 from p3dx_hil.core.stops import COMPLETED, Stop, StopKind, kind_of
 from p3dx_hil.core.team import Peer
 from p3dx_hil.learning.actions import action_bound, check_actions
+from p3dx_hil.learning.building import COPIES, UnknownAgent, claim_copy_dir, run_config_of
 from p3dx_hil.learning.errors import EpisodeOver
-from p3dx_hil.learning.formations import line_formation
 from p3dx_hil.learning.frame import draw
 from p3dx_hil.learning.observation import heard_of, observations
 from p3dx_hil.learning.placement import SessionRobots, draw_starts
@@ -151,7 +149,7 @@ class FormationEnv(ParallelEnv):
         `controllers.experience.Heard`: the tick each is of, its error, action, weights and whether the clamp cut
         it), in real time. `episode`: how many episodes a resumed session has run (the next is `episode + 1`)."""
         self._recipe = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
-        run, learn = _run_config(config, robots)
+        run, learn = run_config_of(config, robots)
         if steps is not None and (isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 1):
             raise ValueError(f"FormationEnv(steps={steps!r}): ticks per episode, an integer >= 1")
         if render_mode is not None and render_mode not in RENDER_MODES:
@@ -237,9 +235,9 @@ class FormationEnv(ParallelEnv):
 
     def __setstate__(self, recipe: dict[str, Any]) -> None:
         recipe = dict(recipe)
-        n = next(_COPIES)
+        n = next(COPIES)
         if recipe["record"]:
-            recipe["run_dir"], n = _claim_copy_dir(Path(recipe["run_dir"]))
+            recipe["run_dir"], n = claim_copy_dir(Path(recipe["run_dir"]))
         if recipe["seed"] is not None:
             recipe["seed"] = int(recipe["seed"]) + 1_000_003 * n
         self.__init__(**recipe)  # type: ignore[misc]
@@ -493,45 +491,6 @@ class RobotIdentity:
     identity: str | None
     url: str
     dead_time_s: float
-
-
-class UnknownAgent(KeyError):
-    """A name that is not one of the env's agents."""
-
-    def __str__(self) -> str:
-        return str(self.args[0])
-
-
-_COPIES = itertools.count(1)  # copies made in this process (an unrecorded copy's seed)
-
-
-def _run_config(config: RunConfig | LearnConfig | str | Path | None, robots: int | None) -> tuple[RunConfig, LearnConfig | None]:
-    """The run config of `config` (a run or learn config, as a path or loaded), and the learn config if it is one;
-    with `robots`, N embedded robots in a line on its settings."""
-    learn = None
-    if isinstance(config, (str, Path)):
-        if "learning" in load_yaml(config):
-            learn = load_learn_config(config)
-        else:
-            config = load_run_config(str(config))
-    if isinstance(config, LearnConfig):
-        learn = config
-    run = learn.run if learn is not None else (default_config() if config is None else config)
-    if not isinstance(run, RunConfig):
-        raise TypeError(f"FormationEnv(config=...): a RunConfig, a LearnConfig or a config's path, got {type(run).__name__}")
-    return (run if robots is None else line_formation(robots, run)), learn
-
-
-def _claim_copy_dir(base: Path) -> tuple[Path, int]:
-    """`base/copy-N/` for the first N no other copy has: made here, so that two copies never share one."""
-    for n in itertools.count(1):
-        path = base / f"copy-{n}"
-        try:
-            path.mkdir(parents=True)
-            return path, n
-        except FileExistsError:
-            continue
-    raise AssertionError("unreachable")
 
 
 def _new_run_dir(config: RunConfig) -> Path:
