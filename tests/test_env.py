@@ -476,11 +476,11 @@ def test_an_env_left_open_at_exit_closes_its_episode_with_the_reason(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(1200)  # training: some 3 minutes on 2 cores
+@pytest.mark.timeout(2400)  # training: some 7 minutes on 2 cores
 def test_ppo_through_supersuit_learns_not_to_crash():
     """The standard recipe, unchanged (benchmarks/bench_rl.py at 150k samples: -18.6 per agent, 10 of 10 completed):
-    trained 60k samples (20k are not enough: one of 5 episodes still crashes), no episode of its policy ends on a
-    safety stop."""
+    trained as the benchmark (150k samples; at 20k and 60k one of 5 episodes still ends on the safety distance),
+    no episode of its policy ends on a safety stop."""
     ss = pytest.importorskip("supersuit")
     sb3 = pytest.importorskip("stable_baselines3", reason="the rl-baselines extra: pip install -e '.[rl-baselines]'")
     from stable_baselines3.common.utils import set_random_seed
@@ -491,7 +491,7 @@ def test_ppo_through_supersuit_learns_not_to_crash():
     venv = VecNormalize(VecMonitor(ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 2, num_cpus=0,
                                                          base_class="stable_baselines3")))
     model = sb3.PPO("MlpPolicy", venv, n_steps=512, batch_size=256, verbose=1)
-    model.learn(60_000)
+    model.learn(150_000)
     venv.training = False
     evaluation = FormationEnv(steps=200, record=False)
     for seed in range(1000, 1005):
