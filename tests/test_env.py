@@ -478,9 +478,9 @@ def test_an_env_left_open_at_exit_closes_its_episode_with_the_reason(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(2400)  # training: some 7 minutes on 2 cores
 def test_ppo_through_supersuit_learns_not_to_crash():
-    """The standard recipe, unchanged (benchmarks/bench_rl.py at 150k samples: -18.6 per agent, 10 of 10 completed):
-    trained as the benchmark (150k samples; at 20k and 60k one of 5 episodes still ends on the safety distance),
-    no episode of its policy ends on a safety stop."""
+    """The standard recipe, unchanged, trained as the benchmark (150k samples): no episode of its policy ends on a
+    safety stop. bench_rl.py's run held it (-18.6 per agent, 10 of 10 completed); this test's own last run did
+    not (1 of 5 on the safety distance, a near miss; so did 20k and 60k samples): see docs/rl-environment.md."""
     ss = pytest.importorskip("supersuit")
     sb3 = pytest.importorskip("stable_baselines3", reason="the rl-baselines extra: pip install -e '.[rl-baselines]'")
     from stable_baselines3.common.utils import set_random_seed
