@@ -13,6 +13,8 @@ that subscribes to the pose (tcp_nodelay) and publishes cmd_vel. Two figures, p5
   the node's callback, the clamp and the write, the emulator's read; goal p99 <= 5 ms.
 
 Both are upper bounds on the node's own part. Needs ROS 1 (a venv from /usr/bin/python3 --system-site-packages).
+
+`--quick`: the suite's short mode (tests/test_benchmarks.py, which skips it where rospy is missing): 50 SIPs.
 """
 
 from __future__ import annotations
@@ -43,11 +45,16 @@ def figures(name: str, seconds: list[float], goal_ms: float) -> None:
           f"({verdict} the goal p99 <= {goal_ms:g} ms)")
 
 
+REQUIRES = ("rospy",)  # tests/test_benchmarks.py skips this script where these are not importable
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--sips", type=int, default=1000, help="poses (and about as many cmd_vels) to measure")
     ap.add_argument("--cmd-hz", type=float, default=10.0, help="cmd_vel rate")
+    ap.add_argument("--quick", action="store_true", help="the suite's short mode: 50 SIPs")
     args = ap.parse_args()
+    if args.quick:
+        args.sips = 50
 
     import rospy
     from geometry_msgs.msg import Twist

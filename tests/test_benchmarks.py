@@ -6,6 +6,7 @@ machine is shared; speed is the benchmarks' to print, not a test's to assert).
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import re
 import subprocess
@@ -27,6 +28,10 @@ def test_the_benchmarks_are_found():
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("script", SCRIPTS, ids=[s.stem for s in SCRIPTS])
 def test_a_benchmark_runs_in_its_short_mode(script, tmp_path):
+    needs = re.search(r"^REQUIRES = \(([^)]*)\)", script.read_text(), re.M)  # what a script cannot run without
+    for module in re.findall(r"[\"']([\w.]+)[\"']", needs.group(1)) if needs else ():
+        if importlib.util.find_spec(module) is None:
+            pytest.skip(f"{script.name} needs {module}, not importable here")
     env = {**os.environ, "MPLBACKEND": "Agg"}
     done = subprocess.run([sys.executable, str(script), "--quick"], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=110)

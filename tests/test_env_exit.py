@@ -51,4 +51,4 @@ def test_an_env_left_unclosed_at_exit_stops_its_robots_and_says_so_without_a_tra
     assert "Traceback" not in done.stderr and "Exception ignored" not in done.stderr, done.stderr
     summary = json.loads((out / "episode-0001" / "summary.json").read_text())
     assert summary["finished"] and summary["steps_done"] == 5  # the five ticks acted on
-    assert summary["stop_reason"] == "closed at the interpreter's exit (the env was not closed)"
+    assert summary["stop_reason"] == "closed at exit (the env was never closed)"

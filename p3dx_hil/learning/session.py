@@ -96,6 +96,7 @@ def learn(
                        run_dir=out / "episodes", spread=(training.start_spread, training.start_heading),
                        arena=config.arena, cost=training.cost, listeners=listeners,
                        part=part, placement=config.reset, spacing_bound=config.spacing_bound,
+                       stop_cost=0.0,  # the records: the episodes' own cost
                        episode=len(records))
     dt, team = config.run.dt, env.team
     pinning = np.array([1.0 if rc.pinned else 0.0 for rc in config.run.robots])
