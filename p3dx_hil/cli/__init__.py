@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("p3dx_hil.cli.plot", "draw the figure of a recorded run folder"),
     "replay": ("p3dx_hil.cli.replay", "decode a wire capture through the driver and the filter, as the run saw it"),
     "ros": ("p3dx_hil.cli.ros", "a ROS 1 node with RosAria's interface for one robot (a drop-in for rosaria RosAria)"),
+    "export": ("p3dx_hil.cli.export", "write a run folder as a ROS 1 bag or a ROS 2 bag (MCAP), the topics of run --ros"),
 }
 
 
