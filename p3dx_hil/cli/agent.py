@@ -59,6 +59,6 @@ def main(args: argparse.Namespace) -> int:
     transport = ZenohTransport(args.robot, clock, prefix=config.agents.key_prefix, listen=listen, connect=connect)
     try:
         return run_and_report("agent", args.robot, config, run_dir, clock, plot=not args.no_plot,
-                              part=Part.agent(args.robot, transport))
+                              ros=args.ros, part=Part.agent(args.robot, transport))
     finally:
         transport.close()

@@ -20,6 +20,8 @@ def add_run_options(parser: argparse.ArgumentParser, out_default: str) -> None:
     parser.add_argument("--capture", action=argparse.BooleanOptionalAction, default=None,
                         help="record every link's raw bytes into <robot>.wire.jsonl in the run folder "
                              "(default: record.capture, auto = every robot that is not embedded)")
+    parser.add_argument("--ros", action="store_true",
+                        help="also publish each tick on ROS 1 (the master of ROS_MASTER_URI; topics in docs/ros.md)")
 
 
 def with_options(config: RunConfig, args: argparse.Namespace) -> RunConfig:

@@ -40,12 +40,12 @@ def main(args: argparse.Namespace) -> int:
                           "only embedded robots with --fast (real robots run in real time)")
     run_dir = args.out or new_run_dir(config.record.out_dir, where=f"{config.source}: record.out_dir")
     return run_and_report("run", "robots", config, run_dir, SimClock() if args.fast else WallClock(),
-                          plot=not args.no_plot)
+                          plot=not args.no_plot, ros=args.ros)
 
 
 def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, clock: Clock, *, plot: bool,
-                   **run: Any) -> int:
-    """Run with live telemetry; draw the figure; say how it ended.
+                   ros: bool = False, **run: Any) -> int:
+    """Run with live telemetry (and on ROS 1 with `ros`, after the recorder); draw the figure; say how it ended.
 
     Exit codes: 0 completed, 1 stopped early (a full disk too), 130 / 143 / 129 SIGINT / SIGTERM / SIGHUP (the
     `p3dx_hil.cli` guard makes each signal an exception; the robots stopped in every case).
@@ -59,8 +59,11 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
 
     display = Telemetry(stale_after=config.stale_after, safety_distance=config.safety_distance,
                         battery_warn=config.safety.battery_warn)
+    listeners: list[Any] = [display]
+    if ros:  # before any robot connects: no rospy or no master is one line
+        listeners.append(ros_listener(config))
     try:
-        result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, listeners=[display], **run)
+        result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, listeners=listeners, **run)
     except (KeyboardInterrupt, Terminated) as exc:
         return signalled(command, exc, f"{robots} stopped; records in {run_dir}")
     except RecordFault as exc:  # a full disk: what was written is readable up to the fault
@@ -80,3 +83,16 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
     print(f"p3dx-hil {command}: error: run stopped early: {result.stop_reason}", file=sys.stderr)
     return 1
 
+
+
+def ros_listener(config: RunConfig) -> Any:
+    """`--ros`: this process as the ROS 1 node /p3dx_hil and the listener that publishes the run."""
+    try:
+        from p3dx_hil.ros.listener import RosListener, start_node
+    except ImportError as exc:
+        from p3dx_hil.cli.ros import INSTALL
+        from p3dx_hil.config.file import MissingExtra
+
+        raise MissingExtra(f"--ros: {INSTALL} ({exc})") from exc
+    start_node()
+    return RosListener([r.name for r in config.robots], config.look_ahead)

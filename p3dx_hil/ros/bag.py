@@ -197,7 +197,7 @@ def _rosbags() -> Any:
     except ImportError as exc:
         from p3dx_hil.config.file import MissingExtra
 
-        raise MissingExtra(f"p3dx-hil export needs the rosbags library: pip install 'p3dx-hil[bags]' ({exc})") from exc
+        raise MissingExtra(f"the rosbags library is not installed: pip install 'p3dx-hil[bags]' ({exc})") from exc
     return rosbags
 
 
@@ -216,6 +216,9 @@ def typestore(ros2: bool) -> Any:
         return get_typestore(Stores.ROS2_HUMBLE)
     store = get_typestore(Stores.ROS1_NOETIC)
     store.register(get_types_from_msg(TF_MESSAGE_TEXT, "tf2_msgs/msg/TFMessage"))
+    md5 = store.generate_msgdef("tf2_msgs/msg/TFMessage")[1]
+    if md5 != TF_MESSAGE_MD5:  # rosbag play's /tf subscribers would refuse it
+        raise RuntimeError(f"tf2_msgs/TFMessage made here has md5 {md5}, ROS 1's is {TF_MESSAGE_MD5}")
     return store
 
 

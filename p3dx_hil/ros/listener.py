@@ -77,16 +77,13 @@ class RosListener:
         self._send([self.topics.event("stop", reason, stamp_of(self._start(t), t))])
 
 
-def start_node(install: str) -> None:
-    """This process as the ROS node `/p3dx_hil` (rospy's signals off: the run's own stop the robots); a missing
-    rospy or master raises the CLI's one-line errors."""
-    from drivers.errors import LinkError
-    from p3dx_hil.config.file import MissingExtra
+def start_node() -> None:
+    """This process as the ROS node `/p3dx_hil` (rospy's signals off: the run's own stop the robots); no master
+    is the CLI's one-line error."""
+    import rosgraph
 
-    try:
-        import rosgraph
-    except ImportError as exc:  # pragma: no cover - rospy imported above
-        raise MissingExtra(f"{install} ({exc})") from exc
+    from drivers.errors import LinkError
+
     master = rosgraph.get_master_uri()
     if not rosgraph.is_master_online(master):
         raise LinkError(f"no ROS master at {master}: start roscore, or set ROS_MASTER_URI")
