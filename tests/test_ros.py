@@ -436,3 +436,90 @@ def test_roslaunch_starts_the_shipped_launch_file(master, tmp_path):
     text = (tmp_path / "roslaunch.log").read_text()
     assert code == 0 and text.count("robot stopped") == 2, text
     assert not group_alive(launch.pid)
+
+
+# --- the formation on ROS (run --ros) and its bags (export) ------------------------------------------------
+
+
+def ticks_rows(run_dir: Path) -> list[dict[str, str]]:
+    import csv
+
+    with open(run_dir / "ticks.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def stamp_ns(header) -> int:
+    return header.stamp.secs * 10**9 + header.stamp.nsecs
+
+
+def test_run_ros_publishes_the_formation_and_keeps_the_run_folder(master, tmp_path):
+    """A real-time run of two embedded robots with --ros: what a subscriber gets is what ticks.csv says, stamped
+    with the ticks' times; events on /rosout; the run folder whole."""
+    import json
+    import sys
+
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    from rosgraph_msgs.msg import Log
+    from std_msgs.msg import Float64
+    from tf2_msgs.msg import TFMessage
+
+    taps = {t: Tap(t) for t in ("/r0/RosAria/pose", "/r1/true_pose", "/formation/separation_error", "/rosout", "/tf_static")}
+    out, steps = tmp_path / "run", 40
+    done = subprocess.run([sys.executable, "-m", "p3dx_hil.cli", "run", "--steps", str(steps), "--no-plot", "--ros",
+                           "--out", str(out)], env=master.env, capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    rows = ticks_rows(out)
+    assert len(rows) == steps and json.loads((out / "summary.json").read_text())["finished"]
+    wait_until(lambda: any(b"stop: completed" in m._buff for m in taps["/rosout"].messages), 5.0, "the stop on /rosout")
+    poses = taps["/r0/RosAria/pose"].decoded(Odometry)
+    assert len(poses) >= steps - 10, f"{len(poses)} of {steps} poses (a subscriber connects after the advertise)"
+    first = None
+    for odom in poses:
+        row = rows[odom.header.seq - 1]  # seq: the tick's step
+        assert (odom.pose.pose.position.x, odom.pose.pose.position.y) == (float(row["r0.x"]), float(row["r0.y"]))
+        assert odom.header.frame_id == "r0/odom" and odom.child_frame_id == "r0/base_link"
+        first = first or (stamp_ns(odom.header), float(row["t"]))
+        assert abs(stamp_ns(odom.header) - first[0] - round((float(row["t"]) - first[1]) * 1e9)) <= 2  # the tick's time
+    truths = taps["/r1/true_pose"].decoded(PoseStamped)
+    assert truths and all(p.pose.position.x == float(rows[p.header.seq - 1]["r1.true_x"]) for p in truths)
+    errors = [m.data for m in taps["/formation/separation_error"].decoded(Float64)]
+    column = [float(r["separation_error"]) for r in rows]
+    assert errors and errors == column[len(column) - len(errors):]
+    logs = [m for m in taps["/rosout"].decoded(Log) if m.name == "/p3dx_hil" and m.msg == "stop: completed"]
+    assert logs and logs[0].level == Log.WARN
+    static = taps["/tf_static"].decoded(TFMessage)
+    assert [t.child_frame_id for t in static[0].transforms] == ["r0/odom", "r1/odom"]
+    assert taps["/tf_static"].header("latching") == "1"
+    for tap in taps.values():
+        tap.close()
+
+
+def test_export_bag_reads_with_rosbag_info_and_plays_with_rosbag_play(master, tmp_path):
+    """The ROS 1 bag of a run folder, read by ROS 1's own rosbag: info's topics and counts, play's messages."""
+    import sys
+
+    import yaml
+    from nav_msgs.msg import Odometry
+
+    pytest.importorskip("rosbags", reason="rosbags not installed (pip install -e '.[ros,test]')")
+    out, bag, steps = tmp_path / "run", tmp_path / "run.bag", 30
+    for argv in (["run", "--fast", "--steps", str(steps), "--no-plot", "--out", str(out)],
+                 ["export", str(out), "--bag", str(bag)]):
+        done = subprocess.run([sys.executable, "-m", "p3dx_hil.cli", *argv], env=master.env, capture_output=True, text=True,
+                              timeout=120, check=False)
+        assert done.returncode == 0, done.stderr[-2000:]
+    info = yaml.safe_load(tool(master, "rosbag", "info", "--yaml", str(bag)).stdout)
+    topics = {t["topic"]: (t["type"], t["messages"]) for t in info["topics"]}
+    assert topics["/r0/RosAria/pose"] == ("nav_msgs/Odometry", steps)
+    assert topics["/formation/separation_error"] == ("std_msgs/Float64", steps)
+    assert topics["/tf"] == ("tf2_msgs/TFMessage", steps) and topics["/tf_static"] == ("tf2_msgs/TFMessage", 1)
+    assert topics["/rosout"][0] == "rosgraph_msgs/Log"
+    assert info["messages"] == sum(n for _, n in topics.values())
+    tap = Tap("/r0/RosAria/pose")
+    play = tool(master, "rosbag", "play", "-d", "1.5", str(bag), timeout=60)
+    assert play.returncode == 0, play.stderr[-2000:]
+    wait_until(lambda: len(tap.messages) == steps, 5.0, f"{steps} poses from rosbag play")
+    rows = ticks_rows(out)
+    assert [o.pose.pose.position.x for o in tap.decoded(Odometry)] == [float(r["r0.x"]) for r in rows]
+    tap.close()
