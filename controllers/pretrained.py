@@ -25,7 +25,7 @@ from controllers.scenarios import Scenario, get_scenario
 from controllers.training import TrainingConfig, TrainingResult
 
 PRETRAINED_DIR = Path(__file__).with_name("pretrained")
-SHIPPED = ("two_robot_1m", "four_robot_sim")
+SHIPPED = ("two_robot_1m", "four_robot_sim", "wedge_8", "ring_16")
 FORMAT = 1
 
 

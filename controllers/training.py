@@ -13,11 +13,11 @@ from typing import Any
 import numpy as np
 
 from controllers.actor_critic import BASES, INITIAL_WEIGHTS, equivalent_gains, gain_matrix, make_basis
-from controllers.errors import TrainingConfigError
+from controllers.errors import TrainingConfigError, UnknownNameError
 from controllers.evaluation import scenario_comparison, stabilises
 from controllers.graph import WEIGHTINGS, Array, disagreement
 from controllers.learning import PAPER_COST, ConsensusStep, CostWeights, GraphTerms, StepGains
-from controllers.scenarios import SCENARIOS, get_scenario, sample_initial_states
+from controllers.scenarios import SCENARIOS, SHAPES, get_scenario, sample_initial_states
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,7 @@ class TrainingConfig:
 
     def validate(self) -> None:
         """Refuse, in one line, a config that cannot train; checks the initial policy's stability last."""
-        _choice("scenario", self.scenario, SCENARIOS)
+        _scenario(self.scenario)
         _choice("basis", self.basis, BASES)
         _choice("weighting", self.weighting, WEIGHTINGS)
         _integer("seed", self.seed, 0)
@@ -147,6 +147,17 @@ def _listed(value: Any) -> Any:
 
 def _finite(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _scenario(value: Any) -> None:
+    """A registered scenario's name or a shape's (`wedge_8`, `controllers.scenarios.shape_scenario`)."""
+    try:
+        if isinstance(value, str) and get_scenario(value):
+            return
+    except UnknownNameError:
+        pass
+    raise TrainingConfigError("scenario", value, "one of " + ", ".join(sorted(SCENARIOS)) + ", or a shape's "
+                              "<shape>_<N>[_s<spacing>][_r<range>] (shape: " + ", ".join(SHAPES) + ")")
 
 
 def _choice(key: str, value: Any, options: dict[str, Any]) -> None:

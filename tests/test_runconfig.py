@@ -24,7 +24,7 @@ from p3dx_hil.config.run import (
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / "p3dx_hil" / "configs" / PACKAGED_DEFAULT  # the one home of `p3dx-hil run`'s default (package data)
 SHIPPED = [DEFAULT, *sorted((ROOT / "configs" / "run").glob("*.yaml"))]  # every shipped run config
-CONTROLLERS = ["two_robot_1m", "four_robot_sim"]
+CONTROLLERS = ["two_robot_1m", "four_robot_sim", "wedge_8", "ring_16"]
 
 
 def minimal() -> dict:
@@ -187,7 +187,7 @@ def test_speed_limits_above_the_ceiling_are_refused(tmp_path: Path, key: str, va
         ("safety_distance", 0, "FILE: safety_distance: found 0, allowed a number > 0"),
         ("stale_after", 0.1, "FILE: stale_after: found 0.1, allowed a number in (0.1, 2]"),
         ("controller", "three_robot", "FILE: controller: found 'three_robot', allowed one of two_robot_1m, "
-                                      "four_robot_sim, or the path of a trained .npz"),
+                                      "four_robot_sim, wedge_8, ring_16, or the path of a trained .npz"),
         ("filter", [1], "FILE: filter: found [1], allowed a mapping"),
         ("emulator", {"slip": 1.0}, "FILE: emulator.slip: found 1.0, allowed a relative std dev in [0, 1)"),
         ("emulator", {"response": "mobilesim"}, "FILE: emulator.response: found 'mobilesim', allowed one of "

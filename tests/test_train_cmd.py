@@ -75,7 +75,8 @@ def test_shipped_configs_match_the_shipped_actors() -> None:
     from p3dx_hil.cli.train import read_config
 
     folder = Path(__file__).resolve().parents[1] / "configs" / "train"
-    shipped = {"two_robot_1m.yaml": "two_robot_1m", "four_robot.yaml": "four_robot_sim"}
+    shipped = {"two_robot_1m.yaml": "two_robot_1m", "four_robot.yaml": "four_robot_sim", "wedge_8.yaml": "wedge_8",
+               "ring_16.yaml": "ring_16"}
     assert sorted(p.name for p in folder.glob("*.yaml")) == sorted(shipped)  # every training config is a shipped actor's
     for config, name in shipped.items():
         assert read_config(folder / config) == load_pretrained(name).config

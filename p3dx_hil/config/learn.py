@@ -18,6 +18,7 @@ from controllers.errors import TrainingConfigError
 from controllers.scenarios import get_scenario
 from controllers.training import TrainingConfig, check_rates
 from p3dx_hil.config.file import ConfigError, Section, load_yaml
+from p3dx_hil.config.robots import parse_shape
 from p3dx_hil.config.run import RunConfig, parse_run_config
 
 # how the next episode's starts are reached (FormationEnv's placements): embedded robots start afresh there;
@@ -71,6 +72,12 @@ def load_learn_config(path: str | Path, controllers: list[str] | None = None) ->
     own = ("arena", "reset", "safety_stops", "excitation_schedule", "spacing_bound")
     values = {k: v for k, v in block.data.items() if k not in own}
     run = parse_run_config(data, source, controllers)
+    shape = parse_shape(Section(data, source), run.safety_distance)  # checked already: the formation block's
+    if shape is not None:  # a shape's robots learn on the shape's error system
+        values.setdefault("scenario", shape.scenario.name)
+        if values["scenario"] != shape.scenario.name:
+            raise block.error("scenario", values["scenario"], f"{shape.scenario.name}, the formation's scenario "
+                                                              "(or no scenario key)")
     real = [rc.name for rc in run.robots if rc.simulator is False]
     if reset == "auto" and real:
         raise block.error("reset", reset, f"manual or drive: {', '.join(real)} told simulator: false cannot be moved "
@@ -83,11 +90,28 @@ def load_learn_config(path: str | Path, controllers: list[str] | None = None) ->
             raise TrainingConfigError("scenario", training.scenario, f"a scenario of {len(run.robots)} robots, as the "
                                                                      f"config's robots (this one has {size})")
         _check_excitation(training, run)
+        if shape is not None and arena is not None:
+            _check_arena(training, run, arena, block)
         check_rates(training)  # last: it trains on the model (some 50 ms)
     except TrainingConfigError as exc:
         raise ConfigError(source, f"learning.{exc.key}", exc.found, exc.allowed) from None
     return LearnConfig(run, training, None if arena is None else (arena[0], arena[1], arena[2], arena[3]), reset,
                        safety_stops, schedule, bound)
+
+
+def _check_arena(training: TrainingConfig, run: RunConfig, arena: tuple[float, ...], block: Section) -> None:
+    """A shape's robots fit the arena: their starts (and each episode's spread about them) and their places about
+    the reference over an episode; else the first episode would end at the wall before anything is learned."""
+    scenario = get_scenario(training.scenario)
+    q0, _, _ = scenario.reference().at(np.arange(training.episode_steps + 1) * training.dt)
+    places = (q0[:, None, :] + scenario.formation.offset_array[None]).reshape(-1, 2)
+    starts = np.array([r.start_pose[:2] for r in run.robots])
+    spread = training.start_spread
+    lo = np.minimum(places.min(0), starts.min(0) - spread)
+    hi = np.maximum(places.max(0), starts.max(0) + spread)
+    if lo[0] < arena[0] or lo[1] < arena[1] or hi[0] > arena[2] or hi[1] > arena[3]:
+        raise block.error("arena", list(arena), f"an arena holding the {scenario.name} formation's starts and its places "
+                                                f"over an episode: x {lo[0]:.1f}..{hi[0]:.1f}, y {lo[1]:.1f}..{hi[1]:.1f} m")
 
 
 def excitation_limit(training: TrainingConfig, run: RunConfig) -> tuple[float, float, str]:

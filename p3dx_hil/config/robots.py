@@ -1,5 +1,6 @@
 """The `robots` section of a run config: one entry per robot (how to reach it, where it starts in the world,
-where it sits in the formation), each checked on its own and against the others."""
+where it sits in the formation), each checked on its own and against the others; or, instead, a `formation`
+block naming a shape (`controllers.scenarios.shape_scenario`) from which the robots follow."""
 
 from __future__ import annotations
 
@@ -8,6 +9,15 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from controllers.scenarios import (
+    MAX_SHAPE_ROBOTS,
+    RANGE_PER_SPACING,
+    SHAPE_SPACING,
+    SHAPES,
+    Scenario,
+    ShapeError,
+    shape_scenario,
+)
 from drivers.sip import BAUD_CODES
 from p3dx_hil.config.file import Section, choices_text
 
@@ -42,7 +52,66 @@ class RobotEntry:
         return self.port == EMBEDDED
 
 
+@dataclass(frozen=True)
+class ShapeSpec:
+    """A `formation` block: the shape's scenario and how its robots are reached."""
+
+    scenario: Scenario
+    port: str  # `embedded`, or `socket://host:P`: robot i on P + i
+
+    def robots(self, heading: float) -> tuple[RobotEntry, ...]:
+        """r0..r{N-1} at the scenario's offsets and starts, each facing `heading` (rad)."""
+        formation, url = self.scenario.formation, _URL.fullmatch(self.port)
+        host_port = _HOST_PORT.fullmatch(url.group(2)) if url else None
+        return tuple(
+            RobotEntry(
+                name=f"r{i}",
+                port=EMBEDDED if host_port is None else f"socket://{host_port.group(1)}:{int(host_port.group(2)) + i}",
+                start_pose=(start[0], start[1], heading),
+                offset=formation.offsets[i],
+                pinned=formation.pinning[i] > 0,
+            )
+            for i, start in enumerate(self.scenario.starts)
+        )
+
+
+FORMATION_PORT_TEXT = "'embedded', or socket://host:port (robot i on port + i: MobileSim/AMRISim's robots)"
+
+
+def parse_shape(top: Section, safety_distance: float) -> ShapeSpec | None:
+    """The `formation` block ({shape, robots, spacing, range, port}), or None if the config lists its robots."""
+    if not top.has("formation"):
+        return None
+    s = top.section("formation")
+    shape = s.string("shape", choices=SHAPES)
+    size = s.integer("robots", lo=2, hi=MAX_SHAPE_ROBOTS)
+    spacing = s.number("spacing", SHAPE_SPACING, lo=0.0, lo_open=True)
+    if spacing < safety_distance:
+        raise s.error("spacing", spacing, f"a spacing >= safety_distance {safety_distance:g} m (neighbours sit "
+                                          "spacing apart)")
+    comm_range = s.number("range", RANGE_PER_SPACING * spacing, lo=0.0, lo_open=True)
+    port = s.string("port", EMBEDDED)
+    url = _URL.fullmatch(port)
+    host_port = _HOST_PORT.fullmatch(url.group(2)) if url and url.group(1) == "socket" else None
+    if port != EMBEDDED and (host_port is None or not 1 <= int(host_port.group(2)) <= 65536 - size):
+        raise s.error("port", port, FORMATION_PORT_TEXT + f", the last port <= 65535 for {size} robots")
+    s.done()
+    try:
+        scenario = shape_scenario(shape, size, spacing, comm_range)
+    except ShapeError as exc:
+        raise s.error(exc.key, exc.found, exc.allowed) from None
+    return ShapeSpec(scenario, port)
+
+
 def parse_robots(top: Section, safety_distance: float) -> tuple[RobotEntry, ...]:
+    """The robots of the `robots` list or of the `formation` block (one of the two)."""
+    if top.has("formation"):
+        if top.has("robots"):
+            raise top.error("robots", "a robots list beside a formation block", "a formation or a robots list, not both")
+        spec = parse_shape(top, safety_distance)
+        assert spec is not None
+        _, p0, _ = spec.scenario.reference().at(0.0)
+        return spec.robots(round(math.atan2(float(p0[1]), float(p0[0])), 6))  # facing where the reference goes
     robots: list[RobotEntry] = []
     sections = top.sections("robots")
     for s in sections:
