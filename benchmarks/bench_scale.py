@@ -8,7 +8,9 @@ at 10 Hz (`ErrorSystem.lqr(0.1)`, `shared_cost(K, 0.1)`, best of 3, one BLAS thr
 seconds per episode (`--episodes` of 300 steps); `run --fast` host compute per tick, p50 and p99 (`--ticks` ticks
 of the trained actor on N embedded robots answering as AMRISim, timed as benchmarks/bench_runner.py times them:
 read, filter, policy, clamp, encode, record, display); `learn --fast` seconds per episode (one episode of
-`--learn-steps` ticks); the process's peak RSS. The growth exponent is the slope of log figure over log N, fitted
+`--learn-steps` ticks from the nominal starts, no spread, so that it runs whole at every N: with the configs'
+spread, 32 robots gathering from 1.25 x the ring came within the safety distance at tick 52); the process's peak
+RSS. After each row, how the run and the learn episode ended. The growth exponent is the slope of log figure over log N, fitted
 from N = 8 on (below, fixed costs dominate), or over every N if fewer than two are >= 8.
 
 `--quick`: the suite's short mode (tests/test_benchmarks.py): N = 2, 4, 8, one train episode, 30 ticks, one learn
@@ -52,7 +54,7 @@ def best(call: Any, repeats: int = 3) -> float:
     return min(times)
 
 
-def one(n: int, episodes: int, ticks: int, learn_steps: int) -> dict[str, float]:
+def one(n: int, episodes: int, ticks: int, learn_steps: int) -> dict[str, Any]:
     """Every figure at N robots, in this process."""
     from bench_runner import TimedExperiment  # benchmarks/ is this script's folder: on sys.path
 
@@ -68,7 +70,7 @@ def one(n: int, episodes: int, ticks: int, learn_steps: int) -> dict[str, float]
     from p3dx_hil.learning.session import learn
 
     scenario = shape_scenario("ring", n)
-    figures: dict[str, float] = {"robots": n}
+    figures: dict[str, Any] = {"robots": n}
     with threadpool_limits(limits=1, user_api="blas"):
         system = error_system(scenario, "formation")
         gain = shared_gain(0.5, 1.0)  # the initial policy's
@@ -89,21 +91,24 @@ def one(n: int, episodes: int, ticks: int, learn_steps: int) -> dict[str, float]
         runner.Experiment = TimedExperiment  # type: ignore[misc]
         TimedExperiment.tick_times, TimedExperiment.command_times = [], []
         try:
-            runner.run_experiment(config, clock=SimClock(), run_dir=Path(tmp) / "run")
+            run, _ = runner.run_experiment(config, clock=SimClock(), run_dir=Path(tmp) / "run")
         finally:
             runner.Experiment = original  # type: ignore[misc]
         tick_times = np.array(TimedExperiment.tick_times[5:])
         figures["tick_p50_s"], figures["tick_p99_s"] = (float(np.percentile(tick_times, q)) for q in (50, 99))
         path = Path(tmp) / "learn.yaml"
         path.write_text(yaml.safe_dump({**data, "record": {"out_dir": tmp, "mcap": False},
-                                        "learning": {"episodes": 1, "steps": learn_steps, "stop_tolerance": 0.0}}),
+                                        "learning": {"episodes": 1, "steps": learn_steps, "stop_tolerance": 0.0,
+                                                     "start_spread": 0.0, "start_heading": 0.0}}),
                         encoding="utf-8")
         learn_config = load_learn_config(path)
         start = time.perf_counter()
-        learn(learn_config, Path(tmp) / "learned", clock=SimClock())
+        session = learn(learn_config, Path(tmp) / "learned", clock=SimClock())
         figures["learn_s"] = time.perf_counter() - start
+    (episode,) = session.records
+    ends = {"run": f"{len(tick_times) + 5} ticks {run.stop_reason}", "learn": f"{episode.steps} ticks {episode.ended}"}
     figures["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
-    return figures
+    return {**figures, **ends}
 
 
 def exponent(sizes: list[int], values: list[float]) -> tuple[float, str]:
@@ -138,8 +143,8 @@ def main() -> None:
                  str(args.ticks), "--learn-steps", str(args.learn_steps)]
         done = subprocess.run(child, capture_output=True, text=True, check=True)
         rows.append(json.loads(done.stdout.splitlines()[-1]))
-        print(f"{n:>6} " + " ".join(f"{fmt.format(rows[-1][key] * scale):>13}" for key, _, scale, fmt in COLUMNS),
-              flush=True)
+        print(f"{n:>6} " + " ".join(f"{fmt.format(rows[-1][key] * scale):>13}" for key, _, scale, fmt in COLUMNS)
+              + f"  run: {rows[-1]['run']}, learn: {rows[-1]['learn']}", flush=True)
     fits = [exponent(sizes, [row[key] for row in rows]) for key, _, _, _ in COLUMNS]
     print(f"{'growth':>6} " + " ".join(f"{'N^' + format(slope, '.2f'):>13}" for slope, _ in fits)
           + f"  (fitted over N = {fits[0][1]})")

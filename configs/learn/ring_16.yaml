@@ -3,7 +3,8 @@
 # `p3dx-hil learn configs/learn/ring_16.yaml --fast` (lock-step, no hardware); drop --fast for real time.
 # The update's settings are configs/train/ring_16.yaml's (what `p3dx-hil train` runs on the model), with
 # the recipe's stop rule on: robot time is what an episode costs here.
-# Measured: see docs/learning.md (Formations by shape).
+# Measured (seed 0, lock-step, docs/learning.md "Formations by shape"): settled after 30 episodes at cost/LQR
+# 1.0903 (train: 1.0764); deployed (`controller: DIR/learned.npz`), every spacing within 0.9 cm (0.7 RMS) after step 400.
 controller: ring_16             # the deployed controller's scenario (reference, graph range); its policy is
                                 # not used while learning: the agents' own actors act
 steps: 900                      # ticks of a run of the learned actor (`learning.steps` is an episode's)
