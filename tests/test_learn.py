@@ -483,6 +483,24 @@ def test_four_robots_learn_to_train_s_cost_on_both_graphs_and_the_learned_actor_
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_eight_robots_in_a_wedge_learn_to_train_s_cost_and_the_learned_actor_holds_the_wedge(tmp_path, capsys):
+    """A team given by its shape (configs/learn/wedge_8.yaml, ~1 min): within 0.02 of train's cost over LQR
+    (measured +0.0098, 29 episodes), and the learned actor deployed holds every spacing of the wedge."""
+    wedge = CONFIGS / "learn" / "wedge_8.yaml"
+    code, _out, err = cli(capsys, wedge, "--fast", "--out", tmp_path / "l")
+    assert code == 0, err
+    summary = json.loads((tmp_path / "l" / "summary.json").read_text())
+    assert summary["settled"] and summary["episodes"] < 200
+    trained = trained_cost_over_lqr(tmp_path, "train/wedge_8.yaml")
+    print(f"learned cost/LQR {summary['cost_over_lqr']:.4f}, train's {trained:.4f}")
+    assert abs(summary["cost_over_lqr"] - trained) <= 0.02
+    spacing = deployed_spacing(tmp_path, tmp_path / "l" / "learned.npz", "deployed", None, wedge)
+    print(f"deployed: after the settle step max {spacing['max_m'] * 100:.2f} cm, RMS {spacing['rms_m'] * 100:.2f} cm")
+    assert spacing["max_m"] <= 0.03 and spacing["rms_m"] <= 0.015
+
+
+@pytest.mark.slow
 @pytest.mark.timeout(1200)
 def test_fine_tuning_the_shipped_actor_on_amrisim_s_lag_keeps_the_spacing_and_is_no_worse(tmp_path, capsys):
     """Fine-tuning probes gently: the probing itself moves the robots off their places (at configs/learn/two_robot.yaml's
