@@ -92,7 +92,7 @@ def weight_arrays(result: TrainingResult) -> dict[str, Any]:
 
 
 def load_pretrained(name: str | Path) -> Pretrained:
-    """A shipped actor by name (`two_robot_1m`, `four_robot_sim`) or a `.npz` path with its `.json` beside it."""
+    """A shipped actor by name (one of `SHIPPED`) or a `.npz` path with its `.json` beside it."""
     path = Path(name)
     if path.suffix != ".npz":
         if str(name) not in SHIPPED:
