@@ -70,3 +70,31 @@ def test_a_long_run_holds_nothing_per_tick(tmp_path, monkeypatch):
     # 2400 ticks).
     assert max(d.count_diff for d in diff) < ticks / 2, top
     assert sum(d.size_diff for d in diff) < 100 * ticks, top
+
+
+def test_a_real_time_episode_leaves_nothing_alive_after_it(tmp_path):
+    # issue 25 #8: each real-time run's start froze the collector's objects (shorter pauses), and nothing let them
+    # go: an episode's parts in reference cycles, alive at the next episode's start, were never collected
+    # (~0.25 MB an episode of `learn`).
+    import weakref
+
+    from drivers.clock import WallClock
+    from p3dx_hil.learning.env import FormationEnv
+
+    env = FormationEnv(steps=3, clock=WallClock(), run_dir=tmp_path)
+    kept, frozen = [], []
+    for episode in range(3):
+        env.reset(seed=episode)
+        experiment = env.experiment
+        assert experiment is not None
+        kept += [weakref.ref(experiment), weakref.ref(experiment.recorder),
+                 *(weakref.ref(r.driver) for r in experiment.robots)]
+        frozen.append(gc.get_freeze_count())  # the run's pauses stay short: its objects are frozen while it goes
+        del experiment
+        while env.agents:
+            env.step({})
+    env.close()
+    gc.collect()
+    assert min(frozen) > 0
+    alive = [type(ref()).__name__ for ref in kept if ref() is not None]
+    assert not alive, f"alive after their episodes: {alive}"

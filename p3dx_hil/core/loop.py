@@ -40,6 +40,29 @@ from p3dx_hil.core.supervisor import Supervisor
 from p3dx_hil.core.team import LocalRobot, Member
 from p3dx_hil.record.folder import RunRecorder
 
+_frozen_lock = threading.Lock()
+_frozen_runs = 0  # the real-time runs started and not yet closed in this process
+
+
+def _freeze() -> None:
+    """What lives now lives on: the collector's passes skip it, for shorter pauses in the run (real time)."""
+    global _frozen_runs
+    with _frozen_lock:
+        _frozen_runs += 1
+        gc.collect()
+        gc.freeze()
+
+
+def _unfreeze() -> None:
+    """A run's close: once no other run is going, the frozen objects are the collector's again. An episode's
+    parts in reference cycles (the loop, its recorder, its robots) would otherwise outlive it: each episode of
+    a real-time learning session froze the one before's for good."""
+    global _frozen_runs
+    with _frozen_lock:
+        _frozen_runs -= 1
+        if not _frozen_runs:
+            gc.unfreeze()
+
 
 @dataclass
 class RunResult:
@@ -101,6 +124,7 @@ class Experiment:
         self.result: RunResult | None = None
         self.t0 = 0.0
         self._sensed: Sensed | None = None
+        self._frozen = False  # this run froze the collector's objects at its start (`_freeze`)
         self.arrivals = threading.Event()  # set by the drivers' readers on every SIP
         for robot in self.robots:
             robot.driver.arrivals = self.arrivals
@@ -169,9 +193,9 @@ class Experiment:
             if self.clock.now() >= end:
                 raise LinkFault(f"no SIP from {', '.join(missing)} within {timeout:g} s of connecting")
             self.clock.sleep(0.01)
-        if not self.clock.simulated:  # what lives now lives on: the collector's passes skip it (shorter pauses)
-            gc.collect()
-            gc.freeze()
+        if not self.clock.simulated and not self._frozen:  # shorter pauses in the run; let go at its close
+            _freeze()
+            self._frozen = True
         chained = self.schedule.chained
         if self.agents.alone:
             self.clock.sleep(tick_phase(self.robots, self.clock.now(), self.config.dt, chained) - self.clock.now())
@@ -228,6 +252,14 @@ class Experiment:
         stand (VEL 0, RVEL 0) and stays connected and enabled for the next episode's run."""
         if self.result is not None:
             return self.result
+        try:
+            return self._close(reason, release)
+        finally:
+            if self._frozen:
+                self._frozen = False
+                _unfreeze()
+
+    def _close(self, reason: str, release: bool) -> RunResult:
         with uninterrupted():  # a second signal must not cut the stop or the records short
             stand = not release and not self.supervisor.halted
             if stand:
