@@ -420,6 +420,7 @@ class FormationEnv(ParallelEnv):
 
     def _end_episode(self, reason: str, release: bool = True) -> None:
         experiment, self.experiment, self._sensed = self.experiment, None, None
+        self._live[0] = None  # an ended episode's loop is not kept (nor closed again at exit)
         if experiment is not None:
             try:
                 self.result = experiment.close(reason, release=release)
