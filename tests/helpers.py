@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 import time
 from collections.abc import Callable
 from functools import cache
@@ -20,6 +21,14 @@ ANGLE = 2 * math.pi / 4096  # rad per THPOS unit
 def protocol_vectors() -> dict[str, Any]:
     """tests/data/protocol_vectors.json: the byte-exact vectors of the wire protocol (read once)."""
     return json.loads((DATA / "protocol_vectors.json").read_text())
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now (bound to port 0 and read back; for a peer that must be told its port
+    before it binds, like a Zenoh endpoint or a roscore)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 def wait_until(condition: Callable[[], object], timeout: float = 5.0, what: str = "condition") -> None:

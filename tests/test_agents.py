@@ -18,6 +18,7 @@ import yaml
 
 from drivers.clock import WallClock
 from drivers.sip import Command
+from helpers import free_port
 from mock_robot.faults import Faults
 from p3dx_hil.agents.protocol import Part
 from p3dx_hil.agents.transport import AgentMessage, InProcessBus, TransportError
@@ -165,11 +166,6 @@ def test_agents_with_different_policies_refuse_to_move(tmp_path):
         assert results[name].steps == 1 and "runs another policy" in results[name].stop_reason
         assert not [c for _, c in fleets[name].robots[name].firmware.commands(Command.VEL) if c.int_arg()]
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_two_agent_processes_over_zenoh(tmp_path):

@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -18,16 +17,12 @@ import pytest
 import yaml
 
 from drivers.sip import Command
+from helpers import free_port
 
 pytest.importorskip("pettingzoo")
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def agents_config(tmp_path: Path, start_timeout: float = 20.0) -> Path:

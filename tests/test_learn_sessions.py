@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import json
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -23,6 +22,7 @@ import yaml
 import helpers
 from drivers.clock import WallClock
 from drivers.sip import Command
+from helpers import free_port
 from mock_robot.faults import Faults
 from mock_robot.firmware import Firmware
 from mock_robot.settings import RobotSettings
@@ -31,11 +31,6 @@ from mock_robot.tcp import TcpRobotServer
 pytest.importorskip("pettingzoo")
 ROOT = Path(__file__).resolve().parents[1]
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
@@ -22,6 +21,7 @@ import yaml
 
 from drivers.clock import WallClock
 from drivers.sip import Command
+from helpers import free_port
 from mock_robot.firmware import Firmware
 from mock_robot.settings import RobotSettings
 from mock_robot.tcp import TcpRobotServer
@@ -154,11 +154,6 @@ def test_a_script_that_owns_the_environment(tmp_path, robots, sig, code, reason)
     summary = json.loads((out / "episode-0001" / "summary.json").read_text())
     assert summary["finished"] and summary["stop_reason"] == reason
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.mark.parametrize("sig,code,reason", SIGNALS, ids=IDS)
