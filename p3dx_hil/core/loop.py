@@ -288,7 +288,7 @@ class Experiment:
             if stand:
                 try:
                     for robot in self.robots:
-                        robot.driver.stop()
+                        robot.stand()
                 except Exception:  # a robot that cannot be told to stand is stopped for good
                     stand = False
             if not stand:
