@@ -99,20 +99,21 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _interrupted(prog: str, signalled: BaseException | None = None) -> int:
     """One line for a command a signal ended where no robot had moved yet (the run's own say more)."""
-    from p3dx_hil.core.signals import exit_code, reason_of, uninterrupted
-
-    with uninterrupted():  # a second signal must not cut this line short
-        say(f"{prog}: {'interrupted' if signalled is None else reason_of(signalled)}")
-    return exit_code(signalled or KeyboardInterrupt())
+    return _signal_line(prog, signalled or KeyboardInterrupt(), "")
 
 
 def signalled(command: str, exc: BaseException, what: str) -> int:
     """The one line of a command a signal ended once robots had moved (`what`: that they stopped, where the
     records are), and the shell's code for the signal."""
+    return _signal_line(f"p3dx-hil {command}", exc, what)
+
+
+def _signal_line(prog: str, exc: BaseException, what: str) -> int:
     from p3dx_hil.core.signals import exit_code, reason_of, uninterrupted
 
-    with uninterrupted():
-        say(f"p3dx-hil {command}: {'interrupted' if isinstance(exc, KeyboardInterrupt) else reason_of(exc)}; {what}")
+    how = "interrupted" if isinstance(exc, KeyboardInterrupt) else reason_of(exc)
+    with uninterrupted():  # a second signal must not cut this line short
+        say(f"{prog}: {how}" + (f"; {what}" if what else ""))
     return exit_code(exc)
 
 
