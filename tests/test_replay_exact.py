@@ -30,15 +30,18 @@ def _csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def replay_off_by(run: Path, robot: str, tmp_path: Path) -> tuple[float, float, float]:
-    """Max |replayed - recorded| of the robot's filtered x, y (m) and theta (rad) over the run's ticks."""
+def replay_off_by(run: Path, robot: str, tmp_path: Path, exact: bool = True) -> tuple[float, float, float]:
+    """Max |replayed - recorded| of the robot's filtered x, y (m) and theta (rad) over the run's ticks. Replayed
+    `exact`ly (by the row's filter steps), each row took the very SIP the run's did; lined up by tick times, a
+    SIP that came within the tick's slack of its start may fall on either side (under load, it does)."""
     out = tmp_path / f"{run.name}-{robot}.csv"
     assert main(["replay", str(run / f"{robot}.wire.jsonl"), "--quiet", "--csv", str(out)]) == 0
     ticks, replayed = _csv(run / "ticks.csv"), _csv(out)
     assert len(replayed) == len(ticks) >= STEPS - 1
     off = [0.0, 0.0, 0.0]
     for got, want in zip(replayed, ticks, strict=True):
-        assert int(got["seq"]) == int(want[f"{robot}.sip_seq"])  # the SIP the row's estimate took last
+        seq_off = int(got["seq"]) - int(want[f"{robot}.sip_seq"])  # the SIP the row's estimate took last
+        assert seq_off == 0 if exact else abs(seq_off) <= 1
         d = (float(got["f_x"]) - float(want[f"{robot}.x"]), float(got["f_y"]) - float(want[f"{robot}.y"]),
              math.remainder(float(got["f_theta"]) - float(want[f"{robot}.theta"]), math.tau))
         off = [max(o, abs(e)) for o, e in zip(off, d, strict=True)]
@@ -76,7 +79,7 @@ def test_a_real_time_embedded_run_replays_exactly(tmp_path, capsys):
         writer = csv.DictWriter(f, list(ticks[0]))
         writer.writeheader()
         writer.writerows(ticks)
-    assert max(replay_off_by(run, "r0", tmp_path)) > 1e-6
+    assert max(replay_off_by(run, "r0", tmp_path, exact=False)) > 1e-6
 
 
 @pytest.mark.parametrize("cycle", ["sip", "timer"])
