@@ -60,7 +60,7 @@ def episodes_csv(folder: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-@pytest.mark.parametrize("first", ["r0", "r1"])
+@pytest.mark.parametrize("first", ["r0", pytest.param("r1", marks=pytest.mark.slow)])  # the mirror order: slow (15 s)
 def test_two_learners_on_one_persistent_session_go_on_whichever_ends_an_episode_first(tmp_path, simulator, first):
     pytest.importorskip("zenoh")
     path, episodes = agents_on(tmp_path, simulator), 4
