@@ -24,6 +24,8 @@ from p3dx_hil.agents.protocol import Part
 from p3dx_hil.agents.transport import AgentMessage, InProcessBus, TransportError
 from p3dx_hil.compose.runner import build_controller, run_experiment
 from p3dx_hil.config.run import AgentsConfig, default_config, load_run_config
+from p3dx_hil.core.stops import Stop, StopKind, kind_of
+from p3dx_hil.core.supervisor import Check, Supervisor
 
 ROOT = Path(__file__).resolve().parents[1]
 STATE = (1.0, 2.0, 0.5, 0.1, 0.0)
@@ -42,6 +44,26 @@ def test_messages_round_trip_and_bad_ones_are_one_line_errors():
         with pytest.raises(TransportError) as caught:
             AgentMessage.decode(data)
         assert what in str(caught.value) and "\n" not in str(caught.value)
+
+
+def test_a_stop_message_carries_its_kind_and_the_team_s_kinds_pass_on_to_the_other_agents():
+    """The words are for people; the kind tells another agent how to end its episode: the team's kinds (the
+    safety distance, the environment's bounds) as the same kind, any other (or an older agent's, which says no
+    kind) as "agent stopped", a stop for good."""
+    near = Stop("r0 and r1 0.9 m apart closing at 0.2 m/s: would come closer", StopKind.SAFETY_DISTANCE, ["r0", "r1"])
+    said = AgentMessage.decode(AgentMessage("r1", 9, 0.9, STATE, stop=near).encode()).stop
+    assert said == near and kind_of(said) is StopKind.SAFETY_DISTANCE
+    older = json.loads(AgentMessage("r1", 9, 0.9, STATE, stop=near).encode())
+    del older["stop_kind"]
+    plain = AgentMessage.decode(json.dumps(older).encode()).stop
+    newer = AgentMessage.decode(json.dumps(older | {"stop_kind": "meteor"}).encode()).stop
+    supervisor = Supervisor([], safety_distance=0.6)
+    for stop, kind in ((said, StopKind.SAFETY_DISTANCE), (plain, StopKind.PEER_STOPPED), (newer, StopKind.PEER_STOPPED),
+                       (Stop("stale link on r1", StopKind.STALE_LINK), StopKind.PEER_STOPPED),
+                       (Stop("r1 left the arena", StopKind.ARENA), StopKind.ARENA)):
+        ours = supervisor.check([Check("r1", 5.0, 0.0, False, None, stopped=stop), Check("r0", 0.0, 0.0, False, None)],
+                                [0.0, 0.0], [0.0, 0.0])
+        assert kind_of(ours) is kind and ours == f"r1's agent stopped: {stop}", (stop, ours)
 
 
 def test_the_bus_delivers_the_latest_message_to_the_others_only():

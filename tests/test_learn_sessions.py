@@ -86,6 +86,33 @@ def test_two_learners_on_one_persistent_session_go_on_whichever_ends_an_episode_
         assert all(t >= closes[0] - 1.0 for t, c in fw.commands(Command.ENABLE) if not c.int_arg()), "disabled mid-session"
 
 
+def test_two_learners_end_an_episode_on_the_safety_distance_together_and_go_on(tmp_path, simulator):
+    """A safety stop of one laptop's agent reaches the other as the team's: both pause their robot (motors off,
+    the link kept), record the episode as ended on the safety distance, and place and enable it for the next."""
+    pytest.importorskip("zenoh")
+    path, episodes = agents_on(tmp_path, simulator), 4
+    data = yaml.safe_load(path.read_text())
+    data["safety_distance"] = 1.0  # the formation's own spacing: closing in on it stops
+    data["learning"].update(reset="auto", safety_stops=100)
+    path.write_text(yaml.safe_dump(data))
+    outs = {name: tmp_path / name for name in ("r0", "r1")}
+    procs = {name: subprocess.Popen(
+        [sys.executable, "-m", "p3dx_hil.cli", "learn", str(path), "--robot", name, "--episodes", str(episodes),
+         "--steps", "40", "--out", str(outs[name])],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for name in outs}
+    said = {name: proc.communicate(timeout=240) for name, proc in procs.items()}
+    for name, proc in procs.items():
+        assert proc.returncode == 0, said[name]
+    rows = {name: episodes_csv(outs[name]) for name in outs}
+    ended = {name: ["safety distance" in r["ended"] for r in rows[name]] for name in outs}
+    assert len(rows["r0"]) == len(rows["r1"]) == episodes and ended["r0"] == ended["r1"] and any(ended["r0"]), rows
+    np.testing.assert_array_equal(*(np.array(json.loads((outs[n] / "state.json").read_text())["weights"]) for n in outs))
+    for server in simulator:
+        one_connection(server)  # paused, never stopped for good: the session's one link to each robot
+        disables = [t for t, c in server.firmware.commands(Command.ENABLE) if not c.int_arg()]
+        assert len(disables) >= sum(ended["r0"]), disables  # every stop turned the motors off
+
+
 def one_process_on(tmp_path: Path, servers, **learning) -> Path:
     """The two-robot learn config on `servers`, its safety distance so wide that the formation's own 1 m spacing
     is near it: some episodes end on the safety distance as the robots gather."""

@@ -20,6 +20,7 @@ from typing import Any, Protocol
 from drivers.clock import Clock
 from drivers.errors import LinkError
 from drivers.health import RATE_WINDOW_S, RateMeter
+from p3dx_hil.core.stops import Stop, StopKind, kind_of
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +42,7 @@ class AgentMessage:
     action: tuple[float, float] = (0.0, 0.0)  # the policy's u_i
     policy: str = ""  # fingerprint of the shared policy the agent runs
     enabled: bool = False  # the robot reports its motors enabled
-    stop: str | None = None  # set once the agent has stopped its robot: the others stop too
+    stop: str | None = None  # set once the agent has stopped its robot: the others stop too (a `Stop`, its kind on the wire)
     ahead: float = 0.0  # s: `planned` is the robot's pose this long after `t`, when this tick's command acts
     planned: tuple[float, float, float] | None = None  # predicted x, y, theta (None: an older agent's, use state)
     truth: tuple[float, float, float] | None = None  # a simulator's true pose of the robot (x, y, theta)
@@ -53,7 +54,10 @@ class AgentMessage:
     reference_acceleration: tuple[float, float] | None = None  # a learning agent's a0 at its robot's time of the tick
 
     def encode(self) -> bytes:
-        return json.dumps(asdict(self), separators=(",", ":")).encode()
+        fields = asdict(self)
+        if self.stop is not None:  # its kind, for the other agents to act on (the words are for people)
+            fields["stop_kind"] = kind_of(self.stop).value  # type: ignore[union-attr]
+        return json.dumps(fields, separators=(",", ":")).encode()
 
     @classmethod
     def decode(cls, data: bytes) -> AgentMessage:
@@ -72,7 +76,7 @@ class AgentMessage:
                 state=_floats(raw["state"], 5), command=_floats(raw.get("command", (0, 0)), 2),
                 error=_floats(raw.get("error", (0, 0, 0, 0)), 4), action=_floats(raw.get("action", (0, 0)), 2),
                 policy=str(raw.get("policy", "")), enabled=bool(raw.get("enabled", False)),
-                stop=None if raw.get("stop") is None else str(raw["stop"]),
+                stop=_stop(raw),
                 ahead=float(raw.get("ahead", 0.0)),
                 planned=None if raw.get("planned") is None else _floats(raw["planned"], 3),
                 truth=None if raw.get("truth") is None else _floats(raw["truth"], 3),
@@ -89,6 +93,17 @@ class AgentMessage:
         if not all(math.isfinite(w) for w in message.weights or ()):
             raise TransportError(f"agent message from {message.robot!r}: non-finite weights")
         return message
+
+
+def _stop(raw: dict[str, Any]) -> Stop | None:
+    """A stop message's reason with its kind (an older agent's says none, a newer one's may be unknown: OTHER)."""
+    if raw.get("stop") is None:
+        return None
+    try:
+        kind = StopKind(raw.get("stop_kind", StopKind.OTHER.value))
+    except ValueError:
+        kind = StopKind.OTHER
+    return Stop(str(raw["stop"]), kind)
 
 
 def _floats(value: Any, n: int) -> Any:

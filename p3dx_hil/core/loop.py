@@ -35,7 +35,7 @@ from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.schedule import Schedule, tick_phase
 from p3dx_hil.core.signals import reason_of, uninterrupted
 from p3dx_hil.core.snapshot import RobotSnapshot, Snapshots, TickSnapshot
-from p3dx_hil.core.stops import COMPLETED, StopKind, kind_of
+from p3dx_hil.core.stops import COMPLETED, STANDING_ENDS, StopKind, kind_of
 from p3dx_hil.core.supervisor import Supervisor
 from p3dx_hil.core.team import LocalRobot, Member
 from p3dx_hil.record.folder import RunRecorder
@@ -325,10 +325,12 @@ class Experiment:
 
     def halt(self, reason: str, now: float) -> None:
         """Stop our robots now; close their ports only after the other agents are told (`close`). Another
-        agent's completion is no stop of ours: the robots only stand (VEL 0, RVEL 0), latched by nothing, so
-        that a session's next episode goes on with them (`close(release=False)`); a run closes them anyway."""
+        agent's completion, or its episode's end by the environment's bounds, is no stop of ours: the robots only
+        stand (VEL 0, RVEL 0), latched by nothing, so that a session's next episode goes on with them
+        (`close(release=False)`); a run closes them anyway. A kind the loop was told ends an episode only
+        (`episode_stops`: a persistent session's safety distance, ours or an agent's) pauses them."""
         kind = kind_of(reason)
-        if kind is StopKind.COMPLETED:
+        if kind in STANDING_ENDS:
             for robot in self.robots:
                 robot.stand()
         elif kind in self.episode_stops:  # a learning session's episode ends; the session goes on

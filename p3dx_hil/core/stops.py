@@ -49,6 +49,13 @@ def kind_of(reason: str | None) -> StopKind | None:
     return reason.kind if isinstance(reason, Stop) else StopKind.OTHER
 
 
+# Ends after which the robots only stand (a learning session's next episode goes on with them): the team's
+# completion, and an episode's end by the environment's bounds.
+STANDING_ENDS = frozenset({StopKind.COMPLETED, StopKind.ARENA, StopKind.SPACING})
+# Another agent's stop of these kinds is the team's: every agent ends its episode the same way (a learning
+# session goes on); any other kind stops this agent's robots for good, as "agent stopped".
+TEAM_STOPS = frozenset({StopKind.SAFETY_DISTANCE, StopKind.ARENA, StopKind.SPACING})
+
 COMPLETED = Stop("completed", StopKind.COMPLETED)
 RESET = Stop("reset", StopKind.RESET)
 # the words of a safety-distance stop, as the records keep them (episodes.csv reads them back as plain text)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from itertools import combinations
 from typing import Protocol
 
-from p3dx_hil.core.stops import SAFETY_DISTANCE, Stop, StopKind
+from p3dx_hil.core.stops import SAFETY_DISTANCE, TEAM_STOPS, Stop, StopKind, kind_of
 
 
 class Stoppable(Protocol):
@@ -40,7 +40,7 @@ class Check:
     fault: str | None
     vx: float = 0.0
     vy: float = 0.0
-    stopped: str | None = None  # another laptop's agent: why it stopped its robot (then all stop)
+    stopped: str | None = None  # another laptop's agent: why it stopped its robot (then all stop; a `Stop` says its kind)
     stale_why: str = "no good SIP in time"
     # what the robot's own latest SIP says (a peer's are its agent's business)
     stall_bits: int = 0  # `StandardSip.wheel_stall`: bit 0 the left wheel, bit 8 the right
@@ -100,8 +100,11 @@ class Supervisor:
         that would end up closer than the safety distance even if halted now (their closing speed
         times one cycle plus its braking distance), or a controller output that is not finite."""
         for view in views:
-            if view.stopped:
-                return Stop(f"{view.name}'s agent stopped: {view.stopped}", StopKind.PEER_STOPPED, [view.name])
+            if view.stopped:  # the team's kinds of stop pass on as such: every agent ends its episode alike
+                cause = kind_of(view.stopped) or StopKind.OTHER
+                team = cause in TEAM_STOPS
+                return Stop(f"{view.name}'s agent stopped: {view.stopped}", cause if team else StopKind.PEER_STOPPED,
+                            (getattr(view.stopped, "robots", ()) or [view.name]) if team else [view.name])
             if view.fault:
                 return Stop(f"link fault on {view.name}: {view.fault}", StopKind.LINK_FAULT, [view.name])
             if view.stale:
