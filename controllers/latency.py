@@ -111,6 +111,35 @@ def ramp(current: Array, target: Array, accel: float | Array, decel: float | Arr
     return current + np.clip(target - current, -step, step)
 
 
+def _servo(targets: Array, start: Array, accel: Array, decel: Array) -> Array:
+    """(C, G, 2): from `start` (2,), each row's (v, omega) stepped by `ramp` toward its `targets` (C, G-1, 2)
+    on the grid, with the steps' limits `accel` and `decel` (2,) already times the grid's step.
+
+    `ramp` one grid step at a time (its cost is numpy's per call, a grid of 250 steps each estimate), in
+    buffers of its own; where the servo speeds up as fast as it slows down (a P3-DX's CONFIG says so), the
+    step is the same whichever way it goes, and which way is not asked: the same numbers in a third of the
+    calls."""
+    rows, steps = targets.shape[0], targets.shape[1]
+    model = np.empty((steps + 1, rows, 2))  # grid-major: each step's rows one block
+    current = model[0] = np.tile(start, (rows, 1))
+    by_step = np.ascontiguousarray(targets.transpose(1, 0, 2))
+    symmetric = bool(np.array_equal(accel, decel))
+    low, change = -accel, np.empty((rows, 2))
+    for g in range(steps):
+        target = by_step[g]
+        if symmetric:
+            step = accel
+        else:
+            speeding_up = ((current * target > 0) & (np.abs(target) > np.abs(current))) | (current == 0.0)
+            step = np.where(speeding_up, accel, decel)
+            low = -step
+        np.subtract(target, current, out=change)
+        np.maximum(change, low, out=change)
+        np.minimum(change, step, out=change)
+        current = np.add(current, change, out=model[g + 1])
+    return model.transpose(1, 0, 2)
+
+
 class DeadTimeEstimator:
     """Identifies one robot's actuation dead time from its command log and its measured velocities.
 
@@ -153,16 +182,8 @@ class DeadTimeEstimator:
         change = np.abs(np.diff(targets[0], axis=0)).sum(axis=0) @ (1.0, self.lever)
         if change < self.min_change:
             return self.estimate
-        model = np.empty((len(self.candidates), len(grid), 2))
-        current = model[:, 0] = np.tile(measured[0], (len(self.candidates), 1))
-        # `self.acc.ramp` step by step, its limits formed once (a grid of 500 steps: numpy's cost is per call)
-        accel = np.array([self.acc.trans_accel, self.acc.rot_accel]) * STEP
-        decel = np.array([self.acc.trans_decel, self.acc.rot_decel]) * STEP
-        for g in range(len(grid) - 1):
-            target = targets[:, g]
-            speeding_up = ((current * target > 0) & (np.abs(target) > np.abs(current))) | (current == 0.0)
-            step = np.where(speeding_up, accel, decel)
-            current = model[:, g + 1] = current + np.minimum(np.maximum(target - current, -step), step)
+        model = _servo(targets, measured[0], np.array([self.acc.trans_accel, self.acc.rot_accel]) * STEP,
+                       np.array([self.acc.trans_decel, self.acc.rot_decel]) * STEP)
         miss = model[:, np.round((t - t[0]) / STEP).astype(int)] - measured[None]
         cost = np.sum(miss[..., 0] ** 2 + (self.lever * miss[..., 1]) ** 2, axis=1)
         # SIPs and commands both come once a tick, so dead times within one tick of each other often fit

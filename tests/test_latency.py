@@ -145,3 +145,21 @@ def test_closing_the_loop_on_the_measured_velocity_weaves_on_a_late_robot() -> N
     result = simulate_deployment(controller, TWO_STARTS, dead_time=0.3, accelerations=Accelerations(), planned=None)
     _rms, worst, heading = _spacing(result, 200, sc)
     assert worst > 0.1 and heading > 30.0
+
+
+@pytest.mark.parametrize("decel", [(0.3, math.radians(100)), (0.5, math.radians(150))])
+def test_the_identifications_servo_model_is_ramp_step_by_step(decel: tuple[float, float]) -> None:
+    """The estimator's servo (in its own buffers, the direction left unasked where the servo speeds up as fast
+    as it slows down) gives `ramp`'s numbers, one grid step at a time, bit for bit."""
+    from controllers.latency import STEP, _servo, ramp
+
+    rng = np.random.default_rng(5)
+    targets = np.round(rng.normal(0, 0.3, (26, 200, 2)), 2)
+    targets[:, :7] = 0.0
+    accel, slow = np.array([0.3, math.radians(100)]), np.array(decel)
+    current = np.tile(np.array([0.05, -0.1]), (26, 1))
+    model = _servo(targets, current[0], accel * STEP, slow * STEP)
+    assert np.array_equal(model[:, 0], current)
+    for g in range(targets.shape[1]):
+        current = ramp(current, targets[:, g], accel, slow, STEP)
+        assert np.array_equal(model[:, g + 1], current)

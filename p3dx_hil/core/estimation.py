@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 from filterpy.kalman import ExtendedKalmanFilter
 
 from drivers.geometry import wrap_angle
@@ -61,16 +62,44 @@ def _residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return r
 
 
+_EYE = np.eye(5)  # H: the filter measures its whole state
+
+
 class _UnicycleEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the unicycle motion model over a variable time step."""
+    """filterpy's EKF with the unicycle motion model over a variable time step.
+
+    Its `predict` and its update for this filter's H = I (`update_identity`) run filterpy's own equations, the
+    same numpy products in the same order (a test holds them to filterpy's, bit for bit), without the generic
+    work around them that was most of their cost a SIP (copies of the prior and of z nobody reads, the
+    Jacobian and h(x) as callbacks, scipy's finiteness check of S)."""
 
     x: np.ndarray  # the state column [x, y, theta, v, omega] (set by filterpy's constructor)
+    P: np.ndarray  # its covariance
     dt = 0.1
 
     def predict_x(self, u=0) -> None:
         x, y, th, v, w = self.x[:, 0]
         dt = self.dt
         self.x = np.array([[x + v * math.cos(th) * dt], [y + v * math.sin(th) * dt], [wrap_angle(th + w * dt)], [v], [w]])
+
+    def predict(self, u=0) -> None:
+        """filterpy's `predict` (F P F' + Q), but for its copies of the prior."""
+        self.predict_x(u)
+        self.P = np.dot(self.F, self.P).dot(self.F.T) + self.Q
+
+    def update_identity(self, z: np.ndarray) -> None:
+        """filterpy's `update(z, HJacobian=I, Hx=x, residual=_residual)`: the Joseph form, S inverted by scipy."""
+        H, P, R = _EYE, self.P, self.R
+        PHT = np.dot(P, H.T)
+        self.S = np.dot(H, PHT) + R
+        self.SI = scipy.linalg.inv(self.S, check_finite=False)  # S is finite: P and R are
+        self.K = PHT.dot(self.SI)
+        self.y = _residual(z, self.x)
+        self.x = self.x + np.dot(self.K, self.y)
+        I_KH = self._I - np.dot(self.K, H)
+        self.P = np.dot(I_KH, P).dot(I_KH.T) + np.dot(self.K, R).dot(self.K.T)
+        self.z = z
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
 
 
 class OdometryFilter:
@@ -92,6 +121,9 @@ class OdometryFilter:
         self._ekf.R = np.diag(
             [noise.position**2, noise.position**2, noise.heading**2, noise.velocity**2, noise.turn_rate**2]
         )
+        # the process noise's constant factors (white acceleration noise entering v and omega; a floor)
+        self._accel_noise = np.diag([noise.accel**2, noise.angular_accel**2])
+        self._noise_floor = np.eye(5) * 1e-12
 
     @property
     def started(self) -> bool:
@@ -113,7 +145,7 @@ class OdometryFilter:
         dt = max(t - (self._t if self._t is not None else t), 0.0)
         if dt == 0.0:
             return
-        ekf, n = self._ekf, self.noise
+        ekf = self._ekf
         th, v = float(ekf.x[2, 0]), float(ekf.x[3, 0])
         ekf.dt = dt
         ekf.F = np.array(
@@ -126,9 +158,8 @@ class OdometryFilter:
             ]
         )
         # white acceleration noise entering v and omega, integrated into the pose
-        qa, qw = n.accel**2, n.angular_accel**2
         g = np.array([[0.5 * dt**2 * math.cos(th), 0], [0.5 * dt**2 * math.sin(th), 0], [0, 0.5 * dt**2], [dt, 0], [0, dt]])
-        ekf.Q = g @ np.diag([qa, qw]) @ g.T + np.eye(5) * 1e-12
+        ekf.Q = g @ self._accel_noise @ g.T + self._noise_floor
         ekf.predict()
         self._t = t
 
@@ -151,7 +182,7 @@ class OdometryFilter:
                 return self._state(True)
             return self._state(False)
         self._streak = 0
-        ekf.update(z.reshape(5, 1), HJacobian=lambda _x: np.eye(5), Hx=lambda x: x, residual=_residual)
+        ekf.update_identity(z.reshape(5, 1))
         ekf.x[2, 0] = wrap_angle(float(ekf.x[2, 0]))
         return self._state(True)
 
