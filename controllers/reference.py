@@ -28,6 +28,11 @@ def _stack(x: Array, y: Array) -> Array:
     return np.stack(np.broadcast_arrays(x, y), axis=-1).astype(float)
 
 
+def _pairs(*pairs: tuple[float, float]) -> tuple[Array, ...]:
+    """Each (x, y) as a (2,) array: a reference at one time, as `at` on arrays gives it."""
+    return tuple(np.array(p, dtype=float) for p in pairs)
+
+
 @dataclass(frozen=True)
 class LineThenCircle:
     """OUR CHOICE for the paper's Section VI "velocity-varying reference that turns circular after step 350".
@@ -45,6 +50,8 @@ class LineThenCircle:
     heading: float = 0.0
 
     def at(self, t: float | Array) -> tuple[Array, Array, Array]:
+        if isinstance(t, float):
+            return self._at_one(t)
         t = np.asarray(t, dtype=float)
         ch, sh = math.cos(self.heading), math.sin(self.heading)
         # Straight part (extended past turn_time, then masked).
@@ -65,6 +72,22 @@ class LineThenCircle:
         a0 = np.where(on_circle, circle_a, 0.0 * circle_a)
         return q0, p0, a0
 
+    def _at_one(self, t: float) -> tuple[Array, Array, Array]:
+        """`at` for one time (the run loop's, every tick): the same sums and products on floats, the same
+        numpy cosine and sine, a tenth of the numpy calls of the arrays' way."""
+        ch, sh = math.cos(self.heading), math.sin(self.heading)
+        s = self.speed * min(t, self.turn_time)
+        turn = (self.start[0] + self.speed * self.turn_time * ch, self.start[1] + self.speed * self.turn_time * sh)
+        centre = (turn[0] - self.radius * sh, turn[1] + self.radius * ch)
+        phi = self.heading - math.pi / 2 + (self.speed / self.radius) * max(t - self.turn_time, 0.0)
+        c, sn = float(np.cos(phi)), float(np.sin(phi))
+        circle_a = (-(self.speed**2 / self.radius) * c, -(self.speed**2 / self.radius) * sn)
+        if t >= self.turn_time:
+            return _pairs((centre[0] + self.radius * c, centre[1] + self.radius * sn), (-self.speed * sn, self.speed * c),
+                          circle_a)
+        return _pairs((self.start[0] + s * ch, self.start[1] + s * sh), (self.speed * ch + 0 * t, self.speed * sh + 0 * t),
+                      (0.0 * circle_a[0], 0.0 * circle_a[1]))
+
     def phase(self, t: float) -> str:
         """Which part of the path `t` is on: "straight" or "circle" (run statistics are kept per phase)."""
         return "circle" if t >= self.turn_time else "straight"
@@ -75,6 +98,9 @@ class PaperSinusoid:
     """The Section V reference `q0 = (0.05 t, 20 sin(0.01 t))`, given by the paper."""
 
     def at(self, t: float | Array) -> tuple[Array, Array, Array]:
+        if isinstance(t, float):  # one time, the run loop's: the same arithmetic on floats, numpy's sine and cosine
+            sine, cosine = float(np.sin(0.01 * t)), float(np.cos(0.01 * t))
+            return _pairs((0.05 * t, 20.0 * sine), (0.05 + 0 * t, 0.2 * cosine), (0 * t, -0.002 * sine))
         t = np.asarray(t, dtype=float)
         q0 = _stack(0.05 * t, 20.0 * np.sin(0.01 * t))
         p0 = _stack(0.05 + 0 * t, 0.2 * np.cos(0.01 * t))

@@ -83,6 +83,17 @@ def test_line_then_circle_is_continuous_in_position_and_velocity() -> None:
         assert np.allclose((r.at(t + 1e-5)[1] - r.at(t - 1e-5)[1]) / 2e-5, a0, atol=1e-6)
 
 
+@pytest.mark.parametrize("ref", [LineThenCircle(), LineThenCircle(0.2, 3.0, 2.0, (1.0, -2.0), 2.5), PaperSinusoid()])
+def test_a_reference_at_one_time_is_the_arrays_way_bit_for_bit(ref) -> None:
+    """The run loop asks for one time a tick; that path (floats) gives what the arrays' way gives, to the bit
+    and the sign of a zero, on the line, on the circle, at the turn and at t < 0."""
+    times = [*np.random.default_rng(0).uniform(-5.0, 80.0, 2000), 0.0, -0.0, 3.0, 35.0, *(0.1 * k + 0.15 for k in range(900))]
+    for t in times:
+        for one, arrays in zip(ref.at(float(t)), ref.at(np.asarray(t)), strict=True):
+            assert one.shape == arrays.shape == (2,) and np.array_equal(one, arrays)
+            assert np.array_equal(np.signbit(one), np.signbit(arrays))
+
+
 def test_unknown_names_are_one_line_errors() -> None:
     for lookup in (get_scenario, make_reference, consensus_weights):
         with pytest.raises(UnknownNameError) as info:
