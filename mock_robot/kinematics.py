@@ -160,15 +160,24 @@ class Drive:
         return v, w if abs(err) > 1e-4 else 0.0
 
     def advance(self, dt: float, sp: Setpoint, lim: MotionLimits) -> None:
-        """Integrate `dt` seconds toward the setpoint under the limits (an idle robot costs nothing)."""
+        """Integrate `dt` seconds toward the setpoint under the limits (an idle robot costs nothing).
+
+        Substep by substep (a tick's ~10 a robot, the emulator's most of it): what a substep does not change is
+        formed once, the limits in rad and, unless a heading or a distance is servoed, the target."""
+        if sp.idle and not self.moving:
+            return
+        ra, rd = math.radians(lim.rot_accel), math.radians(lim.rot_decel)
+        noisy = bool(self.encoder_noise or self.slip)
+        servoed = sp.heading is not None or sp.distance is not None
+        vt, wt = self.target(sp, lim)
         while dt > 1e-12:
             if sp.idle and not self.moving:
                 return
-            vt, wt = self.target(sp, lim)
+            if servoed:
+                vt, wt = self.target(sp, lim)
             cruising = (vt, wt) == (self.v, self.w) and sp.heading is None and sp.distance is None
-            h = dt if cruising and not (self.encoder_noise or self.slip) else min(self.substep_s, dt)
+            h = dt if cruising and not noisy else min(self.substep_s, dt)
             dt -= h
-            ra, rd = math.radians(lim.rot_accel), math.radians(lim.rot_decel)
             if self.stage_ramp:
                 self.v = _stage_ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h, STAGE_SNAP[0])
                 self.w = _stage_ramp(self.w, wt, ra, rd, h, STAGE_SNAP[1])
