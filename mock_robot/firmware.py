@@ -61,6 +61,7 @@ from drivers.sip import (
 )
 from mock_robot.faults import Faults
 from mock_robot.kinematics import Drive, MotionLimits, Pose, Setpoint
+from mock_robot.response import Response
 from mock_robot.settings import RobotSettings, SipTypePolicy
 from mock_robot.timer import attach, detach
 
@@ -151,6 +152,8 @@ class Firmware:
     def _end_session_state(self) -> None:
         self.line_baud = self.settings.serial_baud  # a HOSTBAUD holds for one session only
         self.limits: MotionLimits = self.settings.limits
+        self._drive_key: tuple[MotionLimits, Response] | None = None  # what `_drive_lim` was formed from
+        self._drive_lim = self.limits
         self.setpoint = Setpoint()
         self._pending.clear()
         self.motors_enabled = False
@@ -523,8 +526,15 @@ class Firmware:
             self.drive.advance(dt, Setpoint(), self.settings.tops)
             self.estop = self.drive.moving
         else:
-            self.drive.advance(dt, Setpoint() if self._halted else self.setpoint,
-                               self.response.drive_limits(self.limits))
+            self.drive.advance(dt, Setpoint() if self._halted else self.setpoint, self._drive_limits())
+
+    def _drive_limits(self) -> MotionLimits:
+        """The limits the drive integrates with (the response's overrides on the current ones), formed again
+        only when the limits or the response are others (a SET*, a lag sweep): not at each of a tick's steps."""
+        key = (self.limits, self.response)
+        if self._drive_key is None or self._drive_key[0] is not key[0] or self._drive_key[1] is not key[1]:
+            self._drive_key, self._drive_lim = key, self.response.drive_limits(self.limits)
+        return self._drive_lim
 
     def _power_events(self, now: float) -> None:
         if self.faults.power_off(now - self.t0):
