@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, is_dataclass
 from enum import IntEnum
 from typing import Annotated, Any, NamedTuple, get_type_hints
@@ -353,15 +354,51 @@ def _wire(kind: str, default: Any = None) -> Any:
     return field(default=default, metadata={"wire": kind})
 
 
-def _pack_present(obj: Any, table: list[tuple[str, str]]) -> bytes:
-    """Optional fields in wire order, up to the first absent (None) one."""
-    out = bytearray()
-    for name, kind in table:
-        value = getattr(obj, name)
-        if value is None:
-            break
-        out += _pack(kind, value)
-    return bytes(out)
+_MASKS = {"u8": 0xFF, "u16": 0xFFFF, "u32": 0xFFFFFFFF}  # an unsigned field's value is cut to its width
+
+
+class _Packer:
+    """A field table's values on the wire, each as `_pack` writes it, but each run of numbers in one `struct`
+    call (a SIP's head: ten fields, one call), compiled once per number of fields present. The emulator writes
+    a SIP and a SIMSTAT ten times a second a robot; field by field they were a tenth of a lock-step tick."""
+
+    def __init__(self, table: list[tuple[str, str]]) -> None:
+        self.table = table
+        self._plans: dict[int, list[tuple[int, int, struct.Struct | None, tuple[int, ...]]]] = {}
+
+    def pack(self, values: Sequence[Any]) -> bytes:
+        """The first `len(values)` fields of the table, with these values."""
+        plan = self._plans.get(len(values)) or self._compile(len(values))
+        return b"".join([str(values[a]).encode("latin-1") + b"\x00" if st is None
+                         else st.pack(*[int(v) & m if m else int(v) for v, m in zip(values[a:b], masks, strict=True)])
+                         for a, b, st, masks in plan])
+
+    def present(self, obj: Any) -> bytes:
+        """Optional fields in wire order, up to the first absent (None) one."""
+        values = []
+        for name, _ in self.table:
+            value = getattr(obj, name)
+            if value is None:
+                break
+            values.append(value)
+        return self.pack(values)
+
+    def _compile(self, n: int) -> list[tuple[int, int, struct.Struct | None, tuple[int, ...]]]:
+        """(start, end, struct, masks) of each run of numbers among the first n fields; (i, i + 1, None, ()) a string."""
+        plan: list[tuple[int, int, struct.Struct | None, tuple[int, ...]]] = []
+        start = 0
+        for i in range(n + 1):
+            if i < n and self.table[i][1] != "str":
+                continue
+            kinds = [kind for _, kind in self.table[start:i]]
+            if kinds:
+                plan.append((start, i, struct.Struct("<" + "".join(_FORMATS[k][1] for k in kinds)),
+                             tuple(_MASKS.get(k, 0) for k in kinds)))
+            if i < n:
+                plan.append((i, i + 1, None, ()))
+            start = i + 1
+        self._plans[n] = plan
+        return plan
 
 
 def _read_present(cur: _Cursor, table: list[tuple[str, str]]) -> dict[str, Any]:
@@ -473,15 +510,16 @@ def _sip_layout(data: bytes, key: int) -> _SipLayout:
     return layout
 
 
+_SIP_HEAD_PACKER, _SIP_TAIL_PACKER = _Packer(_SIP_HEAD), _Packer(_SIP_TAIL)
+_TAIL_AT = slice(len(_SIP_HEAD), len(_SIP_HEAD) + len(_SIP_TAIL))  # the tail's fields in a StandardSip
+
+
 def encode_sip(sip: StandardSip) -> bytes:
-    out = bytearray()
-    for name, kind in _SIP_HEAD:
-        out += _pack(kind, getattr(sip, name))
-    out += bytes((len(sip.sonars),))
-    for number, rng in sip.sonars:
-        out += _SONAR.pack(number, rng)
-    out += _pack_present(sip, _SIP_TAIL)
-    return frame(PacketType.SIP_MOVING if sip.moving else PacketType.SIP_STOPPED, bytes(out))
+    tail = sip[_TAIL_AT]
+    present = tail.index(None) if None in tail else len(tail)  # the optional tail up to its first absent field
+    data = (_SIP_HEAD_PACKER.pack(sip[: len(_SIP_HEAD)]) + bytes((len(sip.sonars),))
+            + b"".join([_SONAR.pack(number, rng) for number, rng in sip.sonars]) + _SIP_TAIL_PACKER.pack(tail[:present]))
+    return frame(PacketType.SIP_MOVING if sip.moving else PacketType.SIP_STOPPED, data)
 
 
 def decode_sip(packet: Packet) -> StandardSip:
@@ -596,10 +634,11 @@ class ConfigPacket:
 
 
 _CONFIG_FIELDS = _kinds(ConfigPacket)
+_CONFIG_PACKER = _Packer(_CONFIG_FIELDS)
 
 
 def encode_config(config: ConfigPacket) -> bytes:
-    return frame(PacketType.CONFIG, _pack_present(config, _CONFIG_FIELDS))
+    return frame(PacketType.CONFIG, _CONFIG_PACKER.present(config))
 
 
 def decode_config(packet: Packet) -> ConfigPacket:
@@ -685,10 +724,18 @@ class SimStat:
 
 
 _SIMSTAT_FIELDS = _kinds(SimStat)
+_SIMSTAT_PACKER = _Packer(_SIMSTAT_FIELDS)
+_SIMSTAT_HEAD = _SIMSTAT_FIELDS[2:10]  # after the two strings, through th_deg: one struct
+_SIMSTAT_HEAD_STRUCT = struct.Struct("<" + "".join(_FORMATS[kind][1] for _, kind in _SIMSTAT_HEAD))
+# the optional fields after it, by how many the packet holds (each of one size: a shorter packet holds fewer)
+_SIMSTAT_TAIL_SIZE = struct.calcsize(_FORMATS[_SIMSTAT_FIELDS[10][1]])
+assert {struct.calcsize(_FORMATS[kind]) for _, kind in _SIMSTAT_FIELDS[10:]} == {_SIMSTAT_TAIL_SIZE}
+_SIMSTAT_TAILS = [struct.Struct("<" + "".join(_FORMATS[kind][1] for _, kind in _SIMSTAT_FIELDS[10 : 10 + n]))
+                  for n in range(len(_SIMSTAT_FIELDS) - 9)]
 
 
 def encode_simstat(stat: SimStat) -> bytes:
-    return frame(PacketType.SIMSTAT, _pack_present(stat, _SIMSTAT_FIELDS))
+    return frame(PacketType.SIMSTAT, _SIMSTAT_PACKER.present(stat))
 
 
 def decode_simstat(packet: Packet) -> SimStat:
@@ -696,8 +743,15 @@ def decode_simstat(packet: Packet) -> SimStat:
     if packet.id != PacketType.SIMSTAT:
         raise CodecError(f"packet 0x{packet.id:02X} is not a SIMSTAT")
     cur = _Cursor(packet.data)
-    head = {name: cur.read(kind) for name, kind in _SIMSTAT_FIELDS[:10]}  # through th_deg
-    return SimStat(**head, **_read_present(cur, _SIMSTAT_FIELDS[10:]))
+    text1, text2 = cur.read("str"), cur.read("str")
+    if cur.remaining < _SIMSTAT_HEAD_STRUCT.size:  # cut short: field by field, so that the error names where
+        cur = _Cursor(packet.data)
+        head = {name: cur.read(kind) for name, kind in _SIMSTAT_FIELDS[:10]}
+        return SimStat(**head, **_read_present(cur, _SIMSTAT_FIELDS[10:]))
+    head = _SIMSTAT_HEAD_STRUCT.unpack_from(packet.data, cur.pos)
+    cur.pos += _SIMSTAT_HEAD_STRUCT.size
+    tail = _SIMSTAT_TAILS[min(cur.remaining // _SIMSTAT_TAIL_SIZE, len(_SIMSTAT_TAILS) - 1)]  # whole fields present
+    return SimStat(text1, text2, *head, *tail.unpack_from(packet.data, cur.pos))
 
 
 # --- odometry counters -------------------------------------------------------------------------
