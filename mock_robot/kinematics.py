@@ -116,17 +116,17 @@ class Drive:
         self.true_pose = Pose()  # metres, radians, in the start frame
         self.odometry = Pose()  # millimetres, radians, as the firmware integrates it
         self.wheel_travel = [0.0, 0.0]  # left, right measured travel in mm (encoder packets)
-        # standard normals drawn ahead from `rng`, one array (a list of floats is as many blocks held), and the next
-        self._normals = np.empty(0)
+        # standard normals drawn ahead from `rng`, and the next
+        self._normals: list[float] = []
         self._next = 0
 
     def _normal(self, scale: float) -> float:
         """One draw of `rng.normal(0, scale)`: the same stream, the same values (numpy's `normal` is
         `loc + scale * standard_normal`, one after the other), drawn a block at a time (a numpy call a
-        substep was a third of an emulated tick)."""
+        substep was a third of an emulated tick), as floats (a numpy scalar a draw was a tenth of it)."""
         if self._next == len(self._normals):
-            self._normals, self._next = self.rng.standard_normal(NORMALS_AHEAD), 0
-        value = float(self._normals[self._next])
+            self._normals, self._next = self.rng.standard_normal(NORMALS_AHEAD).tolist(), 0
+        value = self._normals[self._next]
         self._next += 1
         return 0.0 + scale * value
 
