@@ -78,7 +78,7 @@ class _UnicycleEKF(ExtendedKalmanFilter):
     dt = 0.1
 
     def predict_x(self, u=0) -> None:
-        x, y, th, v, w = self.x[:, 0]
+        x, y, th, v, w = self.x[:, 0].tolist()
         dt = self.dt
         self.x = np.array([[x + v * math.cos(th) * dt], [y + v * math.sin(th) * dt], [wrap_angle(th + w * dt)], [v], [w]])
 
@@ -148,17 +148,13 @@ class OdometryFilter:
         ekf = self._ekf
         th, v = float(ekf.x[2, 0]), float(ekf.x[3, 0])
         ekf.dt = dt
-        ekf.F = np.array(
-            [
-                [1, 0, -v * math.sin(th) * dt, math.cos(th) * dt, 0],
-                [0, 1, v * math.cos(th) * dt, math.sin(th) * dt, 0],
-                [0, 0, 1, 0, dt],
-                [0, 0, 0, 1, 0],
-                [0, 0, 0, 0, 1],
-            ]
-        )
-        # white acceleration noise entering v and omega, integrated into the pose
-        g = np.array([[0.5 * dt**2 * math.cos(th), 0], [0.5 * dt**2 * math.sin(th), 0], [0, 0.5 * dt**2], [dt, 0], [0, dt]])
+        sin, cos = math.sin(th), math.cos(th)
+        # the motion model's Jacobian and how white acceleration noise entering v and omega moves the state: a
+        # template's copy and its few terms set (numpy building them from nested lists was most of a predict)
+        ekf.F = F = _EYE.copy()
+        F[0, 2], F[0, 3], F[1, 2], F[1, 3], F[2, 4] = -v * sin * dt, cos * dt, v * cos * dt, sin * dt, dt
+        g = np.zeros((5, 2))
+        g[0, 0], g[1, 0], g[2, 1], g[3, 0], g[4, 1] = 0.5 * dt**2 * cos, 0.5 * dt**2 * sin, 0.5 * dt**2, dt, dt
         ekf.Q = g @ self._accel_noise @ g.T + self._noise_floor
         ekf.predict()
         self._t = t
@@ -194,10 +190,8 @@ class OdometryFilter:
         return self._state(True)
 
     def _state(self, accepted: bool) -> FilteredState:
-        x = self._ekf.x[:, 0]
-        return FilteredState(
-            self._t or 0.0, float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]), self._ekf.P.copy(), accepted
-        )
+        x, y, theta, v, omega = self._ekf.x[:, 0].tolist()
+        return FilteredState(self._t or 0.0, x, y, theta, v, omega, self._ekf.P.copy(), accepted)
 
 
 def filter_noise(f: FilterConfig) -> FilterNoise:
