@@ -148,17 +148,23 @@ class FormationController:
         adjacency = range_adjacency(q, self.formation.comm_range)
         pinning = effective_pinning(adjacency, self.formation.pinning_array)
         errors = local_errors(q, p, self.formation.offset_array, adjacency, pinning, *point_reference(q0, p0, a0, self.lookahead))
-        step = ControlStep(v=p[:, 0], omega=p[:, 1], errors=errors, adjacency=adjacency, reference=(q0, p0),
+        v, omega, actions = self._eq22(p, poses[:, 2], self.policy.actions(errors, a0))
+        return ControlStep(v=v, omega=omega, errors=errors, adjacency=adjacency, reference=(q0, p0), actions=actions,
                            points=p, headings=poses[:, 2], pinning=pinning, accelerations=np.tile(a0, (len(p), 1)))
-        return self.command(step, self.policy.actions(errors, a0))
 
     def command(self, step: ControlStep, actions: Array) -> ControlStep:
         """`step` with the commands of eq. 22 for `actions` (N, 2), the u_i of each robot's controlled point:
         the policy's, or an external learner's or an exploring one's in its place (the errors are the same)."""
         assert step.points is not None and step.headings is not None, "a step of this controller"
-        actions = np.asarray(actions, dtype=float).reshape(-1, 2)
-        v, omega = unicycle_commands(step.points + actions * self.dt, step.headings, self.lookahead)
+        v, omega, actions = self._eq22(step.points, step.headings, actions)
         return replace(step, v=v, omega=omega, actions=actions)
+
+    def _eq22(self, points: Array, headings: Array, actions: Array) -> tuple[Array, Array, Array]:
+        """`(v, omega)` that take each controlled point to `p_i + u_i dt`, and the actions `u_i` as (N, 2) floats.
+        `step` forms its step with the policy's at once (not one step, then another with its commands)."""
+        actions = np.asarray(actions, dtype=float).reshape(-1, 2)
+        v, omega = unicycle_commands(points + actions * self.dt, headings, self.lookahead)
+        return v, omega, actions
 
 
 @dataclass(frozen=True)

@@ -57,7 +57,7 @@ class CommandLog:
         """`(duration, v, omega)` of the commands in force over `[t0, t1)`, in order."""
         if t1 <= t0:
             return []
-        times = list(self._t)
+        times = self._t  # the last few are asked for: a deque indexes from its nearer end
         i = bisect_right(times, t0)
         out, start, current = [], t0, self._vw[i - 1] if i else before
         while i < len(times) and times[i] < t1:

@@ -564,6 +564,12 @@ class P3dx:
         return latest is None or self._clock.now() - latest.received_at > self.stale_after
 
     @property
+    def fault_text(self) -> str | None:
+        """Why the link went down (`health.fault`), or None: what the checks ask each tick, without the rest."""
+        fault = self.fault
+        return None if fault is None else f"{type(fault).__name__}: {fault}"
+
+    @property
     def health(self) -> LinkHealth:
         now = self._clock.now()
         with self._lock:
@@ -576,7 +582,7 @@ class P3dx:
                 checksum_errors=stats.bad_checksum,
                 dropped_bytes=stats.garbage_bytes,
                 last_sip_age=None if latest is None else now - latest.received_at,
-                fault=None if self.fault is None else f"{type(self.fault).__name__}: {self.fault}",
+                fault=self.fault_text,
             )
 
     # --- the one read path (thread and poll) ---------------------------------------------------

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from controllers.deployment import Plan, plan
 from controllers.latency import Accelerations, CommandLog, DeadTimeEstimator
@@ -148,11 +148,12 @@ class LocalRobot:
         return plan((s.x, s.y, s.theta), s.t, (s.v, s.omega), now, self.commands, self.dead_time.estimate)
 
     def check(self, now: float) -> Check:
-        s, health, last = self.state, self.driver.health, self.tracker.last
+        s, last = self.state, self.tracker.last
         sip = last.sip if last is not None else None
-        return Check(self.name, s.x, s.y, self.driver.stale, health.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
-                     stall_bits=sip.wheel_stall if sip else 0, battery_v=sip.battery_volts if sip else math.nan,
-                     moved=self.tracker.moved[0], moved_dt=self.tracker.moved[1])
+        return Check(self.name, s.x, s.y, self.driver.stale, self.driver.fault_text, s.v * math.cos(s.theta),
+                     s.v * math.sin(s.theta), stall_bits=sip.wheel_stall if sip else 0,
+                     battery_v=sip.battery_volts if sip else math.nan, moved=self.tracker.moved[0],
+                     moved_dt=self.tracker.moved[1])
 
     def command(self, v: float, omega: float, now: float) -> None:
         """Through the driver's clamp; what was sent is what the plan and the records use, and whether the
@@ -178,7 +179,7 @@ class LocalRobot:
     def commanded(self, sensed: RobotSnapshot, stopped: bool) -> RobotSnapshot:
         """Its record of the tick as sensed, with the command the tick gave it (zero if the tick stopped it)."""
         v, omega = (0.0, 0.0) if stopped else (self.v_cmd, self.omega_cmd)
-        return replace(sensed, v_cmd=v, omega_cmd=omega, pose_age_s=self.pose_age)
+        return sensed.with_command(v, omega, self.pose_age)
 
     @property
     def pose_age(self) -> float:
