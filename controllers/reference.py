@@ -28,9 +28,9 @@ def _stack(x: Array, y: Array) -> Array:
     return np.stack(np.broadcast_arrays(x, y), axis=-1).astype(float)
 
 
-def _pairs(*pairs: tuple[float, float]) -> tuple[Array, ...]:
-    """Each (x, y) as a (2,) array: a reference at one time, as `at` on arrays gives it."""
-    return tuple(np.array(p, dtype=float) for p in pairs)
+def _pairs(q: tuple[float, float], p: tuple[float, float], a: tuple[float, float]) -> tuple[Array, Array, Array]:
+    """`(q0, p0, a0)`, each (x, y) as a (2,) array: a reference at one time, as `at` on arrays gives it."""
+    return np.array(q, dtype=float), np.array(p, dtype=float), np.array(a, dtype=float)
 
 
 @dataclass(frozen=True)

@@ -515,7 +515,7 @@ _TAIL_AT = slice(len(_SIP_HEAD), len(_SIP_HEAD) + len(_SIP_TAIL))  # the tail's 
 
 
 def encode_sip(sip: StandardSip) -> bytes:
-    tail = sip[_TAIL_AT]
+    tail: tuple[int | None, ...] = sip[_TAIL_AT]  # type: ignore[assignment]  # the tail's fields: ints or None
     present = tail.index(None) if None in tail else len(tail)  # the optional tail up to its first absent field
     data = (_SIP_HEAD_PACKER.pack(sip[: len(_SIP_HEAD)]) + bytes((len(sip.sonars),))
             + b"".join([_SONAR.pack(number, rng) for number, rng in sip.sonars]) + _SIP_TAIL_PACKER.pack(tail[:present]))
@@ -746,8 +746,8 @@ def decode_simstat(packet: Packet) -> SimStat:
     text1, text2 = cur.read("str"), cur.read("str")
     if cur.remaining < _SIMSTAT_HEAD_STRUCT.size:  # cut short: field by field, so that the error names where
         cur = _Cursor(packet.data)
-        head = {name: cur.read(kind) for name, kind in _SIMSTAT_FIELDS[:10]}
-        return SimStat(**head, **_read_present(cur, _SIMSTAT_FIELDS[10:]))
+        fields_read = {name: cur.read(kind) for name, kind in _SIMSTAT_FIELDS[:10]}
+        return SimStat(**fields_read, **_read_present(cur, _SIMSTAT_FIELDS[10:]))
     head = _SIMSTAT_HEAD_STRUCT.unpack_from(packet.data, cur.pos)
     cur.pos += _SIMSTAT_HEAD_STRUCT.size
     tail = _SIMSTAT_TAILS[min(cur.remaining // _SIMSTAT_TAIL_SIZE, len(_SIMSTAT_TAILS) - 1)]  # whole fields present
