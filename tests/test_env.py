@@ -310,6 +310,31 @@ def test_the_last_step_observes_the_tick_its_actions_led_to(tmp_path):
     longer.close()
 
 
+def test_a_second_env_on_a_live_env_s_run_dir_records_in_its_own_subfolder(tmp_path, caplog):
+    """Two envs of one process given one folder (a training and an evaluation env): the second records in
+    RUN_DIR/env-2/ and says so in one line, so neither writes over the other's episode-0001; once the first is
+    closed, its folder is free again. A record=False env claims nothing."""
+    first = FormationEnv(steps=5, run_dir=tmp_path)
+    unrecorded = FormationEnv(steps=5, run_dir=tmp_path, record=False)
+    with caplog.at_level("WARNING", logger="p3dx_hil.learning.env"):
+        second = FormationEnv(steps=5, run_dir=tmp_path)
+    assert first.run_dir == tmp_path and second.run_dir == tmp_path / "env-2" and unrecorded.run_dir == tmp_path
+    said = [r.getMessage() for r in caplog.records]
+    assert len(said) == 1 and "another live env" in said[0] and str(tmp_path / "env-2") in said[0]
+    for env, seed in ((first, 1), (second, 2)):
+        env.reset(seed=seed)
+        while env.agents:
+            env.step({})
+    assert (tmp_path / "episode-0001" / "ticks.csv").read_text() != (tmp_path / "env-2" / "episode-0001" / "ticks.csv").read_text()
+    third = FormationEnv(steps=5, run_dir=tmp_path)
+    assert third.run_dir == tmp_path / "env-3"  # both still live
+    first.close()
+    fourth = FormationEnv(steps=5, run_dir=tmp_path)
+    assert fourth.run_dir == tmp_path  # the first's, let go at its close
+    for env in (second, third, fourth, unrecorded):
+        env.close()
+
+
 def episode_return(env, policy, seed=None, options=None):
     obs, _ = env.reset(seed=seed, options=options)
     total = 0.0

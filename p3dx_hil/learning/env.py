@@ -5,37 +5,30 @@ prediction, controlled points, eq. 22, clamp, safety supervisor and run folder a
 episode is one run of it, and `step` is one tick with the agents' actions in place of the policy's.
 
 - Agents: the config's robot names.
-- Observation of agent i, a Box of `4 + 5 (N - 1)` floats, what the paper lets robot i see: its own local
-  error `(e_qx, e_qy, e_px, e_py)` (eq. 3, of the controlled points, as the deployed controller forms it: m,
-  m, m/s, m/s, in the world frame),
-  then for every other robot j in the config's order `(a_ij, e_j)`: 1 and j's local error if j is its
-  neighbour on the range graph now, else five zeros.
+- Observation of agent i, a Box of `4 + 5 (N - 1)` floats: its own local error (eq. 3) and each other robot's if
+  it is a neighbour on the range graph now; reward: `-r_i` of eq. 5 on the tick acted on; info per agent (
+  `p3dx_hil.learning.outcome`, which forms the three). `state()`: every robot's local error, stacked (`state_space`).
 - Action of agent i: `u_i`, the acceleration (m/s^2, world frame) of robot i's controlled point (eq. 22 turns
   `p_i + u_i dt` into `(v, omega)`), in a Box of +/- `min(v_max, w_max l) / (dt sqrt 2)` per axis
   (`p3dx_hil.learning.actions.action_bound`: what takes a standing point to the clamp's narrower speed in a
   tick). The clamp still bounds every command, inside the box or not; a non-finite action stops the robots,
-  as a non-finite controller output. A bad action (not a dict, an unknown agent, a shape other than (2,)) is
-  a `BadAction` naming the agent, before any robot moves; the episode goes on.
-- Reward of agent i: `-r_i`, eq. 5: `r_i = q |e_i|^2 + R_ii |u_i|^2 + R_ij sum_j a_ij |u_j|^2` (`cost`, the
-  paper's q = 1, R_ii = 1, R_ij = 0.3 by default), on the tick acted on; a non-finite u_i counts as 0 (the
-  robots did not take it). A stop ends the episode with a charge (`p3dx_hil.learning.stopcost`): each agent
-  pays `stop_cost` for every step the episode had left, by default the worst tick of standing still, so
-  crashing never pays and no early end beats holding the formation.
+  as a non-finite controller output, and counts as 0 in the reward (the robots did not take it). A bad action
+  (not a dict, an unknown agent, a shape other than (2,)) is a `BadAction` naming the agent, before any robot
+  moves; the episode goes on.
 - Termination: a safety stop (the supervisor's: collision distance, a stale link, a fault, what the SIPs
-  report) or a robot leaving the `arena`; truncation: the episode's `steps`. The observation a step that
-  ends returns is of the tick after it (where its actions led: the robots read once more, or, after a stop,
-  standing where they were stopped), not of the tick acted on. `info` per agent: the
-  separation error, its link state and dead time, whether the clamp cut its last command (`clamped`), on a
-  simulator its true pose, on the step that ends by a stop `stop` (why), `stop_kind` and `stop_cost`, and what
-  a learner's model needs: `pinning` (b_i: 1 if the robot sees the reference), `reference_acceleration` (a0 at
-  the robot's time, m/s^2) and `graph` (the range graph a_ij as this process forms it from every robot's
-  state, for the consensus weights). `state()`: every robot's local error, stacked (`state_space`).
+  report), a robot leaving the `arena` or the spacing bound passed; truncation: the episode's `steps`. A stop
+  ends the episode with a charge (`p3dx_hil.learning.stopcost`): each agent pays `stop_cost` for every step the
+  episode had left, by default the worst tick of standing still, so crashing never pays and no early end beats
+  holding the formation. The observation a step that ends returns is of the tick after it (where its actions
+  led: the robots read once more, or, after a stop, standing where they were stopped), not of the tick acted on.
 
 `reset(seed, options)` starts a new episode. Embedded robots are started afresh each episode, at starts
 drawn from the config (its start poses plus a seeded spread; `options={"starts": [[x, y, theta], ...]}`
 gives them exactly, `options={"emulator_seed": n}` the emulators' noise seed), placed there by
 SIM_SET_POSE as every simulated run is; so `reset(seed=s)` twice gives the same episode under the same
-actions. Each episode is recorded in its own run folder, `RUN_DIR/episode-NNNN/` (`record=False`: none).
+actions. Each episode is recorded in its own run folder, `RUN_DIR/episode-NNNN/` (`record=False`: none); a second
+env of this process given a RUN_DIR that a live env records in records in its own `RUN_DIR/env-N/` instead
+(`p3dx_hil.learning.building.RunDirs`).
 
 A copy (`copy.deepcopy`, pickle, cloudpickle: SuperSuit's `concat_vec_envs_v1` makes them) is a new env built
 as this one was, not yet reset: it holds no robot of this one's, records under `RUN_DIR/copy-N/` and draws from
@@ -50,9 +43,9 @@ import numbers
 import weakref
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -66,7 +59,7 @@ except ImportError as exc:  # the core package does not need them
 
 from controllers.experience import Heard
 from controllers.homing import GAINS, HomingGains
-from controllers.learning import PAPER_COST, CostWeights, GraphCache, stage_cost
+from controllers.learning import PAPER_COST, CostWeights
 from drivers.clock import Clock, SimClock, WallClock
 from p3dx_hil.agents.protocol import WHOLE, LearnerSays, Part
 from p3dx_hil.compose.runner import open_experiment
@@ -76,27 +69,28 @@ from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import Experiment, RunResult, Sensed
 from p3dx_hil.core.schedule import OneDecision
 from p3dx_hil.core.signals import Terminated, reason_of, terminating
-from p3dx_hil.core.stops import COMPLETED, RESET, Stop, StopKind, kind_of
-from p3dx_hil.core.team import Peer
+from p3dx_hil.core.stops import COMPLETED, RESET, StopKind, kind_of
+from p3dx_hil.learning import teamcost
 from p3dx_hil.learning.actions import action_bound, check_actions
-from p3dx_hil.learning.building import COPIES, UnknownAgent, claim_copy_dir, run_config_of
+from p3dx_hil.learning.building import COPIES, RUN_DIRS, UnknownAgent, claim_copy_dir, new_run_dir, run_config_of
+from p3dx_hil.learning.closing import close_at_exit
 from p3dx_hil.learning.errors import EpisodeOver
-from p3dx_hil.learning.frame import draw
-from p3dx_hil.learning.observation import heard_of, observations
-from p3dx_hil.learning.placement import SessionRobots, draw_starts
+from p3dx_hil.learning.frame import render
+from p3dx_hil.learning.observation import observations
+from p3dx_hil.learning.outcome import StepOutcomes
+from p3dx_hil.learning.placement import RobotIdentity, SessionRobots, episode_config, identities
 from p3dx_hil.learning.stopcost import standing_charge
+
+__all__ = ["EpisodeOver", "FormationEnv", "RobotIdentity", "observations"]  # observations: as the env forms them
 
 if TYPE_CHECKING:
     from p3dx_hil.compose.embedded import EmbeddedFleet
 
-Pose = tuple[float, float, float]
 RENDER_MODES = ("ansi", "rgb_array")  # "human" would need a window: make a video of rgb_array's frames
 log = logging.getLogger(__name__)
 # the stops that end only an episode of a persistent session (its robots paused, then placed and enabled again for
 # the next one): near a collision is an ordinary outcome of learning; every other stop ends the session
 EPISODE_STOPS = frozenset({StopKind.SAFETY_DISTANCE})
-
-
 
 
 class FormationEnv(ParallelEnv):
@@ -167,8 +161,7 @@ class FormationEnv(ParallelEnv):
             cost = learn.training.cost if cost is None else cost
         if not record:  # no wire capture either
             run = replace(run, record=replace(run.record, capture=False))
-        config = run
-        self.config = replace(config, steps=int(steps)) if steps is not None else config
+        self.config = replace(run, steps=int(steps)) if steps is not None else run
         self.record = record
         lockstep = all(r.embedded for r in self.config.robots) and part.peers is None
         # an embedded robot told `simulator: false` stands for a real one: it is not started afresh each episode
@@ -178,7 +171,10 @@ class FormationEnv(ParallelEnv):
         self._fresh_clock = clock is None and lockstep and not self.persistent
         self.clock = clock if clock is not None else (SimClock() if lockstep else WallClock())
         self.run_dir = Path(run_dir) if run_dir is not None else (
-            _new_run_dir(self.config) if record else Path(self.config.record.out_dir) / "unrecorded")
+            new_run_dir(self.config) if record else Path(self.config.record.out_dir) / "unrecorded")
+        # a recording env's run folder its own until its close (`RunDirs`: where another env's, a subfolder)
+        self.run_dir = RUN_DIRS.claim(self.run_dir) if record else self.run_dir
+        self._claimed = [self.run_dir] if record else []
         self.spread = (0.3, math.pi / 8) if spread is None else spread
         self.arena, self.cost = arena, PAPER_COST if cost is None else cost
         self.spacing_bound = spacing_bound
@@ -209,11 +205,12 @@ class FormationEnv(ParallelEnv):
         self._rng = np.random.default_rng(seed)
         self.stop_reason: str | None = None
         self.result: RunResult | None = None  # the last episode's, once it has ended
-        self._graph = GraphCache(cost=self.cost)  # the terms of the graph a reward was last computed on
+        self._outcomes = StepOutcomes(self.team, self.possible_agents, self._rows, self.cost, self.peers, self.arena,
+                                      spacing_bound)  # each step's observations, costs, infos and own ends
         self._signals, self._signals_held = ExitStack(), False  # the handlers `_guard` set
         # an env its owner never closed is closed at the interpreter's exit, its summary saying so
         self._live: list[Experiment | None] = [None]  # the episode's loop, for the close at exit to say why
-        weakref.finalize(self, _close_at_exit, self._live, self._stack, self.session)
+        weakref.finalize(self, close_at_exit, self._live, self._stack, self.session, self._claimed)
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self._observation_spaces[self._agent(agent)]
@@ -256,15 +253,7 @@ class FormationEnv(ParallelEnv):
         self._end_episode(RESET, release=not self.persistent)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        options = options or {}
-        starts = ([tuple(map(float, s)) for s in options["starts"]] if "starts" in options else
-                  draw_starts([rc.start_pose for rc in self.config.robots], self.spread, self.config.safety_distance,
-                              self._rng))
-        if len(starts) != len(self.team):
-            raise ValueError(f"options['starts']: {len(starts)} poses for {len(self.team)} robots")
-        emulator_seed = int(options.get("emulator_seed", self._rng.integers(2**31)))
-        robots = tuple(replace(rc, start_pose=cast(Pose, pose)) for rc, pose in zip(self.config.robots, starts, strict=True))
-        config = replace(self.config, robots=robots, emulator=replace(self.config.emulator, seed=emulator_seed))
+        config = episode_config(self.config, options or {}, self.spread, self._rng)
         self.episode += 1
         if self._fresh_clock:
             self.clock = SimClock()
@@ -298,7 +287,7 @@ class FormationEnv(ParallelEnv):
         share, self._share = self._share, {}
         names = self.possible_agents
         try:  # the whole step: a signal or a fault anywhere in it stops the robots before it goes on up
-            reason = experiment.advance(u, share, stop_if=self._out_of_bounds)
+            reason = experiment.advance(u, share, stop_if=lambda: self._outcomes.out_of_bounds(experiment.last_tick))
             truncated = not reason and experiment.done
             costs = self._stage_costs(sensed, np.where(np.isfinite(u), u, 0.0))  # a non-finite u_i was not taken
             charged = bool(reason) and kind_of(reason) is not StopKind.COMPLETED
@@ -332,7 +321,7 @@ class FormationEnv(ParallelEnv):
         the agents' messages carry them); after an episode's end, of the tick its last step led to."""
         if self._seen is None:
             raise EpisodeOver("FormationEnv.state before the first reset()")
-        return self._team_errors(self._seen).ravel()
+        return self._outcomes.team_errors(self.experiment, self._seen).ravel()
 
     def share(self, agent: str, said: LearnerSays) -> None:
         """What `agent`'s next message to the other laptops adds: a learner's weights and its actor's action."""
@@ -340,46 +329,19 @@ class FormationEnv(ParallelEnv):
 
     def identities(self) -> dict[str, RobotIdentity]:
         """Who this episode's robots said they are, where they are reached, and the dead time each runs on now."""
-        experiment = self.experiment
-        if experiment is None:
-            return {}
-        out = {}
-        for robot in experiment.robots:
-            identity = robot.driver.identity
-            out[robot.name] = RobotIdentity(
-                None if identity is None else f"{identity.name} ({identity.robot_class} {identity.subclass})",
-                robot.driver.url, robot.dead_time.estimate)
-        return out
+        return identities(self.experiment)
 
     def last_said(self, timeout: float) -> dict[str, list[Heard]]:
         """One laptop's agent after its episode: each other robot's messages of it (as `info["neighbours"]`),
-        once its last one (its stop) has come or `timeout` s have passed."""
+        once its last one (its stop) has come or `timeout` s have passed (`p3dx_hil.learning.teamcost`)."""
         assert self.peers is not None, "an agent with peers"
-        local = set(self.possible_agents)
-        end = self.clock.now() + timeout
-        while True:
-            said = {n: [m for m in self.peers.recent(n) if m.episode == self.episode] for n in self.team if n not in local}
-            # each one's last: its stop, said with its cost when the run's close announces it
-            if all(s and s[-1].stop is not None and s[-1].cost is not None for s in said.values()) or self.clock.now() >= end:
-                return {n: [heard_of(m) for m in s if m.stop is None] for n, s in said.items()}  # a stop says no tick
-            self.clock.sleep(0.01)
+        return teamcost.last_said(self.peers, self.team, self.possible_agents, self.episode, self.clock, timeout)
 
     def team_cost(self) -> float | None:
-        """One laptop's agent after `last_said`: the team's cost of the episode, its agents' (`episode_cost`, the sum of
-        their r_i dt) and each other agent's as its stop message said, summed in the team's order, so that every
-        agent reports the same number; None if an agent's was not heard."""
+        """One laptop's agent after `last_said`: the team's cost of the episode, the same number on every laptop
+        (its agents' `episode_cost` and each other agent's as its stop message said); None if one was not heard."""
         assert self.peers is not None, "an agent with peers"
-        costs: list[float] = []
-        for name in self.team:
-            if name in self.possible_agents:
-                if name == self.possible_agents[0]:  # this process's agents, together
-                    costs.append(self.episode_cost)
-                continue
-            last = [m for m in self.peers.recent(name) if m.episode == self.episode and m.stop is not None]
-            if not last or last[-1].cost is None:
-                return None
-            costs.append(last[-1].cost)
-        return float(sum(costs))
+        return teamcost.team_cost(self.peers, self.team, self.possible_agents, self.episode, self.episode_cost)
 
     def render(self) -> str | np.ndarray | None:
         """"ansi": one line of the last tick sensed; "rgb_array": a top-down picture of it (`frame.draw`); None
@@ -387,15 +349,8 @@ class FormationEnv(ParallelEnv):
         seen = self._seen
         if self.render_mode is None or seen is None:
             return None
-        poses = [(r.x, r.y, r.theta) for r in seen.robots]
-        reference = None if seen.control.reference is None else np.asarray(seen.control.reference[0], float)
-        if self.render_mode == "ansi":
-            error = float(np.linalg.norm(self._team_errors(seen), axis=1).max()) if poses else 0.0
-            at = ", ".join(f"{r.name} ({r.x:.2f}, {r.y:.2f})" for r in seen.robots)
-            return f"episode {self.episode} step {seen.step - 1}: {at} m; largest |e_i| {error:.3f}"
-        offsets = np.array([rc.offset for rc in self.config.robots], float)
-        slots = offsets + (reference if reference is not None else np.full(2, np.nan))
-        return draw(poses, self.config.look_ahead, reference, slots, self.arena)
+        errors = self._outcomes.team_errors(self.experiment, seen)
+        return render(self.render_mode, seen, errors, self.episode, self.config, self.arena)
 
     def close(self, reason: str = "closed") -> None:
         """Every robot stopped (VEL 0, RVEL 0, ENABLE 0, CLOSE) and the episode's folder closed, its summary
@@ -406,6 +361,7 @@ class FormationEnv(ParallelEnv):
             self.session.close()
             self._signals.close()
             self._signals_held = False
+            RUN_DIRS.release(self._claimed)
         self.agents = []
 
     def _guard(self) -> None:
@@ -431,110 +387,13 @@ class FormationEnv(ParallelEnv):
                 log.warning("FormationEnv: %s: robots stopped; episode %d recorded in %s", reason, self.episode,
                             self.result.run_dir)
 
-    def _out_of_bounds(self) -> str | None:
-        """Why the tick just recorded ends the episode (the robots stand; the session goes on): a robot out of the
-        arena, or the separation error (the true one where a simulator gives it) past the spacing bound."""
-        tick = self.experiment.last_tick if self.experiment is not None else None
-        if tick is None:
-            return None
-        if self.arena is not None:
-            x0, y0, x1, y1 = self.arena
-            for r in tick.robots:
-                if not (x0 <= r.x <= x1 and y0 <= r.y <= y1):
-                    return Stop(f"{r.name} left the arena at ({r.x:.2f}, {r.y:.2f}) m", StopKind.ARENA, [r.name])
-        if self.spacing_bound is not None:
-            bound, after = self.spacing_bound
-            error = tick.true_separation_error if math.isfinite(tick.true_separation_error) else tick.separation_error
-            if tick.step > after and error > bound:
-                return Stop(f"separation error {error * 100:.1f} cm past the spacing bound {bound * 100:g} cm at step "
-                            f"{tick.step}", StopKind.SPACING, [r.name for r in tick.robots])
-        return None
-
     def _stage_costs(self, sensed: Sensed, u: np.ndarray) -> np.ndarray:
         """`r_i` of eq. 5 for every agent on the tick acted on (its errors and graph, the given actions)."""
-        control, n = sensed.control, len(u)
-        adjacency = np.ones((n, n)) - np.eye(n) if control.adjacency is None else np.asarray(control.adjacency, float)
-        pinning = np.zeros(n) if control.pinning is None else control.pinning
-        terms = self._graph(adjacency, pinning)
-        actions = u.copy()
-        for j, peer in self._peers():  # a peer's u_j as its agent said
-            actions[j] = peer.message.action
-        return stage_cost(self._team_errors(sensed), actions, terms)
+        return self._outcomes.costs(self.experiment, sensed, u)
 
     def _observe(self) -> dict[str, np.ndarray]:
-        sensed = self._seen
-        assert sensed is not None
-        rows = observations(self._team_errors(sensed), sensed.control.adjacency)
-        return {a: rows[i] for a, i in zip(self.possible_agents, self._rows, strict=True)}
-
-    def _peers(self) -> list[tuple[int, Peer]]:
-        experiment = self.experiment
-        if experiment is None:
-            return []
-        return [(experiment.team.index(p), p) for p in experiment.agents.peers if p.heard is not None]
-
-    def _team_errors(self, sensed: Sensed) -> np.ndarray:
-        """(N, 4): our robots' local errors as the controller formed them, a peer's as its agent said."""
-        control = sensed.control
-        errors = np.zeros((len(self.team), 4)) if control.errors is None else np.array(control.errors, dtype=float)
-        for j, peer in self._peers():
-            errors[j] = peer.message.error
-        return errors
+        assert self._seen is not None
+        return self._outcomes.observe(self.experiment, self._seen)
 
     def _infos(self) -> dict[str, dict[str, Any]]:
-        experiment = self.experiment
-        tick = experiment.last_tick if experiment is not None else None
-        infos: dict[str, dict[str, Any]] = {}
-        control = self._seen.control if self._seen is not None else None
-        neighbours = {p.name: [heard_of(m) for m in self.peers.recent(p.name) if m.episode == self.episode and m.stop is None]
-                      for _, p in self._peers()} if self.peers is not None else {}
-        for name, i in zip(self.possible_agents, self._rows, strict=True):
-            info: dict[str, Any] = {"episode_index": self.episode}  # not "episode": Monitor's statistics' key
-            if experiment is not None:
-                info["clamped"] = experiment.team[i].clamped  # the clamp cut its last command
-            if self._sensed is not None:  # where its robot is, as the tick about to be acted on sensed it
-                r = self._sensed.robots[i]
-                info["pose"] = (r.x, r.y, r.theta)
-            if neighbours:
-                info["neighbours"] = neighbours
-            if control is not None and control.pinning is not None and control.accelerations is not None:
-                info.update(pinning=float(control.pinning[i]), reference_acceleration=control.accelerations[i].copy(),
-                            graph=None if control.adjacency is None else np.array(control.adjacency))
-            if tick is not None:
-                r = tick.robots[i]
-                info.update(separation_error=tick.separation_error, link=str(r.link), dead_time=r.dead_time)
-                if not math.isnan(r.true_x):
-                    info["true_pose"] = (r.true_x, r.true_y, r.true_theta)
-            infos[name] = info
-        return infos
-
-
-AT_EXIT = "closed at exit (the env was never closed)"
-
-
-def _close_at_exit(live: list[Experiment | None], episode: ExitStack, session: SessionRobots) -> None:
-    """The episode's run closed (each robot stopped, its summary saying why: a no-op if it had ended), then the
-    session's robots."""
-    try:
-        try:
-            if live[0] is not None:
-                live[0].close(AT_EXIT)
-        finally:
-            episode.close()
-    finally:
-        session.close()
-
-
-@dataclass(frozen=True)
-class RobotIdentity:
-    """A robot of an episode as it said it is: its identity line, its URL, its dead time (s) at the time."""
-
-    identity: str | None
-    url: str
-    dead_time_s: float
-
-
-def _new_run_dir(config: RunConfig) -> Path:
-    from p3dx_hil.record.folder import new_run_dir
-
-    return Path(new_run_dir(config.record.out_dir, suffix="-env"))
+        return self._outcomes.infos(self.experiment, self._seen, self._sensed, self.episode)

@@ -10,8 +10,13 @@ each robot as a disc of its 0.25 m radius in its colour with a white line to its
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from p3dx_hil.config.run import RunConfig
+    from p3dx_hil.core.loop import Sensed
 
 SIZE = 400  # pixels, square
 ROBOT_RADIUS = 0.25  # m, a P3-DX's
@@ -65,3 +70,18 @@ def draw(poses: Sequence[Sequence[float]], look_ahead: float, reference: Sequenc
         for dr in (-1, 0, 1):
             frame[np.clip(rows + dr, 0, size - 1), cols] = 255
     return frame
+
+
+def render(mode: str, seen: Sensed, errors: np.ndarray, episode: int, config: RunConfig,
+           arena: tuple[float, float, float, float] | None) -> str | np.ndarray:
+    """`FormationEnv.render` of the tick `seen` (the team's local errors `errors`, (N, 4)): "ansi", one line;
+    "rgb_array", the picture `draw` makes."""
+    poses = [(r.x, r.y, r.theta) for r in seen.robots]
+    reference = None if seen.control.reference is None else np.asarray(seen.control.reference[0], float)
+    if mode == "ansi":
+        error = float(np.linalg.norm(errors, axis=1).max()) if poses else 0.0
+        at = ", ".join(f"{r.name} ({r.x:.2f}, {r.y:.2f})" for r in seen.robots)
+        return f"episode {episode} step {seen.step - 1}: {at} m; largest |e_i| {error:.3f}"
+    offsets = np.array([rc.offset for rc in config.robots], float)
+    slots = offsets + (reference if reference is not None else np.full(2, np.nan))
+    return draw(poses, config.look_ahead, reference, slots, arena)

@@ -19,11 +19,11 @@ drifts from the floor's episode after episode (an operator checks them every so 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from contextlib import ExitStack
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn, cast
 
 import numpy as np
 
@@ -152,6 +152,40 @@ def draw_starts(nominal: Sequence[Pose], spread: tuple[float, float], safety_dis
         if min(gaps, default=math.inf) > 1.5 * safety_distance:
             return [(float(s[0]), float(s[1]), float(s[2])) for s in starts]
     raise ValueError(f"cannot draw starts {1.5 * safety_distance:g} m apart with a spread of {position:g} m")
+
+
+@dataclass(frozen=True)
+class RobotIdentity:
+    """A robot of an episode as it said it is: its identity line, its URL, its dead time (s) at the time."""
+
+    identity: str | None
+    url: str
+    dead_time_s: float
+
+
+def identities(experiment: Experiment | None) -> dict[str, RobotIdentity]:
+    """Who the episode's robots (of `experiment`, None: none) said they are, where they are reached, and the dead
+    time each runs on now."""
+    out = {}
+    for robot in experiment.robots if experiment is not None else ():
+        identity = robot.driver.identity
+        out[robot.name] = RobotIdentity(
+            None if identity is None else f"{identity.name} ({identity.robot_class} {identity.subclass})",
+            robot.driver.url, robot.dead_time.estimate)
+    return out
+
+
+def episode_config(config: RunConfig, options: Mapping[str, Any], spread: tuple[float, float],
+                   rng: np.random.Generator) -> RunConfig:
+    """`config` for one episode: its robots' starts (`options["starts"]`, else drawn by `draw_starts`) and the
+    emulators' noise seed (`options["emulator_seed"]`, else drawn), both from `rng` where not given."""
+    starts = ([tuple(map(float, s)) for s in options["starts"]] if "starts" in options else
+              draw_starts([rc.start_pose for rc in config.robots], spread, config.safety_distance, rng))
+    if len(starts) != len(config.robots):
+        raise ValueError(f"options['starts']: {len(starts)} poses for {len(config.robots)} robots")
+    emulator_seed = int(options.get("emulator_seed", rng.integers(2**31)))
+    robots = tuple(replace(rc, start_pose=cast(Pose, pose)) for rc, pose in zip(config.robots, starts, strict=True))
+    return replace(config, robots=robots, emulator=replace(config.emulator, seed=emulator_seed))
 
 
 class HomingFailed(P3dxError):
