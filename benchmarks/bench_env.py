@@ -6,7 +6,9 @@ Both drive the same loop; the environment adds the observation, the reward, the 
 the given actions. Each figure is the best of `--repeat` runs (whole episodes, setup included), in CPU time
 of this process; the environment's own work per step (outside the loop's sense, act and wait) is measured
 inside the same episodes, so it does not depend on two runs taken apart on a shared machine. Then the env as an
-RL user trains on it: `FormationEnv(record=False)` (no run folder), against the same with `record.mcap` off and on.
+RL user trains on it: `FormationEnv(record=False)` (no run folder), against the same with `record.mcap` off and on,
+alone and through SuperSuit's vector envs (`pettingzoo_env_to_vec_env_v1` + `concat_vec_envs_v1` x2, random actions
+in the box; steps of each copy per CPU second), 2 robots.
 
 `--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: 50 steps, once; the same lines printed.
 """
@@ -18,6 +20,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 from tempfile import TemporaryDirectory
+
+import numpy as np
 
 from controllers.pretrained import load_pretrained
 from drivers.clock import SimClock
@@ -51,6 +55,27 @@ def env_only(config: RunConfig, record: bool) -> float:
         rate = steps / (time.process_time() - start)
         env.close()
         return rate
+
+
+def through_supersuit(config: RunConfig, steps: int) -> float | None:
+    """Env steps (of each copy) per CPU second through SuperSuit's vector envs, two copies, `record=False`: the
+    RL recipe's pipeline (docs/rl-environment.md). None without supersuit."""
+    try:
+        import supersuit as ss
+    except ImportError:
+        return None
+    env = FormationEnv(config, record=False, seed=0)
+    venv = ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 2, num_cpus=0, base_class="gymnasium")
+    venv.reset(seed=0)
+    rng, agents = np.random.default_rng(0), venv.num_envs
+    actions = rng.uniform(-env.action_bound, env.action_bound, (steps, agents, 2)).astype(np.float32)
+    start = time.process_time()
+    for k in range(steps):
+        venv.step(actions[k])
+    rate = 2 * steps / (time.process_time() - start)
+    venv.close()
+    env.close()
+    return rate
 
 
 def env_steps(config: RunConfig) -> tuple[float, float]:
@@ -104,6 +129,10 @@ def main() -> None:
         rates = [max(env_only(c, r) for _ in range(args.repeat)) for c, r in ((on, True), (off, True), (off, False))]
         print(f"{label}: FormationEnv {rates[0]:5.0f} steps/s recording with run.mcap, {rates[1]:5.0f} without, "
               f"{rates[2]:5.0f} with record=False ({1e3 / rates[2]:.2f} ms a step)")
+    vector = max((through_supersuit(replace(default_config(), steps=args.steps), args.steps) or 0.0)
+                 for _ in range(args.repeat))
+    if vector:
+        print(f"2 robots: FormationEnv(record=False) through SuperSuit's vector envs (x2) {vector:5.0f} steps/s of a copy")
     if args.record_off_only:
         return
     for label, config in (("2 robots", default_config()), ("4 robots", load_run_config(str(FOUR)))):
