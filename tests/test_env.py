@@ -325,7 +325,8 @@ def test_a_second_env_on_a_live_env_s_run_dir_records_in_its_own_subfolder(tmp_p
         env.reset(seed=seed)
         while env.agents:
             env.step({})
-    assert (tmp_path / "episode-0001" / "ticks.csv").read_text() != (tmp_path / "env-2" / "episode-0001" / "ticks.csv").read_text()
+    ticks = [(folder / "episode-0001" / "ticks.csv").read_text() for folder in (tmp_path, tmp_path / "env-2")]
+    assert ticks[0] != ticks[1]
     third = FormationEnv(steps=5, run_dir=tmp_path)
     assert third.run_dir == tmp_path / "env-3"  # both still live
     first.close()
