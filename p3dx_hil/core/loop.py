@@ -17,6 +17,7 @@ chain runs in lock-step.
 from __future__ import annotations
 
 import gc
+import math
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -225,7 +226,8 @@ class Experiment:
         plans = tuple(m.plan(now) for m in self.team)
         control = step_planned(self.controller, t, now, plans, [m.ahead for m in self.team])
         errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(self.team), 4)))
-        robots = tuple(m.snapshot(float(np.linalg.norm(errors[i])) if errors.size else 0.0, now)
+        # |e_i| as np.linalg.norm forms it (the root of e_i . e_i), without its dispatch
+        robots = tuple(m.snapshot(math.sqrt(errors[i].dot(errors[i])) if errors.size else 0.0, now)
                        for i, m in enumerate(self.team))
         self._sensed = Sensed(k, t, now, plans, control, robots)
         return self._sensed
