@@ -116,17 +116,17 @@ class Drive:
         self.true_pose = Pose()  # metres, radians, in the start frame
         self.odometry = Pose()  # millimetres, radians, as the firmware integrates it
         self.wheel_travel = [0.0, 0.0]  # left, right measured travel in mm (encoder packets)
-        # standard normals drawn ahead from `rng`, one array (a list of floats is as many blocks held), and the next
-        self._normals = np.empty(0)
+        # standard normals drawn ahead from `rng`, and the next
+        self._normals: list[float] = []
         self._next = 0
 
     def _normal(self, scale: float) -> float:
         """One draw of `rng.normal(0, scale)`: the same stream, the same values (numpy's `normal` is
         `loc + scale * standard_normal`, one after the other), drawn a block at a time (a numpy call a
-        substep was a third of an emulated tick)."""
+        substep was a third of an emulated tick), as floats (a numpy scalar a draw was a tenth of it)."""
         if self._next == len(self._normals):
-            self._normals, self._next = self.rng.standard_normal(NORMALS_AHEAD), 0
-        value = float(self._normals[self._next])
+            self._normals, self._next = self.rng.standard_normal(NORMALS_AHEAD).tolist(), 0
+        value = self._normals[self._next]
         self._next += 1
         return 0.0 + scale * value
 
@@ -160,15 +160,24 @@ class Drive:
         return v, w if abs(err) > 1e-4 else 0.0
 
     def advance(self, dt: float, sp: Setpoint, lim: MotionLimits) -> None:
-        """Integrate `dt` seconds toward the setpoint under the limits (an idle robot costs nothing)."""
+        """Integrate `dt` seconds toward the setpoint under the limits (an idle robot costs nothing).
+
+        Substep by substep (a tick's ~10 a robot, the emulator's most of it): what a substep does not change is
+        formed once, the limits in rad and, unless a heading or a distance is servoed, the target."""
+        if sp.idle and not self.moving:
+            return
+        ra, rd = math.radians(lim.rot_accel), math.radians(lim.rot_decel)
+        noisy = bool(self.encoder_noise or self.slip)
+        servoed = sp.heading is not None or sp.distance is not None
+        vt, wt = self.target(sp, lim)
         while dt > 1e-12:
             if sp.idle and not self.moving:
                 return
-            vt, wt = self.target(sp, lim)
+            if servoed:
+                vt, wt = self.target(sp, lim)
             cruising = (vt, wt) == (self.v, self.w) and sp.heading is None and sp.distance is None
-            h = dt if cruising and not (self.encoder_noise or self.slip) else min(self.substep_s, dt)
+            h = dt if cruising and not noisy else min(self.substep_s, dt)
             dt -= h
-            ra, rd = math.radians(lim.rot_accel), math.radians(lim.rot_decel)
             if self.stage_ramp:
                 self.v = _stage_ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h, STAGE_SNAP[0])
                 self.w = _stage_ramp(self.w, wt, ra, rd, h, STAGE_SNAP[1])
