@@ -53,38 +53,3 @@ def test_heading_wraps_through_pi_without_a_jump():
         assert -math.pi <= state.theta < math.pi
     assert filt.rejected == 0
     assert abs(wrap_angle(state.theta - 0.79)) < 0.01  # the start pose sets heading 0 at the first SIP
-
-
-def test_the_lean_predict_and_update_are_filterpys_own_bit_for_bit():
-    """The filter's predict and H = I update skip filterpy's generic work, not its arithmetic: every state and
-    covariance equals filterpy's `predict` and `update` on the same model, to the last bit."""
-    from filterpy.kalman import ExtendedKalmanFilter
-
-    from p3dx_hil.core.estimation import _residual
-
-    class Reference(ExtendedKalmanFilter):  # the model as filterpy alone runs it
-        dt = 0.1
-
-        def predict_x(self, u=0) -> None:
-            x, y, th, v, w = self.x[:, 0]
-            self.x = np.array([[x + v * math.cos(th) * self.dt], [y + v * math.sin(th) * self.dt],
-                               [wrap_angle(th + w * self.dt)], [v], [w]])
-
-    rng = np.random.default_rng(11)
-    filt = OdometryFilter()
-    ekf = filt._ekf
-    ref = Reference(dim_x=5, dim_z=5)
-    ref.R = ekf.R.copy()
-    ekf.x = ref.x = np.array([[0.1], [-0.2], [3.1], [0.2], [0.3]])
-    ekf.P = ref.P = ekf.R * 4.0
-    for _ in range(300):
-        dt = float(rng.uniform(0.01, 0.12))
-        ekf.dt = ref.dt = dt
-        ekf.F = ref.F = np.eye(5) + rng.normal(0, 0.05, (5, 5))
-        ekf.Q = ref.Q = np.diag(rng.uniform(1e-6, 1e-3, 5))
-        ekf.predict()
-        ref.predict()
-        z = ref.x + rng.normal(0, 0.01, (5, 1))
-        ekf.update_identity(z)
-        ref.update(z, HJacobian=lambda _x: np.eye(5), Hx=lambda x: x, residual=_residual)
-        assert np.array_equal(ekf.x, ref.x) and np.array_equal(ekf.P, ref.P)

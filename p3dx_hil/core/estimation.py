@@ -12,7 +12,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg
 from filterpy.kalman import ExtendedKalmanFilter
 
 from drivers.geometry import wrap_angle
@@ -65,13 +64,17 @@ def _residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 _EYE = np.eye(5)  # H: the filter measures its whole state
 
 
-class _UnicycleEKF(ExtendedKalmanFilter):
-    """filterpy's EKF with the unicycle motion model over a variable time step.
+def _identity(_x: np.ndarray) -> np.ndarray:
+    return _EYE
 
-    Its `predict` and its update for this filter's H = I (`update_identity`) run filterpy's own equations, the
-    same numpy products in the same order (a test holds them to filterpy's, bit for bit), without the generic
-    work around them that was most of their cost a SIP (copies of the prior and of z nobody reads, the
-    Jacobian and h(x) as callbacks, scipy's finiteness check of S)."""
+
+def _measured(x: np.ndarray) -> np.ndarray:
+    return x
+
+
+class _UnicycleEKF(ExtendedKalmanFilter):
+    """filterpy's EKF with the unicycle motion model over a variable time step (its own predict and update:
+    the package's estimate is filterpy's, not a copy of its equations)."""
 
     x: np.ndarray  # the state column [x, y, theta, v, omega] (set by filterpy's constructor)
     P: np.ndarray  # its covariance
@@ -81,25 +84,6 @@ class _UnicycleEKF(ExtendedKalmanFilter):
         x, y, th, v, w = self.x[:, 0].tolist()
         dt = self.dt
         self.x = np.array([[x + v * math.cos(th) * dt], [y + v * math.sin(th) * dt], [wrap_angle(th + w * dt)], [v], [w]])
-
-    def predict(self, u=0) -> None:
-        """filterpy's `predict` (F P F' + Q), but for its copies of the prior."""
-        self.predict_x(u)
-        self.P = np.dot(self.F, self.P).dot(self.F.T) + self.Q
-
-    def update_identity(self, z: np.ndarray) -> None:
-        """filterpy's `update(z, HJacobian=I, Hx=x, residual=_residual)`: the Joseph form, S inverted by scipy."""
-        H, P, R = _EYE, self.P, self.R
-        PHT = np.dot(P, H.T)
-        self.S = np.dot(H, PHT) + R
-        self.SI = scipy.linalg.inv(self.S, check_finite=False)  # S is finite: P and R are
-        self.K = PHT.dot(self.SI)
-        self.y = _residual(z, self.x)
-        self.x = self.x + np.dot(self.K, self.y)
-        I_KH = self._I - np.dot(self.K, H)
-        self.P = np.dot(I_KH, P).dot(I_KH.T) + np.dot(self.K, R).dot(self.K.T)
-        self.z = z
-        self._log_likelihood = self._likelihood = self._mahalanobis = None
 
 
 class OdometryFilter:
@@ -178,7 +162,7 @@ class OdometryFilter:
                 return self._state(True)
             return self._state(False)
         self._streak = 0
-        ekf.update_identity(z.reshape(5, 1))
+        ekf.update(z.reshape(5, 1), HJacobian=_identity, Hx=_measured, residual=_residual)
         ekf.x[2, 0] = wrap_angle(float(ekf.x[2, 0]))
         return self._state(True)
 
