@@ -209,6 +209,10 @@ class P3dx:
         self._commanded_at = 0.0
         # set by whoever waits for this robot's SIPs (the run loop): set by the reader on every new SIP
         self.arrivals: threading.Event | None = None
+        # called with each new SIP by the thread that read it (the reader thread), outside the driver's lock, for
+        # a consumer that must not wait for a thread switch (the ROS node's pose). It must return quickly and
+        # never block on I/O: the reader keeps the robot alive. An exception from it is a link fault.
+        self.on_sample: Callable[[Sample], None] | None = None
 
     @property
     def name(self) -> str:
@@ -609,6 +613,9 @@ class P3dx:
                     self._watch_motors(sample)
                     if self.arrivals is not None:
                         self.arrivals.set()
+            hook = self.on_sample
+            if sample is not None and hook is not None:
+                hook(sample)  # outside the lock: a command from another thread does not wait for it
         self._reflect_state()
 
     def _enable(self) -> None:
