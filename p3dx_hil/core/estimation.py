@@ -19,6 +19,7 @@ from drivers.odometry import Odometry
 from p3dx_hil.config.run import FilterConfig
 
 _DEFAULT = FilterConfig()  # the measurement noise a run uses unless its config says otherwise
+_I5 = np.eye(5)  # H: the filter measures its whole state
 
 
 @dataclass(frozen=True)
@@ -116,7 +117,7 @@ class OdometryFilter:
         ekf, n = self._ekf, self.noise
         th, v = float(ekf.x[2, 0]), float(ekf.x[3, 0])
         ekf.dt = dt
-        ekf.F = np.array(
+        f = np.array(
             [
                 [1, 0, -v * math.sin(th) * dt, math.cos(th) * dt, 0],
                 [0, 1, v * math.cos(th) * dt, math.sin(th) * dt, 0],
@@ -125,11 +126,16 @@ class OdometryFilter:
                 [0, 0, 0, 0, 1],
             ]
         )
-        # white acceleration noise entering v and omega, integrated into the pose
+        # white acceleration noise entering v and omega, integrated into the pose: Q = G diag(qa, qw) G' (+ a
+        # floor), G's columns (a cos th, a sin th, 0, dt, 0) and (0, 0, a, 0, dt), a = dt^2 / 2, written out
+        # (one array, not five numpy calls: see _correct)
         qa, qw = n.accel**2, n.angular_accel**2
-        g = np.array([[0.5 * dt**2 * math.cos(th), 0], [0.5 * dt**2 * math.sin(th), 0], [0, 0.5 * dt**2], [dt, 0], [0, dt]])
-        ekf.Q = g @ np.diag([qa, qw]) @ g.T + np.eye(5) * 1e-12
-        ekf.predict()
+        a = 0.5 * dt**2
+        ga, gw = (a * math.cos(th), a * math.sin(th), 0.0, dt, 0.0), (0.0, 0.0, a, 0.0, dt)
+        q = np.array([[qa * ga[i] * ga[j] + qw * gw[i] * gw[j] + (1e-12 if i == j else 0.0) for j in range(5)]
+                      for i in range(5)])
+        ekf.predict_x()  # filterpy's predict, without the prior's copies nothing reads
+        ekf.P = f.dot(ekf.P).dot(f.T) + q
         self._t = t
 
     def update(self, odometry: Odometry, t: float) -> FilteredState:
@@ -140,8 +146,8 @@ class OdometryFilter:
         self._propagate(t)
         ekf = self._ekf
         y = _residual(z, ekf.x[:, 0])
-        s = ekf.P + ekf.R  # H = I
-        distance = math.sqrt(float(y @ np.linalg.solve(s, y)))
+        s_inv = np.linalg.inv(ekf.P + ekf.R)  # H = I: S = P + R; one inverse for the gate and the gain
+        distance = math.sqrt(float(y @ s_inv @ y))
         if distance > self.noise.gate:
             self.rejected += 1
             self._streak += 1
@@ -151,9 +157,21 @@ class OdometryFilter:
                 return self._state(True)
             return self._state(False)
         self._streak = 0
-        ekf.update(z.reshape(5, 1), HJacobian=lambda _x: np.eye(5), Hx=lambda x: x, residual=_residual)
+        self._correct(y, s_inv)
         ekf.x[2, 0] = wrap_angle(float(ekf.x[2, 0]))
         return self._state(True)
+
+    def _correct(self, y: np.ndarray, s_inv: np.ndarray) -> None:
+        """filterpy's `ExtendedKalmanFilter.update` with H = I, its arithmetic in its order (K = P S^-1, the
+        Joseph form P = (I-K) P (I-K)' + K R K'), written out: the inverse the gate computed is the gain's, and
+        nothing is copied or kept that nothing reads. filterpy's costs a second inverse, a deepcopy and two
+        copies: ~0.15 ms a SIP on a host whose caches the 100 ms between SIPs have cooled (the ROS node's pose
+        waits for it; `benchmarks/bench_ros.py --trace`)."""
+        ekf = self._ekf
+        k = ekf.P.dot(s_inv)
+        ekf.x = ekf.x + k.dot(y.reshape(5, 1))
+        i_kh = _I5 - k
+        ekf.P = i_kh.dot(ekf.P).dot(i_kh.T) + k.dot(ekf.R).dot(k.T)
 
     def predict(self, t: float) -> FilteredState:
         """The estimate propagated to `t` without a measurement."""
