@@ -31,6 +31,9 @@ def test_covariances_put_the_filter_where_ros_reads_it():
     twist = np.array(convert.twist_covariance(p)).reshape(6, 6)
     assert twist[0, 0] == p[3, 3] and twist[5, 5] == p[4, 4] and twist[0, 5] == p[3, 4] and twist[5, 0] == p[4, 3]
     assert twist[1, 1] == convert.UNKNOWN_VARIANCE
+    both = convert.covariances(p)  # the node's one call per SIP: the same two lists, plain floats
+    assert both == (convert.pose_covariance(p), convert.twist_covariance(p))
+    assert all(type(v) is float for v in both[0] + both[1]) and len(both[0]) == len(both[1]) == 36
 
 
 def test_bumpers_read_as_rosaria_reads_them():

@@ -37,24 +37,36 @@ def yaw_quaternion(theta: float) -> tuple[float, float, float, float]:
     return 0.0, 0.0, math.sin(half), math.cos(half)
 
 
-def _embed(block: np.ndarray, axes: Sequence[int]) -> list[float]:
-    out = np.zeros((6, 6))
-    for axis in range(6):
-        out[axis, axis] = UNKNOWN_VARIANCE
-    for i, a in enumerate(axes):
-        for j, b in enumerate(axes):
-            out[a, b] = block[i, j]
-    return [float(v) for v in out.reshape(-1)]
+# a 6x6 ROS covariance with nothing known: the template each message's covariance starts from (a copy), so a
+# message costs a list copy and a few stores, no numpy array (the node's pose is on a SIP's critical path)
+_UNKNOWN_6X6: tuple[float, ...] = tuple(UNKNOWN_VARIANCE if i % 7 == 0 else 0.0 for i in range(36))
+# (index into the filter's 5x5 row-major, index into the ROS 6x6 row-major) of each value copied across
+_POSE_COPY = tuple((5 * i + j, 6 * a + b) for i, a in enumerate(_POSE_AXES) for j, b in enumerate(_POSE_AXES))
+_TWIST_COPY = tuple((5 * (3 + i) + 3 + j, 6 * a + b) for i, a in enumerate(_TWIST_AXES) for j, b in enumerate(_TWIST_AXES))
+
+
+def _embed(flat: Sequence[float], copy: tuple[tuple[int, int], ...]) -> list[float]:
+    out = list(_UNKNOWN_6X6)
+    for src, dst in copy:
+        out[dst] = flat[src]
+    return out
+
+
+def covariances(p: np.ndarray) -> tuple[list[float], list[float]]:
+    """(pose.covariance, twist.covariance) of `nav_msgs/Odometry`, 36 row-major values each, from the filter's
+    5x5 `p` [x, y, theta, v, omega] in one conversion."""
+    flat = p.ravel().tolist()
+    return _embed(flat, _POSE_COPY), _embed(flat, _TWIST_COPY)
 
 
 def pose_covariance(p: np.ndarray) -> list[float]:
     """The 36 row-major values of `nav_msgs/Odometry.pose.covariance` from the filter's 5x5 `p`."""
-    return _embed(p[np.ix_((0, 1, 2), (0, 1, 2))], _POSE_AXES)
+    return _embed(p.ravel().tolist(), _POSE_COPY)
 
 
 def twist_covariance(p: np.ndarray) -> list[float]:
     """The 36 values of `twist.covariance`: v and omega from the filter's 5x5 `p`."""
-    return _embed(p[np.ix_((3, 4), (3, 4))], _TWIST_AXES)
+    return _embed(p.ravel().tolist(), _TWIST_COPY)
 
 
 def bumpers(stall_bumpers: int, front: int = P3DX_BUMPERS[0], rear: int = P3DX_BUMPERS[1]) -> tuple[list[bool], list[bool]]:
