@@ -14,12 +14,19 @@ that subscribes to the pose (tcp_nodelay) and publishes cmd_vel. Two figures, p5
 
 Both are upper bounds on the node's own part. Needs ROS 1 (a venv from /usr/bin/python3 --system-site-packages).
 
+`--trace`: the node runs under `benchmarks/ros_trace.py`, which notes the monotonic time at each stage of every
+pose in the node (SIP arrival, picked up, built, published, socket write begun and ended); this process notes the
+bytes' arrival (the receiving thread's `recv`), the decoded message and the callback. Printed per stage: what the
+node controls (SIP arrival -> the pose written to the socket) apart from rospy's transport to this subscriber.
+
 `--quick`: the suite's short mode (tests/test_benchmarks.py, which skips it where rospy is missing): 50 SIPs.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
+import json
 import os
 import sys
 import tempfile
@@ -46,12 +53,62 @@ def figures(name: str, seconds: list[float], goal_ms: float) -> None:
 
 
 REQUIRES = ("rospy",)  # tests/test_benchmarks.py skips this script where these are not importable
+TRACER = Path(__file__).resolve().parent / "ros_trace.py"
+# the stages of a pose, in order: the node's (ros_trace.py) then this subscriber's (trace_subscriber)
+STAGES = ("arrived", "picked", "filtered", "built", "queued", "send", "sent", "recv", "decoded", "callback")
+
+
+def trace_subscriber(records: dict[str, dict[str, float]]) -> None:
+    """Note, per pose stamp, when its bytes came off the socket (the last `recv` before it was decoded), when
+    rospy had decoded it and (in the callback) when it was handed over, on the monotonic clock."""
+    from nav_msgs.msg import Odometry
+    from rospy.impl import tcpros_base
+
+    last_recv: dict[int, float] = {}
+    original_recv, original_once = tcpros_base.recv_buff, tcpros_base.TCPROSTransport.receive_once
+
+    def recv_buff(sock, b, buff_size):  # type: ignore[no-untyped-def]
+        n = original_recv(sock, b, buff_size)
+        last_recv[id(sock)] = time.monotonic()
+        return n
+
+    def receive_once(self):  # type: ignore[no-untyped-def]
+        sock = self.socket
+        msgs = original_once(self)
+        decoded = time.monotonic()
+        for m in msgs:
+            if isinstance(m, Odometry):
+                stamp = m.header.stamp
+                records.setdefault(f"{stamp.secs}.{stamp.nsecs:09d}", {}).update(
+                    recv=last_recv.get(id(sock), decoded), decoded=decoded)
+        return msgs
+
+    tcpros_base.recv_buff = recv_buff
+    tcpros_base.TCPROSTransport.receive_once = receive_once
+
+
+def stage_figures(node: dict[str, dict[str, float]], here: dict[str, dict[str, float]], keys: list[str]) -> None:
+    """p50/p99/max of each stage and of the node's part, the transport's and the whole, over `keys`."""
+    rows = [{**node.get(k, {}), **here.get(k, {})} for k in keys]
+    rows = [r for r in rows if all(s in r for s in STAGES)]
+    if not rows:
+        print("trace: no pose had every stage")
+        return
+    print(f"trace: {len(rows)} poses with every stage (ms, monotonic clock):")
+    spans = [(f"{a} -> {b}", a, b) for a, b in itertools.pairwise(STAGES)]
+    spans += [("node: arrived -> sent", "arrived", "sent"), ("transport: sent -> callback", "sent", "callback"),
+              ("whole: arrived -> callback", "arrived", "callback")]
+    for name, a, b in spans:
+        ms = np.array([r[b] - r[a] for r in rows]) * 1000.0
+        p50, p99 = np.percentile(ms, [50, 99])
+        print(f"  {name:<30} p50 {p50:6.3f}  p99 {p99:6.3f}  max {ms.max():7.3f}")
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--sips", type=int, default=1000, help="poses (and about as many cmd_vels) to measure")
     ap.add_argument("--cmd-hz", type=float, default=10.0, help="cmd_vel rate")
     ap.add_argument("--quick", action="store_true", help="the suite's short mode: 50 SIPs")
+    ap.add_argument("--trace", action="store_true", help="time each stage of the pose, in the node and here")
     args = ap.parse_args()
     if args.quick:
         args.sips = 50
@@ -63,7 +120,13 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         master = Master(Path(tmp) / "roshome")
         server = TcpRobotServer(Firmware(RobotSettings(name="bench"), log_limit=200_000)).start()
-        node = NodeProcess(master, [server.url], Path(tmp) / "node")
+        trace_path = Path(tmp) / "trace.json"
+        command = [sys.executable, str(TRACER), str(trace_path)] if args.trace else None
+        node = NodeProcess(master, [server.url], Path(tmp) / "node", command=command)
+        here: dict[str, dict[str, float]] = {}
+        keys: list[str] = []
+        if args.trace:
+            trace_subscriber(here)
         try:
             os.environ.update(ROS_MASTER_URI=master.uri, ROS_HOME=master.env["ROS_HOME"], ROS_IP="127.0.0.1")
             rospy.init_node("bench_ros", argv=["bench"], anonymous=True, disable_signals=True)
@@ -73,9 +136,14 @@ def main() -> None:
             lock = threading.Lock()
 
             def on_pose(msg: Odometry) -> None:
-                got = time.time()
+                got, mono = time.time(), time.monotonic()
+                stamp = msg.header.stamp
                 with lock:
-                    pose_lat.append(got - msg.header.stamp.to_sec())
+                    pose_lat.append(got - stamp.to_sec())
+                    if args.trace:
+                        k = f"{stamp.secs}.{stamp.nsecs:09d}"
+                        here.setdefault(k, {})["callback"] = mono
+                        keys.append(k)
 
             rospy.Subscriber("/RosAria/pose", Odometry, on_pose, tcp_nodelay=True, queue_size=100)
             pub = rospy.Publisher("/RosAria/cmd_vel", Twist, queue_size=10, tcp_nodelay=True)
@@ -84,6 +152,7 @@ def main() -> None:
             time.sleep(1.0)
             with lock:
                 pose_lat.clear()  # from here on
+                keys.clear()
             sent: list[tuple[float, int]] = []
             period, k, start = 1.0 / args.cmd_hz, 0, time.monotonic()
             while len(pose_lat) < args.sips:
@@ -111,6 +180,8 @@ def main() -> None:
             node.interrupt()
             server.stop()
             master.stop()
+        if args.trace:
+            stage_figures(json.loads(trace_path.read_text()), here, keys[: args.sips])
 
 
 if __name__ == "__main__":

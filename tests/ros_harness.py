@@ -76,11 +76,14 @@ class Master:
 class NodeProcess:
     """`python -m p3dx_hil.cli ros ARGS...` with the master's environment; stdout/stderr in `folder`."""
 
-    def __init__(self, master: Master, args: Sequence[str], folder: Path, env: dict[str, str] | None = None) -> None:
+    def __init__(self, master: Master, args: Sequence[str], folder: Path, env: dict[str, str] | None = None,
+                 command: Sequence[str] | None = None) -> None:
+        """`command` replaces `python -m p3dx_hil.cli ros` (the bench's traced node)."""
         folder.mkdir(parents=True, exist_ok=True)
         self.stdout_path, self.stderr_path = folder / "node.out", folder / "node.err"
+        command = list(command or [sys.executable, "-m", "p3dx_hil.cli", "ros"])
         with open(self.stdout_path, "wb") as out, open(self.stderr_path, "wb") as err:
-            self.proc = subprocess.Popen([sys.executable, "-m", "p3dx_hil.cli", "ros", *args], env=env or master.env,
+            self.proc = subprocess.Popen([*command, *args], env=env or master.env,
                                          stdout=out, stderr=err, stdin=subprocess.DEVNULL, start_new_session=True)
 
     @property

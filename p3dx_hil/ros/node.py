@@ -8,9 +8,13 @@ pose carries the project's filter's covariance (RosAria's are zero); `/tf_static
 zero. Stamps are each SIP's arrival on the host clock, not the time of publishing. The velocity clamp
 (+/-0.4) is the driver's, untouched.
 
-Threads: the driver's reader sets `P3dx.arrivals` on each SIP; `spin` (the caller's thread) waits on
-it and publishes; rospy's thread runs the cmd_vel callback and the services; one watchdog thread
-commands zero once the last cmd_vel is `~cmd_vel_timeout` old.
+Threads: the driver's reader thread publishes each SIP as it decodes it (`P3dx.on_sample`): no thread
+switch between a SIP's arrival and its pose in the subscribers' sockets, which `fastpath` writes without
+rospy's writer thread and without ever blocking (a subscriber that stops reading cannot stall the reader,
+which keeps the robot alive). `spin` (the caller's thread) watches the link and ends the node on a fault
+or on a failure to publish; rospy's thread runs the cmd_vel callback and the services; one watchdog thread
+commands zero once the last cmd_vel is `~cmd_vel_timeout` old. Where the pose's time goes, measured:
+`benchmarks/bench_ros.py --trace` (docs/ros.md).
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from drivers.health import LinkState
 from drivers.robot import P3dx
 from drivers.sip import Command
 from p3dx_hil.core.estimation import FilterNoise, OdometryFilter
-from p3dx_hil.ros import convert
+from p3dx_hil.ros import convert, fastpath
 from p3dx_hil.ros.messages import bumper_state_class
 from p3dx_hil.ros.params import NodeParams
 
@@ -73,11 +77,15 @@ class RosAriaNode:
         self._last_command: float | None = None  # clock time of the last finite cmd_vel
         self._zeroed = True  # the watchdog has nothing to stop
         self.published = 0  # SIPs published
-        self.missed = 0  # SIPs that came while the last was being published (none expected at 10 Hz)
+        self.missed = 0  # SIPs the decoder counted that the node never published (none expected)
         self._last_seq = 0
         self._stale_warned = -math.inf
 
+        self._failure: BaseException | None = None  # what publishing on the reader thread failed with
+        self._failed = threading.Event()
+
         p = params
+        fastpath.install()  # before the publishers: their connections send direct-first
         self._pose = rospy.Publisher("~pose", Odometry, queue_size=1000)
         self._tf = rospy.Publisher("/tf", TFMessage, queue_size=100)
         self._tf_static = rospy.Publisher("/tf_static", TFMessage, queue_size=1, latch=True)
@@ -103,18 +111,31 @@ class RosAriaNode:
     # --- publishing, one SIP at a time ---------------------------------------------------------
 
     def spin(self, until: Callable[[], bool] | None = None) -> None:
-        """Publish each SIP until rospy shuts down (or `until()`); a link fault ends it with LinkFault."""
-        arrivals = self.robot.arrivals = threading.Event()
+        """Publish each SIP, on the driver's reader thread as it arrives, until rospy shuts down (or `until()`);
+        a link fault ends it with LinkFault, a failure to publish with that failure."""
         stop = until or (lambda: False)
-        while not rospy.is_shutdown() and not stop():
-            if arrivals.wait(WAIT_S):
-                arrivals.clear()  # before reading: a SIP after this sets it again
-                sample = self.robot.latest
-                if sample is not None and sample.seq != self._last_seq:
-                    self.missed += max(0, sample.seq - self._last_seq - 1) if self._last_seq else 0
-                    self._last_seq = sample.seq
-                    self.publish(sample)
-            self._check_link()
+        self.robot.on_sample = self._on_sample
+        try:
+            while not rospy.is_shutdown() and not stop():
+                if self._failed.wait(WAIT_S) and self._failure is not None:
+                    raise self._failure
+                self._check_link()
+        finally:
+            self.robot.on_sample = None
+
+    def _on_sample(self, sample: Sample) -> None:
+        """The reader thread's SIP, published at once. Never raises (an exception here would be taken for a
+        link fault): a failure is handed to `spin`, which ends the node with it."""
+        if self._failure is not None or self._closing.is_set() or rospy.is_shutdown() or sample.seq == self._last_seq:
+            return
+        self.missed += max(0, sample.seq - self._last_seq - 1) if self._last_seq else 0
+        self._last_seq = sample.seq
+        try:
+            self.publish(sample)
+        except Exception as exc:
+            if not rospy.is_shutdown():  # rospy closes its topics as it shuts down: not a failure
+                self._failure = exc
+                self._failed.set()
 
     def _check_link(self) -> None:
         state = self.robot.health.state
@@ -142,10 +163,9 @@ class RosAriaNode:
         pose = odom.pose.pose
         pose.position.x, pose.position.y = state.x, state.y
         pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = qx, qy, qz, qw
-        odom.pose.covariance = convert.pose_covariance(state.covariance)
+        odom.pose.covariance, odom.twist.covariance = convert.covariances(state.covariance)
         odom.twist.twist.linear.x, odom.twist.twist.angular.z = state.v, state.omega
-        odom.twist.covariance = convert.twist_covariance(state.covariance)
-        self._pose.publish(odom)
+        self._pose.publish(odom)  # first: it is what a controller waits for
 
         t = TransformStamped()
         t.header.stamp, t.header.frame_id, t.child_frame_id = stamp, p.odom_frame, p.base_link_frame
