@@ -30,7 +30,7 @@ from helpers import wait_until  # noqa: E402
 from mock_robot import Firmware, RobotSettings  # noqa: E402
 from mock_robot.tcp import TcpRobotServer  # noqa: E402
 from p3dx_hil.ros.messages import BUMPER_STATE_MD5  # noqa: E402
-from ros_harness import Master, NodeProcess, free_port, group_alive  # noqa: E402
+from ros_harness import Master, NodeProcess, end_group, free_port, group_alive, spawn  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(180)]
 
@@ -243,16 +243,15 @@ def test_rostopic_pub_drives_and_silence_stops_within_the_timeout(master, robots
     server = robots()
     nodes(server.url, f"_cmd_vel_timeout:={timeout}")
     firmware, pose = server.firmware, Tap("/RosAria/pose")
-    pub = subprocess.Popen(["rostopic", "pub", "-r", "10", "/RosAria/cmd_vel", "geometry_msgs/Twist",
-                            "{linear: {x: 0.2}, angular: {z: 0.1}}"], env=master.env, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.DEVNULL, start_new_session=True)
+    pub = spawn(["rostopic", "pub", "-r", "10", "/RosAria/cmd_vel", "geometry_msgs/Twist",
+                 "{linear: {x: 0.2}, angular: {z: 0.1}}"], env=master.env, stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL)
     try:
         wait_until(lambda: firmware.velocity[0] > 150, 5.0, "the robot driving at 0.2 m/s")
         time.sleep(1.0)
         odom = pose.decoded(Odometry)[-1]  # its SIPs show it
     finally:
-        pub.send_signal(signal.SIGINT)
-        pub.wait(10)
+        end_group(pub, signal.SIGINT)
     assert odom.pose.pose.position.x > 0.1 and math.isclose(odom.twist.twist.linear.x, 0.2, abs_tol=0.03)
     assert odom.twist.twist.angular.z > 0.05
     wait_until(lambda: vel_commands(firmware)[-1][1] == 0, timeout + 2.0, "VEL 0 on the wire")
@@ -410,15 +409,15 @@ def test_roslaunch_starts_the_shipped_launch_file(master, tmp_path):
     import os
     import sys
 
-    from ros_harness import REPO, end_group
+    from ros_harness import REPO
 
     forget_params("/r1")
     forget_params("/r2")
     env = {**master.env, "ROS_PACKAGE_PATH": os.pathsep.join([str(REPO / "ros"), master.env.get("ROS_PACKAGE_PATH", "")]),
            "P3DX_HIL": str(Path(sys.executable).parent / "p3dx-hil")}
     log = open(tmp_path / "roslaunch.log", "wb")  # noqa: SIM115
-    launch = subprocess.Popen(["roslaunch", "--wait", "p3dx_hil_ros", "two_emulated.launch"], env=env, stdout=log,
-                              stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+    launch = spawn(["roslaunch", "--wait", "p3dx_hil_ros", "two_emulated.launch"], env=env, stdout=log,
+                   stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
     try:
         wait_until(lambda: {"/r1/RosAria/pose", "/r2/RosAria/pose"} <= dict(rospy.get_published_topics()).keys(), 30.0,
                    "both launched nodes publishing")
