@@ -14,12 +14,12 @@ that subscribes to the pose (tcp_nodelay) and publishes cmd_vel. Two figures, p5
 
 Both are upper bounds on the node's own part. Needs ROS 1 (a venv from /usr/bin/python3 --system-site-packages).
 
-`--trace`: the node runs under `benchmarks/ros_trace.py`, which notes the monotonic time at each stage of every
+`--trace`: the node runs under `benchmarks/support/ros_trace.py`, which notes the monotonic time at each stage of every
 pose in the node (SIP arrival, picked up, built, published, socket write begun and ended); this process notes the
 bytes' arrival (the receiving thread's `recv`), the decoded message and the callback. Printed per stage: what the
 node controls (SIP arrival -> the pose written to the socket) apart from rospy's transport to this subscriber.
 
-`--quick`: the suite's short mode (tests/test_benchmarks.py, which skips it where rospy is missing): 50 SIPs.
+`--quick`: the suite's short mode (tests/test_benchmarks.py, which skips it where rospy is missing): 50 SIPs, traced.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def figures(name: str, seconds: list[float], goal_ms: float) -> None:
 
 
 REQUIRES = ("rospy",)  # tests/test_benchmarks.py skips this script where these are not importable
-TRACER = Path(__file__).resolve().parent / "ros_trace.py"
+TRACER = Path(__file__).resolve().parent / "support" / "ros_trace.py"  # not a benchmark: the traced node
 # the stages of a pose, in order: the node's (ros_trace.py) then this subscriber's (trace_subscriber)
 STAGES = ("arrived", "picked", "filtered", "built", "queued", "send", "sent", "recv", "decoded", "callback")
 
@@ -107,11 +107,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--sips", type=int, default=1000, help="poses (and about as many cmd_vels) to measure")
     ap.add_argument("--cmd-hz", type=float, default=10.0, help="cmd_vel rate")
-    ap.add_argument("--quick", action="store_true", help="the suite's short mode: 50 SIPs")
+    ap.add_argument("--quick", action="store_true", help="the suite's short mode: 50 SIPs, --trace")
     ap.add_argument("--trace", action="store_true", help="time each stage of the pose, in the node and here")
     args = ap.parse_args()
     if args.quick:
-        args.sips = 50
+        args.sips, args.trace = 50, True  # traced too: the tracer is run by the suite, so it cannot rot
 
     import rospy
     from geometry_msgs.msg import Twist

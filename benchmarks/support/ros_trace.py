@@ -1,6 +1,6 @@
 """`p3dx-hil ros` with timestamps at each stage of a pose's way out, for `bench_ros.py --trace`.
 
-    python benchmarks/ros_trace.py TRACE.json [ros args...]
+    python benchmarks/support/ros_trace.py TRACE.json [ros args...]
 
 Runs the node exactly as `python -m p3dx_hil.cli ros ...` does, with wrappers (no change to the node's
 code) that note `time.monotonic()` (one clock for every process of the host, the clock of the SIP's
