@@ -106,7 +106,10 @@ def install(path: str) -> None:
     tcpros_base.TCPROSTransport.write_data = write_data  # type: ignore[method-assign]
 
     # the node's direct-first connections write without TCPROSTransport.write_data when the socket takes it all
-    from p3dx_hil.ros import fastpath
+    try:
+        from p3dx_hil.ros import fastpath
+    except ImportError:  # a checkout from before it (the bench's "before" figures): rospy's own writes only
+        return
 
     original_send = fastpath.DirectFirstConnection._send_now
 
