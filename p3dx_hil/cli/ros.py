@@ -55,8 +55,9 @@ def main(args: argparse.Namespace) -> int:
     if not rosgraph.is_master_online(master):
         raise LinkError(f"no ROS master at {master}: start roscore, or set ROS_MASTER_URI")
     rospy.init_node(NODE_NAME, argv=sys.argv, disable_signals=True)  # our signals: every way out stops the robot
-    # rospy hands each message to a writer thread: with the default 5 ms GIL switch interval that thread can wait
-    # behind the publishing loop for a whole interval (a 6 ms p99 from SIP to subscriber); 0.5 ms keeps it ~1 ms
+    # the reader thread publishes each SIP itself (~0.5 ms of Python a SIP); with the default 5 ms GIL switch
+    # interval rospy's cmd_vel thread, or a writer thread a full socket needs, could wait behind it for a whole
+    # interval; 0.5 ms keeps such a wait short (measured before the reader published: pose p99 6.2 -> 5.6 ms)
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     reason: list[str] = []
     rospy.core.add_preshutdown_hook(reason.append)
