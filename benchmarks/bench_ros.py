@@ -102,6 +102,11 @@ def stage_figures(node: dict[str, dict[str, float]], here: dict[str, dict[str, f
         ms = np.array([r[b] - r[a] for r in rows]) * 1000.0
         p50, p99 = np.percentile(ms, [50, 99])
         print(f"  {name:<30} p50 {p50:6.3f}  p99 {p99:6.3f}  max {ms.max():7.3f}")
+    cpu = np.array([r["cpu"] for r in rows if "cpu" in r]) * 1000.0  # one thread from picked to sent: its CPU time
+    if len(cpu):
+        p50, p99 = np.percentile(cpu, [50, 99])
+        print(f"  {'node CPU: picked -> sent':<30} p50 {p50:6.3f}  p99 {p99:6.3f}  max {cpu.max():7.3f}  "
+              f"({len(cpu)} poses: the thread's CPU time, without its waits for a CPU)")
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])

@@ -14,6 +14,9 @@ code) that note `time.monotonic()` (one clock for every process of the host, the
 - `send`, `sent`: the socket write of the pose began, ended (in whichever thread wrote it: rospy's writer
   thread's `sendall`, or the node's direct non-blocking `send`, `p3dx_hil.ros.fastpath`).
 
+Where picked and sent are on one thread (the node publishing from the reader thread, the socket taking the
+pose at once), `cpu` is that thread's CPU time between them: the node's own work, without its waits for a CPU.
+
 The wrappers cost a few microseconds each; they are what the bench's `--trace` figures carry on top of an
 untraced run. The records go to TRACE.json when the node exits.
 """
@@ -24,6 +27,7 @@ import atexit
 import json
 import struct
 import sys
+import threading
 import time
 from typing import Any
 
@@ -55,10 +59,10 @@ def install(path: str) -> None:
     original_stamp = node_class.stamp
 
     def stamp(self: Any, received_at: float) -> Any:
-        picked = now()
+        picked, cpu = now(), time.thread_time()
         out = original_stamp(self, received_at)
         record = RECORDS.setdefault(key(out.secs, out.nsecs), {})
-        record.update(arrived=received_at, picked=picked)
+        record.update(arrived=received_at, picked=picked, cpu_from=cpu, thread=threading.get_ident())
         current["record"] = record
         return out
 
@@ -119,8 +123,12 @@ def install(path: str) -> None:
         send = now()
         out = original_send(self, data)
         if out == len(data):
+            sent, cpu = now(), time.thread_time()
             secs, nsecs = struct.unpack_from("<II", data, 8)
-            RECORDS.setdefault(key(secs, nsecs), {}).update(send=send, sent=now())
+            record = RECORDS.setdefault(key(secs, nsecs), {})
+            record.update(send=send, sent=sent)
+            if record.get("thread") == threading.get_ident():  # picked to sent on one thread: its CPU time
+                record["cpu"] = cpu - record["cpu_from"]
         return out
 
     fastpath.DirectFirstConnection._send_now = send_now  # type: ignore[method-assign]
