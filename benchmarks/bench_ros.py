@@ -96,7 +96,10 @@ def stage_figures(node: dict[str, dict[str, float]], here: dict[str, dict[str, f
         return
     print(f"trace: {len(rows)} poses with every stage (ms, monotonic clock):")
     spans = [(f"{a} -> {b}", a, b) for a, b in itertools.pairwise(STAGES)]
-    spans += [("node: arrived -> sent", "arrived", "sent"), ("transport: sent -> callback", "sent", "callback"),
+    # the pose is in the subscriber's socket once the send has begun and the kernel has taken it (on loopback, before
+    # the call returns): arrived -> send is the node's part without the wait a preempted send may add after that
+    spans += [("node: arrived -> send", "arrived", "send"), ("node: arrived -> sent", "arrived", "sent"),
+              ("transport: sent -> callback", "sent", "callback"),
               ("whole: arrived -> callback", "arrived", "callback")]
     for name, a, b in spans:
         ms = np.array([r[b] - r[a] for r in rows]) * 1000.0

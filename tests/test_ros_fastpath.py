@@ -56,6 +56,9 @@ def link():
         pub, _ = server.accept()
     sub.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     pub.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+    # blocking, no timeout, as rospy's header exchange leaves its sockets (an accepted socket inherits the default
+    # timeout, which a rospy subscriber elsewhere in this process sets to 60 s; with one, fastpath never sends direct)
+    pub.setblocking(True)
     transport = TCPROSTransport(TCPROSPub("/fastpath", String), "/fastpath")
     transport.set_socket(pub, "test-subscriber")
     writes: list[int] = []
