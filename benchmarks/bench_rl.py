@@ -1,7 +1,7 @@
 """FormationEnv in the RL community's pipeline, unchanged: SuperSuit's vector envs and Stable-Baselines3's PPO.
 
     pip install -e '.[rl-baselines]'   # stable-baselines3, supersuit, torch==2.13.0 (CPU)
-    python benchmarks/bench_rl.py [--timesteps 150000] [--steps 200] [--seeds 10] [--copies 2]
+    python benchmarks/bench_rl.py [--timesteps 300000] [--steps 200] [--seeds 10] [--copies 2] [--seed 0]
 
 The standard multi-agent recipe (parameter sharing: every agent is one entry of the vector env, one policy for
 all): `ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), copies, num_cpus=0,
@@ -123,7 +123,9 @@ def zero_policy(obs):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--timesteps", type=int, default=150_000, help="PPO's samples (agent steps)")
+    parser.add_argument("--timesteps", type=int, default=300_000,
+                        help="PPO's samples (agent steps); 150k do not reliably learn to keep clear (docs/rl-environment.md)")
+    parser.add_argument("--seed", type=int, default=0, help="training seed (torch, numpy, the env's starts)")
     parser.add_argument("--steps", type=int, default=200, help="ticks per episode")
     parser.add_argument("--seeds", type=int, default=10, help="evaluation episodes (seeds 1000...)")
     parser.add_argument("--copies", type=int, default=2, help="env copies concatenated by SuperSuit")
@@ -148,7 +150,7 @@ def main() -> None:
         return
     seeds = range(1000, 1000 + args.seeds)
     start = time.perf_counter()
-    model, venv = train(args.timesteps, args.steps, args.copies)
+    model, venv = train(args.timesteps, args.steps, args.copies, seed=args.seed)
     print(f"PPO, {args.timesteps} samples, parameter sharing, VecNormalize: trained in {time.perf_counter() - start:.0f} s")
     for label, policy in (("PPO", ppo_policy(model, venv)), ("zero policy", zero_policy), ("shipped actor", shipped_policy())):
         out = evaluate(policy, args.steps, seeds)

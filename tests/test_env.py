@@ -502,11 +502,11 @@ def test_an_env_left_open_at_exit_closes_its_episode_with_the_reason(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(2400)  # training: some 7 minutes on 2 cores
+@pytest.mark.timeout(2400)  # training: 6-9 minutes on 2 cores
 def test_ppo_through_supersuit_learns_not_to_crash():
-    """The standard recipe, unchanged, trained as the benchmark (150k samples): no episode of its policy ends on a
-    safety stop. bench_rl.py's run held it (-18.6 per agent, 10 of 10 completed); this test's own last run did
-    not (1 of 5 on the safety distance, a near miss; so did 20k and 60k samples): see docs/rl-environment.md."""
+    """The standard recipe, unchanged, trained as the benchmark (300k samples): no episode of its policy ends on a
+    safety stop. Three trainings of it (seeds 0-2) each completed 10 of 10 evaluation episodes; at 150k one of five
+    learned to drift the robots together (docs/rl-environment.md)."""
     ss = pytest.importorskip("supersuit")
     sb3 = pytest.importorskip("stable_baselines3", reason="the rl-baselines extra: pip install -e '.[rl-baselines]'")
     from stable_baselines3.common.utils import set_random_seed
@@ -517,7 +517,7 @@ def test_ppo_through_supersuit_learns_not_to_crash():
     venv = VecNormalize(VecMonitor(ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(env), 2, num_cpus=0,
                                                          base_class="stable_baselines3")))
     model = sb3.PPO("MlpPolicy", venv, n_steps=512, batch_size=256, verbose=1)
-    model.learn(150_000)
+    model.learn(300_000)
     venv.training = False
     evaluation = FormationEnv(steps=200, record=False)
     for seed in range(1000, 1005):
