@@ -16,23 +16,23 @@ episode is one run of it, and `step` is one tick with the agents' actions in pla
   (not a dict, an unknown agent, a shape other than (2,)) is a `BadAction` naming the agent, before any robot
   moves; the episode goes on.
 - Termination: a safety stop (the supervisor's: collision distance, a stale link, a fault, what the SIPs
-  report), a robot leaving the `arena` or the spacing bound passed; truncation: the episode's `steps`. A stop
-  ends the episode with a charge (`p3dx_hil.learning.stopcost`): each agent pays `stop_cost` for every step the
-  episode had left, by default the worst tick of standing still, so crashing never pays and no early end beats
-  holding the formation. The observation a step that ends returns is of the tick after it (where its actions
-  led: the robots read once more, or, after a stop, standing where they were stopped), not of the tick acted on.
+  report), a robot leaving the `arena` or the spacing bound passed; truncation: the episode's `steps` (or another
+  laptop's agent's last one: the team's completion, `info["stop_kind"] == "completed"`). A stop ends the episode
+  with a charge (`p3dx_hil.learning.stopcost`): each agent pays `stop_cost` for every step the episode had left,
+  by default the worst tick of standing still: crashing never pays, no early end beats holding the formation. An
+  ending step's observation is of the tick after it (where its actions led: the robots read once more, or, after
+  a stop, standing where they were stopped), not of the tick acted on.
 
 `reset(seed, options)` starts a new episode. Embedded robots are started afresh each episode, at starts
 drawn from the config (its start poses plus a seeded spread; `options={"starts": [[x, y, theta], ...]}`
 gives them exactly, `options={"emulator_seed": n}` the emulators' noise seed), placed there by
 SIM_SET_POSE as every simulated run is; so `reset(seed=s)` twice gives the same episode under the same
 actions. Each episode is recorded in its own run folder, `RUN_DIR/episode-NNNN/` (`record=False`: none); a second
-env of this process given a RUN_DIR that a live env records in records in its own `RUN_DIR/env-N/` instead
-(`p3dx_hil.learning.building.RunDirs`).
+env given a live env's RUN_DIR records in `RUN_DIR/env-N/` (`p3dx_hil.learning.building.RunDirs`).
 
-A copy (`copy.deepcopy`, pickle, cloudpickle: SuperSuit's `concat_vec_envs_v1` makes them) is a new env built
-as this one was, not yet reset: it holds no robot of this one's, records under `RUN_DIR/copy-N/` and draws from
-its own seed (`seed + 1000003 N`), so copies never write over each other's episodes nor run the same ones.
+A copy (`copy.deepcopy`, pickle, cloudpickle: SuperSuit's `concat_vec_envs_v1` makes them) is a new env built as
+this one was, not yet reset: it holds no robot of this one's, records under `RUN_DIR/copy-N/` and draws from its
+own seed (`seed + 1000003 N`): copies never write over each other's episodes nor run the same ones.
 """
 
 from __future__ import annotations
@@ -88,8 +88,7 @@ if TYPE_CHECKING:
 
 RENDER_MODES = ("ansi", "rgb_array")  # "human" would need a window: make a video of rgb_array's frames
 log = logging.getLogger(__name__)
-# the stops that end only an episode of a persistent session (its robots paused, then placed and enabled again for
-# the next one): near a collision is an ordinary outcome of learning; every other stop ends the session
+# stops that end only an episode of a persistent session (robots paused, then placed, enabled): learning has near misses
 EPISODE_STOPS = frozenset({StopKind.SAFETY_DISTANCE})
 
 
@@ -288,9 +287,10 @@ class FormationEnv(ParallelEnv):
         names = self.possible_agents
         try:  # the whole step: a signal or a fault anywhere in it stops the robots before it goes on up
             reason = experiment.advance(u, share, stop_if=lambda: self._outcomes.out_of_bounds(experiment.last_tick))
-            truncated = not reason and experiment.done
+            kind = kind_of(reason)  # another agent's last step (COMPLETED): the team's time ran out, no stop
+            truncated = kind is StopKind.COMPLETED or (not reason and experiment.done)
+            charged = bool(reason) and not truncated  # terminated
             costs = self._stage_costs(sensed, np.where(np.isfinite(u), u, 0.0))  # a non-finite u_i was not taken
-            charged = bool(reason) and kind_of(reason) is not StopKind.COMPLETED
             if charged:  # each step the episode had left, at the worst of standing still (`stopcost`)
                 costs = costs + self.stop_cost * (self.config.steps - sensed.step)
             # the tick the actions led to: the next one sensed, or once more after the end (its observation)
@@ -302,9 +302,10 @@ class FormationEnv(ParallelEnv):
             for info in infos.values() if reason or truncated else ():
                 # SB3 bootstraps from SuperSuit's terminal_observation only where this says the time ran out
                 info["TimeLimit.truncated"] = truncated
+                if kind is not None:  # why (the team's completion too: this tick sent no command)
+                    info.update(stop=str(reason), stop_kind=kind.value)
                 if charged:
-                    info.update(stop=str(reason), stop_kind=kind_of(reason).value,  # type: ignore[union-attr]
-                                stop_cost=self.stop_cost * (self.config.steps - sensed.step))
+                    info["stop_cost"] = self.stop_cost * (self.config.steps - sensed.step)
         except BaseException as exc:
             self._end_episode(reason_of(exc))
             raise
@@ -314,7 +315,7 @@ class FormationEnv(ParallelEnv):
             self._end_episode(reason or COMPLETED, release=experiment.supervisor.halted or not self.persistent)
         self.agents = [] if (reason or truncated) else list(names)
         return (observations_, {a: float(r) for a, r in zip(names, rewards, strict=True)},
-                {a: bool(reason) for a in names}, {a: bool(truncated) for a in names}, infos)
+                dict.fromkeys(names, charged), dict.fromkeys(names, truncated), infos)
 
     def state(self) -> np.ndarray:
         """The global view for centralised critics: every robot's local error, stacked (4 N,), in float64 (as

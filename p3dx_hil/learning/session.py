@@ -122,10 +122,10 @@ def learn(
                 while env.agents:
                     errors, adjacency, a0 = _view(env, infos)
                     actions, u_pi = _act(env, learner, errors, adjacency, pinning, a0, infos, own, steps + 1, dt)
-                    _obs, rewards, stopped_by, _, infos = env.step(actions)
+                    _obs, rewards, _, _, infos = env.step(actions)
                     steps += 1
                     clamped = any(infos[a]["clamped"] for a in env.possible_agents)
-                    if own is not None and any(stopped_by.values()):
+                    if own is not None and any("stop" in infos[a] for a in env.possible_agents):
                         # a stop (the team's completion too) sent no command of this tick, and its message was a
                         # stop's, which no agent learns from: none forms this tick's update
                         learner.discard(steps)
