@@ -576,8 +576,15 @@ class P3dx:
                 checksum_errors=stats.bad_checksum,
                 dropped_bytes=stats.garbage_bytes,
                 last_sip_age=None if latest is None else now - latest.received_at,
-                fault=None if self.fault is None else f"{type(self.fault).__name__}: {self.fault}",
+                fault=self.fault_text,
             )
+
+    @property
+    def fault_text(self) -> str | None:
+        """Why the link is down, one line (None: it is not), as `health` says it, without the lock `health`
+        shares with the reader thread: the run loop's checks read it on every robot's turn."""
+        fault = self.fault
+        return None if fault is None else f"{type(fault).__name__}: {fault}"
 
     # --- the one read path (thread and poll) ---------------------------------------------------
 

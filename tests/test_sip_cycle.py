@@ -5,15 +5,19 @@ from __future__ import annotations
 
 import csv
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from drivers.clock import SimClock
+from drivers.clock import SimClock, WallClock
 from drivers.robot import P3dx
 from drivers.sip import Command
-from p3dx_hil.compose.runner import run_experiment
-from p3dx_hil.config.run import default_config
+from p3dx_hil.compose.runner import open_experiment, run_experiment
+from p3dx_hil.config.run import default_config, load_run_config
+from p3dx_hil.core.schedule import OnEachSip, oldest_fresh
+
+ROOT = Path(__file__).resolve().parents[1]
 
 STEPS = 60
 DELAY = 0.05  # s r1 opens its session after r0
@@ -91,3 +95,48 @@ def test_both_cycles_keep_the_formation_alike(tmp_path, staggered):
     a = np.array([float(r["separation"]) for r in on_sip])
     b = np.array([float(r["separation"]) for r in on_timer])
     assert np.max(np.abs(a - b)) < 0.05  # the same run, not another: the spacing within 5 cm tick by tick
+
+
+def test_the_turn_goes_to_the_robot_whose_sip_has_waited_longest(tmp_path):
+    """Several robots' SIPs waiting at once (they came during other turns): the oldest SIP's robot is served
+    first, whatever the config's order, and each once."""
+    config = replace(load_run_config(ROOT / "configs" / "run" / "four_robot_sim.yaml"), steps=5)
+    clock = SimClock()
+    with open_experiment(config, clock=clock, run_dir=tmp_path / "run") as (experiment, _fleet):
+        experiment.start()
+        robots = {r.name: r for r in experiment.robots}
+        clock.sleep(0.1)  # a new SIP from each robot is there, none taken yet
+        arrival = ["r3", "r1", "r0", "r2"]
+        for name in arrival:  # taken (and stamped) one after the other
+            robots[name].read()
+            clock.sleep(0.001)
+        assert all(r.fresh for r in robots.values())
+        served = []
+        while (robot := oldest_fresh(experiment.robots)) is not None:
+            served.append(robot.name)
+            robot.command(0.0, 0.0, clock.now())
+        assert served == arrival
+
+
+def test_in_real_time_every_turn_is_the_oldest_waiting_sips(tmp_path, monkeypatch):
+    """Over TCP with reader threads: whenever a turn starts, no robot waiting for its turn has an older SIP; and
+    the turns leave the filters alone (a filter is carried only to the tick's end and the next one's start, not to
+    every other robot's turn: its estimate does not depend on how many robots there are)."""
+    turn = OnEachSip._turn
+    seen: list[tuple[float, list[float]]] = []
+
+    def watched(loop, robot, k, now):
+        seen.append((robot.sip_stamp, [r.sip_stamp for r in loop.robots if r.fresh]))
+        return turn(loop, robot, k, now)
+
+    monkeypatch.setattr(OnEachSip, "_turn", staticmethod(watched))
+    config = replace(load_run_config(ROOT / "configs" / "run" / "four_robot_sim.yaml"), steps=15, cycle="sip")
+    result, _ = run_experiment(config, clock=WallClock(), run_dir=tmp_path / "run")
+    assert result.completed and len(seen) >= 4 * 14
+    assert all(stamp == min(waiting) for stamp, waiting in seen)
+    with open(tmp_path / "run" / "ticks.csv") as f:
+        rows = list(csv.DictReader(f))
+    for row in rows[1:]:
+        for name in ("r0", "r1", "r2", "r3"):
+            steps = row[f"{name}.filter_steps"].split()
+            assert sum("@" not in s for s in steps) <= 2, (name, steps)  # predictions: the tick's end, the next start

@@ -162,6 +162,17 @@ class OdometryFilter:
         self._propagate(t)
         return self._state(True)
 
+    def peek(self, t: float) -> tuple[float, float, float, float, float]:
+        """(x, y, theta, v, omega) as `predict(t)` would give them (the same motion model), the filter left
+        where it is: no step taken, nothing for a replay to redo."""
+        if self._t is None:
+            raise RuntimeError("the filter has no measurement yet")
+        x, y, th, v, w = (float(c) for c in self._ekf.x[:, 0])
+        dt = max(t - self._t, 0.0)
+        if dt == 0.0:
+            return x, y, th, v, w
+        return x + v * math.cos(th) * dt, y + v * math.sin(th) * dt, wrap_angle(th + w * dt), v, w
+
     def _state(self, accepted: bool) -> FilteredState:
         x = self._ekf.x[:, 0]
         return FilteredState(

@@ -307,11 +307,12 @@ class Experiment:
 
     # -- what a schedule asks of the loop --------------------------------------------------------------
 
-    def view(self, now: float) -> None:
-        """The team as of `now`: the other agents' latest messages heard, every member's state predicted to it."""
+    def view(self, now: float, carry: bool = True) -> None:
+        """The team as of `now`: the other agents' latest messages heard, every member's state predicted to it
+        (`carry` False: the local robots' filters not carried there, `LocalRobot.view`)."""
         self.agents.hear()
         for member in self.team:
-            member.view(now)
+            member.view(now, carry)
 
     def check(self, now: float, new: Mapping[int, tuple[float, float]]) -> str | None:
         """The supervisor's checks on the team as viewed last, with the commands in force but for the `new`

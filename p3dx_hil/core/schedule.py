@@ -109,12 +109,14 @@ class OnEachSip:
         clock, end = loop.clock, self.deadline + loop.config.dt
         reason: str | None = None
         while True:
-            now = clock.now()
-            for robot in [r for r in loop.robots if r.fresh]:
-                reason = self._turn(loop, robot, sensed.step, now)
+            robot = oldest_fresh(loop.robots)
+            if robot is not None:  # its own instant: the turns before it took time on a real clock
+                reason = self._turn(loop, robot, sensed.step, clock.now())
                 if reason:
                     break
-            if reason or now >= end:
+                loop.read_all()  # a SIP that came during the turn competes with those waiting, by its age
+                continue
+            if clock.now() >= end:
                 break
             await_sip(loop, loop.robots, end)
             loop.read_all()
@@ -139,8 +141,10 @@ class OnEachSip:
 
     @staticmethod
     def _turn(loop: Experiment, robot: LocalRobot, k: int, now: float) -> str | None:
-        """One robot's command on its fresh SIP; why the run must stop instead, or None."""
-        loop.view(now)
+        """One robot's command on its fresh SIP; why the run must stop instead, or None. The team is glanced
+        at `now` for the checks, its filters not carried there: a filter's steps are its SIPs and the tick's
+        own instants (its start and end), however many robots take turns in between."""
+        loop.view(now, carry=False)
         plans = tuple(m.plan(now) for m in loop.team)
         t = now - loop.t0
         control = step_planned(loop.controller, t, now, plans, [m.ahead if m is robot else None for m in loop.team])
@@ -152,6 +156,13 @@ class OnEachSip:
         robot.command(v, omega, now)
         loop.agents.tell([(i, robot)], k, t, plans, control.errors, control.actions, None, now)
         return None
+
+
+def oldest_fresh(robots: Sequence[LocalRobot]) -> LocalRobot | None:
+    """The robot whose SIP no command came from yet has waited longest (by the driver's stamp), or None: turns
+    are served oldest first, so a SIP that came while others' turns ran is not put behind later ones."""
+    fresh = [r for r in robots if r.fresh]
+    return min(fresh, key=lambda r: r.sip_stamp) if fresh else None
 
 
 def schedule_for(cycle: str) -> Schedule:

@@ -115,6 +115,11 @@ class LocalRobot:
         return self.tracker.last is not None and self.tracker.last.seq != self._commanded_seq
 
     @property
+    def sip_stamp(self) -> float:
+        """The driver's stamp of the SIP taken last (-inf before any): how long its turn has waited."""
+        return self.tracker.last.received_at if self.tracker.last is not None else -math.inf
+
+    @property
     def sip_cycle(self) -> float:
         """Seconds between its SIPs, as its CONFIG says (100 ms unless set otherwise)."""
         c = self.driver.config
@@ -137,8 +142,13 @@ class LocalRobot:
         if self.identify and (k + i) % every == 0:
             self.dead_time.update(self.commands)
 
-    def view(self, now: float) -> RobotState:
-        self.state = RobotState.of(self.tracker.predict(now))  # every filter has a SIP: the loop's start
+    def view(self, now: float, carry: bool = True) -> RobotState:
+        """Its state predicted to `now`: the filter carried there (a step the records keep), or (`carry` False:
+        a turn's glance for the checks) the same estimate extrapolated, the filter left where it was."""
+        if carry:
+            self.state = RobotState.of(self.tracker.predict(now))  # every filter has a SIP: the loop's start
+        else:
+            self.state = RobotState(*self.filter.peek(now))
         return self.state
 
     def plan(self, now: float) -> Plan:
@@ -148,9 +158,10 @@ class LocalRobot:
         return plan((s.x, s.y, s.theta), s.t, (s.v, s.omega), now, self.commands, self.dead_time.estimate)
 
     def check(self, now: float) -> Check:
-        s, health, last = self.state, self.driver.health, self.tracker.last
-        sip = last.sip if last is not None else None
-        return Check(self.name, s.x, s.y, self.driver.stale, health.fault, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
+        s, last = self.state, self.tracker.last
+        sip = last.sip if last is not None else None  # the driver's fault without its lock (taken by its reader)
+        return Check(self.name, s.x, s.y, self.driver.stale, self.driver.fault_text, s.v * math.cos(s.theta),
+                     s.v * math.sin(s.theta),
                      stall_bits=sip.wheel_stall if sip else 0, battery_v=sip.battery_volts if sip else math.nan,
                      moved=self.tracker.moved[0], moved_dt=self.tracker.moved[1])
 
@@ -224,7 +235,7 @@ class Peer:
     def state(self) -> RobotState:
         return RobotState.from_wire(self.message.state)
 
-    def view(self, now: float) -> RobotState:
+    def view(self, now: float, carry: bool = True) -> RobotState:
         return self.state
 
     def plan(self, now: float) -> Plan:
