@@ -13,7 +13,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import TracebackType
 
-from rich import box
 from rich.cells import cell_len
 from rich.console import Console, ConsoleOptions, Group, RenderableType, RenderResult
 from rich.live import Live
@@ -272,19 +271,39 @@ def robots_panel(tick: TickSnapshot, width: int, rows: Sequence[Row], height: in
             break
         shown.remove(row)
         blocks = robot_blocks(names, shown, width)  # a narrower row out: the robots may fit in fewer blocks
+    label = max((cell_len(r.label) for r in shown), default=0)
     tables: list[RenderableType] = []
     for block in blocks:
-        table = Table(box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1), pad_edge=False, show_edge=False, expand=False)
-        table.add_column("", no_wrap=True)
-        for i in block:
-            table.add_column(Text(names[i], style="bold"), justify="right", no_wrap=True)
-        for row in shown:
-            table.add_row(row.label, *(row.cells[i] for i in block))
-        tables += [Text(""), table] if tables else [table]
+        lines = block_lines([names[i] for i in block], [[row.cells[i] for i in block] for row in shown],
+                            [row.label for row in shown], label)
+        tables += [Text(""), *lines] if tables else lines
     hidden = len(rows) - len(shown)
     subtitle = f"{hidden} rows hidden: terminal too short" if hidden else None
     return Panel(Group(*tables), title="robots", title_align="left", subtitle=subtitle, subtitle_align="left",
                  expand=False)
+
+
+def block_lines(names: Sequence[str], cells: Sequence[Sequence[Text]], labels: Sequence[str], label: int) -> list[Text]:
+    """One block of robots as a table's lines: the names over a rule, then a line a quantity, its label left in
+    `label` columns, each robot's value right-aligned in its column, two spaces between columns. Laid out here
+    from the widths already known (`robot_blocks` measured them), not by rich's Table, whose measuring and
+    wrapping cost 10-20 ms a frame at 16 robots on the display's thread, holding Python's lock the run loop
+    needs on every robot's turn."""
+    widths = [max([cell_len(name)] + [row[c].cell_len for row in cells]) for c, name in enumerate(names)]
+    header = Text(" " * label)
+    for name, w in zip(names, widths, strict=True):
+        header.append(" " * (w - cell_len(name) + 2))
+        header.append(name, style="bold")
+    lines = [header, Text("─" * (label + sum(w + 2 for w in widths)))]
+    for text, row in zip(labels, cells, strict=True):
+        line = Text(text + " " * (label - cell_len(text)))
+        for cell, w in zip(row, widths, strict=True):
+            line.append(" " * (w - cell.cell_len + 2))
+            line.append_text(cell)
+        lines.append(line)
+    for line in lines:
+        line.no_wrap, line.overflow = True, "crop"
+    return lines
 
 
 def robot_blocks(names: Sequence[str], rows: Sequence[Row], width: int) -> list[range]:
