@@ -219,3 +219,19 @@ def test_a_short_live_terminal_hides_the_least_wanted_rows_never_a_warning() -> 
     tall = laid_out(tick, 100, height=60)
     assert_whole(tall, tick, 100) and "hidden" not in "\n".join(tall)
     assert_whole(laid_out(tick, 100), tick, 100)  # not the live display: everything, however tall
+
+
+def test_sixteen_robots_read_whole_in_blocks_at_80_and_120_columns() -> None:
+    """A 16-robot formation: every robot and quantity whole, in two blocks of eight at 120 columns and four of
+    four at 80; on a 24-line live terminal the wanted-least rows go, never the link state nor a warning."""
+    tick = team_tick(16)
+    wide = laid_out(tick, 120)
+    assert_whole(wide, tick, 120)
+    assert robot_headers(wide) == [[f"r{i}" for i in range(k, k + 8)] for k in (0, 8)]
+    narrow = laid_out(tick, 80)
+    assert_whole(narrow, tick, 80)
+    assert robot_headers(narrow) == [[f"r{i}" for i in range(k, k + 4)] for k in (0, 4, 8, 12)]
+    short = laid_out(tick, 80, height=24)
+    assert len(short) <= 24 and robot_headers(short) and any(line.startswith("│ link ") for line in short)
+    assert any(line.startswith("│ pose age ms ") for line in short)  # some of it yellow: it stays
+    assert "rows hidden: terminal too short" in short[-1]
