@@ -348,3 +348,42 @@ def test_a_real_time_run_hands_python_s_lock_on_sooner_and_puts_the_interval_bac
     fast = Interval()
     run_experiment(replace(default_config(), steps=3), clock=SimClock(), run_dir=tmp_path / "fast", listeners=[fast])
     assert all(s == before for s in fast.seen)  # lock-step has one thread to speak of: left alone
+
+
+def test_the_safety_distance_check_names_the_same_pair_with_numpy_s_screen_as_pair_by_pair():
+    """Many robots: numpy clears the pairs far apart before the exact check; the stop (or none) is the one the
+    exact check of every pair in order gives, near the limit, at a robot's very position, with NaN."""
+    from itertools import combinations
+
+    from p3dx_hil.core import supervisor as sv
+    from p3dx_hil.core.supervisor import Check, Supervisor
+
+    rng = np.random.default_rng(7)
+    guard = Supervisor([], safety_distance=0.6, decel=0.3, cycle=0.1)
+
+    def pair_by_pair(views):
+        saved, sv.SCREEN_FROM = sv.SCREEN_FROM, 10**9
+        try:
+            return guard.check(views, [0.0] * len(views), [0.0] * len(views))
+        finally:
+            sv.SCREEN_FROM = saved
+
+    stops = 0
+    for trial in range(400):
+        n = int(rng.integers(6, 20))
+        xy = rng.uniform(-4, 4, (n, 2))
+        v = rng.normal(0, 0.3, (n, 2))
+        views = [Check(f"r{i}", float(xy[i, 0]), float(xy[i, 1]), False, None, float(v[i, 0]), float(v[i, 1]))
+                 for i in range(n)]
+        if trial % 4 == 1:  # a pair put right at the limit (standing: the reach is 0)
+            a, b = views[0], views[1]
+            views[1] = replace(b, x=a.x + 0.6, y=a.y, vx=a.vx, vy=a.vy)
+        if trial % 4 == 2:  # two at the same place, and a robot with no position
+            views[2] = replace(views[3], name="r2")
+            views[4] = replace(views[4], x=math.nan)
+        screened = guard.check(views, [0.0] * n, [0.0] * n)
+        exact = pair_by_pair(views)
+        assert (screened is None) == (exact is None) and str(screened) == str(exact), trial
+        assert len(list(guard._pairs_near(views))) <= len(list(combinations(views, 2)))
+        stops += screened is not None
+    assert 50 < stops < 400  # both outcomes were tried

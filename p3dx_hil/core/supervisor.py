@@ -8,10 +8,13 @@ latched: a halted supervisor never lets a command through again; only a new run 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from itertools import combinations
 from typing import Protocol
+
+import numpy as np
 
 from p3dx_hil.core.stops import SAFETY_DISTANCE, Stop, StopKind
 
@@ -47,6 +50,16 @@ class Check:
     battery_v: float = math.nan
     moved: float = 0.0  # m the odometry moved between the last two SIPs seen,
     moved_dt: float = 0.0  # in this many seconds
+
+
+SCREEN_FROM = 6  # robots from which numpy clears the pairs far apart before the exact check (`_pairs_near`)
+PAIR_MARGIN_M = 1e-6  # m: a pair numpy puts this close to the limit is looked at in Python all the same
+
+
+@lru_cache(maxsize=8)
+def _upper_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of every pair (i < j) of n, in `combinations` order."""
+    return np.triu_indices(n, 1)
 
 
 def _wheels(bits: int) -> str:
@@ -119,7 +132,7 @@ class Supervisor:
                 return Stop(f"impossible motion on {view.name}: its odometry moved {view.moved:.2f} m in "
                             f"{view.moved_dt:.2f} s, {excess:.2f} m more than the clamp allows (a link fault, not a pose)",
                             StopKind.IMPOSSIBLE_MOTION, [view.name])
-        for a, b in combinations(views, 2):
+        for a, b in self._pairs_near(views):
             distance = math.hypot(a.x - b.x, a.y - b.y)
             closing = 0.0
             if distance > 0:
@@ -135,6 +148,26 @@ class Supervisor:
                 return Stop(f"controller gave a non-finite command for {view.name} (v={vi}, omega={wi})",
                             StopKind.NON_FINITE, [view.name])
         return None
+
+    def _pairs_near(self, views: Sequence[Check]) -> Iterator[tuple[Check, Check]]:
+        """The pairs `check` must look at closely, in `combinations` order: all of them for a few robots; for
+        more, only those numpy does not clear at once (every pair's distance less its reach at least
+        PAIR_MARGIN_M over the safety distance). The checks run at every robot's turn: 120 pairs at 16 robots
+        in Python each time were a fifth of a turn."""
+        if len(views) < SCREEN_FROM:
+            yield from combinations(views, 2)
+            return
+        i, j = _upper_pairs(len(views))
+        state = np.array([(v.x, v.y, v.vx, v.vy) for v in views], dtype=float)
+        d = state[i] - state[j]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            distance = np.hypot(d[:, 0], d[:, 1])
+            closing = np.maximum(-(d[:, 0] * d[:, 2] + d[:, 1] * d[:, 3]) / distance, 0.0)
+            closing = np.where(distance > 0, closing, 0.0)
+            reach = closing * self.cycle + closing**2 / (2 * self.decel)
+            near = ~(distance - reach >= self.safety_distance + PAIR_MARGIN_M)  # NaN: looked at closely
+        for k in np.flatnonzero(near):
+            yield views[i[k]], views[j[k]]
 
     def halt(self, reason: str, now: float | None = None, close: bool = True) -> None:
         """Stop every robot now (the first reason is kept); safe to call on any path, repeatedly.
