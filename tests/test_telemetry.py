@@ -235,3 +235,19 @@ def test_sixteen_robots_read_whole_in_blocks_at_80_and_120_columns() -> None:
     assert len(short) <= 24 and robot_headers(short) and any(line.startswith("│ link ") for line in short)
     assert any(line.startswith("│ pose age ms ") for line in short)  # some of it yellow: it stays
     assert "rows hidden: terminal too short" in short[-1]
+
+
+def test_a_plain_line_sums_up_a_large_team_and_names_its_robots_in_trouble() -> None:
+    from dataclasses import replace
+
+    from p3dx_hil.output.telemetry import plain_line
+
+    tick = team_tick(16, link="stale")  # r1 stale; r15 a peer's robot: no pose age of ours
+    line = plain_line(tick)
+    assert len(line) < 400 and "r7 (" not in line  # not robot by robot
+    assert "16 robots: links 15 ok, 1 stale (r1)" in line
+    assert "|e_i| max 0.192m r15" in line and "pose age max 30ms r14" in line and "sip min 8Hz r15" in line
+    assert "drift max" in line
+    done = replace(tick, robots=tuple(replace(r, link="closed") for r in tick.robots), stop_reason="completed")
+    assert "links 16 closed," in plain_line(done) and plain_line(done).endswith("stopped: completed")
+    assert "r1 (" in plain_line(team_tick(4))  # a small team still robot by robot

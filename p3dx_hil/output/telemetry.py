@@ -324,9 +324,14 @@ def _panel_height(blocks: Sequence[range], rows: Sequence[Row]) -> int:
     return 2 + len(blocks) * (2 + len(rows)) + len(blocks) - 1
 
 
+PLAIN_ROBOTS = 4  # robots a plain line lists one by one; a larger team is summed up (`team_summary`)
+
+
 def plain_line(tick: TickSnapshot) -> str:
-    """One line per second for logs and CI: progress, formation, then each robot's pose, speed and link."""
-    robots = " | ".join(
+    """One line per second for logs and CI: progress, formation, then each robot's pose, speed and link (for more
+    than PLAIN_ROBOTS robots, the team summed up: a 16-robot line robot by robot ran to 1500 characters)."""
+    many = len(tick.robots) > PLAIN_ROBOTS
+    robots = team_summary(tick) if many else " | ".join(
         f"{r.name} ({r.x:+.2f},{r.y:+.2f}) v {r.v:+.2f} w {r.omega:+.2f} sip {r.sip_rate_hz:.0f}Hz {r.link}"
         for r in tick.robots
     )
@@ -336,6 +341,34 @@ def plain_line(tick: TickSnapshot) -> str:
         f"miss {tick.deadline_misses} | {robots}"
     )
     if math.isfinite(tick.true_separation_error):
-        drift = " ".join(f"{r.name} {r.drift * 100:.1f}cm" for r in tick.robots if math.isfinite(r.drift))
+        drifts = [r for r in tick.robots if math.isfinite(r.drift)]
+        if many and drifts:
+            worst = max(drifts, key=lambda r: r.drift)
+            drift = f"max {worst.name} {worst.drift * 100:.1f}cm"
+        else:
+            drift = " ".join(f"{r.name} {r.drift * 100:.1f}cm" for r in drifts)
         line += f" | true err {tick.true_separation_error * 100:.1f}cm drift {drift}"
     return line if tick.stop_reason is None else f"{line} | stopped: {tick.stop_reason}"
+
+
+def team_summary(tick: TickSnapshot) -> str:
+    """A team in a few words: how many robots, each link state's count (the robots named where some are not ok), the speed
+    range, the largest |e_i|, pose age and SIP age, the lowest SIP rate, with the robot each is of."""
+    robots = tick.robots
+    states: dict[str, list[str]] = {}
+    for r in robots:
+        states.setdefault(str(r.link), []).append(r.name)
+    links = ", ".join(f"{len(names)} {state}" + ("" if state == str(LinkState.OK) or len(names) == len(robots)
+                                                 else f" ({' '.join(names)})") for state, names in states.items())
+    aged = [r for r in robots if math.isfinite(r.pose_age_s)]
+    worst_e = max(robots, key=lambda r: r.e_norm)
+    oldest = max(robots, key=lambda r: r.sip_age_s)
+    slowest = min(robots, key=lambda r: r.sip_rate_hz)
+    parts = [f"{len(robots)} robots: links {links}",
+             f"v {min(r.v for r in robots):+.2f}..{max(r.v for r in robots):+.2f}",
+             f"|e_i| max {worst_e.e_norm:.3f}m {worst_e.name}"]
+    if aged:
+        age = max(aged, key=lambda r: r.pose_age_s)
+        parts.append(f"pose age max {age.pose_age_s * 1000:.0f}ms {age.name}")
+    parts += [f"sip age max {oldest.sip_age_s:.2f}s {oldest.name}", f"sip min {slowest.sip_rate_hz:.0f}Hz {slowest.name}"]
+    return ", ".join(parts)
