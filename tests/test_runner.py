@@ -323,33 +323,6 @@ def test_a_healthy_run_trips_none_of_the_sip_checks(tmp_path):
     assert result.completed, result.stop_reason
 
 
-def test_a_real_time_run_hands_python_s_lock_on_sooner_and_puts_the_interval_back(tmp_path):
-    """While a real-time run goes, a thread waits at most SWITCH_INTERVAL_S for Python's lock before its holder is
-    asked to let go (the loop's turns wait behind the readers, the emulator, the display); after it, as before."""
-    import sys
-
-    from drivers.clock import WallClock
-    from p3dx_hil.core import loop
-
-    class Interval(Listener):
-        def __init__(self):
-            self.seen = []
-
-        def on_tick(self, tick):
-            self.seen.append(sys.getswitchinterval())
-
-    before, interval = sys.getswitchinterval(), Interval()
-    result, _ = run_experiment(replace(default_config(), steps=3), clock=WallClock(), run_dir=tmp_path / "rt",
-                               listeners=[interval])
-    assert result.completed and interval.seen
-    assert loop.SWITCH_INTERVAL_S is not None
-    assert all(s == pytest.approx(min(loop.SWITCH_INTERVAL_S, before)) for s in interval.seen)
-    assert sys.getswitchinterval() == before
-    fast = Interval()
-    run_experiment(replace(default_config(), steps=3), clock=SimClock(), run_dir=tmp_path / "fast", listeners=[fast])
-    assert all(s == before for s in fast.seen)  # lock-step has one thread to speak of: left alone
-
-
 def test_the_safety_distance_check_names_the_same_pair_with_numpy_s_screen_as_pair_by_pair():
     """Many robots: numpy clears the pairs far apart before the exact check; the stop (or none) is the one the
     exact check of every pair in order gives, near the limit, at a robot's very position, with NaN."""

@@ -17,7 +17,6 @@ chain runs in lock-step.
 from __future__ import annotations
 
 import gc
-import sys
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -44,39 +43,26 @@ from p3dx_hil.record.unrecorded import UnrecordedRun
 
 _frozen_lock = threading.Lock()
 _frozen_runs = 0  # the real-time runs started and not yet closed in this process
-# s a thread waiting for Python's lock waits at most before its holder is asked to let go, in a real-time run
-# (Python's default: 5 ms). The loop waits for the lock after every socket write and every wake-up, while the
-# drivers' readers, an embedded emulator's ticker and the dashboard's renderer run Python beside it; with 16
-# robots a turn comes every ~6 ms, and a 5 ms wait was the tail of the pose age. None: Python's default kept.
-SWITCH_INTERVAL_S: float | None = 0.001
-_switch_before: float | None = None  # the interval the first real-time run found, put back when the last closes
 
 
 def _freeze() -> None:
-    """What lives now lives on: the collector's passes skip it, for shorter pauses in the run (real time); and
-    the lock changes hands sooner (`SWITCH_INTERVAL_S`), for shorter waits of the loop behind other threads."""
-    global _frozen_runs, _switch_before
+    """What lives now lives on: the collector's passes skip it, for shorter pauses in the run (real time)."""
+    global _frozen_runs
     with _frozen_lock:
         _frozen_runs += 1
         gc.collect()
         gc.freeze()
-        if _frozen_runs == 1 and SWITCH_INTERVAL_S is not None:
-            _switch_before = sys.getswitchinterval()
-            sys.setswitchinterval(min(SWITCH_INTERVAL_S, _switch_before))
 
 
 def _unfreeze() -> None:
     """A run's close: once no other run is going, the frozen objects are the collector's again. An episode's
     parts in reference cycles (the loop, its recorder, its robots) would otherwise outlive it: each episode of
     a real-time learning session froze the one before's for good."""
-    global _frozen_runs, _switch_before
+    global _frozen_runs
     with _frozen_lock:
         _frozen_runs -= 1
         if not _frozen_runs:
             gc.unfreeze()
-            if _switch_before is not None:
-                sys.setswitchinterval(_switch_before)
-                _switch_before = None
 
 
 @dataclass
