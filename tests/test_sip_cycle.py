@@ -140,3 +140,33 @@ def test_in_real_time_every_turn_is_the_oldest_waiting_sips(tmp_path, monkeypatc
         for name in ("r0", "r1", "r2", "r3"):
             steps = row[f"{name}.filter_steps"].split()
             assert sum("@" not in s for s in steps) <= 2, (name, steps)  # predictions: the tick's end, the next start
+
+
+def test_in_real_time_the_dead_times_are_identified_between_the_sips_not_at_the_tick_start(tmp_path, monkeypatch):
+    """Each robot's dead time is still identified, on its ticks, but outside `sense` (the tick's start, which
+    the SIPs just after it wait for): in the gaps the turns leave."""
+    from controllers.latency import DeadTimeEstimator
+    from p3dx_hil.core.loop import Experiment
+
+    calls: list[tuple[int, bool]] = []
+    update, sense = DeadTimeEstimator.update, Experiment.sense
+    in_sense = [False]
+
+    def counted(self, log):
+        calls.append((id(self), in_sense[0]))
+        return update(self, log)
+
+    def sensing(self):
+        in_sense[0] = True
+        try:
+            return sense(self)
+        finally:
+            in_sense[0] = False
+
+    monkeypatch.setattr(DeadTimeEstimator, "update", counted)
+    monkeypatch.setattr(Experiment, "sense", sensing)
+    config = replace(load_run_config(ROOT / "configs" / "run" / "four_robot_sim.yaml"), steps=25, cycle="sip")
+    result, _ = run_experiment(config, clock=WallClock(), run_dir=tmp_path / "run")
+    assert result.completed
+    assert len({estimator for estimator, _ in calls}) == 4 and len(calls) >= 8  # every robot, every ten ticks
+    assert not any(during for _, during in calls)

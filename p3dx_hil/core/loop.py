@@ -32,7 +32,7 @@ from drivers.errors import LinkFault
 from p3dx_hil.agents.protocol import AgentProtocol, LearnerSays
 from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.listener import Listener
-from p3dx_hil.core.schedule import Schedule, tick_phase
+from p3dx_hil.core.schedule import Schedule, next_due, tick_phase
 from p3dx_hil.core.signals import reason_of, uninterrupted
 from p3dx_hil.core.snapshot import RobotSnapshot, Snapshots, TickSnapshot
 from p3dx_hil.core.stops import COMPLETED, StopKind, kind_of
@@ -127,6 +127,7 @@ class Experiment:
         self.t0 = 0.0
         self._sensed: Sensed | None = None
         self._frozen = False  # this run froze the collector's objects at its start (`_freeze`)
+        self._identify: list[tuple[LocalRobot, float]] = []  # dead times left to `identify_between`, since when
         self.arrivals = threading.Event()  # set by the drivers' readers on every SIP
         for robot in self.robots:
             robot.driver.arrivals = self.arrivals
@@ -220,8 +221,13 @@ class Experiment:
         now = self.clock.now()
         t = (k - 1) * self.config.dt if self.clock.simulated else now - self.t0
         self.view(now)
-        for i, r in enumerate(self.robots):
-            r.maybe_identify(k, i)
+        due = [r for i, r in enumerate(self.robots) if r.identify_due(k, i)]
+        if self.schedule.chained and not self.clock.simulated:  # in the gaps between SIPs (`identify_between`)
+            waiting = {r for r, _ in self._identify}
+            self._identify += [(r, now) for r in due if r not in waiting]
+        else:
+            for r in due:
+                r.dead_time.update(r.commands)
         plans = tuple(m.plan(now) for m in self.team)
         control = step_planned(self.controller, t, now, plans, [m.ahead for m in self.team])
         errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(self.team), 4)))
@@ -350,6 +356,19 @@ class Experiment:
             state = robot.read()
             if state is not None and not state.accepted:
                 self._event(self._t(), "gate", f"{robot.name}: odometry jump rejected")
+
+    def identify_between(self, room: float) -> None:
+        """The dead-time identifications the tick's start left to the gaps between SIPs (real time, each robot
+        on its own SIP), one after the other while no local robot's SIP is due within `room` s, or at once for
+        one left waiting a whole tick (no gap was that long): a few ms each (more on a busy machine), which at
+        the tick's start held up the SIPs that came just after it (16 robots: two a tick, the slowest turns)."""
+        while self._identify:
+            now = self.clock.now()
+            robot, since = self._identify[0]
+            if min(next_due(r, now) for r in self.robots) - now < room and now - since < self.config.dt:
+                return
+            self._identify.pop(0)
+            robot.dead_time.update(robot.commands)
 
     def missed(self, late: float) -> None:
         """The tick ended `late` s past its deadline: counted, and said."""

@@ -136,10 +136,15 @@ class LocalRobot:
             self.driver.poll()
         return self.tracker.update(self.driver.latest)
 
-    def maybe_identify(self, k: int, i: int) -> None:
-        """Re-identify the dead time on this robot's turn (staggered by `i`: each costs a few ms)."""
+    def identify_due(self, k: int, i: int) -> bool:
+        """Whether tick `k` re-identifies the dead time of this robot, row `i` of the local ones (staggered by
+        `i`: each costs a few ms)."""
         every = IDENTIFY_SETTLED if self.dead_time.settled >= 3 else IDENTIFY_EVERY
-        if self.identify and (k + i) % every == 0:
+        return self.identify and (k + i) % every == 0
+
+    def maybe_identify(self, k: int, i: int) -> None:
+        """Re-identify the dead time if tick `k` is this robot's (`identify_due`)."""
+        if self.identify_due(k, i):
             self.dead_time.update(self.commands)
 
     def view(self, now: float, carry: bool = True) -> RobotState:
