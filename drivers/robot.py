@@ -568,12 +568,6 @@ class P3dx:
         return latest is None or self._clock.now() - latest.received_at > self.stale_after
 
     @property
-    def fault_text(self) -> str | None:
-        """Why the link went down (`health.fault`), or None: what the checks ask each tick, without the rest."""
-        fault = self.fault
-        return None if fault is None else f"{type(fault).__name__}: {fault}"
-
-    @property
     def health(self) -> LinkHealth:
         now = self._clock.now()
         with self._lock:
@@ -588,6 +582,13 @@ class P3dx:
                 last_sip_age=None if latest is None else now - latest.received_at,
                 fault=self.fault_text,
             )
+
+    @property
+    def fault_text(self) -> str | None:
+        """Why the link is down, one line (None: it is not), as `health` says it, without the lock `health`
+        shares with the reader thread: the run loop's checks read it on every robot's turn."""
+        fault = self.fault
+        return None if fault is None else f"{type(fault).__name__}: {fault}"
 
     # --- the one read path (thread and poll) ---------------------------------------------------
 

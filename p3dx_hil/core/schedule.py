@@ -29,6 +29,8 @@ if TYPE_CHECKING:
 # s a tick of one decision for all robots waits past its start for a SIP that is late; then it goes on with
 # the pose it has (a lost SIP must not cost the tick)
 SIP_GRACE_S = 0.03
+# s to the next SIP due that a dead-time identification (a few ms) may start in, between the turns of `OnEachSip`
+IDENTIFY_ROOM_S = 0.008
 
 
 class Schedule(Protocol):
@@ -109,13 +111,16 @@ class OnEachSip:
         clock, end = loop.clock, self.deadline + loop.config.dt
         reason: str | None = None
         while True:
-            now = clock.now()
-            for robot in [r for r in loop.robots if r.fresh]:
-                reason = self._turn(loop, robot, sensed.step, now)
+            robot = oldest_fresh(loop.robots)
+            if robot is not None:  # its own instant: the turns before it took time on a real clock
+                reason = self._turn(loop, robot, sensed.step, clock.now())
                 if reason:
                     break
-            if reason or now >= end:
+                loop.read_all()  # a SIP that came during the turn competes with those waiting, by its age
+                continue
+            if clock.now() >= end:
                 break
+            loop.identify_between(IDENTIFY_ROOM_S)
             await_sip(loop, loop.robots, end)
             loop.read_all()
         if not reason:
@@ -139,8 +144,10 @@ class OnEachSip:
 
     @staticmethod
     def _turn(loop: Experiment, robot: LocalRobot, k: int, now: float) -> str | None:
-        """One robot's command on its fresh SIP; why the run must stop instead, or None."""
-        loop.view(now)
+        """One robot's command on its fresh SIP; why the run must stop instead, or None. The team is glanced
+        at `now` for the checks, its filters not carried there: a filter's steps are its SIPs and the tick's
+        own instants (its start and end), however many robots take turns in between."""
+        loop.view(now, carry=False)
         plans = tuple(m.plan(now) for m in loop.team)
         t = now - loop.t0
         control = step_planned(loop.controller, t, now, plans, [m.ahead if m is robot else None for m in loop.team])
@@ -152,6 +159,13 @@ class OnEachSip:
         robot.command(v, omega, now)
         loop.agents.tell([(i, robot)], k, t, plans, control.errors, control.actions, None, now)
         return None
+
+
+def oldest_fresh(robots: Sequence[LocalRobot]) -> LocalRobot | None:
+    """The robot whose SIP no command came from yet has waited longest (by the driver's stamp), or None: turns
+    are served oldest first, so a SIP that came while others' turns ran is not put behind later ones."""
+    fresh = [r for r in robots if r.fresh]
+    return min(fresh, key=lambda r: r.sip_stamp) if fresh else None
 
 
 def schedule_for(cycle: str) -> Schedule:

@@ -115,6 +115,11 @@ class LocalRobot:
         return self.tracker.last is not None and self.tracker.last.seq != self._commanded_seq
 
     @property
+    def sip_stamp(self) -> float:
+        """The driver's stamp of the SIP taken last (-inf before any): how long its turn has waited."""
+        return self.tracker.last.received_at if self.tracker.last is not None else -math.inf
+
+    @property
     def sip_cycle(self) -> float:
         """Seconds between its SIPs, as its CONFIG says (100 ms unless set otherwise)."""
         c = self.driver.config
@@ -131,14 +136,24 @@ class LocalRobot:
             self.driver.poll()
         return self.tracker.update(self.driver.latest)
 
-    def maybe_identify(self, k: int, i: int) -> None:
-        """Re-identify the dead time on this robot's turn (staggered by `i`: each costs a few ms)."""
+    def identify_due(self, k: int, i: int) -> bool:
+        """Whether tick `k` re-identifies the dead time of this robot, row `i` of the local ones (staggered by
+        `i`: each costs a few ms)."""
         every = IDENTIFY_SETTLED if self.dead_time.settled >= 3 else IDENTIFY_EVERY
-        if self.identify and (k + i) % every == 0:
+        return self.identify and (k + i) % every == 0
+
+    def maybe_identify(self, k: int, i: int) -> None:
+        """Re-identify the dead time if tick `k` is this robot's (`identify_due`)."""
+        if self.identify_due(k, i):
             self.dead_time.update(self.commands)
 
-    def view(self, now: float) -> RobotState:
-        self.state = RobotState.of(self.tracker.predict(now))  # every filter has a SIP: the loop's start
+    def view(self, now: float, carry: bool = True) -> RobotState:
+        """Its state predicted to `now`: the filter carried there (a step the records keep), or (`carry` False:
+        a turn's glance for the checks) the same estimate extrapolated, the filter left where it was."""
+        if carry:
+            self.state = RobotState.of(self.tracker.predict(now))  # every filter has a SIP: the loop's start
+        else:
+            self.state = RobotState(*self.filter.peek(now))
         return self.state
 
     def plan(self, now: float) -> Plan:
@@ -225,7 +240,7 @@ class Peer:
     def state(self) -> RobotState:
         return RobotState.from_wire(self.message.state)
 
-    def view(self, now: float) -> RobotState:
+    def view(self, now: float, carry: bool = True) -> RobotState:
         return self.state
 
     def plan(self, now: float) -> Plan:

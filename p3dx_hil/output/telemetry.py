@@ -13,7 +13,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import TracebackType
 
-from rich import box
 from rich.cells import cell_len
 from rich.console import Console, ConsoleOptions, Group, RenderableType, RenderResult
 from rich.live import Live
@@ -272,19 +271,39 @@ def robots_panel(tick: TickSnapshot, width: int, rows: Sequence[Row], height: in
             break
         shown.remove(row)
         blocks = robot_blocks(names, shown, width)  # a narrower row out: the robots may fit in fewer blocks
+    label = max((cell_len(r.label) for r in shown), default=0)
     tables: list[RenderableType] = []
     for block in blocks:
-        table = Table(box=box.SIMPLE_HEAD, padding=(0, 0, 0, 1), pad_edge=False, show_edge=False, expand=False)
-        table.add_column("", no_wrap=True)
-        for i in block:
-            table.add_column(Text(names[i], style="bold"), justify="right", no_wrap=True)
-        for row in shown:
-            table.add_row(row.label, *(row.cells[i] for i in block))
-        tables += [Text(""), table] if tables else [table]
+        lines = block_lines([names[i] for i in block], [[row.cells[i] for i in block] for row in shown],
+                            [row.label for row in shown], label)
+        tables += [Text(""), *lines] if tables else lines
     hidden = len(rows) - len(shown)
     subtitle = f"{hidden} rows hidden: terminal too short" if hidden else None
     return Panel(Group(*tables), title="robots", title_align="left", subtitle=subtitle, subtitle_align="left",
                  expand=False)
+
+
+def block_lines(names: Sequence[str], cells: Sequence[Sequence[Text]], labels: Sequence[str], label: int) -> list[Text]:
+    """One block of robots as a table's lines: the names over a rule, then a line a quantity, its label left in
+    `label` columns, each robot's value right-aligned in its column, two spaces between columns. Laid out here
+    from the widths already known (`robot_blocks` measured them), not by rich's Table, whose measuring and
+    wrapping cost 10-20 ms a frame at 16 robots on the display's thread, holding Python's lock the run loop
+    needs on every robot's turn."""
+    widths = [max([cell_len(name)] + [row[c].cell_len for row in cells]) for c, name in enumerate(names)]
+    header = Text(" " * label)
+    for name, w in zip(names, widths, strict=True):
+        header.append(" " * (w - cell_len(name) + 2))
+        header.append(name, style="bold")
+    lines = [header, Text("─" * (label + sum(w + 2 for w in widths)))]
+    for text, row in zip(labels, cells, strict=True):
+        line = Text(text + " " * (label - cell_len(text)))
+        for cell, w in zip(row, widths, strict=True):
+            line.append(" " * (w - cell.cell_len + 2))
+            line.append_text(cell)
+        lines.append(line)
+    for line in lines:
+        line.no_wrap, line.overflow = True, "crop"
+    return lines
 
 
 def robot_blocks(names: Sequence[str], rows: Sequence[Row], width: int) -> list[range]:
@@ -305,9 +324,14 @@ def _panel_height(blocks: Sequence[range], rows: Sequence[Row]) -> int:
     return 2 + len(blocks) * (2 + len(rows)) + len(blocks) - 1
 
 
+PLAIN_ROBOTS = 4  # robots a plain line lists one by one; a larger team is summed up (`team_summary`)
+
+
 def plain_line(tick: TickSnapshot) -> str:
-    """One line per second for logs and CI: progress, formation, then each robot's pose, speed and link."""
-    robots = " | ".join(
+    """One line per second for logs and CI: progress, formation, then each robot's pose, speed and link (for more
+    than PLAIN_ROBOTS robots, the team summed up: a 16-robot line robot by robot ran to 1500 characters)."""
+    many = len(tick.robots) > PLAIN_ROBOTS
+    robots = team_summary(tick) if many else " | ".join(
         f"{r.name} ({r.x:+.2f},{r.y:+.2f}) v {r.v:+.2f} w {r.omega:+.2f} sip {r.sip_rate_hz:.0f}Hz {r.link}"
         for r in tick.robots
     )
@@ -317,6 +341,34 @@ def plain_line(tick: TickSnapshot) -> str:
         f"miss {tick.deadline_misses} | {robots}"
     )
     if math.isfinite(tick.true_separation_error):
-        drift = " ".join(f"{r.name} {r.drift * 100:.1f}cm" for r in tick.robots if math.isfinite(r.drift))
+        drifts = [r for r in tick.robots if math.isfinite(r.drift)]
+        if many and drifts:
+            worst = max(drifts, key=lambda r: r.drift)
+            drift = f"max {worst.name} {worst.drift * 100:.1f}cm"
+        else:
+            drift = " ".join(f"{r.name} {r.drift * 100:.1f}cm" for r in drifts)
         line += f" | true err {tick.true_separation_error * 100:.1f}cm drift {drift}"
     return line if tick.stop_reason is None else f"{line} | stopped: {tick.stop_reason}"
+
+
+def team_summary(tick: TickSnapshot) -> str:
+    """A team in a few words: how many robots, each link state's count (the robots named where some are not ok), the speed
+    range, the largest |e_i|, pose age and SIP age, the lowest SIP rate, with the robot each is of."""
+    robots = tick.robots
+    states: dict[str, list[str]] = {}
+    for r in robots:
+        states.setdefault(str(r.link), []).append(r.name)
+    links = ", ".join(f"{len(names)} {state}" + ("" if state == str(LinkState.OK) or len(names) == len(robots)
+                                                 else f" ({' '.join(names)})") for state, names in states.items())
+    aged = [r for r in robots if math.isfinite(r.pose_age_s)]
+    worst_e = max(robots, key=lambda r: r.e_norm)
+    oldest = max(robots, key=lambda r: r.sip_age_s)
+    slowest = min(robots, key=lambda r: r.sip_rate_hz)
+    parts = [f"{len(robots)} robots: links {links}",
+             f"v {min(r.v for r in robots):+.2f}..{max(r.v for r in robots):+.2f}",
+             f"|e_i| max {worst_e.e_norm:.3f}m {worst_e.name}"]
+    if aged:
+        age = max(aged, key=lambda r: r.pose_age_s)
+        parts.append(f"pose age max {age.pose_age_s * 1000:.0f}ms {age.name}")
+    parts += [f"sip age max {oldest.sip_age_s:.2f}s {oldest.name}", f"sip min {slowest.sip_rate_hz:.0f}Hz {slowest.name}"]
+    return ", ".join(parts)
