@@ -1,7 +1,9 @@
 """Agents on several laptops: the message each robot's agent publishes every tick, and the transports.
 
 An agent publishes its robot's filtered state, the local error `e_i` and action `u_i` of its step, and,
-once it has stopped, why; it reads the latest message of every other robot. `InProcessBus` serves agents
+once it has stopped, why; it reads the latest message of every other robot, and hears when another agent's
+transport closed (`Received.gone`): a process killed on its laptop closes its sockets, which its peers see at
+once, long before its silence would reach `agents.peer_timeout`. `InProcessBus` serves agents
 in one process (one laptop, the tests); `ZenohTransport` serves several laptops (eclipse-zenoh in peer
 mode, explicit endpoints, no multicast scouting, so agents only ever talk to the machines the config names).
 """
@@ -14,7 +16,7 @@ import math
 import threading
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Protocol
 
 from drivers.clock import Clock
@@ -107,6 +109,7 @@ class Received:
     at: float
     count: int
     rate_hz: float = 0.0  # messages per second over the last RATE_WINDOW_S
+    gone: bool = False  # the robot's agent has left since: its transport closed (a killed process's sockets too)
 
 
 class Transport(Protocol):
@@ -121,6 +124,7 @@ class Transport(Protocol):
     def close(self) -> None: ...
 
 
+ALIVE = "alive"  # the key chunk under the prefix of the agents' liveliness tokens (PREFIX/alive/ROBOT)
 RECENT = 16  # messages kept per robot beside its latest: a reader a few ticks late still sees each one
 
 
@@ -147,6 +151,14 @@ class _Inbox:
             meter.add(now)
             self._latest[message.robot] = Received(message, now, 1 + (before.count if before else 0), meter.rate)
             self._recent.setdefault(message.robot, deque(maxlen=RECENT)).append(message)
+
+    def depart(self, robot: str) -> None:
+        """`robot`'s agent has left (its transport closed): its latest message is its last. A robot not heard yet
+        has nothing to mark (the start barrier waits for it as before)."""
+        with self._lock:
+            before = self._latest.get(robot)
+            if before is not None and robot not in self.own:
+                self._latest[robot] = replace(before, gone=True)
 
     def deliver_bytes(self, data: bytes) -> None:
         try:
@@ -176,6 +188,12 @@ class InProcessBus:
         self._inboxes.append(inbox)
         return InProcessTransport(self, inbox)
 
+    def _depart(self, leaving: _Inbox) -> None:
+        """A transport closed: the others hear that its robots' agents left, as a Zenoh session's peers do."""
+        for inbox in list(self._inboxes):
+            for robot in leaving.own:
+                inbox.depart(robot)
+
     def _publish(self, message: AgentMessage) -> None:
         data = message.encode()  # through the codec, as on the wire
         for inbox in list(self._inboxes):
@@ -197,14 +215,18 @@ class InProcessTransport:
         return self._inbox.recent(robot)
 
     def close(self) -> None:
-        self.closed = True
+        if not self.closed:
+            self.closed = True
+            self.bus._depart(self._inbox)
 
 
 class ZenohTransport:
     """One agent on a Zenoh session: publishes on `PREFIX/ROBOT`, subscribes to `PREFIX/*`.
 
     Peer mode, listening on `listen` and connecting to `connect` (Zenoh endpoints such as
-    `tcp/192.168.1.12:7447`), multicast and gossip scouting off: no traffic to machines not named.
+    `tcp/192.168.1.12:7447`), multicast and gossip scouting off: no traffic to machines not named. Each agent
+    holds a liveliness token `PREFIX/alive/ROBOT`, which Zenoh withdraws when its session ends, however it ends:
+    a peer whose token goes is marked gone (`Received.gone`).
     """
 
     def __init__(self, own: str, clock: Clock, *, prefix: str, listen: Sequence[str], connect: Sequence[str]) -> None:
@@ -226,7 +248,16 @@ class ZenohTransport:
         self._subscriber = self._session.declare_subscriber(
             f"{prefix}/*", lambda sample: self._inbox.deliver_bytes(sample.payload.to_bytes())
         )
+        liveliness = self._session.liveliness()
+        self._token = liveliness.declare_token(f"{prefix}/{ALIVE}/{own}")
+        self._alive = liveliness.declare_subscriber(f"{prefix}/{ALIVE}/*", self._on_liveliness, history=True)
         self.closed = False
+
+    def _on_liveliness(self, sample: Any) -> None:
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.DELETE:  # an agent's session ended: closed, or its process killed
+            self._inbox.depart(str(sample.key_expr).rsplit("/", 1)[-1])
 
     @property
     def bad_messages(self) -> int:
@@ -246,7 +277,7 @@ class ZenohTransport:
         if self.closed:
             return
         self.closed = True
-        for thing in (self._subscriber, self._publisher):
+        for thing in (self._alive, self._token, self._subscriber, self._publisher):
             try:
                 thing.undeclare()
             except Exception:  # closing must not raise

@@ -249,7 +249,20 @@ class Peer:
         return sensed
 
     def stale(self, now: float) -> bool:
-        return self.heard is not None and now - self.heard.at > self.timeout
+        """Silent for the timeout, or gone without a word: its agent's transport closed (its process killed, say)
+        after a message that was no stop, which its peers hear at once instead of after the timeout."""
+        return self.heard is not None and (now - self.heard.at > self.timeout or self.vanished)
+
+    @property
+    def vanished(self) -> bool:
+        """Its agent left with no stop said (a stop's message, the team's completion too, is a goodbye)."""
+        return self.heard is not None and self.heard.gone and not self.heard.message.stop
+
+    @property
+    def stale_why(self) -> str:
+        if self.vanished:
+            return "its agent is gone (its transport closed without a stop)"
+        return f"no message from its agent in {self.timeout:g} s"
 
     def check(self, now: float) -> Check:
         msg, s = self.message, self.state
@@ -257,7 +270,7 @@ class Peer:
         if not stopped and msg.policy != self.policy:  # consensus means one policy for all
             stopped = f"it runs another policy ({msg.policy or 'none'}; this agent: {self.policy or 'none'})"
         return Check(self.name, s.x, s.y, self.stale(now), None, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
-                     stopped=stopped, stale_why=f"no message from its agent in {self.timeout:g} s")
+                     stopped=stopped, stale_why=self.stale_why)
 
     def snapshot(self, e_norm: float, now: float) -> RobotSnapshot:
         """What its agent said, and how fresh that is ("sips" are its messages)."""
