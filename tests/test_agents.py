@@ -155,6 +155,29 @@ def test_a_silent_agent_stops_the_others_after_the_peer_timeout_and_they_stop_it
     assert results["r0"].stop_reason.startswith("r1's agent stopped: stale link on r0")  # it still hears r1
 
 
+class Vanishing(Relay):
+    """A transport whose agent is killed after `after` s: it closes without a stop, as a killed process's does."""
+
+    def __init__(self, inner, after: float) -> None:
+        super().__init__(inner)
+        self.until, self.closed_at = time.monotonic() + after, None
+
+    def publish(self, message):
+        if self.closed_at is None and time.monotonic() >= self.until:
+            self.closed_at = time.monotonic()
+            self.inner.close()
+        self.inner.publish(message)  # a closed transport sends nothing
+
+
+def test_an_agent_gone_without_a_stop_stops_the_others_at_once_not_after_the_peer_timeout(tmp_path):
+    config = agent_config(tmp_path, steps=80)
+    bus = InProcessBus(WallClock())
+    gone = Vanishing(bus.transport(["r0"]), after=3.0)
+    results, _, _ = run_agents(tmp_path, config, transports={"r0": gone, "r1": bus.transport(["r1"])})
+    assert results["r1"].stop_reason == "stale link on r0: its agent is gone (its transport closed without a stop)"
+    assert results["r1"].halted_at - gone.closed_at < 0.25  # within a tick or two, not the 0.5 s of silence
+
+
 def test_agents_with_different_policies_refuse_to_move(tmp_path):
     from controllers.deployment import FormationController, Policy
 
