@@ -62,9 +62,11 @@ def robots_of(source: Path, data: dict[str, Any]) -> tuple[RobotEntry, ...]:
     return load_run_config(source, available_controllers()).robots
 
 
-def emulators(n: int) -> list[TcpRobotServer]:
-    """`n` emulated P3-DXs on the wall clock, each on a free TCP port of 127.0.0.1."""
-    return [TcpRobotServer(Firmware(RobotSettings(name=f"tcp{i}"), WallClock())).start() for i in range(n)]
+def emulators(n: int, simulator: bool = False) -> list[TcpRobotServer]:
+    """`n` emulated P3-DXs on the wall clock, each on a free TCP port of 127.0.0.1; `simulator`: each saying it is
+    one, as AMRISim's robots do (serial SIM: a learning session places them by SIM_SET_POSE)."""
+    settings = [RobotSettings(name=f"tcp{i}", **({"serial": "SIM"} if simulator else {})) for i in range(n)]
+    return [TcpRobotServer(Firmware(s, WallClock())).start() for s in settings]
 
 
 def stop_received_at(firmware: Firmware, since: float) -> float | None:
@@ -106,15 +108,16 @@ class Fleet:
     def out(self, name: str) -> Path:
         return self.folder / name
 
-    def ticks(self, name: str) -> int:
-        """Rows of the agent's ticks.csv so far (0 before it has one)."""
-        path = self.out(name) / "ticks.csv"
+    def ticks(self, name: str, run: str = "") -> int:
+        """Rows so far of the ticks.csv of `name`'s run folder (`run`: a learner's episode's, under its folder:
+        `episodes/episode-0003`); 0 before it has one."""
+        path = self.out(name) / run / "ticks.csv"
         return max(len(path.read_text().splitlines()) - 1, 0) if path.exists() else 0
 
-    def wait_for_ticks(self, name: str, rows: int, timeout: float) -> None:
-        """Until `name`'s agent has recorded `rows` ticks (the team is past its start barrier and driving)."""
+    def wait_for_ticks(self, name: str, rows: int, timeout: float, run: str = "") -> None:
+        """Until `name`'s agent has recorded `rows` ticks (of `run`: the team is past its start barrier and driving)."""
         deadline = time.monotonic() + timeout
-        while self.ticks(name) < rows:
+        while self.ticks(name, run) < rows:
             dead = {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
             if dead or time.monotonic() > deadline:
                 raise RuntimeError(f"{name} did not record {rows} ticks within {timeout:g} s (ended: {dead}): "

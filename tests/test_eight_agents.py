@@ -1,16 +1,14 @@
 """Eight laptops (issue 30, item 6): eight `p3dx-hil agent` processes, one robot each, run the 8-robot wedge over
 Zenoh on 127.0.0.1; eight `p3dx-hil learn --robot` processes learn it, every one holding the same weights after
-every episode's updates; one agent SIGKILLed mid-run, every other robot takes its stop within 600 ms, as its own
-firmware logged it. Sixteen (the ring) behind the `slow` marker.
+every episode's updates; one agent or learner SIGKILLed mid-run, every other robot takes its stop within 600 ms,
+as its own firmware logged it. Sixteen agents (the ring) behind the `slow` marker.
 
-The robots are TCP emulators in this process (`fleet`), but for the learners, which run the shipped config as it
-stands, each with its own embedded robot.
+The robots are TCP emulators in this process (`fleet`): what a robot took is judged on its side of the wire.
 """
 
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -46,12 +44,15 @@ def test_agent_processes_one_robot_each_complete_a_short_run(tmp_path, n):
             s.stop()
     for name, (code, _, err) in said.items():
         assert code == 0, (name, err[-2000:])
-    names = set(agents.names)
+    names, done = set(agents.names), []
     for name in agents.names:
         summary = json.loads((agents.out(name) / "summary.json").read_text())
-        assert summary["stop_reason"] == "completed" and summary["steps_done"] >= 29  # the first through ends all
+        # the first through its steps ends the run for all; under load an agent may have left the start a few ticks late
+        assert summary["stop_reason"] == "completed" and summary["steps_done"] >= 25, (name, summary["steps_done"])
+        done.append(summary["steps_done"])
         assert set(summary["links"]) == names  # the whole team, the others through their messages
         assert all(summary["links"][p]["sips_received"] >= 25 for p in names - {name})
+    assert max(done) == 30
     for server in servers:  # each robot was driven, then took the stop and its port closed: on its own wire
         fw = server.firmware
         assert any(c.int_arg() for _, c in fw.commands(Command.VEL)), server.firmware.settings.name
@@ -92,23 +93,39 @@ def test_one_agent_killed_every_other_robot_takes_its_stop_within_600_ms(tmp_pat
 
 
 @pytest.mark.timeout(240)
-def test_eight_learner_processes_hold_the_same_weights_after_every_update(tmp_path):
-    """The shipped configs/learn/wedge_8_agents.yaml (embedded robots, real time), 2 short episodes: every
-    process's record of every episode (its team's weights after the episode's last update, its cost) is the
-    same, bit for bit."""
-    path = fleet.agents_yaml(ROOT / "configs" / "learn" / "wedge_8_agents.yaml", tmp_path, start_timeout=90.0)
-    names = [f"r{i}" for i in range(8)]
-    learners = fleet.Fleet(path, names, tmp_path, "learn", ["--episodes", "2", "--steps", "20"])
-    started = time.monotonic()
+def test_eight_learners_hold_the_same_weights_after_every_episode_and_one_killed_stops_the_others(tmp_path):
+    """configs/learn/wedge_8_agents.yaml on TCP simulator robots (a session keeps each connected, SIM_SET_POSE
+    between episodes), in real time: two short episodes, then one learner SIGKILLed in the third. Every process's
+    records of the two (its team's weights after each episode's last update, its cost) are the same, bit for bit;
+    every other robot takes its stop within 600 ms of the kill, by its firmware's log, and the episode the kill
+    broke is kept by no one."""
+    servers = fleet.emulators(8, simulator=True)
+    path = fleet.agents_yaml(ROOT / "configs" / "learn" / "wedge_8_agents.yaml", tmp_path, [s.url for s in servers],
+                             start_timeout=90.0)
+    learners = fleet.Fleet(path, [f"r{i}" for i in range(8)], tmp_path, "learn", ["--episodes", "3", "--steps", "30"])
+    victim = "r5"
     try:
-        said = learners.start().wait(timeout=220)
+        learners.start().wait_for_ticks(victim, 8, timeout=200, run="episodes/episode-0003")  # the others as far, +-1 s
+        killed = learners.kill(victim)
+        said = learners.wait(timeout=120)
     finally:
         learners.stop(10.0)
-    for name, (code, _, err) in said.items():
-        assert code == 0, (name, err[-2000:], time.monotonic() - started)
-    states = [json.loads((learners.out(n) / "state.json").read_text()) for n in names]
-    assert all(len(s["records"]) == 2 for s in states)
+        for s in servers:
+            s.stop()
+    late = {}
+    for name, server in zip(learners.names, servers, strict=True):
+        if name != victim:
+            code, _, err = said[name]
+            # its own finding, or another learner's told with its stop: either way the episode is kept by none
+            assert code == 1 and "learning stopped: episode 3: " in err, (name, code, err[-1500:])
+            assert f"stale link on {victim}: its agent is gone" in err, (name, err[-1500:])
+            at = fleet.stop_received_at(server.firmware, killed)
+            assert at is not None and not motion_after_the_stop(server.firmware), name
+            late[name] = at - killed
+    assert max(late.values()) < KILL_TO_STOP, {k: round(v * 1000) for k, v in late.items()}
+    states = [json.loads((learners.out(n) / "state.json").read_text()) for n in learners.names]
     first = states[0]
+    assert all(len(s["records"]) == 2 for s in states)  # episode 3, broken, kept by none: all resume from 2
     for state in states[1:]:
         for mine, theirs in zip(first["records"], state["records"], strict=True):
             np.testing.assert_array_equal(np.array(mine["weights"]), np.array(theirs["weights"]))

@@ -83,11 +83,12 @@ def test_killing_one_learner_stops_the_others_robot_and_resume_goes_on(tmp_path)
     summary = json.loads((outs["r1"] / "summary.json").read_text())
     assert summary["episodes"] == 1 and "stale link on r0" in summary["stopped"]
     assert (outs["r1"] / "learned.npz").is_file()  # its weights so far
-    # the stop came within a tick of the peer timeout, by r1's own clock: r0's last message was that old
+    # the stop came as r0's Zenoh session closed with its killed process, before the peer timeout, by r1's own
+    # clock: r0's last message was less old than that
     ticks = list(csv.DictReader((outs["r1"] / "episodes" / "episode-0002" / "ticks.csv").open()))  # before resume
     silence = float(ticks[-1]["r0.sip_age_s"])
-    assert 0.5 <= silence <= 0.5 + 0.1 + 0.05, silence
-    assert ticks[-1]["stop_reason"].startswith("stale link on r0")
+    assert silence < 0.5, silence
+    assert ticks[-1]["stop_reason"].startswith("stale link on r0: its agent is gone")
     # both kept episode 1 only (r1's episode 2 lost its peer), and both go on from there
     done = {name: len(json.loads((outs[name] / "state.json").read_text())["records"]) for name in outs}
     assert done == {"r0": 1, "r1": 1}

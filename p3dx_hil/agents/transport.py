@@ -53,6 +53,7 @@ class AgentMessage:
     clamped: bool = False  # the clamp cut this tick's command (the robot does not move as the policy asked)
     cost: float | None = None  # a learning agent's stop message: its robot's cost over the episode (sum r_i dt)
     reference_acceleration: tuple[float, float] | None = None  # a learning agent's a0 at its robot's time of the tick
+    lost: tuple[str, ...] = ()  # with a stop: the robots whose agents it lost (silent, gone), as `Stop.lost`
 
     def encode(self) -> bytes:
         return json.dumps(asdict(self), separators=(",", ":")).encode()
@@ -83,6 +84,7 @@ class AgentMessage:
                 reference_acceleration=(None if raw.get("reference_acceleration") is None
                                         else _floats(raw["reference_acceleration"], 2)),
                 weights=None if raw.get("weights") is None else _floats(raw["weights"], len(raw["weights"])),
+                lost=_names(raw.get("lost", ())),
             )
         except (TypeError, ValueError) as exc:
             raise TransportError(f"agent message from {raw.get('robot')!r}: {exc}") from None
@@ -91,6 +93,12 @@ class AgentMessage:
         if not all(math.isfinite(w) for w in message.weights or ()):
             raise TransportError(f"agent message from {message.robot!r}: non-finite weights")
         return message
+
+
+def _names(value: Any) -> tuple[str, ...]:
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise ValueError(f"expected a list of robot names, found {value!r}")
+    return tuple(value)
 
 
 def _floats(value: Any, n: int) -> Any:

@@ -28,18 +28,27 @@ class StopKind(str, Enum):
 
 
 class Stop(str):
-    """A stop reason: the words (the `str` itself), its `kind` and the `robots` it names."""
+    """A stop reason: the words (the `str` itself), its `kind`, the `robots` it names and the other robots' agents
+    it says are `lost` (silent or gone without a stop: this agent's finding, or the one another agent said with its
+    stop), which a team of learners must all know to keep the same episodes."""
 
     kind: StopKind
     robots: tuple[str, ...]
+    lost: tuple[str, ...]
 
-    def __new__(cls, text: str, kind: StopKind = StopKind.OTHER, robots: Sequence[str] = ()) -> Stop:
+    def __new__(cls, text: str, kind: StopKind = StopKind.OTHER, robots: Sequence[str] = (),
+                lost: Sequence[str] = ()) -> Stop:
         stop = super().__new__(cls, text)
-        stop.kind, stop.robots = kind, tuple(robots)
+        stop.kind, stop.robots, stop.lost = kind, tuple(robots), tuple(lost)
         return stop
 
-    def __reduce__(self) -> tuple[type[Stop], tuple[str, StopKind, tuple[str, ...]]]:
-        return (Stop, (str(self), self.kind, self.robots))
+    def __reduce__(self) -> tuple[type[Stop], tuple[str, StopKind, tuple[str, ...], tuple[str, ...]]]:
+        return (Stop, (str(self), self.kind, self.robots, self.lost))
+
+
+def lost_of(reason: str | None) -> tuple[str, ...]:
+    """The robots whose agents a reason says are lost (none for a plain string)."""
+    return reason.lost if isinstance(reason, Stop) else ()
 
 
 def kind_of(reason: str | None) -> StopKind | None:

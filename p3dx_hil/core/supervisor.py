@@ -41,6 +41,8 @@ class Check:
     vx: float = 0.0
     vy: float = 0.0
     stopped: str | None = None  # another laptop's agent: why it stopped its robot (then all stop)
+    lost: tuple[str, ...] = ()  # and the agents it said it lost with that stop (`Stop.lost`)
+    peer: bool = False  # a robot heard through its agent's messages: stale, its agent is lost
     stale_why: str = "no good SIP in time"
     # what the robot's own latest SIP says (a peer's are its agent's business)
     stall_bits: int = 0  # `StandardSip.wheel_stall`: bit 0 the left wheel, bit 8 the right
@@ -101,11 +103,13 @@ class Supervisor:
         times one cycle plus its braking distance), or a controller output that is not finite."""
         for view in views:
             if view.stopped:
-                return Stop(f"{view.name}'s agent stopped: {view.stopped}", StopKind.PEER_STOPPED, [view.name])
+                return Stop(f"{view.name}'s agent stopped: {view.stopped}", StopKind.PEER_STOPPED, [view.name],
+                            lost=view.lost)
             if view.fault:
                 return Stop(f"link fault on {view.name}: {view.fault}", StopKind.LINK_FAULT, [view.name])
             if view.stale:
-                return Stop(f"stale link on {view.name}: {view.stale_why}", StopKind.STALE_LINK, [view.name])
+                return Stop(f"stale link on {view.name}: {view.stale_why}", StopKind.STALE_LINK, [view.name],
+                            lost=[view.name] if view.peer else ())
             if self.stop_on_stall and view.stall_bits:
                 bits = view.stall_bits
                 return Stop(f"stall on {view.name}: {_wheels(bits)} stalled (SIP stall bits 0x{bits:04X})", StopKind.STALL,

@@ -24,7 +24,7 @@ from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import RunResult
 from p3dx_hil.core.signals import reason_of, uninterrupted
-from p3dx_hil.core.stops import SAFETY_DISTANCE, StopKind, kind_of
+from p3dx_hil.core.stops import SAFETY_DISTANCE, lost_of
 from p3dx_hil.learning.env import FormationEnv
 from p3dx_hil.learning.records import (
     figure,
@@ -142,9 +142,9 @@ def learn(
                 env.close()
             identities = _identified(identities, env.result)
             ended = env.stop_reason or ""
-            if own is not None and kind_of(ended) is StopKind.STALE_LINK and set(getattr(ended, "robots", ())) - {robot}:
-                # the other agent vanished (killed, unplugged) and may not have recorded this episode: it is not
-                # kept, so that both resume from the same one
+            if own is not None and set(lost_of(ended)) - {robot}:
+                # another agent vanished (killed, unplugged; found by this agent or said by another with its stop)
+                # and may not have recorded this episode: no agent keeps it, so that all resume from the same one
                 learner.weights = start
                 stopped = f"episode {episode + 1}: {ended}"
                 break
