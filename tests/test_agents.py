@@ -34,11 +34,14 @@ def test_messages_round_trip_and_bad_ones_are_one_line_errors():
     assert AgentMessage.decode(message.encode()) == message
     truthful = AgentMessage("r0", 7, 0.7, STATE, truth=(1.01, 2.0, 0.5))  # a simulator's robot
     assert AgentMessage.decode(truthful.encode()) == truthful
+    lost = AgentMessage("r1", 8, 0.8, STATE, stop="stale link on r5: its agent is gone", lost=("r5",))
+    assert AgentMessage.decode(lost.encode()) == lost  # a stop says the agents it lost: every learner drops the episode
     newer = json.loads(message.encode()) | {"battery": 12.1}  # a newer agent's extra field is ignored
     assert AgentMessage.decode(json.dumps(newer).encode()) == message
     for data, what in ((b"\xff", "not JSON"), (b'{"robot": "r0"}', "needs at least"),
                        (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2]}', "expected 5 numbers"),
-                       (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2, 3, 4, NaN]}', "non-finite")):
+                       (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2, 3, 4, NaN]}', "non-finite"),
+                       (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2, 3, 4, 5], "lost": "r5"}', "robot names")):
         with pytest.raises(TransportError) as caught:
             AgentMessage.decode(data)
         assert what in str(caught.value) and "\n" not in str(caught.value)
