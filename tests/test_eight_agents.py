@@ -42,8 +42,8 @@ def test_agent_processes_one_robot_each_complete_a_short_run(tmp_path, n):
         agents.stop(10.0)
         for s in servers:
             s.stop()
-    for name, (code, _, err) in said.items():
-        assert code == 0, (name, err[-2000:])
+    failed = {name: (code, err.strip().splitlines()[-3:]) for name, (code, _, err) in said.items() if code != 0}
+    assert not failed, failed  # each one's exit code and last lines: the first to fail says why the others waited
     names, done = set(agents.names), []
     for name in agents.names:
         summary = json.loads((agents.out(name) / "summary.json").read_text())

@@ -142,9 +142,10 @@ def learn(
                 env.close()
             identities = _identified(identities, env.result)
             ended = env.stop_reason or ""
-            if own is not None and set(lost_of(ended)) - {robot}:
-                # another agent vanished (killed, unplugged; found by this agent or said by another with its stop)
-                # and may not have recorded this episode: no agent keeps it, so that all resume from the same one
+            if own is not None and lost_of(ended):
+                # an agent vanished (killed, unplugged; found by this agent or said by another with its stop, even of
+                # this one, frozen a while) and may not have recorded this episode: no agent keeps it, so that all
+                # resume from the same one
                 learner.weights = start
                 stopped = f"episode {episode + 1}: {ended}"
                 break
