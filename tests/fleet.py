@@ -120,8 +120,8 @@ class Fleet:
         while self.ticks(name, run) < rows:
             dead = {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
             if dead or time.monotonic() > deadline:
-                raise RuntimeError(f"{name} did not record {rows} ticks within {timeout:g} s (ended: {dead}): "
-                                   f"{self.stop(10.0)}")
+                said = {n: (code, err.strip().splitlines()[-2:]) for n, (code, _, err) in self.stop(10.0).items()}
+                raise RuntimeError(f"{name} did not record {rows} ticks within {timeout:g} s (ended: {dead}): {said}")
             time.sleep(0.02)
 
     def kill(self, name: str, how: signal.Signals = signal.SIGKILL) -> float:
