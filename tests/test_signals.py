@@ -65,7 +65,12 @@ def signal_when(proc: subprocess.Popen, ready, sig: int, timeout: float = 60.0) 
             assert time.monotonic() < deadline, "the command never got going"
             time.sleep(0.05)
         proc.send_signal(sig)
-        _, stderr = proc.communicate(timeout=60)
+        try:
+            _, stderr = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:  # hung: its threads' stacks (faulthandler, on SIGABRT) say where
+            proc.send_signal(signal.SIGABRT)
+            _, stderr = proc.communicate(timeout=10)
+            raise AssertionError(f"still running 60 s after {signal.Signals(sig).name}:\n{stderr[-8000:]}") from None
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -73,7 +78,8 @@ def signal_when(proc: subprocess.Popen, ready, sig: int, timeout: float = 60.0) 
 
 
 def start(*args: str, cwd: Path) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, *args], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen([sys.executable, "-X", "faulthandler", *args], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
 
 
 def assert_stopped_on_the_wire(*servers: TcpRobotServer) -> None:
