@@ -38,6 +38,7 @@ def on_emulators(tmp_path: Path, n: int, steps: int):
     return servers, fleet.Fleet(path, [f"r{i}" for i in range(n)], tmp_path, "agent", ["--steps", str(steps)])
 
 
+@pytest.mark.slow  # the kill test below runs the eight as far, in the default suite (10-27 s each)
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("n", SIZES)
 def test_agent_processes_one_robot_each_complete_a_short_run(tmp_path, n):

@@ -465,6 +465,7 @@ def test_two_robots_learn_to_train_s_cost_and_the_learned_actor_keeps_the_spacin
     assert spacing["max_m"] <= 0.03 and spacing["rms_m"] <= 0.015
 
 
+@pytest.mark.slow  # 20 s; two robots learn to train's cost in the default suite
 @pytest.mark.timeout(900)
 def test_four_robots_learn_to_train_s_cost_on_both_graphs_and_the_learned_actor_keeps_the_square(tmp_path, capsys):
     """Section V on embedded robots: the cost over LQR on the formation's complete graph and on the starts'

@@ -104,6 +104,7 @@ def test_killing_one_learner_stops_the_others_robot_and_resume_goes_on(tmp_path)
     assert np.max(np.abs(weights(outs["r0"]) - weights(outs["r1"]))) < 1e-3
 
 
+@pytest.mark.slow  # tests/test_learn_sessions.py keeps one session on such robots in the default suite
 def test_learning_on_simulator_robots_that_take_one_client(tmp_path):
     """configs/learn/two_robot_mobilesim.yaml against two AMRISim stand-ins over TCP that, as AMRISim, never take
     a second client: one session for every episode, the starts reached by SIM_SET_POSE, real time."""
