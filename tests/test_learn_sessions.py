@@ -140,6 +140,7 @@ def one_connection(server: TcpRobotServer) -> None:
     assert len([t for t, _ in fw.commands(Command.CLOSE) if t > connected]) == 1
 
 
+@pytest.mark.slow  # 32 s; in the suite: two learners go on past a safety stop, and K in a row end a session
 def test_episodes_that_end_on_the_safety_distance_end_the_episode_not_the_session(tmp_path, simulator):
     out = tmp_path / "learning"
     done = learn_cli(one_process_on(tmp_path, simulator, safety_stops=100), out, episodes=6, steps=40)
