@@ -72,6 +72,11 @@ def _measured(x: np.ndarray) -> np.ndarray:
     return x
 
 
+def unicycle(x: float, y: float, th: float, v: float, w: float, dt: float) -> tuple[float, float, float, float, float]:
+    """The filter's motion model: the state [x, y, theta, v, omega] after `dt` s at constant speeds."""
+    return x + v * math.cos(th) * dt, y + v * math.sin(th) * dt, wrap_angle(th + w * dt), v, w
+
+
 class _UnicycleEKF(ExtendedKalmanFilter):
     """filterpy's EKF with the unicycle motion model over a variable time step (its own predict and update:
     the package's estimate is filterpy's, not a copy of its equations)."""
@@ -82,8 +87,7 @@ class _UnicycleEKF(ExtendedKalmanFilter):
 
     def predict_x(self, u=0) -> None:
         x, y, th, v, w = self.x[:, 0].tolist()
-        dt = self.dt
-        self.x = np.array([[x + v * math.cos(th) * dt], [y + v * math.sin(th) * dt], [wrap_angle(th + w * dt)], [v], [w]])
+        self.x = np.array([[c] for c in unicycle(x, y, th, v, w, self.dt)])
 
 
 class OdometryFilter:
@@ -178,11 +182,9 @@ class OdometryFilter:
         where it is: no step taken, nothing for a replay to redo."""
         if self._t is None:
             raise RuntimeError("the filter has no measurement yet")
-        x, y, th, v, w = (float(c) for c in self._ekf.x[:, 0])
+        x, y, th, v, w = self._ekf.x[:, 0].tolist()
         dt = max(t - self._t, 0.0)
-        if dt == 0.0:
-            return x, y, th, v, w
-        return x + v * math.cos(th) * dt, y + v * math.sin(th) * dt, wrap_angle(th + w * dt), v, w
+        return unicycle(x, y, th, v, w, dt) if dt > 0.0 else (x, y, th, v, w)
 
     def _state(self, accepted: bool) -> FilteredState:
         x, y, theta, v, omega = self._ekf.x[:, 0].tolist()

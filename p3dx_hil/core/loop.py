@@ -228,7 +228,7 @@ class Experiment:
             self._identify += [(r, now) for r in due if r not in waiting]
         else:
             for r in due:
-                r.dead_time.update(r.commands)
+                r.reidentify()
         plans = tuple(m.plan(now) for m in self.team)
         control = step_planned(self.controller, t, now, plans, [m.ahead for m in self.team])
         errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(self.team), 4)))
@@ -372,7 +372,7 @@ class Experiment:
             if min(next_due(r, now) for r in self.robots) - now < room and now - since < self.config.dt:
                 return
             self._identify.pop(0)
-            robot.dead_time.update(robot.commands)
+            robot.reidentify()
 
     def missed(self, late: float) -> None:
         """The tick ended `late` s past its deadline: counted, and said."""

@@ -119,8 +119,7 @@ class Supervisor:
                 cause = kind_of(view.stopped) or StopKind.OTHER
                 team = cause in TEAM_STOPS
                 return Stop(f"{view.name}'s agent stopped: {view.stopped}", cause if team else StopKind.PEER_STOPPED,
-                            (getattr(view.stopped, "robots", ()) or [view.name]) if team else [view.name],
-                            lost=view.lost)
+                            [view.name], lost=view.lost)
             if view.fault:
                 return Stop(f"link fault on {view.name}: {view.fault}", StopKind.LINK_FAULT, [view.name])
             if view.stale:

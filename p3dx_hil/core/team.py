@@ -142,10 +142,9 @@ class LocalRobot:
         every = IDENTIFY_SETTLED if self.dead_time.settled >= 3 else IDENTIFY_EVERY
         return self.identify and (k + i) % every == 0
 
-    def maybe_identify(self, k: int, i: int) -> None:
-        """Re-identify the dead time if tick `k` is this robot's (`identify_due`)."""
-        if self.identify_due(k, i):
-            self.dead_time.update(self.commands)
+    def reidentify(self) -> None:
+        """Re-identify its dead time from the commands and the SIPs' response so far (a few ms)."""
+        self.dead_time.update(self.commands)
 
     def view(self, now: float, carry: bool = True) -> RobotState:
         """Its state predicted to `now`: the filter carried there (a step the records keep), or (`carry` False:
