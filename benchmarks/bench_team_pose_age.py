@@ -3,13 +3,14 @@ per robot the p99 of `<robot>.pose_age_s` over a run's ticks, the worst robot's 
 deadline misses, run after run, with the load average beside each (the figure means little on a busy machine).
 
     python benchmarks/bench_team_pose_age.py [--config configs/run/ring_16_sim.yaml] [--runs 3] [--steps 300]
-                                             [--dashboard WxH] [--quick]
+                                             [--dashboard WxH [--in-process]] [--quick]
     python benchmarks/bench_team_pose_age.py --ticks runs/<a>/ticks.csv [runs/<b>/ticks.csv ...]
 
 Real time on the config's embedded robots (TCP emulators on loopback, one reader thread a robot). `--dashboard
-120x40` adds the live dashboard as `run` shows it on a terminal of that size, rendered to /dev/null, so its
-frames cost what they cost on a screen. `--ticks`: the same figures from run folders already written (e.g. by
-`p3dx-hil run CONFIG --steps 300`).
+120x40` adds the live dashboard as `run` shows it on a terminal of that size (in its own process, as `run`
+starts it: `p3dx_hil.output.display`), rendered to /dev/null, so its frames cost what they cost on a screen;
+`--in-process` draws it as `run` did before, on a thread of the run's process. `--ticks`: the same figures
+from run folders already written (e.g. by `p3dx-hil run CONFIG --steps 300`).
 
 `--quick`: the suite's short mode (tests/test_benchmarks.py), a few seconds: one run of 10 steps of the
 four-robot config; the same lines printed.
@@ -65,24 +66,32 @@ def load_average() -> str:
         return "?"
 
 
-def one_run(config, out: Path, dashboard: str | None) -> None:
+def one_run(config, out: Path, dashboard: str | None, in_process: bool) -> None:
     from drivers.clock import WallClock
     from p3dx_hil.compose.runner import run_experiment
 
     listeners = []
     if dashboard:
-        from rich.console import Console
-
-        from p3dx_hil.output.telemetry import Telemetry
-
         width, height = (int(v) for v in dashboard.lower().split("x"))
-        screen = Console(file=open(os.devnull, "w"), force_terminal=True, width=width, height=height)  # noqa: SIM115
-        listeners.append(Telemetry(screen, stale_after=config.stale_after, safety_distance=config.safety_distance))
+        limits = {"stale_after": config.stale_after, "safety_distance": config.safety_distance}
+        if in_process:  # rich's Live on a thread of the run's process (what `run` did before its display process)
+            from rich.console import Console
+
+            from p3dx_hil.output.telemetry import Telemetry
+
+            screen = Console(file=open(os.devnull, "w"), force_terminal=True, width=width, height=height)  # noqa: SIM115
+            listeners.append(Telemetry(screen, **limits))
+        else:
+            from p3dx_hil.output.display import DisplayProcess
+
+            listeners.append(DisplayProcess(output=os.devnull, size=(width, height), **limits))
     try:
         run_experiment(config, clock=WallClock(), run_dir=out, listeners=listeners)
     finally:
         for listener in listeners:
-            listener.console.file.close()
+            listener.close()
+            if in_process:
+                listener.console.file.close()
 
 
 def main() -> None:
@@ -91,6 +100,8 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--dashboard", default=None, metavar="WxH", help="with the live dashboard of this size")
+    parser.add_argument("--in-process", action="store_true",
+                        help="the dashboard drawn by a thread of the run's process, not by its own process")
     parser.add_argument("--ticks", nargs="+", type=Path, help="ticks.csv of runs already written: their figures")
     parser.add_argument("--quick", action="store_true", help="the suite's short mode: " + str(QUICK))
     args = parser.parse_args()
@@ -110,9 +121,9 @@ def main() -> None:
         for k in range(args.runs):
             before = load_average()
             out = Path(tmp) / f"run{k}"
-            one_run(config, out, args.dashboard)
+            one_run(config, out, args.dashboard, args.in_process)
             worst.append(report(f"run {k + 1}", out / "ticks.csv", f"{before} -> {load_average()}"))
-    shown = f", dashboard {args.dashboard}" if args.dashboard else ""
+    shown = f", dashboard {args.dashboard}" + (" in-process" if args.in_process else "") if args.dashboard else ""
     print(f"{args.config}, {args.steps} steps{shown}: worst robot's pose age p99 per run "
           + " / ".join(f"{w:.1f}" for w in worst) + " ms")
 

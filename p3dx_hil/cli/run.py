@@ -54,16 +54,21 @@ def run_and_report(command: str, robots: str, config: RunConfig, run_dir: Path, 
     from p3dx_hil.cli import signalled
     from p3dx_hil.compose.runner import run_experiment
     from p3dx_hil.core.signals import Terminated
-    from p3dx_hil.output.telemetry import Telemetry
+    from p3dx_hil.output.display import live_telemetry
     from p3dx_hil.record.folder import RecordFault
 
-    display = Telemetry(stale_after=config.stale_after, safety_distance=config.safety_distance,
-                        battery_warn=config.safety.battery_warn)
-    listeners: list[Any] = [display]
+    listeners: list[Any] = []
     if ros:  # before any robot connects: no rospy or no master is one line
         listeners.append(ros_listener(config))
+    # on a terminal the dashboard's own process: closed (its final frame drawn, this process's prints its own
+    # again) before any line below is said, however the run ended
+    display = live_telemetry(config.stale_after, config.safety_distance, config.safety.battery_warn)
     try:
-        result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, listeners=listeners, **run)
+        try:
+            result, _fleet = run_experiment(config, clock=clock, run_dir=run_dir, listeners=[display, *listeners],
+                                            **run)
+        finally:
+            display.close(None, "")
     except (KeyboardInterrupt, Terminated) as exc:
         return signalled(command, exc, f"{robots} stopped; records in {run_dir}")
     except RecordFault as exc:  # a full disk: what was written is readable up to the fault
