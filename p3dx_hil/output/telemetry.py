@@ -3,7 +3,8 @@
 A listener of the run loop (`p3dx_hil.core.listener`). Pull model: `on_tick` only stores the latest
 TickSnapshot (one assignment, never blocks the 10 Hz loop); rich's `Live` refresh thread renders it at
 ~4 Hz. Without a terminal (CI, a pipe) one plain line is printed per second of run time, plus the final
-one at `close`.
+one at `close`. On a terminal `run` draws it in a process of its own, fed the ticks through a pipe
+(`p3dx_hil.output.display`), so that no frame holds the run loop's Python lock.
 """
 
 from __future__ import annotations
