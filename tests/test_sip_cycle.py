@@ -170,3 +170,35 @@ def test_in_real_time_the_dead_times_are_identified_between_the_sips_not_at_the_
     assert result.completed
     assert len({estimator for estimator, _ in calls}) == 4 and len(calls) >= 8  # every robot, every ten ticks
     assert not any(during for _, during in calls)
+
+
+def test_in_real_time_the_ticks_own_controller_step_is_formed_in_a_gap_not_at_the_tick_start(tmp_path, monkeypatch):
+    """`sense` leaves the tick's controller step (its record's |e_i|; each turn forms its own) unformed; a gap
+    between the turns forms it, and the record has every robot's |e_i| from it."""
+    from p3dx_hil.core.loop import Experiment
+
+    sense, between = Experiment.sense, Experiment.work_between
+    at_sense: list[bool] = []
+    in_gap: list[int] = []
+
+    def sensing(self):
+        sensed = sense(self)
+        at_sense.append(sensed.formed)
+        return sensed
+
+    def gap(self, sensed, room):
+        before = sensed.formed
+        between(self, sensed, room)
+        if sensed.formed and not before:
+            in_gap.append(sensed.step)
+
+    monkeypatch.setattr(Experiment, "sense", sensing)
+    monkeypatch.setattr(Experiment, "work_between", gap)
+    config = replace(load_run_config(ROOT / "configs" / "run" / "four_robot_sim.yaml"), steps=15, cycle="sip")
+    result, _ = run_experiment(config, clock=WallClock(), run_dir=tmp_path / "run")
+    assert result.completed and len(at_sense) == 15 and not any(at_sense)
+    assert len(in_gap) >= 12 and len(set(in_gap)) == len(in_gap)  # four robots leave gaps of ~25 ms: most ticks
+    with open(tmp_path / "run" / "ticks.csv") as f:
+        rows = list(csv.DictReader(f))
+    norms = [float(row[f"{name}.e_norm"]) for row in rows for name in ("r0", "r1", "r2", "r3")]
+    assert all(np.isfinite(norms)) and max(norms) > 0.0

@@ -79,18 +79,35 @@ class RunResult:
     halted_at: float | None = None  # clock time at which every robot was sent its stop
 
 
-@dataclass(frozen=True)
+@dataclass
 class Sensed:
     """A tick up to its decision: its step, run time `t` and clock time `now`, every member's plan and record
-    (its state, on the command in force), and the controller's step on them (its errors, and the policy's
-    actions and commands)."""
+    (its state, on the command in force; |e_i| is put in by the tick's record), and the controller's step on the
+    plans (`control`: its errors, and the policy's actions and commands), formed when first asked for: at once
+    by one decision a tick, in a gap between SIPs by `OnEachSip`, whose turns form their own (16 robots: ~1 ms
+    that held up the SIPs just after the tick's start)."""
 
     step: int
     t: float
     now: float
     plans: tuple[Plan, ...]
-    control: ControlStep
     robots: tuple[RobotSnapshot, ...]
+    solve: Callable[[], ControlStep]  # the controller's step on the plans; a function of them alone
+    _control: ControlStep | None = None
+
+    @property
+    def control(self) -> ControlStep:
+        return self.form()
+
+    def form(self) -> ControlStep:
+        """The controller's step, formed now if it was not yet."""
+        if self._control is None:
+            self._control = self.solve()
+        return self._control
+
+    @property
+    def formed(self) -> bool:
+        return self._control is not None
 
 
 class Experiment:
@@ -128,7 +145,7 @@ class Experiment:
         self.t0 = 0.0
         self._sensed: Sensed | None = None
         self._frozen = False  # this run froze the collector's objects at its start (`_freeze`)
-        self._identify: list[tuple[LocalRobot, float]] = []  # dead times left to `identify_between`, since when
+        self._identify: list[tuple[LocalRobot, float]] = []  # dead times left to `work_between`, since when
         self.arrivals = threading.Event()  # set by the drivers' readers on every SIP
         for robot in self.robots:
             robot.driver.arrivals = self.arrivals
@@ -223,19 +240,16 @@ class Experiment:
         t = (k - 1) * self.config.dt if self.clock.simulated else now - self.t0
         self.view(now)
         due = [r for i, r in enumerate(self.robots) if r.identify_due(k, i)]
-        if self.schedule.chained and not self.clock.simulated:  # in the gaps between SIPs (`identify_between`)
+        if self.schedule.chained and not self.clock.simulated:  # in the gaps between SIPs (`work_between`)
             waiting = {r for r, _ in self._identify}
             self._identify += [(r, now) for r in due if r not in waiting]
         else:
             for r in due:
                 r.reidentify()
         plans = tuple(m.plan(now) for m in self.team)
-        control = step_planned(self.controller, t, now, plans, [m.ahead for m in self.team])
-        errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(self.team), 4)))
-        # |e_i| as np.linalg.norm forms it (the root of e_i . e_i), without its dispatch
-        robots = tuple(m.snapshot(math.sqrt(errors[i].dot(errors[i])) if errors.size else 0.0, now)
-                       for i, m in enumerate(self.team))
-        self._sensed = Sensed(k, t, now, plans, control, robots)
+        ahead, controller = [m.ahead for m in self.team], self.controller  # as they are now: the step may come later
+        robots = tuple(m.snapshot(now) for m in self.team)
+        self._sensed = Sensed(k, t, now, plans, robots, lambda: step_planned(controller, t, now, plans, ahead))
         return self._sensed
 
     def act(self, actions: np.ndarray | None = None, share: Mapping[str, LearnerSays] | None = None) -> str | None:
@@ -270,7 +284,7 @@ class Experiment:
                           for m in self.team)
             control = step_planned(self.controller, t, now, plans, [m.ahead for m in self.team])
             robots = self.last_tick.robots if self.last_tick is not None else ()
-            return Sensed(k + 1, t, now, plans, control, robots)
+            return Sensed(k + 1, t, now, plans, robots, lambda: control)
         finally:
             self.step, self._sensed = k, None
 
@@ -348,8 +362,11 @@ class Experiment:
             self.supervisor.halt(reason, now, close=self.agents.alone)
 
     def record(self, sensed: Sensed, control: ControlStep, reason: str | None) -> None:
-        """The tick's snapshot, with the commands it gave, to every listener."""
-        commanded = [m.commanded(r, bool(reason)) for m, r in zip(self.team, sensed.robots, strict=True)]
+        """The tick's snapshot, with the commands it gave and each robot's |e_i|, to every listener."""
+        errors = np.asarray(control.errors if control.errors is not None else np.zeros((len(self.team), 4)))
+        # |e_i| as np.linalg.norm forms it (the root of e_i . e_i), without its dispatch
+        commanded = [m.commanded(r, bool(reason), math.sqrt(errors[i].dot(errors[i])) if errors.size else 0.0)
+                     for i, (m, r) in enumerate(zip(self.team, sensed.robots, strict=True))]
         tick = self._snapshot(sensed, commanded, control, reason)
         for listener in self.listeners:
             listener.on_tick(tick)
@@ -361,18 +378,25 @@ class Experiment:
             if state is not None and not state.accepted:
                 self._event(self._t(), "gate", f"{robot.name}: odometry jump rejected")
 
-    def identify_between(self, room: float) -> None:
-        """The dead-time identifications the tick's start left to the gaps between SIPs (real time, each robot
-        on its own SIP), one after the other while no local robot's SIP is due within `room` s, or at once for
+    def work_between(self, sensed: Sensed, room: float) -> None:
+        """What the tick's start left to the gaps between SIPs (each robot on its own SIP), while no local robot's
+        SIP is due within `room` s: the tick's own controller step (its record's errors; formed at the tick's end
+        if no gap came), then, in real time, the dead-time identifications one after the other, or at once for
         one left waiting a whole tick (no gap was that long): a few ms each (more on a busy machine), which at
         the tick's start held up the SIPs that came just after it (16 robots: two a tick, the slowest turns)."""
+        if not sensed.formed and self._room(room):
+            sensed.form()
         while self._identify:
-            now = self.clock.now()
             robot, since = self._identify[0]
-            if min(next_due(r, now) for r in self.robots) - now < room and now - since < self.config.dt:
+            if not self._room(room) and self.clock.now() - since < self.config.dt:
                 return
             self._identify.pop(0)
             robot.reidentify()
+
+    def _room(self, room: float) -> bool:
+        """Whether no local robot's SIP is due within `room` s."""
+        now = self.clock.now()
+        return min(next_due(r, now) for r in self.robots) - now >= room
 
     def missed(self, late: float) -> None:
         """The tick ended `late` s past its deadline: counted, and said."""

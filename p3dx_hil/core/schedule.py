@@ -29,7 +29,8 @@ if TYPE_CHECKING:
 # s a tick of one decision for all robots waits past its start for a SIP that is late; then it goes on with
 # the pose it has (a lost SIP must not cost the tick)
 SIP_GRACE_S = 0.03
-# s to the next SIP due that a dead-time identification (a few ms) may start in, between the turns of `OnEachSip`
+# s to the next SIP due that the tick's own controller step (~1 ms at 16 robots) or a dead-time identification
+# (a few ms) may start in, between the turns of `OnEachSip`
 IDENTIFY_ROOM_S = 0.008
 
 
@@ -120,7 +121,7 @@ class OnEachSip:
                 continue
             if clock.now() >= end:
                 break
-            loop.identify_between(IDENTIFY_ROOM_S)
+            loop.work_between(sensed, IDENTIFY_ROOM_S)
             await_sip(loop, loop.robots, end)
             loop.read_all()
         if not reason:

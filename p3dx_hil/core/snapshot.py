@@ -54,12 +54,12 @@ class RobotSnapshot:
     sip_at: float = math.nan
     filter_steps: str = ""
 
-    def with_command(self, v_cmd: float, omega_cmd: float, pose_age_s: float) -> RobotSnapshot:
-        """This record with the tick's command: `dataclasses.replace(self, v_cmd=..., omega_cmd=..., pose_age_s=...)`,
-        copied by its fields' dict (no field is derived from another), a tenth of replace's cost (each robot's,
-        each tick)."""
+    def with_command(self, v_cmd: float, omega_cmd: float, pose_age_s: float, e_norm: float) -> RobotSnapshot:
+        """This record with the tick's command and |e_i|: `dataclasses.replace(self, v_cmd=..., omega_cmd=...,
+        pose_age_s=..., e_norm=...)`, copied by its fields' dict (no field is derived from another), a tenth of
+        replace's cost (each robot's, each tick)."""
         record = object.__new__(RobotSnapshot)
-        record.__dict__.update(self.__dict__, v_cmd=v_cmd, omega_cmd=omega_cmd, pose_age_s=pose_age_s)
+        record.__dict__.update(self.__dict__, v_cmd=v_cmd, omega_cmd=omega_cmd, pose_age_s=pose_age_s, e_norm=e_norm)
         return record
 
 

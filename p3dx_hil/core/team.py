@@ -190,19 +190,20 @@ class LocalRobot:
         """The command it is on: the last one sent."""
         return (self.v_cmd, self.omega_cmd)
 
-    def commanded(self, sensed: RobotSnapshot, stopped: bool) -> RobotSnapshot:
-        """Its record of the tick as sensed, with the command the tick gave it (zero if the tick stopped it)."""
+    def commanded(self, sensed: RobotSnapshot, stopped: bool, e_norm: float) -> RobotSnapshot:
+        """Its record of the tick as sensed, with the command the tick gave it (zero if the tick stopped it) and
+        its |e_i|."""
         v, omega = (0.0, 0.0) if stopped else (self.v_cmd, self.omega_cmd)
-        return sensed.with_command(v, omega, self.pose_age)
+        return sensed.with_command(v, omega, self.pose_age, e_norm)
 
     @property
     def pose_age(self) -> float:
         """How old, when its last command was computed, the pose it came from was (s)."""
         return self.commanded_at - self.pose_stamp
 
-    def snapshot(self, e_norm: float, now: float) -> RobotSnapshot:
-        """As it is viewed now, on the command in force (the loop puts in the tick's, `commanded`), with the
-        filter's steps since the last snapshot (the loop takes one a tick)."""
+    def snapshot(self, now: float) -> RobotSnapshot:
+        """As it is viewed now, on the command in force (the loop puts in the tick's and |e_i|, `commanded`), with
+        the filter's steps since the last snapshot (the loop takes one a tick)."""
         s, h, truth = self.state, self.driver.health, self.driver.truth
         sample, taken = self.driver.latest, self.tracker.last
         sip = sample.sip if sample is not None else None
@@ -211,7 +212,7 @@ class LocalRobot:
             v_cmd=self.v_cmd, omega_cmd=self.omega_cmd, battery_v=sip.battery_volts if sip else math.nan,
             motors_enabled=bool(sip and sip.motors_enabled),
             sip_rate_hz=h.sip_rate_hz, sips_received=h.sips, checksum_errors=h.checksum_errors,
-            dropped_bytes=h.dropped_bytes, e_norm=e_norm,
+            dropped_bytes=h.dropped_bytes, e_norm=math.nan,
             sip_age_s=h.last_sip_age if h.last_sip_age is not None else math.inf,
             dead_time=self.dead_time.estimate, link=h.state, pose_age_s=self.pose_age,
             sip_seq=taken.seq if taken is not None else -1, sip_at=taken.received_at if taken is not None else math.nan,
@@ -259,9 +260,9 @@ class Peer:
         """Whether the clamp cut its last command, as its agent said."""
         return self.message.clamped
 
-    def commanded(self, sensed: RobotSnapshot, stopped: bool) -> RobotSnapshot:
-        """Its record of the tick: what its agent said (the tick commanded it not)."""
-        return sensed
+    def commanded(self, sensed: RobotSnapshot, stopped: bool, e_norm: float) -> RobotSnapshot:
+        """Its record of the tick: what its agent said (the tick commanded it not), with its |e_i| as we see it."""
+        return sensed.with_command(sensed.v_cmd, sensed.omega_cmd, sensed.pose_age_s, e_norm)
 
     def stale(self, now: float) -> bool:
         """Silent for the timeout, or gone without a word: its agent's transport closed (its process killed, say)
@@ -287,8 +288,8 @@ class Peer:
         return Check(self.name, s.x, s.y, self.stale(now), None, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
                      stopped=stopped, lost=msg.lost, peer=True, stale_why=self.stale_why)
 
-    def snapshot(self, e_norm: float, now: float) -> RobotSnapshot:
-        """What its agent said, and how fresh that is ("sips" are its messages)."""
+    def snapshot(self, now: float) -> RobotSnapshot:
+        """What its agent said, and how fresh that is ("sips" are its messages); |e_i| is the tick's record's."""
         heard, msg, s = self.heard, self.message, self.state
         assert heard is not None
         truth = msg.truth if msg.truth is not None else (math.nan, math.nan, math.nan)
@@ -297,7 +298,7 @@ class Peer:
             name=self.name, x=s.x, y=s.y, theta=s.theta, v=s.v, omega=s.omega,
             v_cmd=msg.command[0], omega_cmd=msg.command[1], battery_v=math.nan,
             motors_enabled=msg.enabled, sip_rate_hz=heard.rate_hz, sips_received=heard.count,
-            checksum_errors=0, dropped_bytes=0, sip_age_s=now - heard.at, e_norm=e_norm,
+            checksum_errors=0, dropped_bytes=0, sip_age_s=now - heard.at, e_norm=math.nan,
             dead_time=msg.ahead, link=link, true_x=truth[0], true_y=truth[1], true_theta=truth[2],
         )
 
