@@ -224,7 +224,7 @@ def live_telemetry(stale_after: float = RunConfig.stale_after, safety_distance: 
     from rich.console import Console
 
     console = Console()
-    if console.is_terminal:
+    if console.is_terminal and sys.executable:  # (an embedded interpreter may not know its executable)
         try:
             return DisplayProcess(stale_after=stale_after, safety_distance=safety_distance, battery_warn=battery_warn)
         except OSError:
