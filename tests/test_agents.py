@@ -24,7 +24,7 @@ from p3dx_hil.agents.protocol import Part
 from p3dx_hil.agents.transport import AgentMessage, InProcessBus, TransportError
 from p3dx_hil.compose.runner import build_controller, run_experiment
 from p3dx_hil.config.run import AgentsConfig, default_config, load_run_config
-from p3dx_hil.core.stops import Stop, StopKind, kind_of
+from p3dx_hil.core.stops import Stop, StopKind, kind_of, lost_of
 from p3dx_hil.core.supervisor import Check, Supervisor
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,14 +36,17 @@ def test_messages_round_trip_and_bad_ones_are_one_line_errors():
     assert AgentMessage.decode(message.encode()) == message
     truthful = AgentMessage("r0", 7, 0.7, STATE, truth=(1.01, 2.0, 0.5))  # a simulator's robot
     assert AgentMessage.decode(truthful.encode()) == truthful
-    lost = AgentMessage("r1", 8, 0.8, STATE, stop="stale link on r5: its agent is gone", lost=("r5",))
-    assert AgentMessage.decode(lost.encode()) == lost  # a stop says the agents it lost: every learner drops the episode
+    lost = AgentMessage("r1", 8, 0.8, STATE, stop=Stop("stale link on r5: its agent is gone", StopKind.STALE_LINK,
+                                                        ["r5"], lost=["r5"]))
+    said = AgentMessage.decode(lost.encode())
+    assert said == lost and lost_of(said.stop) == ("r5",)  # a stop says the agents it lost: every learner drops the episode
     newer = json.loads(message.encode()) | {"battery": 12.1}  # a newer agent's extra field is ignored
     assert AgentMessage.decode(json.dumps(newer).encode()) == message
     for data, what in ((b"\xff", "not JSON"), (b'{"robot": "r0"}', "needs at least"),
                        (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2]}', "expected 5 numbers"),
                        (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2, 3, 4, NaN]}', "non-finite"),
-                       (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2, 3, 4, 5], "lost": "r5"}', "robot names")):
+                       (b'{"robot": "r0", "seq": 1, "t": 0, "state": [1, 2, 3, 4, 5], "stop": "x", "lost": "r5"}',
+                        "robot names")):
         with pytest.raises(TransportError) as caught:
             AgentMessage.decode(data)
         assert what in str(caught.value) and "\n" not in str(caught.value)

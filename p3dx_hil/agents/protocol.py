@@ -18,7 +18,7 @@ from controllers.deployment import Plan
 from drivers.clock import Clock
 from drivers.errors import LinkFault
 from p3dx_hil.agents.transport import AgentMessage, Transport
-from p3dx_hil.core.stops import COMPLETED, lost_of
+from p3dx_hil.core.stops import COMPLETED
 from p3dx_hil.core.team import LocalRobot, Peer, RobotState
 
 
@@ -105,7 +105,7 @@ class AgentProtocol:
     def publish(self, robot: LocalRobot, seq: int, t: float, state: RobotState, error: Any = None, action: Any = None,
                 stop: str | None = None, plan: Plan | None = None, now: float = 0.0, **shared: Any) -> None:
         """`plan`: where the robot will be when this tick's command acts (its new velocity is `command`);
-        `shared`: what a learning agent adds (its `weights`). A stop's message says which agents it lost."""
+        `shared`: what a learning agent adds (its `weights`). A stop's message says which agents it lost (a `Stop`'s)."""
         sample = robot.driver.latest
         self.transport.publish(AgentMessage(
             robot=robot.name, seq=seq, t=t, state=state.wire(),
@@ -113,7 +113,7 @@ class AgentProtocol:
             error=_row_or_zeros(error, 4), action=_row_or_zeros(action, 2),  # type: ignore[arg-type]
             policy=self.policy, enabled=bool(sample and sample.sip.motors_enabled), stop=stop,
             ahead=plan.at - now if plan is not None else 0.0, planned=plan.pose if plan is not None else None,
-            truth=robot.truth, episode=self.episode, clamped=robot.clamped, lost=lost_of(stop), **shared,
+            truth=robot.truth, episode=self.episode, clamped=robot.clamped, **shared,
         ))
 
     def tell(self, robots: Sequence[tuple[int, LocalRobot]], step: int, t: float, plans: Sequence[Plan], errors: Any,

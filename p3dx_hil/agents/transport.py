@@ -22,7 +22,7 @@ from typing import Any, Protocol
 from drivers.clock import Clock
 from drivers.errors import LinkError
 from drivers.health import RATE_WINDOW_S, RateMeter
-from p3dx_hil.core.stops import Stop, StopKind, kind_of
+from p3dx_hil.core.stops import Stop, StopKind, kind_of, lost_of
 
 log = logging.getLogger(__name__)
 
@@ -54,12 +54,12 @@ class AgentMessage:
     clamped: bool = False  # the clamp cut this tick's command (the robot does not move as the policy asked)
     cost: float | None = None  # a learning agent's stop message: its robot's cost over the episode (sum r_i dt)
     reference_acceleration: tuple[float, float] | None = None  # a learning agent's a0 at its robot's time of the tick
-    lost: tuple[str, ...] = ()  # with a stop: the robots whose agents it lost (silent, gone), as `Stop.lost`
 
     def encode(self) -> bytes:
         fields = asdict(self)
-        if self.stop is not None:  # its kind, for the other agents to act on (the words are for people)
+        if self.stop is not None:  # its kind, for the other agents to act on (the words are for people), and the
             fields["stop_kind"] = kind_of(self.stop).value  # type: ignore[union-attr]
+            fields["lost"] = list(lost_of(self.stop))  # robots whose agents it lost (silent, gone): `Stop.lost`
         return json.dumps(fields, separators=(",", ":")).encode()
 
     @classmethod
@@ -88,7 +88,6 @@ class AgentMessage:
                 reference_acceleration=(None if raw.get("reference_acceleration") is None
                                         else _floats(raw["reference_acceleration"], 2)),
                 weights=None if raw.get("weights") is None else _floats(raw["weights"], len(raw["weights"])),
-                lost=_names(raw.get("lost", ())),
             )
         except (TypeError, ValueError) as exc:
             raise TransportError(f"agent message from {raw.get('robot')!r}: {exc}") from None
@@ -100,14 +99,15 @@ class AgentMessage:
 
 
 def _stop(raw: dict[str, Any]) -> Stop | None:
-    """A stop message's reason with its kind (an older agent's says none, a newer one's may be unknown: OTHER)."""
+    """A stop message's reason with its kind (an older agent's says none, a newer one's may be unknown: OTHER)
+    and the agents it lost."""
     if raw.get("stop") is None:
         return None
     try:
         kind = StopKind(raw.get("stop_kind", StopKind.OTHER.value))
     except ValueError:
         kind = StopKind.OTHER
-    return Stop(str(raw["stop"]), kind)
+    return Stop(str(raw["stop"]), kind, lost=_names(raw.get("lost", ())))
 
 
 def _names(value: Any) -> tuple[str, ...]:

@@ -16,7 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
-from p3dx_hil.core.stops import SAFETY_DISTANCE, TEAM_STOPS, Stop, StopKind, kind_of
+from p3dx_hil.core.stops import SAFETY_DISTANCE, TEAM_STOPS, Stop, StopKind, kind_of, lost_of
 
 
 class Stoppable(Protocol):
@@ -43,8 +43,8 @@ class Check:
     fault: str | None
     vx: float = 0.0
     vy: float = 0.0
-    stopped: str | None = None  # another laptop's agent: why it stopped its robot (then all stop; a `Stop` says its kind)
-    lost: tuple[str, ...] = ()  # and the agents it said it lost with that stop (`Stop.lost`)
+    stopped: str | None = None  # another laptop's agent: why it stopped its robot (then all stop; a `Stop` says its
+    # kind and the agents it lost)
     peer: bool = False  # a robot heard through its agent's messages: stale, its agent is lost
     stale_why: str = "no good SIP in time"
     # what the robot's own latest SIP says (a peer's are its agent's business)
@@ -119,7 +119,7 @@ class Supervisor:
                 cause = kind_of(view.stopped) or StopKind.OTHER
                 team = cause in TEAM_STOPS
                 return Stop(f"{view.name}'s agent stopped: {view.stopped}", cause if team else StopKind.PEER_STOPPED,
-                            [view.name], lost=view.lost)
+                            [view.name], lost=lost_of(view.stopped))
             if view.fault:
                 return Stop(f"link fault on {view.name}: {view.fault}", StopKind.LINK_FAULT, [view.name])
             if view.stale:

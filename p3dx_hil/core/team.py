@@ -286,7 +286,7 @@ class Peer:
         if not stopped and msg.policy != self.policy:  # consensus means one policy for all
             stopped = f"it runs another policy ({msg.policy or 'none'}; this agent: {self.policy or 'none'})"
         return Check(self.name, s.x, s.y, self.stale(now), None, s.v * math.cos(s.theta), s.v * math.sin(s.theta),
-                     stopped=stopped, lost=msg.lost, peer=True, stale_why=self.stale_why)
+                     stopped=stopped, peer=True, stale_why=self.stale_why)
 
     def snapshot(self, now: float) -> RobotSnapshot:
         """What its agent said, and how fresh that is ("sips" are its messages); |e_i| is the tick's record's."""
