@@ -49,12 +49,13 @@ class EpisodeRecord:
     weights: list[list[float]] = field(default_factory=list)  # per agent [critic | actor]
     excitation: float = 1.0  # the episode's excitation, a fraction of the config's amplitude (the schedule's)
     spacing_rms: float = math.nan  # m, RMS separation error over the episode (true where a simulator says it)
+    ended_kind: str = ""  # how it ended, as the run core's kind of stop names it ("": a record of before kinds were kept)
 
     def row(self) -> dict[str, Any]:
         """A flat row for the CSV (weights per agent and feature)."""
         out: dict[str, Any] = {k: getattr(self, k) for k in ("episode", "steps", "ended", "cost", "cost_over_lqr",
                                                            "k_q", "k_p", "disagreement", "learned", "excitation",
-                                                           "spacing_rms")}
+                                                           "spacing_rms", "ended_kind")}
         for i, w in enumerate(self.weights):
             half = len(w) // 2
             out.update({f"a{i}.critic{j}": c for j, c in enumerate(w[:half])})
@@ -290,13 +291,14 @@ class ConsensusLearner:
         w = self.weights
         return max((float(np.linalg.norm(w[i] - w[j])) for i in range(len(w)) for j in range(i + 1, len(w))), default=0.0)
 
-    def record(self, episode: int, steps: int, ended: str, cost: float, spacing_rms: float = math.nan) -> EpisodeRecord:
+    def record(self, episode: int, steps: int, ended: str, cost: float, spacing_rms: float = math.nan,
+               ended_kind: str = "") -> EpisodeRecord:
         k_q, k_p = equivalent_gains(self.gain)
         f = self.size
         return EpisodeRecord(episode, steps, ended, cost, self.cost_over_lqr(), k_q, k_p, self.disagreement(),
                              learned=self.updates, actor_sum=self.weights[:, f:].sum(1).tolist(),
                              critic_sum=self.weights[:, :f].sum(1).tolist(), weights=self.weights.tolist(),
-                             excitation=self.excitation_scale, spacing_rms=spacing_rms)
+                             excitation=self.excitation_scale, spacing_rms=spacing_rms, ended_kind=ended_kind)
 
 
 def excitation_scale(means: Sequence[Array], settle: float, floor: float) -> float:

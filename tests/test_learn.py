@@ -585,3 +585,24 @@ def test_learn_without_the_rl_extra_is_one_line_naming_it(tmp_path):
     assert proc.stderr.strip().splitlines() == [
         "p3dx-hil learn: error: FormationEnv and learn need pettingzoo and gymnasium: pip install -e '.[rl]'"]
     assert not (tmp_path / "l").exists()
+
+
+def test_episode_ends_are_counted_by_their_kind_and_old_records_by_their_words() -> None:
+    from controllers.experience import EpisodeRecord
+    from p3dx_hil.learning.records import ended_counts
+
+    def record(ended: str, kind: str) -> EpisodeRecord:
+        return EpisodeRecord(1, 10, ended, 1.0, 1.0, 1.0, 1.0, 0.0, ended_kind=kind)
+
+    records = [
+        record("completed", "completed"),
+        record("r0 and r1 0.7 m apart closing at 0.3 m/s: would come closer than the safety distance", "safety distance"),
+        record("r1's agent stopped: r0 and r1 0.7 m apart: would come closer than the safety distance", "safety distance"),
+        record("r1's agent stopped: link fault on r1: port closed", "agent stopped"),  # a peer's stop for good
+        record("r2 left the arena (4.1, 0.2)", "arena"),
+        record("interrupted (SIGTERM)", "other"),  # no kind the core names: its first words
+        record("stale link on r1: no good SIP in time", ""),  # resumed from a state of before kinds were kept
+        record("r2 left the arena (4.1, 0.2)", ""),
+    ]
+    assert ended_counts(records) == {"agent stopped": 1, "arena": 2, "completed": 1, "interrupted (SIGTERM)": 1,
+                                     "safety distance": 2, "stale link": 1}

@@ -25,7 +25,7 @@ from controllers.pretrained import metadata_for, weight_arrays
 from controllers.training import TrainingConfig, TrainingHistory, TrainingResult, settled
 from p3dx_hil.config.file import ConfigError
 from p3dx_hil.config.learn import LearnConfig
-from p3dx_hil.core.stops import SAFETY_DISTANCE
+from p3dx_hil.core.stops import StopKind
 
 LEARNED = "learned"  # learned.npz, learned.json
 
@@ -97,7 +97,7 @@ def history(records: list[EpisodeRecord]) -> TrainingHistory:
         actor_sum=np.array([r.actor_sum for r in records]), critic_sum=np.array([r.critic_sum for r in records]),
         actor_disagreement=np.array([r.disagreement for r in records]),
         critic_disagreement=np.array([r.disagreement for r in records]),
-        collisions=np.array([SAFETY_DISTANCE in r.ended for r in records]),  # the paper's collisions
+        collisions=np.array([ended_as(r) == StopKind.SAFETY_DISTANCE.value for r in records]),  # the paper's collisions
         steps=np.array([r.steps for r in records]), cost_ratio=np.array([r.cost_over_lqr for r in records]),
     )
 
@@ -150,17 +150,25 @@ def settled_on(records: list[EpisodeRecord], training: TrainingConfig) -> bool:
 
 
 def ended_counts(records: list[EpisodeRecord]) -> dict[str, int]:
-    """How many episodes ended which way: completed, the safety distance, the arena, a stale link, or the
-    stop reason's first words for any other (the full reasons are in episodes.csv)."""
-    def kind(reason: str) -> str:
-        for marker, name in (("safety distance", "safety distance"), ("left the arena", "arena"),
-                             ("stale link", "stale link"), ("past the spacing bound", "spacing bound")):
-            if marker in reason:
-                return name
-        return reason.split(":", 1)[0]
-
-    kinds = [kind(r.ended) for r in records]
+    """How many episodes ended which way, by kind of stop (completed, safety distance, arena, stale link, spacing
+    bound, ...), or the stop reason's first words for a kind the core does not name (a signal, an exception; the
+    full reasons are in episodes.csv)."""
+    kinds = [ended_as(r) for r in records]
     return {k: kinds.count(k) for k in sorted(set(kinds))}
+
+
+def ended_as(record: EpisodeRecord) -> str:
+    """An episode's end as `ended_counts` counts it. A record resumed from a session's state of before kinds were
+    kept is read by its words."""
+    if record.ended_kind and record.ended_kind != StopKind.OTHER.value:
+        return record.ended_kind
+    if not record.ended_kind:
+        for kind in (StopKind.SAFETY_DISTANCE, StopKind.STALE_LINK, StopKind.SPACING):
+            if kind.value in record.ended:
+                return kind.value
+        if "left the arena" in record.ended:
+            return StopKind.ARENA.value
+    return record.ended.split(":", 1)[0]
 
 
 def figure(out: Path, training: TrainingConfig, records: list[EpisodeRecord]) -> None:

@@ -24,7 +24,7 @@ from p3dx_hil.config.run import RunConfig
 from p3dx_hil.core.listener import Listener
 from p3dx_hil.core.loop import RunResult
 from p3dx_hil.core.signals import reason_of, uninterrupted
-from p3dx_hil.core.stops import SAFETY_DISTANCE, lost_of
+from p3dx_hil.core.stops import SAFETY_DISTANCE, kind_of, lost_of
 from p3dx_hil.learning.env import FormationEnv
 from p3dx_hil.learning.records import (
     figure,
@@ -151,7 +151,8 @@ def learn(
                 break
             if own is not None:  # one laptop's agent: the team's cost, the same on every agent (its own is a share)
                 cost = env.team_cost() or cost
-            record = learner.record(episode + 1, steps, ended, cost, _spacing(env.result))
+            kind = kind_of(env.stop_reason)
+            record = learner.record(episode + 1, steps, ended, cost, _spacing(env.result), kind.value if kind else "")
             records.append(record)
             write_episode(out, learner, records)
             if progress is not None:
