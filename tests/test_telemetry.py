@@ -251,3 +251,39 @@ def test_a_plain_line_sums_up_a_large_team_and_names_its_robots_in_trouble() -> 
     done = replace(tick, robots=tuple(replace(r, link="closed") for r in tick.robots), stop_reason="completed")
     assert "links 16 closed," in plain_line(done) and plain_line(done).endswith("stopped: completed")
     assert "r1 (" in plain_line(team_tick(4))  # a small team still robot by robot
+
+
+def test_plain_lines_to_an_output_nobody_reads_never_hold_the_loop_and_say_what_they_dropped() -> None:
+    """A pipe whose reader stopped (a `less` paused at a page): once its buffer is full, the writer thread waits;
+    the loop's `on_tick` never does, lines past the backlog are dropped and the next line written counts them."""
+    import os
+    import re
+
+    from p3dx_hil.output.telemetry import PLAIN_BACKLOG
+
+    read_end, write_end = os.pipe()
+    console = Console(file=open(write_end, "w"), width=200, force_terminal=False)  # noqa: SIM115 (closed below)
+    telemetry = Telemetry(console)
+    ticks = 20_000  # a line a second of run time: 2000 lines, far more than the pipe holds
+    done = threading.Event()
+
+    def loop() -> None:
+        for step in range(1, ticks + 1):
+            telemetry.on_tick(synthetic_tick(step, steps_total=ticks + 1))
+        done.set()
+
+    threading.Thread(target=loop, daemon=True).start()
+    assert done.wait(60), "on_tick blocked behind an output nobody reads"
+    out: list[bytes] = []
+    reader = threading.Thread(target=lambda: out.extend(iter(lambda: os.read(read_end, 65536), b"")), daemon=True)
+    reader.start()  # the reader comes back
+    telemetry.close(synthetic_tick(ticks + 1, steps_total=ticks + 1, stop_reason="steps done"))
+    console.file.close()
+    reader.join(10)
+    os.close(read_end)
+    lines = b"".join(out).decode().splitlines()
+    said = [int(m.group(1)) for line in lines if (m := re.match(r"\((\d+) lines not shown: the output was not read\)", line))]
+    assert said and sum(said) > 0
+    assert len(lines) + sum(said) == 1 + ticks // 10 + 1  # every line (t 0.1 s, each second, the final) written or counted
+    assert len(lines) < ticks // 10 - PLAIN_BACKLOG  # the pipe held some, the backlog some: the rest dropped
+    assert lines[-1].endswith("stopped: steps done")

@@ -3,13 +3,16 @@
 A listener of the run loop (`p3dx_hil.core.listener`). Pull model: `on_tick` only stores the latest
 TickSnapshot (one assignment, never blocks the 10 Hz loop); rich's `Live` refresh thread renders it at
 ~4 Hz. Without a terminal (CI, a pipe) one plain line is printed per second of run time, plus the final
-one at `close`. On a terminal `run` draws it in a process of its own, fed the ticks through a pipe
+one at `close`, by a thread of their own (`PlainLines`): an output nobody reads holds that thread, never the
+loop. On a terminal `run` draws it in a process of its own, fed the ticks through a pipe
 (`p3dx_hil.output.display`), so that no frame holds the run loop's Python lock.
 """
 
 from __future__ import annotations
 
 import math
+import threading
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import TracebackType
@@ -30,6 +33,8 @@ from p3dx_hil.core.snapshot import RobotSnapshot, TickSnapshot
 
 REFRESH_HZ = 4
 PLAIN_PERIOD_S = 1.0
+PLAIN_BACKLOG = 30  # plain lines that may wait for an output not read (a paused `less`, a full pipe); more are dropped
+PLAIN_CLOSE_S = 2.0  # s `close` waits for the waiting lines to be written
 # the run config's defaults (one home): a SIP this old shows red, a pair this close, a battery this low yellow
 STALE_AFTER, SAFETY_DISTANCE, BATTERY_WARN = RunConfig.stale_after, RunConfig.safety_distance, SafetyConfig.battery_warn
 POSE_AGE_WARN = 0.02  # s: a command from a pose older than a fifth of the SIP cycle shows yellow
@@ -53,9 +58,12 @@ class Telemetry(Listener):
         self.latest: TickSnapshot | None = None
         self._next_plain_t = 0.0
         self._live: Live | None = None
+        self._plain: PlainLines | None = None
         if self.console.is_terminal:
             self._live = Live(console=self.console, get_renderable=self._renderable,
                               refresh_per_second=REFRESH_HZ, transient=False)
+        else:
+            self._plain = PlainLines(self.console)
 
     def on_tick(self, tick: TickSnapshot) -> None:
         """Store the tick for the next refresh (the terminal case) or print a line once per second (plain)."""
@@ -63,9 +71,9 @@ class Telemetry(Listener):
         if self._live is not None:
             if not self._live.is_started:
                 self._live.start()
-        elif tick.t + 1e-9 >= self._next_plain_t:
+        elif self._plain is not None and tick.t + 1e-9 >= self._next_plain_t:
             self._next_plain_t = math.floor(tick.t / PLAIN_PERIOD_S + 1e-9) * PLAIN_PERIOD_S + PLAIN_PERIOD_S
-            self.console.out(plain_line(tick), highlight=False)
+            self._plain.put(plain_line(tick))
 
     def close(self, final_tick: TickSnapshot | None = None, reason: str | None = None) -> None:
         """Render the final state once more and stop refreshing; safe to call twice. (`reason` is in the
@@ -78,8 +86,11 @@ class Telemetry(Listener):
             elif self.latest is not None:
                 self.console.print(dashboard(self.latest, self.stale_after, self.safety_distance, self.battery_warn))
             self._live = None
-        elif final_tick is not None:
-            self.console.out(plain_line(final_tick), highlight=False)
+        elif self._plain is not None:
+            if final_tick is not None:
+                self._plain.put(plain_line(final_tick))
+            self._plain.close()
+            self._plain = None
 
     def _renderable(self) -> RenderableType:
         if self.latest is None:
@@ -91,6 +102,53 @@ class Telemetry(Listener):
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
         self.close()
+
+
+class PlainLines:
+    """Lines written to a console by a thread of their own, in order. An output that is not read (a `less` paused
+    at a page, a pipe whose reader stopped) blocks a write once its buffer is full: that holds this thread, not the
+    run loop, which only queues; past `PLAIN_BACKLOG` lines waiting the oldest is dropped (the latest tells most),
+    and the next line written says how many were. `close` writes what waits, for at most `PLAIN_CLOSE_S`."""
+
+    def __init__(self, console: Console) -> None:
+        self.console = console
+        self.dropped = 0  # lines dropped since the last one written
+        self._waiting: deque[str] = deque()
+        self._ready = threading.Condition()
+        self._closing = False
+        self._writer: threading.Thread | None = None
+
+    def put(self, line: str) -> None:
+        with self._ready:
+            if len(self._waiting) >= PLAIN_BACKLOG:
+                self._waiting.popleft()
+                self.dropped += 1
+            self._waiting.append(line)
+            self._ready.notify()
+        if self._writer is None:
+            self._writer = threading.Thread(target=self._write, name="plain telemetry", daemon=True)
+            self._writer.start()
+
+    def close(self) -> None:
+        with self._ready:
+            self._closing = True
+            self._ready.notify()
+        if self._writer is not None:
+            self._writer.join(PLAIN_CLOSE_S)  # an output still blocked: what waits is lost with it
+
+    def _write(self) -> None:
+        while True:
+            with self._ready:
+                self._ready.wait_for(lambda: self._waiting or self._closing)
+                if not self._waiting:
+                    return
+                line, dropped, self.dropped = self._waiting.popleft(), self.dropped, 0
+            if dropped:
+                line = f"({dropped} lines not shown: the output was not read) {line}"
+            try:
+                self.console.out(line, highlight=False)
+            except (OSError, ValueError):  # the output is gone (a closed pipe): the run's records are whole
+                return
 
 
 def dashboard(tick: TickSnapshot, stale_after: float = STALE_AFTER, safety_distance: float = SAFETY_DISTANCE,
