@@ -112,6 +112,7 @@ class OdometryFilter:
         # the process noise's constant factors (white acceleration noise entering v and omega; a floor)
         self._accel_noise = np.diag([noise.accel**2, noise.angular_accel**2])
         self._noise_floor = np.eye(5) * 1e-12
+        self._r_inverse = 1.0 / np.diag(self._ekf.R)  # R is diagonal: the gate's bound y' R^-1 y
 
     @property
     def started(self) -> bool:
@@ -154,10 +155,7 @@ class OdometryFilter:
             return self._state(True)
         self._propagate(t)
         ekf = self._ekf
-        y = _residual(z, ekf.x[:, 0])
-        s = ekf.P + ekf.R  # H = I
-        distance = math.sqrt(float(y @ np.linalg.solve(s, y)))
-        if distance > self.noise.gate:
+        if self._beyond_gate(_residual(z, ekf.x[:, 0])):
             self.rejected += 1
             self._streak += 1
             if self._streak >= self.noise.max_rejections:
@@ -169,6 +167,15 @@ class OdometryFilter:
         ekf.update(z.reshape(5, 1), HJacobian=_identity, Hx=_measured, residual=_residual)
         ekf.x[2, 0] = wrap_angle(float(ekf.x[2, 0]))
         return self._state(True)
+
+    def _beyond_gate(self, y: np.ndarray) -> bool:
+        """Whether the residual `y` is further than the gate from the prediction: its Mahalanobis distance under
+        S = P + R (H = I). P is a covariance, so S >= R and y' R^-1 y bounds y' S^-1 y from above: a residual
+        inside the gate by that bound (with room for the solve's rounding) is inside it, and needs no solve."""
+        gate = self.noise.gate
+        if float((y * y) @ self._r_inverse) <= gate * gate * (1.0 - 1e-9):
+            return False
+        return math.sqrt(float(y @ np.linalg.solve(self._ekf.P + self._ekf.R, y))) > gate
 
     def predict(self, t: float) -> FilteredState:
         """The estimate propagated to `t` without a measurement."""
