@@ -8,6 +8,7 @@ exactly for `l > 0`; so the formation errors `e_i` are formed from these points,
 from __future__ import annotations
 
 import hashlib
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Protocol
@@ -96,8 +97,9 @@ def controlled_points(poses: Array, velocities: Array, lookahead: float) -> tupl
     """Positions and velocities (N, 2) of the points `lookahead` ahead of the axles."""
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     v, w = velocities[:, 0], velocities[:, 1] * lookahead
-    q = poses[:, :2] + lookahead * np.stack([c, s], axis=1)
-    p = np.stack([v * c - w * s, v * s + w * c], axis=1)
+    # columns side by side as `np.array(...).T` (a view): np.stack's same numbers at a quarter of its cost
+    q = poses[:, :2] + lookahead * np.array((c, s)).T
+    p = np.array((v * c - w * s, v * s + w * c)).T
     return q, p
 
 
@@ -109,11 +111,27 @@ def point_reference(q0: Array, p0: Array, a0: Array, lookahead: float) -> tuple[
     and the heading off the path by asin(l / R) (17 deg at l = 0.3 on the 1 m circle). The shift is the same
     for every robot, so the errors between neighbours are unchanged, and so is `a0` to first order.
     """
+    if np.shape(p0) == (2,):  # one time, the run loop's
+        return _point_reference_at_one(q0, p0, a0, lookahead)
     speed = np.linalg.norm(p0, axis=-1, keepdims=True)
     moving = speed > 1e-6  # a reference at rest has no tangent: no shift
     tangent = np.where(moving, p0 / np.where(moving, speed, 1.0), 0.0)
     turning = a0 - np.sum(a0 * tangent, axis=-1, keepdims=True) * tangent  # d(tangent)/dt = a_perp / |p0|
     return q0 + lookahead * tangent, p0 + lookahead * np.where(moving, turning / np.where(moving, speed, 1.0), 0.0)
+
+
+def _point_reference_at_one(q0: Array, p0: Array, a0: Array, lookahead: float) -> tuple[Array, Array]:
+    """`point_reference` for one time, (2,) vectors: the same sums and products on floats (the norm as numpy
+    forms it, the root of the sum of the squares), a fifth of the numpy calls."""
+    (qx, qy), (px, py), (ax, ay) = q0.tolist(), p0.tolist(), a0.tolist()
+    speed = math.sqrt(px * px + py * py)
+    if not speed > 1e-6:  # a reference at rest has no tangent: no shift
+        return np.array((qx + lookahead * 0.0, qy + lookahead * 0.0)), np.array((px + lookahead * 0.0, py + lookahead * 0.0))
+    tx, ty = px / speed, py / speed
+    along = ax * tx + ay * ty
+    turning = (ax - along * tx, ay - along * ty)
+    return (np.array((qx + lookahead * tx, qy + lookahead * ty)),
+            np.array((px + lookahead * (turning[0] / speed), py + lookahead * (turning[1] / speed))))
 
 
 def unicycle_commands(p_cmd: Array, theta: Array, lookahead: float) -> tuple[Array, Array]:
@@ -150,7 +168,7 @@ class FormationController:
         errors = local_errors(q, p, self.formation.offset_array, adjacency, pinning, *point_reference(q0, p0, a0, self.lookahead))
         v, omega, actions = self._eq22(p, poses[:, 2], self.policy.actions(errors, a0))
         return ControlStep(v=v, omega=omega, errors=errors, adjacency=adjacency, reference=(q0, p0), actions=actions,
-                           points=p, headings=poses[:, 2], pinning=pinning, accelerations=np.tile(a0, (len(p), 1)))
+                           points=p, headings=poses[:, 2], pinning=pinning, accelerations=np.array((a0,) * len(p)))
 
     def command(self, step: ControlStep, actions: Array) -> ControlStep:
         """`step` with the commands of eq. 22 for `actions` (N, 2), the u_i of each robot's controlled point:

@@ -22,7 +22,7 @@ def range_adjacency(q: Array, comm_range: float) -> Array:
     diff = q[:, None, :] - q[None, :, :]
     dist2 = np.einsum("ijk,ijk->ij", diff, diff)
     adjacency = (dist2 < comm_range * comm_range).astype(float)
-    np.fill_diagonal(adjacency, 0.0)
+    adjacency.flat[:: len(q) + 1] = 0.0  # the diagonal (np.fill_diagonal's way, without its checks)
     return adjacency
 
 
