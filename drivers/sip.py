@@ -10,8 +10,9 @@ little-endian; the checksum (big-endian word sum, odd byte XORed in) is sent hig
 from __future__ import annotations
 
 import math
+import operator
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, is_dataclass
 from enum import IntEnum
 from typing import Annotated, Any, NamedTuple, get_type_hints
@@ -364,6 +365,10 @@ class _Packer:
 
     def __init__(self, table: list[tuple[str, str]]) -> None:
         self.table = table
+        names = [name for name, _ in table]
+        # an object's fields in wire order in one call (attrgetter gives a tuple for two names or more)
+        self._values: Callable[[Any], tuple[Any, ...]] = (
+            operator.attrgetter(*names) if len(names) > 1 else lambda obj: tuple(getattr(obj, n) for n in names))
         self._plans: dict[int, list[tuple[int, int, struct.Struct | None, tuple[int, ...]]]] = {}
 
     def pack(self, values: Sequence[Any]) -> bytes:
@@ -375,13 +380,8 @@ class _Packer:
 
     def present(self, obj: Any) -> bytes:
         """Optional fields in wire order, up to the first absent (None) one."""
-        values = []
-        for name, _ in self.table:
-            value = getattr(obj, name)
-            if value is None:
-                break
-            values.append(value)
-        return self.pack(values)
+        values = self._values(obj)
+        return self.pack(values[: values.index(None)] if None in values else values)
 
     def _compile(self, n: int) -> list[tuple[int, int, struct.Struct | None, tuple[int, ...]]]:
         """(start, end, struct, masks) of each run of numbers among the first n fields; (i, i + 1, None, ()) a string."""

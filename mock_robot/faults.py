@@ -99,4 +99,6 @@ def _within(span: tuple[float, float] | None, t: float) -> bool:
 
 
 def _next_after(t: float, times: tuple[float, ...] | None) -> float:
-    return min((x for x in times or () if x > t), default=math.inf)
+    if not times:  # no such fault: every tick asks (the firmware's next deadline)
+        return math.inf
+    return min((x for x in times if x > t), default=math.inf)
