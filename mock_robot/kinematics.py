@@ -130,6 +130,15 @@ class Drive:
         self._next += 1
         return 0.0 + scale * value
 
+    def _normal_pair(self, scale: float) -> tuple[float, float]:
+        """Two draws of `_normal(scale)`, one a wheel, in one call while the block holds both (a substep takes
+        two or four)."""
+        i = self._next
+        if i + 2 > len(self._normals):
+            return self._normal(scale), self._normal(scale)
+        self._next = i + 2
+        return 0.0 + scale * self._normals[i], 0.0 + scale * self._normals[i + 1]
+
     @property
     def moving(self) -> bool:
         return self.v != 0.0 or self.w != 0.0
@@ -175,8 +184,8 @@ class Drive:
                 return
             if servoed:
                 vt, wt = self.target(sp, lim)
-            cruising = (vt, wt) == (self.v, self.w) and sp.heading is None and sp.distance is None
-            h = dt if cruising and not noisy else min(self.substep_s, dt)
+            cruising = not noisy and (vt, wt) == (self.v, self.w) and sp.heading is None and sp.distance is None
+            h = dt if cruising else min(self.substep_s, dt)
             dt -= h
             if self.stage_ramp:
                 self.v = _stage_ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h, STAGE_SNAP[0])
@@ -196,10 +205,10 @@ class Drive:
         dl, dr = left * h, right * h
         ml, mr, gl, gr = dl, dr, dl, dr
         if self.encoder_noise:
-            nl, nr = self._normal(self.encoder_noise), self._normal(self.encoder_noise)
+            nl, nr = self._normal_pair(self.encoder_noise)
             ml, mr = dl * (1.0 + nl), dr * (1.0 + nr)
         if self.slip:
-            sl, sr = self._normal(self.slip), self._normal(self.slip)
+            sl, sr = self._normal_pair(self.slip)
             gl, gr = dl * (1.0 + sl), dr * (1.0 + sr)
         half = self.params.diff_conv / 2.0  # rad per mm of wheel difference
         self.odometry.step((ml + mr) / 2.0, (mr - ml) * half)
