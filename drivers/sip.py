@@ -374,8 +374,7 @@ class _Packer:
     def pack(self, values: Sequence[Any]) -> bytes:
         """The first `len(values)` fields of the table, with these values."""
         plan = self._plans.get(len(values)) or self._compile(len(values))
-        return b"".join([str(values[a]).encode("latin-1") + b"\x00" if st is None
-                         else st.pack(*[int(v) & m if m else int(v) for v, m in zip(values[a:b], masks, strict=True)])
+        return b"".join([str(values[a]).encode("latin-1") + b"\x00" if st is None else _pack_run(st, values[a:b], masks)
                          for a, b, st, masks in plan])
 
     def present(self, obj: Any) -> bytes:
@@ -399,6 +398,16 @@ class _Packer:
             start = i + 1
         self._plans[n] = plan
         return plan
+
+
+def _pack_run(st: struct.Struct, values: Sequence[Any], masks: tuple[int, ...]) -> bytes:
+    """A run of numbers as `_pack` writes each: cast to int, an unsigned one cut to its width (`masks`, 0: a
+    signed one). Values the struct takes as they are (integers in their field's range) are what the cast and the
+    cut leave them, so they go in at once; only a run the struct refuses (a float, a negative unsigned) is cast."""
+    try:
+        return st.pack(*values)
+    except struct.error:
+        return st.pack(*[int(v) & m if m else int(v) for v, m in zip(values, masks, strict=True)])
 
 
 def _read_present(cur: _Cursor, table: list[tuple[str, str]]) -> dict[str, Any]:
