@@ -124,19 +124,15 @@ def _servo(targets: Array, start: Array, accel: Array, decel: Array) -> Array:
     current = model[0] = np.tile(start, (rows, 1))
     by_step = np.ascontiguousarray(targets.transpose(1, 0, 2))
     symmetric = bool(np.array_equal(accel, decel))
-    low, change = -accel, np.empty((rows, 2))
-    for g in range(steps):
-        target = by_step[g]
-        if symmetric:
-            step = accel
-        else:
+    low, step, change = -accel, accel, np.empty((rows, 2))
+    for target, out in zip(by_step, model[1:], strict=True):  # each step's targets, and where its state goes
+        if not symmetric:
             speeding_up = ((current * target > 0) & (np.abs(target) > np.abs(current))) | (current == 0.0)
             step = np.where(speeding_up, accel, decel)
             low = -step
         np.subtract(target, current, out=change)
-        np.maximum(change, low, out=change)
-        np.minimum(change, step, out=change)
-        current = np.add(current, change, out=model[g + 1])
+        change.clip(low, step, out=change)  # np.maximum then np.minimum, in one call
+        current = np.add(current, change, out=out)
     return model.transpose(1, 0, 2)
 
 
