@@ -226,12 +226,13 @@ def step_planned(controller: Control, t: float, now: float, plans: Sequence[Plan
     errors, actions, points, headings = np.zeros((n, 4)), np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n)
     pinning, accelerations = np.zeros(n), np.zeros((n, 2))
     first: ControlStep | None = None
+    velocities = np.array([p.velocity for p in plans])  # the same at every dead time
     for i, d in enumerate(ahead):
         if d is None:
             continue
         if d not in steps:
             poses = np.array([p.pose_at(now + d) for p in plans])
-            steps[d] = controller.step(t + d, poses, np.array([p.velocity for p in plans]))
+            steps[d] = controller.step(t + d, poses, velocities)
         out = steps[d]
         first = out if first is None else first
         v[i], omega[i] = np.asarray(out.v, float)[i], np.asarray(out.omega, float)[i]

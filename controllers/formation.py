@@ -43,4 +43,4 @@ def local_errors(
     """
     stacked = np.concatenate([q - offsets, p], axis=1)
     reference = np.concatenate([q0, p0])
-    return pinned_laplacian(adjacency, pinning) @ stacked - np.outer(pinning, reference)
+    return pinned_laplacian(adjacency, pinning) @ stacked - pinning[:, None] * reference  # np.outer's products
