@@ -20,7 +20,7 @@ Array = NDArray[np.floating[Any]]  # float arrays (numpy types results of arithm
 def range_adjacency(q: Array, comm_range: float) -> Array:
     """`a_ij = 1` iff `|q_i - q_j| < comm_range`, i != j; q is (N, 2), the result (N, N) floats."""
     diff = q[:, None, :] - q[None, :, :]
-    dist2 = np.einsum("ijk,ijk->ij", diff, diff)
+    dist2 = np.add.reduce(diff * diff, axis=-1)  # einsum's sums of two squares, without its dispatch
     adjacency = (dist2 < comm_range * comm_range).astype(float)
     adjacency.flat[:: len(q) + 1] = 0.0  # the diagonal (np.fill_diagonal's way, without its checks)
     return adjacency

@@ -705,27 +705,27 @@ def decode_sim_set_pose(data: bytes) -> SimPose:
     return SimPose(*struct.unpack_from("<iii", data, 1))
 
 
-@dataclass(frozen=True)
-class SimStat:
-    """The SIMSTAT packet (0x62): the simulator's timing and the robot's true pose."""
+class SimStat(NamedTuple):
+    """The SIMSTAT packet (0x62): the simulator's timing and the robot's true pose. A named tuple, as `StandardSip`:
+    the emulator makes one and the driver reads one each SIP cycle (a frozen dataclass pays a call per field)."""
 
-    text1: str = _wire("str", "")  # empty in AMRISim ("compatibility with older versions")
-    text2: str = _wire("str", "")
-    flags: int = _wire("u32", 0)  # bit 1: map has a geographic origin; bit 2: odometry error modelled
-    sim_interval_ms: int = _wire("u16", 100)
-    real_interval_ms: int = _wire("u16", 100)
-    last_interval_ms: int = _wire("u16", 100)
-    x_mm: int = _wire("i32", 0)  # true pose
-    y_mm: int = _wire("i32", 0)
-    z_mm: int = _wire("i32", 0)
-    th_deg: int = _wire("i32", 0)
-    latitude_e7: int = _wire("i32", 0)
-    longitude_e7: int = _wire("i32", 0)
-    altitude_cm: int = _wire("i32", 0)
-    gps_dop_x100: int = _wire("i32", -1)  # -1: no GPS
-    odometry_error_x_e7: int = _wire("i32", 0)  # 0 when not modelled
-    odometry_error_y_e7: int = _wire("i32", 0)
-    odometry_error_th_e7: int = _wire("i32", 0)
+    text1: Annotated[str, "str"] = ""  # empty in AMRISim ("compatibility with older versions")
+    text2: Annotated[str, "str"] = ""
+    flags: Annotated[int, "u32"] = 0  # bit 1: map has a geographic origin; bit 2: odometry error modelled
+    sim_interval_ms: Annotated[int, "u16"] = 100
+    real_interval_ms: Annotated[int, "u16"] = 100
+    last_interval_ms: Annotated[int, "u16"] = 100
+    x_mm: Annotated[int, "i32"] = 0  # true pose
+    y_mm: Annotated[int, "i32"] = 0
+    z_mm: Annotated[int, "i32"] = 0
+    th_deg: Annotated[int, "i32"] = 0
+    latitude_e7: Annotated[int, "i32"] = 0
+    longitude_e7: Annotated[int, "i32"] = 0
+    altitude_cm: Annotated[int, "i32"] = 0
+    gps_dop_x100: Annotated[int, "i32"] = -1  # -1: no GPS
+    odometry_error_x_e7: Annotated[int, "i32"] = 0  # 0 when not modelled
+    odometry_error_y_e7: Annotated[int, "i32"] = 0
+    odometry_error_th_e7: Annotated[int, "i32"] = 0
 
     @property
     def pose(self) -> SimPose:
