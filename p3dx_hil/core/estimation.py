@@ -55,7 +55,7 @@ class FilteredState:
 
 def _residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Measurement minus prediction, the heading taken the short way round."""
-    r = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    r = np.subtract(a, b, dtype=float)
     flat = r.reshape(-1)
     flat[2] = wrap_angle(flat[2].item())
     return r
@@ -87,7 +87,7 @@ class _UnicycleEKF(ExtendedKalmanFilter):
 
     def predict_x(self, u=0) -> None:
         x, y, th, v, w = self.x[:, 0].tolist()
-        self.x = np.array([[c] for c in unicycle(x, y, th, v, w, self.dt)])
+        self.x = np.array(unicycle(x, y, th, v, w, self.dt)).reshape(5, 1)
 
 
 class OdometryFilter:
@@ -110,7 +110,7 @@ class OdometryFilter:
             [noise.position**2, noise.position**2, noise.heading**2, noise.velocity**2, noise.turn_rate**2]
         )
         # the process noise's constant factors (white acceleration noise entering v and omega; a floor)
-        self._accel_noise = np.diag([noise.accel**2, noise.angular_accel**2])
+        self._accel_noise = np.array([noise.accel**2, noise.angular_accel**2])  # the diagonal of its covariance
         self._noise_floor = np.eye(5) * 1e-12
         self._r_inverse = 1.0 / np.diag(self._ekf.R)  # R is diagonal: the gate's bound y' R^-1 y
 
@@ -144,7 +144,7 @@ class OdometryFilter:
         F[0, 2], F[0, 3], F[1, 2], F[1, 3], F[2, 4] = -v * sin * dt, cos * dt, v * cos * dt, sin * dt, dt
         g = np.zeros((5, 2))
         g[0, 0], g[1, 0], g[2, 1], g[3, 0], g[4, 1] = 0.5 * dt**2 * cos, 0.5 * dt**2 * sin, 0.5 * dt**2, dt, dt
-        ekf.Q = g @ self._accel_noise @ g.T + self._noise_floor
+        ekf.Q = (g * self._accel_noise) @ g.T + self._noise_floor  # G diag(noise) G': the product by a diagonal
         ekf.predict()
         self._t = t
 
