@@ -173,14 +173,17 @@ class Drive:
 
         Substep by substep (a tick's ~10 a robot, the emulator's most of it): what a substep does not change is
         formed once, the limits in rad and, unless a heading or a distance is servoed, the target."""
-        if sp.idle and not self.moving:
+        idle = sp.idle  # changes only when a MOVE arrives (below)
+        if idle and not self.moving:
             return
+        ta, td = lim.trans_accel, lim.trans_decel
         ra, rd = math.radians(lim.rot_accel), math.radians(lim.rot_decel)
+        v_snap, w_snap = STAGE_SNAP
         noisy = bool(self.encoder_noise or self.slip)
         servoed = sp.heading is not None or sp.distance is not None
         vt, wt = self.target(sp, lim)
         while dt > 1e-12:
-            if sp.idle and not self.moving:
+            if idle and not self.moving:
                 return
             if servoed:
                 vt, wt = self.target(sp, lim)
@@ -188,16 +191,17 @@ class Drive:
             h = dt if cruising else min(self.substep_s, dt)
             dt -= h
             if self.stage_ramp:
-                self.v = _stage_ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h, STAGE_SNAP[0])
-                self.w = _stage_ramp(self.w, wt, ra, rd, h, STAGE_SNAP[1])
+                self.v = _stage_ramp(self.v, vt, ta, td, h, v_snap)
+                self.w = _stage_ramp(self.w, wt, ra, rd, h, w_snap)
             else:
-                self.v = _ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h)
+                self.v = _ramp(self.v, vt, ta, td, h)
                 self.w = _ramp(self.w, wt, ra, rd, h)
             travelled = self._move(h)
             if sp.distance is not None:
                 sp.distance -= travelled
                 if abs(sp.distance) <= MOVE_DONE_MM and self.v == 0.0:
                     sp.distance, sp.v = None, 0.0  # arrived: the MOVE is over
+                    idle = sp.idle
 
     def _move(self, h: float) -> float:
         """Integrate `h` seconds at the current (v, w); returns the odometric travel in mm."""
