@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -91,6 +91,14 @@ class ControlStep:
     headings: Array | None = None  # (N,) ... the headings eq. 22 turns `p_i + u_i dt` into (v, omega) with
     pinning: Array | None = None  # (N,) b_i, isolated robots included: who sees the reference
     accelerations: Array | None = None  # (N, 2) the reference's acceleration a0 at each row's run time
+
+    def with_commands(self, v: Array, omega: Array, actions: Array) -> ControlStep:
+        """This step with other commands and the actions they came from: `dataclasses.replace(self, v=..., omega=...,
+        actions=...)`, copied by its fields' dict (no field is derived from another), a fraction of replace's cost
+        (an env's step, every tick)."""
+        step = object.__new__(ControlStep)
+        step.__dict__.update(self.__dict__, v=v, omega=omega, actions=actions)
+        return step
 
 
 def controlled_points(poses: Array, velocities: Array, lookahead: float) -> tuple[Array, Array]:
@@ -175,7 +183,7 @@ class FormationController:
         the policy's, or an external learner's or an exploring one's in its place (the errors are the same)."""
         assert step.points is not None and step.headings is not None, "a step of this controller"
         v, omega, actions = self._eq22(step.points, step.headings, actions)
-        return replace(step, v=v, omega=omega, actions=actions)
+        return step.with_commands(v, omega, actions)
 
     def _eq22(self, points: Array, headings: Array, actions: Array) -> tuple[Array, Array, Array]:
         """`(v, omega)` that take each controlled point to `p_i + u_i dt`, and the actions `u_i` as (N, 2) floats.

@@ -134,8 +134,8 @@ class Snapshots:
             true = separation_measures(truths, self.offsets, pairs)
         ref = control.reference
         q0 = (float(ref[0][0]), float(ref[0][1])) if ref is not None else (math.nan, math.nan)
-        p0 = np.asarray(ref[1]).reshape(-1)[:2] if ref is not None else None
-        path_heading = math.atan2(p0[1], p0[0]) if p0 is not None and np.hypot(*p0) > 1e-6 else math.nan
+        p0 = np.asarray(ref[1]).reshape(-1)[:2].tolist() if ref is not None else None
+        path_heading = math.atan2(p0[1], p0[0]) if p0 is not None and math.hypot(*p0) > 1e-6 else math.nan
         return TickSnapshot(
             step=step, steps_total=self.steps_total, t=t, robots=tuple(commanded), reference=q0,
             phase=self.phase_of(t), separation=measures.separation, min_separation=measures.min_separation,
