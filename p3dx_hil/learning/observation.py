@@ -13,11 +13,10 @@ def observations(errors: np.ndarray, adjacency: np.ndarray | None) -> np.ndarray
     """Every agent's observation (N, 4 + 5 (N - 1)) from the local errors (N, 4) and the graph (N, N)."""
     n = errors.shape[0]
     linked = np.ones((n, n)) - np.eye(n) if adjacency is None else np.asarray(adjacency, float)
-    rows = []
-    for i in range(n):
-        others = [np.concatenate([[linked[i, j]], errors[j] * linked[i, j]]) for j in range(n) if j != i]
-        rows.append(np.concatenate([errors[i], *others]))
-    return np.asarray(rows, dtype=np.float32)
+    a = linked[:, :, None]
+    heard = np.concatenate([a, errors[None, :, :] * a], axis=2)  # (N, N, 5): row i, column j: (a_ij, a_ij e_j)
+    others = heard[~np.eye(n, dtype=bool)].reshape(n, 5 * (n - 1))  # each row's j != i, in order
+    return np.concatenate([errors, others], axis=1).astype(np.float32)
 
 
 def heard_of(message: AgentMessage) -> Heard:
