@@ -55,8 +55,9 @@ class Pose:
 
     def step(self, ds: float, dth: float) -> None:
         """Advance along an arc of length ds turning by dth: exact for any arc, so steps may be long."""
-        mid = self.theta + dth / 2.0
-        chord = ds if abs(dth) < 1e-9 else ds * math.sin(dth / 2.0) / (dth / 2.0)
+        half = dth / 2.0
+        mid = self.theta + half
+        chord = ds if abs(dth) < 1e-9 else ds * math.sin(half) / half
         self.x += chord * math.cos(mid)
         self.y += chord * math.sin(mid)
         self.theta = wrap_angle(self.theta + dth)
@@ -215,8 +216,9 @@ class Drive:
             sl, sr = self._normal_pair(self.slip)
             gl, gr = dl * (1.0 + sl), dr * (1.0 + sr)
         half = self.params.diff_conv / 2.0  # rad per mm of wheel difference
-        self.odometry.step((ml + mr) / 2.0, (mr - ml) * half)
+        travelled = (ml + mr) / 2.0
+        self.odometry.step(travelled, (mr - ml) * half)
         self.true_pose.step((gl + gr) / 2000.0, (gr - gl) * half)
         self.wheel_travel[0] += ml
         self.wheel_travel[1] += mr
-        return (ml + mr) / 2.0
+        return travelled
