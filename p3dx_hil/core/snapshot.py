@@ -157,6 +157,6 @@ class Snapshots:
 def _pairs(adjacency: Any) -> list[tuple[int, int]] | None:
     if adjacency is None:
         return None
-    a = np.asarray(adjacency)
-    pairs = [(i, j) for i in range(len(a)) for j in range(i + 1, len(a)) if a[i, j]]
+    a = np.asarray(adjacency).tolist()  # rows of floats: indexed here a pair at a time
+    pairs = [(i, j) for i in range(len(a)) for j in range(i + 1, len(a)) if a[i][j]]
     return pairs or None
