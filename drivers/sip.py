@@ -10,8 +10,9 @@ little-endian; the checksum (big-endian word sum, odd byte XORed in) is sent hig
 from __future__ import annotations
 
 import math
+import operator
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, is_dataclass
 from enum import IntEnum
 from typing import Annotated, Any, NamedTuple, get_type_hints
@@ -364,24 +365,22 @@ class _Packer:
 
     def __init__(self, table: list[tuple[str, str]]) -> None:
         self.table = table
+        names = [name for name, _ in table]
+        # an object's fields in wire order in one call (attrgetter gives a tuple for two names or more)
+        self._values: Callable[[Any], tuple[Any, ...]] = (
+            operator.attrgetter(*names) if len(names) > 1 else lambda obj: tuple(getattr(obj, n) for n in names))
         self._plans: dict[int, list[tuple[int, int, struct.Struct | None, tuple[int, ...]]]] = {}
 
     def pack(self, values: Sequence[Any]) -> bytes:
         """The first `len(values)` fields of the table, with these values."""
         plan = self._plans.get(len(values)) or self._compile(len(values))
-        return b"".join([str(values[a]).encode("latin-1") + b"\x00" if st is None
-                         else st.pack(*[int(v) & m if m else int(v) for v, m in zip(values[a:b], masks, strict=True)])
+        return b"".join([str(values[a]).encode("latin-1") + b"\x00" if st is None else _pack_run(st, values[a:b], masks)
                          for a, b, st, masks in plan])
 
     def present(self, obj: Any) -> bytes:
         """Optional fields in wire order, up to the first absent (None) one."""
-        values = []
-        for name, _ in self.table:
-            value = getattr(obj, name)
-            if value is None:
-                break
-            values.append(value)
-        return self.pack(values)
+        values = self._values(obj)
+        return self.pack(values[: values.index(None)] if None in values else values)
 
     def _compile(self, n: int) -> list[tuple[int, int, struct.Struct | None, tuple[int, ...]]]:
         """(start, end, struct, masks) of each run of numbers among the first n fields; (i, i + 1, None, ()) a string."""
@@ -399,6 +398,16 @@ class _Packer:
             start = i + 1
         self._plans[n] = plan
         return plan
+
+
+def _pack_run(st: struct.Struct, values: Sequence[Any], masks: tuple[int, ...]) -> bytes:
+    """A run of numbers as `_pack` writes each: cast to int, an unsigned one cut to its width (`masks`, 0: a
+    signed one). Values the struct takes as they are (integers in their field's range) are what the cast and the
+    cut leave them, so they go in at once; only a run the struct refuses (a float, a negative unsigned) is cast."""
+    try:
+        return st.pack(*values)
+    except struct.error:
+        return st.pack(*[int(v) & m if m else int(v) for v, m in zip(values, masks, strict=True)])
 
 
 def _read_present(cur: _Cursor, table: list[tuple[str, str]]) -> dict[str, Any]:
@@ -696,27 +705,27 @@ def decode_sim_set_pose(data: bytes) -> SimPose:
     return SimPose(*struct.unpack_from("<iii", data, 1))
 
 
-@dataclass(frozen=True)
-class SimStat:
-    """The SIMSTAT packet (0x62): the simulator's timing and the robot's true pose."""
+class SimStat(NamedTuple):
+    """The SIMSTAT packet (0x62): the simulator's timing and the robot's true pose. A named tuple, as `StandardSip`:
+    the emulator makes one and the driver reads one each SIP cycle (a frozen dataclass pays a call per field)."""
 
-    text1: str = _wire("str", "")  # empty in AMRISim ("compatibility with older versions")
-    text2: str = _wire("str", "")
-    flags: int = _wire("u32", 0)  # bit 1: map has a geographic origin; bit 2: odometry error modelled
-    sim_interval_ms: int = _wire("u16", 100)
-    real_interval_ms: int = _wire("u16", 100)
-    last_interval_ms: int = _wire("u16", 100)
-    x_mm: int = _wire("i32", 0)  # true pose
-    y_mm: int = _wire("i32", 0)
-    z_mm: int = _wire("i32", 0)
-    th_deg: int = _wire("i32", 0)
-    latitude_e7: int = _wire("i32", 0)
-    longitude_e7: int = _wire("i32", 0)
-    altitude_cm: int = _wire("i32", 0)
-    gps_dop_x100: int = _wire("i32", -1)  # -1: no GPS
-    odometry_error_x_e7: int = _wire("i32", 0)  # 0 when not modelled
-    odometry_error_y_e7: int = _wire("i32", 0)
-    odometry_error_th_e7: int = _wire("i32", 0)
+    text1: Annotated[str, "str"] = ""  # empty in AMRISim ("compatibility with older versions")
+    text2: Annotated[str, "str"] = ""
+    flags: Annotated[int, "u32"] = 0  # bit 1: map has a geographic origin; bit 2: odometry error modelled
+    sim_interval_ms: Annotated[int, "u16"] = 100
+    real_interval_ms: Annotated[int, "u16"] = 100
+    last_interval_ms: Annotated[int, "u16"] = 100
+    x_mm: Annotated[int, "i32"] = 0  # true pose
+    y_mm: Annotated[int, "i32"] = 0
+    z_mm: Annotated[int, "i32"] = 0
+    th_deg: Annotated[int, "i32"] = 0
+    latitude_e7: Annotated[int, "i32"] = 0
+    longitude_e7: Annotated[int, "i32"] = 0
+    altitude_cm: Annotated[int, "i32"] = 0
+    gps_dop_x100: Annotated[int, "i32"] = -1  # -1: no GPS
+    odometry_error_x_e7: Annotated[int, "i32"] = 0  # 0 when not modelled
+    odometry_error_y_e7: Annotated[int, "i32"] = 0
+    odometry_error_th_e7: Annotated[int, "i32"] = 0
 
     @property
     def pose(self) -> SimPose:

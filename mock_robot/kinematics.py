@@ -55,8 +55,9 @@ class Pose:
 
     def step(self, ds: float, dth: float) -> None:
         """Advance along an arc of length ds turning by dth: exact for any arc, so steps may be long."""
-        mid = self.theta + dth / 2.0
-        chord = ds if abs(dth) < 1e-9 else ds * math.sin(dth / 2.0) / (dth / 2.0)
+        half = dth / 2.0
+        mid = self.theta + half
+        chord = ds if abs(dth) < 1e-9 else ds * math.sin(half) / half
         self.x += chord * math.cos(mid)
         self.y += chord * math.sin(mid)
         self.theta = wrap_angle(self.theta + dth)
@@ -130,6 +131,15 @@ class Drive:
         self._next += 1
         return 0.0 + scale * value
 
+    def _normal_pair(self, scale: float) -> tuple[float, float]:
+        """Two draws of `_normal(scale)`, one a wheel, in one call while the block holds both (a substep takes
+        two or four)."""
+        i = self._next
+        if i + 2 > len(self._normals):
+            return self._normal(scale), self._normal(scale)
+        self._next = i + 2
+        return 0.0 + scale * self._normals[i], 0.0 + scale * self._normals[i + 1]
+
     @property
     def moving(self) -> bool:
         return self.v != 0.0 or self.w != 0.0
@@ -164,31 +174,35 @@ class Drive:
 
         Substep by substep (a tick's ~10 a robot, the emulator's most of it): what a substep does not change is
         formed once, the limits in rad and, unless a heading or a distance is servoed, the target."""
-        if sp.idle and not self.moving:
+        idle = sp.idle  # changes only when a MOVE arrives (below)
+        if idle and not self.moving:
             return
+        ta, td = lim.trans_accel, lim.trans_decel
         ra, rd = math.radians(lim.rot_accel), math.radians(lim.rot_decel)
+        v_snap, w_snap = STAGE_SNAP
         noisy = bool(self.encoder_noise or self.slip)
         servoed = sp.heading is not None or sp.distance is not None
         vt, wt = self.target(sp, lim)
         while dt > 1e-12:
-            if sp.idle and not self.moving:
+            if idle and not self.moving:
                 return
             if servoed:
                 vt, wt = self.target(sp, lim)
-            cruising = (vt, wt) == (self.v, self.w) and sp.heading is None and sp.distance is None
-            h = dt if cruising and not noisy else min(self.substep_s, dt)
+            cruising = not noisy and (vt, wt) == (self.v, self.w) and sp.heading is None and sp.distance is None
+            h = dt if cruising else min(self.substep_s, dt)
             dt -= h
             if self.stage_ramp:
-                self.v = _stage_ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h, STAGE_SNAP[0])
-                self.w = _stage_ramp(self.w, wt, ra, rd, h, STAGE_SNAP[1])
+                self.v = _stage_ramp(self.v, vt, ta, td, h, v_snap)
+                self.w = _stage_ramp(self.w, wt, ra, rd, h, w_snap)
             else:
-                self.v = _ramp(self.v, vt, lim.trans_accel, lim.trans_decel, h)
+                self.v = _ramp(self.v, vt, ta, td, h)
                 self.w = _ramp(self.w, wt, ra, rd, h)
             travelled = self._move(h)
             if sp.distance is not None:
                 sp.distance -= travelled
                 if abs(sp.distance) <= MOVE_DONE_MM and self.v == 0.0:
                     sp.distance, sp.v = None, 0.0  # arrived: the MOVE is over
+                    idle = sp.idle
 
     def _move(self, h: float) -> float:
         """Integrate `h` seconds at the current (v, w); returns the odometric travel in mm."""
@@ -196,14 +210,15 @@ class Drive:
         dl, dr = left * h, right * h
         ml, mr, gl, gr = dl, dr, dl, dr
         if self.encoder_noise:
-            nl, nr = self._normal(self.encoder_noise), self._normal(self.encoder_noise)
+            nl, nr = self._normal_pair(self.encoder_noise)
             ml, mr = dl * (1.0 + nl), dr * (1.0 + nr)
         if self.slip:
-            sl, sr = self._normal(self.slip), self._normal(self.slip)
+            sl, sr = self._normal_pair(self.slip)
             gl, gr = dl * (1.0 + sl), dr * (1.0 + sr)
         half = self.params.diff_conv / 2.0  # rad per mm of wheel difference
-        self.odometry.step((ml + mr) / 2.0, (mr - ml) * half)
+        travelled = (ml + mr) / 2.0
+        self.odometry.step(travelled, (mr - ml) * half)
         self.true_pose.step((gl + gr) / 2000.0, (gr - gl) * half)
         self.wheel_travel[0] += ml
         self.wheel_travel[1] += mr
-        return (ml + mr) / 2.0
+        return travelled

@@ -55,7 +55,7 @@ class FilteredState:
 
 def _residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Measurement minus prediction, the heading taken the short way round."""
-    r = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    r = np.subtract(a, b, dtype=float)
     flat = r.reshape(-1)
     flat[2] = wrap_angle(flat[2].item())
     return r
@@ -87,7 +87,7 @@ class _UnicycleEKF(ExtendedKalmanFilter):
 
     def predict_x(self, u=0) -> None:
         x, y, th, v, w = self.x[:, 0].tolist()
-        self.x = np.array([[c] for c in unicycle(x, y, th, v, w, self.dt)])
+        self.x = np.array(unicycle(x, y, th, v, w, self.dt)).reshape(5, 1)
 
 
 class OdometryFilter:
@@ -110,8 +110,9 @@ class OdometryFilter:
             [noise.position**2, noise.position**2, noise.heading**2, noise.velocity**2, noise.turn_rate**2]
         )
         # the process noise's constant factors (white acceleration noise entering v and omega; a floor)
-        self._accel_noise = np.diag([noise.accel**2, noise.angular_accel**2])
+        self._accel_noise = np.array([noise.accel**2, noise.angular_accel**2])  # the diagonal of its covariance
         self._noise_floor = np.eye(5) * 1e-12
+        self._r_inverse = 1.0 / np.diag(self._ekf.R)  # R is diagonal: the gate's bound y' R^-1 y
 
     @property
     def started(self) -> bool:
@@ -143,7 +144,7 @@ class OdometryFilter:
         F[0, 2], F[0, 3], F[1, 2], F[1, 3], F[2, 4] = -v * sin * dt, cos * dt, v * cos * dt, sin * dt, dt
         g = np.zeros((5, 2))
         g[0, 0], g[1, 0], g[2, 1], g[3, 0], g[4, 1] = 0.5 * dt**2 * cos, 0.5 * dt**2 * sin, 0.5 * dt**2, dt, dt
-        ekf.Q = g @ self._accel_noise @ g.T + self._noise_floor
+        ekf.Q = (g * self._accel_noise) @ g.T + self._noise_floor  # G diag(noise) G': the product by a diagonal
         ekf.predict()
         self._t = t
 
@@ -154,10 +155,7 @@ class OdometryFilter:
             return self._state(True)
         self._propagate(t)
         ekf = self._ekf
-        y = _residual(z, ekf.x[:, 0])
-        s = ekf.P + ekf.R  # H = I
-        distance = math.sqrt(float(y @ np.linalg.solve(s, y)))
-        if distance > self.noise.gate:
+        if self._beyond_gate(_residual(z, ekf.x[:, 0])):
             self.rejected += 1
             self._streak += 1
             if self._streak >= self.noise.max_rejections:
@@ -169,6 +167,15 @@ class OdometryFilter:
         ekf.update(z.reshape(5, 1), HJacobian=_identity, Hx=_measured, residual=_residual)
         ekf.x[2, 0] = wrap_angle(float(ekf.x[2, 0]))
         return self._state(True)
+
+    def _beyond_gate(self, y: np.ndarray) -> bool:
+        """Whether the residual `y` is further than the gate from the prediction: its Mahalanobis distance under
+        S = P + R (H = I). P is a covariance, so S >= R and y' R^-1 y bounds y' S^-1 y from above: a residual
+        inside the gate by that bound (with room for the solve's rounding) is inside it, and needs no solve."""
+        gate = self.noise.gate
+        if float((y * y) @ self._r_inverse) <= gate * gate * (1.0 - 1e-9):
+            return False
+        return math.sqrt(float(y @ np.linalg.solve(self._ekf.P + self._ekf.R, y))) > gate
 
     def predict(self, t: float) -> FilteredState:
         """The estimate propagated to `t` without a measurement."""
