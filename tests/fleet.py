@@ -28,7 +28,7 @@ from mock_robot.firmware import Firmware
 from mock_robot.settings import RobotSettings
 from mock_robot.tcp import TcpRobotServer
 from p3dx_hil.config.robots import RobotEntry
-from wire import STOP
+from wire import STOP, motion_after_the_stop
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,6 +75,21 @@ def stop_received_at(firmware: Firmware, since: float) -> float | None:
     log = firmware.commands(since=since)
     names = [(c.command, c.arg) for _, c in log]
     return next((log[i][0] for i in range(len(log)) if names[i:i + len(STOP)] == STOP), None)
+
+
+def stops_after_a_kill(names: Sequence[str], servers: Sequence[TcpRobotServer], victim: str,
+                       killed: float) -> dict[str, float]:
+    """Seconds from the kill to each other robot's stop, by its own firmware's log; each must have taken one and
+    been sent no motion after it."""
+    late = {}
+    for name, server in zip(names, servers, strict=True):
+        if name == victim:
+            continue
+        at = stop_received_at(server.firmware, killed)
+        assert at is not None, f"{name}'s robot took no stop"
+        assert not motion_after_the_stop(server.firmware), name
+        late[name] = at - killed
+    return late
 
 
 def moving_after(firmware: Firmware, since: float) -> bool:

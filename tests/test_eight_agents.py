@@ -87,18 +87,14 @@ def test_one_agent_killed_every_other_robot_takes_its_stop_within_600_ms(tmp_pat
         for s in servers:
             s.stop()
     assert said[victim][0] == -9
-    late = {}
-    for name, server in zip(agents.names, servers, strict=True):
+    for name in agents.names:
         if name == victim:
             continue
         code, _, err = said[name]
         assert code == 1, (name, err[-2000:])
         reason = json.loads((agents.out(name) / "summary.json").read_text())["stop_reason"]
         assert f"stale link on {victim}: its agent is gone" in reason, reason  # its own finding, or another agent's
-        at = fleet.stop_received_at(server.firmware, killed)
-        assert at is not None, f"{name}'s robot took no stop"
-        late[name] = at - killed
-        assert not motion_after_the_stop(server.firmware), name
+    late = fleet.stops_after_a_kill(agents.names, servers, victim, killed)
     if n == 8:  # the issue's bound, for its eight laptops; 16 processes on 2 cores get 1/8 of a core each, and their
         # stops came 0.9-1.4 s after the kill (load 14-27, docs/agents.md): every robot stopped, no bound asserted
         assert max(late.values()) < KILL_TO_STOP, {k: round(v * 1000) for k, v in late.items()}
@@ -124,16 +120,13 @@ def test_eight_learners_hold_the_same_weights_after_every_episode_and_one_killed
         learners.stop(10.0)
         for s in servers:
             s.stop()
-    late = {}
-    for name, server in zip(learners.names, servers, strict=True):
+    for name in learners.names:
         if name != victim:
             code, _, err = said[name]
             # its own finding, or another learner's told with its stop: either way the episode is kept by none
             assert code == 1 and "learning stopped: episode 3: " in err, (name, code, err[-1500:])
             assert f"stale link on {victim}: its agent is gone" in err, (name, err[-1500:])
-            at = fleet.stop_received_at(server.firmware, killed)
-            assert at is not None and not motion_after_the_stop(server.firmware), name
-            late[name] = at - killed
+    late = fleet.stops_after_a_kill(learners.names, servers, victim, killed)
     assert max(late.values()) < KILL_TO_STOP, {k: round(v * 1000) for k, v in late.items()}
     states = [json.loads((learners.out(n) / "state.json").read_text()) for n in learners.names]
     first = states[0]
