@@ -160,15 +160,13 @@ def ended_counts(records: list[EpisodeRecord]) -> dict[str, int]:
 def ended_as(record: EpisodeRecord) -> str:
     """An episode's end as `ended_counts` counts it. A record resumed from a session's state of before kinds were
     kept is read by its words."""
-    if record.ended_kind and record.ended_kind != StopKind.OTHER.value:
-        return record.ended_kind
-    if not record.ended_kind:
-        for kind in (StopKind.SAFETY_DISTANCE, StopKind.STALE_LINK, StopKind.SPACING):
-            if kind.value in record.ended:
-                return kind.value
-        if "left the arena" in record.ended:
-            return StopKind.ARENA.value
-    return record.ended.split(":", 1)[0]
+    first_words = record.ended.split(":", 1)[0]
+    if record.ended_kind:
+        return first_words if record.ended_kind == StopKind.OTHER.value else record.ended_kind
+    for kind in (StopKind.SAFETY_DISTANCE, StopKind.STALE_LINK, StopKind.SPACING):
+        if kind.value in record.ended:
+            return kind.value
+    return StopKind.ARENA.value if "left the arena" in record.ended else first_words
 
 
 def figure(out: Path, training: TrainingConfig, records: list[EpisodeRecord]) -> None:
