@@ -59,7 +59,7 @@ class DisplayProcess(Listener):
         self._lock = threading.Condition()
         self._latest: TickSnapshot | None = None  # the tick waiting to be handed over (a newer one replaces it)
         self._lines: list[str] = []  # what this process printed, in order, waiting too
-        self._final: tuple[TickSnapshot | None] | None = None  # set by close: the last message
+        self._closing = False  # set by close: the next message is the last, the final one
         self._gone = False  # the display process stopped reading (died, or its terminal went away)
         self._streams: tuple[Any, Any] | None = None
         if output is None:  # this process's prints go above the dashboard, not through it
@@ -85,9 +85,11 @@ class DisplayProcess(Listener):
         """The final tick drawn and the display process ended (killed if it has not within `close_timeout` s);
         this process's prints back where they were. Safe to call twice."""
         with self._lock:
-            if self._final is not None:
+            if self._closing:
                 return
-            self._final = (final if final is not None else self._latest,)
+            self._closing = True
+            if final is not None:
+                self._latest = final
             self._lock.notify()
         self._restore_streams()
         self._sender.join(self._close_timeout)
@@ -112,18 +114,18 @@ class DisplayProcess(Listener):
         wait = 1.0 / REFRESH_HZ
         while True:
             with self._lock:
-                while self._latest is None and not self._lines and self._final is None:
+                while self._latest is None and not self._lines and not self._closing:
                     self._lock.wait()
                 lines, self._lines = self._lines, []
                 tick, self._latest = self._latest, None
-                final = self._final
+                closing = self._closing
             messages: list[tuple[str, Any]] = [("print", line) for line in lines]
-            messages += [("final", final[0])] if final is not None else [("tick", tick)] if tick is not None else []
-            if not self._send(messages) or final is not None:
+            messages += [("final", tick)] if closing else [("tick", tick)] if tick is not None else []
+            if not self._send(messages) or closing:
                 break
             if tick is not None:  # a frame's pace: nothing new is sent sooner (lines wait too, in order)
                 with self._lock:
-                    self._lock.wait_for(lambda: self._final is not None, wait)
+                    self._lock.wait_for(lambda: self._closing, wait)
         try:
             self._pipe.close()
         except OSError:
